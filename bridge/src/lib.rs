@@ -1,0 +1,8 @@
+//! Everything of aero that crosses a wire, and no control maths.
+//!
+//! - [`rig`]: the rig wire protocol ([`rig::proto`], `no_std`) and the links that carry it.
+//! - `mav`: the vehicle side of MAVLink 2 (needs `std`).
+//! - `ground`: the ground-station side used by `aero ground` (needs `std`).
+#![cfg_attr(not(feature = "std"), no_std)]
+
+pub mod rig;

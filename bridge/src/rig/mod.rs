@@ -1,0 +1,3 @@
+//! The link to the rig: its wire protocol and its transports.
+
+pub mod proto;

@@ -1,0 +1,1 @@
+//! The rig wire protocol (see `docs/protocol.md`). Not written yet.

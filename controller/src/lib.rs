@@ -1,0 +1,1 @@
+//! The maths of aero (model, control, EKF, references, scenarios) and the daemon.
