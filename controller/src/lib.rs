@@ -1,1 +1,17 @@
-//! The maths of aero (model, control, EKF, references, scenarios) and the daemon.
+//! The maths of aero and the daemon that runs it.
+//!
+//! - [`model`]: the design model (eqs. 7–14), Jacobians, RK4.
+//! - [`control`]: feedback linearization (eqs. 18–20) with its guards.
+//! - [`ekf`]: the augmented EKF that identifies `k_pp`, `k_yy` (Section 3.4).
+//! - [`reference`]: smooth trajectories with analytic derivatives.
+//! - [`fl_ekf`]: the per-sample pipeline shared by scenarios and the daemon.
+//! - [`scenario`]: offline closed-loop runs, the paper's three cases.
+
+pub mod cli;
+pub mod control;
+pub mod ekf;
+pub mod figure;
+pub mod fl_ekf;
+pub mod model;
+pub mod reference;
+pub mod scenario;

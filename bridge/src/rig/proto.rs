@@ -1,1 +1,0 @@
-//! The rig wire protocol (see `docs/protocol.md`). Not written yet.

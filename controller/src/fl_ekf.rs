@@ -1,0 +1,54 @@
+//! The paper's complete architecture (Section 3.5, Fig. 2) for one sample:
+//! EKF update with the measured angles → FL law with the estimated state and
+//! gains → (after the voltage is applied) EKF prediction with that voltage.
+//!
+//! Shared by the offline scenarios and the real-time daemon so that both run the
+//! very same per-sample code.
+
+use nalgebra::Vector2;
+
+use crate::control::{ControlConfig, ControlOutput, feedback_linearization};
+use crate::ekf::{Ekf, EkfConfig, Innovation};
+use crate::model::{Input, Params};
+use crate::reference::Setpoint;
+
+#[derive(Clone, Debug)]
+pub struct FlEkf {
+    pub ekf: Ekf,
+    pub control: ControlConfig,
+}
+
+/// The outcome of [`FlEkf::correct_and_control`].
+#[derive(Clone, Copy, Debug)]
+pub struct StepOutput {
+    pub control: ControlOutput,
+    pub innovation: Innovation,
+}
+
+impl FlEkf {
+    /// `model` is the controller's design model; its `k_pp`, `k_yy` are the
+    /// initial guesses the EKF starts from.
+    pub fn new(model: Params, control: ControlConfig, ekf: EkfConfig) -> Self {
+        Self {
+            ekf: Ekf::new(model, ekf),
+            control,
+        }
+    }
+
+    /// Folds in the measurement `y = [θ, ψ]` and returns the voltages for `r`.
+    pub fn correct_and_control(&mut self, y: &Vector2<f64>, r: &Setpoint) -> StepOutput {
+        let innovation = self.ekf.update(y);
+        let control =
+            feedback_linearization(&self.ekf.params(), &self.control, &self.ekf.state(), r);
+        StepOutput {
+            control,
+            innovation,
+        }
+    }
+
+    /// Propagates the estimate over `dt` with the voltage that was really applied
+    /// (which is 0 V when the safety layer overrides the law).
+    pub fn predict(&mut self, applied: &Input, dt: f64) {
+        self.ekf.predict(applied, dt);
+    }
+}

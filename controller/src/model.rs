@@ -1,0 +1,338 @@
+//! The controller's design model of the pitch/yaw rig: Table 1 parameters, the
+//! dynamics of eqs. 7–12, their analytic Jacobians, and an RK4 step.
+//!
+//! State `x = [θ, θ̇, ψ, ψ̇]`, input `u = [V_p, V_y]`, SI units throughout.
+
+use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
+use serde::{Deserialize, Serialize};
+
+/// `x = [θ, θ̇, ψ, ψ̇]` (rad, rad/s).
+pub type State = SVector<f64, 4>;
+/// `u = [V_p, V_y]` (V).
+pub type Input = Vector2<f64>;
+/// ∂ẋ/∂x.
+pub type StateJacobian = SMatrix<f64, 4, 4>;
+/// ∂ẋ/∂[k_pp, k_yy]: the two direct gains the EKF identifies.
+pub type GainJacobian = SMatrix<f64, 4, 2>;
+
+/// Physical parameters; defaults are the paper's Table 1 (adapted there from Quanser's
+/// AERO documentation). Every field can be set from TOML; missing fields keep Table 1.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Params {
+    /// Pitch moment of inertia `I_p` (kg m²).
+    pub i_p: f64,
+    /// Yaw moment of inertia `I_y` (kg m²).
+    pub i_y: f64,
+    /// Pivot to centre of mass `l_cm` (m).
+    pub l_cm: f64,
+    /// Mass `m` (kg).
+    pub m: f64,
+    /// Gravity `g` (m/s²).
+    pub g: f64,
+    /// Direct pitch thrust gain `k_pp` (N m/V).
+    pub k_pp: f64,
+    /// Direct yaw thrust gain `k_yy` (N m/V).
+    pub k_yy: f64,
+    /// Cross gain, yaw torque per pitch volt `k_yp` (N m/V).
+    pub k_yp: f64,
+    /// Cross gain, pitch torque per yaw volt `k_py` (N m/V).
+    pub k_py: f64,
+    /// Pitch viscous damping `D_vp` (N m s/rad).
+    pub d_vp: f64,
+    /// Yaw viscous damping `D_vy` (N m s/rad).
+    pub d_vy: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            i_p: 0.0219,
+            i_y: 0.0219,
+            l_cm: 0.00242,
+            m: 1.15,
+            g: 9.81,
+            k_pp: 0.01144,
+            k_yy: 0.01144,
+            k_yp: 0.00950,
+            k_py: 0.00980,
+            d_vp: 0.0072,
+            d_vy: 0.0085,
+        }
+    }
+}
+
+/// A parameter set that cannot describe a rig.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("parameter `{name}` = {value} is invalid: {why}")]
+pub struct ParamError {
+    pub name: &'static str,
+    pub value: f64,
+    pub why: &'static str,
+}
+
+impl Params {
+    /// Rejects values that make the model meaningless (non-finite, non-positive
+    /// inertia or mass, negative damping). Gains may be of either sign: a rotor
+    /// wired backwards is a real rig.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let positive = [("i_p", self.i_p), ("i_y", self.i_y), ("m", self.m)];
+        let non_negative = [
+            ("l_cm", self.l_cm),
+            ("g", self.g),
+            ("d_vp", self.d_vp),
+            ("d_vy", self.d_vy),
+        ];
+        let finite = [
+            ("k_pp", self.k_pp),
+            ("k_yy", self.k_yy),
+            ("k_yp", self.k_yp),
+            ("k_py", self.k_py),
+        ];
+        for (name, value) in positive.into_iter().chain(non_negative).chain(finite) {
+            if !value.is_finite() {
+                return Err(ParamError {
+                    name,
+                    value,
+                    why: "must be finite",
+                });
+            }
+        }
+        for (name, value) in positive {
+            if value <= 0.0 {
+                return Err(ParamError {
+                    name,
+                    value,
+                    why: "must be > 0",
+                });
+            }
+        }
+        for (name, value) in non_negative {
+            if value < 0.0 {
+                return Err(ParamError {
+                    name,
+                    value,
+                    why: "must be >= 0",
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// `m l_cm²`, the pendulum's own inertia about the pivot.
+    fn ml2(&self) -> f64 {
+        self.m * self.l_cm * self.l_cm
+    }
+
+    /// Pitch inertia about the pivot, `I_p + m l_cm²`.
+    pub fn pitch_inertia(&self) -> f64 {
+        self.i_p + self.ml2()
+    }
+
+    /// Yaw inertia at pitch θ, `I_y + m l_cm² sin²θ`.
+    pub fn yaw_inertia(&self, theta: f64) -> f64 {
+        let s = theta.sin();
+        self.i_y + self.ml2() * s * s
+    }
+
+    /// Drift terms `A(x) = [A_1, A_2]` of eqs. 11–12.
+    pub fn drift(&self, x: &State) -> Vector2<f64> {
+        let (s, c) = x[0].sin_cos();
+        let ml2 = self.ml2();
+        let a1 = (-self.d_vp * x[1] + ml2 * x[3] * x[3] * s * c - self.m * self.g * self.l_cm * s)
+            / self.pitch_inertia();
+        let a2 = (-self.d_vy * x[3] - 2.0 * ml2 * x[3] * x[1] * s * c) / (self.i_y + ml2 * s * s);
+        Vector2::new(a1, a2)
+    }
+
+    /// Decoupling matrix `B(x) = [B_1; B_2]` of eqs. 13–14.
+    pub fn decoupling_matrix(&self, theta: f64) -> Matrix2<f64> {
+        let jp = self.pitch_inertia();
+        let jy = self.yaw_inertia(theta);
+        Matrix2::new(
+            self.k_pp / jp,
+            self.k_py / jp,
+            self.k_yp / jy,
+            self.k_yy / jy,
+        )
+    }
+
+    /// `ẋ = f(x) + g(x) u`, eqs. 7–10.
+    pub fn dynamics(&self, x: &State, u: &Input) -> State {
+        let a = self.drift(x);
+        let acc = a + self.decoupling_matrix(x[0]) * u;
+        State::new(x[1], acc[0], x[3], acc[1])
+    }
+
+    /// `∂ẋ/∂x` at `(x, u)`.
+    pub fn state_jacobian(&self, x: &State, u: &Input) -> StateJacobian {
+        let (s, c) = x[0].sin_cos();
+        let (theta_dot, psi_dot) = (x[1], x[3]);
+        let ml2 = self.ml2();
+        let jp = self.pitch_inertia();
+        let jy = self.i_y + ml2 * s * s;
+        let cos2 = c * c - s * s;
+        let sc = s * c;
+
+        let dth_dtheta = (ml2 * psi_dot * psi_dot * cos2 - self.m * self.g * self.l_cm * c) / jp;
+        let dth_dthetadot = -self.d_vp / jp;
+        let dth_dpsidot = 2.0 * ml2 * psi_dot * sc / jp;
+
+        // ψ̈ = N / J_y(θ): the quotient rule brings in dJ_y/dθ = 2 m l² sinθ cosθ.
+        let n = self.k_yy * u[1] + self.k_yp * u[0]
+            - self.d_vy * psi_dot
+            - 2.0 * ml2 * psi_dot * theta_dot * sc;
+        let dn_dtheta = -2.0 * ml2 * psi_dot * theta_dot * cos2;
+        let djy_dtheta = 2.0 * ml2 * sc;
+        let dps_dtheta = (dn_dtheta * jy - n * djy_dtheta) / (jy * jy);
+        let dps_dthetadot = -2.0 * ml2 * psi_dot * sc / jy;
+        let dps_dpsidot = (-self.d_vy - 2.0 * ml2 * theta_dot * sc) / jy;
+
+        #[rustfmt::skip]
+        let j = StateJacobian::new(
+            0.0,        1.0,           0.0, 0.0,
+            dth_dtheta, dth_dthetadot, 0.0, dth_dpsidot,
+            0.0,        0.0,           0.0, 1.0,
+            dps_dtheta, dps_dthetadot, 0.0, dps_dpsidot,
+        );
+        j
+    }
+
+    /// `∂ẋ/∂[k_pp, k_yy]` at `(x, u)`.
+    pub fn gain_jacobian(&self, x: &State, u: &Input) -> GainJacobian {
+        let mut j = GainJacobian::zeros();
+        j[(1, 0)] = u[0] / self.pitch_inertia();
+        j[(3, 1)] = u[1] / self.yaw_inertia(x[0]);
+        j
+    }
+
+    /// One classical RK4 step of length `dt` with `u` held constant (zero-order hold).
+    pub fn rk4_step(&self, x: &State, u: &Input, dt: f64) -> State {
+        let k1 = self.dynamics(x, u);
+        let k2 = self.dynamics(&(x + k1 * (0.5 * dt)), u);
+        let k3 = self.dynamics(&(x + k2 * (0.5 * dt)), u);
+        let k4 = self.dynamics(&(x + k3 * dt), u);
+        x + (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn states() -> Vec<(State, Input)> {
+        vec![
+            (State::new(0.3, -0.7, 1.2, 2.1), Input::new(5.0, -3.0)),
+            (State::new(-0.9, 1.5, -0.4, -3.3), Input::new(-12.0, 20.0)),
+            (State::new(0.0, 0.0, 0.0, 0.0), Input::new(0.0, 0.0)),
+            (State::new(1.04, 0.2, 3.0, 0.5), Input::new(24.0, 24.0)),
+        ]
+    }
+
+    // Exaggerated l_cm so the centripetal and Coriolis terms are not lost in round-off.
+    fn heavy() -> Params {
+        Params {
+            l_cm: 0.05,
+            ..Params::default()
+        }
+    }
+
+    #[test]
+    fn state_jacobian_matches_central_differences() {
+        for p in [Params::default(), heavy()] {
+            for (x, u) in states() {
+                let j = p.state_jacobian(&x, &u);
+                for col in 0..4 {
+                    let h = 1e-6;
+                    let mut xp = x;
+                    let mut xm = x;
+                    xp[col] += h;
+                    xm[col] -= h;
+                    let fd = (p.dynamics(&xp, &u) - p.dynamics(&xm, &u)) / (2.0 * h);
+                    for row in 0..4 {
+                        let err = (j[(row, col)] - fd[row]).abs();
+                        assert!(
+                            err < 1e-6 * (1.0 + fd[row].abs()),
+                            "d f{row}/d x{col}: analytic {} vs fd {}",
+                            j[(row, col)],
+                            fd[row]
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gain_jacobian_matches_central_differences() {
+        for p in [Params::default(), heavy()] {
+            for (x, u) in states() {
+                let j = p.gain_jacobian(&x, &u);
+                let h = 1e-7;
+                let bump = |dk_pp: f64, dk_yy: f64| {
+                    Params {
+                        k_pp: p.k_pp + dk_pp,
+                        k_yy: p.k_yy + dk_yy,
+                        ..p
+                    }
+                    .dynamics(&x, &u)
+                };
+                let fd_pp = (bump(h, 0.0) - bump(-h, 0.0)) / (2.0 * h);
+                let fd_yy = (bump(0.0, h) - bump(0.0, -h)) / (2.0 * h);
+                for row in 0..4 {
+                    assert!((j[(row, 0)] - fd_pp[row]).abs() < 1e-6 * (1.0 + fd_pp[row].abs()));
+                    assert!((j[(row, 1)] - fd_yy[row]).abs() < 1e-6 * (1.0 + fd_yy[row].abs()));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gravity_pulls_pitch_back_and_damping_opposes_rate() {
+        let p = Params::default();
+        let a = p.drift(&State::new(0.2, 0.0, 0.0, 0.0));
+        let expected = -p.m * p.g * p.l_cm * 0.2f64.sin() / p.pitch_inertia();
+        assert!((a[0] - expected).abs() < 1e-15);
+        let a = p.drift(&State::new(0.0, 0.0, 0.0, 1.0));
+        assert!((a[1] + p.d_vy / p.i_y).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rk4_is_fourth_order() {
+        // Halving dt must shrink the one-step error ~32× (local error O(dt⁵)).
+        let p = heavy();
+        let x0 = State::new(0.5, 1.0, 0.0, 2.0);
+        let u = Input::new(3.0, -2.0);
+        let reference = {
+            let mut x = x0;
+            for _ in 0..1000 {
+                x = p.rk4_step(&x, &u, 0.1 / 1000.0);
+            }
+            x
+        };
+        let e1 = (p.rk4_step(&x0, &u, 0.1) - reference).norm();
+        let half = p.rk4_step(&p.rk4_step(&x0, &u, 0.05), &u, 0.05);
+        let e2 = (half - reference).norm();
+        let ratio = e1 / e2;
+        assert!(ratio > 12.0 && ratio < 40.0, "error ratio {ratio}");
+    }
+
+    #[test]
+    fn validate_names_the_bad_field() {
+        let err = Params {
+            i_y: -1.0,
+            ..Params::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert_eq!(err.name, "i_y");
+        let err = Params {
+            k_pp: f64::NAN,
+            ..Params::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert_eq!(err.name, "k_pp");
+        assert!(Params::default().validate().is_ok());
+    }
+}

@@ -1,0 +1,140 @@
+//! `aero sim` as a user runs it.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn aero(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aero"))
+        .args(args)
+        .output()
+        .expect("aero runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("aero-sim-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn json_has_the_documented_keys() {
+    let out = aero(&["sim", "--case", "2", "--duration", "30", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    for key in [
+        "case",
+        "duration_s",
+        "rms_pitch_rad",
+        "rms_yaw_rad",
+        "kpp_final",
+        "kyy_final",
+        "kpp_true",
+        "kyy_true",
+        "max_abs_vp",
+        "max_abs_vy",
+        "gain_settle_s",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key} in {v}");
+    }
+    assert_eq!(v["case"], 2);
+    assert_eq!(v["duration_s"], 30.0);
+    assert_eq!(v["kpp_true"], 0.01144);
+}
+
+#[test]
+fn out_writes_csv_with_the_header_and_a_png() {
+    let dir = tmp("out");
+    let out = aero(&[
+        "sim",
+        "--case",
+        "3",
+        "--duration",
+        "2",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8(out.stdout).unwrap();
+    assert!(table.contains("RMS error"), "{table}");
+    let csv = std::fs::read_to_string(dir.join("case3.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref"
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 2000);
+    assert!(rows.iter().all(|r| r.len() == 15));
+    assert_eq!(rows[1][0], 0.001);
+    let png = std::fs::read(dir.join("case3.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(
+        png.len() > 50_000,
+        "a figure with eight panels, not an empty image"
+    );
+}
+
+#[test]
+fn config_overrides_preset_and_unknown_keys_are_named() {
+    let dir = tmp("cfg");
+    let good = dir.join("good.toml");
+    std::fs::write(
+        &good,
+        "duration_s = 1.5\n[truth]\nk_pp = 0.02\n[reference.pitch]\nshape = \"constant\"\nvalue = 0.1\n",
+    )
+    .unwrap();
+    let out = aero(&[
+        "sim",
+        "--case",
+        "1",
+        "--config",
+        good.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["duration_s"], 1.5);
+    assert_eq!(v["kpp_true"], 0.02);
+
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[ekf]\nidentfy = true\n").unwrap();
+    let out = aero(&["sim", "--case", "2", "--config", bad.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("identfy"), "{err}");
+
+    let range = dir.join("range.toml");
+    std::fs::write(&range, "[controller]\nv_max = 100.0\n").unwrap();
+    let out = aero(&["sim", "--case", "2", "--config", range.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("v_max") && err.contains("(0, 24]"), "{err}");
+}
+
+#[test]
+fn bad_flags_are_refused_with_a_reason() {
+    let out = aero(&["sim", "--case", "4"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("4"));
+    let out = aero(&["sim", "--case", "2", "--duration", "-3"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("duration_s"));
+    let out = aero(&["sim", "--case", "2", "--config", "/nonexistent/aero.toml"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read config file"));
+}
