@@ -1,0 +1,238 @@
+//! What the vehicle side is told at start: identity, endpoints, signing, tlog, rates.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use super::MavError;
+
+/// Where telemetry goes and commands come from, and how often each stream is sent.
+///
+/// `Default` is what `aero run` uses with no flags: sysid 1, compid 1, one endpoint
+/// `udpout:127.0.0.1:14550` (QGroundControl's default port), no signing, no tlog.
+#[derive(Debug, Clone)]
+pub struct VehicleConfig {
+    /// MAVLink system id of the vehicle (1..=254; 255 is conventionally a GCS).
+    pub sysid: u8,
+    /// MAVLink component id (1 = autopilot, what QGC follows).
+    pub compid: u8,
+    /// Connection strings, all served at once; see [`Endpoint::parse`].
+    pub endpoints: Vec<String>,
+    /// MAVLink 2 signing key. With a key, every frame sent is signed and unsigned or
+    /// badly signed state-changing requests are rejected (see `docs/mavlink.md`).
+    pub signing_key: Option<[u8; 32]>,
+    /// Write every frame sent and received to this file in the standard tlog format.
+    pub tlog: Option<PathBuf>,
+    /// Initial stream rates; ground stations can change them with
+    /// `MAV_CMD_SET_MESSAGE_INTERVAL`, and `0` there restores these.
+    pub rates: StreamRates,
+    /// How long the daemon may take to answer a [`super::Request`] before the
+    /// ground station is told it failed.
+    pub request_timeout: Duration,
+}
+
+impl Default for VehicleConfig {
+    fn default() -> Self {
+        Self {
+            sysid: 1,
+            compid: 1,
+            endpoints: vec!["udpout:127.0.0.1:14550".to_owned()],
+            signing_key: None,
+            tlog: None,
+            rates: StreamRates::default(),
+            request_timeout: Duration::from_secs(2),
+        }
+    }
+}
+
+/// Stream rates in Hz; `0.0` disables a stream.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamRates {
+    /// HEARTBEAT. Ground stations declare the link lost after 3.5 s without one.
+    pub heartbeat_hz: f32,
+    /// ATTITUDE (θ̂, ψ̂ and their rates).
+    pub attitude_hz: f32,
+    /// The NAMED_VALUE_FLOAT group (references, gains, voltages, estimator health).
+    pub named_values_hz: f32,
+    /// SYS_STATUS (rig-link error and drop rates, loop load).
+    pub sys_status_hz: f32,
+}
+
+impl Default for StreamRates {
+    fn default() -> Self {
+        Self {
+            heartbeat_hz: 1.0,
+            attitude_hz: 50.0,
+            named_values_hz: 10.0,
+            sys_status_hz: 2.0,
+        }
+    }
+}
+
+/// A parsed endpoint connection string.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Endpoint {
+    /// `udpin:ADDR:PORT` — listen; answer every peer that sent valid MAVLink recently.
+    UdpIn(SocketAddr),
+    /// `udpout:ADDR:PORT` — push to a fixed ground station and hear its replies.
+    UdpOut(SocketAddr),
+    /// `udpbcast:ADDR:PORT` — like `udpout` to a broadcast address.
+    UdpBcast(SocketAddr),
+    /// `tcpin:ADDR:PORT` — TCP server; any number of clients.
+    TcpIn(SocketAddr),
+    /// `tcpout:ADDR:PORT` — TCP client, reconnecting when the server goes away.
+    TcpOut(SocketAddr),
+    /// `serial:PORT:BAUD` — e.g. a telemetry radio on `/dev/ttyUSB0`.
+    Serial { port: String, baud: u32 },
+}
+
+impl Endpoint {
+    /// Parses `udpin:`, `udpout:`, `udpbcast:`, `tcpin:`, `tcpout:` (each `HOST:PORT`,
+    /// host resolved once now) and `serial:PORT:BAUD`.
+    pub fn parse(s: &str) -> Result<Self, MavError> {
+        let bad = |why: &str| MavError::BadEndpoint {
+            endpoint: s.to_owned(),
+            reason: why.to_owned(),
+        };
+        let (scheme, rest) = s
+            .split_once(':')
+            .ok_or_else(|| bad("expected SCHEME:ADDRESS"))?;
+        let addr = || -> Result<SocketAddr, MavError> {
+            use std::net::ToSocketAddrs;
+            rest.to_socket_addrs()
+                .map_err(|e| bad(&format!("bad HOST:PORT: {e}")))?
+                .next()
+                .ok_or_else(|| bad("HOST:PORT resolves to nothing"))
+        };
+        match scheme {
+            "udpin" => Ok(Self::UdpIn(addr()?)),
+            "udpout" | "udp" => Ok(Self::UdpOut(addr()?)),
+            "udpbcast" => Ok(Self::UdpBcast(addr()?)),
+            "tcpin" => Ok(Self::TcpIn(addr()?)),
+            "tcpout" | "tcp" => Ok(Self::TcpOut(addr()?)),
+            "serial" => {
+                let (port, baud) = rest
+                    .rsplit_once(':')
+                    .ok_or_else(|| bad("expected serial:PORT:BAUD"))?;
+                let baud = baud
+                    .parse()
+                    .map_err(|_| bad(&format!("baud rate '{baud}' is not a number")))?;
+                if port.is_empty() {
+                    return Err(bad("empty serial port"));
+                }
+                Ok(Self::Serial {
+                    port: port.to_owned(),
+                    baud,
+                })
+            }
+            other => Err(bad(&format!(
+                "unknown scheme '{other}' (udpin, udpout, udpbcast, tcpin, tcpout, serial)"
+            ))),
+        }
+    }
+}
+
+/// Reads a signing key file: either exactly 32 raw bytes, or 64 hex digits
+/// (surrounding whitespace allowed), so a key can be made with `openssl rand -hex 32`.
+pub fn load_signing_key(path: &std::path::Path) -> Result<[u8; 32], MavError> {
+    let bytes = std::fs::read(path).map_err(|e| MavError::BadSigningKey {
+        reason: format!("{}: {e}", path.display()),
+    })?;
+    parse_signing_key(&bytes)
+}
+
+/// See [`load_signing_key`].
+pub fn parse_signing_key(bytes: &[u8]) -> Result<[u8; 32], MavError> {
+    if let Ok(key) = <[u8; 32]>::try_from(bytes) {
+        return Ok(key);
+    }
+    let text = std::str::from_utf8(bytes)
+        .map(str::trim)
+        .map_err(|_| MavError::BadSigningKey {
+            reason: format!("expected 32 raw bytes or 64 hex digits, got {} bytes", bytes.len()),
+        })?;
+    if text.len() != 64 || !text.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(MavError::BadSigningKey {
+            reason: format!(
+                "expected 32 raw bytes or 64 hex digits, got {} characters",
+                text.len()
+            ),
+        });
+    }
+    let mut key = [0u8; 32];
+    for (i, k) in key.iter_mut().enumerate() {
+        // Checked above: every byte is an ASCII hex digit.
+        *k = u8::from_str_radix(&text[2 * i..2 * i + 2], 16).unwrap_or(0);
+    }
+    Ok(key)
+}
+
+impl VehicleConfig {
+    pub(crate) fn validate(&self) -> Result<Vec<Endpoint>, MavError> {
+        if self.sysid == 0 {
+            return Err(MavError::BadConfig("sysid 0 is the broadcast id".into()));
+        }
+        if self.compid == 0 {
+            return Err(MavError::BadConfig("compid 0 is the broadcast id".into()));
+        }
+        if self.endpoints.is_empty() {
+            return Err(MavError::BadConfig("no MAVLink endpoint".into()));
+        }
+        for (name, hz) in [
+            ("heartbeat", self.rates.heartbeat_hz),
+            ("attitude", self.rates.attitude_hz),
+            ("named values", self.rates.named_values_hz),
+            ("sys_status", self.rates.sys_status_hz),
+        ] {
+            if !(0.0..=super::streams::MAX_RATE_HZ).contains(&hz) {
+                return Err(MavError::BadConfig(format!(
+                    "{name} rate {hz} Hz outside 0..={} Hz",
+                    super::streams::MAX_RATE_HZ
+                )));
+            }
+        }
+        self.endpoints.iter().map(|e| Endpoint::parse(e)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_every_scheme() {
+        assert_eq!(
+            Endpoint::parse("udpin:127.0.0.1:14550").unwrap(),
+            Endpoint::UdpIn("127.0.0.1:14550".parse().unwrap())
+        );
+        assert_eq!(
+            Endpoint::parse("tcpout:127.0.0.1:5760").unwrap(),
+            Endpoint::TcpOut("127.0.0.1:5760".parse().unwrap())
+        );
+        assert_eq!(
+            Endpoint::parse("serial:/dev/ttyUSB0:57600").unwrap(),
+            Endpoint::Serial {
+                port: "/dev/ttyUSB0".into(),
+                baud: 57600
+            }
+        );
+    }
+
+    #[test]
+    fn rejects_bad_endpoints_with_a_reason() {
+        for bad in ["", "udpin", "http:1.2.3.4:80", "udpout:nohost", "serial:/dev/x:fast"] {
+            let err = Endpoint::parse(bad).unwrap_err();
+            assert!(matches!(err, MavError::BadEndpoint { .. }), "{bad}: {err}");
+        }
+    }
+
+    #[test]
+    fn signing_key_raw_or_hex() {
+        let raw = [7u8; 32];
+        assert_eq!(parse_signing_key(&raw).unwrap(), raw);
+        let hex = format!("{}\n", "07".repeat(32));
+        assert_eq!(parse_signing_key(hex.as_bytes()).unwrap(), raw);
+        assert!(parse_signing_key(b"short").is_err());
+        assert!(parse_signing_key("zz".repeat(32).as_bytes()).is_err());
+    }
+}

@@ -1,0 +1,66 @@
+//! Counters of what the vehicle side saw and refused, readable at any time.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+macro_rules! counters {
+    ($($(#[$doc:meta])* $name:ident),* $(,)?) => {
+        /// Live counters, shared with the daemon through an `Arc`. Relaxed atomics:
+        /// they are statistics, not synchronisation.
+        #[derive(Debug, Default)]
+        pub struct VehicleCounters {
+            $($(#[$doc])* pub $name: AtomicU64,)*
+        }
+
+        /// A copy of [`VehicleCounters`] at one moment.
+        #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+        pub struct CountersSnapshot {
+            $($(#[$doc])* pub $name: u64,)*
+        }
+
+        impl VehicleCounters {
+            pub fn snapshot(&self) -> CountersSnapshot {
+                CountersSnapshot { $($name: self.$name.load(Ordering::Relaxed),)* }
+            }
+        }
+    };
+}
+
+counters! {
+    /// Valid MAVLink frames received (CRC good), any endpoint.
+    rx_frames,
+    /// Valid frames whose message could not be decoded (unknown enum value…).
+    rx_unparsed,
+    /// Received datagrams that held no valid MAVLink frame at all.
+    rx_garbage_datagrams,
+    /// Bytes received that were not part of a valid frame (UDP only: stream
+    /// transports skip them inside the decoder).
+    rx_garbage_bytes,
+    /// Frames dropped because the vehicle task's inbound queue was full (flooding).
+    rx_overflow,
+    /// With signing on: unsigned state-changing requests refused.
+    rx_unsigned_rejected,
+    /// With signing on: signed frames whose signature or timestamp did not verify (dropped).
+    rx_bad_signature,
+    /// Frames sent (counted once, however many endpoints they go to).
+    tx_frames,
+    /// Frames not sent to an endpoint whose queue was full (slow link).
+    tx_dropped,
+    /// Telemetry snapshots the loop published that were superseded before one was sent.
+    snapshots_superseded,
+    /// PARAM_SET, COMMAND_LONG… refused (range, unknown, denied by the daemon, busy).
+    requests_rejected,
+    /// Requests the daemon did not answer in time.
+    requests_timed_out,
+    /// Status texts sent.
+    status_texts,
+    /// tlog records lost because the writer thread fell behind, or write errors.
+    tlog_dropped,
+}
+
+pub(crate) fn inc(c: &AtomicU64) {
+    c.fetch_add(1, Ordering::Relaxed);
+}
+
+pub(crate) fn add(c: &AtomicU64, n: u64) {
+    c.fetch_add(n, Ordering::Relaxed);
+}

@@ -1,0 +1,258 @@
+//! The vehicle side of MAVLink 2: what makes `aero run` a live vehicle in
+//! QGroundControl, MAVProxy and pymavlink scripts.
+//!
+//! # Wiring it into the daemon
+//!
+//! ```no_run
+//! # async fn demo() -> Result<(), aero_bridge::mav::MavError> {
+//! use aero_bridge::mav::*;
+//! let (mut daemon, links) = channels(Telemetry::default());
+//! let params = vec![ParamDef::new("KP_THETA", 2.0, 0.0, 20.0, "pitch P gain")];
+//! let vehicle = MavVehicle::bind(VehicleConfig::default(), params).await?;
+//! let counters = vehicle.counters();            // readable at any time
+//! let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+//! let task = tokio::spawn(vehicle.run(links, async { let _ = stopped.await; }));
+//!
+//! // In the control loop, every Nth sample — never blocks, never allocates:
+//! daemon.telemetry.send_replace(Telemetry { seq: 1, ..Default::default() });
+//! // On a safety transition (drop-on-full; these are rare):
+//! let _ = daemon.status.try_send(StatusText::new(Severity::Warning, "FAILSAFE: rig link lost"));
+//! // Between two samples, apply what the ground asked:
+//! while let Ok(req) = daemon.requests.try_recv() {
+//!     match req {
+//!         Request::SetParam { value, reply, .. } => { let _ = reply.send(Ok(value)); }
+//!         Request::Arm { reply } | Request::Disarm { reply } | Request::SaveParams { reply } => {
+//!             let _ = reply.send(Ok(()));
+//!         }
+//!     }
+//! }
+//! let _ = stop.send(());
+//! task.await.ok();
+//! # let _ = counters; Ok(()) }
+//! ```
+//!
+//! # Why a `watch` channel for telemetry
+//!
+//! The loop publishes with [`tokio::sync::watch::Sender::send_replace`]: a short
+//! uncontended lock and a copy of a `Copy` struct, whatever happens downstream. There
+//! is no queue to fill, so a slow, absent or flooding ground station cannot make the
+//! loop wait or allocate; the vehicle task reads the *latest* snapshot when a stream is
+//! due, and intermediate snapshots are superseded (counted in
+//! [`VehicleCounters::snapshots_superseded`] from [`Telemetry::seq`]) rather than
+//! queued and sent late. Things that must not be coalesced — status texts — go through
+//! a small bounded `mpsc` the loop feeds with `try_send`. Requests flow the other way
+//! through a bounded `mpsc` the loop drains with `try_recv`; the vehicle task never
+//! waits for the answer (each answer is awaited in its own small task with a timeout).
+//!
+//! Behaviour on the wire (streams, names, parameters, commands, signing, tlog) is
+//! documented in `docs/mavlink.md`.
+
+mod commands;
+mod config;
+mod counters;
+mod frame;
+mod params;
+mod requests;
+pub mod streams;
+mod telemetry;
+pub mod tlog;
+mod transport;
+mod vehicle;
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
+
+pub use config::{Endpoint, StreamRates, VehicleConfig, load_signing_key, parse_signing_key};
+pub use counters::{CountersSnapshot, VehicleCounters};
+pub use params::ParamDef;
+pub use requests::Request;
+pub use streams::NAMED_VALUES;
+pub use telemetry::{RigLinkHealth, Severity, StatusText, Telemetry, VehicleState};
+
+/// Errors that stop the vehicle side from starting. Once running, bad input is
+/// counted and answered, never an error.
+#[derive(Debug, thiserror::Error)]
+pub enum MavError {
+    #[error("MAVLink endpoint '{endpoint}': {reason}")]
+    BadEndpoint { endpoint: String, reason: String },
+    #[error("MAVLink endpoint {endpoint}: {source}")]
+    Io {
+        endpoint: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("MAVLink config: {0}")]
+    BadConfig(String),
+    #[error("MAVLink parameter table: {0}")]
+    BadParam(String),
+    #[error("MAVLink signing key: {reason}")]
+    BadSigningKey { reason: String },
+    #[error("tlog {path}: {source}")]
+    Tlog {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// Capacity of the status-text queue (daemon → vehicle).
+pub const STATUS_QUEUE: usize = 32;
+/// Capacity of the request queue (vehicle → daemon). Small on purpose: a ground
+/// station that floods requests gets "busy" answers instead of a growing backlog.
+pub const REQUEST_QUEUE: usize = 16;
+
+/// The daemon's ends of the channels.
+pub struct DaemonEnd {
+    /// Publish with `send_replace` (never blocks).
+    pub telemetry: watch::Sender<Telemetry>,
+    /// Status texts for the ground (`try_send`; full means the ground side is far
+    /// behind and the text is dropped).
+    pub status: mpsc::Sender<StatusText>,
+    /// Drain with `try_recv` between samples.
+    pub requests: mpsc::Receiver<Request>,
+}
+
+/// The vehicle task's ends of the channels, given to [`MavVehicle::run`].
+pub struct VehicleLinks {
+    pub telemetry: watch::Receiver<Telemetry>,
+    pub status: mpsc::Receiver<StatusText>,
+    pub requests: mpsc::Sender<Request>,
+}
+
+/// Makes the three channels between the daemon and the vehicle task.
+pub fn channels(initial: Telemetry) -> (DaemonEnd, VehicleLinks) {
+    let (ttx, trx) = watch::channel(initial);
+    let (stx, srx) = mpsc::channel(STATUS_QUEUE);
+    let (rtx, rrx) = mpsc::channel(REQUEST_QUEUE);
+    (
+        DaemonEnd {
+            telemetry: ttx,
+            status: stx,
+            requests: rrx,
+        },
+        VehicleLinks {
+            telemetry: trx,
+            status: srx,
+            requests: rtx,
+        },
+    )
+}
+
+/// A vehicle whose endpoints are bound, ready to [`run`](Self::run).
+///
+/// Binding first means a bad endpoint, a port in use or an unwritable tlog is an
+/// error before the daemon arms anything, and that `udpin:…:0` / `tcpin:…:0` can be
+/// asked which port they got.
+pub struct MavVehicle {
+    cfg: VehicleConfig,
+    params: params::ParamTable,
+    counters: Arc<VehicleCounters>,
+    inbound: mpsc::Receiver<transport::Inbound>,
+    outs: Vec<mpsc::Sender<Arc<[u8]>>>,
+    tasks: Vec<JoinHandle<()>>,
+    local: Vec<Option<SocketAddr>>,
+    tlog: Option<tlog::TlogSink>,
+}
+
+impl MavVehicle {
+    /// Validates `cfg` and `params`, binds every endpoint and opens the tlog.
+    /// Must be called inside a Tokio runtime.
+    pub async fn bind(cfg: VehicleConfig, params: Vec<ParamDef>) -> Result<Self, MavError> {
+        let endpoints = cfg.validate()?;
+        let params = params::ParamTable::new(params)?;
+        let counters = Arc::new(VehicleCounters::default());
+        let (in_tx, inbound) = mpsc::channel(1024);
+        let mut outs = Vec::new();
+        let mut tasks = Vec::new();
+        let mut local = Vec::new();
+        for ep in endpoints {
+            match transport::open(ep, in_tx.clone(), counters.clone()).await {
+                Ok(o) => {
+                    outs.push(o.tx);
+                    tasks.push(o.task);
+                    local.push(o.local);
+                }
+                Err(e) => {
+                    tasks.iter().for_each(JoinHandle::abort);
+                    return Err(e);
+                }
+            }
+        }
+        let tlog = match &cfg.tlog {
+            Some(p) => Some(tlog::TlogSink::start(p, counters.clone()).map_err(|e| {
+                tasks.iter().for_each(JoinHandle::abort);
+                MavError::Tlog {
+                    path: p.display().to_string(),
+                    source: e,
+                }
+            })?),
+            None => None,
+        };
+        Ok(Self {
+            cfg,
+            params,
+            counters,
+            inbound,
+            outs,
+            tasks,
+            local,
+            tlog,
+        })
+    }
+
+    /// The local address of each endpoint, in config order (`None` for tcpout/serial).
+    pub fn local_addrs(&self) -> &[Option<SocketAddr>] {
+        &self.local
+    }
+
+    pub fn counters(&self) -> Arc<VehicleCounters> {
+        self.counters.clone()
+    }
+
+    /// Serves the ground until `shutdown` completes or the daemon drops its
+    /// telemetry sender. Endpoint tasks are stopped on return.
+    pub async fn run(
+        self,
+        links: VehicleLinks,
+        shutdown: impl std::future::Future<Output = ()>,
+    ) -> Result<(), MavError> {
+        let signing = self.cfg.signing_key.map(frame::signing_data);
+        let (done_tx, done_rx) = mpsc::channel(REQUEST_QUEUE * 2);
+        let v = vehicle::Vehicle {
+            sysid: self.cfg.sysid,
+            compid: self.cfg.compid,
+            enc: frame::Encoder::new(self.cfg.sysid, self.cfg.compid, signing.clone()),
+            outs: self.outs,
+            tlog: self.tlog,
+            counters: self.counters,
+            signing,
+            params: self.params,
+            sched: streams::Scheduler::new(&self.cfg.rates, tokio::time::Instant::now()),
+            link_rate: streams::LinkRate::default(),
+            telemetry: links.telemetry,
+            last_seq: None,
+            requests: links.requests,
+            done_tx,
+            request_timeout: self.cfg.request_timeout,
+            statustext_id: 0,
+            last_unsigned_notice: None,
+        };
+        let tasks = self.tasks;
+        let r = v.run(self.inbound, done_rx, links.status, shutdown).await;
+        tasks.iter().for_each(JoinHandle::abort);
+        r
+    }
+}
+
+/// [`MavVehicle::bind`] then [`MavVehicle::run`].
+pub async fn run_vehicle(
+    cfg: VehicleConfig,
+    params: Vec<ParamDef>,
+    links: VehicleLinks,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), MavError> {
+    MavVehicle::bind(cfg, params).await?.run(links, shutdown).await
+}

@@ -1,0 +1,336 @@
+//! The periodic streams and the messages they carry.
+
+use std::time::Duration;
+
+use mavlink::dialects::common::*;
+use mavlink::types::CharArray;
+use tokio::time::Instant;
+
+use super::config::StreamRates;
+use super::telemetry::{Telemetry, VehicleState};
+
+/// Fastest stream rate accepted (config or `MAV_CMD_SET_MESSAGE_INTERVAL`).
+pub const MAX_RATE_HZ: f32 = 200.0;
+
+/// MAVLink message ids of the streams, in [`Stream`] order.
+pub(crate) const HEARTBEAT_ID: u32 = 0;
+pub(crate) const SYS_STATUS_ID: u32 = 1;
+pub(crate) const ATTITUDE_ID: u32 = 30;
+pub(crate) const NAMED_VALUE_FLOAT_ID: u32 = 251;
+pub(crate) const AUTOPILOT_VERSION_ID: u32 = 148;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Stream {
+    Heartbeat,
+    Attitude,
+    NamedValues,
+    SysStatus,
+}
+
+const ALL: [Stream; 4] = [
+    Stream::Heartbeat,
+    Stream::Attitude,
+    Stream::NamedValues,
+    Stream::SysStatus,
+];
+
+impl Stream {
+    pub(crate) fn from_msg_id(id: u32) -> Option<Self> {
+        match id {
+            HEARTBEAT_ID => Some(Self::Heartbeat),
+            ATTITUDE_ID => Some(Self::Attitude),
+            NAMED_VALUE_FLOAT_ID => Some(Self::NamedValues),
+            SYS_STATUS_ID => Some(Self::SysStatus),
+            _ => None,
+        }
+    }
+}
+
+fn period(hz: f32) -> Option<Duration> {
+    (hz > 0.0).then(|| Duration::from_secs_f32(1.0 / hz))
+}
+
+/// When each stream is next due. Deadlines advance by whole periods so the mean rate
+/// holds, but never fall more than one period behind (no bursts after a stall).
+pub(crate) struct Scheduler {
+    defaults: [Option<Duration>; 4],
+    periods: [Option<Duration>; 4],
+    due: [Instant; 4],
+}
+
+/// Outcome of a SET_MESSAGE_INTERVAL request.
+#[derive(Debug, PartialEq)]
+pub(crate) enum IntervalChange {
+    Done,
+    Unknown,
+    Refused(String),
+}
+
+impl Scheduler {
+    pub(crate) fn new(rates: &StreamRates, now: Instant) -> Self {
+        let defaults = [
+            period(rates.heartbeat_hz),
+            period(rates.attitude_hz),
+            period(rates.named_values_hz),
+            period(rates.sys_status_hz),
+        ];
+        Self {
+            defaults,
+            periods: defaults,
+            due: [now; 4],
+        }
+    }
+
+    pub(crate) fn next_due(&self) -> Option<Instant> {
+        (0..4).filter(|&i| self.periods[i].is_some()).map(|i| self.due[i]).min()
+    }
+
+    /// Streams due at `now`, with their deadlines moved on.
+    pub(crate) fn take_due(&mut self, now: Instant) -> impl Iterator<Item = Stream> + use<> {
+        let mut out = Vec::with_capacity(4);
+        for (i, s) in ALL.iter().enumerate() {
+            if let Some(p) = self.periods[i]
+                && self.due[i] <= now
+            {
+                self.due[i] += p;
+                if self.due[i] < now {
+                    self.due[i] = now + p;
+                }
+                out.push(*s);
+            }
+        }
+        out.into_iter()
+    }
+
+    /// Interval in µs as MESSAGE_INTERVAL reports it: -1 disabled, 0 unknown id.
+    pub(crate) fn interval_us(&self, msg_id: u32) -> i32 {
+        match Stream::from_msg_id(msg_id) {
+            Some(s) => self.periods[s as usize].map_or(-1, |p| p.as_micros() as i32),
+            None => 0,
+        }
+    }
+
+    /// `MAV_CMD_SET_MESSAGE_INTERVAL`: `interval_us` -1 disables, 0 restores the default.
+    pub(crate) fn set_interval(&mut self, msg_id: u32, interval_us: f32, now: Instant) -> IntervalChange {
+        let Some(s) = Stream::from_msg_id(msg_id) else {
+            return IntervalChange::Unknown;
+        };
+        let i = s as usize;
+        let min_us = 1e6 / MAX_RATE_HZ;
+        let new = if interval_us == -1.0 {
+            if s == Stream::Heartbeat {
+                return IntervalChange::Refused("HEARTBEAT cannot be disabled".into());
+            }
+            None
+        } else if interval_us == 0.0 {
+            self.defaults[i]
+        } else if interval_us.is_finite() && interval_us >= min_us && interval_us <= 60e6 {
+            Some(Duration::from_micros(interval_us as u64))
+        } else {
+            return IntervalChange::Refused(format!(
+                "interval {interval_us} us outside {min_us}..60000000"
+            ));
+        };
+        if s == Stream::Heartbeat && new.is_none() {
+            return IntervalChange::Refused("HEARTBEAT cannot be disabled".into());
+        }
+        self.periods[i] = new;
+        self.due[i] = now;
+        IntervalChange::Done
+    }
+}
+
+pub(crate) fn time_boot_ms(t: &Telemetry) -> u32 {
+    if t.t_s.is_finite() && t.t_s > 0.0 {
+        (t.t_s * 1000.0).min(u32::MAX as f64) as u32
+    } else {
+        0
+    }
+}
+
+pub(crate) fn heartbeat(t: &Telemetry) -> MavMessage {
+    let (armed, status) = match t.state {
+        VehicleState::Disarmed => (false, MavState::MAV_STATE_STANDBY),
+        VehicleState::Armed => (true, MavState::MAV_STATE_ACTIVE),
+        VehicleState::Failsafe => (false, MavState::MAV_STATE_CRITICAL),
+    };
+    let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+    if armed {
+        base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: t.state as u32,
+        mavtype: MavType::MAV_TYPE_GENERIC,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+        base_mode,
+        system_status: status,
+        mavlink_version: 3,
+    })
+}
+
+fn wrap_pi(a: f32) -> f32 {
+    if !a.is_finite() {
+        return a;
+    }
+    let two_pi = std::f32::consts::TAU;
+    let w = (a + std::f32::consts::PI).rem_euclid(two_pi) - std::f32::consts::PI;
+    if w < -std::f32::consts::PI { w + two_pi } else { w }
+}
+
+pub(crate) fn attitude(t: &Telemetry) -> MavMessage {
+    MavMessage::ATTITUDE(ATTITUDE_DATA {
+        time_boot_ms: time_boot_ms(t),
+        roll: 0.0,
+        pitch: t.theta,
+        yaw: wrap_pi(t.psi),
+        rollspeed: 0.0,
+        pitchspeed: t.theta_dot,
+        yawspeed: t.psi_dot,
+    })
+}
+
+/// The NAMED_VALUE_FLOAT names (≤ 10 chars), documented in `docs/mavlink.md`.
+pub const NAMED_VALUES: [&str; 8] = [
+    "THETA_REF", "PSI_REF", "KPP_HAT", "KYY_HAT", "V_PITCH", "V_YAW", "EKF_TRP", "LOOP_P99",
+];
+
+pub(crate) fn named_values(t: &Telemetry) -> [MavMessage; 8] {
+    let values = [
+        t.theta_ref,
+        t.psi_ref,
+        t.kpp_hat,
+        t.kyy_hat,
+        t.vp,
+        t.vy,
+        t.ekf_trace_p,
+        t.loop_p99_us,
+    ];
+    let ms = time_boot_ms(t);
+    std::array::from_fn(|i| {
+        MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+            time_boot_ms: ms,
+            value: values[i],
+            name: CharArray::from(NAMED_VALUES[i]),
+        })
+    })
+}
+
+/// Rig-link counters at the previous SYS_STATUS, to turn totals into a drop rate.
+#[derive(Default)]
+pub(crate) struct LinkRate {
+    last: super::telemetry::RigLinkHealth,
+}
+
+fn sat16(x: u64) -> u16 {
+    x.min(u64::from(u16::MAX)) as u16
+}
+
+impl LinkRate {
+    pub(crate) fn sys_status(&mut self, t: &Telemetry, garbage_datagrams: u64) -> MavMessage {
+        let l = &t.link;
+        let d_in = l.frames_in.saturating_sub(self.last.frames_in);
+        let d_bad = l.errors().saturating_sub(self.last.errors())
+            + l.drops.saturating_sub(self.last.drops);
+        self.last = *l;
+        let expected = d_in + d_bad;
+        // drop_rate_comm is in centi-percent: lost or corrupted / expected since last time.
+        let drop_rate = if expected == 0 {
+            0
+        } else {
+            (d_bad * 10_000 / expected).min(10_000) as u16
+        };
+        let load = if t.loop_period_us > 0.0 && t.loop_p99_us.is_finite() {
+            ((t.loop_p99_us / t.loop_period_us) * 1000.0).clamp(0.0, 1000.0) as u16
+        } else {
+            0
+        };
+        MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+            load,
+            voltage_battery: u16::MAX,
+            current_battery: -1,
+            battery_remaining: -1,
+            drop_rate_comm: drop_rate,
+            errors_comm: sat16(l.errors()),
+            errors_count1: sat16(l.crc_errors),
+            errors_count2: sat16(l.framing_errors),
+            errors_count3: sat16(l.drops),
+            errors_count4: sat16(garbage_datagrams),
+            ..Default::default()
+        })
+    }
+}
+
+pub(crate) fn autopilot_version(sysid: u8) -> MavMessage {
+    let v = |s: &str| s.parse::<u32>().unwrap_or(0);
+    let sw = (v(env!("CARGO_PKG_VERSION_MAJOR")) << 24)
+        | (v(env!("CARGO_PKG_VERSION_MINOR")) << 16)
+        | (v(env!("CARGO_PKG_VERSION_PATCH")) << 8)
+        | 0xFF; // FIRMWARE_VERSION_TYPE_OFFICIAL
+    MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+        capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+        uid: u64::from(sysid),
+        flight_sw_version: sw,
+        ..Default::default()
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn heartbeat_reflects_state() {
+        let mut t = Telemetry::default();
+        let MavMessage::HEARTBEAT(h) = heartbeat(&t) else { panic!() };
+        assert!(!h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+        assert_eq!(h.system_status, MavState::MAV_STATE_STANDBY);
+        t.state = VehicleState::Armed;
+        let MavMessage::HEARTBEAT(h) = heartbeat(&t) else { panic!() };
+        assert_eq!(h.base_mode.bits() & 128, 128);
+        assert_eq!(h.system_status, MavState::MAV_STATE_ACTIVE);
+        t.state = VehicleState::Failsafe;
+        let MavMessage::HEARTBEAT(h) = heartbeat(&t) else { panic!() };
+        assert_eq!(h.base_mode.bits() & 128, 0);
+        assert_eq!(h.system_status, MavState::MAV_STATE_CRITICAL);
+    }
+
+    #[test]
+    fn names_fit_ten_chars_and_yaw_wraps() {
+        assert!(NAMED_VALUES.iter().all(|n| n.len() <= 10));
+        assert!((wrap_pi(3.0 * std::f32::consts::PI) - std::f32::consts::PI).abs() < 1e-5
+            || (wrap_pi(3.0 * std::f32::consts::PI) + std::f32::consts::PI).abs() < 1e-5);
+        assert!((wrap_pi(0.5) - 0.5).abs() < 1e-6);
+        assert!((wrap_pi(-0.5 - std::f32::consts::TAU) + 0.5).abs() < 1e-5);
+    }
+
+    #[test]
+    fn drop_rate_is_from_deltas() {
+        let mut r = LinkRate::default();
+        let mut t = Telemetry::default();
+        t.link.frames_in = 900;
+        t.link.drops = 100;
+        let MavMessage::SYS_STATUS(s) = r.sys_status(&t, 0) else { panic!() };
+        assert_eq!(s.drop_rate_comm, 1000);
+        t.link.frames_in = 1900;
+        let MavMessage::SYS_STATUS(s) = r.sys_status(&t, 0) else { panic!() };
+        assert_eq!(s.drop_rate_comm, 0);
+        assert_eq!(s.errors_count3, 100);
+    }
+
+    #[test]
+    fn intervals() {
+        let now = Instant::now();
+        let mut s = Scheduler::new(&StreamRates::default(), now);
+        assert_eq!(s.interval_us(ATTITUDE_ID), 20_000);
+        assert_eq!(s.set_interval(ATTITUDE_ID, 100_000.0, now), IntervalChange::Done);
+        assert_eq!(s.interval_us(ATTITUDE_ID), 100_000);
+        assert_eq!(s.set_interval(ATTITUDE_ID, -1.0, now), IntervalChange::Done);
+        assert_eq!(s.interval_us(ATTITUDE_ID), -1);
+        assert_eq!(s.set_interval(ATTITUDE_ID, 0.0, now), IntervalChange::Done);
+        assert_eq!(s.interval_us(ATTITUDE_ID), 20_000);
+        assert!(matches!(s.set_interval(HEARTBEAT_ID, -1.0, now), IntervalChange::Refused(_)));
+        assert!(matches!(s.set_interval(ATTITUDE_ID, 10.0, now), IntervalChange::Refused(_)));
+        assert_eq!(s.set_interval(77, 1000.0, now), IntervalChange::Unknown);
+    }
+}

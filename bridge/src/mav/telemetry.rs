@@ -1,0 +1,104 @@
+//! What the daemon tells the vehicle side: the latest snapshot and status texts.
+
+/// The daemon's safety state, shown in HEARTBEAT.
+///
+/// | state      | `base_mode` armed bit (128) | `system_status`      |
+/// |------------|-----------------------------|----------------------|
+/// | `Disarmed` | clear                       | `MAV_STATE_STANDBY`  |
+/// | `Armed`    | set                         | `MAV_STATE_ACTIVE`   |
+/// | `Failsafe` | clear (voltages cut)        | `MAV_STATE_CRITICAL` |
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum VehicleState {
+    #[default]
+    Disarmed,
+    Armed,
+    Failsafe,
+}
+
+/// Health counters of the rig link (cumulative since start), reported in SYS_STATUS.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RigLinkHealth {
+    /// Frames decoded from the rig.
+    pub frames_in: u64,
+    /// Frames sent to the rig.
+    pub frames_out: u64,
+    /// Frames with a bad CRC.
+    pub crc_errors: u64,
+    /// Bytes or frames that did not frame (bad COBS, wrong length, unknown type).
+    pub framing_errors: u64,
+    /// Samples missing according to the rig's sequence numbers.
+    pub drops: u64,
+}
+
+impl RigLinkHealth {
+    /// CRC plus framing errors.
+    pub fn errors(&self) -> u64 {
+        self.crc_errors.saturating_add(self.framing_errors)
+    }
+}
+
+/// One snapshot of the control loop, published through a `watch` channel.
+///
+/// `Copy` and allocation-free so that publishing costs the loop one short lock and a
+/// memcpy. Angles in rad, rates in rad/s, voltages in V.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Telemetry {
+    /// Increments with every snapshot published; lets the vehicle side count how many
+    /// snapshots were superseded before it sent one.
+    pub seq: u64,
+    /// Daemon time in seconds since it started (becomes `time_boot_ms`).
+    pub t_s: f64,
+    pub state: VehicleState,
+    /// Estimated pitch θ̂ and its rate.
+    pub theta: f32,
+    pub theta_dot: f32,
+    /// Estimated yaw ψ̂ and its rate (ATTITUDE wraps yaw into ±π).
+    pub psi: f32,
+    pub psi_dot: f32,
+    /// References.
+    pub theta_ref: f32,
+    pub psi_ref: f32,
+    /// Online estimates of the direct actuator gains k_pp, k_yy.
+    pub kpp_hat: f32,
+    pub kyy_hat: f32,
+    /// Applied pitch and yaw motor voltages.
+    pub vp: f32,
+    pub vy: f32,
+    /// Trace of the EKF covariance: the estimator's health at a glance.
+    pub ekf_trace_p: f32,
+    pub link: RigLinkHealth,
+    /// 99th percentile of the loop's compute time, and its period, in µs
+    /// (their ratio is SYS_STATUS `load`).
+    pub loop_p99_us: f32,
+    pub loop_period_us: f32,
+}
+
+/// MAVLink severities, most severe first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Severity {
+    Emergency,
+    Alert,
+    Critical,
+    Error,
+    Warning,
+    Notice,
+    Info,
+    Debug,
+}
+
+/// A line for the ground station's message log (STATUSTEXT), e.g. for a safety
+/// transition. Texts over 50 bytes are split into chunks.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StatusText {
+    pub severity: Severity,
+    pub text: String,
+}
+
+impl StatusText {
+    pub fn new(severity: Severity, text: impl Into<String>) -> Self {
+        Self {
+            severity,
+            text: text.into(),
+        }
+    }
+}

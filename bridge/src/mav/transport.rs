@@ -1,0 +1,247 @@
+//! The endpoints: one task each, moving raw frames between sockets and the vehicle task.
+//!
+//! Own transports rather than the `mavlink` crate's connections, for three reasons:
+//! a UDP listener answers every recent peer (the crate answers only the last sender,
+//! which any stray datagram can hijack), a TCP server takes any number of clients, and
+//! every received datagram is seen whole, so garbage can be counted.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::MavMessage;
+use mavlink::{AsyncMavlinkReader, MAVLinkMessageRaw};
+use tokio::io::{AsyncRead, AsyncWrite, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream, UdpSocket};
+use tokio::sync::mpsc;
+use tokio::task::JoinHandle;
+
+use super::config::Endpoint;
+use super::counters::{VehicleCounters, add, inc};
+use super::{MavError, frame};
+
+/// A frame received on endpoint `endpoint`.
+pub(crate) struct Inbound {
+    pub(crate) frame: MAVLinkMessageRaw,
+}
+
+/// Frames queued per endpoint (or per TCP client) before new ones are dropped.
+const OUT_QUEUE: usize = 512;
+/// A `udpin` peer that has sent nothing valid for this long is no longer served.
+const PEER_EXPIRY: Duration = Duration::from_secs(30);
+/// At most this many `udpin` peers, so a spoofing flood cannot grow the list.
+const MAX_PEERS: usize = 8;
+const RECONNECT: Duration = Duration::from_secs(1);
+
+pub(crate) struct Opened {
+    pub(crate) tx: mpsc::Sender<Arc<[u8]>>,
+    pub(crate) task: JoinHandle<()>,
+    pub(crate) local: Option<SocketAddr>,
+}
+
+#[derive(Clone)]
+struct Ctx {
+    inbound: mpsc::Sender<Inbound>,
+    counters: Arc<VehicleCounters>,
+}
+
+impl Ctx {
+    fn forward(&self, frame: MAVLinkMessageRaw) {
+        inc(&self.counters.rx_frames);
+        if self.inbound.try_send(Inbound { frame }).is_err() {
+            inc(&self.counters.rx_overflow);
+        }
+    }
+}
+
+/// Binds what can be bound now (so a port in use is an error at start) and spawns the
+/// endpoint's task. Links that come and go (tcpout, serial) reconnect inside the task.
+pub(crate) async fn open(
+    ep: Endpoint,
+    inbound: mpsc::Sender<Inbound>,
+    counters: Arc<VehicleCounters>,
+) -> Result<Opened, MavError> {
+    let ctx = Ctx { inbound, counters };
+    let (tx, rx) = mpsc::channel(OUT_QUEUE);
+    let io = |e: std::io::Error| MavError::Io {
+        endpoint: format!("{ep:?}"),
+        source: e,
+    };
+    let (task, local) = match &ep {
+        Endpoint::UdpIn(addr) => {
+            let sock = UdpSocket::bind(addr).await.map_err(io)?;
+            let local = sock.local_addr().ok();
+            (tokio::spawn(udp_task(sock, None, rx, ctx)), local)
+        }
+        Endpoint::UdpOut(dest) | Endpoint::UdpBcast(dest) => {
+            let any: SocketAddr = if dest.is_ipv4() {
+                "0.0.0.0:0".parse().expect("literal address")
+            } else {
+                "[::]:0".parse().expect("literal address")
+            };
+            let sock = UdpSocket::bind(any).await.map_err(io)?;
+            if matches!(ep, Endpoint::UdpBcast(_)) {
+                sock.set_broadcast(true).map_err(io)?;
+            }
+            let local = sock.local_addr().ok();
+            (tokio::spawn(udp_task(sock, Some(*dest), rx, ctx)), local)
+        }
+        Endpoint::TcpIn(addr) => {
+            let listener = TcpListener::bind(addr).await.map_err(io)?;
+            let local = listener.local_addr().ok();
+            (tokio::spawn(tcpin_task(listener, rx, ctx)), local)
+        }
+        Endpoint::TcpOut(addr) => {
+            let addr = *addr;
+            let task = tokio::spawn(reconnecting(rx, ctx, move || async move {
+                let s = TcpStream::connect(addr).await?;
+                let _ = s.set_nodelay(true);
+                Ok(s)
+            }));
+            (task, None)
+        }
+        Endpoint::Serial { port, baud } => {
+            let (port, baud) = (port.clone(), *baud);
+            let task = tokio::spawn(reconnecting(rx, ctx, move || {
+                let (port, baud) = (port.clone(), baud);
+                async move {
+                    use tokio_serial::SerialPortBuilderExt;
+                    tokio_serial::new(port, baud)
+                        .open_native_async()
+                        .map_err(std::io::Error::from)
+                }
+            }));
+            (task, None)
+        }
+    };
+    Ok(Opened { tx, task, local })
+}
+
+async fn udp_task(
+    sock: UdpSocket,
+    dest: Option<SocketAddr>,
+    mut out: mpsc::Receiver<Arc<[u8]>>,
+    ctx: Ctx,
+) {
+    let mut peers: Vec<(SocketAddr, Instant)> = Vec::new();
+    let mut buf = vec![0u8; 65536];
+    loop {
+        tokio::select! {
+            r = sock.recv_from(&mut buf) => {
+                let Ok((n, from)) = r else {
+                    // ICMP errors from an earlier send surface here; nothing to do but
+                    // not spin on them.
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                    continue;
+                };
+                let mut valid = false;
+                let garbage = frame::split_datagram(&buf[..n], |f| {
+                    valid = true;
+                    ctx.forward(f);
+                });
+                add(&ctx.counters.rx_garbage_bytes, garbage as u64);
+                if !valid {
+                    inc(&ctx.counters.rx_garbage_datagrams);
+                } else if dest.is_none() {
+                    let now = Instant::now();
+                    peers.retain(|(_, seen)| now.duration_since(*seen) < PEER_EXPIRY);
+                    if let Some(p) = peers.iter_mut().find(|(a, _)| *a == from) {
+                        p.1 = now;
+                    } else if peers.len() < MAX_PEERS {
+                        peers.push((from, now));
+                    }
+                }
+            }
+            f = out.recv() => {
+                let Some(f) = f else { return };
+                let targets = dest.into_iter().chain(peers.iter().map(|(a, _)| *a));
+                for to in targets {
+                    // Never wait on the network: a full socket buffer drops the frame.
+                    if sock.try_send_to(&f, to).is_err() {
+                        inc(&ctx.counters.tx_dropped);
+                    }
+                }
+            }
+        }
+    }
+}
+
+async fn tcpin_task(listener: TcpListener, mut out: mpsc::Receiver<Arc<[u8]>>, ctx: Ctx) {
+    let mut clients: Vec<mpsc::Sender<Arc<[u8]>>> = Vec::new();
+    loop {
+        tokio::select! {
+            acc = listener.accept() => {
+                let Ok((stream, _)) = acc else { continue };
+                let _ = stream.set_nodelay(true);
+                let (tx, mut rx) = mpsc::channel(OUT_QUEUE);
+                let ctx = ctx.clone();
+                tokio::spawn(async move { run_stream(stream, &mut rx, &ctx).await });
+                clients.push(tx);
+            }
+            f = out.recv() => {
+                let Some(f) = f else { return };
+                clients.retain(|c| match c.try_send(f.clone()) {
+                    Ok(()) => true,
+                    Err(mpsc::error::TrySendError::Full(_)) => {
+                        inc(&ctx.counters.tx_dropped);
+                        true
+                    }
+                    Err(mpsc::error::TrySendError::Closed(_)) => false,
+                });
+            }
+        }
+    }
+}
+
+async fn reconnecting<S, F, Fut>(mut out: mpsc::Receiver<Arc<[u8]>>, ctx: Ctx, connect: F)
+where
+    S: AsyncRead + AsyncWrite + Send + Unpin + 'static,
+    F: Fn() -> Fut,
+    Fut: std::future::Future<Output = std::io::Result<S>>,
+{
+    loop {
+        match connect().await {
+            Ok(stream) => {
+                run_stream(stream, &mut out, &ctx).await;
+                if out.is_closed() {
+                    return;
+                }
+            }
+            Err(e) => tracing::debug!("MAVLink endpoint not connected: {e}"),
+        }
+        // Frames queued while down are stale by the time we reconnect.
+        let wait = tokio::time::sleep(RECONNECT);
+        tokio::pin!(wait);
+        loop {
+            tokio::select! {
+                _ = &mut wait => break,
+                f = out.recv() => match f {
+                    Some(_) => inc(&ctx.counters.tx_dropped),
+                    None => return,
+                },
+            }
+        }
+    }
+}
+
+/// Serves one byte stream until it fails or the vehicle stops.
+async fn run_stream<S>(stream: S, out: &mut mpsc::Receiver<Arc<[u8]>>, ctx: &Ctx)
+where
+    S: AsyncRead + AsyncWrite + Unpin,
+{
+    let (r, mut w) = tokio::io::split(stream);
+    let mut reader = AsyncMavlinkReader::new(r);
+    loop {
+        tokio::select! {
+            // Cancel-safe: a partly read frame stays buffered in the reader.
+            r = reader.read_any_raw_message::<MavMessage>() => match r {
+                Ok(f) => ctx.forward(f),
+                Err(_) => return,
+            },
+            f = out.recv() => match f {
+                Some(f) => if w.write_all(&f).await.is_err() { return },
+                None => return,
+            },
+        }
+    }
+}
