@@ -6,3 +6,7 @@
 #![cfg_attr(not(feature = "std"), no_std)]
 
 pub mod rig;
+#[cfg(feature = "std")]
+pub mod mav;
+#[cfg(feature = "std")]
+pub mod ground;
