@@ -1,3 +1,9 @@
 //! The link to the rig: its wire protocol and its transports.
+//!
+//! [`proto`] is `no_std` and allocation-free (rig firmware can use it); `link` (with the
+//! `std` feature) carries it over serial, SocketCAN, UDP or in-memory channels.
 
 pub mod proto;
+
+#[cfg(feature = "std")]
+pub mod link;
