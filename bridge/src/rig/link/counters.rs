@@ -1,0 +1,158 @@
+//! Per-link counters, shared with other tasks through an `Arc` of atomics.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crate::rig::proto::FrameError;
+
+macro_rules! counters {
+    ($($(#[doc = $doc:literal])* $name:ident),* $(,)?) => {
+        /// A snapshot of a link's counters, from [`LinkStats::snapshot`] or
+        /// [`Link::counters`](super::Link::counters). Every counter only grows.
+        #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+        pub struct LinkCounters {
+            $($(#[doc = $doc])* pub $name: u64,)*
+        }
+
+        #[derive(Debug, Default)]
+        struct Atomics {
+            $($name: AtomicU64,)*
+        }
+
+        impl LinkStats {
+            /// The counters now. Each is read atomically; the set is not one instant.
+            pub fn snapshot(&self) -> LinkCounters {
+                LinkCounters {
+                    $($name: self.0.$name.load(Ordering::Relaxed),)*
+                }
+            }
+
+            pub(crate) fn add(&self, counter: Counter, n: u64) {
+                let cell = match counter {
+                    $(Counter::$name => &self.0.$name,)*
+                };
+                cell.fetch_add(n, Ordering::Relaxed);
+            }
+        }
+
+        /// Which counter to bump.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        #[allow(non_camel_case_types)]
+        pub(crate) enum Counter {
+            $($name,)*
+        }
+    };
+}
+
+counters! {
+    /// Wire frames received that were ours: serial/UDP/in-memory frames, good or bad,
+    /// and CAN frames in the device's identifier range.
+    frames_in,
+    /// Wire frames sent (a CAN message of three frames counts three).
+    frames_out,
+    /// Messages delivered by `recv`.
+    messages_in,
+    /// Messages sent.
+    messages_out,
+    /// Bytes received (CAN: data bytes).
+    bytes_in,
+    /// Bytes sent (CAN: data bytes).
+    bytes_out,
+    /// Frames dropped because their CRC did not match.
+    crc_errors,
+    /// Frames dropped for bad framing: invalid COBS, too short, too long, or cut off at
+    /// the end of a datagram.
+    framing_errors,
+    /// Intact frames whose content was not a valid message (unknown type, wrong length,
+    /// a field out of range; CAN: unassigned identifier, wrong data length).
+    malformed,
+    /// Sequence numbers skipped in received samples and commands (lost messages).
+    seq_gaps,
+    /// Received samples or commands whose sequence number was not after the last one
+    /// (duplicates, reordering, a restarted sender).
+    out_of_order,
+    /// CAN multi-frame messages dropped because a part was missing or out of place.
+    can_incomplete,
+}
+
+/// A handle on a link's counters that another task can keep and read (cheap to clone).
+#[derive(Debug, Clone, Default)]
+pub struct LinkStats(Arc<Atomics>);
+
+impl LinkStats {
+    pub(crate) fn bump(&self, counter: Counter) {
+        self.add(counter, 1);
+    }
+
+    pub(crate) fn frame_error(&self, e: &FrameError) {
+        self.bump(match e {
+            FrameError::Crc { .. } => Counter::crc_errors,
+            FrameError::Message(_) => Counter::malformed,
+            FrameError::TooLong { .. } | FrameError::Cobs | FrameError::TooShort { .. } => {
+                Counter::framing_errors
+            }
+        });
+    }
+}
+
+/// Follows the sequence numbers of one message stream.
+#[derive(Debug, Default)]
+pub(crate) struct SeqTracker {
+    last: Option<u32>,
+}
+
+/// A jump back by more than this is a restarted sender rather than a late message:
+/// tracking follows the new numbers instead of calling every later one out of order.
+const RESTART_JUMP: u32 = 256;
+
+impl SeqTracker {
+    pub(crate) fn observe(&mut self, seq: u32, stats: &LinkStats) {
+        let Some(last) = self.last else {
+            self.last = Some(seq);
+            return;
+        };
+        let ahead = seq.wrapping_sub(last);
+        if ahead == 1 {
+            self.last = Some(seq);
+        } else if ahead != 0 && ahead < 1 << 31 {
+            stats.add(Counter::seq_gaps, u64::from(ahead - 1));
+            self.last = Some(seq);
+        } else {
+            stats.bump(Counter::out_of_order);
+            if last.wrapping_sub(seq) > RESTART_JUMP {
+                self.last = Some(seq);
+            }
+        }
+    }
+
+    pub(crate) fn reset(&mut self) {
+        self.last = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaps_and_reordering_are_counted() {
+        let stats = LinkStats::default();
+        let mut t = SeqTracker::default();
+        for seq in [u32::MAX - 1, u32::MAX, 0, 1, 4, 3, 4, 5] {
+            t.observe(seq, &stats);
+        }
+        let c = stats.snapshot();
+        assert_eq!((c.seq_gaps, c.out_of_order), (2, 2));
+    }
+
+    #[test]
+    fn a_restarted_sender_is_counted_once() {
+        let stats = LinkStats::default();
+        let mut t = SeqTracker::default();
+        for seq in [5000, 5001, 0, 1, 2] {
+            t.observe(seq, &stats);
+        }
+        let c = stats.snapshot();
+        assert_eq!((c.seq_gaps, c.out_of_order), (0, 1));
+    }
+}

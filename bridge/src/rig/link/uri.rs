@@ -1,0 +1,384 @@
+//! Link URIs: the one place where `serial:…`, `can:…`, `udp:…` and `sim` are parsed.
+
+use std::fmt;
+use std::str::FromStr;
+
+use crate::rig::proto::can::{CanConfig, CanConfigError, DEFAULT_BASE_ID};
+
+/// The baud rate when a `serial:` URI names none.
+pub const DEFAULT_BAUD: u32 = 921_600;
+
+/// Where the rig is.
+///
+/// ```
+/// use aero_bridge::rig::link::LinkUri;
+/// let uri: LinkUri = "serial:/dev/ttyUSB0?baud=115200".parse().unwrap();
+/// assert_eq!(uri, LinkUri::Serial { path: "/dev/ttyUSB0".into(), baud: 115_200 });
+/// assert_eq!(uri.to_string(), "serial:/dev/ttyUSB0?baud=115200");
+/// let err = "foo:bar".parse::<LinkUri>().unwrap_err();
+/// assert_eq!(err.to_string(), "unknown scheme `foo` (expected serial:, can:, udp: or sim)");
+/// ```
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub enum LinkUri {
+    /// `serial:PATH[?baud=N]`: a tty (USB-serial adapter, UART, or a pty), 8N1, no flow
+    /// control.
+    Serial {
+        /// The device path.
+        path: String,
+        /// Baud rate (default [`DEFAULT_BAUD`]).
+        baud: u32,
+    },
+    /// `can:IFACE[?id=BASE]`: a SocketCAN interface; `BASE` in hex (`0x100`) or decimal.
+    Can {
+        /// The interface name, e.g. `can0`.
+        interface: String,
+        /// The device's identifiers.
+        config: CanConfig,
+    },
+    /// `udp:HOST:PORT`: the host sends to (and the device binds) this address.
+    Udp {
+        /// Host name or IP address (IPv6 in brackets: `udp:[::1]:9000`).
+        host: String,
+        /// UDP port.
+        port: u16,
+    },
+    /// `sim`: the simulated rig in this process (see [`mem_pair`](super::mem_pair)).
+    Sim,
+}
+
+/// What is wrong with a link URI.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum UriError {
+    /// Nothing given.
+    #[error("empty link URI (expected serial:PATH, can:IFACE, udp:HOST:PORT or sim)")]
+    Empty,
+    /// A scheme this crate does not know.
+    #[error("unknown scheme `{0}` (expected serial:, can:, udp: or sim)")]
+    UnknownScheme(String),
+    /// The part after the scheme is missing.
+    #[error("`{scheme}:` needs {what}, e.g. `{example}`")]
+    Missing {
+        /// The scheme.
+        scheme: &'static str,
+        /// What it needs.
+        what: &'static str,
+        /// A valid URI of that scheme.
+        example: &'static str,
+    },
+    /// A query parameter the scheme does not take.
+    #[error("unknown parameter `{param}` for `{scheme}:` (expected {expected})")]
+    UnknownParam {
+        /// The scheme.
+        scheme: &'static str,
+        /// The parameter as given.
+        param: String,
+        /// The parameters the scheme takes.
+        expected: &'static str,
+    },
+    /// A query parameter without `=value`.
+    #[error("parameter `{0}` has no value (write `{0}=…`)")]
+    NoValue(String),
+    /// The baud rate is not a positive integer.
+    #[error("baud `{0}` is not a positive whole number")]
+    BadBaud(String),
+    /// The CAN base identifier is not a number.
+    #[error("CAN id `{0}` is not a number (write it in hex as 0x100 or in decimal)")]
+    BadCanId(String),
+    /// The CAN base identifier is a number the protocol cannot use.
+    #[error(transparent)]
+    CanConfig(#[from] CanConfigError),
+    /// A `udp:` URI without `:PORT`.
+    #[error("`udp:{0}` has no port (write udp:HOST:PORT, e.g. udp:127.0.0.1:9000)")]
+    NoPort(String),
+    /// The UDP port is not a number in 0–65535.
+    #[error("port `{0}` is not a number from 0 to 65535")]
+    BadPort(String),
+    /// Something after `sim`.
+    #[error("`sim` takes no address or parameters, got `{0}`")]
+    SimWithArgs(String),
+}
+
+impl FromStr for LinkUri {
+    type Err = UriError;
+
+    fn from_str(s: &str) -> Result<Self, UriError> {
+        let s = s.trim();
+        if s.is_empty() {
+            return Err(UriError::Empty);
+        }
+        let (scheme, rest) = s.split_once(':').unwrap_or((s, ""));
+        match scheme {
+            "sim" if rest.is_empty() => Ok(LinkUri::Sim),
+            "sim" => Err(UriError::SimWithArgs(rest.to_owned())),
+            "serial" => parse_serial(rest),
+            "can" => parse_can(rest),
+            "udp" => parse_udp(rest),
+            other => Err(UriError::UnknownScheme(other.to_owned())),
+        }
+    }
+}
+
+/// `name=value` pairs after `?`, separated by `&`.
+fn params(query: Option<&str>) -> impl Iterator<Item = Result<(&str, &str), UriError>> {
+    query
+        .into_iter()
+        .flat_map(|q| q.split('&'))
+        .filter(|p| !p.is_empty())
+        .map(|p| {
+            p.split_once('=')
+                .ok_or_else(|| UriError::NoValue(p.to_owned()))
+        })
+}
+
+fn parse_serial(rest: &str) -> Result<LinkUri, UriError> {
+    let (path, query) = split_query(rest);
+    if path.is_empty() {
+        return Err(UriError::Missing {
+            scheme: "serial",
+            what: "a device path",
+            example: "serial:/dev/ttyUSB0?baud=921600",
+        });
+    }
+    let mut baud = DEFAULT_BAUD;
+    for param in params(query) {
+        match param? {
+            ("baud", v) => {
+                baud = v
+                    .parse()
+                    .ok()
+                    .filter(|&b: &u32| b > 0)
+                    .ok_or_else(|| UriError::BadBaud(v.to_owned()))?;
+            }
+            (other, _) => {
+                return Err(UriError::UnknownParam {
+                    scheme: "serial",
+                    param: other.to_owned(),
+                    expected: "baud",
+                });
+            }
+        }
+    }
+    Ok(LinkUri::Serial {
+        path: path.to_owned(),
+        baud,
+    })
+}
+
+fn parse_can(rest: &str) -> Result<LinkUri, UriError> {
+    let (interface, query) = split_query(rest);
+    if interface.is_empty() {
+        return Err(UriError::Missing {
+            scheme: "can",
+            what: "an interface name",
+            example: "can:can0?id=0x100",
+        });
+    }
+    let mut config = CanConfig::new(u32::from(DEFAULT_BASE_ID))?;
+    for param in params(query) {
+        match param? {
+            ("id", v) => {
+                let n = match v.strip_prefix("0x").or_else(|| v.strip_prefix("0X")) {
+                    Some(hex) => u32::from_str_radix(hex, 16),
+                    None => v.parse(),
+                }
+                .map_err(|_| UriError::BadCanId(v.to_owned()))?;
+                config = CanConfig::new(n)?;
+            }
+            (other, _) => {
+                return Err(UriError::UnknownParam {
+                    scheme: "can",
+                    param: other.to_owned(),
+                    expected: "id",
+                });
+            }
+        }
+    }
+    Ok(LinkUri::Can {
+        interface: interface.to_owned(),
+        config,
+    })
+}
+
+fn parse_udp(rest: &str) -> Result<LinkUri, UriError> {
+    if rest.is_empty() {
+        return Err(UriError::Missing {
+            scheme: "udp",
+            what: "HOST:PORT",
+            example: "udp:127.0.0.1:9000",
+        });
+    }
+    let (host, port) = rest
+        .rsplit_once(':')
+        .filter(|(host, _)| !host.is_empty() && !host.ends_with(':'))
+        .ok_or_else(|| UriError::NoPort(rest.to_owned()))?;
+    // A bare IPv6 address has colons of its own; it must be bracketed to carry a port.
+    if host.contains(':') && !(host.starts_with('[') && host.ends_with(']')) {
+        return Err(UriError::NoPort(rest.to_owned()));
+    }
+    let port = port
+        .parse()
+        .map_err(|_| UriError::BadPort(port.to_owned()))?;
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    Ok(LinkUri::Udp {
+        host: host.to_owned(),
+        port,
+    })
+}
+
+fn split_query(s: &str) -> (&str, Option<&str>) {
+    match s.split_once('?') {
+        Some((a, q)) => (a, Some(q)),
+        None => (s, None),
+    }
+}
+
+impl fmt::Display for LinkUri {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LinkUri::Serial { path, baud } => write!(f, "serial:{path}?baud={baud}"),
+            LinkUri::Can { interface, config } => {
+                write!(f, "can:{interface}?id=0x{:03x}", config.base_id())
+            }
+            LinkUri::Udp { host, port } if host.contains(':') => write!(f, "udp:[{host}]:{port}"),
+            LinkUri::Udp { host, port } => write!(f, "udp:{host}:{port}"),
+            LinkUri::Sim => f.write_str("sim"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(s: &str) -> Result<LinkUri, String> {
+        s.parse::<LinkUri>().map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn valid_uris() {
+        assert_eq!(
+            parse("serial:/dev/ttyUSB0"),
+            Ok(LinkUri::Serial {
+                path: "/dev/ttyUSB0".into(),
+                baud: DEFAULT_BAUD
+            })
+        );
+        assert_eq!(
+            parse("can:can0"),
+            Ok(LinkUri::Can {
+                interface: "can0".into(),
+                config: CanConfig::default()
+            })
+        );
+        assert_eq!(
+            parse("can:vcan1?id=0x2a0"),
+            Ok(LinkUri::Can {
+                interface: "vcan1".into(),
+                config: CanConfig::new(0x2a0).unwrap()
+            })
+        );
+        assert_eq!(
+            parse("can:can0?id=512").map(|u| u.to_string()),
+            Ok("can:can0?id=0x200".into())
+        );
+        assert_eq!(
+            parse("udp:127.0.0.1:9000"),
+            Ok(LinkUri::Udp {
+                host: "127.0.0.1".into(),
+                port: 9000
+            })
+        );
+        assert_eq!(
+            parse("udp:[::1]:9000"),
+            Ok(LinkUri::Udp {
+                host: "::1".into(),
+                port: 9000
+            })
+        );
+        assert_eq!(parse(" sim "), Ok(LinkUri::Sim));
+    }
+
+    #[test]
+    fn display_parses_back() {
+        for s in [
+            "serial:/dev/pts/3?baud=115200",
+            "can:can0?id=0x100",
+            "udp:localhost:14",
+            "udp:[::1]:9000",
+            "sim",
+        ] {
+            let uri = s.parse::<LinkUri>().unwrap();
+            assert_eq!(uri.to_string(), s);
+            assert_eq!(uri.to_string().parse::<LinkUri>().unwrap(), uri);
+        }
+    }
+
+    #[test]
+    fn errors_say_what_is_wrong() {
+        let cases = [
+            (
+                "",
+                "empty link URI (expected serial:PATH, can:IFACE, udp:HOST:PORT or sim)",
+            ),
+            (
+                "foo:bar",
+                "unknown scheme `foo` (expected serial:, can:, udp: or sim)",
+            ),
+            (
+                "tcp",
+                "unknown scheme `tcp` (expected serial:, can:, udp: or sim)",
+            ),
+            (
+                "serial:/dev/ttyS0?baud=abc",
+                "baud `abc` is not a positive whole number",
+            ),
+            (
+                "serial:/dev/ttyS0?baud=0",
+                "baud `0` is not a positive whole number",
+            ),
+            (
+                "serial:?baud=9600",
+                "`serial:` needs a device path, e.g. `serial:/dev/ttyUSB0?baud=921600`",
+            ),
+            (
+                "serial:/dev/ttyS0?speed=9600",
+                "unknown parameter `speed` for `serial:` (expected baud)",
+            ),
+            (
+                "serial:/dev/ttyS0?baud",
+                "parameter `baud` has no value (write `baud=…`)",
+            ),
+            (
+                "can:",
+                "`can:` needs an interface name, e.g. `can:can0?id=0x100`",
+            ),
+            (
+                "can:can0?id=0x101",
+                "CAN base id 0x101 is invalid: it must be a multiple of 0x10 and at most 0x7f0 (11-bit identifiers)",
+            ),
+            (
+                "can:can0?id=zz",
+                "CAN id `zz` is not a number (write it in hex as 0x100 or in decimal)",
+            ),
+            (
+                "udp:127.0.0.1",
+                "`udp:127.0.0.1` has no port (write udp:HOST:PORT, e.g. udp:127.0.0.1:9000)",
+            ),
+            (
+                "udp:127.0.0.1:99999",
+                "port `99999` is not a number from 0 to 65535",
+            ),
+            (
+                "udp:::1:9000",
+                "`udp:::1:9000` has no port (write udp:HOST:PORT, e.g. udp:127.0.0.1:9000)",
+            ),
+            (
+                "sim:fast",
+                "`sim` takes no address or parameters, got `fast`",
+            ),
+        ];
+        for (input, message) in cases {
+            assert_eq!(parse(input), Err(message.to_owned()), "input {input:?}");
+        }
+    }
+}
