@@ -244,7 +244,16 @@ impl LinkRate {
         } else {
             0
         };
+        // Spelled out: the generated bitflags' Default is their first flag, not empty.
+        let none = MavSysStatusSensor::empty();
+        let none_ext = MavSysStatusSensorExtended::empty();
         MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+            onboard_control_sensors_present: none,
+            onboard_control_sensors_enabled: none,
+            onboard_control_sensors_health: none,
+            onboard_control_sensors_present_extended: none_ext,
+            onboard_control_sensors_enabled_extended: none_ext,
+            onboard_control_sensors_health_extended: none_ext,
             load,
             voltage_battery: u16::MAX,
             current_battery: -1,
@@ -255,7 +264,6 @@ impl LinkRate {
             errors_count2: sat16(l.framing_errors),
             errors_count3: sat16(l.drops),
             errors_count4: sat16(garbage_datagrams),
-            ..Default::default()
         })
     }
 }
