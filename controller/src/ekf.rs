@@ -189,6 +189,16 @@ impl Ekf {
         *self = Self::new(self.model, self.cfg);
     }
 
+    /// Forgets the state estimate (a new encoder zero after a device reboot) but
+    /// keeps what was learnt of the gains.
+    pub fn reset_state(&mut self) {
+        let x0 = self.cfg.x0;
+        self.x.fixed_rows_mut::<4>(0).copy_from_slice(&x0);
+        let gains = self.p.fixed_view::<2, 2>(4, 4).into_owned();
+        self.p = Covariance::from_diagonal(&AugState::from(self.cfg.p0_diag));
+        self.p.fixed_view_mut::<2, 2>(4, 4).copy_from(&gains);
+    }
+
     /// Time update over `dt` with the voltage actually applied (held constant).
     pub fn predict(&mut self, u: &Input, dt: f64) {
         let params = self.params();
@@ -350,6 +360,22 @@ mod tests {
         let (k_pp, k_yy) = ekf.gains();
         assert!((k_pp / 0.02 - 1.0).abs() < 0.02, "k_pp {k_pp}");
         assert!((k_yy / 0.015 - 1.0).abs() < 0.02, "k_yy {k_yy}");
+    }
+
+    #[test]
+    fn reset_state_keeps_the_gains() {
+        let mut ekf = Ekf::new(Params::default(), EkfConfig::default());
+        for _ in 0..100 {
+            ekf.update(&Vector2::new(0.3, 0.1));
+            ekf.predict(&Input::new(1.0, 1.0), 1e-3);
+        }
+        let gains = ekf.gains();
+        let p_gains = ekf.covariance()[(4, 4)];
+        ekf.reset_state();
+        assert_eq!(ekf.state(), State::zeros());
+        assert_eq!(ekf.gains(), gains);
+        assert_eq!(ekf.covariance()[(4, 4)], p_gains);
+        assert_eq!(ekf.covariance()[(0, 4)], 0.0);
     }
 
     #[test]

@@ -9,6 +9,7 @@
 
 pub mod cli;
 pub mod control;
+pub mod daemon;
 pub mod ekf;
 pub mod figure;
 pub mod fl_ekf;

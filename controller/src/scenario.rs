@@ -190,7 +190,7 @@ impl From<&RigParams> for Params {
     }
 }
 
-fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
+pub(crate) fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
     for (key, value) in overlay {
         match (base.get_mut(&key), value) {
             (Some(toml::Value::Table(b)), toml::Value::Table(o)) if !o.contains_key("shape") => {

@@ -1,0 +1,239 @@
+//! The daemon's configuration: every tunable, loadable from TOML, checked with
+//! errors that name the key and its allowed range.
+
+use aero_sim_device::RigParams;
+use serde::{Deserialize, Serialize};
+
+use crate::control::ControlConfig;
+use crate::ekf::EkfConfig;
+use crate::model::Params;
+use crate::reference::ReferencePair;
+use crate::scenario::merge_tables;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaemonConfig {
+    pub link: LinkConfig,
+    /// The design model; its `k_pp`, `k_yy` are the EKF's initial guesses.
+    pub model: Params,
+    pub controller: ControlConfig,
+    pub ekf: EkfConfig,
+    pub reference: ReferencePair,
+    pub safety: SafetyConfig,
+    /// The rig simulated in this process when `link.uri = "sim"`.
+    pub sim: SimConfig,
+    pub mavlink: MavlinkConfig,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        Self {
+            link: LinkConfig::default(),
+            model: Params::default(),
+            controller: ControlConfig::default(),
+            ekf: EkfConfig::default(),
+            reference: ReferencePair::default(),
+            safety: SafetyConfig::default(),
+            sim: SimConfig::default(),
+            mavlink: MavlinkConfig::default(),
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LinkConfig {
+    /// `sim`, `serial:/dev/ttyUSB0?baud=921600`, `can:can0`, `udp:127.0.0.1:9000`.
+    pub uri: String,
+    /// No sensor sample for this long → Failsafe (ms).
+    pub sample_timeout_ms: f64,
+    /// How long to wait for the device's answer to a handshake (ms).
+    pub handshake_timeout_ms: u64,
+    /// Silence after which the link is reopened and the handshake redone (ms).
+    pub link_lost_ms: u64,
+    /// Reconnection back-off, doubling from the first to the second (ms).
+    pub reconnect_backoff_ms: [u64; 2],
+}
+
+impl Default for LinkConfig {
+    fn default() -> Self {
+        Self {
+            uri: "sim".into(),
+            sample_timeout_ms: 20.0,
+            handshake_timeout_ms: 250,
+            link_lost_ms: 500,
+            reconnect_backoff_ms: [50, 2000],
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// |θ| beyond this → Failsafe (deg). The AERO's stops are at ±60°.
+    pub pitch_envelope_deg: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            pitch_envelope_deg: 60.0,
+        }
+    }
+}
+
+/// The in-process simulated rig. Its default truth has direct gains 20 % above
+/// Table 1, so a new user sees the EKF identify them from the design model's guess.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    pub truth: RigParams,
+    pub rate_hz: f64,
+    pub watchdog_ms: u64,
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        let table1 = RigParams::default();
+        Self {
+            truth: RigParams {
+                k_pp: table1.k_pp * 1.2,
+                k_yy: table1.k_yy * 1.2,
+                ..table1
+            },
+            rate_hz: 1000.0,
+            watchdog_ms: 50,
+            seed: 1,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MavlinkConfig {
+    /// Ground-station endpoints; empty turns MAVLink off.
+    pub endpoints: Vec<String>,
+    pub sysid: u8,
+    pub compid: u8,
+    /// A file holding the 32-byte signing key (raw, or 64 hex digits).
+    pub signing_key_file: Option<String>,
+    /// Write every MAVLink frame, both ways, to this tlog.
+    pub tlog: Option<String>,
+    /// ATTITUDE rate (Hz).
+    pub attitude_hz: f64,
+    /// NAMED_VALUE_FLOAT rate per name (Hz).
+    pub named_values_hz: f64,
+}
+
+impl Default for MavlinkConfig {
+    fn default() -> Self {
+        Self {
+            endpoints: vec!["udpout:127.0.0.1:14550".into()],
+            sysid: 1,
+            compid: 1,
+            signing_key_file: None,
+            tlog: None,
+            attitude_hz: 50.0,
+            named_values_hz: 10.0,
+        }
+    }
+}
+
+/// A configuration that cannot be used, naming the key.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonConfigError {
+    #[error("{0}")]
+    Toml(#[from] toml::de::Error),
+    #[error("{0}")]
+    Range(String),
+}
+
+fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), DaemonConfigError> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(DaemonConfigError::Range(format!(
+            "{key} = {v} is out of range [{lo}, {hi}]{unit}"
+        )))
+    }
+}
+
+impl DaemonConfig {
+    /// Applies a TOML document over `self` (tables merge key by key).
+    pub fn overlay_toml(&self, text: &str) -> Result<DaemonConfig, DaemonConfigError> {
+        let overlay: toml::Table = toml::from_str(text)?;
+        let mut base = toml::Table::try_from(self).expect("a config always serialises");
+        merge_tables(&mut base, overlay);
+        let cfg: DaemonConfig = toml::Value::Table(base).try_into()?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<(), DaemonConfigError> {
+        let range = DaemonConfigError::Range;
+        self.link
+            .uri
+            .parse::<aero_bridge::rig::link::LinkUri>()
+            .map_err(|e| range(format!("link.uri = {:?}: {e}", self.link.uri)))?;
+        in_range("link.sample_timeout_ms", self.link.sample_timeout_ms, 1.0, 10_000.0, " ms")?;
+        in_range(
+            "link.handshake_timeout_ms",
+            self.link.handshake_timeout_ms as f64,
+            1.0,
+            60_000.0,
+            " ms",
+        )?;
+        in_range("link.link_lost_ms", self.link.link_lost_ms as f64, 1.0, 600_000.0, " ms")?;
+        let [lo, hi] = self.link.reconnect_backoff_ms;
+        if !(1..=600_000).contains(&lo) || hi < lo || hi > 600_000 {
+            return Err(range(format!(
+                "link.reconnect_backoff_ms = [{lo}, {hi}] must satisfy 1 <= min <= max <= 600000"
+            )));
+        }
+        self.model
+            .validate()
+            .map_err(|e| range(format!("model.{e}")))?;
+        self.controller.validate().map_err(range)?;
+        self.ekf.validate().map_err(range)?;
+        self.reference.validate().map_err(range)?;
+        in_range("safety.pitch_envelope_deg", self.safety.pitch_envelope_deg, 1.0, 90.0, " deg")?;
+        in_range("sim.rate_hz", self.sim.rate_hz, 10.0, 10_000.0, " Hz")?;
+        in_range("sim.watchdog_ms", self.sim.watchdog_ms as f64, 1.0, 10_000.0, " ms")?;
+        Params::from(&self.sim.truth)
+            .validate()
+            .map_err(|e| range(format!("sim.truth.{e}")))?;
+        if self.mavlink.sysid == 0 {
+            return Err(range("mavlink.sysid = 0 is out of range [1, 255]".into()));
+        }
+        in_range("mavlink.attitude_hz", self.mavlink.attitude_hz, 0.0, 500.0, " Hz")?;
+        in_range("mavlink.named_values_hz", self.mavlink.named_values_hz, 0.0, 100.0, " Hz")?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_overlay_names_bad_keys() {
+        let cfg = DaemonConfig::default();
+        cfg.validate().unwrap();
+        let err = cfg.overlay_toml("[safety]\nenvelope = 3\n").unwrap_err().to_string();
+        assert!(err.contains("envelope"), "{err}");
+        let err = cfg
+            .overlay_toml("[safety]\npitch_envelope_deg = 120\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("safety.pitch_envelope_deg") && err.contains("[1, 90]"), "{err}");
+        let err = cfg.overlay_toml("[link]\nuri = \"tcp:1\"\n").unwrap_err().to_string();
+        assert!(err.contains("link.uri"), "{err}");
+        let cfg = cfg
+            .overlay_toml("[link]\nuri = \"udp:127.0.0.1:9000\"\n[controller]\nk2 = 9.0\n")
+            .unwrap();
+        assert_eq!(cfg.link.uri, "udp:127.0.0.1:9000");
+        assert_eq!(cfg.controller.k2, 9.0);
+        assert_eq!(cfg.controller.k1, 1.7);
+    }
+}

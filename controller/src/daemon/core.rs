@@ -1,0 +1,492 @@
+//! One sensor sample in, one voltage command out: the daemon's per-sample work,
+//! free of I/O so it can be tested and measured on its own.
+//!
+//! Order (DESIGN.md): counts → rad with the device's resolution → EKF update →
+//! FL law → saturate → safety → command; after the command is on the wire, the
+//! EKF is propagated with the voltage sent, over the device's measured period.
+
+use aero_bridge::rig::proto::{DeviceInfo, SensorSample, Status, VoltageCommand};
+use nalgebra::Vector2;
+
+use super::safety::{ArmCheck, Fault, Safety, SafetyState, Transition};
+use crate::control::ControlConfig;
+use crate::ekf::EkfConfig;
+use crate::fl_ekf::FlEkf;
+use crate::model::{Input, Params};
+use crate::reference::{ReferencePair, Setpoint};
+
+/// Samples after arming during which a watchdog bit still set from before is
+/// forgiven: the device clears it only once our first enabling command arrives.
+const WATCHDOG_GRACE_SAMPLES: u32 = 5;
+
+/// A sequence number this small after a much larger one means the device
+/// restarted rather than a reordered datagram.
+const REBOOT_SEQ_WINDOW: u32 = 64;
+
+/// What one sample produced.
+#[derive(Clone, Debug)]
+pub struct SampleOutput {
+    /// The command to send (0 V and disabled unless armed).
+    pub command: VoltageCommand,
+    pub transition: Option<Transition>,
+    pub row: LoopRow,
+}
+
+/// One sample's numbers, for the recorder, the status line and MAVLink.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LoopRow {
+    /// Device time since the first sample of this session (s).
+    pub t: f64,
+    pub seq: u32,
+    /// Measured `[θ, ψ]` (rad).
+    pub y: [f64; 2],
+    /// Estimated `[θ, θ̇, ψ, ψ̇]`.
+    pub x_hat: [f64; 4],
+    pub kpp_hat: f64,
+    pub kyy_hat: f64,
+    /// Voltages sent (V).
+    pub vp: f64,
+    pub vy: f64,
+    pub theta_ref: f64,
+    pub psi_ref: f64,
+    /// Trace of the EKF covariance: its health at a glance.
+    pub trace_p: f64,
+    pub nis: f64,
+    pub state: Option<SafetyState>,
+    pub status_bits: u8,
+}
+
+/// Why a sample was not acted on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Skip {
+    /// No handshake yet: counts cannot be turned into radians.
+    NoDeviceInfo,
+    /// Older than the last one (reordered or duplicated).
+    Stale,
+}
+
+#[derive(Clone, Debug)]
+pub struct Core {
+    fl: FlEkf,
+    reference: ReferencePair,
+    envelope_rad: f64,
+    safety: Safety,
+    info: Option<DeviceInfo>,
+    last_seq: Option<u32>,
+    last_ts_us: Option<u32>,
+    /// Seconds the EKF has been propagated since the last sample.
+    predicted_s: f64,
+    /// The last measured sample period (s).
+    period_s: f64,
+    /// The voltage sent with the last command (what the device holds).
+    last_u: Input,
+    cmd_seq: u32,
+    device_time_s: f64,
+    /// Device time at which the current arming began: the reference starts there.
+    armed_at_s: f64,
+    armed_samples: u32,
+    last_theta: f64,
+    samples: u64,
+}
+
+impl Core {
+    pub fn new(
+        model: Params,
+        control: ControlConfig,
+        ekf: EkfConfig,
+        reference: ReferencePair,
+        pitch_envelope_deg: f64,
+    ) -> Self {
+        Self {
+            fl: FlEkf::new(model, control, ekf),
+            reference,
+            envelope_rad: pitch_envelope_deg.to_radians(),
+            safety: Safety::default(),
+            info: None,
+            last_seq: None,
+            last_ts_us: None,
+            predicted_s: 0.0,
+            period_s: 1e-3,
+            last_u: Input::zeros(),
+            cmd_seq: 0,
+            device_time_s: 0.0,
+            armed_at_s: 0.0,
+            armed_samples: 0,
+            last_theta: 0.0,
+            samples: 0,
+        }
+    }
+
+    pub fn state(&self) -> SafetyState {
+        self.safety.state()
+    }
+
+    pub fn safety(&self) -> &Safety {
+        &self.safety
+    }
+
+    pub fn fl(&self) -> &FlEkf {
+        &self.fl
+    }
+
+    pub fn device_info(&self) -> Option<&DeviceInfo> {
+        self.info.as_ref()
+    }
+
+    pub fn samples(&self) -> u64 {
+        self.samples
+    }
+
+    pub fn device_time_s(&self) -> f64 {
+        self.device_time_s
+    }
+
+    /// Changes the reference between two samples (it restarts at t = 0 when armed).
+    pub fn set_reference(&mut self, reference: ReferencePair) {
+        self.reference = reference;
+    }
+
+    pub fn reference(&self) -> &ReferencePair {
+        &self.reference
+    }
+
+    pub fn set_control(&mut self, control: ControlConfig) {
+        self.fl.control = control;
+    }
+
+    pub fn set_envelope_deg(&mut self, deg: f64) {
+        self.envelope_rad = deg.to_radians();
+    }
+
+    /// A DeviceInfo arrived: a new session. A second one while samples were
+    /// flowing means the device rebooted.
+    pub fn on_device_info(&mut self, info: DeviceInfo) -> Option<Transition> {
+        let rebooted = self.info.is_some() && self.last_seq.is_some();
+        self.info = Some(info);
+        self.period_s = info.sample_period_s();
+        self.restart_session();
+        if rebooted {
+            self.safety.fault(Fault::DeviceReboot)
+        } else {
+            None
+        }
+    }
+
+    fn restart_session(&mut self) {
+        self.last_seq = None;
+        self.last_ts_us = None;
+        self.predicted_s = 0.0;
+        self.last_u = Input::zeros();
+        // New encoder zero: the old state estimate is meaningless; the gains are not.
+        self.fl.ekf.reset_state();
+    }
+
+    /// Processes one sample, or says why it was skipped.
+    pub fn on_sample(&mut self, s: &SensorSample) -> Result<SampleOutput, Skip> {
+        let info = self.info.ok_or(Skip::NoDeviceInfo)?;
+        let mut transition = None;
+        if let (Some(last), Some(last_ts)) = (self.last_seq, self.last_ts_us) {
+            let ahead = s.seq.wrapping_sub(last) as i32;
+            if ahead <= 0 {
+                if s.seq < REBOOT_SEQ_WINDOW && last > 2 * REBOOT_SEQ_WINDOW {
+                    transition = self.safety.fault(Fault::DeviceReboot);
+                    self.restart_session();
+                } else {
+                    return Err(Skip::Stale);
+                }
+            } else {
+                let dt = f64::from(s.timestamp_us.wrapping_sub(last_ts)) * 1e-6;
+                // A clock jump (or a wrap we cannot tell apart) falls back to the
+                // nominal period rather than propagating the filter for an hour.
+                let dt = if dt > 0.0 && dt < 1.0 {
+                    dt
+                } else {
+                    info.sample_period_s() * f64::from(ahead.max(1) as u32)
+                };
+                if dt > self.predicted_s + 1e-9 {
+                    // Lost samples: the device held the last voltage meanwhile.
+                    self.fl.predict(&self.last_u, dt - self.predicted_s);
+                }
+                self.period_s = dt / f64::from(ahead as u32);
+                self.device_time_s += dt;
+            }
+        }
+        self.last_seq = Some(s.seq);
+        self.last_ts_us = Some(s.timestamp_us);
+        self.samples += 1;
+
+        let y = Vector2::new(info.pitch_rad(s.pitch_counts), info.yaw_rad(s.yaw_counts));
+        self.last_theta = y[0];
+        let armed = self.safety.motors_enabled();
+        let r = if armed {
+            self.reference.eval(self.device_time_s - self.armed_at_s)
+        } else {
+            // Disarmed: hold the reference's start so arming begins smoothly.
+            self.reference.eval(0.0)
+        };
+        let out = self.fl.correct_and_control(&y, &r);
+
+        if armed {
+            self.armed_samples = self.armed_samples.saturating_add(1);
+        }
+        if let Some(fault) = self.check(s.status, y[0]) {
+            transition = transition.or(self.safety.fault(fault));
+        }
+        let u = if self.safety.motors_enabled() {
+            out.control.u
+        } else {
+            Input::zeros()
+        };
+        self.cmd_seq = self.cmd_seq.wrapping_add(1);
+        let command =
+            VoltageCommand::from_volts(self.cmd_seq, s.seq, u[0], u[1], self.safety.motors_enabled());
+        // The device applies the millivolts we send, not our f64s.
+        let (vp, vy) = command.volts();
+        self.last_u = if command.enable {
+            Input::new(vp, vy)
+        } else {
+            Input::zeros()
+        };
+        let x_hat = self.fl.ekf.state();
+        let (kpp_hat, kyy_hat) = self.fl.ekf.gains();
+        Ok(SampleOutput {
+            command,
+            transition,
+            row: self.row(s, &y, &r, &x_hat, kpp_hat, kyy_hat, out.innovation.nis),
+        })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn row(
+        &self,
+        s: &SensorSample,
+        y: &Vector2<f64>,
+        r: &Setpoint,
+        x_hat: &crate::model::State,
+        kpp_hat: f64,
+        kyy_hat: f64,
+        nis: f64,
+    ) -> LoopRow {
+        LoopRow {
+            t: self.device_time_s,
+            seq: s.seq,
+            y: [y[0], y[1]],
+            x_hat: [x_hat[0], x_hat[1], x_hat[2], x_hat[3]],
+            kpp_hat,
+            kyy_hat,
+            vp: self.last_u[0],
+            vy: self.last_u[1],
+            theta_ref: r.pos[0],
+            psi_ref: r.pos[1],
+            trace_p: self.fl.ekf.covariance().trace(),
+            nis,
+            state: Some(self.safety.state()),
+            status_bits: s.status.bits(),
+        }
+    }
+
+    fn check(&self, status: Status, theta: f64) -> Option<Fault> {
+        if theta.abs() > self.envelope_rad {
+            return Some(Fault::PitchEnvelope {
+                theta_deg: theta.to_degrees(),
+                limit_deg: self.envelope_rad.to_degrees(),
+            });
+        }
+        if let Err(e) = self.fl.ekf.health() {
+            return Some(Fault::Estimator(e.to_string()));
+        }
+        if status.contains(Status::FAULT) {
+            return Some(Fault::Device("fault bit set in the sensor sample".into()));
+        }
+        if self.safety.motors_enabled()
+            && self.armed_samples > WATCHDOG_GRACE_SAMPLES
+            && status.contains(Status::WATCHDOG_TRIPPED)
+        {
+            return Some(Fault::DeviceWatchdog);
+        }
+        None
+    }
+
+    /// Call once the command is on the wire: propagates the estimate with the
+    /// voltage sent, over the last measured period, off the turnaround path.
+    pub fn after_send(&mut self) {
+        self.fl.predict(&self.last_u, self.period_s);
+        self.predicted_s = self.period_s;
+    }
+
+    /// No sample for `ms`.
+    pub fn on_sample_timeout(&mut self, ms: f64) -> Option<Transition> {
+        self.safety.fault(Fault::SampleTimeout { ms })
+    }
+
+    pub fn on_link_lost(&mut self, why: String) -> Option<Transition> {
+        self.safety.fault(Fault::LinkLost(why))
+    }
+
+    /// A fault message from the device.
+    pub fn on_device_fault(&mut self, why: String) -> Option<Transition> {
+        self.safety.fault(Fault::Device(why))
+    }
+
+    /// `link_healthy` is the shell's knowledge that samples arrive in time.
+    pub fn arm(&mut self, link_healthy: bool, source: &str) -> Result<Option<Transition>, String> {
+        let check = ArmCheck {
+            link_healthy: link_healthy && self.info.is_some() && self.last_seq.is_some(),
+            in_envelope: self.last_theta.abs() <= self.envelope_rad,
+            estimator_ok: self.fl.ekf.health().is_ok(),
+            device_ok: true,
+        };
+        let t = self.safety.arm(check, source)?;
+        if t.is_some() {
+            self.armed_at_s = self.device_time_s;
+            self.armed_samples = 0;
+        }
+        Ok(t)
+    }
+
+    pub fn disarm(&mut self, source: &str) -> Option<Transition> {
+        self.safety.disarm(source)
+    }
+
+    /// The command that stops the motors (shutdown, link loss).
+    pub fn stop_command(&mut self) -> VoltageCommand {
+        self.cmd_seq = self.cmd_seq.wrapping_add(1);
+        self.last_u = Input::zeros();
+        VoltageCommand::from_volts(self.cmd_seq, self.last_seq.unwrap_or(0), 0.0, 0.0, false)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aero_bridge::rig::proto::PROTOCOL_VERSION;
+
+    fn info() -> DeviceInfo {
+        DeviceInfo {
+            version: PROTOCOL_VERSION,
+            pitch_counts_per_rev: 2880,
+            yaw_counts_per_rev: 4096,
+            sample_rate_hz: 1000,
+            device_id: 7,
+            has_gyro: false,
+        }
+    }
+
+    fn core() -> Core {
+        Core::new(
+            Params::default(),
+            ControlConfig::default(),
+            EkfConfig::default(),
+            ReferencePair::default(),
+            60.0,
+        )
+    }
+
+    fn sample(seq: u32, pitch_counts: i32, status: Status) -> SensorSample {
+        SensorSample {
+            seq,
+            timestamp_us: seq * 1000,
+            pitch_counts,
+            yaw_counts: 0,
+            gyro: None,
+            status,
+        }
+    }
+
+    #[test]
+    fn disarmed_sends_zero_and_arming_needs_samples() {
+        let mut c = core();
+        assert_eq!(c.on_sample(&sample(0, 0, Status::empty())).unwrap_err(), Skip::NoDeviceInfo);
+        assert!(c.arm(true, "test").is_err(), "no handshake yet");
+        c.on_device_info(info());
+        let out = c.on_sample(&sample(0, 10, Status::empty())).unwrap();
+        assert!(!out.command.enable);
+        assert_eq!((out.command.pitch_mv, out.command.yaw_mv), (0, 0));
+        assert_eq!(out.command.answers, 0);
+        assert!((out.row.y[0] - 10.0 * std::f64::consts::TAU / 2880.0).abs() < 1e-15);
+        c.after_send();
+        assert!(c.arm(false, "test").is_err(), "link not healthy");
+        c.arm(true, "test").unwrap().unwrap();
+        let out = c.on_sample(&sample(1, 10, Status::empty())).unwrap();
+        assert!(out.command.enable);
+        assert_eq!(out.command.answers, 1);
+        assert_ne!((out.command.pitch_mv, out.command.yaw_mv), (0, 0));
+    }
+
+    #[test]
+    fn envelope_breach_and_device_fault_go_to_failsafe_with_zero_volts() {
+        let mut c = core();
+        c.on_device_info(info());
+        c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        c.after_send();
+        c.arm(true, "test").unwrap();
+        // 61° of 2880 counts/rev.
+        let out = c.on_sample(&sample(1, 488, Status::empty())).unwrap();
+        let t = out.transition.expect("a transition");
+        assert_eq!(t.to, SafetyState::Failsafe);
+        assert!(t.reason.contains("envelope"), "{}", t.reason);
+        assert!(!out.command.enable && out.command.pitch_mv == 0);
+
+        let mut c = core();
+        c.on_device_info(info());
+        let out = c.on_sample(&sample(0, 0, Status::FAULT)).unwrap();
+        assert_eq!(out.transition.unwrap().to, SafetyState::Failsafe);
+    }
+
+    #[test]
+    fn stale_samples_are_skipped_and_reboots_detected() {
+        let mut c = core();
+        c.on_device_info(info());
+        for seq in 0..200 {
+            c.on_sample(&sample(seq, 0, Status::empty())).unwrap();
+            c.after_send();
+        }
+        assert_eq!(c.on_sample(&sample(150, 0, Status::empty())).unwrap_err(), Skip::Stale);
+        c.arm(true, "test").unwrap();
+        let out = c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        let t = out.transition.unwrap();
+        assert!(t.reason.contains("rebooted"), "{}", t.reason);
+        assert!((c.device_time_s() - 0.199).abs() < 1e-9);
+    }
+
+    #[test]
+    fn watchdog_bit_faults_only_after_the_grace() {
+        let mut c = core();
+        c.on_device_info(info());
+        c.on_sample(&sample(0, 0, Status::WATCHDOG_TRIPPED)).unwrap();
+        c.after_send();
+        c.arm(true, "test").unwrap();
+        for seq in 1..=WATCHDOG_GRACE_SAMPLES {
+            let out = c.on_sample(&sample(seq, 0, Status::WATCHDOG_TRIPPED)).unwrap();
+            assert!(out.transition.is_none());
+            c.after_send();
+        }
+        let out = c
+            .on_sample(&sample(WATCHDOG_GRACE_SAMPLES + 1, 0, Status::WATCHDOG_TRIPPED))
+            .unwrap();
+        assert_eq!(out.transition.unwrap().to, SafetyState::Failsafe);
+    }
+
+    #[test]
+    fn lost_samples_propagate_the_filter_over_the_gap() {
+        // Two cores see the same motion; one misses nine samples. Both must end
+        // with the same device time and a similar estimate.
+        let mut full = core();
+        let mut gappy = core();
+        for c in [&mut full, &mut gappy] {
+            c.on_device_info(info());
+        }
+        for seq in 0..=20 {
+            let s = sample(seq, seq as i32, Status::empty());
+            full.on_sample(&s).unwrap();
+            full.after_send();
+            if !(5..15).contains(&seq) {
+                gappy.on_sample(&s).unwrap();
+                gappy.after_send();
+            }
+        }
+        assert!((full.device_time_s() - gappy.device_time_s()).abs() < 1e-12);
+        let (a, b) = (full.fl().ekf.state(), gappy.fl().ekf.state());
+        assert!((a[0] - b[0]).abs() < 1e-3, "{a} vs {b}");
+    }
+}
