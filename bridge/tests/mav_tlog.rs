@@ -31,9 +31,15 @@ async fn vehicle_tlog_has_both_directions_and_real_timestamps() {
     let first = py["first"].as_f64().unwrap();
     let last = py["last"].as_f64().unwrap();
     let (lo, hi) = (t0 as f64 / 1e6 - 1.0, t1 as f64 / 1e6 + 1.0);
-    assert!(first >= lo && last <= hi && first <= last, "timestamps {first}..{last} outside {lo}..{hi}");
+    assert!(
+        first >= lo && last <= hi && first <= last,
+        "timestamps {first}..{last} outside {lo}..{hi}"
+    );
     assert!(py["counts"]["ATTITUDE"].as_u64().unwrap() > 5, "{py}");
-    assert!(py["by_src"]["255"].as_u64().unwrap() >= 1, "ground's frames recorded: {py}");
+    assert!(
+        py["by_src"]["255"].as_u64().unwrap() >= 1,
+        "ground's frames recorded: {py}"
+    );
     assert_eq!(py["param_sets"], serde_json::json!([["KD_THETA", 1.25]]));
 
     // Our reader sees the same records with the same timestamps.
@@ -46,7 +52,13 @@ async fn vehicle_tlog_has_both_directions_and_real_timestamps() {
         .filter(|r| matches!(r.message, MavMessage::ATTITUDE(_)))
         .count() as u64;
     assert_eq!(ours, py["counts"]["ATTITUDE"].as_u64().unwrap());
-    let (f, l) = (recs[0].timestamp_us as f64 / 1e6, recs.last().unwrap().timestamp_us as f64 / 1e6);
-    assert!((f - first).abs() < 1e-5 && (l - last).abs() < 1e-5, "{f} vs {first}, {l} vs {last}");
+    let (f, l) = (
+        recs[0].timestamp_us as f64 / 1e6,
+        recs.last().unwrap().timestamp_us as f64 / 1e6,
+    );
+    assert!(
+        (f - first).abs() < 1e-5 && (l - last).abs() < 1e-5,
+        "{f} vs {first}, {l} vs {last}"
+    );
     let _ = std::fs::remove_file(&path);
 }

@@ -1,1 +1,355 @@
-//! placeholder
+//! The ground-station side used by `aero ground …`: one function per subcommand,
+//! each taking a [`GroundConfig`] (connection string, timeout, optional signing key)
+//! and returning the vehicle's answer or a [`GroundError`]. Nothing here prints except
+//! [`watch`], which writes to the `impl Write` it is given.
+
+mod session;
+mod view;
+
+use std::io::Write;
+use std::path::Path;
+use std::time::Duration;
+
+use mavlink::dialects::common::*;
+use mavlink::types::CharArray;
+use tokio::time::Instant;
+
+pub use view::VehicleView;
+
+use crate::mav::tlog::{TlogWriter, now_us};
+use session::Session;
+
+/// How to reach the vehicle.
+#[derive(Debug, Clone)]
+pub struct GroundConfig {
+    /// Connection string as for the vehicle (`udpin:0.0.0.0:14550` by default: hear a
+    /// vehicle that publishes to QGC's port).
+    pub connect: String,
+    /// Deadline for the whole operation (first heartbeat included).
+    pub timeout: Duration,
+    /// Our MAVLink identity (255/190 is the usual GCS pair).
+    pub sysid: u8,
+    pub compid: u8,
+    /// The vehicle to talk to; `None` takes the first one heard.
+    pub target_system: Option<u8>,
+    /// Sign outgoing frames (and accept only correctly signed ones) with this key.
+    pub signing_key: Option<[u8; 32]>,
+}
+
+impl Default for GroundConfig {
+    fn default() -> Self {
+        Self {
+            connect: "udpin:0.0.0.0:14550".to_owned(),
+            timeout: Duration::from_secs(10),
+            sysid: 255,
+            compid: 190,
+            target_system: None,
+            signing_key: None,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum GroundError {
+    #[error("cannot open {connect}: {source}")]
+    Connect {
+        connect: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("timed out after {0:?} waiting for the vehicle")]
+    Timeout(Duration),
+    #[error("{0}")]
+    Rejected(String),
+    #[error("the vehicle has no parameter '{0}'")]
+    UnknownParam(String),
+    #[error("parameter name '{0}' is longer than 16 characters")]
+    BadParamName(String),
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    #[error("link error: {0}")]
+    Link(String),
+}
+
+/// One parameter as the vehicle reported it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamEntry {
+    pub index: u16,
+    pub name: String,
+    pub value: f32,
+}
+
+fn name_of(id: &CharArray<16>) -> String {
+    let b: &[u8; 16] = id;
+    let end = b.iter().position(|&c| c == 0).unwrap_or(16);
+    String::from_utf8_lossy(&b[..end]).into_owned()
+}
+
+fn text_of(t: &CharArray<50>) -> String {
+    let b: &[u8; 50] = t;
+    let end = b.iter().position(|&c| c == 0).unwrap_or(50);
+    String::from_utf8_lossy(&b[..end]).into_owned()
+}
+
+/// The whole parameter list, by index. Missing entries are re-asked by index until
+/// the list is complete or the timeout passes.
+pub async fn list_params(cfg: &GroundConfig) -> Result<Vec<ParamEntry>, GroundError> {
+    let s = Session::open(cfg).await?;
+    let (ts, tc) = s.target();
+    s.send(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+        target_system: ts,
+        target_component: tc,
+    }))
+    .await?;
+    let mut got: Vec<Option<ParamEntry>> = Vec::new();
+    let mut last_progress = Instant::now();
+    loop {
+        let quiet = Duration::from_millis(500);
+        match s.recv_until(Instant::now() + quiet).await? {
+            Some(MavMessage::PARAM_VALUE(p)) => {
+                let n = usize::from(p.param_count);
+                if got.len() != n {
+                    got.resize(n, None);
+                }
+                if let Some(slot) = got.get_mut(usize::from(p.param_index)) {
+                    *slot = Some(ParamEntry {
+                        index: p.param_index,
+                        name: name_of(&p.param_id),
+                        value: p.param_value,
+                    });
+                    last_progress = Instant::now();
+                }
+                if !got.is_empty() && got.iter().all(Option::is_some) {
+                    return Ok(got.into_iter().flatten().collect());
+                }
+            }
+            Some(_) => {}
+            None => {}
+        }
+        if last_progress.elapsed() >= quiet {
+            if got.is_empty() {
+                s.send(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                    target_system: ts,
+                    target_component: tc,
+                }))
+                .await?;
+            } else {
+                for (i, _) in got.iter().enumerate().filter(|(_, e)| e.is_none()) {
+                    s.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+                        param_index: i as i16,
+                        target_system: ts,
+                        target_component: tc,
+                        param_id: CharArray::from(""),
+                    }))
+                    .await?;
+                }
+            }
+            last_progress = Instant::now();
+        }
+    }
+}
+
+fn check_name(name: &str) -> Result<(), GroundError> {
+    if name.is_empty() || name.len() > 16 {
+        return Err(GroundError::BadParamName(name.to_owned()));
+    }
+    Ok(())
+}
+
+/// One parameter by name.
+pub async fn get_param(cfg: &GroundConfig, name: &str) -> Result<f32, GroundError> {
+    check_name(name)?;
+    let s = Session::open(cfg).await?;
+    let (ts, tc) = s.target();
+    let ask = MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: ts,
+        target_component: tc,
+        param_id: CharArray::from(name),
+    });
+    let mut next_try = Instant::now();
+    loop {
+        if Instant::now() >= next_try {
+            s.send(&ask).await?;
+            next_try = Instant::now() + Duration::from_secs(1);
+        }
+        match s.recv_until(next_try).await? {
+            Some(MavMessage::PARAM_VALUE(p)) if name_of(&p.param_id) == name => {
+                return Ok(p.param_value);
+            }
+            Some(MavMessage::STATUSTEXT(t)) => {
+                let t = text_of(&t.text);
+                if t.contains("unknown parameter") && t.contains(name) {
+                    return Err(GroundError::UnknownParam(name.to_owned()));
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Sets a parameter; `Ok` is the value the vehicle applied. `Err(Rejected)` when the
+/// vehicle answers with a different value or a STATUSTEXT refusal.
+pub async fn set_param(cfg: &GroundConfig, name: &str, value: f32) -> Result<f32, GroundError> {
+    check_name(name)?;
+    let s = Session::open(cfg).await?;
+    let (ts, tc) = s.target();
+    let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: value,
+        target_system: ts,
+        target_component: tc,
+        param_id: CharArray::from(name),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    });
+    let mut reason: Option<String> = None;
+    let mut next_try = Instant::now();
+    loop {
+        if Instant::now() >= next_try {
+            // Repeating a set is harmless, and it is how QGC copes with a lost frame.
+            s.send(&set).await?;
+            next_try = Instant::now() + Duration::from_secs(1);
+        }
+        match s.recv_until(next_try).await? {
+            Some(MavMessage::PARAM_VALUE(p)) if name_of(&p.param_id) == name => {
+                let v = p.param_value;
+                if v == value || (v - value).abs() <= 1e-6 * value.abs().max(1.0) {
+                    return Ok(v);
+                }
+                return Err(GroundError::Rejected(reason.unwrap_or_else(|| {
+                    format!("{name}: vehicle kept {v} instead of {value}")
+                })));
+            }
+            Some(MavMessage::STATUSTEXT(t)) => {
+                let t = text_of(&t.text);
+                if t.contains(name) && t.contains("rejected") {
+                    if t.contains("unknown parameter") {
+                        return Err(GroundError::UnknownParam(name.to_owned()));
+                    }
+                    reason = Some(t);
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+async fn command(cfg: &GroundConfig, cmd: MavCmd, params: [f32; 7]) -> Result<(), GroundError> {
+    let s = Session::open(cfg).await?;
+    let (ts, tc) = s.target();
+    let mut reason: Option<String> = None;
+    let mut confirmation = 0u8;
+    let mut next_try = Instant::now();
+    loop {
+        if Instant::now() >= next_try {
+            s.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: params[0],
+                param2: params[1],
+                param3: params[2],
+                param4: params[3],
+                param5: params[4],
+                param6: params[5],
+                param7: params[6],
+                command: cmd,
+                target_system: ts,
+                target_component: tc,
+                confirmation,
+            }))
+            .await?;
+            confirmation = confirmation.saturating_add(1);
+            next_try = Instant::now() + Duration::from_millis(1500);
+        }
+        match s.recv_until(next_try).await? {
+            Some(MavMessage::COMMAND_ACK(a)) if a.command == cmd => {
+                return match a.result {
+                    MavResult::MAV_RESULT_ACCEPTED => Ok(()),
+                    other => Err(GroundError::Rejected(match reason {
+                        Some(r) => format!("{other:?}: {r}"),
+                        None => format!("{other:?}"),
+                    })),
+                };
+            }
+            Some(MavMessage::STATUSTEXT(t)) => reason = Some(text_of(&t.text)),
+            _ => {}
+        }
+    }
+}
+
+/// Arms; `Err(Rejected)` carries the vehicle's reason when it says no.
+pub async fn arm(cfg: &GroundConfig) -> Result<(), GroundError> {
+    command(
+        cfg,
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )
+    .await
+}
+
+pub async fn disarm(cfg: &GroundConfig) -> Result<(), GroundError> {
+    command(cfg, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0; 7]).await
+}
+
+/// Asks the vehicle to save its parameters to its config file.
+pub async fn save_params(cfg: &GroundConfig) -> Result<(), GroundError> {
+    command(
+        cfg,
+        MavCmd::MAV_CMD_PREFLIGHT_STORAGE,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )
+    .await
+}
+
+/// What [`record`] wrote.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RecordSummary {
+    pub frames: u64,
+}
+
+/// Records everything heard for `duration` into a tlog at `path`. The timeout covers
+/// hearing the vehicle at all.
+pub async fn record(
+    cfg: &GroundConfig,
+    path: &Path,
+    duration: Duration,
+) -> Result<RecordSummary, GroundError> {
+    let s = Session::open(cfg).await?;
+    let mut w = TlogWriter::create(path)?;
+    let end = Instant::now() + duration;
+    while let Some(frame) = s.recv_raw_until(end).await? {
+        w.write(now_us(), &frame)?;
+    }
+    w.flush()?;
+    Ok(RecordSummary {
+        frames: w.records(),
+    })
+}
+
+/// Live view: a status line every `every` and each STATUSTEXT as it arrives, written
+/// to `out`, for `duration` (or until the link fails if `None`). Returns the last view.
+pub async fn watch<W: Write>(
+    cfg: &GroundConfig,
+    out: &mut W,
+    every: Duration,
+    duration: Option<Duration>,
+) -> Result<VehicleView, GroundError> {
+    let s = Session::open(cfg).await?;
+    let mut view = VehicleView::default();
+    let end = duration.map(|d| Instant::now() + d);
+    let mut next_line = Instant::now();
+    loop {
+        let now = Instant::now();
+        if end.is_some_and(|e| now >= e) {
+            return Ok(view);
+        }
+        if now >= next_line {
+            writeln!(out, "{}", view.line(s.last_heard().elapsed()))?;
+            next_line = now + every;
+        }
+        let until = end.map_or(next_line, |e| e.min(next_line));
+        if let Some(m) = s.recv_any_until(until).await? {
+            if let MavMessage::STATUSTEXT(t) = &m {
+                writeln!(out, "[{:?}] {}", t.severity, text_of(&t.text))?;
+            }
+            view.apply(&m);
+        }
+    }
+}

@@ -45,7 +45,9 @@ impl Vehicle {
                 match self.sched.set_interval(id, d.param2, Instant::now()) {
                     IntervalChange::Done => self.ack(from, cmd, MAV_RESULT_ACCEPTED),
                     IntervalChange::Unknown => {
-                        self.reject(&format!("SET_MESSAGE_INTERVAL: message {id} is not streamed"));
+                        self.reject(&format!(
+                            "SET_MESSAGE_INTERVAL: message {id} is not streamed"
+                        ));
                         self.ack(from, cmd, MAV_RESULT_UNSUPPORTED);
                     }
                     IntervalChange::Refused(why) => {

@@ -149,7 +149,10 @@ pub fn parse_signing_key(bytes: &[u8]) -> Result<[u8; 32], MavError> {
     let text = std::str::from_utf8(bytes)
         .map(str::trim)
         .map_err(|_| MavError::BadSigningKey {
-            reason: format!("expected 32 raw bytes or 64 hex digits, got {} bytes", bytes.len()),
+            reason: format!(
+                "expected 32 raw bytes or 64 hex digits, got {} bytes",
+                bytes.len()
+            ),
         })?;
     if text.len() != 64 || !text.bytes().all(|b| b.is_ascii_hexdigit()) {
         return Err(MavError::BadSigningKey {
@@ -220,7 +223,13 @@ mod tests {
 
     #[test]
     fn rejects_bad_endpoints_with_a_reason() {
-        for bad in ["", "udpin", "http:1.2.3.4:80", "udpout:nohost", "serial:/dev/x:fast"] {
+        for bad in [
+            "",
+            "udpin",
+            "http:1.2.3.4:80",
+            "udpout:nohost",
+            "serial:/dev/x:fast",
+        ] {
             let err = Endpoint::parse(bad).unwrap_err();
             assert!(matches!(err, MavError::BadEndpoint { .. }), "{bad}: {err}");
         }

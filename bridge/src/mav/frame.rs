@@ -3,7 +3,9 @@
 use std::sync::Arc;
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message, SigningConfig, SigningData};
+use mavlink::{
+    MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message, SigningConfig, SigningData,
+};
 
 /// Turns messages into MAVLink 2 frames from one sysid/compid with one sequence
 /// counter, signed when a key is set. Encoding once and fanning the same bytes out to
@@ -47,7 +49,9 @@ impl Encoder {
 /// Signing state shared by the encoder (signing) and the receive path (verifying).
 pub(crate) fn signing_data(key: [u8; 32]) -> Arc<SigningData> {
     // allow_unsigned is decided per message type by the vehicle, not here.
-    Arc::new(SigningData::from_config(SigningConfig::new(key, 0, true, true)))
+    Arc::new(SigningData::from_config(SigningConfig::new(
+        key, 0, true, true,
+    )))
 }
 
 /// How an incoming frame stands with respect to signing.
@@ -121,7 +125,9 @@ mod tests {
         assert_eq!(signature(&frames[0], Some(&good)), Signature::Valid);
         // Replaying the same frame must fail: its timestamp is not newer.
         assert_eq!(signature(&frames[0], Some(&good)), Signature::Invalid);
-        assert!(matches!(decode(&frames[0]), Some((h, MavMessage::HEARTBEAT(_))) if h.system_id == 1));
+        assert!(
+            matches!(decode(&frames[0]), Some((h, MavMessage::HEARTBEAT(_))) if h.system_id == 1)
+        );
     }
 
     #[test]

@@ -254,5 +254,8 @@ pub async fn run_vehicle(
     links: VehicleLinks,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), MavError> {
-    MavVehicle::bind(cfg, params).await?.run(links, shutdown).await
+    MavVehicle::bind(cfg, params)
+        .await?
+        .run(links, shutdown)
+        .await
 }

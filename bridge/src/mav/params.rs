@@ -50,7 +50,10 @@ pub(crate) struct ParamTable {
 impl ParamTable {
     pub(crate) fn new(defs: Vec<ParamDef>) -> Result<Self, MavError> {
         if defs.len() > usize::from(u16::MAX) {
-            return Err(MavError::BadParam(format!("{} parameters, at most 65535", defs.len())));
+            return Err(MavError::BadParam(format!(
+                "{} parameters, at most 65535",
+                defs.len()
+            )));
         }
         for (i, d) in defs.iter().enumerate() {
             if d.name.is_empty() || d.name.len() > 16 || !d.name.is_ascii() {
@@ -60,7 +63,10 @@ impl ParamTable {
                 )));
             }
             if d.name.contains('\0') {
-                return Err(MavError::BadParam(format!("name '{}' contains NUL", d.name)));
+                return Err(MavError::BadParam(format!(
+                    "name '{}' contains NUL",
+                    d.name
+                )));
             }
             if !(d.min <= d.max) || !d.value.is_finite() {
                 return Err(MavError::BadParam(format!(
@@ -154,7 +160,10 @@ mod tests {
         assert_eq!(t.check_set("KP_THETA", f32::NAN), Err(SetCheck::NotFinite));
         assert_eq!(
             t.check_set("KP_THETA", 11.0),
-            Err(SetCheck::OutOfRange { min: 0.0, max: 10.0 })
+            Err(SetCheck::OutOfRange {
+                min: 0.0,
+                max: 10.0
+            })
         );
     }
 
@@ -173,7 +182,10 @@ mod tests {
             vec![ParamDef::new("", 0.0, 0.0, 1.0, "")],
             vec![ParamDef::new("A", 2.0, 0.0, 1.0, "")],
             vec![ParamDef::new("A", 0.0, 1.0, 0.0, "")],
-            vec![ParamDef::new("A", 0.0, 0.0, 1.0, ""), ParamDef::new("A", 0.0, 0.0, 1.0, "")],
+            vec![
+                ParamDef::new("A", 0.0, 0.0, 1.0, ""),
+                ParamDef::new("A", 0.0, 0.0, 1.0, ""),
+            ],
         ] {
             assert!(ParamTable::new(defs).is_err());
         }

@@ -82,7 +82,10 @@ impl Scheduler {
     }
 
     pub(crate) fn next_due(&self) -> Option<Instant> {
-        (0..4).filter(|&i| self.periods[i].is_some()).map(|i| self.due[i]).min()
+        (0..4)
+            .filter(|&i| self.periods[i].is_some())
+            .map(|i| self.due[i])
+            .min()
     }
 
     /// Streams due at `now`, with their deadlines moved on.
@@ -111,7 +114,12 @@ impl Scheduler {
     }
 
     /// `MAV_CMD_SET_MESSAGE_INTERVAL`: `interval_us` -1 disables, 0 restores the default.
-    pub(crate) fn set_interval(&mut self, msg_id: u32, interval_us: f32, now: Instant) -> IntervalChange {
+    pub(crate) fn set_interval(
+        &mut self,
+        msg_id: u32,
+        interval_us: f32,
+        now: Instant,
+    ) -> IntervalChange {
         let Some(s) = Stream::from_msg_id(msg_id) else {
             return IntervalChange::Unknown;
         };
@@ -174,7 +182,11 @@ fn wrap_pi(a: f32) -> f32 {
     }
     let two_pi = std::f32::consts::TAU;
     let w = (a + std::f32::consts::PI).rem_euclid(two_pi) - std::f32::consts::PI;
-    if w < -std::f32::consts::PI { w + two_pi } else { w }
+    if w < -std::f32::consts::PI {
+        w + two_pi
+    } else {
+        w
+    }
 }
 
 pub(crate) fn attitude(t: &Telemetry) -> MavMessage {
@@ -191,7 +203,14 @@ pub(crate) fn attitude(t: &Telemetry) -> MavMessage {
 
 /// The NAMED_VALUE_FLOAT names (≤ 10 chars), documented in `docs/mavlink.md`.
 pub const NAMED_VALUES: [&str; 8] = [
-    "THETA_REF", "PSI_REF", "KPP_HAT", "KYY_HAT", "V_PITCH", "V_YAW", "EKF_TRP", "LOOP_P99",
+    "THETA_REF",
+    "PSI_REF",
+    "KPP_HAT",
+    "KYY_HAT",
+    "V_PITCH",
+    "V_YAW",
+    "EKF_TRP",
+    "LOOP_P99",
 ];
 
 pub(crate) fn named_values(t: &Telemetry) -> [MavMessage; 8] {
@@ -229,8 +248,8 @@ impl LinkRate {
     pub(crate) fn sys_status(&mut self, t: &Telemetry, garbage_datagrams: u64) -> MavMessage {
         let l = &t.link;
         let d_in = l.frames_in.saturating_sub(self.last.frames_in);
-        let d_bad = l.errors().saturating_sub(self.last.errors())
-            + l.drops.saturating_sub(self.last.drops);
+        let d_bad =
+            l.errors().saturating_sub(self.last.errors()) + l.drops.saturating_sub(self.last.drops);
         self.last = *l;
         let expected = d_in + d_bad;
         // drop_rate_comm is in centi-percent: lost or corrupted / expected since last time.
@@ -290,15 +309,24 @@ mod tests {
     #[test]
     fn heartbeat_reflects_state() {
         let mut t = Telemetry::default();
-        let MavMessage::HEARTBEAT(h) = heartbeat(&t) else { panic!() };
-        assert!(!h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+        let MavMessage::HEARTBEAT(h) = heartbeat(&t) else {
+            panic!()
+        };
+        assert!(
+            !h.base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+        );
         assert_eq!(h.system_status, MavState::MAV_STATE_STANDBY);
         t.state = VehicleState::Armed;
-        let MavMessage::HEARTBEAT(h) = heartbeat(&t) else { panic!() };
+        let MavMessage::HEARTBEAT(h) = heartbeat(&t) else {
+            panic!()
+        };
         assert_eq!(h.base_mode.bits() & 128, 128);
         assert_eq!(h.system_status, MavState::MAV_STATE_ACTIVE);
         t.state = VehicleState::Failsafe;
-        let MavMessage::HEARTBEAT(h) = heartbeat(&t) else { panic!() };
+        let MavMessage::HEARTBEAT(h) = heartbeat(&t) else {
+            panic!()
+        };
         assert_eq!(h.base_mode.bits() & 128, 0);
         assert_eq!(h.system_status, MavState::MAV_STATE_CRITICAL);
     }
@@ -306,8 +334,10 @@ mod tests {
     #[test]
     fn names_fit_ten_chars_and_yaw_wraps() {
         assert!(NAMED_VALUES.iter().all(|n| n.len() <= 10));
-        assert!((wrap_pi(3.0 * std::f32::consts::PI) - std::f32::consts::PI).abs() < 1e-5
-            || (wrap_pi(3.0 * std::f32::consts::PI) + std::f32::consts::PI).abs() < 1e-5);
+        assert!(
+            (wrap_pi(3.0 * std::f32::consts::PI) - std::f32::consts::PI).abs() < 1e-5
+                || (wrap_pi(3.0 * std::f32::consts::PI) + std::f32::consts::PI).abs() < 1e-5
+        );
         assert!((wrap_pi(0.5) - 0.5).abs() < 1e-6);
         assert!((wrap_pi(-0.5 - std::f32::consts::TAU) + 0.5).abs() < 1e-5);
     }
@@ -318,10 +348,14 @@ mod tests {
         let mut t = Telemetry::default();
         t.link.frames_in = 900;
         t.link.drops = 100;
-        let MavMessage::SYS_STATUS(s) = r.sys_status(&t, 0) else { panic!() };
+        let MavMessage::SYS_STATUS(s) = r.sys_status(&t, 0) else {
+            panic!()
+        };
         assert_eq!(s.drop_rate_comm, 1000);
         t.link.frames_in = 1900;
-        let MavMessage::SYS_STATUS(s) = r.sys_status(&t, 0) else { panic!() };
+        let MavMessage::SYS_STATUS(s) = r.sys_status(&t, 0) else {
+            panic!()
+        };
         assert_eq!(s.drop_rate_comm, 0);
         assert_eq!(s.errors_count3, 100);
     }
@@ -331,14 +365,23 @@ mod tests {
         let now = Instant::now();
         let mut s = Scheduler::new(&StreamRates::default(), now);
         assert_eq!(s.interval_us(ATTITUDE_ID), 20_000);
-        assert_eq!(s.set_interval(ATTITUDE_ID, 100_000.0, now), IntervalChange::Done);
+        assert_eq!(
+            s.set_interval(ATTITUDE_ID, 100_000.0, now),
+            IntervalChange::Done
+        );
         assert_eq!(s.interval_us(ATTITUDE_ID), 100_000);
         assert_eq!(s.set_interval(ATTITUDE_ID, -1.0, now), IntervalChange::Done);
         assert_eq!(s.interval_us(ATTITUDE_ID), -1);
         assert_eq!(s.set_interval(ATTITUDE_ID, 0.0, now), IntervalChange::Done);
         assert_eq!(s.interval_us(ATTITUDE_ID), 20_000);
-        assert!(matches!(s.set_interval(HEARTBEAT_ID, -1.0, now), IntervalChange::Refused(_)));
-        assert!(matches!(s.set_interval(ATTITUDE_ID, 10.0, now), IntervalChange::Refused(_)));
+        assert!(matches!(
+            s.set_interval(HEARTBEAT_ID, -1.0, now),
+            IntervalChange::Refused(_)
+        ));
+        assert!(matches!(
+            s.set_interval(ATTITUDE_ID, 10.0, now),
+            IntervalChange::Refused(_)
+        ));
         assert_eq!(s.set_interval(77, 1000.0, now), IntervalChange::Unknown);
     }
 }

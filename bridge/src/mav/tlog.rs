@@ -287,15 +287,24 @@ mod tests {
     fn round_trip_keeps_timestamps_and_messages() {
         let mut enc = Encoder::new(1, 1, Some(crate::mav::frame::signing_data([9; 32])));
         let mut w = TlogWriter::new(Vec::new());
-        w.write(1_700_000_000_000_001, &enc.encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())))
-            .unwrap();
+        w.write(
+            1_700_000_000_000_001,
+            &enc.encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())),
+        )
+        .unwrap();
         let att = ATTITUDE_DATA {
             pitch: 0.25,
             ..Default::default()
         };
-        w.write(1_700_000_000_500_000, &enc.encode(&MavMessage::ATTITUDE(att))).unwrap();
+        w.write(
+            1_700_000_000_500_000,
+            &enc.encode(&MavMessage::ATTITUDE(att)),
+        )
+        .unwrap();
         let bytes = w.into_inner();
-        let recs: Vec<_> = TlogReader::new(&bytes[..]).collect::<Result<_, _>>().unwrap();
+        let recs: Vec<_> = TlogReader::new(&bytes[..])
+            .collect::<Result<_, _>>()
+            .unwrap();
         assert_eq!(recs.len(), 2);
         assert_eq!(recs[0].timestamp_us, 1_700_000_000_000_001);
         assert!(recs[0].signed);
@@ -307,8 +316,11 @@ mod tests {
     fn truncated_and_corrupt_files_end_with_an_error() {
         let mut enc = Encoder::new(1, 1, None);
         let mut w = TlogWriter::new(Vec::new());
-        w.write(5, &enc.encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())))
-            .unwrap();
+        w.write(
+            5,
+            &enc.encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())),
+        )
+        .unwrap();
         let bytes = w.into_inner();
         let cut = &bytes[..bytes.len() - 3];
         let out: Vec<_> = TlogReader::new(cut).collect();
@@ -318,6 +330,9 @@ mod tests {
         let mut junk = 7u64.to_be_bytes().to_vec();
         junk.extend_from_slice(&[0x00, 0x01, 0x02, 0x03]);
         let out: Vec<_> = TlogReader::new(&junk[..]).collect();
-        assert!(matches!(out[..], [Err(TlogError::Corrupt { offset: 8, .. })]));
+        assert!(matches!(
+            out[..],
+            [Err(TlogError::Corrupt { offset: 8, .. })]
+        ));
     }
 }

@@ -28,8 +28,15 @@ pub(super) struct Requester {
 
 #[derive(Debug)]
 pub(super) enum Pending {
-    Param { index: usize, requested: f32 },
-    Command { to: Requester, command: MavCmd, what: &'static str },
+    Param {
+        index: usize,
+        requested: f32,
+    },
+    Command {
+        to: Requester,
+        command: MavCmd,
+        what: &'static str,
+    },
 }
 
 pub(super) struct Done {
@@ -58,7 +65,8 @@ pub(super) struct Vehicle {
 }
 
 /// A request the daemon must answer, and how its answer maps to our bookkeeping.
-pub(super) type MakeRequest<T> = Box<dyn FnOnce(oneshot::Sender<Result<T, String>>) -> Request + Send>;
+pub(super) type MakeRequest<T> =
+    Box<dyn FnOnce(oneshot::Sender<Result<T, String>>) -> Request + Send>;
 
 impl Vehicle {
     pub(super) async fn run(
@@ -221,12 +229,16 @@ impl Vehicle {
         };
         let must_be_signed = self.signing.is_some() && sig == Signature::Unsigned;
         match msg {
-            MavMessage::PARAM_REQUEST_LIST(d) if self.for_me(d.target_system, d.target_component) => {
+            MavMessage::PARAM_REQUEST_LIST(d)
+                if self.for_me(d.target_system, d.target_component) =>
+            {
                 for i in 0..self.params.len() {
                     self.send_param(i);
                 }
             }
-            MavMessage::PARAM_REQUEST_READ(d) if self.for_me(d.target_system, d.target_component) => {
+            MavMessage::PARAM_REQUEST_READ(d)
+                if self.for_me(d.target_system, d.target_component) =>
+            {
                 let name = param_name(&d.param_id);
                 let index = if d.param_index >= 0 {
                     Some(d.param_index as usize).filter(|&i| i < self.params.len())
@@ -318,9 +330,19 @@ impl Vehicle {
             }
             Ok(index) => {
                 let n = name.clone();
-                let make: MakeRequest<f32> =
-                    Box::new(move |reply| Request::SetParam { name: n, value, reply });
-                if let Err(why) = self.forward(make, Pending::Param { index, requested: value }, Some) {
+                let make: MakeRequest<f32> = Box::new(move |reply| Request::SetParam {
+                    name: n,
+                    value,
+                    reply,
+                });
+                if let Err(why) = self.forward(
+                    make,
+                    Pending::Param {
+                        index,
+                        requested: value,
+                    },
+                    Some,
+                ) {
                     self.reject(&format!("PARAM_SET {name} rejected: {why}"));
                     self.send_param(index);
                 }
@@ -371,7 +393,11 @@ impl Vehicle {
                 let applied = applied.unwrap_or(requested);
                 self.params.set(index, applied);
                 if applied != requested {
-                    let name = self.params.get(index).map(|p| p.name.clone()).unwrap_or_default();
+                    let name = self
+                        .params
+                        .get(index)
+                        .map(|p| p.name.clone())
+                        .unwrap_or_default();
                     self.statustext(
                         Severity::Info,
                         &format!("{name} set to {applied} (requested {requested})"),
@@ -380,7 +406,11 @@ impl Vehicle {
                 self.send_param(index);
             }
             (Pending::Param { index, requested }, Err(why)) => {
-                let name = self.params.get(index).map(|p| p.name.clone()).unwrap_or_default();
+                let name = self
+                    .params
+                    .get(index)
+                    .map(|p| p.name.clone())
+                    .unwrap_or_default();
                 self.reject(&format!("PARAM_SET {name}={requested} rejected: {why}"));
                 self.send_param(index);
             }

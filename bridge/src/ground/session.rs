@@ -1,0 +1,151 @@
+//! One ground-station connection to one vehicle, with a deadline.
+
+use std::sync::Mutex;
+use std::time::Duration;
+
+use mavlink::dialects::common::{MavMessage, MavType};
+use mavlink::{AsyncConnection, AsyncMavConnection, MAVLinkMessageRaw, MavHeader, SigningConfig};
+use tokio::time::Instant;
+
+use super::{GroundConfig, GroundError};
+
+pub(super) struct Session {
+    conn: AsyncConnection<MavMessage>,
+    me: MavHeader,
+    target: (u8, u8),
+    deadline: Instant,
+    timeout: Duration,
+    last_heard: Mutex<Instant>,
+}
+
+impl Session {
+    /// Connects and waits for the vehicle's first HEARTBEAT.
+    pub(super) async fn open(cfg: &GroundConfig) -> Result<Self, GroundError> {
+        let deadline = Instant::now() + cfg.timeout;
+        let mut conn = mavlink::connect_async::<MavMessage>(&cfg.connect)
+            .await
+            .map_err(|e| GroundError::Connect {
+                connect: cfg.connect.clone(),
+                source: e,
+            })?;
+        conn.set_allow_recv_any_version(true);
+        if let Some(key) = cfg.signing_key {
+            conn.setup_signing(Some(SigningConfig::new(key, 1, true, false)));
+        }
+        let mut s = Self {
+            conn,
+            me: MavHeader {
+                system_id: u32::from(cfg.sysid),
+                component_id: cfg.compid,
+                sequence: 0,
+            },
+            target: (0, 0),
+            deadline,
+            timeout: cfg.timeout,
+            last_heard: Mutex::new(Instant::now()),
+        };
+        loop {
+            let (h, m) = s
+                .recv_raw_deadline(deadline)
+                .await?
+                .ok_or(GroundError::Timeout(cfg.timeout))?;
+            let MavMessage::HEARTBEAT(hb) = m else {
+                continue;
+            };
+            let sysid = h.system_id.min(255) as u8;
+            if hb.mavtype == MavType::MAV_TYPE_GCS || sysid == cfg.sysid {
+                continue;
+            }
+            if cfg.target_system.is_some_and(|t| t != sysid) {
+                continue;
+            }
+            s.target = (sysid, h.component_id);
+            *s.last_heard.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
+            return Ok(s);
+        }
+    }
+
+    pub(super) fn target(&self) -> (u8, u8) {
+        self.target
+    }
+
+    pub(super) fn last_heard(&self) -> Instant {
+        *self.last_heard.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    pub(super) async fn send(&self, msg: &MavMessage) -> Result<(), GroundError> {
+        self.conn
+            .send(&self.me, msg)
+            .await
+            .map(|_| ())
+            .map_err(|e| GroundError::Link(e.to_string()))
+    }
+
+    async fn recv_raw_deadline(
+        &self,
+        until: Instant,
+    ) -> Result<Option<(MavHeader, MavMessage)>, GroundError> {
+        match tokio::time::timeout_at(until, self.conn.recv()).await {
+            Err(_) => Ok(None),
+            Ok(Ok(x)) => Ok(Some(x)),
+            Ok(Err(e)) => Err(GroundError::Link(e.to_string())),
+        }
+    }
+
+    /// The next message from the vehicle before `until`; `Err(Timeout)` once the
+    /// operation's deadline has passed.
+    pub(super) async fn recv_until(
+        &self,
+        until: Instant,
+    ) -> Result<Option<MavMessage>, GroundError> {
+        if Instant::now() >= self.deadline {
+            return Err(GroundError::Timeout(self.timeout));
+        }
+        let until = until.min(self.deadline);
+        loop {
+            match self.recv_raw_deadline(until).await? {
+                None if Instant::now() >= self.deadline => {
+                    return Err(GroundError::Timeout(self.timeout));
+                }
+                None => return Ok(None),
+                Some((h, m)) if h.system_id == u32::from(self.target.0) => {
+                    *self.last_heard.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
+                    return Ok(Some(m));
+                }
+                Some(_) => {}
+            }
+        }
+    }
+
+    /// Like [`Self::recv_until`] without the operation deadline (for `watch`).
+    pub(super) async fn recv_any_until(
+        &self,
+        until: Instant,
+    ) -> Result<Option<MavMessage>, GroundError> {
+        loop {
+            match self.recv_raw_deadline(until).await? {
+                None => return Ok(None),
+                Some((h, m)) if h.system_id == u32::from(self.target.0) => {
+                    *self.last_heard.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
+                    return Ok(Some(m));
+                }
+                Some(_) => {}
+            }
+        }
+    }
+
+    /// Raw frames (as they came off the wire) until `until`, for `record`.
+    pub(super) async fn recv_raw_until(
+        &self,
+        until: Instant,
+    ) -> Result<Option<Vec<u8>>, GroundError> {
+        match tokio::time::timeout_at(until, self.conn.recv_raw()).await {
+            Err(_) => Ok(None),
+            Ok(Ok(raw)) => Ok(Some(match &raw {
+                MAVLinkMessageRaw::V1(m) => m.raw_bytes().to_vec(),
+                MAVLinkMessageRaw::V2(m) => m.raw_bytes().to_vec(),
+            })),
+            Ok(Err(e)) => Err(GroundError::Link(e.to_string())),
+        }
+    }
+}

@@ -1,0 +1,200 @@
+//! `bridge::ground` against the in-test vehicle over loopback UDP, and its tlog
+//! against pymavlink.
+
+mod mav_support;
+
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use aero_bridge::ground::{self, GroundConfig, GroundError};
+use aero_bridge::mav::tlog::TlogReader;
+use mav_support::*;
+use mavlink::dialects::common::MavMessage;
+
+fn cfg(v: &TestVehicle) -> GroundConfig {
+    GroundConfig {
+        connect: v.gcs(),
+        timeout: Duration::from_secs(8),
+        ..Default::default()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn params_list_get_set() {
+    let v = TestVehicle::start(|_| {}).await;
+    let c = cfg(&v);
+    let list = ground::list_params(&c).await.unwrap();
+    let want: Vec<(String, f32)> = test_params()
+        .into_iter()
+        .map(|p| (p.name, p.value))
+        .collect();
+    let got: Vec<(String, f32)> = list.iter().map(|p| (p.name.clone(), p.value)).collect();
+    assert_eq!(got, want);
+    assert!(
+        list.iter()
+            .enumerate()
+            .all(|(i, p)| usize::from(p.index) == i)
+    );
+
+    assert_eq!(ground::get_param(&c, "KD_THETA").await.unwrap(), 0.8);
+    assert_eq!(ground::set_param(&c, "KD_THETA", 1.5).await.unwrap(), 1.5);
+    assert_eq!(ground::get_param(&c, "KD_THETA").await.unwrap(), 1.5);
+
+    let e = ground::set_param(&c, "KD_THETA", 99.0).await.unwrap_err();
+    assert!(
+        matches!(&e, GroundError::Rejected(r) if r.contains("outside")),
+        "{e}"
+    );
+    assert_eq!(
+        ground::get_param(&c, "KD_THETA").await.unwrap(),
+        1.5,
+        "unchanged"
+    );
+
+    let e = ground::get_param(&c, "NO_SUCH").await.unwrap_err();
+    assert!(matches!(e, GroundError::UnknownParam(_)), "{e}");
+    let e = ground::set_param(&c, "NO_SUCH", 1.0).await.unwrap_err();
+    assert!(matches!(e, GroundError::UnknownParam(_)), "{e}");
+    let e = ground::set_param(&c, "A_NAME_OF_SEVENTEEN", 1.0)
+        .await
+        .unwrap_err();
+    assert!(matches!(e, GroundError::BadParamName(_)), "{e}");
+    v.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn arm_disarm_and_denial() {
+    let v = TestVehicle::start(|_| {}).await;
+    let c = cfg(&v);
+    ground::arm(&c).await.unwrap();
+    assert_eq!(
+        *v.state.lock().unwrap(),
+        aero_bridge::mav::VehicleState::Armed
+    );
+    ground::disarm(&c).await.unwrap();
+    assert_eq!(
+        *v.state.lock().unwrap(),
+        aero_bridge::mav::VehicleState::Disarmed
+    );
+    v.arm_allowed.store(false, Ordering::SeqCst);
+    let e = ground::arm(&c).await.unwrap_err();
+    assert!(
+        matches!(&e, GroundError::Rejected(r) if r.contains("DENIED") && r.contains("rig link not healthy")),
+        "{e}"
+    );
+    ground::save_params(&c).await.unwrap();
+    v.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn signed_ground_talks_to_signed_vehicle() {
+    let key = [0x11u8; 32];
+    let v = TestVehicle::start(|c| c.signing_key = Some(key)).await;
+    let good = GroundConfig {
+        signing_key: Some(key),
+        ..cfg(&v)
+    };
+    ground::arm(&good).await.unwrap();
+    let unsigned = cfg(&v);
+    let e = ground::disarm(&unsigned).await.unwrap_err();
+    assert!(
+        matches!(&e, GroundError::Rejected(r) if r.contains("DENIED")),
+        "{e}"
+    );
+    let wrong = GroundConfig {
+        signing_key: Some([0x22; 32]),
+        timeout: Duration::from_secs(2),
+        ..cfg(&v)
+    };
+    // It cannot verify the vehicle's heartbeat, so it never even finds it.
+    assert!(matches!(
+        ground::disarm(&wrong).await,
+        Err(GroundError::Timeout(_))
+    ));
+    assert_eq!(
+        *v.state.lock().unwrap(),
+        aero_bridge::mav::VehicleState::Armed
+    );
+    v.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn no_vehicle_is_a_timeout() {
+    let c = GroundConfig {
+        connect: format!("udpin:127.0.0.1:{}", free_udp_port()),
+        timeout: Duration::from_millis(600),
+        ..Default::default()
+    };
+    assert!(matches!(
+        ground::list_params(&c).await,
+        Err(GroundError::Timeout(_))
+    ));
+    assert!(matches!(
+        ground::arm(&c).await,
+        Err(GroundError::Timeout(_))
+    ));
+    let bad = GroundConfig {
+        connect: "nonsense".into(),
+        ..c
+    };
+    assert!(matches!(
+        ground::arm(&bad).await,
+        Err(GroundError::Connect { .. })
+    ));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn watch_prints_state_and_texts() {
+    let v = TestVehicle::start(|_| {}).await;
+    let c = cfg(&v);
+    let mut out = Vec::new();
+    let view = ground::watch(
+        &c,
+        &mut out,
+        Duration::from_millis(250),
+        Some(Duration::from_millis(1500)),
+    )
+    .await
+    .unwrap();
+    let text = String::from_utf8(out).unwrap();
+    assert!(text.lines().count() >= 4, "{text}");
+    assert!(text.contains("DISARMED"), "{text}");
+    assert!(text.contains("kpp 0.0125"), "{text}");
+    assert_eq!(view.named.get("PSI_REF"), Some(&-0.5));
+    assert!(view.heartbeats >= 1);
+    assert!((view.drop_rate_pct - 1.0).abs() < 0.2, "{view:?}");
+    v.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn record_writes_a_tlog_pymavlink_reads() {
+    let v = TestVehicle::start(|_| {}).await;
+    let path = temp_path("record").with_extension("tlog");
+    let s = ground::record(&cfg(&v), &path, Duration::from_millis(1500))
+        .await
+        .unwrap();
+    assert!(s.frames > 30, "{s:?}");
+    let recs: Vec<_> = TlogReader::open(&path)
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(recs.len() as u64, s.frames);
+    let att = recs
+        .iter()
+        .filter(|r| matches!(r.message, MavMessage::ATTITUDE(_)))
+        .count();
+    assert!(att > 20, "{att} ATTITUDE in 1.5 s");
+
+    let py = run_py(
+        "tlog_read.py",
+        &[path.display().to_string()],
+        Duration::from_secs(30),
+    )
+    .await;
+    assert_eq!(py["bad"], 0, "{py}");
+    assert_eq!(py["counts"]["ATTITUDE"].as_u64().unwrap(), att as u64);
+    let first = py["first"].as_f64().unwrap();
+    assert!((first - recs[0].timestamp_us as f64 / 1e6).abs() < 1e-5);
+    v.stop().await;
+    let _ = std::fs::remove_file(&path);
+}
