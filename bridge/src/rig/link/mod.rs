@@ -218,9 +218,7 @@ impl Link {
 }
 
 async fn open_serial(path: &str, baud: u32) -> Result<serial::Serial, LinkError> {
-    let mut port = serial::Serial::open(path, baud)?;
-    port.flush_peer().await?;
-    Ok(port)
+    serial::Serial::open(path, baud)
 }
 
 fn write_frame(msg: &Message) -> Result<WireFrame, LinkError> {

@@ -4,7 +4,6 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio_serial::{SerialPortBuilderExt, SerialStream};
 
 use crate::rig::proto::Message;
-use crate::rig::proto::serial::DELIMITER;
 
 use super::counters::{Counter, LinkStats};
 use super::rx::Rx;
@@ -36,13 +35,6 @@ impl Serial {
             port,
             rx: Rx::new(false),
         }
-    }
-
-    /// A lone delimiter ends whatever partial frame the peer's decoder holds from before
-    /// we opened the port, so our first real frame is not lost with it.
-    pub(crate) async fn flush_peer(&mut self) -> Result<(), LinkError> {
-        self.port.write_all(&[DELIMITER]).await?;
-        Ok(())
     }
 
     pub(crate) async fn send(&mut self, msg: &Message, stats: &LinkStats) -> Result<(), LinkError> {

@@ -1,9 +1,11 @@
 //! Framing for byte streams: serial ports, and the same bytes in UDP datagrams and
 //! in-memory channels.
 //!
-//! A frame on the wire is `COBS(payload ‖ crc16_le(payload)) ‖ 0x00`: COBS removes every
-//! zero from the frame, so `0x00` marks frame boundaries and a receiver that starts
-//! mid-stream or meets garbage loses at most the frame it is in.
+//! A frame on the wire is `0x00 ‖ COBS(payload ‖ crc16_le(payload)) ‖ 0x00`: COBS removes
+//! every zero from the frame, so `0x00` marks frame boundaries, and a receiver that starts
+//! mid-stream or meets garbage loses at most the frame it is in. The leading delimiter
+//! ends any garbage or cut-off frame before this one, so that it cannot take this frame
+//! down with it; receivers treat a run of delimiters as one.
 
 use crc::{CRC_16_IBM_3740, Crc};
 
@@ -20,8 +22,8 @@ pub const CRC_LEN: usize = 2;
 /// The frame delimiter.
 pub const DELIMITER: u8 = 0x00;
 
-/// Longest frame this version sends, delimiter included (a sample: 28 bytes).
-pub const MAX_WIRE_LEN: usize = cobs::max_encoding_length(MAX_PAYLOAD_LEN + CRC_LEN) + 1;
+/// Longest frame this version sends, both delimiters included (a sample: 29 bytes).
+pub const MAX_WIRE_LEN: usize = cobs::max_encoding_length(MAX_PAYLOAD_LEN + CRC_LEN) + 2;
 
 /// Encoded bytes the decoder keeps between two delimiters. Larger than any frame of this
 /// version so that a newer peer's longer `Hello`/`DeviceInfo` still gets through; a longer
@@ -59,7 +61,7 @@ pub enum FrameError {
     Message(#[from] DecodeError),
 }
 
-/// One encoded frame, delimiter included.
+/// One encoded frame, delimiters included.
 #[derive(Clone, Copy)]
 pub struct WireFrame {
     bytes: [u8; MAX_WIRE_LEN],
@@ -87,21 +89,23 @@ pub fn encode_frame(msg: &Message) -> Result<WireFrame, EncodeError> {
 }
 
 /// Encodes `msg` as one frame at the start of `out`; returns the frame's length
-/// (delimiter included). `out` of [`MAX_WIRE_LEN`] bytes always suffices.
+/// (delimiters included). `out` of [`MAX_WIRE_LEN`] bytes always suffices.
 pub fn encode_frame_into(msg: &Message, out: &mut [u8]) -> Result<usize, EncodeError> {
     let mut raw = [0u8; MAX_PAYLOAD_LEN + CRC_LEN];
     let n = msg.encode_payload(&mut raw)?;
     let crc = CRC16.checksum(&raw[..n]);
     raw[n..n + CRC_LEN].copy_from_slice(&crc.to_le_bytes());
     let raw = &raw[..n + CRC_LEN];
-    let needed = cobs::max_encoding_length(raw.len()) + 1;
+    let needed = cobs::max_encoding_length(raw.len()) + 2;
     let got = out.len();
     let out = out
         .get_mut(..needed)
         .ok_or(EncodeError::BufferTooSmall { needed, got })?;
-    let k = cobs::try_encode(raw, out).map_err(|_| EncodeError::BufferTooSmall { needed, got })?;
-    out[k] = DELIMITER;
-    Ok(k + 1)
+    out[0] = DELIMITER;
+    let k = cobs::try_encode(raw, &mut out[1..])
+        .map_err(|_| EncodeError::BufferTooSmall { needed, got })?;
+    out[1 + k] = DELIMITER;
+    Ok(k + 2)
 }
 
 /// Decodes one frame given without its delimiter. `encoded` is overwritten (COBS is
@@ -266,8 +270,8 @@ mod tests {
 
     #[test]
     fn max_wire_len_fits_the_longest_message() {
-        assert_eq!(MAX_WIRE_LEN, 28);
-        assert_eq!(encode_frame(&sample(7)).unwrap().as_bytes().len(), 28);
+        assert_eq!(MAX_WIRE_LEN, 29);
+        assert_eq!(encode_frame(&sample(7)).unwrap().as_bytes().len(), 29);
     }
 
     #[test]
@@ -318,7 +322,7 @@ mod tests {
         let mut bad = [0u8; MAX_WIRE_LEN];
         let bad = &mut bad[..f.as_bytes().len()];
         bad.copy_from_slice(f.as_bytes());
-        bad[3] ^= 0x10;
+        bad[4] ^= 0x10;
         assert!(matches!(
             d.decode(bad).next(),
             Some(Err(FrameError::Crc { .. }))
