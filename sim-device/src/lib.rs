@@ -1,6 +1,23 @@
-//! The simulated rig: its physics (the truth the controller is checked against)
-//! and, later, a device that speaks the rig protocol over any link.
+//! The simulated rig: its physics (the truth the controller is checked against), the
+//! effects a real rig adds, its sensors, and a device that speaks the rig protocol over
+//! any link, with a command watchdog and fault injection.
+//!
+//! - [`physics`]: the rigid body of eqs. 7–8 ([`Rig`]).
+//! - [`effects`]: motor lag, Coulomb friction, pitch stops ([`Plant`]); all off by default.
+//! - [`sensors`]: encoders and gyro.
+//! - [`faults`]: what can go wrong on the wire, seeded.
+//! - [`wire`]: the device's end of a link.
+//! - [`device`]: the device itself: [`device::serve`].
 
+pub mod device;
+pub mod effects;
+pub mod faults;
 pub mod physics;
+pub mod sensors;
+pub mod wire;
 
+pub use device::{DeviceConfig, DeviceError, DeviceSummary, serve, serve_wire};
+pub use effects::{Effects, Plant};
+pub use faults::FaultConfig;
 pub use physics::{MAX_VOLTAGE, Rig, RigParams, RigState};
+pub use wire::Wire;

@@ -120,10 +120,33 @@ impl RigParams {
     /// Advances `s` by `dt` with the voltages held, by classical Runge–Kutta.
     pub fn integrate(&self, s: &RigState, v: [f64; 2], dt: f64) -> RigState {
         let tau = self.torque(v);
-        let d1 = self.deriv(s, tau);
-        let d2 = self.deriv(&s.axpy(0.5 * dt, &d1), tau);
-        let d3 = self.deriv(&s.axpy(0.5 * dt, &d2), tau);
-        let d4 = self.deriv(&s.axpy(dt, &d3), tau);
+        self.rk4(s, dt, |_| tau)
+    }
+
+    /// As [`RigParams::integrate`], plus a state-dependent torque `extra(state)` (N m,
+    /// `[pitch, yaw]`) such as Coulomb friction, evaluated at every Runge–Kutta stage.
+    pub fn integrate_with(
+        &self,
+        s: &RigState,
+        v: [f64; 2],
+        dt: f64,
+        extra: impl Fn(&RigState) -> [f64; 2],
+    ) -> RigState {
+        let tau = self.torque(v);
+        self.rk4(s, dt, |x| {
+            let e = extra(x);
+            [tau[0] + e[0], tau[1] + e[1]]
+        })
+    }
+
+    fn rk4(&self, s: &RigState, dt: f64, tau: impl Fn(&RigState) -> [f64; 2]) -> RigState {
+        let d1 = self.deriv(s, tau(s));
+        let s2 = s.axpy(0.5 * dt, &d1);
+        let d2 = self.deriv(&s2, tau(&s2));
+        let s3 = s.axpy(0.5 * dt, &d2);
+        let d3 = self.deriv(&s3, tau(&s3));
+        let s4 = s.axpy(dt, &d3);
+        let d4 = self.deriv(&s4, tau(&s4));
         let w = dt / 6.0;
         RigState {
             q: std::array::from_fn(|i| {

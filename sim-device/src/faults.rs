@@ -1,0 +1,254 @@
+//! Fault injection: lost, corrupted and late frames, a stalled device, a reboot. All
+//! random choices come from one seeded generator, drawn in frame order, so a lockstep
+//! run with the same seed makes the same choices.
+
+use std::time::Duration;
+
+use rand::Rng;
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+
+/// Which faults to inject. `FaultConfig::default()` injects none.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FaultConfig {
+    /// Fraction of received frames thrown away unread.
+    pub drop_rx: f64,
+    /// Fraction of frames to send that are never sent.
+    pub drop_tx: f64,
+    /// Fraction of received frames with a bit flipped before decoding (the CRC rejects them).
+    pub corrupt_rx: f64,
+    /// Fraction of sent frames with a bit flipped after encoding (the host's CRC rejects them).
+    pub corrupt_tx: f64,
+    /// Every sent frame leaves this much (wall-clock) time late.
+    pub delay: Duration,
+    /// Device time (s since start) at which the device stops sending anything.
+    pub stall_at: Option<f64>,
+    /// How long the stall lasts (s): device time when free-running, wall-clock time in
+    /// lockstep (where device time stands still while nothing is sent).
+    pub stall_for: f64,
+    /// Device time (s since start) at which the device reboots once.
+    pub reboot_at: Option<f64>,
+}
+
+/// What is wrong with a [`FaultConfig`].
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("fault `{field}` {reason}")]
+pub struct FaultConfigError {
+    /// The field (as the flag names it).
+    pub field: &'static str,
+    /// What it must be.
+    pub reason: &'static str,
+}
+
+impl FaultConfig {
+    /// Checks fractions and times.
+    pub fn validate(&self) -> Result<(), FaultConfigError> {
+        let fraction = |field, x: f64| {
+            if (0.0..=1.0).contains(&x) {
+                Ok(())
+            } else {
+                Err(FaultConfigError {
+                    field,
+                    reason: "must be a fraction between 0 and 1",
+                })
+            }
+        };
+        fraction("drop_rx", self.drop_rx)?;
+        fraction("drop_tx", self.drop_tx)?;
+        fraction("corrupt_rx", self.corrupt_rx)?;
+        fraction("corrupt_tx", self.corrupt_tx)?;
+        let time = |field, t: Option<f64>| match t {
+            Some(t) if !(t.is_finite() && t >= 0.0) => Err(FaultConfigError {
+                field,
+                reason: "must be a time ≥ 0 s",
+            }),
+            _ => Ok(()),
+        };
+        time("stall_at", self.stall_at)?;
+        time("stall_for", Some(self.stall_for))?;
+        time("reboot_at", self.reboot_at)?;
+        Ok(())
+    }
+}
+
+/// What happens to one frame on its way out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TxFate {
+    /// Sent as encoded.
+    Send,
+    /// Not sent.
+    Drop,
+    /// Sent with a bit flipped: `pick` chooses the byte and the bit.
+    Corrupt { pick: u32 },
+}
+
+/// What happens to one received frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RxFate {
+    /// Decoded as received.
+    Keep,
+    /// Thrown away.
+    Drop,
+    /// Bit-flipped before decoding.
+    Corrupt { pick: u32 },
+}
+
+/// The seeded decisions.
+#[derive(Debug, Clone)]
+pub struct FaultInjector {
+    cfg: FaultConfig,
+    rng: StdRng,
+}
+
+impl FaultInjector {
+    /// An injector drawing from `rng`.
+    pub fn new(cfg: FaultConfig, rng: StdRng) -> Self {
+        FaultInjector { cfg, rng }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &FaultConfig {
+        &self.cfg
+    }
+
+    // A probability of 0 draws nothing: a run without faults leaves the generator alone.
+    fn chance(&mut self, p: f64) -> bool {
+        p > 0.0 && self.rng.random_bool(p)
+    }
+
+    /// Decides the fate of the next frame to send.
+    pub fn tx(&mut self) -> TxFate {
+        if self.chance(self.cfg.drop_tx) {
+            TxFate::Drop
+        } else if self.chance(self.cfg.corrupt_tx) {
+            TxFate::Corrupt {
+                pick: self.rng.random(),
+            }
+        } else {
+            TxFate::Send
+        }
+    }
+
+    /// Decides the fate of the next received frame.
+    pub fn rx(&mut self) -> RxFate {
+        if self.chance(self.cfg.drop_rx) {
+            RxFate::Drop
+        } else if self.chance(self.cfg.corrupt_rx) {
+            RxFate::Corrupt {
+                pick: self.rng.random(),
+            }
+        } else {
+            RxFate::Keep
+        }
+    }
+}
+
+/// Flips one bit of one COBS *data* byte of an encoded frame (delimiter included), so
+/// the frame still parses as COBS and it is the CRC that must catch the damage. A flip
+/// that would make the byte 0 (a delimiter in the middle of the frame) takes another bit.
+/// Returns false (frame untouched) if the frame has no data byte.
+pub fn flip_bit_in_frame(frame: &mut [u8], pick: u32) -> bool {
+    let body = frame.len().saturating_sub(1);
+    // COBS: each code byte `c` is followed by `c - 1` data bytes; code bytes are the
+    // structure, so they are left alone.
+    let mut data = [0usize; 64];
+    let mut n = 0;
+    let mut i = 0;
+    while i < body {
+        let code = usize::from(frame[i]);
+        if code == 0 {
+            return false;
+        }
+        for j in i + 1..(i + code).min(body) {
+            if n < data.len() {
+                data[n] = j;
+                n += 1;
+            }
+        }
+        i += code;
+    }
+    if n == 0 {
+        return false;
+    }
+    let at = data[(pick as usize) % n];
+    let mut bit = (pick >> 16) % 8;
+    if frame[at] ^ (1 << bit) == 0 {
+        bit = (bit + 1) % 8;
+    }
+    frame[at] ^= 1 << bit;
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aero_bridge::rig::proto::{FrameError, Heartbeat, Message, Status, encode_frame};
+    use aero_bridge::rig::proto::{FrameDecoder, serial::MAX_WIRE_LEN};
+    use rand::SeedableRng;
+
+    #[test]
+    fn every_flip_is_caught_by_the_crc() {
+        let msg = Message::Heartbeat(Heartbeat {
+            uptime_ms: 0x0100_0001,
+            status: Status::MOTORS_ENABLED,
+            watchdog_trips: 0,
+            rx_errors: 1,
+        });
+        let frame = encode_frame(&msg).unwrap();
+        for pick in (0..2000u32).map(|k| k.wrapping_mul(0x9e37_79b9)) {
+            let mut bytes = [0u8; MAX_WIRE_LEN];
+            let len = frame.as_bytes().len();
+            bytes[..len].copy_from_slice(frame.as_bytes());
+            assert!(flip_bit_in_frame(&mut bytes[..len], pick));
+            assert_ne!(&bytes[..len], frame.as_bytes());
+            let mut decoder = FrameDecoder::new();
+            let mut input = &bytes[..len];
+            let outcome = decoder.feed(&mut input);
+            assert!(input.is_empty(), "one frame in, one outcome out");
+            assert!(
+                matches!(outcome, Some(Err(FrameError::Crc { .. }))),
+                "pick {pick}: {outcome:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn fractions_are_respected_and_seeded() {
+        let cfg = FaultConfig {
+            drop_tx: 0.25,
+            ..FaultConfig::default()
+        };
+        let fates = |seed| {
+            let mut f = FaultInjector::new(cfg, StdRng::seed_from_u64(seed));
+            (0..4000).map(|_| f.tx()).collect::<Vec<_>>()
+        };
+        let a = fates(3);
+        assert_eq!(a, fates(3));
+        assert_ne!(a, fates(4));
+        let dropped = a.iter().filter(|f| **f == TxFate::Drop).count();
+        assert!((850..1150).contains(&dropped), "{dropped}");
+        let none = FaultInjector::new(FaultConfig::default(), StdRng::seed_from_u64(3))
+            .rx();
+        assert_eq!(none, RxFate::Keep);
+    }
+
+    #[test]
+    fn bad_fractions_are_refused() {
+        let bad = FaultConfig {
+            corrupt_tx: 1.5,
+            ..FaultConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().field, "corrupt_tx");
+        let bad = FaultConfig {
+            drop_rx: f64::NAN,
+            ..FaultConfig::default()
+        };
+        assert!(bad.validate().is_err());
+        let bad = FaultConfig {
+            stall_at: Some(-1.0),
+            ..FaultConfig::default()
+        };
+        assert!(bad.validate().is_err());
+    }
+}
