@@ -5,8 +5,8 @@
 //! - `ground`: the ground-station side used by `aero ground` (needs `std`).
 #![cfg_attr(not(feature = "std"), no_std)]
 
-pub mod rig;
-#[cfg(feature = "std")]
-pub mod mav;
 #[cfg(feature = "std")]
 pub mod ground;
+#[cfg(feature = "std")]
+pub mod mav;
+pub mod rig;

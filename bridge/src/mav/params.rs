@@ -68,7 +68,7 @@ impl ParamTable {
                     d.name
                 )));
             }
-            if !(d.min <= d.max) || !d.value.is_finite() {
+            if !d.min.is_finite() || !d.max.is_finite() || d.min > d.max || !d.value.is_finite() {
                 return Err(MavError::BadParam(format!(
                     "{}: value {} / range [{}, {}] invalid",
                     d.name, d.value, d.min, d.max

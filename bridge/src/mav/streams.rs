@@ -253,11 +253,9 @@ impl LinkRate {
         self.last = *l;
         let expected = d_in + d_bad;
         // drop_rate_comm is in centi-percent: lost or corrupted / expected since last time.
-        let drop_rate = if expected == 0 {
-            0
-        } else {
-            (d_bad * 10_000 / expected).min(10_000) as u16
-        };
+        let drop_rate = (d_bad * 10_000)
+            .checked_div(expected)
+            .map_or(0, |r| r.min(10_000) as u16);
         let load = if t.loop_period_us > 0.0 && t.loop_p99_us.is_finite() {
             ((t.loop_p99_us / t.loop_period_us) * 1000.0).clamp(0.0, 1000.0) as u16
         } else {
