@@ -1,0 +1,308 @@
+//! `aero-sim-device`: the simulated rig as a process, on a serial port, a new pty, UDP
+//! or CAN. Only parsing and wiring; the device is `aero_sim_device::device`.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use aero_bridge::rig::link::{DEFAULT_BAUD, Link, LinkUri};
+use aero_sim_device::effects::{CoulombFriction, GyroModel, MotorLag, PitchStops};
+use aero_sim_device::{DeviceConfig, Effects, FaultConfig, RigParams, Wire, serve_wire};
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+
+/// A simulated AERO-style pitch/yaw rig that speaks the rig protocol.
+///
+/// The first line on stdout is where the host connects: the pty's path with --pty, the
+/// `udp:HOST:PORT` actually bound for UDP, the link as given otherwise. On SIGINT or
+/// SIGTERM it prints a one-line summary and exits 0.
+#[derive(Parser, Debug)]
+#[command(name = "aero-sim-device", version)]
+struct Cli {
+    /// Where to serve: serial:PATH[?baud=N], udp:BIND_HOST:PORT (port 0 picks one), can:IFACE.
+    #[arg(long, value_name = "URI", conflicts_with = "pty")]
+    link: Option<String>,
+    /// Create a pseudo-terminal, print its path, serve on it (the default without --link).
+    #[arg(long)]
+    pty: bool,
+    /// Advance one period per command instead of running on a clock.
+    #[arg(long)]
+    lockstep: bool,
+    /// Sample rate (Hz).
+    #[arg(long, value_name = "HZ", default_value_t = 1000.0)]
+    rate: f64,
+    /// Command watchdog (ms).
+    #[arg(long, value_name = "MS", default_value_t = 50)]
+    watchdog_ms: u64,
+    /// Seed of the sensor noise and the fault injection.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    seed: u64,
+    /// Device id reported in DeviceInfo.
+    #[arg(long, value_name = "N", default_value_t = DeviceConfig::default().device_id)]
+    device_id: u32,
+
+    /// True parameters from a TOML file (fields of RigParams; missing ones keep Table 1).
+    #[arg(long, value_name = "FILE.toml")]
+    truth: Option<PathBuf>,
+    /// Pitch actuator gain (N m/V); overrides --truth.
+    #[arg(long, value_name = "X")]
+    k_pp: Option<f64>,
+    /// Yaw actuator gain (N m/V).
+    #[arg(long, value_name = "X")]
+    k_yy: Option<f64>,
+    /// Yaw torque from pitch voltage (N m/V).
+    #[arg(long, value_name = "X")]
+    k_yp: Option<f64>,
+    /// Pitch torque from yaw voltage (N m/V).
+    #[arg(long, value_name = "X")]
+    k_py: Option<f64>,
+    /// Pitch inertia (kg m²).
+    #[arg(long, value_name = "X")]
+    i_p: Option<f64>,
+    /// Yaw inertia (kg m²).
+    #[arg(long, value_name = "X")]
+    i_y: Option<f64>,
+    /// Pitch viscous friction (N m s/rad).
+    #[arg(long, value_name = "X")]
+    d_vp: Option<f64>,
+    /// Yaw viscous friction (N m s/rad).
+    #[arg(long, value_name = "X")]
+    d_vy: Option<f64>,
+    /// Body mass (kg).
+    #[arg(long, value_name = "X")]
+    mass: Option<f64>,
+    /// Pivot to centre of mass (m).
+    #[arg(long, value_name = "X")]
+    l_cm: Option<f64>,
+
+    /// First-order motor lag; optional time constant in s (default J·Rm/(kt·km) ≈ 19 ms).
+    #[arg(long, value_name = "TAU_S", num_args = 0..=1, default_missing_value = "nan")]
+    motor_lag: Option<f64>,
+    /// Coulomb friction on both axes; optional torque in N m (default 0.0015).
+    #[arg(long, value_name = "NM", num_args = 0..=1, default_missing_value = "nan")]
+    friction: Option<f64>,
+    /// Mechanical pitch stops at ±60°.
+    #[arg(long)]
+    stops: bool,
+    /// Fraction of the impact speed the beam bounces back from a stop with (0–1).
+    #[arg(long, value_name = "E", default_value_t = 0.0, requires = "stops")]
+    restitution: f64,
+    /// Report angles at the encoders' resolution instead of finely.
+    #[arg(long)]
+    quantize: bool,
+    /// Pitch encoder counts per revolution (with --quantize).
+    #[arg(long, value_name = "N", default_value_t = 2880)]
+    pitch_cpr: u32,
+    /// Yaw encoder counts per revolution (with --quantize).
+    #[arg(long, value_name = "N", default_value_t = 4096)]
+    yaw_cpr: u32,
+    /// A body gyro with bias and noise.
+    #[arg(long)]
+    gyro: bool,
+    /// Gyro noise standard deviation (rad/s).
+    #[arg(long, value_name = "STD", requires = "gyro")]
+    gyro_noise: Option<f64>,
+    /// Gaussian noise on both angles, standard deviation (rad).
+    #[arg(long, value_name = "STD", default_value_t = 0.0)]
+    angle_noise: f64,
+
+    /// Fraction of received frames to drop.
+    #[arg(long, value_name = "F", default_value_t = 0.0)]
+    drop_rx: f64,
+    /// Fraction of frames to send that are dropped.
+    #[arg(long, value_name = "F", default_value_t = 0.0)]
+    drop_tx: f64,
+    /// Fraction of frames corrupted (one bit flipped), each way.
+    #[arg(long, value_name = "F", default_value_t = 0.0)]
+    corrupt: f64,
+    /// Extra delay of every frame sent (ms).
+    #[arg(long, value_name = "MS", default_value_t = 0.0)]
+    delay_ms: f64,
+    /// Stop sending at this device time (s).
+    #[arg(long, value_name = "S")]
+    stall_at: Option<f64>,
+    /// Length of the stall (s).
+    #[arg(long, value_name = "S", default_value_t = 1.0, requires = "stall_at")]
+    stall_for: f64,
+    /// Reboot at this device time (s): sequence numbers, clock, session and encoder zero reset.
+    #[arg(long, value_name = "S")]
+    reboot_at: Option<f64>,
+}
+
+impl Cli {
+    fn config(&self) -> Result<DeviceConfig> {
+        let mut truth = match &self.truth {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("cannot read truth file {}", path.display()))?;
+                toml::from_str::<RigParams>(&text)
+                    .with_context(|| format!("bad truth file {}", path.display()))?
+            }
+            None => RigParams::default(),
+        };
+        for (field, value) in [
+            (&mut truth.k_pp, self.k_pp),
+            (&mut truth.k_yy, self.k_yy),
+            (&mut truth.k_yp, self.k_yp),
+            (&mut truth.k_py, self.k_py),
+            (&mut truth.i_p, self.i_p),
+            (&mut truth.i_y, self.i_y),
+            (&mut truth.d_vp, self.d_vp),
+            (&mut truth.d_vy, self.d_vy),
+            (&mut truth.m, self.mass),
+            (&mut truth.l_cm, self.l_cm),
+        ] {
+            if let Some(v) = value {
+                *field = v;
+            }
+        }
+        // A bare `--motor-lag` / `--friction` arrives as NaN: it means "on, with the default".
+        let or_default = |v: f64, d: f64| if v.is_nan() { d } else { v };
+        let effects = Effects {
+            motor_lag: self.motor_lag.map(|tau| MotorLag {
+                tau_s: or_default(tau, MotorLag::default().tau_s),
+            }),
+            friction: self.friction.map(|f| CoulombFriction {
+                torque_nm: [or_default(f, CoulombFriction::default().torque_nm[0]); 2],
+            }),
+            stops: self.stops.then(|| PitchStops {
+                restitution: self.restitution,
+                ..PitchStops::default()
+            }),
+            quantize: self.quantize,
+            gyro: self.gyro.then(|| GyroModel {
+                noise_std: self.gyro_noise.unwrap_or(GyroModel::default().noise_std),
+                ..GyroModel::default()
+            }),
+            angle_noise_std: self.angle_noise,
+        };
+        if !(self.delay_ms.is_finite() && self.delay_ms >= 0.0) {
+            bail!("--delay-ms {} must be a number of milliseconds ≥ 0", self.delay_ms);
+        }
+        let faults = FaultConfig {
+            drop_rx: self.drop_rx,
+            drop_tx: self.drop_tx,
+            corrupt_rx: self.corrupt,
+            corrupt_tx: self.corrupt,
+            delay: Duration::from_secs_f64(self.delay_ms / 1e3),
+            stall_at: self.stall_at,
+            stall_for: self.stall_for,
+            reboot_at: self.reboot_at,
+        };
+        let cfg = DeviceConfig {
+            rate_hz: self.rate,
+            watchdog_ms: self.watchdog_ms,
+            lockstep: self.lockstep,
+            seed: self.seed,
+            truth,
+            effects,
+            faults,
+            device_id: self.device_id,
+            pitch_counts_per_rev: self.pitch_cpr,
+            yaw_counts_per_rev: self.yaw_cpr,
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// Opens the device's end; returns it and what the host should connect to.
+async fn open(cli: &Cli) -> Result<(Wire, String)> {
+    let Some(link) = &cli.link else {
+        let (wire, path) = Wire::pty()?;
+        return Ok((wire, path));
+    };
+    let uri: LinkUri = link
+        .parse()
+        .with_context(|| format!("bad --link `{link}`"))?;
+    Ok(match uri {
+        LinkUri::Serial { path, baud } => {
+            let wire = Wire::open_serial(&path, baud)?;
+            let shown = if baud == DEFAULT_BAUD {
+                format!("serial:{path}")
+            } else {
+                format!("serial:{path}?baud={baud}")
+            };
+            (wire, shown)
+        }
+        LinkUri::Udp { host, port } => {
+            let bind = if host.contains(':') {
+                format!("[{host}]:{port}")
+            } else {
+                format!("{host}:{port}")
+            };
+            let wire = Wire::bind_udp(&bind).await?;
+            let bound = wire
+                .local_addr()
+                .map_or(bind, |a| a.to_string());
+            (wire, format!("udp:{bound}"))
+        }
+        LinkUri::Can { .. } => {
+            let shown = uri.to_string();
+            (Wire::from(Link::serve(&uri).await?), shown)
+        }
+        LinkUri::Sim => bail!(
+            "--link sim is the rig inside `aero run`'s own process; this binary serves \
+             serial:, udp: or can: (or --pty)"
+        ),
+    })
+}
+
+async fn shutdown_signal() {
+    use tokio::signal::unix::{SignalKind, signal};
+    match signal(SignalKind::terminate()) {
+        Ok(mut term) => {
+            tokio::select! {
+                _ = term.recv() => {}
+                _ = tokio::signal::ctrl_c() => {}
+            }
+        }
+        Err(e) => {
+            tracing::warn!("cannot watch SIGTERM ({e}); only SIGINT stops the device");
+            let _ = tokio::signal::ctrl_c().await;
+        }
+    }
+}
+
+async fn run(cli: Cli) -> Result<()> {
+    let cfg = cli.config()?;
+    let (wire, connect_to) = open(&cli).await?;
+    {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "{connect_to}")?;
+        out.flush()?;
+    }
+    let summary = serve_wire(cfg, wire, shutdown_signal()).await?;
+    println!("aero-sim-device: {summary}");
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("aero-sim-device: cannot start the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(run(cli)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("aero-sim-device: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
