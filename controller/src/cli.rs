@@ -7,6 +7,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::daemon::config::DaemonConfig;
+use crate::daemon::run::{self, RunOptions};
 use crate::figure;
 use crate::scenario::{self, Case, Metrics};
 
@@ -138,4 +140,159 @@ pub fn metrics_table(m: &Metrics) -> String {
         sat = m.saturated_samples,
         fin = m.all_finite,
     )
+}
+
+/// `aero run`'s flags; they override the config file.
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    /// The rig: `sim` (built in), `serial:/dev/ttyUSB0?baud=921600`, `can:can0`, `udp:HOST:PORT`.
+    #[arg(long)]
+    pub link: Option<String>,
+    /// A MAVLink endpoint (repeatable): `udpout:HOST:PORT`, `udpin:HOST:PORT`, `tcpin:HOST:PORT`,
+    /// `serial:PORT:BAUD`. Default `udpout:127.0.0.1:14550`.
+    #[arg(long = "mavlink", value_name = "CONN")]
+    pub mavlink: Vec<String>,
+    /// Turn MAVLink off.
+    #[arg(long, conflicts_with = "mavlink")]
+    pub no_mavlink: bool,
+    /// TOML file with any tunable (see docs/daemon.md); parameter saves go back to it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Arm once the link is up. Implied on the built-in simulated rig; a real rig
+    /// never arms by itself without it.
+    #[arg(long)]
+    pub arm: bool,
+    /// Reference as TOML for the `[reference]` table, e.g.
+    /// 'pitch = { shape = "sine", amplitude = 0.1, frequency_hz = 0.2 }'.
+    #[arg(long, value_name = "TOML")]
+    pub reference: Option<String>,
+    /// Stop after this much device time (s).
+    #[arg(long, allow_negative_numbers = true)]
+    pub duration: Option<f64>,
+    /// Write the per-sample log to this CSV file.
+    #[arg(long, value_name = "FILE.csv")]
+    pub record: Option<PathBuf>,
+    /// 32-byte MAVLink signing key file (raw or 64 hex digits).
+    #[arg(long, value_name = "FILE")]
+    pub signing_key: Option<PathBuf>,
+    /// Write all MAVLink traffic to this tlog.
+    #[arg(long, value_name = "FILE.tlog")]
+    pub tlog: Option<PathBuf>,
+    /// MAVLink system id.
+    #[arg(long)]
+    pub sysid: Option<u8>,
+    /// Print the exit summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// No live status line, even on a terminal.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Builds the daemon's config from the file and the flags (flags win).
+pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
+    let mut cfg = DaemonConfig::default();
+    if let Some(p) = &args.config {
+        let text = std::fs::read_to_string(p)
+            .with_context(|| format!("cannot read config file {}", p.display()))?;
+        cfg = cfg
+            .overlay_toml(&text)
+            .with_context(|| format!("in config file {}", p.display()))?;
+    }
+    let mut overlay = toml::Table::new();
+    if let Some(link) = &args.link {
+        overlay.insert(
+            "link".into(),
+            toml::Value::Table(toml::Table::from_iter([(
+                "uri".to_string(),
+                toml::Value::String(link.clone()),
+            )])),
+        );
+    }
+    if let Some(r) = &args.reference {
+        let table: toml::Table = toml::from_str(r).context("--reference is not TOML")?;
+        overlay.insert("reference".into(), toml::Value::Table(table));
+    }
+    let mut mav = toml::Table::new();
+    if args.no_mavlink {
+        mav.insert("endpoints".into(), toml::Value::Array(vec![]));
+    } else if !args.mavlink.is_empty() {
+        mav.insert(
+            "endpoints".into(),
+            toml::Value::Array(
+                args.mavlink
+                    .iter()
+                    .cloned()
+                    .map(toml::Value::String)
+                    .collect(),
+            ),
+        );
+    }
+    if let Some(k) = &args.signing_key {
+        mav.insert(
+            "signing_key_file".into(),
+            toml::Value::String(k.display().to_string()),
+        );
+    }
+    if let Some(t) = &args.tlog {
+        mav.insert("tlog".into(), toml::Value::String(t.display().to_string()));
+    }
+    if let Some(id) = args.sysid {
+        mav.insert("sysid".into(), toml::Value::Integer(i64::from(id)));
+    }
+    if !mav.is_empty() {
+        overlay.insert("mavlink".into(), toml::Value::Table(mav));
+    }
+    if !overlay.is_empty() {
+        cfg = cfg
+            .overlay_toml(&toml::to_string(&overlay)?)
+            .context("in the command-line flags")?;
+    }
+    if let Some(d) = args.duration {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration {d} must be a positive number of seconds"
+        );
+    }
+    Ok(cfg)
+}
+
+/// `aero run`: the daemon until Ctrl-C, SIGTERM or `--duration`.
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let cfg = run_config(&args)?;
+    let on_sim = cfg.link.uri == "sim";
+    let opts = RunOptions {
+        config: cfg,
+        config_path: args.config.clone(),
+        arm: args.arm || on_sim,
+        duration_s: args.duration,
+        record: args.record.clone(),
+        status_line: !args.quiet && std::io::stderr().is_terminal(),
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("aero")
+        .build()?;
+    let summary = rt.block_on(async move {
+        let shutdown = async {
+            let mut term =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    .expect("SIGTERM handler");
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+        };
+        run::run(opts, shutdown).await
+    })?;
+    if !args.quiet && std::io::stderr().is_terminal() {
+        eprintln!();
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!("{summary}");
+    }
+    Ok(())
 }

@@ -189,6 +189,22 @@ impl Ekf {
         *self = Self::new(self.model, self.cfg);
     }
 
+    /// Retunes the filter between two samples: `Q`, `R`, identification and the
+    /// gain ranges take effect from the next step; the estimate and `P` carry on
+    /// (`x0` and `P₀` only matter at the next reset).
+    pub fn retune(&mut self, cfg: EkfConfig) {
+        self.cfg = cfg;
+        self.q = Covariance::from_diagonal(&AugState::from(cfg.q_diag));
+        self.r = Matrix2::from_diagonal(&Vector2::from(cfg.r_diag));
+        if !cfg.identify {
+            self.freeze_gain_covariance();
+            for i in 4..6 {
+                self.q[(i, i)] = 0.0;
+            }
+        }
+        self.clamp_gains();
+    }
+
     /// Forgets the state estimate (a new encoder zero after a device reboot) but
     /// keeps what was learnt of the gains.
     pub fn reset_state(&mut self) {

@@ -20,6 +20,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the real-time controller against a rig (default: the built-in simulated rig).
+    Run(cli::RunArgs),
     /// Run one of the paper's Section 4 cases offline, in one process.
     Sim {
         /// Which case: 1 = wrong gains, no identification; 2 = identified; 3 = identified + noise.
@@ -45,7 +47,15 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
     let result = match cli.command {
+        Command::Run(args) => cli::run(args),
         Command::Sim {
             case,
             duration,

@@ -10,7 +10,7 @@ use crate::model::Params;
 use crate::reference::ReferencePair;
 use crate::scenario::merge_tables;
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DaemonConfig {
     pub link: LinkConfig,
@@ -23,21 +23,6 @@ pub struct DaemonConfig {
     /// The rig simulated in this process when `link.uri = "sim"`.
     pub sim: SimConfig,
     pub mavlink: MavlinkConfig,
-}
-
-impl Default for DaemonConfig {
-    fn default() -> Self {
-        Self {
-            link: LinkConfig::default(),
-            model: Params::default(),
-            controller: ControlConfig::default(),
-            ekf: EkfConfig::default(),
-            reference: ReferencePair::default(),
-            safety: SafetyConfig::default(),
-            sim: SimConfig::default(),
-            mavlink: MavlinkConfig::default(),
-        }
-    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -176,7 +161,13 @@ impl DaemonConfig {
             .uri
             .parse::<aero_bridge::rig::link::LinkUri>()
             .map_err(|e| range(format!("link.uri = {:?}: {e}", self.link.uri)))?;
-        in_range("link.sample_timeout_ms", self.link.sample_timeout_ms, 1.0, 10_000.0, " ms")?;
+        in_range(
+            "link.sample_timeout_ms",
+            self.link.sample_timeout_ms,
+            1.0,
+            10_000.0,
+            " ms",
+        )?;
         in_range(
             "link.handshake_timeout_ms",
             self.link.handshake_timeout_ms as f64,
@@ -184,7 +175,13 @@ impl DaemonConfig {
             60_000.0,
             " ms",
         )?;
-        in_range("link.link_lost_ms", self.link.link_lost_ms as f64, 1.0, 600_000.0, " ms")?;
+        in_range(
+            "link.link_lost_ms",
+            self.link.link_lost_ms as f64,
+            1.0,
+            600_000.0,
+            " ms",
+        )?;
         let [lo, hi] = self.link.reconnect_backoff_ms;
         if !(1..=600_000).contains(&lo) || hi < lo || hi > 600_000 {
             return Err(range(format!(
@@ -197,17 +194,41 @@ impl DaemonConfig {
         self.controller.validate().map_err(range)?;
         self.ekf.validate().map_err(range)?;
         self.reference.validate().map_err(range)?;
-        in_range("safety.pitch_envelope_deg", self.safety.pitch_envelope_deg, 1.0, 90.0, " deg")?;
+        in_range(
+            "safety.pitch_envelope_deg",
+            self.safety.pitch_envelope_deg,
+            1.0,
+            90.0,
+            " deg",
+        )?;
         in_range("sim.rate_hz", self.sim.rate_hz, 10.0, 10_000.0, " Hz")?;
-        in_range("sim.watchdog_ms", self.sim.watchdog_ms as f64, 1.0, 10_000.0, " ms")?;
+        in_range(
+            "sim.watchdog_ms",
+            self.sim.watchdog_ms as f64,
+            1.0,
+            10_000.0,
+            " ms",
+        )?;
         Params::from(&self.sim.truth)
             .validate()
             .map_err(|e| range(format!("sim.truth.{e}")))?;
         if self.mavlink.sysid == 0 {
             return Err(range("mavlink.sysid = 0 is out of range [1, 255]".into()));
         }
-        in_range("mavlink.attitude_hz", self.mavlink.attitude_hz, 0.0, 500.0, " Hz")?;
-        in_range("mavlink.named_values_hz", self.mavlink.named_values_hz, 0.0, 100.0, " Hz")?;
+        in_range(
+            "mavlink.attitude_hz",
+            self.mavlink.attitude_hz,
+            0.0,
+            500.0,
+            " Hz",
+        )?;
+        in_range(
+            "mavlink.named_values_hz",
+            self.mavlink.named_values_hz,
+            0.0,
+            100.0,
+            " Hz",
+        )?;
         Ok(())
     }
 }
@@ -220,14 +241,23 @@ mod tests {
     fn defaults_are_valid_and_overlay_names_bad_keys() {
         let cfg = DaemonConfig::default();
         cfg.validate().unwrap();
-        let err = cfg.overlay_toml("[safety]\nenvelope = 3\n").unwrap_err().to_string();
+        let err = cfg
+            .overlay_toml("[safety]\nenvelope = 3\n")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("envelope"), "{err}");
         let err = cfg
             .overlay_toml("[safety]\npitch_envelope_deg = 120\n")
             .unwrap_err()
             .to_string();
-        assert!(err.contains("safety.pitch_envelope_deg") && err.contains("[1, 90]"), "{err}");
-        let err = cfg.overlay_toml("[link]\nuri = \"tcp:1\"\n").unwrap_err().to_string();
+        assert!(
+            err.contains("safety.pitch_envelope_deg") && err.contains("[1, 90]"),
+            "{err}"
+        );
+        let err = cfg
+            .overlay_toml("[link]\nuri = \"tcp:1\"\n")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("link.uri"), "{err}");
         let cfg = cfg
             .overlay_toml("[link]\nuri = \"udp:127.0.0.1:9000\"\n[controller]\nk2 = 9.0\n")

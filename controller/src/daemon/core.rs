@@ -150,8 +150,10 @@ impl Core {
         &self.reference
     }
 
-    pub fn set_control(&mut self, control: ControlConfig) {
+    /// Applies retuned controller and filter settings between two samples.
+    pub fn retune(&mut self, control: ControlConfig, ekf: EkfConfig) {
         self.fl.control = control;
+        self.fl.ekf.retune(ekf);
     }
 
     pub fn set_envelope_deg(&mut self, deg: f64) {
@@ -238,8 +240,13 @@ impl Core {
             Input::zeros()
         };
         self.cmd_seq = self.cmd_seq.wrapping_add(1);
-        let command =
-            VoltageCommand::from_volts(self.cmd_seq, s.seq, u[0], u[1], self.safety.motors_enabled());
+        let command = VoltageCommand::from_volts(
+            self.cmd_seq,
+            s.seq,
+            u[0],
+            u[1],
+            self.safety.motors_enabled(),
+        );
         // The device applies the millivolts we send, not our f64s.
         let (vp, vy) = command.volts();
         self.last_u = if command.enable {
@@ -396,7 +403,10 @@ mod tests {
     #[test]
     fn disarmed_sends_zero_and_arming_needs_samples() {
         let mut c = core();
-        assert_eq!(c.on_sample(&sample(0, 0, Status::empty())).unwrap_err(), Skip::NoDeviceInfo);
+        assert_eq!(
+            c.on_sample(&sample(0, 0, Status::empty())).unwrap_err(),
+            Skip::NoDeviceInfo
+        );
         assert!(c.arm(true, "test").is_err(), "no handshake yet");
         c.on_device_info(info());
         let out = c.on_sample(&sample(0, 10, Status::empty())).unwrap();
@@ -441,7 +451,10 @@ mod tests {
             c.on_sample(&sample(seq, 0, Status::empty())).unwrap();
             c.after_send();
         }
-        assert_eq!(c.on_sample(&sample(150, 0, Status::empty())).unwrap_err(), Skip::Stale);
+        assert_eq!(
+            c.on_sample(&sample(150, 0, Status::empty())).unwrap_err(),
+            Skip::Stale
+        );
         c.arm(true, "test").unwrap();
         let out = c.on_sample(&sample(0, 0, Status::empty())).unwrap();
         let t = out.transition.unwrap();
@@ -453,16 +466,23 @@ mod tests {
     fn watchdog_bit_faults_only_after_the_grace() {
         let mut c = core();
         c.on_device_info(info());
-        c.on_sample(&sample(0, 0, Status::WATCHDOG_TRIPPED)).unwrap();
+        c.on_sample(&sample(0, 0, Status::WATCHDOG_TRIPPED))
+            .unwrap();
         c.after_send();
         c.arm(true, "test").unwrap();
         for seq in 1..=WATCHDOG_GRACE_SAMPLES {
-            let out = c.on_sample(&sample(seq, 0, Status::WATCHDOG_TRIPPED)).unwrap();
+            let out = c
+                .on_sample(&sample(seq, 0, Status::WATCHDOG_TRIPPED))
+                .unwrap();
             assert!(out.transition.is_none());
             c.after_send();
         }
         let out = c
-            .on_sample(&sample(WATCHDOG_GRACE_SAMPLES + 1, 0, Status::WATCHDOG_TRIPPED))
+            .on_sample(&sample(
+                WATCHDOG_GRACE_SAMPLES + 1,
+                0,
+                Status::WATCHDOG_TRIPPED,
+            ))
             .unwrap();
         assert_eq!(out.transition.unwrap().to, SafetyState::Failsafe);
     }

@@ -50,7 +50,10 @@ impl fmt::Display for Fault {
             Fault::PitchEnvelope {
                 theta_deg,
                 limit_deg,
-            } => write!(f, "pitch {theta_deg:.1} deg outside the ±{limit_deg:.1} deg envelope"),
+            } => write!(
+                f,
+                "pitch {theta_deg:.1} deg outside the ±{limit_deg:.1} deg envelope"
+            ),
             Fault::Estimator(why) => write!(f, "estimator fault: {why}"),
             Fault::Device(why) => write!(f, "device fault: {why}"),
             Fault::DeviceWatchdog => f.write_str("device watchdog cut the motors"),
@@ -129,7 +132,9 @@ impl Safety {
         if let Some((_, why)) = refuse.iter().find(|(bad, _)| *bad) {
             return Err(format!("arm refused: {why}"));
         }
-        Ok(Some(self.go(SafetyState::Armed, format!("armed by {source}"))))
+        Ok(Some(
+            self.go(SafetyState::Armed, format!("armed by {source}")),
+        ))
     }
 
     /// A disarm request: always granted; from Failsafe it acknowledges the fault.
@@ -191,9 +196,25 @@ mod tests {
     #[test]
     fn arm_is_refused_with_the_reason() {
         let mut s = Safety::default();
-        let err = s.arm(ArmCheck { link_healthy: false, ..OK }, "gcs").unwrap_err();
+        let err = s
+            .arm(
+                ArmCheck {
+                    link_healthy: false,
+                    ..OK
+                },
+                "gcs",
+            )
+            .unwrap_err();
         assert!(err.contains("link"), "{err}");
-        let err = s.arm(ArmCheck { in_envelope: false, ..OK }, "gcs").unwrap_err();
+        let err = s
+            .arm(
+                ArmCheck {
+                    in_envelope: false,
+                    ..OK
+                },
+                "gcs",
+            )
+            .unwrap_err();
         assert!(err.contains("envelope"), "{err}");
         assert_eq!(s.state(), SafetyState::Disarmed);
     }

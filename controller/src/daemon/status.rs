@@ -1,0 +1,41 @@
+//! The live one-line status `aero run` shows on a terminal, fed by the same
+//! snapshots as MAVLink (so printing can never slow the loop).
+
+use std::io::Write;
+use std::time::Duration;
+
+use aero_bridge::mav::{Telemetry, VehicleState};
+use tokio::sync::watch;
+
+pub fn format_status(t: &Telemetry) -> String {
+    let state = match t.state {
+        VehicleState::Disarmed => "DISARMED",
+        VehicleState::Armed => "ARMED   ",
+        VehicleState::Failsafe => "FAILSAFE",
+    };
+    format!(
+        "{state} t {:7.1}s  θ {:+7.4} (ref {:+7.4})  ψ {:+7.4} (ref {:+7.4}) rad  k̂pp {:.5} k̂yy {:.5}  V {:+6.2} {:+6.2}  p99 {:.1} µs",
+        t.t_s,
+        t.theta,
+        t.theta_ref,
+        t.psi,
+        t.psi_ref,
+        t.kpp_hat,
+        t.kyy_hat,
+        t.vp,
+        t.vy,
+        t.loop_p99_us
+    )
+}
+
+/// Redraws the status line five times a second until aborted.
+pub async fn status_line(mut rx: watch::Receiver<Telemetry>) {
+    let mut tick = tokio::time::interval(Duration::from_millis(200));
+    loop {
+        tick.tick().await;
+        let t = *rx.borrow_and_update();
+        let mut err = std::io::stderr().lock();
+        let _ = write!(err, "\r\x1b[2K{}", format_status(&t));
+        let _ = err.flush();
+    }
+}
