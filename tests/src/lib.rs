@@ -1,1 +1,5 @@
-//! Helpers for the cross-process tests in `tests/tests/`.
+//! Helpers for the cross-process tests in `tests/tests/`: starting the real
+//! binaries, finding free ports, reading their output.
+
+pub mod mav;
+pub mod procs;

@@ -1,0 +1,1 @@
+//! Helpers for driving `aero run` with real MAVLink clients.
