@@ -61,7 +61,7 @@ use tokio::time::{Instant, MissedTickBehavior};
 use tracing::{debug, info, warn};
 
 use crate::effects::{Effects, Plant};
-use crate::faults::{FaultConfig, FaultInjector, RxFate, TxFate, flip_bit_in_frame};
+use crate::faults::{FaultConfig, FaultInjector, RxFate, TxFate, flip_bit_in_frame, frame_body};
 use crate::physics::RigParams;
 use crate::sensors::Sensors;
 use crate::wire::{Sent, Wire, WireCounters};
@@ -678,10 +678,11 @@ impl Device {
                     return;
                 };
                 flip_bit_in_frame(&mut frame[..len], pick);
-                match decode_frame(&mut frame[..len - 1]) {
+                match decode_frame(frame_body(&mut frame[..len])) {
                     Ok(m) => m,
                     Err(e) => {
                         debug!("injected corruption caught: {e}");
+                        debug_assert!(matches!(e, aero_bridge::rig::proto::FrameError::Crc { .. }));
                         return;
                     }
                 }

@@ -149,12 +149,13 @@ impl FaultInjector {
 /// that would make the byte 0 (a delimiter in the middle of the frame) takes another bit.
 /// Returns false (frame untouched) if the frame has no data byte.
 pub fn flip_bit_in_frame(frame: &mut [u8], pick: u32) -> bool {
-    let body = frame.len().saturating_sub(1);
+    // The frame may be led by a delimiter as well as ended by one.
+    let mut i = frame.iter().position(|&b| b != 0).unwrap_or(frame.len());
+    let body = frame.iter().rposition(|&b| b != 0).map_or(0, |last| last + 1);
     // COBS: each code byte `c` is followed by `c - 1` data bytes; code bytes are the
     // structure, so they are left alone.
     let mut data = [0usize; 64];
     let mut n = 0;
-    let mut i = 0;
     while i < body {
         let code = usize::from(frame[i]);
         if code == 0 {
@@ -180,6 +181,13 @@ pub fn flip_bit_in_frame(frame: &mut [u8], pick: u32) -> bool {
     true
 }
 
+/// The COBS bytes of an encoded frame, without its delimiters (what `decode_frame` takes).
+pub fn frame_body(frame: &mut [u8]) -> &mut [u8] {
+    let start = frame.iter().position(|&b| b != 0).unwrap_or(frame.len());
+    let end = frame.iter().rposition(|&b| b != 0).map_or(start, |last| last + 1);
+    &mut frame[start..end]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -200,7 +208,7 @@ mod tests {
             let mut bytes = [0u8; MAX_WIRE_LEN];
             let len = frame.as_bytes().len();
             bytes[..len].copy_from_slice(frame.as_bytes());
-            assert!(flip_bit_in_frame(&mut bytes[..len], pick));
+            assert!(flip_bit_in_frame(&mut bytes[..len], pick), "{:02x?}", frame.as_bytes());
             assert_ne!(&bytes[..len], frame.as_bytes());
             let mut decoder = FrameDecoder::new();
             let mut input = &bytes[..len];

@@ -164,14 +164,12 @@ impl Wire {
             uri: "a new pty".into(),
             source,
         };
-        let (master, mut slave) = SerialStream::pair().map_err(|e| open_err(e.into()))?;
+        // Neither end is locked (no TIOCEXCL, no flock), so the host can open the path
+        // exclusively itself, and again after it closed it (its close clears TIOCEXCL).
+        let (master, slave) = SerialStream::pair().map_err(|e| open_err(e.into()))?;
         let path = slave
             .name()
             .ok_or_else(|| open_err(io::Error::other("the pty has no path")))?;
-        // The host opens the path itself; our own handle must not lock it out.
-        slave
-            .set_exclusive(false)
-            .map_err(|e| open_err(e.into()))?;
         let wire = Wire::new(Kind::Stream {
             port: master,
             _slave: Some(slave),
