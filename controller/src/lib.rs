@@ -13,6 +13,7 @@ pub mod daemon;
 pub mod ekf;
 pub mod figure;
 pub mod fl_ekf;
+pub mod ground_cli;
 pub mod model;
 pub mod reference;
 pub mod scenario;

@@ -22,6 +22,8 @@ struct Cli {
 enum Command {
     /// Run the real-time controller against a rig (default: the built-in simulated rig).
     Run(cli::RunArgs),
+    /// A small ground station for `aero run`: watch, parameters, arm/disarm, tlogs.
+    Ground(aero_controller::ground_cli::GroundArgs),
     /// Run one of the paper's Section 4 cases offline, in one process.
     Sim {
         /// Which case: 1 = wrong gains, no identification; 2 = identified; 3 = identified + noise.
@@ -56,6 +58,7 @@ fn main() -> ExitCode {
         .init();
     let result = match cli.command {
         Command::Run(args) => cli::run(args),
+        Command::Ground(args) => aero_controller::ground_cli::ground(args),
         Command::Sim {
             case,
             duration,

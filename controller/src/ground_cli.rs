@@ -1,0 +1,494 @@
+//! `aero ground …`: a small ground station for `aero run` (or any MAVLink 2
+//! vehicle that speaks the common dialect). The protocol work is in
+//! [`aero_bridge::ground`]; this module parses flags, prints the vehicle's answers
+//! and turns refusals and silence into a non-zero exit.
+
+use std::collections::BTreeMap;
+use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use aero_bridge::ground::{self, GroundConfig, GroundError, ParamEntry};
+use aero_bridge::mav;
+use aero_bridge::mav::mavlink::dialects::common::{MavMessage, MavType};
+use aero_bridge::mav::tlog::TlogReader;
+use anyhow::{Context, bail};
+use plotters::style::RGBColor;
+
+use crate::figure::{self, Panel, Series};
+
+/// `aero ground`'s flags. The connection flags are global so they may follow the
+/// subcommand (`aero ground params --connect udpin:0.0.0.0:14551`).
+#[derive(clap::Args, Debug)]
+pub struct GroundArgs {
+    #[command(subcommand)]
+    pub command: GroundCommand,
+    /// Where to hear the vehicle: `udpin:ADDR:PORT` (the vehicle sends to us, as
+    /// `aero run` does to QGC's port by default), `udpout:HOST:PORT` (the vehicle
+    /// listens with `--mavlink udpin:…`), `tcpout:HOST:PORT`, `serial:PORT:BAUD`.
+    #[arg(
+        long,
+        global = true,
+        value_name = "CONN",
+        default_value = "udpin:0.0.0.0:14550"
+    )]
+    pub connect: String,
+    /// Give up after this many seconds without the answer (first heartbeat included).
+    #[arg(long, global = true, value_name = "S", default_value_t = 10.0)]
+    pub timeout: f64,
+    /// Sign with this 32-byte key (raw or 64 hex digits), as the vehicle's `--signing-key`.
+    #[arg(long, global = true, value_name = "FILE")]
+    pub signing_key: Option<PathBuf>,
+    /// Talk to this system id only (default: the first vehicle heard).
+    #[arg(long, global = true, value_name = "SYSID")]
+    pub target: Option<u8>,
+    /// Print the answer as one JSON object on stdout (errors still go to stderr).
+    #[arg(long, global = true)]
+    pub json: bool,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum GroundCommand {
+    /// Live view: state, attitude, references, gains, voltages, link health.
+    Watch {
+        /// Seconds between status lines.
+        #[arg(long, value_name = "S", default_value_t = 0.5)]
+        every: f64,
+        /// Stop after this many seconds (default: until Ctrl-C).
+        #[arg(long, value_name = "S")]
+        duration: Option<f64>,
+    },
+    /// List every parameter with its index and value.
+    Params,
+    /// Read one parameter.
+    Get { name: String },
+    /// Set one parameter; fails if the vehicle keeps another value.
+    Set {
+        name: String,
+        #[arg(allow_negative_numbers = true)]
+        value: f32,
+    },
+    /// Arm (the vehicle may refuse: rig link unhealthy, pitch outside the envelope).
+    Arm,
+    /// Disarm.
+    Disarm,
+    /// Save the vehicle's parameters to its config file (MAV_CMD_PREFLIGHT_STORAGE).
+    Save,
+    /// Record everything the vehicle sends into a tlog.
+    Record {
+        #[arg(value_name = "FILE.tlog")]
+        file: PathBuf,
+        /// Seconds to record (default: until Ctrl-C).
+        #[arg(long, value_name = "S")]
+        duration: Option<f64>,
+    },
+    /// Draw a tlog: attitude vs reference, estimated gains, voltages.
+    Plot {
+        #[arg(value_name = "FILE.tlog")]
+        file: PathBuf,
+        #[arg(short = 'o', long = "out", value_name = "FILE.png")]
+        out: PathBuf,
+    },
+}
+
+fn seconds(what: &str, s: f64) -> anyhow::Result<Duration> {
+    anyhow::ensure!(
+        s.is_finite() && s > 0.0 && s < 1e9,
+        "{what} {s} must be a positive number of seconds"
+    );
+    Ok(Duration::from_secs_f64(s))
+}
+
+fn config(args: &GroundArgs) -> anyhow::Result<GroundConfig> {
+    let signing_key = match &args.signing_key {
+        Some(p) => {
+            Some(mav::load_signing_key(p).with_context(|| format!("signing key {}", p.display()))?)
+        }
+        None => None,
+    };
+    Ok(GroundConfig {
+        connect: args.connect.clone(),
+        timeout: seconds("--timeout", args.timeout)?,
+        target_system: args.target,
+        signing_key,
+        ..GroundConfig::default()
+    })
+}
+
+/// Adds what a user needs to act on a failure: which link, and for silence, the
+/// usual reasons.
+fn explain(e: GroundError, cfg: &GroundConfig) -> anyhow::Error {
+    match e {
+        GroundError::Timeout(d) => anyhow::anyhow!(
+            "no answer from the vehicle on {} within {:.1} s (is `aero run` publishing here? \
+             with signing, do both sides use the same key?)",
+            cfg.connect,
+            d.as_secs_f64()
+        ),
+        GroundError::Rejected(why) => anyhow::anyhow!("the vehicle refused: {why}"),
+        other => anyhow::Error::new(other).context(format!("on {}", cfg.connect)),
+    }
+}
+
+fn print_json(v: serde_json::Value) {
+    println!("{v}");
+}
+
+/// `aero ground …`.
+pub fn ground(args: GroundArgs) -> anyhow::Result<()> {
+    if let GroundCommand::Plot { file, out } = &args.command {
+        return plot(file, out, args.target, args.json);
+    }
+    let cfg = config(&args)?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(online(&args, &cfg))
+}
+
+async fn online(args: &GroundArgs, cfg: &GroundConfig) -> anyhow::Result<()> {
+    let json = args.json;
+    match &args.command {
+        GroundCommand::Params => {
+            let list = ground::list_params(cfg)
+                .await
+                .map_err(|e| explain(e, cfg))?;
+            if json {
+                let params: serde_json::Map<_, _> = list
+                    .iter()
+                    .map(|p| (p.name.clone(), serde_json::json!(p.value)))
+                    .collect();
+                let names: Vec<&str> = list.iter().map(|p| p.name.as_str()).collect();
+                print_json(serde_json::json!({
+                    "count": list.len(), "params": params, "names_by_index": names,
+                }));
+            } else {
+                print!("{}", params_table(&list));
+            }
+        }
+        GroundCommand::Get { name } => {
+            let v = ground::get_param(cfg, name)
+                .await
+                .map_err(|e| explain(e, cfg))?;
+            if json {
+                print_json(serde_json::json!({ "name": name, "value": v }));
+            } else {
+                println!("{name} = {v}");
+            }
+        }
+        GroundCommand::Set { name, value } => {
+            let v = ground::set_param(cfg, name, *value)
+                .await
+                .map_err(|e| explain(e, cfg))?;
+            if json {
+                print_json(serde_json::json!({ "name": name, "value": v }));
+            } else {
+                println!("{name} = {v} (applied)");
+            }
+        }
+        GroundCommand::Arm | GroundCommand::Disarm | GroundCommand::Save => {
+            let (r, done) = match args.command {
+                GroundCommand::Arm => (ground::arm(cfg).await, "armed"),
+                GroundCommand::Disarm => (ground::disarm(cfg).await, "disarmed"),
+                _ => (ground::save_params(cfg).await, "parameters saved"),
+            };
+            r.map_err(|e| explain(e, cfg))?;
+            if json {
+                print_json(serde_json::json!({ "result": "ACCEPTED", "done": done }));
+            } else {
+                println!("{done}");
+            }
+        }
+        GroundCommand::Record { file, duration } => {
+            let d = match duration {
+                Some(s) => seconds("--duration", *s)?,
+                // A century: "until Ctrl-C".
+                None => Duration::from_secs(100 * 365 * 86_400),
+            };
+            let frames = tokio::select! {
+                r = ground::record(cfg, file, d) => Some(r.map_err(|e| explain(e, cfg))?.frames),
+                // Dropping the recording closes its buffered writer, which flushes it.
+                _ = tokio::signal::ctrl_c() => None,
+            };
+            let bytes = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
+            if json {
+                print_json(serde_json::json!({
+                    "file": file.display().to_string(), "frames": frames, "bytes": bytes,
+                }));
+            } else {
+                match frames {
+                    Some(n) => {
+                        println!("recorded {n} frames ({bytes} bytes) to {}", file.display())
+                    }
+                    None => println!("recorded {bytes} bytes to {}", file.display()),
+                }
+            }
+        }
+        GroundCommand::Watch { every, duration } => {
+            let every = seconds("--every", *every)?;
+            let duration = duration.map(|s| seconds("--duration", s)).transpose()?;
+            let mut out = std::io::stdout();
+            let view = tokio::select! {
+                r = ground::watch(cfg, &mut out, every, duration) => Some(r.map_err(|e| explain(e, cfg))?),
+                _ = tokio::signal::ctrl_c() => None,
+            };
+            if json && let Some(v) = view {
+                print_json(serde_json::json!({
+                    "armed": v.armed,
+                    "system_status": v.system_status,
+                    "pitch": v.pitch,
+                    "yaw": v.yaw,
+                    "named": v.named,
+                    "heartbeats": v.heartbeats,
+                    "last_text": v.last_text,
+                }));
+            }
+        }
+        GroundCommand::Plot { .. } => unreachable!("plot runs offline"),
+    }
+    Ok(())
+}
+
+fn params_table(list: &[ParamEntry]) -> String {
+    let mut s = String::new();
+    for p in list {
+        s.push_str(&format!("{:>3}  {:<16}  {}\n", p.index, p.name, p.value));
+    }
+    s
+}
+
+/// The time series a tlog plot draws, in seconds since the first record.
+#[derive(Default)]
+struct Traces {
+    pitch: Vec<(f64, f64)>,
+    yaw: Vec<(f64, f64)>,
+    named: BTreeMap<String, Vec<(f64, f64)>>,
+}
+
+fn read_traces(file: &Path, target: Option<u8>) -> anyhow::Result<(Traces, u8)> {
+    let reader =
+        TlogReader::open(file).with_context(|| format!("cannot open {}", file.display()))?;
+    let mut tr = Traces::default();
+    let mut vehicle = target;
+    let mut t0 = None;
+    // ATTITUDE carries yaw wrapped to ±π; unwrapping keeps a spinning rig a line
+    // rather than a saw-tooth next to its (unwrapped) reference.
+    let mut last_yaw: Option<(f64, f64)> = None;
+    for rec in reader {
+        let rec = match rec {
+            Ok(r) => r,
+            Err(e) => {
+                // A recording cut short by Ctrl-C or a kill still has its first part.
+                eprintln!("aero ground plot: {e}; plotting what came before");
+                break;
+            }
+        };
+        let sysid = rec.header.system_id.min(255) as u8;
+        if vehicle.is_none()
+            && let MavMessage::HEARTBEAT(hb) = &rec.message
+            && hb.mavtype != MavType::MAV_TYPE_GCS
+        {
+            vehicle = Some(sysid);
+        }
+        // Before the first vehicle heartbeat we cannot tell vehicle from ground.
+        if vehicle != Some(sysid) {
+            continue;
+        }
+        let t0 = *t0.get_or_insert(rec.timestamp_us);
+        let t = rec.timestamp_us.saturating_sub(t0) as f64 * 1e-6;
+        match &rec.message {
+            MavMessage::ATTITUDE(a) => {
+                tr.pitch.push((t, f64::from(a.pitch)));
+                let y = f64::from(a.yaw);
+                let unwrapped = match last_yaw {
+                    None => y,
+                    Some((raw, acc)) => acc + wrap(y - raw),
+                };
+                last_yaw = Some((y, unwrapped));
+                tr.yaw.push((t, unwrapped));
+            }
+            MavMessage::NAMED_VALUE_FLOAT(n) => {
+                let b: &[u8; 10] = &n.name;
+                let end = b.iter().position(|&c| c == 0).unwrap_or(10);
+                let name = String::from_utf8_lossy(&b[..end]).into_owned();
+                tr.named
+                    .entry(name)
+                    .or_default()
+                    .push((t, f64::from(n.value)));
+            }
+            _ => {}
+        }
+    }
+    let Some(vehicle) = vehicle else {
+        bail!("{}: no vehicle heartbeat in the tlog", file.display());
+    };
+    Ok((tr, vehicle))
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + PI).rem_euclid(2.0 * PI) - PI
+}
+
+const BLUE: RGBColor = RGBColor(31, 119, 180);
+const ORANGE: RGBColor = RGBColor(255, 127, 14);
+const GREY: RGBColor = RGBColor(110, 110, 110);
+
+fn plot(file: &Path, out: &Path, target: Option<u8>, json: bool) -> anyhow::Result<()> {
+    let (tr, vehicle) = read_traces(file, target)?;
+    if tr.pitch.is_empty() {
+        bail!(
+            "{}: no ATTITUDE from system {vehicle}: nothing to plot",
+            file.display()
+        );
+    }
+    let deg = |v: &[(f64, f64)]| -> Vec<(f64, f64)> {
+        v.iter().map(|&(t, x)| (t, x.to_degrees())).collect()
+    };
+    let named = |k: &str| tr.named.get(k).cloned().unwrap_or_default();
+    let panels = vec![
+        Panel {
+            title: "pitch: estimate vs reference".into(),
+            y_label: "θ (deg)",
+            series: vec![
+                Series {
+                    label: "θ estimate (ATTITUDE)",
+                    color: BLUE,
+                    points: deg(&tr.pitch),
+                },
+                Series {
+                    label: "θ_ref (THETA_REF)",
+                    color: GREY,
+                    points: deg(&named("THETA_REF")),
+                },
+            ],
+        },
+        Panel {
+            title: "yaw: estimate vs reference".into(),
+            y_label: "ψ (deg)",
+            series: vec![
+                Series {
+                    label: "ψ estimate (ATTITUDE)",
+                    color: BLUE,
+                    points: deg(&tr.yaw),
+                },
+                Series {
+                    label: "ψ_ref (PSI_REF)",
+                    color: GREY,
+                    points: deg(&named("PSI_REF")),
+                },
+            ],
+        },
+        Panel {
+            title: "estimated actuator gains".into(),
+            y_label: "N m/V",
+            series: vec![
+                Series {
+                    label: "k_pp estimate",
+                    color: BLUE,
+                    points: named("KPP_HAT"),
+                },
+                Series {
+                    label: "k_yy estimate",
+                    color: ORANGE,
+                    points: named("KYY_HAT"),
+                },
+            ],
+        },
+        Panel {
+            title: "motor voltages".into(),
+            y_label: "V",
+            series: vec![
+                Series {
+                    label: "V_pitch",
+                    color: BLUE,
+                    points: named("V_PITCH"),
+                },
+                Series {
+                    label: "V_yaw",
+                    color: ORANGE,
+                    points: named("V_YAW"),
+                },
+            ],
+        },
+    ];
+    let name = file.file_name().map_or_else(
+        || file.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    figure::draw_panels(out, &format!("{name} (system {vehicle})"), &panels, 2)
+        .with_context(|| format!("cannot draw {}", out.display()))?;
+    let span = tr.pitch.last().map_or(0.0, |p| p.0);
+    if json {
+        print_json(serde_json::json!({
+            "out": out.display().to_string(),
+            "attitude_samples": tr.pitch.len(),
+            "named_samples": tr.named.values().map(Vec::len).sum::<usize>(),
+            "seconds": span,
+        }));
+    } else {
+        println!(
+            "wrote {} ({} ATTITUDE samples over {span:.1} s)",
+            out.display(),
+            tr.pitch.len()
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aero_bridge::mav::mavlink;
+    use aero_bridge::mav::mavlink::dialects::common::*;
+    use aero_bridge::mav::tlog::TlogWriter;
+
+    fn frame(sysid: u8, seq: u8, msg: &MavMessage) -> Vec<u8> {
+        let mut buf = Vec::new();
+        let h = mavlink::MavHeader {
+            system_id: u32::from(sysid),
+            component_id: 1,
+            sequence: seq,
+        };
+        mavlink::write_v2_msg(&mut buf, h, msg).unwrap();
+        buf
+    }
+
+    #[test]
+    fn traces_keep_the_vehicle_only_and_unwrap_yaw() {
+        let mut w = TlogWriter::new(Vec::new());
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        let gcs = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            ..Default::default()
+        });
+        w.write(1_000_000, &frame(255, 0, &gcs)).unwrap();
+        w.write(2_000_000, &frame(7, 0, &hb)).unwrap();
+        for (i, yaw) in [3.0f32, -3.0, -2.5].into_iter().enumerate() {
+            let att = MavMessage::ATTITUDE(ATTITUDE_DATA {
+                pitch: 0.1,
+                yaw,
+                ..Default::default()
+            });
+            w.write(2_500_000 + i as u64 * 100_000, &frame(7, 1 + i as u8, &att))
+                .unwrap();
+            w.write(2_500_001, &frame(255, 9, &att)).unwrap();
+        }
+        let dir = std::env::temp_dir().join(format!("aero-plot-unit-{}", std::process::id()));
+        std::fs::write(&dir, w.into_inner()).unwrap();
+        let (tr, vehicle) = read_traces(&dir, None).unwrap();
+        let _ = std::fs::remove_file(&dir);
+        assert_eq!(vehicle, 7);
+        assert_eq!(
+            tr.pitch.len(),
+            3,
+            "the ground station's frames are not the vehicle's"
+        );
+        assert!(
+            (tr.pitch[0].0 - 0.5).abs() < 1e-9,
+            "time from the first vehicle record"
+        );
+        let y: Vec<f64> = tr.yaw.iter().map(|p| p.1).collect();
+        assert!((y[1] - (2.0 * PI - 3.0)).abs() < 1e-5, "{y:?}");
+        assert!((y[2] - (2.0 * PI - 2.5)).abs() < 1e-5, "{y:?}");
+    }
+}
