@@ -65,6 +65,9 @@ use std::sync::Arc;
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 
+/// The `mavlink` crate whose types this API hands out (`tlog::TlogRecord::message`).
+pub use mavlink;
+
 pub use config::{Endpoint, StreamRates, VehicleConfig, load_signing_key, parse_signing_key};
 pub use counters::{CountersSnapshot, VehicleCounters};
 pub use params::ParamDef;
