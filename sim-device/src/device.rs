@@ -165,7 +165,12 @@ impl DeviceConfig {
                 return bad(format!("truth parameter {name} = {v} must be positive"));
             }
         }
-        for (name, v) in [("m", p.m), ("l_cm", p.l_cm), ("d_vp", p.d_vp), ("d_vy", p.d_vy)] {
+        for (name, v) in [
+            ("m", p.m),
+            ("l_cm", p.l_cm),
+            ("d_vp", p.d_vp),
+            ("d_vy", p.d_vy),
+        ] {
             if v < 0.0 {
                 return bad(format!("truth parameter {name} = {v} must not be negative"));
             }
@@ -513,9 +518,7 @@ impl Device {
     }
 
     fn check_watchdog(&mut self, now: Instant) {
-        if self.armed
-            && !self.tripped
-            && self.tick - self.last_command_tick >= self.watchdog_ticks
+        if self.armed && !self.tripped && self.tick - self.last_command_tick >= self.watchdog_ticks
         {
             self.tripped = true;
             self.enabled = false;
@@ -559,7 +562,9 @@ impl Device {
     }
 
     fn heartbeat(&self) -> Heartbeat {
-        let rx_errors = self.rx_errors_total().saturating_sub(self.rx_errors_at_boot);
+        let rx_errors = self
+            .rx_errors_total()
+            .saturating_sub(self.rx_errors_at_boot);
         Heartbeat {
             uptime_ms: ((self.since_boot() as f64 * self.dt * 1e3).round() as u64) as u32,
             status: self.status(),

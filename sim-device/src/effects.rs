@@ -208,7 +208,8 @@ impl Plant {
                     let decay = (-dt / lag.tau_s).exp();
                     let mean_weight = lag.tau_s / dt * (1.0 - decay);
                     let start = self.effective;
-                    self.effective = std::array::from_fn(|i| held[i] + (start[i] - held[i]) * decay);
+                    self.effective =
+                        std::array::from_fn(|i| held[i] + (start[i] - held[i]) * decay);
                     std::array::from_fn(|i| held[i] + (start[i] - held[i]) * mean_weight)
                 }
                 None => held,

@@ -151,7 +151,10 @@ impl FaultInjector {
 pub fn flip_bit_in_frame(frame: &mut [u8], pick: u32) -> bool {
     // The frame may be led by a delimiter as well as ended by one.
     let mut i = frame.iter().position(|&b| b != 0).unwrap_or(frame.len());
-    let body = frame.iter().rposition(|&b| b != 0).map_or(0, |last| last + 1);
+    let body = frame
+        .iter()
+        .rposition(|&b| b != 0)
+        .map_or(0, |last| last + 1);
     // COBS: each code byte `c` is followed by `c - 1` data bytes; code bytes are the
     // structure, so they are left alone.
     let mut data = [0usize; 64];
@@ -184,15 +187,18 @@ pub fn flip_bit_in_frame(frame: &mut [u8], pick: u32) -> bool {
 /// The COBS bytes of an encoded frame, without its delimiters (what `decode_frame` takes).
 pub fn frame_body(frame: &mut [u8]) -> &mut [u8] {
     let start = frame.iter().position(|&b| b != 0).unwrap_or(frame.len());
-    let end = frame.iter().rposition(|&b| b != 0).map_or(start, |last| last + 1);
+    let end = frame
+        .iter()
+        .rposition(|&b| b != 0)
+        .map_or(start, |last| last + 1);
     &mut frame[start..end]
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use aero_bridge::rig::proto::{FrameError, Heartbeat, Message, Status, encode_frame};
     use aero_bridge::rig::proto::{FrameDecoder, serial::MAX_WIRE_LEN};
+    use aero_bridge::rig::proto::{FrameError, Heartbeat, Message, Status, encode_frame};
     use rand::SeedableRng;
 
     #[test]
@@ -208,7 +214,11 @@ mod tests {
             let mut bytes = [0u8; MAX_WIRE_LEN];
             let len = frame.as_bytes().len();
             bytes[..len].copy_from_slice(frame.as_bytes());
-            assert!(flip_bit_in_frame(&mut bytes[..len], pick), "{:02x?}", frame.as_bytes());
+            assert!(
+                flip_bit_in_frame(&mut bytes[..len], pick),
+                "{:02x?}",
+                frame.as_bytes()
+            );
             assert_ne!(&bytes[..len], frame.as_bytes());
             let mut decoder = FrameDecoder::new();
             let mut input = &bytes[..len];
@@ -236,8 +246,7 @@ mod tests {
         assert_ne!(a, fates(4));
         let dropped = a.iter().filter(|f| **f == TxFate::Drop).count();
         assert!((850..1150).contains(&dropped), "{dropped}");
-        let none = FaultInjector::new(FaultConfig::default(), StdRng::seed_from_u64(3))
-            .rx();
+        let none = FaultInjector::new(FaultConfig::default(), StdRng::seed_from_u64(3)).rx();
         assert_eq!(none, RxFate::Keep);
     }
 

@@ -178,7 +178,10 @@ impl Cli {
             angle_noise_std: self.angle_noise,
         };
         if !(self.delay_ms.is_finite() && self.delay_ms >= 0.0) {
-            bail!("--delay-ms {} must be a number of milliseconds ≥ 0", self.delay_ms);
+            bail!(
+                "--delay-ms {} must be a number of milliseconds ≥ 0",
+                self.delay_ms
+            );
         }
         let faults = FaultConfig {
             drop_rx: self.drop_rx,
@@ -233,9 +236,7 @@ async fn open(cli: &Cli) -> Result<(Wire, String)> {
                 format!("{host}:{port}")
             };
             let wire = Wire::bind_udp(&bind).await?;
-            let bound = wire
-                .local_addr()
-                .map_or(bind, |a| a.to_string());
+            let bound = wire.local_addr().map_or(bind, |a| a.to_string());
             (wire, format!("udp:{bound}"))
         }
         LinkUri::Can { .. } => {

@@ -85,11 +85,7 @@ impl Sensors {
             let (theta, [theta_dot, psi_dot]) = (state.q[0], state.q_dot);
             // Body rates in the beam frame of `proto::Gyro`: pitching tilts the yaw rate
             // from z into x.
-            let true_rates = [
-                -psi_dot * theta.sin(),
-                theta_dot,
-                psi_dot * theta.cos(),
-            ];
+            let true_rates = [-psi_dot * theta.sin(), theta_dot, psi_dot * theta.cos()];
             let mut rates = [0.0; 3];
             for i in 0..3 {
                 let noise = if g.noise_std > 0.0 {

@@ -181,10 +181,12 @@ impl Wire {
     /// Binds a UDP socket at `addr` (port 0 picks a free one) and answers whoever last
     /// sent it a good frame.
     pub async fn bind_udp(addr: &str) -> Result<Self, LinkError> {
-        let socket = UdpSocket::bind(addr).await.map_err(|source| LinkError::Open {
-            uri: format!("udp:{addr}"),
-            source,
-        })?;
+        let socket = UdpSocket::bind(addr)
+            .await
+            .map_err(|source| LinkError::Open {
+                uri: format!("udp:{addr}"),
+                source,
+            })?;
         Ok(Wire::new(Kind::Udp {
             socket,
             peer: None,

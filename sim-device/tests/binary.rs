@@ -78,10 +78,7 @@ async fn lockstep_voltage_step_matches_the_rig_in_process() {
         } else {
             [FINE_COUNTS_PER_REV; 2]
         };
-        assert_eq!(
-            [info.pitch_counts_per_rev, info.yaw_counts_per_rev],
-            cpr
-        );
+        assert_eq!([info.pitch_counts_per_rev, info.yaw_counts_per_rev], cpr);
         let mut s = host.sample_after(None).await;
         assert_eq!((s.seq, s.timestamp_us, s.pitch_counts), (0, 0, 0));
         let volts = [4.0, -3.0];
@@ -105,7 +102,11 @@ async fn lockstep_voltage_step_matches_the_rig_in_process() {
         }
         // The step really moved the beam: pitched up, and yawed (the cross-coupling
         // `k_yp` slightly outweighs the yaw voltage).
-        assert!(rig.state.q[0] > 0.1 && rig.state.q[1] > 0.01, "{:?}", rig.state);
+        assert!(
+            rig.state.q[0] > 0.1 && rig.state.q[1] > 0.01,
+            "{:?}",
+            rig.state
+        );
         let summary = dev.stop();
         assert_eq!(summary.get("commands"), 600);
         assert_eq!(summary.get("watchdog_trips"), 0);
@@ -227,7 +228,16 @@ async fn lockstep_runs_are_bit_identical_for_a_seed() {
 /// it sent can be accounted for at the host.
 async fn corruption_is_counted_and_survived(link: &[&str]) {
     let mut args = link.to_vec();
-    args.extend(["--corrupt", "0.05", "--seed", "5", "--stall-at", "1.5", "--stall-for", "1000"]);
+    args.extend([
+        "--corrupt",
+        "0.05",
+        "--seed",
+        "5",
+        "--stall-at",
+        "1.5",
+        "--stall-for",
+        "1000",
+    ]);
     let mut dev = Device::spawn(&args);
     let mut host = Host::connect(&dev.uri()).await;
     host.hello().await;

@@ -94,6 +94,19 @@ impl Host {
             .expect("send command");
     }
 
+    /// Waits for the next heartbeat (kept in `heartbeats`); samples on the way are dropped.
+    pub async fn next_heartbeat(&mut self) {
+        loop {
+            match self.recv_any().await {
+                Message::Heartbeat(h) => {
+                    self.heartbeats.push(h);
+                    return;
+                }
+                other => self.note(other),
+            }
+        }
+    }
+
     /// Everything still arriving until the link has been quiet for `quiet`.
     pub async fn drain(&mut self, quiet: Duration) {
         while let Ok(Ok(m)) = tokio::time::timeout(quiet, self.link.recv()).await {
