@@ -39,12 +39,31 @@ pub struct ScenarioConfig {
     pub initial_state: [f64; 4],
 }
 
-/// Gaussian noise added to the measured angles.
+/// What corrupts the measured angles.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NoiseConfig {
-    /// Standard deviation on both measured angles (rad).
+    /// Standard deviation of Gaussian noise on both measured angles (rad).
     pub angle_std_rad: f64,
+    /// Resolution of the voltage command on the wire (V; the rig protocol carries
+    /// millivolts, so 0.001 mirrors it); 0 = exact.
+    pub voltage_resolution_v: f64,
+    /// Encoder counts per revolution `[pitch, yaw]` to quantize the measured
+    /// angles to, as a real rig does (AERO 2: `[2880, 4096]`); absent = exact.
+    pub quantize_counts_per_rev: Option<[u32; 2]>,
+}
+
+impl NoiseConfig {
+    fn measure(&self, angle: f64, axis: usize, noise: f64) -> f64 {
+        let y = angle + noise;
+        match self.quantize_counts_per_rev {
+            Some(cpr) => {
+                let per_count = std::f64::consts::TAU / f64::from(cpr[axis]);
+                (y / per_count).round() * per_count
+            }
+            None => y,
+        }
+    }
 }
 
 impl Default for ScenarioConfig {
@@ -145,11 +164,26 @@ impl ScenarioConfig {
                 self.rate_hz
             ));
         }
+        if !(self.noise.voltage_resolution_v.is_finite()
+            && (0.0..=1.0).contains(&self.noise.voltage_resolution_v))
+        {
+            return range(format!(
+                "noise.voltage_resolution_v = {} is out of range [0, 1] V",
+                self.noise.voltage_resolution_v
+            ));
+        }
         if !(self.noise.angle_std_rad.is_finite() && self.noise.angle_std_rad >= 0.0) {
             return range(format!(
                 "noise.angle_std_rad = {} is out of range [0, inf)",
                 self.noise.angle_std_rad
             ));
+        }
+        if self
+            .noise
+            .quantize_counts_per_rev
+            .is_some_and(|c| c.contains(&0))
+        {
+            return range("noise.quantize_counts_per_rev must be > 0 on both axes".into());
         }
         if let Some(v) = self.initial_state.iter().find(|v| !v.is_finite()) {
             return range(format!("initial_state has {v}: every entry must be finite"));
@@ -361,17 +395,21 @@ pub fn run(
     for k in 0..n {
         let t = k as f64 * dt;
         let s = rig.state;
-        let y = if cfg.noise.angle_std_rad > 0.0 {
-            Vector2::new(
-                s.q[0] + noise.sample(&mut rng),
-                s.q[1] + noise.sample(&mut rng),
-            )
+        let (n0, n1) = if cfg.noise.angle_std_rad > 0.0 {
+            (noise.sample(&mut rng), noise.sample(&mut rng))
         } else {
-            Vector2::new(s.q[0], s.q[1])
+            (0.0, 0.0)
         };
+        let y = Vector2::new(
+            cfg.noise.measure(s.q[0], 0, n0),
+            cfg.noise.measure(s.q[1], 1, n1),
+        );
         let r = cfg.reference.eval(t);
         let out = loop_.correct_and_control(&y, &r);
-        let u = out.control.u;
+        let u = match cfg.noise.voltage_resolution_v {
+            q if q > 0.0 => out.control.u.map(|v| (v / q).round() * q),
+            _ => out.control.u,
+        };
         let x_hat = loop_.ekf.state();
         let (kpp_hat, kyy_hat) = loop_.ekf.gains();
         let row = Row {
@@ -516,6 +554,23 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("truth.") && err.contains("i_p"), "{err}");
+    }
+
+    #[test]
+    fn quantization_rounds_measurements_and_voltages() {
+        let mut cfg = Case::Identified.preset();
+        cfg.duration_s = 2.0;
+        cfg.noise.quantize_counts_per_rev = Some([2880, 4096]);
+        cfg.noise.voltage_resolution_v = 0.001;
+        let (_, rows) = run_recorded(&cfg, None, |_| {}).unwrap();
+        let per = std::f64::consts::TAU / 2880.0;
+        assert!(rows.iter().any(|r| r.y[0] != 0.0));
+        for r in &rows {
+            let counts = r.y[0] / per;
+            assert!((counts - counts.round()).abs() < 1e-6, "{}", r.y[0]);
+            assert!((r.x[0] - r.y[0]).abs() <= 0.5 * per + 1e-12);
+            assert!((r.vp * 1000.0 - (r.vp * 1000.0).round()).abs() < 1e-6, "{}", r.vp);
+        }
     }
 
     #[test]
