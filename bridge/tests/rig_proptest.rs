@@ -190,11 +190,9 @@ proptest! {
     fn serial_decoder_survives_anything(bytes in proptest::collection::vec(any::<u8>(), 0..2048), chunk in 1usize..300) {
         let mut decoder = FrameDecoder::new();
         for c in bytes.chunks(chunk) {
-            for outcome in decoder.decode(c) {
-                // Whatever comes out is a typed outcome; a message must re-encode.
-                if let Ok(m) = outcome {
-                    prop_assert!(encode_frame(&m).is_ok());
-                }
+            // Whatever comes out is a typed outcome; a message must re-encode.
+            for m in decoder.decode(c).flatten() {
+                prop_assert!(encode_frame(&m).is_ok());
             }
         }
         // After any input, one delimiter and a good frame are decoded.

@@ -70,7 +70,7 @@ impl CanConfig {
 
     /// A configuration with the given base identifier.
     pub const fn new(base_id: u32) -> Result<Self, CanConfigError> {
-        if base_id % ID_SPAN as u32 != 0 || base_id > 0x7f0 {
+        if !base_id.is_multiple_of(ID_SPAN as u32) || base_id > 0x7f0 {
             return Err(CanConfigError(base_id));
         }
         Ok(CanConfig {
