@@ -265,11 +265,31 @@ struct Traces {
     named: BTreeMap<String, Vec<(f64, f64)>>,
 }
 
+/// The system id of the first vehicle (not GCS) heartbeat in the file.
+fn first_vehicle(file: &Path) -> anyhow::Result<Option<u8>> {
+    let reader =
+        TlogReader::open(file).with_context(|| format!("cannot open {}", file.display()))?;
+    for rec in reader.map_while(Result::ok) {
+        if let MavMessage::HEARTBEAT(hb) = &rec.message
+            && hb.mavtype != MavType::MAV_TYPE_GCS
+        {
+            return Ok(Some(rec.header.system_id.min(255) as u8));
+        }
+    }
+    Ok(None)
+}
+
 fn read_traces(file: &Path, target: Option<u8>) -> anyhow::Result<(Traces, u8)> {
+    // Two passes: a recording starts mid-stream, up to a second before the first
+    // heartbeat says whose frames are whose, and that second belongs in the plot.
+    let vehicle = match target {
+        Some(t) => t,
+        None => first_vehicle(file)?
+            .with_context(|| format!("{}: no vehicle heartbeat in the tlog", file.display()))?,
+    };
     let reader =
         TlogReader::open(file).with_context(|| format!("cannot open {}", file.display()))?;
     let mut tr = Traces::default();
-    let mut vehicle = target;
     let mut t0 = None;
     // ATTITUDE carries yaw wrapped to ±π; unwrapping keeps a spinning rig a line
     // rather than a saw-tooth next to its (unwrapped) reference.
@@ -283,15 +303,7 @@ fn read_traces(file: &Path, target: Option<u8>) -> anyhow::Result<(Traces, u8)> 
                 break;
             }
         };
-        let sysid = rec.header.system_id.min(255) as u8;
-        if vehicle.is_none()
-            && let MavMessage::HEARTBEAT(hb) = &rec.message
-            && hb.mavtype != MavType::MAV_TYPE_GCS
-        {
-            vehicle = Some(sysid);
-        }
-        // Before the first vehicle heartbeat we cannot tell vehicle from ground.
-        if vehicle != Some(sysid) {
+        if rec.header.system_id != u32::from(vehicle) {
             continue;
         }
         let t0 = *t0.get_or_insert(rec.timestamp_us);
@@ -319,9 +331,6 @@ fn read_traces(file: &Path, target: Option<u8>) -> anyhow::Result<(Traces, u8)> 
             _ => {}
         }
     }
-    let Some(vehicle) = vehicle else {
-        bail!("{}: no vehicle heartbeat in the tlog", file.display());
-    };
     Ok((tr, vehicle))
 }
 

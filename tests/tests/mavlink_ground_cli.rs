@@ -1,0 +1,174 @@
+//! `aero ground` against `aero run`: Rust on both ends of the link.
+
+use std::time::Instant;
+
+use aero_controller::daemon::params::param_defs;
+use aero_tests::mav::*;
+
+fn conn(d: &Daemon) -> String {
+    d.gcs()
+}
+
+/// `aero ground ARGS… --connect <daemon> --json`, expected to succeed.
+fn ok(d: &Daemon, args: &[&str]) -> serde_json::Value {
+    let c = conn(d);
+    let mut a = args.to_vec();
+    a.extend_from_slice(&["--connect", &c, "--json"]);
+    let out = ground(&a);
+    assert!(out.status.success(), "aero ground {args:?}: {out}");
+    out.json()
+}
+
+/// Same, expected to fail; returns stderr.
+fn refused(d: &Daemon, args: &[&str]) -> String {
+    let c = conn(d);
+    let mut a = args.to_vec();
+    a.extend_from_slice(&["--connect", &c]);
+    let out = ground(&a);
+    assert!(
+        !out.status.success(),
+        "aero ground {args:?} should have failed: {out}"
+    );
+    assert_eq!(out.status.code(), Some(1), "{out}");
+    out.stderr
+}
+
+fn value(v: &serde_json::Value) -> f64 {
+    v["value"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no value: {v}"))
+}
+
+#[test]
+fn params_get_set_arm_disarm_and_refusals() {
+    let d = Daemon::start(&[]);
+
+    let want = param_defs(&daemon_config(""));
+    let p = ok(&d, &["params"]);
+    assert_eq!(p["count"], want.len(), "{p}");
+    let names: Vec<&str> = want.iter().map(|d| d.name.as_str()).collect();
+    assert_eq!(p["names_by_index"], serde_json::json!(names), "{p}");
+    assert_eq!(p["params"]["CTL_K2"], 7.0, "{p}");
+
+    assert_eq!(value(&ok(&d, &["get", "CTL_K2"])), 7.0);
+    assert_eq!(value(&ok(&d, &["set", "CTL_K2", "9.5"])), 9.5);
+    assert_eq!(value(&ok(&d, &["get", "CTL_K2"])), 9.5, "the set stuck");
+    assert_eq!(
+        value(&ok(&d, &["set", "REF_Y_OFS", "-0.2"])),
+        -0.2_f32 as f64
+    );
+
+    let why = refused(&d, &["set", "CTL_K2", "5000"]);
+    assert!(why.contains("refused") && why.contains("CTL_K2"), "{why}");
+    assert_eq!(
+        value(&ok(&d, &["get", "CTL_K2"])),
+        9.5,
+        "a refused set changed it"
+    );
+    // Short names: the vehicle's "unknown parameter" text for a long one spans two
+    // STATUSTEXT chunks, and bridge::ground matches the first chunk only (so a long
+    // unknown name ends in a timeout instead).
+    let why = refused(&d, &["set", "NOPE", "1"]);
+    assert!(why.contains("no parameter 'NOPE'"), "{why}");
+    let why = refused(&d, &["get", "NOPE"]);
+    assert!(why.contains("no parameter 'NOPE'"), "{why}");
+    let why = refused(&d, &["set", "SAFE_PITCH_DEG", "30"]);
+    assert!(
+        why.contains("SAFE_PITCH_DEG") && why.contains("rejected"),
+        "armed: {why}"
+    );
+
+    ok(&d, &["disarm"]);
+    let w = ok(&d, &["watch", "--duration", "2.5"]);
+    assert_eq!(w["armed"], false, "{w}");
+    assert_eq!(value(&ok(&d, &["set", "SAFE_PITCH_DEG", "30"])), 30.0);
+    ok(&d, &["arm"]);
+    let w = ok(&d, &["watch", "--duration", "2.5"]);
+    assert_eq!(w["armed"], true, "{w}");
+    assert!(w["heartbeats"].as_u64().unwrap() >= 1, "{w}");
+    assert!(w["named"]["KPP_HAT"].as_f64().is_some(), "{w}");
+
+    let s = d.stop();
+    assert_eq!(s["state"], "ARMED", "{s}");
+    assert_loop_kept_its_rate(&s, 3.0);
+}
+
+#[test]
+fn silence_is_a_timeout_with_a_clear_message() {
+    let port = free_udp_port();
+    let t = Instant::now();
+    let out = ground(&[
+        "get",
+        "CTL_K1",
+        "--connect",
+        &format!("udpin:127.0.0.1:{port}"),
+        "--timeout",
+        "1",
+    ]);
+    assert_eq!(out.status.code(), Some(1), "{out}");
+    assert!(out.stderr.contains("no answer from the vehicle"), "{out}");
+    assert!(
+        t.elapsed().as_secs_f64() < 20.0,
+        "the timeout was not honoured"
+    );
+}
+
+fn assert_png(path: &std::path::Path) {
+    let png = std::fs::read(path).expect("the PNG was written");
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "not a PNG");
+    // A blank 1600x900 canvas compresses to a few kB; four drawn panels with axes,
+    // labels and lines do not.
+    assert!(png.len() > 40_000, "{} bytes: nothing drawn?", png.len());
+}
+
+#[test]
+fn record_then_plot_and_plot_the_daemons_own_tlog() {
+    let own = temp_path("daemon").with_extension("tlog");
+    let d = Daemon::start(&["--tlog", own.to_str().unwrap()]);
+    let tlog = temp_path("ground-record").with_extension("tlog");
+    let png = temp_path("ground-plot").with_extension("png");
+    let r = ok(&d, &["record", tlog.to_str().unwrap(), "--duration", "3"]);
+    // ~50 ATTITUDE + 80 named values + heartbeats and SYS_STATUS a second.
+    assert!(r["frames"].as_u64().unwrap() > 200, "{r}");
+    let s = d.stop();
+    assert_eq!(s["state"], "ARMED", "{s}");
+
+    let out = ground(&[
+        "plot",
+        tlog.to_str().unwrap(),
+        "-o",
+        png.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{out}");
+    let p = out.json();
+    assert!(p["attitude_samples"].as_u64().unwrap() > 60, "{p}");
+    assert!((2.0..=4.0).contains(&p["seconds"].as_f64().unwrap()), "{p}");
+    assert_png(&png);
+
+    let png2 = temp_path("daemon-plot").with_extension("png");
+    let out = ground(&[
+        "plot",
+        own.to_str().unwrap(),
+        "-o",
+        png2.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{out}");
+    assert_png(&png2);
+
+    // Not a tlog: an error, not a blank figure.
+    let junk = temp_path("junk").with_extension("tlog");
+    std::fs::write(&junk, b"definitely not MAVLink").unwrap();
+    let out = ground(&["plot", junk.to_str().unwrap(), "-o", png.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1), "{out}");
+    assert!(out.stderr.contains("no vehicle heartbeat"), "{out}");
+
+    if std::env::var_os("AERO_KEEP_PLOTS").is_none() {
+        for f in [&own, &tlog, &png, &png2, &junk] {
+            let _ = std::fs::remove_file(f);
+        }
+    } else {
+        eprintln!("plots kept: {} {}", png.display(), png2.display());
+    }
+}
