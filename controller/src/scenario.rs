@@ -569,7 +569,11 @@ mod tests {
             let counts = r.y[0] / per;
             assert!((counts - counts.round()).abs() < 1e-6, "{}", r.y[0]);
             assert!((r.x[0] - r.y[0]).abs() <= 0.5 * per + 1e-12);
-            assert!((r.vp * 1000.0 - (r.vp * 1000.0).round()).abs() < 1e-6, "{}", r.vp);
+            assert!(
+                (r.vp * 1000.0 - (r.vp * 1000.0).round()).abs() < 1e-6,
+                "{}",
+                r.vp
+            );
         }
     }
 

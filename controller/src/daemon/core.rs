@@ -61,8 +61,11 @@ pub struct LoopRow {
 pub enum Skip {
     /// No handshake yet: counts cannot be turned into radians.
     NoDeviceInfo,
-    /// Older than the last one (reordered or duplicated).
+    /// Older than the last one (reordered).
     Stale,
+    /// The last sample again: the device re-sent it because our answer was lost.
+    /// Answer with [`Core::last_command`]; the estimate must not step twice.
+    Duplicate,
 }
 
 #[derive(Clone, Debug)]
@@ -81,6 +84,7 @@ pub struct Core {
     /// The voltage sent with the last command (what the device holds).
     last_u: Input,
     cmd_seq: u32,
+    last_command: Option<VoltageCommand>,
     device_time_s: f64,
     /// Device time at which the current arming began: the reference starts there.
     armed_at_s: f64,
@@ -109,6 +113,7 @@ impl Core {
             period_s: 1e-3,
             last_u: Input::zeros(),
             cmd_seq: 0,
+            last_command: None,
             device_time_s: 0.0,
             armed_at_s: 0.0,
             armed_samples: 0,
@@ -179,6 +184,7 @@ impl Core {
         self.last_ts_us = None;
         self.predicted_s = 0.0;
         self.last_u = Input::zeros();
+        self.last_command = None;
         // New encoder zero: the old state estimate is meaningless; the gains are not.
         self.fl.ekf.reset_state();
     }
@@ -189,6 +195,9 @@ impl Core {
         let mut transition = None;
         if let (Some(last), Some(last_ts)) = (self.last_seq, self.last_ts_us) {
             let ahead = s.seq.wrapping_sub(last) as i32;
+            if ahead == 0 && self.last_command.is_some() {
+                return Err(Skip::Duplicate);
+            }
             if ahead <= 0 {
                 if s.seq < REBOOT_SEQ_WINDOW && last > 2 * REBOOT_SEQ_WINDOW {
                     transition = self.safety.fault(Fault::DeviceReboot);
@@ -254,6 +263,7 @@ impl Core {
         } else {
             Input::zeros()
         };
+        self.last_command = Some(command);
         let x_hat = self.fl.ekf.state();
         let (kpp_hat, kyy_hat) = self.fl.ekf.gains();
         Ok(SampleOutput {
@@ -312,6 +322,11 @@ impl Core {
             return Some(Fault::DeviceWatchdog);
         }
         None
+    }
+
+    /// The command that answered the last sample (to repeat for a duplicate).
+    pub fn last_command(&self) -> Option<VoltageCommand> {
+        self.last_command
     }
 
     /// Call once the command is on the wire: propagates the estimate with the

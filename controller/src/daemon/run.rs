@@ -12,13 +12,13 @@ use aero_bridge::mav::{
     VehicleState,
 };
 use aero_bridge::rig::link::{Link, LinkCounters, LinkStats, LinkUri, mem_pair};
-use aero_bridge::rig::proto::{Hello, Message};
+use aero_bridge::rig::proto::{FaultCode, Hello, Message};
 use anyhow::Context;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
 
 use super::config::DaemonConfig;
-use super::core::{Core, LoopRow};
+use super::core::{Core, LoopRow, Skip};
 use super::latency::{LatencyStats, Percentiles};
 use super::params;
 use super::recorder::{Record, Recorder};
@@ -237,6 +237,7 @@ pub async fn run(
     let mut retry_at = Instant::now();
     let mut transitions = 0u32;
     let mut reconnects = 0u32;
+    let mut ever_connected = false;
     let mut session_samples = 0u64;
     let mut auto_arm = opts.arm;
     let mut snapshot = Telemetry::default();
@@ -295,6 +296,14 @@ pub async fn run(
                         }
                         let out = match core.on_sample(&s) {
                             Ok(out) => out,
+                            Err(Skip::Duplicate) => {
+                                // Our answer was lost and the device asks again.
+                                if let (Some(l), Some(c)) = (link.as_mut(), core.last_command()) {
+                                    let _ = l.send(&Message::Command(c)).await;
+                                }
+                                phase = Phase::Streaming { last: now, timed_out: false };
+                                continue;
+                            }
                             Err(_) => continue,
                         };
                         let computed = Instant::now();
@@ -334,13 +343,24 @@ pub async fn run(
                         }
                     }
                     Ok(Message::Info(info)) => {
+                        let _ = events_tx.try_send(format!(
+                            "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
+                            info.device_id, info.version, info.pitch_counts_per_rev,
+                            info.yaw_counts_per_rev, info.sample_rate_hz
+                        ));
                         note(core.on_device_info(info), &events_tx, &mav_end.status);
                         phase = Phase::Streaming { last: now, timed_out: false };
                         session_samples = 0;
                         backoff = Duration::from_millis(cfg.link.reconnect_backoff_ms[0]);
                     }
                     Ok(Message::Fault(f)) => {
-                        note(core.on_device_fault(format!("code 0x{:04x}, detail {}", f.code.0, f.detail)), &events_tx, &mav_end.status);
+                        let what = format!("code 0x{:04x}, detail {}", f.code.0, f.detail);
+                        // The device cutting motors we were not driving is no fault of ours.
+                        if f.code == FaultCode::WATCHDOG && core.state() != SafetyState::Armed {
+                            let _ = events_tx.try_send(format!("device watchdog while not armed ({what})"));
+                        } else {
+                            note(core.on_device_fault(what), &events_tx, &mav_end.status);
+                        }
                     }
                     Ok(_) => {}
                     Err(e) => {
@@ -362,7 +382,10 @@ pub async fn run(
                     Phase::Closed => {
                         match Link::connect(&uri).await {
                             Ok(mut l) => {
-                                reconnects += 1;
+                                if ever_connected {
+                                    reconnects += 1;
+                                }
+                                ever_connected = true;
                                 let _ = l.send(&Message::Hello(Hello::default())).await;
                                 stats = Some(l.stats());
                                 link = Some(l);

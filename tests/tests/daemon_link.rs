@@ -1,0 +1,366 @@
+//! `aero run` against `aero-sim-device` in its own process, over a real pty and
+//! real UDP loopback: identification, failsafe on a lost, stalled or rebooted
+//! device, the pitch envelope, and a lossy, corrupting link.
+
+use std::time::Duration;
+
+use aero_tests::procs::{Csv, Exited, Proc, free_udp_port, scratch};
+
+const TRUE_KPP: f64 = 0.0137;
+const TRUE_KYY: f64 = 0.0125;
+const SECONDS: f64 = 40.0;
+
+fn json_f64(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no number {key} in {v}"))
+}
+
+/// The device's truth differs from the daemon's design model (Table 1, 0.01144);
+/// both quantize like the real rig (encoders, millivolts).
+fn lockstep_device(link: &[&str]) -> Proc {
+    let kpp = TRUE_KPP.to_string();
+    let kyy = TRUE_KYY.to_string();
+    let mut args = link.to_vec();
+    args.extend([
+        "--lockstep",
+        "--quantize",
+        "--seed",
+        "3",
+        "--k-pp",
+        &kpp,
+        "--k-yy",
+        &kyy,
+    ]);
+    Proc::spawn("aero-sim-device", &args)
+}
+
+/// Runs the daemon over `link` for [`SECONDS`] of device time and checks it
+/// against the same scenario run in-process by `aero sim`.
+fn identify_and_compare(test: &str, link_args: &[&str], link_uri: impl Fn(&str) -> String) {
+    let dir = scratch(test);
+    let device = lockstep_device(link_args);
+    let first = device.first_line(Duration::from_secs(20));
+    let record = dir.join("run.csv");
+    let duration = SECONDS.to_string();
+    // Lockstep has no clock to keep: a generous timeout keeps a loaded machine's
+    // scheduling hiccups from ending the run (timeouts have their own tests).
+    let run_cfg = dir.join("run.toml");
+    std::fs::write(&run_cfg, "[link]\nsample_timeout_ms = 500.0\n").unwrap();
+    let daemon = Proc::spawn(
+        "aero",
+        &[
+            "run",
+            "--config",
+            run_cfg.to_str().unwrap(),
+            "--link",
+            &link_uri(&first),
+            "--arm",
+            "--no-mavlink",
+            "--quiet",
+            "--json",
+            "--duration",
+            &duration,
+            "--record",
+            record.to_str().unwrap(),
+        ],
+    );
+    let run = daemon.wait(Duration::from_secs(300));
+    assert!(run.success, "aero run failed\n{}", run.stderr);
+    let summary = run.json();
+    assert_eq!(summary["state"], "ARMED", "{summary}");
+    let (kpp, kyy) = (json_f64(&summary, "kpp_hat"), json_f64(&summary, "kyy_hat"));
+    assert!(
+        (kpp / TRUE_KPP - 1.0).abs() < 0.02,
+        "k_pp {kpp} vs {TRUE_KPP}"
+    );
+    assert!(
+        (kyy / TRUE_KYY - 1.0).abs() < 0.02,
+        "k_yy {kyy} vs {TRUE_KYY}"
+    );
+    assert!(json_f64(&summary, "samples") >= SECONDS * 1000.0);
+    let device_out = device.terminate(Duration::from_secs(20));
+    assert!(device_out.success, "{}", device_out.stderr);
+
+    // The same situation in one process: same truth, guess, quantization, rate.
+    let cfg = dir.join("sim.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "duration_s = {SECONDS}\n[model]\nk_pp = 0.01144\nk_yy = 0.01144\n\
+             [truth]\nk_pp = {TRUE_KPP}\nk_yy = {TRUE_KYY}\n\
+             [noise]\nquantize_counts_per_rev = [2880, 4096]\nvoltage_resolution_v = 0.001\n"
+        ),
+    )
+    .unwrap();
+    let sim = Proc::spawn(
+        "aero",
+        &[
+            "sim",
+            "--case",
+            "2",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+    )
+    .wait(Duration::from_secs(120));
+    assert!(sim.success, "aero sim failed\n{}", sim.stderr);
+
+    // Tracking as the controller sees it (estimate vs reference): the daemon does
+    // not know the true angle, only the quantized one.
+    let daemon_csv = Csv::read(&record);
+    let sim_csv = Csv::read(&dir.join("case2.csv"));
+    let window = (SECONDS / 2.0, SECONDS);
+    for (est, reference) in [("theta_hat", "theta_ref"), ("psi_hat", "psi_ref")] {
+        let d = daemon_csv.rms_diff(est, reference, window.0, window.1);
+        let s = sim_csv.rms_diff(est, reference, window.0, window.1);
+        assert!(d.is_finite() && s > 0.0, "{est}: daemon {d}, sim {s}");
+        assert!(
+            (d / s - 1.0).abs() < 0.2,
+            "{est} tracking RMS over the wire {d:.3e} vs in-process {s:.3e}"
+        );
+    }
+}
+
+#[test]
+fn lockstep_over_a_pty_identifies_the_device_gains() {
+    identify_and_compare("pty", &["--pty"], |path| format!("serial:{path}"));
+}
+
+#[test]
+fn lockstep_over_udp_identifies_the_device_gains() {
+    identify_and_compare("udp", &["--link", "udp:127.0.0.1:0"], str::to_string);
+}
+
+fn count(haystack: &str, needle: &str) -> usize {
+    haystack.matches(needle).count()
+}
+
+fn wait_armed(daemon: &Proc) {
+    daemon.wait_for("ARMED", Duration::from_secs(30), |_, err| {
+        err.contains("-> ARMED")
+    });
+}
+
+#[test]
+fn a_killed_device_means_failsafe_and_a_restarted_one_is_rejoined_disarmed() {
+    let port = free_udp_port();
+    let uri = format!("udp:127.0.0.1:{port}");
+    let device = Proc::spawn("aero-sim-device", &["--link", &uri]);
+    device.first_line(Duration::from_secs(20));
+    let daemon = Proc::spawn(
+        "aero",
+        &[
+            "run",
+            "--link",
+            &uri,
+            "--arm",
+            "--no-mavlink",
+            "--quiet",
+            "--json",
+        ],
+    );
+    wait_armed(&daemon);
+    assert_eq!(count(&daemon.stderr(), "rig: device"), 1);
+
+    device.signal("-KILL");
+    drop(device);
+    daemon.wait_for("FAILSAFE", Duration::from_secs(10), |_, err| {
+        err.contains("-> FAILSAFE")
+    });
+    let log = daemon.stderr();
+    let line = log.lines().find(|l| l.contains("-> FAILSAFE")).unwrap();
+    assert!(
+        line.contains("no sensor sample") || line.contains("link lost"),
+        "failsafe for the wrong reason: {line}"
+    );
+    if let Some(ms) = line
+        .split("no sensor sample for ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse::<f64>().ok())
+    {
+        assert!(ms >= 20.0, "tripped before the 20 ms timeout: {ms}");
+    }
+
+    // The same address again: the daemon must find it and redo the handshake.
+    let device = Proc::spawn("aero-sim-device", &["--link", &uri]);
+    device.first_line(Duration::from_secs(20));
+    daemon.wait_for("second handshake", Duration::from_secs(20), |_, err| {
+        count(err, "rig: device") >= 2
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    let run: Exited = daemon.terminate(Duration::from_secs(20));
+    assert!(run.success, "{}", run.stderr);
+    let summary = run.json();
+    assert_eq!(
+        summary["state"], "FAILSAFE",
+        "re-armed by itself? {summary}"
+    );
+    assert_eq!(count(&run.stderr, "-> ARMED"), 1, "{}", run.stderr);
+    drop(device);
+}
+
+#[test]
+fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
+    let device = Proc::spawn(
+        "aero-sim-device",
+        &[
+            "--link",
+            "udp:127.0.0.1:0",
+            "--stall-at",
+            "2.0",
+            "--stall-for",
+            "0.5",
+        ],
+    );
+    let uri = device.first_line(Duration::from_secs(20));
+    let daemon = Proc::spawn(
+        "aero",
+        &[
+            "run",
+            "--link",
+            &uri,
+            "--arm",
+            "--no-mavlink",
+            "--quiet",
+            "--json",
+        ],
+    );
+    wait_armed(&daemon);
+    daemon.wait_for("FAILSAFE", Duration::from_secs(20), |_, err| {
+        err.contains("-> FAILSAFE")
+    });
+    // Let the stall end and samples (with the watchdog bit) flow again.
+    std::thread::sleep(Duration::from_millis(1000));
+    let run = daemon.terminate(Duration::from_secs(20));
+    let dev = device.terminate(Duration::from_secs(20));
+    assert!(run.success && dev.success, "{}\n{}", run.stderr, dev.stderr);
+    let line = run
+        .stderr
+        .lines()
+        .find(|l| l.contains("-> FAILSAFE"))
+        .unwrap()
+        .to_string();
+    // Whichever fires first on this machine's schedule: the daemon's 20 ms
+    // sample timeout, or the device's 50 ms watchdog reported as a fault.
+    assert!(
+        line.contains("no sensor sample") || line.contains("code 0x0001"),
+        "{line}"
+    );
+    let trips: u64 = dev
+        .stdout
+        .split("watchdog_trips=")
+        .nth(1)
+        .and_then(|r| r.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no watchdog_trips in {}", dev.stdout));
+    assert!(trips >= 1, "device watchdog did not trip: {}", dev.stdout);
+    assert_eq!(run.json()["state"], "FAILSAFE");
+}
+
+#[test]
+fn a_reference_beyond_the_pitch_envelope_goes_failsafe() {
+    let dir = scratch("envelope");
+    // Only the envelope may end this run, not a loaded machine's hiccup.
+    let cfg = dir.join("run.toml");
+    std::fs::write(
+        &cfg,
+        "[link]\nsample_timeout_ms = 500.0\n[sim]\nwatchdog_ms = 1000\n",
+    )
+    .unwrap();
+    let run = Proc::spawn(
+        "aero",
+        &[
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--no-mavlink",
+            "--quiet",
+            "--json",
+            "--duration",
+            "3",
+            "--reference",
+            "pitch = { shape = \"smooth_step\", from = 0.0, to = 1.2, start_s = 0.2, rise_s = 0.8 }",
+        ],
+    )
+    .wait(Duration::from_secs(60));
+    assert!(run.success, "{}", run.stderr);
+    let summary = run.json();
+    assert_eq!(summary["state"], "FAILSAFE", "{summary}");
+    let fault = summary["last_fault"].as_str().unwrap_or_default();
+    assert!(fault.contains("envelope"), "{fault}");
+}
+
+#[test]
+fn dropped_and_corrupted_frames_are_counted_and_survived() {
+    let dir = scratch("lossy");
+    let device = Proc::spawn(
+        "aero-sim-device",
+        &[
+            "--pty",
+            "--drop-rx",
+            "0.05",
+            "--drop-tx",
+            "0.05",
+            "--corrupt",
+            "0.01",
+            "--seed",
+            "5",
+            // A stalled process catches up in a burst of samples faster than any
+            // host can answer; on a loaded test machine that trips a 50 ms
+            // watchdog. This test is about lost frames, not the watchdog.
+            "--watchdog-ms",
+            "5000",
+        ],
+    );
+    let path = device.first_line(Duration::from_secs(20));
+    // A generous sample timeout: this test is about lost frames, not about a
+    // loaded machine's scheduling hiccups.
+    let cfg = dir.join("run.toml");
+    std::fs::write(&cfg, "[link]\nsample_timeout_ms = 2000.0\n").unwrap();
+    let record = dir.join("run.csv");
+    let run = Proc::spawn(
+        "aero",
+        &[
+            "run",
+            "--link",
+            &format!("serial:{path}"),
+            "--config",
+            cfg.to_str().unwrap(),
+            "--arm",
+            "--no-mavlink",
+            "--quiet",
+            "--json",
+            "--duration",
+            "6",
+            "--record",
+            record.to_str().unwrap(),
+        ],
+    )
+    .wait(Duration::from_secs(120));
+    assert!(run.success, "{}", run.stderr);
+    let s = run.json();
+    assert_eq!(s["state"], "ARMED", "{s}");
+    assert!(
+        json_f64(&s, "link_crc_errors") > 0.0,
+        "corruption not counted: {s}"
+    );
+    assert!(
+        json_f64(&s, "link_seq_gaps") > 0.0,
+        "drops not counted: {s}"
+    );
+    let csv = Csv::read(&record);
+    let (t, th, r) = (csv.col("t"), csv.col("theta_hat"), csv.col("theta_ref"));
+    let tail: Vec<&Vec<f64>> = csv.rows.iter().filter(|row| row[t] > 4.0).collect();
+    assert!(!tail.is_empty());
+    let worst = tail
+        .iter()
+        .map(|row| (row[th] - row[r]).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 0.02, "tracking error {worst} rad on a lossy link");
+    let dev = device.terminate(Duration::from_secs(20));
+    assert!(dev.success, "{}", dev.stderr);
+}
