@@ -224,8 +224,11 @@ pub struct DeviceSummary {
     pub dropped_tx: u64,
     /// Received frames corrupted by injection.
     pub corrupted_rx: u64,
-    /// Sent frames corrupted by injection.
+    /// Frames corrupted by injection and put on the wire (on a bridge link, which can
+    /// only send good frames, they are dropped instead and also counted in `dropped_tx`).
     pub corrupted_tx: u64,
+    /// Frames not sent because nobody read the port in time (serial, pty).
+    pub tx_overflows: u64,
     /// Reboots.
     pub reboots: u64,
     /// Lockstep: samples sent again because no command came.
@@ -243,7 +246,7 @@ impl std::fmt::Display for DeviceSummary {
             f,
             "frames_in={} frames_out={} errors={} watchdog_trips={} samples={} commands={} \
              stale_commands={} ignored={} dropped_rx={} dropped_tx={} corrupted_rx={} \
-             corrupted_tx={} reboots={} resends={} send_errors={} device_time_s={:.3}",
+             corrupted_tx={} tx_overflows={} reboots={} resends={} send_errors={} device_time_s={:.3}",
             self.frames_in,
             self.frames_out,
             self.errors,
@@ -256,6 +259,7 @@ impl std::fmt::Display for DeviceSummary {
             self.dropped_tx,
             self.corrupted_rx,
             self.corrupted_tx,
+            self.tx_overflows,
             self.reboots,
             self.resends,
             self.send_errors,
@@ -328,8 +332,15 @@ pub async fn serve_wire(
                     if let Message::Sample(_) = o.msg {
                         dev.summary.samples += 1;
                     }
+                    if o.corrupt.is_some() {
+                        dev.summary.corrupted_tx += 1;
+                    }
                 }
-                Ok(Sent::NoPeer | Sent::CannotCorrupt) => {}
+                Ok(Sent::CannotCorrupt) => {
+                    dev.summary.corrupted_tx += 1;
+                    dev.summary.dropped_tx += 1;
+                }
+                Ok(Sent::NoPeer) => {}
                 Err(LinkError::Closed) => {
                     info!("the host closed the link");
                     break;
@@ -346,6 +357,7 @@ pub async fn serve_wire(
     summary.frames_in = c.frames_in;
     summary.frames_out = c.frames_out;
     summary.errors = c.rx_errors + summary.corrupted_rx;
+    summary.tx_overflows = c.tx_overflows;
     summary.device_time_s = dev.tick as f64 * dev.dt;
     info!("simulated rig down: {summary}");
     outcome.map(|()| summary).map_err(DeviceError::from)
@@ -640,10 +652,8 @@ impl Device {
                 self.summary.dropped_tx += 1;
                 return;
             }
-            TxFate::Corrupt { pick } => {
-                self.summary.corrupted_tx += 1;
-                Some(pick)
-            }
+            // Counted once on the wire (see the flush in `serve_wire`).
+            TxFate::Corrupt { pick } => Some(pick),
         };
         self.out.push_back(Outgoing {
             due: now + self.cfg.faults.delay,

@@ -177,6 +177,15 @@ impl Cli {
             }),
             angle_noise_std: self.angle_noise,
         };
+        for (flag, f) in [
+            ("--drop-rx", self.drop_rx),
+            ("--drop-tx", self.drop_tx),
+            ("--corrupt", self.corrupt),
+        ] {
+            if !(0.0..=1.0).contains(&f) {
+                bail!("{flag} {f} must be a fraction between 0 and 1");
+            }
+        }
         if !(self.delay_ms.is_finite() && self.delay_ms >= 0.0) {
             bail!(
                 "--delay-ms {} must be a number of milliseconds ≥ 0",
