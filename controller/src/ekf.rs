@@ -139,17 +139,11 @@ impl Ekf {
             model,
             x,
             p: Covariance::from_diagonal(&AugState::from(cfg.p0_diag)),
-            q: Covariance::from_diagonal(&AugState::from(cfg.q_diag)),
-            r: Matrix2::from_diagonal(&Vector2::from(cfg.r_diag)),
+            q: Covariance::zeros(),
+            r: Matrix2::zeros(),
             cfg,
         };
-        if !cfg.identify {
-            ekf.freeze_gain_covariance();
-            for i in 4..6 {
-                ekf.q[(i, i)] = 0.0;
-            }
-        }
-        ekf.clamp_gains();
+        ekf.retune(cfg);
         ekf
     }
 
