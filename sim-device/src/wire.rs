@@ -21,9 +21,14 @@ use tokio_serial::{SerialPort, SerialStream};
 use crate::faults::flip_bit_in_frame;
 
 /// A write that cannot finish in this time is given up: nobody is reading the port
-/// (no host has opened the pty yet), and a real UART would drop bytes rather than stop
-/// the device's clock.
-const WRITE_TIMEOUT: Duration = Duration::from_millis(20);
+/// (no host has opened the pty yet, or it went away), and a real UART would drop bytes
+/// rather than stop the device's clock. Long enough that a host merely descheduled on
+/// a busy machine loses nothing.
+const WRITE_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// Once a write has timed out, writes get only this long until the host is heard from
+/// again, so that a port nobody reads costs the device's loop next to nothing.
+const WRITE_TIMEOUT_NO_READER: Duration = Duration::from_millis(1);
 
 /// Largest datagram / read chunk taken at once.
 const RX_CHUNK: usize = 2048;
@@ -69,6 +74,8 @@ enum Kind {
         /// fail) while no host has it open.
         _slave: Option<SerialStream>,
         rx: ByteRx,
+        /// A write timed out and nothing has been read since.
+        unread: bool,
     },
     Udp {
         socket: UdpSocket,
@@ -138,6 +145,7 @@ impl Wire {
             port,
             _slave: None,
             rx: ByteRx::new(),
+            unread: false,
         })
     }
 
@@ -174,6 +182,7 @@ impl Wire {
             port: master,
             _slave: Some(slave),
             rx: ByteRx::new(),
+            unread: false,
         });
         Ok((wire, path))
     }
@@ -225,7 +234,9 @@ impl Wire {
         let counters = &mut self.counters;
         match &mut self.kind {
             Kind::Link(link) => link.recv().await,
-            Kind::Stream { port, rx, .. } => loop {
+            Kind::Stream {
+                port, rx, unread, ..
+            } => loop {
                 if let Some(outcome) = rx.next() {
                     counters.frames_in += 1;
                     match outcome {
@@ -238,6 +249,7 @@ impl Wire {
                 if n == 0 {
                     return Err(LinkError::Closed);
                 }
+                *unread = false;
                 (rx.start, rx.end) = (0, n);
             },
             Kind::Udp {
@@ -299,14 +311,23 @@ impl Wire {
                     Err(e) => Err(e),
                 }
             }
-            Kind::Stream { port, .. } => {
-                match tokio::time::timeout(WRITE_TIMEOUT, port.write_all(frame)).await {
+            Kind::Stream { port, unread, .. } => {
+                let limit = if *unread {
+                    WRITE_TIMEOUT_NO_READER
+                } else {
+                    WRITE_TIMEOUT
+                };
+                match tokio::time::timeout(limit, port.write_all(frame)).await {
                     Ok(result) => {
                         result?;
                         self.counters.frames_out += 1;
                         Ok(Sent::Yes)
                     }
                     Err(_) => {
+                        if !*unread {
+                            tracing::warn!("nobody reads the serial port: dropping frames");
+                        }
+                        *unread = true;
                         self.counters.tx_overflows += 1;
                         Ok(Sent::NoPeer)
                     }

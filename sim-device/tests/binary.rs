@@ -226,7 +226,7 @@ async fn lockstep_runs_are_bit_identical_for_a_seed() {
 
 /// Corruption both ways; the device stalls at 1.5 s of device time so that every frame
 /// it sent can be accounted for at the host.
-async fn corruption_is_counted_and_survived(link: &[&str], exact: bool) {
+async fn corruption_is_counted_and_survived(link: &[&str]) {
     let mut args = link.to_vec();
     args.extend([
         "--corrupt",
@@ -256,15 +256,7 @@ async fn corruption_is_counted_and_survived(link: &[&str], exact: bool) {
     let c = host.link.counters();
     let corrupted = summary.get("corrupted_tx");
     assert!(corrupted > 10, "5 % of ~1500 frames");
-    if exact {
-        assert_eq!(c.crc_errors, corrupted, "{c:?}");
-    } else {
-        // See `corruption_over_a_pty`.
-        assert!(
-            c.crc_errors <= corrupted && c.crc_errors * 10 >= corrupted * 9,
-            "host {c:?}, device corrupted {corrupted}"
-        );
-    }
+    assert_eq!(c.crc_errors, corrupted, "{c:?}");
     assert_eq!(c.framing_errors + c.malformed, 0, "{c:?}");
     assert!(summary.get("corrupted_rx") > 10);
     assert_eq!(summary.get("errors"), summary.get("corrupted_rx"));
@@ -277,15 +269,12 @@ async fn corruption_is_counted_and_survived(link: &[&str], exact: bool) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn corruption_over_udp() {
-    corruption_is_counted_and_survived(&["--link", UDP], true).await;
+    corruption_is_counted_and_survived(&["--link", UDP]).await;
 }
 
-/// Under heavy load, about one run in ten showed the host counting one CRC error fewer
-/// than the device sent damaged frames on a pty (never on UDP); not understood yet, so
-/// this allows 10 % fewer.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn corruption_over_a_pty() {
-    corruption_is_counted_and_survived(&["--pty"], false).await;
+    corruption_is_counted_and_survived(&["--pty"]).await;
 }
 
 #[test]
