@@ -30,20 +30,24 @@ pub fn aero_bin() -> PathBuf {
                 bin.display()
             )
         });
+    static WARNED: std::sync::Once = std::sync::Once::new();
+    WARNED.call_once(|| warn_if_stale(built));
+    bin
+}
+
+fn warn_if_stale(built: SystemTime) {
     let workspace = workspace_dir();
     for src in ["controller/src", "bridge/src", "sim-device/src"] {
         if let Some((path, t)) = newest(&workspace.join(src))
             && t > built
         {
             eprintln!(
-                "warning: {} is older than {}; `cargo test --workspace` rebuilds it",
-                bin.display(),
+                "warning: the aero binary is older than {}; `cargo test --workspace` rebuilds it",
                 path.display()
             );
             break;
         }
     }
-    bin
 }
 
 fn workspace_dir() -> PathBuf {

@@ -138,10 +138,14 @@ fn daemon_tlog_is_read_by_pymavlink_with_timestamps_intact() {
         last - first
     );
     assert!(t["counts"]["HEARTBEAT"].as_u64().unwrap() >= 2, "{t}");
+    // What the vehicle sent, independent of how fast any client reads: the default
+    // 50 Hz ATTITUDE stream.
+    let att = t["counts"]["ATTITUDE"].as_f64().unwrap() / (last - first);
     assert!(
-        t["counts"]["ATTITUDE"].as_u64().unwrap() as f64 >= 20.0 * device,
-        "{t}"
+        (35.0..=65.0).contains(&att),
+        "ATTITUDE at {att:.1} Hz in the tlog: {t}"
     );
+    eprintln!("ATTITUDE in the daemon's tlog: {att:.1} Hz");
     assert!(t["by_src"]["1"].as_u64().unwrap() > 0, "{t}");
     assert!(
         t["by_src"]["255"].as_u64().unwrap() > 0,
