@@ -22,7 +22,10 @@ const SAMPLES: u64 = 20_000;
 const ROUNDS: usize = 3;
 
 fn device() -> (Proc, String) {
-    let dev = Proc::spawn("aero-sim-device", &["--link", "udp:127.0.0.1:0", "--lockstep"]);
+    let dev = Proc::spawn(
+        "aero-sim-device",
+        &["--link", "udp:127.0.0.1:0", "--lockstep"],
+    );
     let uri = dev.first_line(Duration::from_secs(20));
     (dev, uri)
 }
@@ -64,7 +67,17 @@ fn aero_round_trip() -> (f64, serde_json::Value) {
     let start = Instant::now();
     let run = Proc::spawn(
         "aero",
-        &["run", "--link", &uri, "--arm", "--no-mavlink", "--quiet", "--json", "--duration", &duration],
+        &[
+            "run",
+            "--link",
+            &uri,
+            "--arm",
+            "--no-mavlink",
+            "--quiet",
+            "--json",
+            "--duration",
+            &duration,
+        ],
     )
     .wait(Duration::from_secs(600));
     let wall = start.elapsed().as_secs_f64();
@@ -100,7 +113,10 @@ fn main() {
     println!("  ratio            {:8.2}x   (target ≤ 1.5x)", a / e);
     println!(
         "aero run per sample (last run): compute p50 {} µs, p99 {} µs, max {} µs; turnaround p50 {} µs, p99 {} µs",
-        last["compute"]["p50_us"], last["compute"]["p99_us"], last["compute"]["max_us"],
-        last["turnaround"]["p50_us"], last["turnaround"]["p99_us"]
+        last["compute"]["p50_us"],
+        last["compute"]["p99_us"],
+        last["compute"]["max_us"],
+        last["turnaround"]["p50_us"],
+        last["turnaround"]["p99_us"]
     );
 }
