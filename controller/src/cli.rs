@@ -261,7 +261,15 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let cfg = run_config(&args)?;
     let on_sim = cfg.link.uri == "sim";
+    // The control loop gets the main thread's current-thread runtime to itself;
+    // MAVLink, the built-in rig and logging run on one auxiliary worker.
+    let aux = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .thread_name("aero-aux")
+        .build()?;
     let opts = RunOptions {
+        aux: aux.handle().clone(),
         config: cfg,
         config_path: args.config.clone(),
         arm: args.arm || on_sim,
@@ -269,10 +277,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         record: args.record.clone(),
         status_line: !args.quiet && std::io::stderr().is_terminal(),
     };
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
+    let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
-        .thread_name("aero")
         .build()?;
     let summary = rt.block_on(async move {
         let shutdown = async {
@@ -285,7 +291,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             }
         };
         run::run(opts, shutdown).await
-    })?;
+    });
+    aux.shutdown_timeout(std::time::Duration::from_secs(1));
+    let summary = summary?;
     if !args.quiet && std::io::stderr().is_terminal() {
         eprintln!();
     }

@@ -36,6 +36,11 @@ pub struct RunOptions {
     pub record: Option<PathBuf>,
     /// Print a live status line on stderr.
     pub status_line: bool,
+    /// Where everything but the control loop runs (MAVLink, the built-in rig,
+    /// logging). The loop keeps the runtime that awaits [`run`] to itself: a
+    /// current-thread runtime there keeps its wake-ups on one thread (see
+    /// README, "Speed").
+    pub aux: tokio::runtime::Handle,
 }
 
 /// What the run did, printed on exit.
@@ -151,16 +156,23 @@ pub async fn run(
             truth: cfg.sim.truth,
             ..aero_sim_device::device::DeviceConfig::default()
         };
-        let task = tokio::spawn(aero_sim_device::device::serve(device_cfg, device, async {
-            let _ = sim_stop_rx.await;
-        }));
+        let task = opts
+            .aux
+            .spawn(aero_sim_device::device::serve(device_cfg, device, async {
+                let _ = sim_stop_rx.await;
+            }));
         (Some(host), Some(task))
     } else {
         (None, None)
     };
 
     // MAVLink on the side: the loop only ever publishes and drains without waiting.
-    let (mut mav_end, mav_links) = mav::channels(Telemetry::default());
+    // Until the first sample, the ground sees the initial guesses rather than zeros.
+    let (mut mav_end, mav_links) = mav::channels(Telemetry {
+        kpp_hat: cfg.model.k_pp as f32,
+        kyy_hat: cfg.model.k_yy as f32,
+        ..Telemetry::default()
+    });
     let (mav_stop_tx, mav_stop_rx) = tokio::sync::oneshot::channel::<()>();
     let mav_task = if cfg.mavlink.endpoints.is_empty() {
         None
@@ -182,10 +194,15 @@ pub async fn run(
             },
             ..VehicleConfig::default()
         };
-        let vehicle = MavVehicle::bind(vcfg, params::param_defs(&cfg))
+        // Bound on the aux runtime so that its sockets and endpoint tasks live there.
+        let defs = params::param_defs(&cfg);
+        let vehicle = opts
+            .aux
+            .spawn(MavVehicle::bind(vcfg, defs))
             .await
+            .context("MAVLink start-up task")?
             .context("cannot start MAVLink")?;
-        Some(tokio::spawn(vehicle.run(mav_links, async {
+        Some(opts.aux.spawn(vehicle.run(mav_links, async {
             let _ = mav_stop_rx.await;
         })))
     };
@@ -200,7 +217,7 @@ pub async fn run(
 
     // Transitions are logged by their own task: the loop never writes to a terminal.
     let (events_tx, mut events_rx) = mpsc::channel::<String>(64);
-    let logger = tokio::spawn(async move {
+    let logger = opts.aux.spawn(async move {
         while let Some(line) = events_rx.recv().await {
             if line.contains("FAILSAFE")
                 || line.starts_with("cannot")
@@ -214,7 +231,7 @@ pub async fn run(
     });
     let status_task = opts.status_line.then(|| {
         let rx = mav_end.telemetry.subscribe();
-        tokio::spawn(super::status::status_line(rx))
+        opts.aux.spawn(super::status::status_line(rx))
     });
 
     let mut core = Core::new(
