@@ -364,3 +364,42 @@ fn dropped_and_corrupted_frames_are_counted_and_survived() {
     let dev = device.terminate(Duration::from_secs(20));
     assert!(dev.success, "{}", dev.stderr);
 }
+
+#[test]
+fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
+    let device = Proc::spawn(
+        "aero-sim-device",
+        &["--link", "udp:127.0.0.1:0", "--reboot-at", "2.0"],
+    );
+    let uri = device.first_line(Duration::from_secs(20));
+    let daemon = Proc::spawn(
+        "aero",
+        &[
+            "run",
+            "--link",
+            &uri,
+            "--arm",
+            "--no-mavlink",
+            "--quiet",
+            "--json",
+        ],
+    );
+    wait_armed(&daemon);
+    daemon.wait_for("FAILSAFE", Duration::from_secs(20), |_, err| {
+        err.contains("-> FAILSAFE")
+    });
+    // The rebooted device streams again only after a new Hello: the daemon's.
+    daemon.wait_for("second handshake", Duration::from_secs(20), |_, err| {
+        count(err, "rig: device") >= 2
+    });
+    let run = daemon.terminate(Duration::from_secs(20));
+    let dev = device.terminate(Duration::from_secs(20));
+    assert!(run.success && dev.success, "{}\n{}", run.stderr, dev.stderr);
+    assert!(dev.stdout.contains("reboots=1"), "{}", dev.stdout);
+    let summary = run.json();
+    assert_eq!(
+        summary["state"], "FAILSAFE",
+        "re-armed after a reboot? {summary}"
+    );
+    assert_eq!(count(&run.stderr, "-> ARMED"), 1, "{}", run.stderr);
+}
