@@ -55,6 +55,9 @@ async fn params_list_get_set() {
     assert!(matches!(e, GroundError::UnknownParam(_)), "{e}");
     let e = ground::set_param(&c, "NO_SUCH", 1.0).await.unwrap_err();
     assert!(matches!(e, GroundError::UnknownParam(_)), "{e}");
+    // Long enough that the vehicle's refusal comes in two STATUSTEXT chunks.
+    let e = ground::get_param(&c, "NO_SUCH_PARAM_XY").await.unwrap_err();
+    assert!(matches!(e, GroundError::UnknownParam(_)), "{e}");
     let e = ground::set_param(&c, "A_NAME_OF_SEVENTEEN", 1.0)
         .await
         .unwrap_err();
@@ -159,6 +162,8 @@ async fn watch_prints_state_and_texts() {
     let text = String::from_utf8(out).unwrap();
     assert!(text.lines().count() >= 4, "{text}");
     assert!(text.contains("DISARMED"), "{text}");
+    // The heartbeat that opened the session counts: no blind first line.
+    assert!(!text.lines().next().unwrap().contains("NO HEARTBEAT"), "{text}");
     assert!(text.contains("kpp 0.0125"), "{text}");
     assert_eq!(view.named.get("PSI_REF"), Some(&-0.5));
     assert!(view.heartbeats >= 1);

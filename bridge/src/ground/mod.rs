@@ -91,6 +91,31 @@ fn text_of(t: &CharArray<50>) -> String {
     String::from_utf8_lossy(&b[..end]).into_owned()
 }
 
+/// Joins a STATUSTEXT sent in 50-byte chunks (MAVLink 2: chunks of one text share a
+/// non-zero `id`; a chunk shorter than 50 bytes ends it).
+#[derive(Default)]
+struct TextJoiner {
+    id: u16,
+    text: String,
+}
+
+impl TextJoiner {
+    /// The whole text once its last chunk is in.
+    fn push(&mut self, t: &mavlink::dialects::common::STATUSTEXT_DATA) -> Option<String> {
+        let part = text_of(&t.text);
+        if t.id == 0 {
+            return Some(part);
+        }
+        if t.id != self.id || t.chunk_seq == 0 {
+            self.id = t.id;
+            self.text.clear();
+        }
+        let last = part.len() < 50;
+        self.text.push_str(&part);
+        last.then(|| std::mem::take(&mut self.text))
+    }
+}
+
 /// The whole parameter list, by index. Missing entries are re-asked by index until
 /// the list is complete or the timeout passes.
 pub async fn list_params(cfg: &GroundConfig) -> Result<Vec<ParamEntry>, GroundError> {
@@ -168,6 +193,7 @@ pub async fn get_param(cfg: &GroundConfig, name: &str) -> Result<f32, GroundErro
         param_id: CharArray::from(name),
     });
     let mut next_try = Instant::now();
+    let mut texts = TextJoiner::default();
     loop {
         if Instant::now() >= next_try {
             s.send(&ask).await?;
@@ -178,8 +204,10 @@ pub async fn get_param(cfg: &GroundConfig, name: &str) -> Result<f32, GroundErro
                 return Ok(p.param_value);
             }
             Some(MavMessage::STATUSTEXT(t)) => {
-                let t = text_of(&t.text);
-                if t.contains("unknown parameter") && t.contains(name) {
+                if let Some(t) = texts.push(&t)
+                    && t.contains("unknown parameter")
+                    && t.contains(name)
+                {
                     return Err(GroundError::UnknownParam(name.to_owned()));
                 }
             }
@@ -203,6 +231,7 @@ pub async fn set_param(cfg: &GroundConfig, name: &str, value: f32) -> Result<f32
     });
     let mut reason: Option<String> = None;
     let mut next_try = Instant::now();
+    let mut texts = TextJoiner::default();
     loop {
         if Instant::now() >= next_try {
             // Repeating a set is harmless, and it is how QGC copes with a lost frame.
@@ -220,7 +249,7 @@ pub async fn set_param(cfg: &GroundConfig, name: &str, value: f32) -> Result<f32
                 })));
             }
             Some(MavMessage::STATUSTEXT(t)) => {
-                let t = text_of(&t.text);
+                let Some(t) = texts.push(&t) else { continue };
                 if t.contains(name) && t.contains("rejected") {
                     if t.contains("unknown parameter") {
                         return Err(GroundError::UnknownParam(name.to_owned()));
@@ -239,6 +268,7 @@ async fn command(cfg: &GroundConfig, cmd: MavCmd, params: [f32; 7]) -> Result<()
     let mut reason: Option<String> = None;
     let mut confirmation = 0u8;
     let mut next_try = Instant::now();
+    let mut texts = TextJoiner::default();
     loop {
         if Instant::now() >= next_try {
             s.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
@@ -268,7 +298,11 @@ async fn command(cfg: &GroundConfig, cmd: MavCmd, params: [f32; 7]) -> Result<()
                     })),
                 };
             }
-            Some(MavMessage::STATUSTEXT(t)) => reason = Some(text_of(&t.text)),
+            Some(MavMessage::STATUSTEXT(t)) => {
+                if let Some(t) = texts.push(&t) {
+                    reason = Some(t);
+                }
+            }
             _ => {}
         }
     }
@@ -333,6 +367,8 @@ pub async fn watch<W: Write>(
 ) -> Result<VehicleView, GroundError> {
     let s = Session::open(cfg).await?;
     let mut view = VehicleView::default();
+    view.apply(&MavMessage::HEARTBEAT(s.first_heartbeat().clone()));
+    let mut texts = TextJoiner::default();
     let end = duration.map(|d| Instant::now() + d);
     let mut next_line = Instant::now();
     loop {
@@ -346,10 +382,39 @@ pub async fn watch<W: Write>(
         }
         let until = end.map_or(next_line, |e| e.min(next_line));
         if let Some(m) = s.recv_any_until(until).await? {
-            if let MavMessage::STATUSTEXT(t) = &m {
-                writeln!(out, "[{:?}] {}", t.severity, text_of(&t.text))?;
+            if let MavMessage::STATUSTEXT(t) = &m
+                && let Some(text) = texts.push(t)
+            {
+                writeln!(out, "[{:?}] {}", t.severity, text)?;
             }
             view.apply(&m);
         }
+    }
+}
+
+#[cfg(test)]
+mod joiner_tests {
+    use super::*;
+    use mavlink::dialects::common::{MavSeverity, STATUSTEXT_DATA};
+
+    fn chunk(id: u16, seq: u8, text: &str) -> STATUSTEXT_DATA {
+        STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_WARNING,
+            text: CharArray::from(text),
+            id,
+            chunk_seq: seq,
+        }
+    }
+
+    #[test]
+    fn joins_chunks_and_passes_single_texts() {
+        let mut j = TextJoiner::default();
+        assert_eq!(j.push(&chunk(0, 0, "short")), Some("short".into()));
+        let a = "a".repeat(50);
+        assert_eq!(j.push(&chunk(7, 0, &a)), None);
+        assert_eq!(j.push(&chunk(7, 1, "tail")), Some(format!("{a}tail")));
+        // A new text drops one whose end was lost.
+        assert_eq!(j.push(&chunk(8, 0, &a)), None);
+        assert_eq!(j.push(&chunk(9, 0, "x")), Some("x".into()));
     }
 }

@@ -3,7 +3,7 @@
 use std::sync::Mutex;
 use std::time::Duration;
 
-use mavlink::dialects::common::{MavMessage, MavType};
+use mavlink::dialects::common::{HEARTBEAT_DATA, MavMessage, MavType};
 use mavlink::{AsyncConnection, AsyncMavConnection, MAVLinkMessageRaw, MavHeader, SigningConfig};
 use tokio::time::Instant;
 
@@ -16,6 +16,7 @@ pub(super) struct Session {
     deadline: Instant,
     timeout: Duration,
     last_heard: Mutex<Instant>,
+    first_heartbeat: HEARTBEAT_DATA,
 }
 
 impl Session {
@@ -43,6 +44,7 @@ impl Session {
             deadline,
             timeout: cfg.timeout,
             last_heard: Mutex::new(Instant::now()),
+            first_heartbeat: HEARTBEAT_DATA::default(),
         };
         loop {
             let (h, m) = s
@@ -60,9 +62,15 @@ impl Session {
                 continue;
             }
             s.target = (sysid, h.component_id);
+            s.first_heartbeat = hb;
             *s.last_heard.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
             return Ok(s);
         }
+    }
+
+    /// The heartbeat that opened the session (a view starts from it).
+    pub(super) fn first_heartbeat(&self) -> &HEARTBEAT_DATA {
+        &self.first_heartbeat
     }
 
     pub(super) fn target(&self) -> (u8, u8) {
