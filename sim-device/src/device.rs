@@ -307,7 +307,7 @@ pub async fn serve_wire(
         let event = tokio::select! {
             biased;
             () = &mut shutdown => Event::Stop,
-            _ = ticker.tick(), if !dev.cfg.lockstep => Event::Tick,
+            due = ticker.tick(), if !dev.cfg.lockstep => Event::Tick(due),
             () = tokio::time::sleep_until(next_out.unwrap_or(far)), if next_out.is_some() => Event::Flush,
             () = tokio::time::sleep_until(resend_at.unwrap_or(far)), if resend_at.is_some() => Event::Resend,
             r = wire.recv() => Event::Rx(r),
@@ -315,7 +315,7 @@ pub async fn serve_wire(
         let now = Instant::now();
         match event {
             Event::Stop => break Ok(()),
-            Event::Tick => dev.on_tick(now, wire.counters()),
+            Event::Tick(due) => dev.on_tick(now, due, wire.counters()),
             Event::Flush => {}
             Event::Resend => dev.resend(now),
             Event::Rx(Ok(msg)) => dev.on_received(msg, now, wire.counters()),
@@ -365,7 +365,8 @@ pub async fn serve_wire(
 
 enum Event {
     Stop,
-    Tick,
+    /// A period boundary, with the instant it was due.
+    Tick(Instant),
     Flush,
     Resend,
     Rx(Result<Message, LinkError>),
@@ -474,10 +475,19 @@ impl Device {
     }
 
     /// Free-running: one period has passed.
-    fn on_tick(&mut self, now: Instant, wire: WireCounters) {
+    fn on_tick(&mut self, now: Instant, due: Instant, wire: WireCounters) {
         self.wire_rx_errors = wire.rx_errors;
         self.advance(now);
         self.latch();
+        // A tick more than half a watchdog late is the process catching up after
+        // being descheduled: it sends those samples faster than any host can
+        // answer, so they must not count against the host (hardware is never
+        // descheduled). Shorter lateness keeps the watchdog exact in device time.
+        let late = now.saturating_duration_since(due).as_secs_f64();
+        let catching_up = late > 0.5e-3 * self.cfg.watchdog_ms as f64;
+        if catching_up && self.armed && !self.tripped {
+            self.last_command_tick = (self.last_command_tick + 1).min(self.tick);
+        }
         self.check_watchdog(now);
         self.after_step(now);
     }

@@ -301,3 +301,32 @@ fn bad_flags_fail_with_a_reason() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+/// A device process that is descheduled (here: stopped by SIGSTOP) catches up in a
+/// burst of samples on waking; a host that answers every sample must not be
+/// blamed for the burst by the watchdog.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_descheduled_device_does_not_trip_its_watchdog_on_catching_up() {
+    let mut dev = Device::spawn(&["--link", UDP]);
+    let mut host = Host::connect(&dev.uri()).await;
+    host.hello().await;
+    let pid = dev.child.id().to_string();
+    let mut s = host.sample().await;
+    for k in 0..1500 {
+        if k == 300 {
+            let stop = std::process::Command::new("kill")
+                .args(["-STOP", &pid])
+                .status();
+            assert!(stop.unwrap().success());
+            tokio::time::sleep(std::time::Duration::from_millis(150)).await;
+            let cont = std::process::Command::new("kill")
+                .args(["-CONT", &pid])
+                .status();
+            assert!(cont.unwrap().success());
+        }
+        host.command(s.seq, [1.0, 0.0], true).await;
+        s = host.sample().await;
+    }
+    let summary = dev.stop();
+    assert_eq!(summary.get("watchdog_trips"), 0, "{:?}", summary.0);
+}
