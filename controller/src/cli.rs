@@ -304,3 +304,34 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// stderr for log lines. On a terminal each line first clears the current one, so
+/// that a log line replaces `aero run`'s live status line instead of running on from
+/// it (the status line is redrawn at its next tick).
+pub struct LogWriter {
+    clear: bool,
+    err: std::io::Stderr,
+}
+
+impl LogWriter {
+    pub fn stderr() -> LogWriter {
+        let err = std::io::stderr();
+        LogWriter {
+            clear: err.is_terminal(),
+            err,
+        }
+    }
+}
+
+impl Write for LogWriter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if std::mem::take(&mut self.clear) {
+            self.err.write_all(b"\r\x1b[2K")?;
+        }
+        self.err.write(buf)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.err.flush()
+    }
+}
