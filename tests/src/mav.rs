@@ -10,78 +10,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant, SystemTime};
 
-/// `target/<profile>/aero`, checked to exist. A binary older than its sources is
-/// reported on stderr rather than failed: `cargo test -p aero-tests` alone does not
-/// rebuild it, but a source touched while the tests run must not fail them.
+/// `target/<profile>/aero` (see [`crate::procs::bin`]).
 pub fn aero_bin() -> PathBuf {
-    let exe = std::env::current_exe().expect("current_exe");
-    // target/<profile>/deps/<test>-<hash> → target/<profile>/aero
-    let dir = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("test executable lives in target/<profile>/deps");
-    let bin = dir.join(format!("aero{}", std::env::consts::EXE_SUFFIX));
-    let built = std::fs::metadata(&bin)
-        .and_then(|m| m.modified())
-        .unwrap_or_else(|_| {
-            panic!(
-                "{} not found: run the tests with `cargo test --workspace` \
-                 (or `cargo build -p aero-controller --bin aero` first)",
-                bin.display()
-            )
-        });
-    static WARNED: std::sync::Once = std::sync::Once::new();
-    WARNED.call_once(|| warn_if_stale(built));
-    bin
+    crate::procs::bin("aero")
 }
 
-fn warn_if_stale(built: SystemTime) {
-    let workspace = workspace_dir();
-    for src in ["controller/src", "bridge/src", "sim-device/src"] {
-        if let Some((path, t)) = newest(&workspace.join(src))
-            && t > built
-        {
-            eprintln!(
-                "warning: the aero binary is older than {}; `cargo test --workspace` rebuilds it",
-                path.display()
-            );
-            break;
-        }
-    }
-}
-
-fn workspace_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("tests/ has a parent")
-        .to_path_buf()
-}
-
-fn newest(dir: &Path) -> Option<(PathBuf, SystemTime)> {
-    let mut best: Option<(PathBuf, SystemTime)> = None;
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.extension().is_some_and(|x| x == "rs")
-                && let Ok(t) = e.metadata().and_then(|m| m.modified())
-                && best.as_ref().is_none_or(|b| t > b.1)
-            {
-                best = Some((p, t));
-            }
-        }
-    }
-    best
-}
-
-/// A UDP port nobody listens on right now. The kernel hands ephemeral ports out in
-/// sequence, so parallel tests do not get the same one back soon.
-pub fn free_udp_port() -> u16 {
-    let s = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind an ephemeral port");
-    s.local_addr().expect("local_addr").port()
-}
+pub use crate::procs::free_udp_port;
 
 /// A fresh path in the temp dir (not created).
 pub fn temp_path(tag: &str) -> PathBuf {

@@ -7,9 +7,11 @@ use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
-/// `target/<profile>/<name>`.
+/// `target/<profile>/<name>`, checked to exist. A binary older than its sources is
+/// reported on stderr rather than failed: `cargo test -p aero-tests` alone does not
+/// rebuild it, but a source touched while the tests run must not fail them.
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     // target/<profile>/deps/<test> → target/<profile>/<name>
@@ -17,13 +19,55 @@ pub fn bin(name: &str) -> PathBuf {
         .parent()
         .and_then(Path::parent)
         .expect("target/<profile>");
-    let path = dir.join(name);
-    assert!(
-        path.exists(),
-        "{} is not built: run the tests with `cargo test --workspace`",
-        path.display()
-    );
+    let path = dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
+    let built = std::fs::metadata(&path)
+        .and_then(|m| m.modified())
+        .unwrap_or_else(|_| {
+            panic!(
+                "{} is not built: run the tests with `cargo test --workspace`",
+                path.display()
+            )
+        });
+    static WARNED: std::sync::Once = std::sync::Once::new();
+    WARNED.call_once(|| warn_if_stale(built));
     path
+}
+
+fn warn_if_stale(built: SystemTime) {
+    let workspace = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf();
+    for src in ["controller/src", "bridge/src", "sim-device/src"] {
+        if let Some((path, t)) = newest(&workspace.join(src))
+            && t > built
+        {
+            eprintln!(
+                "warning: the binaries are older than {}; `cargo test --workspace` rebuilds them",
+                path.display()
+            );
+            break;
+        }
+    }
+}
+
+fn newest(dir: &Path) -> Option<(PathBuf, SystemTime)> {
+    let mut best: Option<(PathBuf, SystemTime)> = None;
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "rs")
+                && let Ok(t) = e.metadata().and_then(|m| m.modified())
+                && best.as_ref().is_none_or(|b| t > b.1)
+            {
+                best = Some((p, t));
+            }
+        }
+    }
+    best
 }
 
 /// A fresh scratch directory for one test.
