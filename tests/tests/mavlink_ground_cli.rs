@@ -65,13 +65,22 @@ fn params_get_set_arm_disarm_and_refusals() {
         9.5,
         "a refused set changed it"
     );
-    // Short names: the vehicle's "unknown parameter" text for a long one spans two
-    // STATUSTEXT chunks, and bridge::ground matches the first chunk only (so a long
-    // unknown name ends in a timeout instead).
+    // MAV_CMD_PREFLIGHT_STORAGE writes the parameters in force back to --config,
+    // as a file the daemon loads again.
+    ok(&d, &["save"]);
+    let saved = std::fs::read_to_string(d.config_path()).expect("saved config");
+    let reloaded = aero_controller::daemon::config::DaemonConfig::default()
+        .overlay_toml(&saved)
+        .unwrap_or_else(|e| panic!("saved config does not load: {e}\n{saved}"));
+    assert_eq!(reloaded.controller.k2, 9.5, "{saved}");
+
     let why = refused(&d, &["set", "NOPE", "1"]);
     assert!(why.contains("no parameter 'NOPE'"), "{why}");
     let why = refused(&d, &["get", "NOPE"]);
     assert!(why.contains("no parameter 'NOPE'"), "{why}");
+    // The vehicle's refusal for a long name spans two STATUSTEXT chunks.
+    let why = refused(&d, &["get", "NO_SUCH_PARAM_XY"]);
+    assert!(why.contains("no parameter 'NO_SUCH_PARAM_XY'"), "{why}");
     let why = refused(&d, &["set", "SAFE_PITCH_DEG", "30"]);
     assert!(
         why.contains("SAFE_PITCH_DEG") && why.contains("rejected"),
