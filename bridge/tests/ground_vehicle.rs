@@ -163,7 +163,10 @@ async fn watch_prints_state_and_texts() {
     assert!(text.lines().count() >= 4, "{text}");
     assert!(text.contains("DISARMED"), "{text}");
     // The heartbeat that opened the session counts: no blind first line.
-    assert!(!text.lines().next().unwrap().contains("NO HEARTBEAT"), "{text}");
+    assert!(
+        !text.lines().next().unwrap().contains("NO HEARTBEAT"),
+        "{text}"
+    );
     assert!(text.contains("kpp 0.0125"), "{text}");
     assert_eq!(view.named.get("PSI_REF"), Some(&-0.5));
     assert!(view.heartbeats >= 1);
