@@ -128,6 +128,8 @@ pub struct Ekf {
     q: Covariance,
     r: Matrix2<f64>,
     cfg: EkfConfig,
+    /// Gains are learnt only while this is set (see [`Ekf::set_learning`]).
+    learning: bool,
 }
 
 impl Ekf {
@@ -142,6 +144,7 @@ impl Ekf {
             q: Covariance::zeros(),
             r: Matrix2::zeros(),
             cfg,
+            learning: true,
         };
         ekf.retune(cfg);
         ekf
@@ -199,6 +202,14 @@ impl Ekf {
         self.clamp_gains();
     }
 
+    /// Pauses (`false`) or resumes gain identification. With the motors off the
+    /// gains are unobservable (they multiply a zero voltage): learning then would
+    /// only let `Q` inflate their variance and the noise walk them off. Paused, the
+    /// gains and their variance hold while the four states are still filtered.
+    pub fn set_learning(&mut self, on: bool) {
+        self.learning = on;
+    }
+
     /// Forgets the state estimate (a new encoder zero after a device reboot) but
     /// keeps what was learnt of the gains.
     pub fn reset_state(&mut self) {
@@ -225,6 +236,10 @@ impl Ekf {
         let x_next = params.rk4_step(&x, u, dt);
         self.x.fixed_rows_mut::<4>(0).copy_from(&x_next);
         self.p = f * self.p * f.transpose() + self.q;
+        if !self.learning {
+            self.p[(4, 4)] -= self.q[(4, 4)];
+            self.p[(5, 5)] -= self.q[(5, 5)];
+        }
         self.p = (self.p + self.p.transpose()) * 0.5;
         if !self.cfg.identify {
             self.freeze_gain_covariance();
@@ -245,7 +260,11 @@ impl Ekf {
                 nis: f64::INFINITY,
             };
         };
-        let k = pht * s_inv;
+        let mut k = pht * s_inv;
+        if !self.learning {
+            // A suboptimal gain is fine: the Joseph form below holds for any K.
+            k.fixed_rows_mut::<2>(4).fill(0.0);
+        }
         self.x += k * residual;
         // Joseph form (I−KH) P (I−KH)ᵀ + K R Kᵀ, expanded using H's structure:
         // P − K (PHᵀ)ᵀ − PHᵀ Kᵀ + K S Kᵀ. It keeps P symmetric positive
@@ -370,6 +389,33 @@ mod tests {
         let (k_pp, k_yy) = ekf.gains();
         assert!((k_pp / 0.02 - 1.0).abs() < 0.02, "k_pp {k_pp}");
         assert!((k_yy / 0.015 - 1.0).abs() < 0.02, "k_yy {k_yy}");
+    }
+
+    #[test]
+    fn paused_learning_holds_the_gains_and_their_variance() {
+        let mut ekf = Ekf::new(Params::default(), EkfConfig::default());
+        for i in 0..2000 {
+            let t = i as f64 * 1e-3;
+            ekf.update(&Vector2::new(0.02 * t.sin(), 0.0));
+            ekf.predict(&Input::new(1.0, 0.5), 1e-3);
+        }
+        let gains = ekf.gains();
+        let var = (ekf.covariance()[(4, 4)], ekf.covariance()[(5, 5)]);
+        ekf.set_learning(false);
+        for i in 0..2000 {
+            ekf.update(&Vector2::new(0.01 * (i % 7) as f64, -0.003));
+            ekf.predict(&Input::zeros(), 1e-3);
+        }
+        assert_eq!(ekf.gains(), gains);
+        let held = (ekf.covariance()[(4, 4)], ekf.covariance()[(5, 5)]);
+        assert!((held.0 - var.0).abs() < 1e-9 * var.0 && (held.1 - var.1).abs() < 1e-9 * var.1);
+        assert!(ekf.covariance().symmetric_eigenvalues().min() > 0.0);
+        ekf.set_learning(true);
+        ekf.predict(&Input::zeros(), 1e-3);
+        assert!(
+            ekf.covariance()[(4, 4)] > held.0,
+            "Q again once learning resumes"
+        );
     }
 
     #[test]

@@ -235,6 +235,9 @@ impl Core {
             // Disarmed: hold the reference's start so arming begins smoothly.
             self.reference.eval(0.0)
         };
+        // Learn the gains only while the motors are driven: at 0 V they are
+        // unobservable and would wander.
+        self.fl.ekf.set_learning(armed);
         let out = self.fl.correct_and_control(&y, &r);
 
         if armed {
