@@ -403,3 +403,31 @@ fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
     );
     assert_eq!(count(&run.stderr, "-> ARMED"), 1, "{}", run.stderr);
 }
+
+#[test]
+fn a_device_that_comes_up_after_the_daemon_is_found_and_armed() {
+    let port = free_udp_port();
+    let uri = format!("udp:127.0.0.1:{port}");
+    let daemon = Proc::spawn(
+        "aero",
+        &[
+            "run",
+            "--link",
+            &uri,
+            "--arm",
+            "--no-mavlink",
+            "--quiet",
+            "--json",
+        ],
+    );
+    // Nobody there yet: the daemon keeps asking, and has nothing to fail safe from.
+    std::thread::sleep(Duration::from_millis(700));
+    let device = Proc::spawn("aero-sim-device", &["--link", &uri]);
+    device.first_line(Duration::from_secs(20));
+    wait_armed(&daemon);
+    let run = daemon.terminate(Duration::from_secs(20));
+    assert!(run.success, "{}", run.stderr);
+    assert_eq!(count(&run.stderr, "rig: device"), 1, "{}", run.stderr);
+    assert!(!run.stderr.contains("-> FAILSAFE"), "{}", run.stderr);
+    drop(device);
+}

@@ -126,6 +126,12 @@ fn vehicle_state(s: SafetyState) -> VehicleState {
     }
 }
 
+/// A line for the log, written by the logger task (never by the loop).
+enum Event {
+    Info(String),
+    Warn(String),
+}
+
 enum Phase {
     /// No link open.
     Closed,
@@ -216,16 +222,12 @@ pub async fn run(
     };
 
     // Transitions are logged by their own task: the loop never writes to a terminal.
-    let (events_tx, mut events_rx) = mpsc::channel::<String>(64);
+    let (events_tx, mut events_rx) = mpsc::channel::<Event>(64);
     let logger = opts.aux.spawn(async move {
-        while let Some(line) = events_rx.recv().await {
-            if line.contains("FAILSAFE")
-                || line.starts_with("cannot")
-                || line.starts_with("arm refused")
-            {
-                tracing::warn!("{line}");
-            } else {
-                tracing::info!("{line}");
+        while let Some(e) = events_rx.recv().await {
+            match e {
+                Event::Info(line) => tracing::info!("{line}"),
+                Event::Warn(line) => tracing::warn!("{line}"),
             }
         }
     });
@@ -264,21 +266,24 @@ pub async fn run(
         l.send(&Message::Hello(Hello::default())).await?;
     }
 
-    let mut note = |t: Option<Transition>,
-                    events: &mpsc::Sender<String>,
-                    status: &mpsc::Sender<StatusText>| {
-        if let Some(t) = t {
-            transitions += 1;
-            let severity = match t.to {
-                SafetyState::Failsafe => Severity::Critical,
-                SafetyState::Armed => Severity::Notice,
-                SafetyState::Disarmed => Severity::Info,
-            };
-            let line = t.to_string();
-            let _ = status.try_send(StatusText::new(severity, line.clone()));
-            let _ = events.try_send(line);
-        }
-    };
+    let mut note =
+        |t: Option<Transition>, events: &mpsc::Sender<Event>, status: &mpsc::Sender<StatusText>| {
+            if let Some(t) = t {
+                transitions += 1;
+                let severity = match t.to {
+                    SafetyState::Failsafe => Severity::Critical,
+                    SafetyState::Armed => Severity::Notice,
+                    SafetyState::Disarmed => Severity::Info,
+                };
+                let line = t.to_string();
+                let _ = status.try_send(StatusText::new(severity, line.clone()));
+                let _ = events.try_send(if t.to == SafetyState::Failsafe {
+                    Event::Warn(line)
+                } else {
+                    Event::Info(line)
+                });
+            }
+        };
 
     tokio::pin!(shutdown);
     loop {
@@ -342,7 +347,7 @@ pub async fn run(
                             auto_arm = false;
                             match core.arm(true, "--arm") {
                                 Ok(t) => note(t, &events_tx, &mav_end.status),
-                                Err(why) => { let _ = events_tx.try_send(why); }
+                                Err(why) => { let _ = events_tx.try_send(Event::Warn(why)); }
                             }
                         }
                         if let Some(r) = recorder.as_mut() {
@@ -360,11 +365,11 @@ pub async fn run(
                         }
                     }
                     Ok(Message::Info(info)) => {
-                        let _ = events_tx.try_send(format!(
+                        let _ = events_tx.try_send(Event::Info(format!(
                             "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
                             info.device_id, info.version, info.pitch_counts_per_rev,
                             info.yaw_counts_per_rev, info.sample_rate_hz
-                        ));
+                        )));
                         note(core.on_device_info(info), &events_tx, &mav_end.status);
                         phase = Phase::Streaming { last: now, timed_out: false };
                         session_samples = 0;
@@ -374,14 +379,19 @@ pub async fn run(
                         let what = format!("code 0x{:04x}, detail {}", f.code.0, f.detail);
                         // The device cutting motors we were not driving is no fault of ours.
                         if f.code == FaultCode::WATCHDOG && core.state() != SafetyState::Armed {
-                            let _ = events_tx.try_send(format!("device watchdog while not armed ({what})"));
+                            let _ = events_tx.try_send(Event::Info(format!("device watchdog while not armed ({what})")));
                         } else {
                             note(core.on_device_fault(what), &events_tx, &mav_end.status);
                         }
                     }
                     Ok(_) => {}
                     Err(e) => {
-                        note(core.on_link_lost(e.to_string()), &events_tx, &mav_end.status);
+                        if core.device_info().is_some() {
+                            note(core.on_link_lost(e.to_string()), &events_tx, &mav_end.status);
+                        } else {
+                            // Never reached the device yet: nothing to fail safe from.
+                            let _ = events_tx.try_send(Event::Warn(format!("cannot reach the rig yet: {e}; retrying")));
+                        }
                         if is_mem {
                             anyhow::bail!("the built-in simulated rig stopped: {e}");
                         }
@@ -409,7 +419,7 @@ pub async fn run(
                                 phase = Phase::Handshake(Instant::now());
                             }
                             Err(e) => {
-                                let _ = events_tx.try_send(format!("cannot open {}: {e}; retrying in {} ms", cfg.link.uri, backoff.as_millis()));
+                                let _ = events_tx.try_send(Event::Warn(format!("cannot open {}: {e}; retrying in {} ms", cfg.link.uri, backoff.as_millis())));
                                 retry_at = Instant::now() + backoff;
                                 backoff = (backoff * 2).min(Duration::from_millis(cfg.link.reconnect_backoff_ms[1]));
                             }
@@ -419,6 +429,14 @@ pub async fn run(
                         // No answer: ask again, backing off so a dead device is not flooded.
                         if let Some(l) = link.as_mut() {
                             let _ = l.send(&Message::Hello(Hello::default())).await;
+                        }
+                        let max = Duration::from_millis(cfg.link.reconnect_backoff_ms[1]);
+                        if backoff * 2 >= max && backoff < max {
+                            let _ = events_tx.try_send(Event::Warn(format!(
+                                "no answer from the rig on {}; still asking every {} ms",
+                                cfg.link.uri,
+                                max.as_millis()
+                            )));
                         }
                         phase = Phase::Handshake(Instant::now() + backoff.saturating_sub(Duration::from_millis(cfg.link.handshake_timeout_ms)));
                         backoff = (backoff * 2).min(Duration::from_millis(cfg.link.reconnect_backoff_ms[1]));
@@ -564,8 +582,8 @@ fn handle_request(
     cfg: &mut DaemonConfig,
     link_ok: bool,
     config_path: Option<&PathBuf>,
-    note: &mut impl FnMut(Option<Transition>, &mpsc::Sender<String>, &mpsc::Sender<StatusText>),
-    events: &mpsc::Sender<String>,
+    note: &mut impl FnMut(Option<Transition>, &mpsc::Sender<Event>, &mpsc::Sender<StatusText>),
+    events: &mpsc::Sender<Event>,
     status: &mpsc::Sender<StatusText>,
 ) {
     match req {
@@ -593,7 +611,7 @@ fn handle_request(
                     core.set_reference(next.reference.clone());
                 }
                 *cfg = next;
-                let _ = events.try_send(format!("parameter {name} = {applied}"));
+                let _ = events.try_send(Event::Info(format!("parameter {name} = {applied}")));
                 applied
             });
             let _ = reply.send(answer);
