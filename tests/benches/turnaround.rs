@@ -65,21 +65,7 @@ fn aero_round_trip() -> (f64, serde_json::Value) {
     let (dev, uri) = device();
     let duration = (SAMPLES as f64 / 1000.0).to_string();
     let start = Instant::now();
-    let run = Proc::spawn(
-        "aero",
-        &[
-            "run",
-            "--link",
-            &uri,
-            "--arm",
-            "--no-mavlink",
-            "--quiet",
-            "--json",
-            "--duration",
-            &duration,
-        ],
-    )
-    .wait(Duration::from_secs(600));
+    let run = Proc::aero_run(&uri, &["--duration", &duration]).wait(Duration::from_secs(600));
     let wall = start.elapsed().as_secs_f64();
     assert!(run.success, "{}", run.stderr);
     let summary = run.json();

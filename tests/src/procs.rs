@@ -149,6 +149,22 @@ impl Proc {
         );
     }
 
+    /// `aero run --link LINK --arm --no-mavlink --quiet --json EXTRA…`: the daemon
+    /// as the cross-process tests drive it (exit summary as JSON on stdout).
+    pub fn aero_run(link: &str, extra: &[&str]) -> Proc {
+        let mut args = vec![
+            "run",
+            "--link",
+            link,
+            "--arm",
+            "--no-mavlink",
+            "--quiet",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        Proc::spawn("aero", &args)
+    }
+
     /// The first line of stdout (where a device says it listens).
     pub fn first_line(&self, timeout: Duration) -> String {
         self.wait_for("first stdout line", timeout, |out, _| out.contains('\n'));

@@ -47,18 +47,11 @@ fn identify_and_compare(test: &str, link_args: &[&str], link_uri: impl Fn(&str) 
     // scheduling hiccups from ending the run (timeouts have their own tests).
     let run_cfg = dir.join("run.toml");
     std::fs::write(&run_cfg, "[link]\nsample_timeout_ms = 500.0\n").unwrap();
-    let daemon = Proc::spawn(
-        "aero",
+    let daemon = Proc::aero_run(
+        &link_uri(&first),
         &[
-            "run",
             "--config",
             run_cfg.to_str().unwrap(),
-            "--link",
-            &link_uri(&first),
-            "--arm",
-            "--no-mavlink",
-            "--quiet",
-            "--json",
             "--duration",
             &duration,
             "--record",
@@ -150,18 +143,7 @@ fn a_killed_device_means_failsafe_and_a_restarted_one_is_rejoined_disarmed() {
     let uri = format!("udp:127.0.0.1:{port}");
     let device = Proc::spawn("aero-sim-device", &["--link", &uri]);
     device.first_line(Duration::from_secs(20));
-    let daemon = Proc::spawn(
-        "aero",
-        &[
-            "run",
-            "--link",
-            &uri,
-            "--arm",
-            "--no-mavlink",
-            "--quiet",
-            "--json",
-        ],
-    );
+    let daemon = Proc::aero_run(&uri, &[]);
     wait_armed(&daemon);
     assert_eq!(count(&daemon.stderr(), "rig: device"), 1);
 
@@ -217,18 +199,7 @@ fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
         ],
     );
     let uri = device.first_line(Duration::from_secs(20));
-    let daemon = Proc::spawn(
-        "aero",
-        &[
-            "run",
-            "--link",
-            &uri,
-            "--arm",
-            "--no-mavlink",
-            "--quiet",
-            "--json",
-        ],
-    );
+    let daemon = Proc::aero_run(&uri, &[]);
     wait_armed(&daemon);
     daemon.wait_for("FAILSAFE", Duration::from_secs(20), |_, err| {
         err.contains("-> FAILSAFE")
@@ -322,18 +293,11 @@ fn dropped_and_corrupted_frames_are_counted_and_survived() {
     let cfg = dir.join("run.toml");
     std::fs::write(&cfg, "[link]\nsample_timeout_ms = 2000.0\n").unwrap();
     let record = dir.join("run.csv");
-    let run = Proc::spawn(
-        "aero",
+    let run = Proc::aero_run(
+        &format!("serial:{path}"),
         &[
-            "run",
-            "--link",
-            &format!("serial:{path}"),
             "--config",
             cfg.to_str().unwrap(),
-            "--arm",
-            "--no-mavlink",
-            "--quiet",
-            "--json",
             "--duration",
             "6",
             "--record",
@@ -372,18 +336,7 @@ fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
         &["--link", "udp:127.0.0.1:0", "--reboot-at", "2.0"],
     );
     let uri = device.first_line(Duration::from_secs(20));
-    let daemon = Proc::spawn(
-        "aero",
-        &[
-            "run",
-            "--link",
-            &uri,
-            "--arm",
-            "--no-mavlink",
-            "--quiet",
-            "--json",
-        ],
-    );
+    let daemon = Proc::aero_run(&uri, &[]);
     wait_armed(&daemon);
     daemon.wait_for("FAILSAFE", Duration::from_secs(20), |_, err| {
         err.contains("-> FAILSAFE")
@@ -408,18 +361,7 @@ fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
 fn a_device_that_comes_up_after_the_daemon_is_found_and_armed() {
     let port = free_udp_port();
     let uri = format!("udp:127.0.0.1:{port}");
-    let daemon = Proc::spawn(
-        "aero",
-        &[
-            "run",
-            "--link",
-            &uri,
-            "--arm",
-            "--no-mavlink",
-            "--quiet",
-            "--json",
-        ],
-    );
+    let daemon = Proc::aero_run(&uri, &[]);
     // Nobody there yet: the daemon keeps asking, and has nothing to fail safe from.
     std::thread::sleep(Duration::from_millis(700));
     let device = Proc::spawn("aero-sim-device", &["--link", &uri]);
