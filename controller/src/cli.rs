@@ -12,22 +12,39 @@ use crate::daemon::run::{self, RunOptions};
 use crate::figure;
 use crate::scenario::{self, Case, Metrics};
 
+/// `aero sim`'s flags.
+#[derive(clap::Args, Debug)]
 pub struct SimArgs {
-    pub case: Case,
+    /// Which case: 1 = wrong gains, no identification; 2 = identified; 3 = identified + noise.
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=3))]
+    pub case: u8,
+    /// Simulated duration (s); overrides the preset and the config file.
+    #[arg(long, allow_negative_numbers = true)]
     pub duration: Option<f64>,
-    /// The config file's path (for messages) and text.
-    pub config: Option<(PathBuf, String)>,
+    /// TOML file applied on top of the case's preset.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Seed of the measurement noise.
+    #[arg(long)]
     pub seed: Option<u64>,
+    /// Write DIR/case<N>.csv and DIR/case<N>.png.
+    #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Print the metrics as one JSON object instead of a table.
+    #[arg(long)]
     pub json: bool,
 }
 
 /// `aero sim`: runs a case, prints its metrics, optionally writes CSV and PNG.
 pub fn sim(args: SimArgs) -> anyhow::Result<()> {
-    let mut cfg = args.case.preset();
-    if let Some((path, text)) = &args.config {
+    let case = Case::from_number(args.case)
+        .ok_or_else(|| anyhow::anyhow!("--case {} is not 1, 2 or 3", args.case))?;
+    let mut cfg = case.preset();
+    if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read config file {}", path.display()))?;
         cfg = cfg
-            .overlay_toml(text)
+            .overlay_toml(&text)
             .with_context(|| format!("in config file {}", path.display()))?;
     }
     if let Some(d) = args.duration {
@@ -47,15 +64,15 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
         ProgressStyle::with_template("case {msg} [{bar:40}] {percent}%")
             .expect("the template is valid"),
     );
-    bar.set_message(args.case.number().to_string());
+    bar.set_message(case.number().to_string());
     let progress = |f: f64| bar.set_position((f * 1000.0) as u64);
 
     let metrics = if let Some(dir) = &args.out {
-        let (metrics, rows) = scenario::run_recorded(&cfg, Some(args.case), progress)?;
+        let (metrics, rows) = scenario::run_recorded(&cfg, Some(case), progress)?;
         bar.finish_and_clear();
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create output directory {}", dir.display()))?;
-        let n = args.case.number();
+        let n = case.number();
         let csv = dir.join(format!("case{n}.csv"));
         let mut w = BufWriter::new(
             File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?,
@@ -66,7 +83,7 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
         let png = dir.join(format!("case{n}.png"));
         figure::draw_case(
             &png,
-            &case_title(args.case),
+            &case_title(case),
             &rows,
             cfg.truth.k_pp,
             cfg.truth.k_yy,
@@ -74,7 +91,7 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
         .with_context(|| format!("cannot draw {}", png.display()))?;
         metrics
     } else {
-        let m = scenario::run(&cfg, Some(args.case), |_| {}, progress)?;
+        let m = scenario::run(&cfg, Some(case), |_| {}, progress)?;
         bar.finish_and_clear();
         m
     };

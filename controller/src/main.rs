@@ -1,10 +1,8 @@
 //! The `aero` command line: parsing and wiring only; the work is in the library.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
-use aero_controller::{cli, scenario::Case};
-use anyhow::Context;
+use aero_controller::{cli, ground_cli};
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -23,28 +21,9 @@ enum Command {
     /// Run the real-time controller against a rig (default: the built-in simulated rig).
     Run(cli::RunArgs),
     /// A small ground station for `aero run`: watch, parameters, arm/disarm, tlogs.
-    Ground(aero_controller::ground_cli::GroundArgs),
+    Ground(ground_cli::GroundArgs),
     /// Run one of the paper's Section 4 cases offline, in one process.
-    Sim {
-        /// Which case: 1 = wrong gains, no identification; 2 = identified; 3 = identified + noise.
-        #[arg(long, value_parser = clap::value_parser!(u8).range(1..=3))]
-        case: u8,
-        /// Simulated duration (s); overrides the preset and the config file.
-        #[arg(long, allow_negative_numbers = true)]
-        duration: Option<f64>,
-        /// TOML file applied on top of the case's preset.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Seed of the measurement noise.
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Write DIR/case<N>.csv and DIR/case<N>.png.
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-        /// Print the metrics as one JSON object instead of a table.
-        #[arg(long)]
-        json: bool,
-    },
+    Sim(cli::SimArgs),
 }
 
 fn main() -> ExitCode {
@@ -58,34 +37,8 @@ fn main() -> ExitCode {
         .init();
     let result = match cli.command {
         Command::Run(args) => cli::run(args),
-        Command::Ground(args) => aero_controller::ground_cli::ground(args),
-        Command::Sim {
-            case,
-            duration,
-            config,
-            seed,
-            out,
-            json,
-        } => {
-            let case = Case::from_number(case).expect("clap bounds the case to 1..=3");
-            let config = config
-                .map(|p| {
-                    std::fs::read_to_string(&p)
-                        .with_context(|| format!("cannot read config file {}", p.display()))
-                        .map(|text| (p, text))
-                })
-                .transpose();
-            config.and_then(|config| {
-                cli::sim(cli::SimArgs {
-                    case,
-                    duration,
-                    config,
-                    seed,
-                    out,
-                    json,
-                })
-            })
-        }
+        Command::Ground(args) => ground_cli::ground(args),
+        Command::Sim(args) => cli::sim(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
