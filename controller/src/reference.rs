@@ -172,6 +172,15 @@ impl Reference {
                 bad(key, v, "(finite)")
             }
         };
+        // One sine, alone or as a term of a sum; `prefix` names where it sits.
+        let sine_term = |prefix: &str, amplitude: f64, frequency_hz: f64, phase_rad: f64| {
+            finite(&format!("{prefix}amplitude"), amplitude)?;
+            finite(&format!("{prefix}phase_rad"), phase_rad)?;
+            if !(frequency_hz.is_finite() && (0.0..=50.0).contains(&frequency_hz)) {
+                return bad(&format!("{prefix}frequency_hz"), frequency_hz, "[0, 50] Hz");
+            }
+            Ok(())
+        };
         match *self {
             Reference::Constant { value } => finite("value", value),
             Reference::Sine {
@@ -180,25 +189,14 @@ impl Reference {
                 offset,
                 phase_rad,
             } => {
-                finite("amplitude", amplitude)?;
                 finite("offset", offset)?;
-                finite("phase_rad", phase_rad)?;
-                if !(frequency_hz.is_finite() && (0.0..=50.0).contains(&frequency_hz)) {
-                    return bad("frequency_hz", frequency_hz, "[0, 50] Hz");
-                }
-                Ok(())
+                sine_term("", amplitude, frequency_hz, phase_rad)
             }
             Reference::SumOfSines { ref terms, offset } => {
                 finite("offset", offset)?;
-                for term in terms {
-                    finite("terms.amplitude", term.amplitude)?;
-                    finite("terms.phase_rad", term.phase_rad)?;
-                    if !(term.frequency_hz.is_finite() && (0.0..=50.0).contains(&term.frequency_hz))
-                    {
-                        return bad("terms.frequency_hz", term.frequency_hz, "[0, 50] Hz");
-                    }
-                }
-                Ok(())
+                terms
+                    .iter()
+                    .try_for_each(|t| sine_term("terms.", t.amplitude, t.frequency_hz, t.phase_rad))
             }
             Reference::SmoothStep {
                 from,
