@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use aero_bridge::rig::link::{Link, LinkError, LinkUri, Transport, mem_pair};
+use aero_bridge::rig::link::{Link, LinkError, LinkUri, TransportKind, mem_pair};
 use aero_bridge::rig::proto::{
     DeviceInfo, Fault, FaultCode, Gyro, Heartbeat, Hello, Message, SensorSample, Status,
     VoltageCommand, encode_frame,
@@ -85,7 +85,7 @@ async fn round_trip_all(a: &mut Link, b: &mut Link) {
 async fn every_message_over_a_pty_pair() {
     let (a, b) = SerialStream::pair().expect("pty pair");
     let (mut a, mut b) = (Link::from_serial(a), Link::from_serial(b));
-    assert_eq!(a.transport(), Transport::Serial);
+    assert_eq!(a.transport(), TransportKind::Serial);
     round_trip_all(&mut a, &mut b).await;
 }
 
@@ -116,7 +116,7 @@ async fn every_message_over_udp_loopback() {
     ));
     let uri: LinkUri = format!("udp:127.0.0.1:{port}").parse().unwrap();
     let mut host = Link::connect(&uri).await.unwrap();
-    assert_eq!(host.transport(), Transport::Udp);
+    assert_eq!(host.transport(), TransportKind::Udp);
     round_trip_all(&mut host, &mut device).await;
     let port_of = |a: Option<std::net::SocketAddr>| a.map(|a| a.port());
     assert_eq!(port_of(device.peer_addr()), port_of(host.local_addr()));
@@ -125,7 +125,7 @@ async fn every_message_over_udp_loopback() {
 #[tokio::test]
 async fn every_message_in_memory() {
     let (mut host, mut device) = mem_pair();
-    assert_eq!(host.transport(), Transport::Mem);
+    assert_eq!(host.transport(), TransportKind::Mem);
     round_trip_all(&mut host, &mut device).await;
 }
 

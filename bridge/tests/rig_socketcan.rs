@@ -10,7 +10,7 @@
 
 use std::time::Duration;
 
-use aero_bridge::rig::link::{Link, LinkUri, Transport};
+use aero_bridge::rig::link::{Link, LinkUri, TransportKind};
 use aero_bridge::rig::proto::{
     DeviceInfo, Fault, FaultCode, Gyro, Heartbeat, Hello, Message, SensorSample, Status,
     VoltageCommand,
@@ -29,7 +29,7 @@ async fn every_message_over_vcan0() {
         .await
         .expect("open vcan0 (see the module docs)");
     let mut device = Link::serve(&uri).await.expect("open vcan0");
-    assert_eq!(host.transport(), Transport::Can);
+    assert_eq!(host.transport(), TransportKind::Can);
     let msgs = [
         Message::Hello(Hello::default()),
         Message::Info(DeviceInfo::default()),

@@ -1,23 +1,21 @@
-//! SocketCAN transport (Linux). Host and device sides are the same: both sit on the bus.
+//! SocketCAN transport (Linux): one unit per CAN frame. Host and device sides are the
+//! same: both sit on the bus.
 
 use socketcan::id::{CAN_EFF_FLAG, CAN_RTR_FLAG};
 use socketcan::{CanFilter, EmbeddedFrame, Id, SocketOptions, StandardId};
 
-use crate::rig::proto::{CanConfig, CanReassembler, Message};
+use crate::rig::proto::{CanConfig, CanFrame};
 
 use super::LinkError;
-use super::counters::{Counter, LinkStats};
+use super::transport::{Damage, Transport, TransportKind};
 
 pub(crate) struct Can {
     socket: socketcan::tokio::CanSocket,
-    reassembler: CanReassembler,
 }
 
 impl std::fmt::Debug for Can {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Can")
-            .field("reassembler", &self.reassembler)
-            .finish_non_exhaustive()
+        f.debug_struct("Can").finish_non_exhaustive()
     }
 }
 
@@ -35,53 +33,48 @@ impl Can {
             u32::from(CanConfig::FILTER_MASK) | CAN_EFF_FLAG | CAN_RTR_FLAG,
         );
         socket.set_filters(&[filter]).map_err(open_err)?;
-        Ok(Can {
-            socket,
-            reassembler: CanReassembler::new(config),
-        })
+        Ok(Can { socket })
     }
+}
 
-    pub(crate) async fn send(&mut self, msg: &Message, stats: &LinkStats) -> Result<(), LinkError> {
-        let frames = self.reassembler.config().encode(msg)?;
-        for frame in &frames {
-            // `CanConfig` keeps ids within 11 bits and frames within 8 bytes, so neither
-            // conversion fails; a failure would be a bug, reported rather than panicked on.
-            let out = StandardId::new(frame.id())
-                .and_then(|id| socketcan::CanFrame::new(id, frame.data()))
-                .ok_or_else(|| std::io::Error::other("CAN frame out of range"))?;
-            self.socket.write_frame(out).await?;
-            stats.bump(Counter::frames_out);
-            stats.add(Counter::bytes_out, frame.data().len() as u64);
-        }
-        Ok(())
-    }
+impl Transport for Can {
+    type Unit = CanFrame;
 
-    pub(crate) async fn recv(&mut self, stats: &LinkStats) -> Result<Message, LinkError> {
-        let base = self.reassembler.config().base_id();
+    async fn recv(&mut self, unit: &mut CanFrame) -> Result<(), LinkError> {
         loop {
             // `read_frame` waits for readiness and reads one whole frame: cancel-safe.
-            let frame = self.socket.read_frame().await?;
-            let socketcan::CanFrame::Data(frame) = frame else {
+            let socketcan::CanFrame::Data(frame) = self.socket.read_frame().await? else {
                 continue;
             };
             let Id::Standard(id) = frame.id() else {
                 continue;
             };
-            let id = id.as_raw();
-            if !(base..base + crate::rig::proto::can::ID_SPAN).contains(&id) {
-                continue;
-            }
-            stats.bump(Counter::frames_in);
-            stats.add(Counter::bytes_in, frame.data().len() as u64);
-            let before = self.reassembler.incomplete_groups();
-            let outcome = self.reassembler.push(id, frame.data());
-            let dropped = self.reassembler.incomplete_groups().wrapping_sub(before);
-            stats.add(Counter::can_incomplete, u64::from(dropped));
-            match outcome {
-                Ok(Some(msg)) => return Ok(msg),
-                Ok(None) => {}
-                Err(_) => stats.bump(Counter::malformed),
+            if let Some(frame) = CanFrame::new(id.as_raw(), frame.data()) {
+                *unit = frame;
+                return Ok(());
             }
         }
+    }
+
+    async fn send(&mut self, unit: &mut CanFrame) -> Result<(), LinkError> {
+        // `CanFrame` keeps ids within 11 bits and data within 8 bytes, so neither
+        // conversion fails; a failure would be a bug, reported rather than panicked on.
+        let out = StandardId::new(unit.id())
+            .and_then(|id| socketcan::CanFrame::new(id, unit.data()))
+            .ok_or_else(|| std::io::Error::other("CAN frame out of range"))?;
+        self.socket.write_frame(out).await?;
+        Ok(())
+    }
+
+    fn kind(&self) -> TransportKind {
+        TransportKind::Can
+    }
+}
+
+impl Damage for CanFrame {
+    /// The bus's own CRC rejects a damaged frame before anyone reads it: a flipped bit
+    /// on CAN is a lost frame.
+    fn damage(&mut self, _pick: u32) -> bool {
+        false
     }
 }

@@ -19,6 +19,16 @@ macro_rules! counters {
             $($name: AtomicU64,)*
         }
 
+        impl std::ops::Add for LinkCounters {
+            type Output = LinkCounters;
+            /// Totals over two links (e.g. before and after a reconnection).
+            fn add(self, other: LinkCounters) -> LinkCounters {
+                LinkCounters {
+                    $($name: self.$name + other.$name,)*
+                }
+            }
+        }
+
         impl LinkStats {
             /// The counters now. Each is read atomically; the set is not one instant.
             pub fn snapshot(&self) -> LinkCounters {
@@ -73,6 +83,15 @@ counters! {
     out_of_order,
     /// CAN multi-frame messages dropped because a part was missing or out of place.
     can_incomplete,
+    /// Units to send that fault injection threw away (drops, and damage the medium
+    /// cannot carry: a CAN controller drops a frame whose CRC fails).
+    fault_tx_dropped,
+    /// Units to send that fault injection chose to damage.
+    fault_tx_damaged,
+    /// Received units that fault injection threw away unread.
+    fault_rx_dropped,
+    /// Received units that fault injection damaged before decoding.
+    fault_rx_damaged,
 }
 
 /// A handle on a link's counters that another task can keep and read (cheap to clone).

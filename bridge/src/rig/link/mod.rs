@@ -1,5 +1,7 @@
-//! One async link to the rig over any transport: serial (a tty or a pty), SocketCAN,
-//! UDP, or in-memory channels (for a rig simulated in the same process).
+//! One async link to the rig, in two layers: a [`Transport`] moves units (byte chunks
+//! over serial, a pty, UDP or in-memory channels; frames over SocketCAN), and a
+//! [`RigPort`] speaks the rig protocol over it. A [`Link`] holds one port, chosen by
+//! URI; fault injection ([`FaultPlan`]) can sit between the two layers of any link.
 //!
 //! ```no_run
 //! # async fn run() -> Result<(), aero_bridge::rig::link::LinkError> {
@@ -16,10 +18,14 @@
 //! cancelled send may leave half a frame on a stream, which the peer drops and counts).
 
 mod can;
+mod can_port;
 mod counters;
+mod faults;
 mod mem;
-mod rx;
+mod port;
 mod serial;
+mod stream_port;
+mod transport;
 mod udp;
 mod uri;
 
@@ -27,11 +33,15 @@ use std::io;
 use std::net::SocketAddr;
 
 pub use counters::{LinkCounters, LinkStats};
+pub use faults::{Fate, FaultPlan, flip_bit_in_frame};
 pub use mem::MEM_CAPACITY;
+pub use port::{PortFuture, RigPort};
+pub use transport::{Damage, Transport, TransportKind};
 pub use uri::{DEFAULT_BAUD, LinkUri, UriError};
 
-use crate::rig::proto::{EncodeError, Message, WireFrame, encode_frame};
-use counters::{Counter, SeqTracker};
+use crate::rig::proto::{EncodeError, Message};
+use can_port::CanPort;
+use stream_port::StreamPort;
 
 /// Why a link could not be opened or used.
 #[derive(Debug, thiserror::Error)]
@@ -66,161 +76,119 @@ pub enum LinkError {
     Encode(#[from] EncodeError),
 }
 
-/// Which transport a link uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Transport {
-    /// A tty or pty.
-    Serial,
-    /// SocketCAN.
-    Can,
-    /// UDP.
-    Udp,
-    /// In-memory channels.
-    Mem,
-}
-
-#[derive(Debug)]
-enum Inner {
-    Serial(serial::Serial),
-    Can(can::Can),
-    Udp(udp::Udp),
-    Mem(mem::Mem),
-}
-
-/// A link to the rig (host side) or to the host (device side).
+/// A link to the rig (host side) or to the host (device side): one [`RigPort`].
 #[derive(Debug)]
 pub struct Link {
-    inner: Inner,
-    stats: LinkStats,
-    samples: SeqTracker,
-    commands: SeqTracker,
+    port: Box<dyn RigPort>,
 }
 
 /// A connected host end and device end in memory, for a rig simulated in this process:
 /// `let (host, device) = mem_pair();`.
 pub fn mem_pair() -> (Link, Link) {
     let (host, device) = mem::Mem::pair();
-    (Link::new(Inner::Mem(host)), Link::new(Inner::Mem(device)))
+    (
+        Link::from_port(StreamPort::new(host)),
+        Link::from_port(StreamPort::new(device)),
+    )
 }
 
 impl Link {
-    fn new(inner: Inner) -> Self {
+    /// A link over any port (another protocol, another transport).
+    pub fn from_port(port: impl RigPort + 'static) -> Link {
         Link {
-            inner,
-            stats: LinkStats::default(),
-            samples: SeqTracker::default(),
-            commands: SeqTracker::default(),
+            port: Box::new(port),
         }
     }
 
     /// Host side: opens the link to the device at `uri`. `sim` is refused with
     /// [`LinkError::SimIsInProcess`]: use [`mem_pair`].
     pub async fn connect(uri: &LinkUri) -> Result<Link, LinkError> {
-        let inner = match uri {
-            LinkUri::Udp { host, port } => Inner::Udp(udp::Udp::connect(host, *port).await?),
-            LinkUri::Serial { path, baud } => Inner::Serial(open_serial(path, *baud).await?),
-            LinkUri::Can { interface, config } => Inner::Can(can::Can::open(interface, *config)?),
-            LinkUri::Sim => return Err(LinkError::SimIsInProcess),
-        };
-        Ok(Link::new(inner))
+        Link::open(uri, Side::Host).await
     }
 
     /// Device side: opens the link on which to answer a host. For `udp:` this binds the
     /// address (port 0 picks a free one, see [`Link::local_addr`]) and answers the last
     /// host heard from; serial and CAN are the same on both sides.
     pub async fn serve(uri: &LinkUri) -> Result<Link, LinkError> {
-        let inner = match uri {
-            LinkUri::Udp { host, port } => Inner::Udp(udp::Udp::bind(host, *port).await?),
-            LinkUri::Serial { path, baud } => Inner::Serial(open_serial(path, *baud).await?),
-            LinkUri::Can { interface, config } => Inner::Can(can::Can::open(interface, *config)?),
+        Link::open(uri, Side::Device).await
+    }
+
+    /// The one place where a URI picks a transport and a protocol.
+    async fn open(uri: &LinkUri, side: Side) -> Result<Link, LinkError> {
+        Ok(match uri {
+            LinkUri::Udp { host, port } => Link::from_port(StreamPort::new(match side {
+                Side::Host => udp::Udp::connect(host, *port).await?,
+                Side::Device => udp::Udp::bind(host, *port).await?,
+            })),
+            LinkUri::Serial { path, baud } => {
+                Link::from_port(StreamPort::new(serial::Serial::open(path, *baud)?))
+            }
+            LinkUri::Can { interface, config } => {
+                Link::from_port(CanPort::new(can::Can::open(interface, *config)?, *config))
+            }
             LinkUri::Sim => return Err(LinkError::SimIsInProcess),
-        };
-        Ok(Link::new(inner))
+        })
     }
 
     /// A link over an already open serial port, e.g. one end of
     /// `tokio_serial::SerialStream::pair()`.
     pub fn from_serial(port: tokio_serial::SerialStream) -> Link {
-        Link::new(Inner::Serial(serial::Serial::new(port)))
+        Link::from_port(StreamPort::new(serial::Serial::new(port)))
+    }
+
+    /// Device side: a link on a new pseudo-terminal, and the path the host opens
+    /// (as `serial:PATH`). The other end is held open, so the host may come and go.
+    pub fn pty() -> Result<(Link, String), LinkError> {
+        let (port, path) = serial::Serial::pty()?;
+        Ok((Link::from_port(StreamPort::new(port)), path))
     }
 
     /// Sends one message. Not cancel-safe (see the module docs).
     pub async fn send(&mut self, msg: &Message) -> Result<(), LinkError> {
-        let stats = &self.stats;
-        match &mut self.inner {
-            Inner::Serial(t) => t.send(msg, stats).await?,
-            Inner::Can(t) => t.send(msg, stats).await?,
-            Inner::Udp(t) => t.send(msg, stats).await?,
-            Inner::Mem(t) => t.send(msg, stats).await?,
-        }
-        stats.bump(Counter::messages_out);
-        Ok(())
+        self.port.send(*msg).await
     }
 
     /// The next good message. Bad frames are skipped and counted; `Err` means the link
     /// itself failed or closed. Cancel-safe: dropping the future loses nothing.
     pub async fn recv(&mut self) -> Result<Message, LinkError> {
-        let stats = &self.stats;
-        let msg = match &mut self.inner {
-            Inner::Serial(t) => t.recv(stats).await?,
-            Inner::Can(t) => t.recv(stats).await?,
-            Inner::Udp(t) => t.recv(stats).await?,
-            Inner::Mem(t) => t.recv(stats).await?,
-        };
-        stats.bump(Counter::messages_in);
-        match &msg {
-            Message::Sample(s) => self.samples.observe(s.seq, stats),
-            Message::Command(c) => self.commands.observe(c.seq, stats),
-            // A handshake starts a new session: its numbers need not follow the old ones.
-            Message::Info(_) => self.samples.reset(),
-            Message::Hello(_) => self.commands.reset(),
-            Message::Heartbeat(_) | Message::Fault(_) => {}
-        }
-        Ok(msg)
+        self.port.recv().await
+    }
+
+    /// Injects faults from now on (`None`: stops).
+    pub fn set_faults(&mut self, plan: Option<Box<dyn FaultPlan>>) {
+        self.port.set_faults(plan);
     }
 
     /// A snapshot of this link's counters.
     pub fn counters(&self) -> LinkCounters {
-        self.stats.snapshot()
+        self.port.stats().snapshot()
     }
 
     /// A handle on this link's counters for another task (e.g. telemetry).
     pub fn stats(&self) -> LinkStats {
-        self.stats.clone()
+        self.port.stats().clone()
     }
 
     /// The transport in use.
-    pub fn transport(&self) -> Transport {
-        match self.inner {
-            Inner::Serial(_) => Transport::Serial,
-            Inner::Can(_) => Transport::Can,
-            Inner::Udp(_) => Transport::Udp,
-            Inner::Mem(_) => Transport::Mem,
-        }
+    pub fn transport(&self) -> TransportKind {
+        self.port.transport()
     }
 
     /// The local address of a UDP link (to learn the port `serve` picked for port 0).
     pub fn local_addr(&self) -> Option<SocketAddr> {
-        match &self.inner {
-            Inner::Udp(t) => t.local_addr(),
-            _ => None,
-        }
+        self.port.local_addr()
     }
 
     /// The remote address of a UDP link: the device (host side) or the last host heard
     /// (device side).
     pub fn peer_addr(&self) -> Option<SocketAddr> {
-        match &self.inner {
-            Inner::Udp(t) => t.peer(),
-            _ => None,
-        }
+        self.port.peer_addr()
     }
 }
 
-async fn open_serial(path: &str, baud: u32) -> Result<serial::Serial, LinkError> {
-    serial::Serial::open(path, baud)
-}
-
-fn write_frame(msg: &Message) -> Result<WireFrame, LinkError> {
-    Ok(encode_frame(msg)?)
+/// Which end of the link this process is.
+#[derive(Debug, Clone, Copy)]
+enum Side {
+    Host,
+    Device,
 }

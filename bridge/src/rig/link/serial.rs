@@ -1,18 +1,23 @@
-//! Serial transport: any tty, a USB-serial adapter or a pty alike.
+//! Serial transport: any tty, a USB-serial adapter or a pty alike. Units are whatever
+//! each read returns: chunks of one byte stream.
+
+use std::io;
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio_serial::{SerialPortBuilderExt, SerialStream};
+use tokio_serial::{SerialPort, SerialPortBuilderExt, SerialStream};
 
-use crate::rig::proto::Message;
+use super::LinkError;
+use super::transport::{Transport, TransportKind};
 
-use super::counters::{Counter, LinkStats};
-use super::rx::Rx;
-use super::{LinkError, write_frame};
+/// Bytes asked for per read; also the largest UDP datagram taken whole.
+pub(crate) const READ_CHUNK: usize = 2048;
 
 #[derive(Debug)]
 pub(crate) struct Serial {
     port: SerialStream,
-    rx: Rx,
+    /// A pty's other end, held open so that the port stays usable (reads do not fail)
+    /// while no peer has it open.
+    _other_end: Option<SerialStream>,
 }
 
 impl Serial {
@@ -33,29 +38,52 @@ impl Serial {
     pub(crate) fn new(port: SerialStream) -> Self {
         Serial {
             port,
-            rx: Rx::new(false),
+            _other_end: None,
         }
     }
 
-    pub(crate) async fn send(&mut self, msg: &Message, stats: &LinkStats) -> Result<(), LinkError> {
-        let frame = write_frame(msg)?;
-        self.port.write_all(frame.as_bytes()).await?;
-        stats.bump(Counter::frames_out);
-        stats.add(Counter::bytes_out, frame.as_bytes().len() as u64);
+    /// A new pseudo-terminal: this end, and the path of the other (for the peer to open
+    /// as `serial:PATH`).
+    pub(crate) fn pty() -> Result<(Self, String), LinkError> {
+        let open_err = |source| LinkError::Open {
+            uri: "a new pty".into(),
+            source,
+        };
+        // Neither end is locked (no TIOCEXCL, no flock), so the peer can open the path
+        // exclusively itself, and again after it closed it (its close clears TIOCEXCL).
+        let (master, slave) = SerialStream::pair().map_err(|e| open_err(e.into()))?;
+        let path = slave
+            .name()
+            .ok_or_else(|| open_err(io::Error::other("the pty has no path")))?;
+        Ok((
+            Serial {
+                port: master,
+                _other_end: Some(slave),
+            },
+            path,
+        ))
+    }
+}
+
+impl Transport for Serial {
+    type Unit = Vec<u8>;
+
+    async fn recv(&mut self, unit: &mut Vec<u8>) -> Result<(), LinkError> {
+        unit.clear();
+        unit.reserve(READ_CHUNK);
+        // `read_buf` is cancel-safe and appends only what it read.
+        let n = self.port.read_buf(unit).await?;
+        if n == 0 {
+            return Err(LinkError::Closed);
+        }
         Ok(())
     }
 
-    pub(crate) async fn recv(&mut self, stats: &LinkStats) -> Result<Message, LinkError> {
-        loop {
-            if let Some(msg) = self.rx.next_message(stats) {
-                return Ok(msg);
-            }
-            // The only await: `read` is cancel-safe, and everything else lives in `self`.
-            let n = self.port.read(self.rx.space()).await?;
-            if n == 0 {
-                return Err(LinkError::Closed);
-            }
-            self.rx.filled(n, stats);
-        }
+    async fn send(&mut self, unit: &mut Vec<u8>) -> Result<(), LinkError> {
+        Ok(self.port.write_all(unit).await?)
+    }
+
+    fn kind(&self) -> TransportKind {
+        TransportKind::Serial
     }
 }
