@@ -1,22 +1,27 @@
-//! Fixed-memory latency statistics: a histogram of 1 µs bins, so recording a
-//! sample costs an increment and never allocates.
+//! Latency statistics on an HDR histogram: three significant digits (sub-µs below
+//! 1 ms) from 1 ns to 10 s, its memory taken once at start, so recording a sample on
+//! the loop is an increment and never allocates.
 
-/// Bins of 1 µs up to this; slower samples land in the overflow bin (their
-/// maximum is still exact).
-const BINS: usize = 5000;
+use hdrhistogram::Histogram;
+
+/// Slowest latency told apart (ns); slower ones are recorded as this.
+const HIGHEST_NS: u64 = 10_000_000_000;
+/// Significant decimal digits kept.
+const DIGITS: u8 = 3;
 
 #[derive(Clone, Debug)]
 pub struct LatencyStats {
-    bins: Box<[u32; BINS + 1]>,
-    count: u64,
+    hist: Histogram<u64>,
+    /// Exact, unlike the histogram's own (rounded to its resolution).
     max_ns: u64,
 }
 
 impl Default for LatencyStats {
     fn default() -> Self {
         Self {
-            bins: Box::new([0; BINS + 1]),
-            count: 0,
+            // Bounds and digits are constants within the crate's limits.
+            hist: Histogram::new_with_bounds(1, HIGHEST_NS, DIGITS)
+                .expect("valid histogram bounds"),
             max_ns: 0,
         }
     }
@@ -33,9 +38,7 @@ pub struct Percentiles {
 
 impl LatencyStats {
     pub fn record_ns(&mut self, ns: u64) {
-        let bin = ((ns / 1000) as usize).min(BINS);
-        self.bins[bin] = self.bins[bin].saturating_add(1);
-        self.count += 1;
+        self.hist.saturating_record(ns.clamp(1, HIGHEST_NS));
         self.max_ns = self.max_ns.max(ns);
     }
 
@@ -43,32 +46,13 @@ impl LatencyStats {
         self.record_ns(u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
     }
 
-    /// The upper edge of the bin holding quantile `q` (µs).
-    fn quantile_us(&self, q: f64) -> f64 {
-        if self.count == 0 {
-            return 0.0;
-        }
-        let target = ((self.count as f64) * q).ceil().max(1.0) as u64;
-        let mut seen = 0u64;
-        for (i, &n) in self.bins.iter().enumerate() {
-            seen += u64::from(n);
-            if seen >= target {
-                return if i == BINS {
-                    self.max_ns as f64 / 1000.0
-                } else {
-                    (i + 1) as f64
-                };
-            }
-        }
-        self.max_ns as f64 / 1000.0
-    }
-
     pub fn percentiles(&self) -> Percentiles {
+        let us = |ns: u64| ns as f64 / 1000.0;
         Percentiles {
-            p50_us: self.quantile_us(0.5),
-            p99_us: self.quantile_us(0.99),
-            max_us: self.max_ns as f64 / 1000.0,
-            count: self.count,
+            p50_us: us(self.hist.value_at_quantile(0.5)),
+            p99_us: us(self.hist.value_at_quantile(0.99)),
+            max_us: us(self.max_ns),
+            count: self.hist.len(),
         }
     }
 }
@@ -81,15 +65,28 @@ mod tests {
     fn percentiles_of_a_known_distribution() {
         let mut s = LatencyStats::default();
         for i in 0..1000u64 {
-            // 0.5 µs .. 999.5 µs, one sample per bin.
+            // 0.5 µs .. 999.5 µs.
             s.record_ns(i * 1000 + 500);
         }
         s.record_ns(9_000_000);
         let p = s.percentiles();
         assert_eq!(p.count, 1001);
-        assert_eq!(p.p50_us, 501.0);
-        assert_eq!(p.p99_us, 991.0);
+        // Within the histogram's 0.1 %: sub-µs here.
+        assert!((p.p50_us - 500.5).abs() < 0.5, "{p:?}");
+        assert!((p.p99_us - 990.5).abs() < 1.0, "{p:?}");
         assert_eq!(p.max_us, 9000.0);
         assert_eq!(LatencyStats::default().percentiles().p99_us, 0.0);
+    }
+
+    #[test]
+    fn sub_microsecond_differences_are_kept() {
+        let mut a = LatencyStats::default();
+        let mut b = LatencyStats::default();
+        for _ in 0..100 {
+            a.record_ns(12_300);
+            b.record_ns(12_800);
+        }
+        let (pa, pb) = (a.percentiles().p50_us, b.percentiles().p50_us);
+        assert!((pb - pa - 0.5).abs() < 0.05, "{pa} vs {pb}");
     }
 }

@@ -3,7 +3,9 @@
 //!
 //! - [`core`]: the per-sample work, no I/O.
 //! - [`safety`]: Disarmed / Armed / Failsafe.
-//! - [`run`]: the async shell (link, handshake, reconnection, requests, hand-offs).
+//! - [`run`]: the async shell: a `Daemon` with one handler per event (rig message,
+//!   link deadline, ground request) and the hand-offs.
+//! - [`supervisor`]: the rig link's states (closed, handshake, streaming, back-off).
 //! - [`config`], [`params`]: the tunables, from TOML and as MAVLink parameters.
 //! - [`recorder`], [`status`], [`latency`]: what the loop hands off without waiting.
 
@@ -15,3 +17,4 @@ pub mod recorder;
 pub mod run;
 pub mod safety;
 pub mod status;
+pub mod supervisor;

@@ -2,7 +2,7 @@
 //! loop only ever does a non-blocking hand-off (and counts what it had to drop).
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::BufWriter;
 use std::path::Path;
 use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
@@ -12,10 +12,6 @@ use super::core::LoopRow;
 /// Rows buffered between the loop and the writer: 4 s at 1 kHz.
 const QUEUE: usize = 4096;
 
-/// The CSV header: `aero sim`'s columns (θ, ψ measured; their rates are not
-/// measured and left empty), then state and timing.
-pub const HEADER: &str = "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref,state,seq,status,trace_p,compute_us,turnaround_us";
-
 /// One row plus the loop's timing for it.
 #[derive(Clone, Copy, Debug)]
 pub struct Record {
@@ -24,9 +20,66 @@ pub struct Record {
     pub turnaround_ns: u64,
 }
 
+/// A line of the file; its field names are the header: `aero sim`'s columns (θ, ψ
+/// measured; their rates are not measured and left empty), then state and timing.
+#[derive(serde::Serialize)]
+struct CsvRow {
+    t: f64,
+    theta: f64,
+    theta_dot: Option<f64>,
+    psi: f64,
+    psi_dot: Option<f64>,
+    theta_hat: f64,
+    theta_dot_hat: f64,
+    psi_hat: f64,
+    psi_dot_hat: f64,
+    kpp_hat: f64,
+    kyy_hat: f64,
+    vp: f64,
+    vy: f64,
+    theta_ref: f64,
+    psi_ref: f64,
+    state: String,
+    seq: u32,
+    status: u8,
+    trace_p: f64,
+    compute_us: f64,
+    turnaround_us: f64,
+}
+
+impl From<&Record> for CsvRow {
+    fn from(r: &Record) -> Self {
+        let row = &r.row;
+        let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = row.x_hat;
+        CsvRow {
+            t: row.t,
+            theta: row.y[0],
+            theta_dot: None,
+            psi: row.y[1],
+            psi_dot: None,
+            theta_hat,
+            theta_dot_hat,
+            psi_hat,
+            psi_dot_hat,
+            kpp_hat: row.kpp_hat,
+            kyy_hat: row.kyy_hat,
+            vp: row.vp,
+            vy: row.vy,
+            theta_ref: row.theta_ref,
+            psi_ref: row.psi_ref,
+            state: row.state.map_or("-".to_string(), |s| s.to_string()),
+            seq: row.seq,
+            status: row.status_bits,
+            trace_p: row.trace_p,
+            compute_us: r.compute_ns as f64 / 1000.0,
+            turnaround_us: r.turnaround_ns as f64 / 1000.0,
+        }
+    }
+}
+
 pub struct Recorder {
     tx: Option<SyncSender<Record>>,
-    thread: Option<JoinHandle<std::io::Result<u64>>>,
+    thread: Option<JoinHandle<csv::Result<u64>>>,
     dropped: u64,
 }
 
@@ -38,11 +91,10 @@ impl Recorder {
         let thread = std::thread::Builder::new()
             .name("aero-recorder".into())
             .spawn(move || {
-                let mut w = BufWriter::with_capacity(1 << 16, file);
-                writeln!(w, "{HEADER}")?;
+                let mut w = csv::Writer::from_writer(BufWriter::with_capacity(1 << 16, file));
                 let mut n = 0u64;
                 for r in rx {
-                    write_row(&mut w, &r)?;
+                    w.serialize(CsvRow::from(&r))?;
                     n += 1;
                 }
                 w.flush()?;
@@ -75,43 +127,11 @@ impl Recorder {
     pub fn finish(mut self) -> std::io::Result<u64> {
         drop(self.tx.take());
         match self.thread.take().map(JoinHandle::join) {
-            Some(Ok(r)) => r,
+            Some(Ok(r)) => r.map_err(std::io::Error::other),
             Some(Err(_)) => Err(std::io::Error::other("recorder thread panicked")),
             None => Ok(0),
         }
     }
-}
-
-fn write_row(w: &mut impl Write, r: &Record) -> std::io::Result<()> {
-    let row = &r.row;
-    let [th, thd, ps, psd] = row.x_hat;
-    write!(
-        w,
-        "{},{},,{},,{},{},{},{},{},{},{},{},{},{},",
-        row.t,
-        row.y[0],
-        row.y[1],
-        th,
-        thd,
-        ps,
-        psd,
-        row.kpp_hat,
-        row.kyy_hat,
-        row.vp,
-        row.vy,
-        row.theta_ref,
-        row.psi_ref
-    )?;
-    let state = row.state.map_or("-".to_string(), |s| s.to_string());
-    writeln!(
-        w,
-        "{state},{},{},{},{:.3},{:.3}",
-        row.seq,
-        row.status_bits,
-        row.trace_p,
-        r.compute_ns as f64 / 1000.0,
-        r.turnaround_ns as f64 / 1000.0
-    )
 }
 
 #[cfg(test)]
@@ -134,17 +154,19 @@ mod tests {
             });
         }
         assert_eq!(rec.finish().unwrap(), 10);
-        let text = std::fs::read_to_string(&path).unwrap();
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-        assert_eq!(rows.len(), 10);
-        assert!(rows.iter().all(|r| r.len() == header.len()));
+        let mut reader = csv::Reader::from_path(&path).unwrap();
+        let header = reader.headers().unwrap().clone();
+        let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+        assert_eq!(header.len(), 21);
         assert_eq!(
-            rows[3][header.iter().position(|h| *h == "seq").unwrap()],
-            "3"
+            (col("t"), col("theta_dot"), col("turnaround_us")),
+            (0, 2, 20)
         );
-        assert_eq!(rows[3][header.len() - 2], "1.500");
+        let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+        assert_eq!(rows.len(), 10);
+        assert_eq!(&rows[3][col("seq")], "3");
+        assert_eq!(&rows[3][col("theta_dot")], "", "not measured");
+        assert_eq!(rows[3][col("compute_us")].parse::<f64>().unwrap(), 1.5);
         std::fs::remove_file(path).ok();
     }
 }

@@ -1,18 +1,19 @@
-//! The daemon's async shell around [`Core`]: the rig link (handshake, timeouts,
-//! reconnection with back-off), requests from the ground applied between two
-//! samples, and the hand-offs to MAVLink, the recorder and the status line —
-//! none of which can make the loop wait.
+//! The daemon's async shell around [`Core`]: a [`Daemon`] with one handler per
+//! event — a message from the rig, a deadline of the [`LinkSupervisor`] (handshake,
+//! timeouts, reconnection with back-off), a request from the ground applied between
+//! two samples — and the hand-offs to MAVLink, the recorder and the status line, none
+//! of which can make the loop wait.
 
 use std::future::Future;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use aero_bridge::mav::{
-    self, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry, VehicleConfig,
-    VehicleState,
+    self, DaemonEnd, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry,
+    VehicleConfig, VehicleState,
 };
-use aero_bridge::rig::link::{Link, LinkCounters, LinkStats, LinkUri, mem_pair};
-use aero_bridge::rig::proto::{FaultCode, Hello, Message};
+use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, mem_pair};
+use aero_bridge::rig::proto::{DeviceInfo, Fault, FaultCode, Hello, Message, SensorSample};
 use anyhow::Context;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
@@ -23,6 +24,7 @@ use super::latency::{LatencyStats, Percentiles};
 use super::params;
 use super::recorder::{Record, Recorder};
 use super::safety::{SafetyState, Transition};
+use super::supervisor::{Due, LinkSupervisor};
 
 /// What `aero run` was asked to do.
 pub struct RunOptions {
@@ -132,13 +134,16 @@ enum Event {
     Warn(String),
 }
 
-enum Phase {
-    /// No link open.
-    Closed,
-    /// Hello sent at this instant; waiting for DeviceInfo.
-    Handshake(Instant),
-    /// Samples flowing; the last arrived at this instant.
-    Streaming { last: Instant, timed_out: bool },
+/// Where the daemon's links come from.
+pub enum RigSource {
+    /// Opened from this URI, and again after each loss.
+    Uri(LinkUri),
+    /// Handed over one by one (the built-in rig's one link; tests' memory links). A
+    /// lost link is replaced by the next one; `fatal_on_loss` ends the run instead.
+    Links {
+        links: mpsc::UnboundedReceiver<Link>,
+        fatal_on_loss: bool,
+    },
 }
 
 /// Runs the daemon until `shutdown`, the duration, or a fatal error.
@@ -146,35 +151,51 @@ pub async fn run(
     opts: RunOptions,
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<RunSummary> {
-    let mut cfg = opts.config.clone();
-    cfg.validate()?;
-    let uri: LinkUri = cfg.link.uri.parse().context("link.uri")?;
-
-    // The built-in simulated rig runs in this process on the device end of a
-    // channel pair; a real link is opened (and reopened) by the loop.
-    let (sim_stop_tx, sim_stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let (mut link, sim_task) = if matches!(uri, LinkUri::Sim) {
-        let (host, device) = mem_pair();
-        let device_cfg = aero_sim_device::device::DeviceConfig {
-            rate_hz: cfg.sim.rate_hz,
-            watchdog_ms: cfg.sim.watchdog_ms,
-            seed: cfg.sim.seed,
-            truth: cfg.sim.truth,
-            ..aero_sim_device::device::DeviceConfig::default()
-        };
-        let task = opts
-            .aux
-            .spawn(aero_sim_device::device::serve(device_cfg, device, async {
-                let _ = sim_stop_rx.await;
-            }));
-        (Some(host), Some(task))
-    } else {
-        (None, None)
+    opts.config.validate()?;
+    let uri: LinkUri = opts.config.link.uri.parse().context("link.uri")?;
+    if !matches!(uri, LinkUri::Sim) {
+        return run_on(opts, RigSource::Uri(uri), shutdown).await;
+    }
+    // The built-in simulated rig runs on the aux runtime, on the device end of a
+    // channel pair.
+    let (host, device) = mem_pair();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let device_cfg = aero_sim_device::device::DeviceConfig {
+        rate_hz: opts.config.sim.rate_hz,
+        watchdog_ms: opts.config.sim.watchdog_ms,
+        seed: opts.config.sim.seed,
+        truth: opts.config.sim.truth,
+        ..aero_sim_device::device::DeviceConfig::default()
     };
+    let sim = opts
+        .aux
+        .spawn(aero_sim_device::device::serve(device_cfg, device, async {
+            let _ = stop_rx.await;
+        }));
+    let (tx, links) = mpsc::unbounded_channel();
+    let _ = tx.send(host);
+    let source = RigSource::Links {
+        links,
+        fatal_on_loss: true,
+    };
+    let summary = run_on(opts, source, shutdown).await;
+    let _ = stop_tx.send(());
+    let _ = tokio::time::timeout(Duration::from_secs(2), sim).await;
+    summary
+}
+
+/// Runs the daemon on links from `source` (see [`run`]).
+pub async fn run_on(
+    opts: RunOptions,
+    source: RigSource,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<RunSummary> {
+    let cfg = opts.config.clone();
+    cfg.validate()?;
 
     // MAVLink on the side: the loop only ever publishes and drains without waiting.
     // Until the first sample, the ground sees the initial guesses rather than zeros.
-    let (mut mav_end, mav_links) = mav::channels(Telemetry {
+    let (mav_end, mav_links) = mav::channels(Telemetry {
         kpp_hat: cfg.model.k_pp as f32,
         kyy_hat: cfg.model.k_yy as f32,
         ..Telemetry::default()
@@ -183,37 +204,13 @@ pub async fn run(
     let mav_task = if cfg.mavlink.endpoints.is_empty() {
         None
     } else {
-        let signing_key = match &cfg.mavlink.signing_key_file {
-            Some(p) => Some(mav::load_signing_key(p.as_ref()).context("mavlink.signing_key_file")?),
-            None => None,
-        };
-        let vcfg = VehicleConfig {
-            sysid: cfg.mavlink.sysid,
-            compid: cfg.mavlink.compid,
-            endpoints: cfg.mavlink.endpoints.clone(),
-            signing_key,
-            tlog: cfg.mavlink.tlog.as_ref().map(PathBuf::from),
-            rates: mav::StreamRates {
-                attitude_hz: cfg.mavlink.attitude_hz as f32,
-                named_values_hz: cfg.mavlink.named_values_hz as f32,
-                ..mav::StreamRates::default()
-            },
-            ..VehicleConfig::default()
-        };
-        // Bound on the aux runtime so that its sockets and endpoint tasks live there.
-        let defs = params::param_defs(&cfg);
-        let vehicle = opts
-            .aux
-            .spawn(MavVehicle::bind(vcfg, defs))
-            .await
-            .context("MAVLink start-up task")?
-            .context("cannot start MAVLink")?;
+        let vehicle = start_mavlink(&cfg, &opts.aux).await?;
         Some(opts.aux.spawn(vehicle.run(mav_links, async {
             let _ = mav_stop_rx.await;
         })))
     };
 
-    let mut recorder = match &opts.record {
+    let recorder = match &opts.record {
         Some(p) => Some(
             Recorder::create(p)
                 .with_context(|| format!("cannot create record file {}", p.display()))?,
@@ -222,7 +219,7 @@ pub async fn run(
     };
 
     // Transitions are logged by their own task: the loop never writes to a terminal.
-    let (events_tx, mut events_rx) = mpsc::channel::<Event>(64);
+    let (events, mut events_rx) = mpsc::channel::<Event>(64);
     let logger = opts.aux.spawn(async move {
         while let Some(e) = events_rx.recv().await {
             match e {
@@ -236,240 +233,10 @@ pub async fn run(
         opts.aux.spawn(super::status::status_line(rx))
     });
 
-    let mut core = Core::new(
-        cfg.model,
-        cfg.controller,
-        cfg.ekf,
-        cfg.reference.clone(),
-        cfg.safety.pitch_envelope_deg,
-    );
-    let mut compute = LatencyStats::default();
-    let mut turnaround = LatencyStats::default();
-    let mut phase = if link.is_some() {
-        Phase::Handshake(Instant::now())
-    } else {
-        Phase::Closed
-    };
-    let mut stats: Option<LinkStats> = link.as_ref().map(Link::stats);
-    let mut totals = LinkCounters::default();
-    let mut backoff = Duration::from_millis(cfg.link.reconnect_backoff_ms[0]);
-    let mut retry_at = Instant::now();
-    let mut transitions = 0u32;
-    let mut reconnects = 0u32;
-    let mut ever_connected = false;
-    let mut session_samples = 0u64;
-    let mut auto_arm = opts.arm;
-    let mut snapshot = Telemetry::default();
-    let started = Instant::now();
-    let is_mem = link.is_some();
-    if let Some(l) = link.as_mut() {
-        l.send(&Message::Hello(Hello::default())).await?;
-    }
+    let mut daemon = Daemon::new(cfg, &opts, source, mav_end, events, recorder);
+    let outcome = daemon.serve(shutdown).await;
+    daemon.stop().await;
 
-    let mut note =
-        |t: Option<Transition>, events: &mpsc::Sender<Event>, status: &mpsc::Sender<StatusText>| {
-            if let Some(t) = t {
-                transitions += 1;
-                let severity = match t.to {
-                    SafetyState::Failsafe => Severity::Critical,
-                    SafetyState::Armed => Severity::Notice,
-                    SafetyState::Disarmed => Severity::Info,
-                };
-                let line = t.to_string();
-                let _ = status.try_send(StatusText::new(severity, line.clone()));
-                let _ = events.try_send(if t.to == SafetyState::Failsafe {
-                    Event::Warn(line)
-                } else {
-                    Event::Info(line)
-                });
-            }
-        };
-
-    tokio::pin!(shutdown);
-    loop {
-        let sample_timeout = Duration::from_secs_f64(cfg.link.sample_timeout_ms / 1000.0);
-        let deadline = match phase {
-            Phase::Closed => retry_at,
-            Phase::Handshake(at) => at + Duration::from_millis(cfg.link.handshake_timeout_ms),
-            Phase::Streaming {
-                last,
-                timed_out: false,
-            } => last + sample_timeout,
-            Phase::Streaming {
-                last,
-                timed_out: true,
-            } => last + Duration::from_millis(cfg.link.link_lost_ms),
-        };
-        let recv = async {
-            match link.as_mut() {
-                Some(l) => l.recv().await,
-                None => std::future::pending().await,
-            }
-        };
-        tokio::select! {
-            biased;
-            _ = &mut shutdown => break,
-            msg = recv => {
-                let now = Instant::now();
-                match msg {
-                    Ok(Message::Sample(s)) => {
-                        if !matches!(phase, Phase::Streaming { .. }) && core.device_info().is_none() {
-                            continue;
-                        }
-                        let out = match core.on_sample(&s) {
-                            Ok(out) => out,
-                            Err(Skip::Duplicate) => {
-                                // Our answer was lost and the device asks again.
-                                if let (Some(l), Some(c)) = (link.as_mut(), core.last_command()) {
-                                    let _ = l.send(&Message::Command(c)).await;
-                                }
-                                phase = Phase::Streaming { last: now, timed_out: false };
-                                continue;
-                            }
-                            Err(_) => continue,
-                        };
-                        let computed = Instant::now();
-                        let sent = match link.as_mut() {
-                            Some(l) => l.send(&Message::Command(out.command)).await,
-                            None => continue,
-                        };
-                        let done = Instant::now();
-                        core.after_send();
-                        compute.record(computed - now);
-                        turnaround.record(done - now);
-                        phase = Phase::Streaming { last: now, timed_out: false };
-                        session_samples += 1;
-                        note(out.transition, &events_tx, &mav_end.status);
-                        if let Err(e) = sent {
-                            note(core.on_link_lost(e.to_string()), &events_tx, &mav_end.status);
-                        }
-                        if auto_arm && session_samples >= AUTO_ARM_AFTER {
-                            auto_arm = false;
-                            match core.arm(true, "--arm") {
-                                Ok(t) => note(t, &events_tx, &mav_end.status),
-                                Err(why) => { let _ = events_tx.try_send(Event::Warn(why)); }
-                            }
-                        }
-                        if let Some(r) = recorder.as_mut() {
-                            r.push(Record {
-                                row: out.row,
-                                compute_ns: (computed - now).as_nanos() as u64,
-                                turnaround_ns: (done - now).as_nanos() as u64,
-                            });
-                        }
-                        if core.samples().is_multiple_of(SNAPSHOT_EVERY) {
-                            publish(&mut snapshot, &out.row, &core, stats.as_ref(), totals, &compute, started, &mav_end.telemetry);
-                        }
-                        if opts.duration_s.is_some_and(|d| core.device_time_s() >= d) {
-                            break;
-                        }
-                    }
-                    Ok(Message::Info(info)) => {
-                        let _ = events_tx.try_send(Event::Info(format!(
-                            "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
-                            info.device_id, info.version, info.pitch_counts_per_rev,
-                            info.yaw_counts_per_rev, info.sample_rate_hz
-                        )));
-                        note(core.on_device_info(info), &events_tx, &mav_end.status);
-                        phase = Phase::Streaming { last: now, timed_out: false };
-                        session_samples = 0;
-                        backoff = Duration::from_millis(cfg.link.reconnect_backoff_ms[0]);
-                    }
-                    Ok(Message::Fault(f)) => {
-                        let what = format!("code 0x{:04x}, detail {}", f.code.0, f.detail);
-                        // The device cutting motors we were not driving is no fault of ours.
-                        if f.code == FaultCode::WATCHDOG && core.state() != SafetyState::Armed {
-                            let _ = events_tx.try_send(Event::Info(format!("device watchdog while not armed ({what})")));
-                        } else {
-                            note(core.on_device_fault(what), &events_tx, &mav_end.status);
-                        }
-                    }
-                    Ok(_) => {}
-                    Err(e) => {
-                        if core.device_info().is_some() {
-                            note(core.on_link_lost(e.to_string()), &events_tx, &mav_end.status);
-                        } else {
-                            // Never reached the device yet: nothing to fail safe from.
-                            let _ = events_tx.try_send(Event::Warn(format!("cannot reach the rig yet: {e}; retrying")));
-                        }
-                        if is_mem {
-                            anyhow::bail!("the built-in simulated rig stopped: {e}");
-                        }
-                        if let Some(s) = stats.take() {
-                            totals = add_counters(totals, s.snapshot());
-                        }
-                        link = None;
-                        phase = Phase::Closed;
-                        retry_at = Instant::now() + backoff;
-                    }
-                }
-            }
-            _ = sleep_until(deadline) => {
-                match phase {
-                    Phase::Closed => {
-                        match Link::connect(&uri).await {
-                            Ok(mut l) => {
-                                if ever_connected {
-                                    reconnects += 1;
-                                }
-                                ever_connected = true;
-                                let _ = l.send(&Message::Hello(Hello::default())).await;
-                                stats = Some(l.stats());
-                                link = Some(l);
-                                phase = Phase::Handshake(Instant::now());
-                            }
-                            Err(e) => {
-                                let _ = events_tx.try_send(Event::Warn(format!("cannot open {}: {e}; retrying in {} ms", cfg.link.uri, backoff.as_millis())));
-                                retry_at = Instant::now() + backoff;
-                                backoff = (backoff * 2).min(Duration::from_millis(cfg.link.reconnect_backoff_ms[1]));
-                            }
-                        }
-                    }
-                    Phase::Handshake(_) => {
-                        // No answer: ask again, backing off so a dead device is not flooded.
-                        if let Some(l) = link.as_mut() {
-                            let _ = l.send(&Message::Hello(Hello::default())).await;
-                        }
-                        let max = Duration::from_millis(cfg.link.reconnect_backoff_ms[1]);
-                        if backoff * 2 >= max && backoff < max {
-                            let _ = events_tx.try_send(Event::Warn(format!(
-                                "no answer from the rig on {}; still asking every {} ms",
-                                cfg.link.uri,
-                                max.as_millis()
-                            )));
-                        }
-                        phase = Phase::Handshake(Instant::now() + backoff.saturating_sub(Duration::from_millis(cfg.link.handshake_timeout_ms)));
-                        backoff = (backoff * 2).min(Duration::from_millis(cfg.link.reconnect_backoff_ms[1]));
-                    }
-                    Phase::Streaming { last, timed_out: false } => {
-                        let ms = (Instant::now() - last).as_secs_f64() * 1000.0;
-                        note(core.on_sample_timeout(ms), &events_tx, &mav_end.status);
-                        phase = Phase::Streaming { last, timed_out: true };
-                    }
-                    Phase::Streaming { timed_out: true, .. } => {
-                        // Silent for long: redo the handshake (the device may have restarted).
-                        if let Some(l) = link.as_mut() {
-                            let _ = l.send(&Message::Hello(Hello::default())).await;
-                        }
-                        phase = Phase::Handshake(Instant::now());
-                    }
-                }
-            }
-            Some(req) = mav_end.requests.recv() => {
-                let link_ok = matches!(phase, Phase::Streaming { timed_out: false, .. });
-                handle_request(req, &mut core, &mut cfg, link_ok, opts.config_path.as_ref(), &mut note, &events_tx, &mav_end.status);
-            }
-        }
-    }
-
-    // Whatever ended the run: 0 V and motors disabled.
-    if let Some(l) = link.as_mut() {
-        let stop = core.stop_command();
-        let _ = l.send(&Message::Command(stop)).await;
-    }
-    if let Some(s) = stats.take() {
-        totals = add_counters(totals, s.snapshot());
-    }
     let _ = mav_stop_tx.send(());
     if let Some(t) = mav_task {
         let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
@@ -477,57 +244,437 @@ pub async fn run(
     if let Some(t) = status_task {
         t.abort();
     }
-    drop(link);
-    let _ = sim_stop_tx.send(());
-    if let Some(t) = sim_task {
-        let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
-    }
-    drop(events_tx);
+    outcome?;
+    let summary = daemon.finish()?;
     let _ = logger.await;
-    let (records_written, records_dropped) = match recorder {
-        Some(r) => {
-            let dropped = r.dropped();
-            (r.finish().context("writing the record file")?, dropped)
-        }
-        None => (0, 0),
-    };
-    let (kpp_hat, kyy_hat) = core.fl().ekf.gains();
-    Ok(RunSummary {
-        state: core.state().to_string(),
-        samples: core.samples(),
-        device_time_s: core.device_time_s(),
-        kpp_hat,
-        kyy_hat,
-        transitions,
-        reconnects,
-        compute: compute.percentiles(),
-        turnaround: turnaround.percentiles(),
-        link_frames_in: totals.frames_in,
-        link_frames_out: totals.frames_out,
-        link_crc_errors: totals.crc_errors,
-        link_framing_errors: totals.framing_errors,
-        link_seq_gaps: totals.seq_gaps,
-        link_out_of_order: totals.out_of_order,
-        records_written,
-        records_dropped,
-        last_fault: core.safety().last_fault().map(|f| f.to_string()),
-    })
+    Ok(summary)
 }
 
-fn add_counters(a: LinkCounters, b: LinkCounters) -> LinkCounters {
-    LinkCounters {
-        frames_in: a.frames_in + b.frames_in,
-        frames_out: a.frames_out + b.frames_out,
-        messages_in: a.messages_in + b.messages_in,
-        messages_out: a.messages_out + b.messages_out,
-        bytes_in: a.bytes_in + b.bytes_in,
-        bytes_out: a.bytes_out + b.bytes_out,
-        crc_errors: a.crc_errors + b.crc_errors,
-        framing_errors: a.framing_errors + b.framing_errors,
-        malformed: a.malformed + b.malformed,
-        seq_gaps: a.seq_gaps + b.seq_gaps,
-        out_of_order: a.out_of_order + b.out_of_order,
-        can_incomplete: a.can_incomplete + b.can_incomplete,
+async fn start_mavlink(
+    cfg: &DaemonConfig,
+    aux: &tokio::runtime::Handle,
+) -> anyhow::Result<MavVehicle> {
+    let signing_key = match &cfg.mavlink.signing_key_file {
+        Some(p) => Some(mav::load_signing_key(p.as_ref()).context("mavlink.signing_key_file")?),
+        None => None,
+    };
+    let vcfg = VehicleConfig {
+        sysid: cfg.mavlink.sysid,
+        compid: cfg.mavlink.compid,
+        endpoints: cfg.mavlink.endpoints.clone(),
+        signing_key,
+        tlog: cfg.mavlink.tlog.as_ref().map(PathBuf::from),
+        rates: mav::StreamRates {
+            attitude_hz: cfg.mavlink.attitude_hz as f32,
+            named_values_hz: cfg.mavlink.named_values_hz as f32,
+            ..mav::StreamRates::default()
+        },
+        ..VehicleConfig::default()
+    };
+    // Bound on the aux runtime so that its sockets and endpoint tasks live there.
+    let defs = params::param_defs(cfg);
+    aux.spawn(MavVehicle::bind(vcfg, defs))
+        .await
+        .context("MAVLink start-up task")?
+        .context("cannot start MAVLink")
+}
+
+/// Whether the run goes on after an event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Flow {
+    Go,
+    Stop,
+}
+
+/// The daemon's state between events; one handler per event.
+struct Daemon {
+    cfg: DaemonConfig,
+    config_path: Option<PathBuf>,
+    duration_s: Option<f64>,
+    core: Core,
+    source: RigSource,
+    link: Option<Link>,
+    supervisor: LinkSupervisor,
+    /// Counters of links closed so far.
+    closed_totals: LinkCounters,
+    compute: LatencyStats,
+    turnaround: LatencyStats,
+    transitions: u32,
+    reconnects: u32,
+    /// Samples since the last device info.
+    session_samples: u64,
+    auto_arm: bool,
+    snapshot: Telemetry,
+    started: Instant,
+    recorder: Option<Recorder>,
+    events: mpsc::Sender<Event>,
+    mav: DaemonEnd,
+}
+
+impl Daemon {
+    fn new(
+        cfg: DaemonConfig,
+        opts: &RunOptions,
+        source: RigSource,
+        mav: DaemonEnd,
+        events: mpsc::Sender<Event>,
+        recorder: Option<Recorder>,
+    ) -> Self {
+        let core = Core::new(
+            cfg.model,
+            cfg.controller,
+            cfg.ekf,
+            cfg.reference.clone(),
+            cfg.safety.pitch_envelope_deg,
+        );
+        Daemon {
+            supervisor: LinkSupervisor::new(&cfg.link),
+            config_path: opts.config_path.clone(),
+            duration_s: opts.duration_s,
+            auto_arm: opts.arm,
+            core,
+            source,
+            link: None,
+            closed_totals: LinkCounters::default(),
+            compute: LatencyStats::default(),
+            turnaround: LatencyStats::default(),
+            transitions: 0,
+            reconnects: 0,
+            session_samples: 0,
+            snapshot: Telemetry::default(),
+            started: Instant::now(),
+            recorder,
+            events,
+            mav,
+            cfg,
+        }
+    }
+
+    /// The event loop: a message from the rig, a deadline of the link supervisor, or a
+    /// request from the ground.
+    async fn serve(&mut self, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
+        tokio::pin!(shutdown);
+        loop {
+            let deadline = self.supervisor.deadline(Instant::now());
+            let recv = async {
+                match self.link.as_mut() {
+                    Some(l) => l.recv().await,
+                    None => std::future::pending().await,
+                }
+            };
+            let flow = tokio::select! {
+                biased;
+                _ = &mut shutdown => Flow::Stop,
+                msg = recv => match msg {
+                    Ok(msg) => self.on_message(msg).await,
+                    Err(e) => self.on_link_error(e)?,
+                },
+                _ = sleep_until(deadline) => self.on_deadline().await,
+                Some(req) = self.mav.requests.recv() => {
+                    self.on_request(req);
+                    Flow::Go
+                }
+            };
+            if flow == Flow::Stop {
+                return Ok(());
+            }
+        }
+    }
+
+    async fn on_message(&mut self, msg: Message) -> Flow {
+        let now = Instant::now();
+        match msg {
+            Message::Sample(s) => return self.on_sample(&s, now).await,
+            Message::Info(info) => self.on_info(info, now),
+            Message::Fault(f) => self.on_fault(f),
+            Message::Hello(_) | Message::Command(_) | Message::Heartbeat(_) => {}
+        }
+        Flow::Go
+    }
+
+    /// The per-sample path: estimate, control, answer — then the hand-offs.
+    async fn on_sample(&mut self, s: &SensorSample, now: Instant) -> Flow {
+        if self.supervisor.in_handshake() && self.core.device_info().is_none() {
+            return Flow::Go;
+        }
+        let Some(link) = self.link.as_mut() else {
+            return Flow::Go;
+        };
+        let out = match self.core.on_sample(s) {
+            Ok(out) => out,
+            Err(Skip::Duplicate) => {
+                // Our answer was lost and the device asks again.
+                if let Some(c) = self.core.last_command() {
+                    let _ = link.send(&Message::Command(c)).await;
+                }
+                self.supervisor.on_sample(now);
+                return Flow::Go;
+            }
+            Err(_) => return Flow::Go,
+        };
+        let computed = Instant::now();
+        let sent = link.send(&Message::Command(out.command)).await;
+        let done = Instant::now();
+        self.core.after_send();
+        self.compute.record(computed - now);
+        self.turnaround.record(done - now);
+        self.supervisor.on_sample(now);
+        self.session_samples += 1;
+        self.note(out.transition);
+        if let Err(e) = sent {
+            let t = self.core.on_link_lost(e.to_string());
+            self.note(t);
+        }
+        if self.auto_arm && self.session_samples >= AUTO_ARM_AFTER {
+            self.auto_arm = false;
+            match self.core.arm(true, "--arm") {
+                Ok(t) => self.note(t),
+                Err(why) => self.event(Event::Warn(why)),
+            }
+        }
+        if let Some(r) = self.recorder.as_mut() {
+            r.push(Record {
+                row: out.row,
+                compute_ns: (computed - now).as_nanos() as u64,
+                turnaround_ns: (done - now).as_nanos() as u64,
+            });
+        }
+        if self.core.samples().is_multiple_of(SNAPSHOT_EVERY) {
+            self.publish(&out.row);
+        }
+        if self
+            .duration_s
+            .is_some_and(|d| self.core.device_time_s() >= d)
+        {
+            return Flow::Stop;
+        }
+        Flow::Go
+    }
+
+    fn on_info(&mut self, info: DeviceInfo, now: Instant) {
+        self.event(Event::Info(format!(
+            "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
+            info.device_id,
+            info.version,
+            info.pitch_counts_per_rev,
+            info.yaw_counts_per_rev,
+            info.sample_rate_hz
+        )));
+        let t = self.core.on_device_info(info);
+        self.note(t);
+        self.supervisor.on_info(now);
+        self.session_samples = 0;
+    }
+
+    fn on_fault(&mut self, f: Fault) {
+        let what = format!("code 0x{:04x}, detail {}", f.code.0, f.detail);
+        // The device cutting motors we were not driving is no fault of ours.
+        if f.code == FaultCode::WATCHDOG && self.core.state() != SafetyState::Armed {
+            self.event(Event::Info(format!(
+                "device watchdog while not armed ({what})"
+            )));
+        } else {
+            let t = self.core.on_device_fault(what);
+            self.note(t);
+        }
+    }
+
+    /// The open link failed: fail safe (if there was a rig to fail safe from), close
+    /// it, and let the supervisor reopen it.
+    fn on_link_error(&mut self, e: LinkError) -> anyhow::Result<Flow> {
+        if self.core.device_info().is_some() {
+            let t = self.core.on_link_lost(e.to_string());
+            self.note(t);
+        } else {
+            // Never reached the device yet: nothing to fail safe from.
+            self.event(Event::Warn(format!(
+                "cannot reach the rig yet: {e}; retrying"
+            )));
+        }
+        if let RigSource::Links {
+            fatal_on_loss: true,
+            ..
+        } = self.source
+        {
+            anyhow::bail!("the built-in simulated rig stopped: {e}");
+        }
+        self.close_link();
+        self.supervisor.lost(Instant::now());
+        Ok(Flow::Go)
+    }
+
+    async fn on_deadline(&mut self) -> Flow {
+        let now = Instant::now();
+        match self.supervisor.on_deadline(now) {
+            Due::Open => self.open_link().await,
+            Due::Hello { still_asking_every } => {
+                self.hello().await;
+                if let Some(every) = still_asking_every {
+                    self.event(Event::Warn(format!(
+                        "no answer from the rig on {}; still asking every {} ms",
+                        self.cfg.link.uri,
+                        every.as_millis()
+                    )));
+                }
+            }
+            Due::SampleTimeout { silent } => {
+                let t = self.core.on_sample_timeout(silent.as_secs_f64() * 1000.0);
+                self.note(t);
+            }
+            // Silent for long: redo the handshake (the device may have restarted).
+            Due::Rehandshake => self.hello().await,
+        }
+        Flow::Go
+    }
+
+    async fn open_link(&mut self) {
+        let opened = match &mut self.source {
+            RigSource::Uri(uri) => Link::connect(uri).await.map_err(|e| e.to_string()),
+            RigSource::Links { links, .. } => links
+                .try_recv()
+                .map_err(|_| "no link to the rig is left".to_string()),
+        };
+        let now = Instant::now();
+        match opened {
+            Ok(link) => {
+                self.link = Some(link);
+                if self.supervisor.opened(now) {
+                    self.reconnects += 1;
+                }
+                self.hello().await;
+            }
+            Err(e) => {
+                self.event(Event::Warn(format!(
+                    "cannot open {}: {e}; retrying in {} ms",
+                    self.cfg.link.uri,
+                    self.supervisor.backoff().as_millis()
+                )));
+                self.supervisor.open_failed(now);
+            }
+        }
+    }
+
+    async fn hello(&mut self) {
+        if let Some(l) = self.link.as_mut() {
+            let _ = l.send(&Message::Hello(Hello::default())).await;
+        }
+    }
+
+    fn close_link(&mut self) {
+        if let Some(l) = self.link.take() {
+            self.closed_totals = self.closed_totals + l.counters();
+        }
+    }
+
+    fn on_request(&mut self, req: Request) {
+        let healthy = self.supervisor.healthy();
+        let Daemon {
+            core,
+            cfg,
+            config_path,
+            ..
+        } = self;
+        let mut transitions = Vec::new();
+        let mut lines = Vec::new();
+        handle_request(
+            req,
+            core,
+            cfg,
+            healthy,
+            config_path.as_ref(),
+            &mut transitions,
+            &mut lines,
+        );
+        for t in transitions {
+            self.note(Some(t));
+        }
+        for line in lines {
+            self.event(Event::Info(line));
+        }
+    }
+
+    /// Counts a transition and tells the log and the ground.
+    fn note(&mut self, t: Option<Transition>) {
+        let Some(t) = t else { return };
+        self.transitions += 1;
+        let severity = match t.to {
+            SafetyState::Failsafe => Severity::Critical,
+            SafetyState::Armed => Severity::Notice,
+            SafetyState::Disarmed => Severity::Info,
+        };
+        let line = t.to_string();
+        let _ = self
+            .mav
+            .status
+            .try_send(StatusText::new(severity, line.clone()));
+        self.event(if t.to == SafetyState::Failsafe {
+            Event::Warn(line)
+        } else {
+            Event::Info(line)
+        });
+    }
+
+    fn event(&self, e: Event) {
+        let _ = self.events.try_send(e);
+    }
+
+    fn counters(&self) -> LinkCounters {
+        self.closed_totals + self.link.as_ref().map(Link::counters).unwrap_or_default()
+    }
+
+    fn publish(&mut self, row: &LoopRow) {
+        let c = self.counters();
+        publish(
+            &mut self.snapshot,
+            row,
+            &self.core,
+            c,
+            &self.compute,
+            self.started,
+            &self.mav.telemetry,
+        );
+    }
+
+    /// Whatever ended the run: 0 V and motors disabled.
+    async fn stop(&mut self) {
+        if let Some(l) = self.link.as_mut() {
+            let stop = self.core.stop_command();
+            let _ = l.send(&Message::Command(stop)).await;
+        }
+        self.close_link();
+    }
+
+    fn finish(self) -> anyhow::Result<RunSummary> {
+        let (records_written, records_dropped) = match self.recorder {
+            Some(r) => {
+                let dropped = r.dropped();
+                (r.finish().context("writing the record file")?, dropped)
+            }
+            None => (0, 0),
+        };
+        let totals = self.closed_totals;
+        let core = &self.core;
+        let (kpp_hat, kyy_hat) = core.fl().ekf.gains();
+        Ok(RunSummary {
+            state: core.state().to_string(),
+            samples: core.samples(),
+            device_time_s: core.device_time_s(),
+            kpp_hat,
+            kyy_hat,
+            transitions: self.transitions,
+            reconnects: self.reconnects,
+            compute: self.compute.percentiles(),
+            turnaround: self.turnaround.percentiles(),
+            link_frames_in: totals.frames_in,
+            link_frames_out: totals.frames_out,
+            link_crc_errors: totals.crc_errors,
+            link_framing_errors: totals.framing_errors,
+            link_seq_gaps: totals.seq_gaps,
+            link_out_of_order: totals.out_of_order,
+            records_written,
+            records_dropped,
+            last_fault: core.safety().last_fault().map(|f| f.to_string()),
+        })
     }
 }
 
@@ -536,13 +683,11 @@ fn publish(
     snap: &mut Telemetry,
     row: &LoopRow,
     core: &Core,
-    stats: Option<&LinkStats>,
-    totals: LinkCounters,
+    c: LinkCounters,
     compute: &LatencyStats,
     started: Instant,
     tx: &tokio::sync::watch::Sender<Telemetry>,
 ) {
-    let c = add_counters(totals, stats.map(LinkStats::snapshot).unwrap_or_default());
     let period_us = core
         .device_info()
         .map_or(1000.0, |i| i.sample_period_s() * 1e6);
@@ -575,31 +720,26 @@ fn publish(
     tx.send_replace(*snap);
 }
 
-#[allow(clippy::too_many_arguments)]
+/// A request from the ground, applied between two samples. Transitions and log lines
+/// are handed back for the caller to report.
 fn handle_request(
     req: Request,
     core: &mut Core,
     cfg: &mut DaemonConfig,
-    link_ok: bool,
+    link_healthy: bool,
     config_path: Option<&PathBuf>,
-    note: &mut impl FnMut(Option<Transition>, &mpsc::Sender<Event>, &mpsc::Sender<StatusText>),
-    events: &mpsc::Sender<Event>,
-    status: &mpsc::Sender<StatusText>,
+    transitions: &mut Vec<Transition>,
+    lines: &mut Vec<String>,
 ) {
     match req {
         Request::Arm { reply } => {
-            let r = core.arm(link_ok, "ground station");
-            let answer = match r {
-                Ok(t) => {
-                    note(t, events, status);
-                    Ok(())
-                }
-                Err(why) => Err(why),
-            };
+            let answer = core
+                .arm(link_healthy, "ground station")
+                .map(|t| transitions.extend(t));
             let _ = reply.send(answer);
         }
         Request::Disarm { reply } => {
-            note(core.disarm("ground station"), events, status);
+            transitions.extend(core.disarm("ground station"));
             let _ = reply.send(Ok(()));
         }
         Request::SetParam { name, value, reply } => {
@@ -611,7 +751,7 @@ fn handle_request(
                     core.set_reference(next.reference.clone());
                 }
                 *cfg = next;
-                let _ = events.try_send(Event::Info(format!("parameter {name} = {applied}")));
+                lines.push(format!("parameter {name} = {applied}"));
                 applied
             });
             let _ = reply.send(answer);

@@ -1,0 +1,157 @@
+//! The daemon in-process on memory links, on tokio's paused clock: each test plays
+//! the device by hand and checks what the daemon does and when, in virtual time
+//! (exact, whatever the machine's load).
+
+use std::time::Duration;
+
+use aero_bridge::rig::link::{Link, mem_pair};
+use aero_bridge::rig::proto::{DeviceInfo, Hello, Message, SensorSample, Status};
+use aero_controller::daemon::config::DaemonConfig;
+use aero_controller::daemon::run::{RigSource, RunOptions, RunSummary, run_on};
+use tokio::sync::{mpsc, oneshot};
+use tokio::task::JoinHandle;
+use tokio::time::Instant;
+
+fn config() -> DaemonConfig {
+    let mut cfg = DaemonConfig::default();
+    cfg.mavlink.endpoints.clear();
+    cfg.link.handshake_timeout_ms = 250;
+    cfg.link.reconnect_backoff_ms = [50, 400];
+    cfg.link.sample_timeout_ms = 20.0;
+    cfg.link.link_lost_ms = 500;
+    cfg
+}
+
+struct Daemon {
+    links: mpsc::UnboundedSender<Link>,
+    stop: oneshot::Sender<()>,
+    task: JoinHandle<anyhow::Result<RunSummary>>,
+}
+
+/// Starts the daemon; it gets its links from `Daemon::links`.
+fn start(arm: bool) -> Daemon {
+    let (links, rx) = mpsc::unbounded_channel();
+    let (stop, stopped) = oneshot::channel::<()>();
+    let opts = RunOptions {
+        config: config(),
+        config_path: None,
+        arm,
+        duration_s: None,
+        record: None,
+        status_line: false,
+        aux: tokio::runtime::Handle::current(),
+    };
+    let source = RigSource::Links {
+        links: rx,
+        fatal_on_loss: false,
+    };
+    let task = tokio::spawn(run_on(opts, source, async {
+        let _ = stopped.await;
+    }));
+    Daemon { links, stop, task }
+}
+
+impl Daemon {
+    /// A new link to the daemon; the device's end is returned.
+    fn plug(&self) -> Link {
+        let (host, device) = mem_pair();
+        self.links.send(host).expect("daemon gone");
+        device
+    }
+
+    async fn stop(self) -> RunSummary {
+        let _ = self.stop.send(());
+        self.task.await.expect("daemon task").expect("daemon run")
+    }
+}
+
+/// The next message of `kind` on the device's end; others are skipped.
+async fn next(dev: &mut Link, want: fn(&Message) -> bool) -> Message {
+    loop {
+        let m = dev.recv().await.expect("link");
+        if want(&m) {
+            return m;
+        }
+    }
+}
+
+fn is_hello(m: &Message) -> bool {
+    matches!(m, Message::Hello(_))
+}
+
+fn sample(seq: u32) -> Message {
+    Message::Sample(SensorSample {
+        seq,
+        timestamp_us: seq * 1000,
+        pitch_counts: 0,
+        yaw_counts: 0,
+        gyro: None,
+        status: Status::MOTORS_ENABLED,
+    })
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_unanswered_hello_is_repeated_with_a_doubling_capped_back_off() {
+    let daemon = start(false);
+    let mut dev = daemon.plug();
+    let mut at = Vec::new();
+    for _ in 0..7 {
+        next(&mut dev, is_hello).await;
+        at.push(Instant::now());
+    }
+    let gaps: Vec<u128> = at.windows(2).map(|w| (w[1] - w[0]).as_millis()).collect();
+    // The handshake timeout, then the back-off: doubling, capped at 400 ms.
+    assert_eq!(gaps, [250, 50, 100, 200, 400, 400]);
+    let summary = daemon.stop().await;
+    assert_eq!(summary.state, "DISARMED");
+    assert_eq!(summary.samples, 0);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_lost_link_is_replaced_and_the_handshake_redone() {
+    let daemon = start(false);
+    let mut dev = daemon.plug();
+    next(&mut dev, is_hello).await;
+    dev.send(&Message::Info(DeviceInfo::default()))
+        .await
+        .unwrap();
+    for seq in 0..5 {
+        dev.send(&sample(seq)).await.unwrap();
+        next(&mut dev, |m| matches!(m, Message::Command(_))).await;
+    }
+    drop(dev);
+    let lost = Instant::now();
+    // The daemon notices, waits its back-off, and takes the next link.
+    let mut dev = daemon.plug();
+    next(&mut dev, is_hello).await;
+    assert_eq!((Instant::now() - lost).as_millis(), 50, "one back-off");
+    let summary = daemon.stop().await;
+    assert_eq!(summary.reconnects, 1);
+    assert_eq!(summary.samples, 5);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_silent_armed_rig_means_failsafe_after_the_sample_timeout() {
+    let daemon = start(true);
+    let mut dev = daemon.plug();
+    next(&mut dev, is_hello).await;
+    dev.send(&Message::Info(DeviceInfo::default()))
+        .await
+        .unwrap();
+    let mut armed = false;
+    for seq in 0..40 {
+        dev.send(&sample(seq)).await.unwrap();
+        let Message::Command(c) = next(&mut dev, |m| matches!(m, Message::Command(_))).await else {
+            unreachable!()
+        };
+        armed |= c.enable;
+        tokio::time::advance(Duration::from_millis(1)).await;
+    }
+    assert!(armed, "auto-armed after its first samples");
+    // Silence: the sample timeout (20 ms) passes, the link-lost time (500 ms) does not.
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let summary = daemon.stop().await;
+    assert_eq!(summary.state, "FAILSAFE");
+    let fault = summary.last_fault.unwrap_or_default();
+    assert!(fault.contains("no sensor sample for 20.0 ms"), "{fault}");
+}
