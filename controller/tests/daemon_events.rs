@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use aero_bridge::rig::link::{Link, mem_pair};
-use aero_bridge::rig::proto::{DeviceInfo, Hello, Message, SensorSample, Status};
+use aero_bridge::rig::proto::{DeviceInfo, Message, SensorSample, Status};
 use aero_controller::daemon::config::DaemonConfig;
 use aero_controller::daemon::run::{RigSource, RunOptions, RunSummary, run_on};
 use tokio::sync::{mpsc, oneshot};

@@ -7,7 +7,7 @@ use crate::rig::proto::{CanConfig, CanFrame, CanReassembler, Message};
 
 use super::LinkError;
 use super::counters::{Counter, LinkStats};
-use super::faults::{FaultPlan, Faulty};
+use super::faults::{Fate, FaultPlan, Faulty};
 use super::port::{Accounting, PortFuture, RigPort};
 use super::transport::{Transport, TransportKind};
 
@@ -100,5 +100,9 @@ impl<T: Transport<Unit = CanFrame> + std::fmt::Debug> RigPort for CanPort<T> {
 
     fn set_faults(&mut self, plan: Option<Box<dyn FaultPlan>>) {
         self.transport.set_plan(plan);
+    }
+
+    fn set_next_send(&mut self, fate: Fate) {
+        self.transport.set_next_send(fate);
     }
 }

@@ -38,6 +38,8 @@ pub trait FaultPlan: Send + fmt::Debug {
 pub(crate) struct Faulty<T: Transport> {
     inner: T,
     plan: Option<Box<dyn FaultPlan>>,
+    /// The fate of the next unit sent, chosen by the caller (over the plan's).
+    next_send: Option<Fate>,
     stats: LinkStats,
     /// Received but not yet handed up (a stream's bytes up to a frame's end).
     pending: Option<T::Unit>,
@@ -70,6 +72,7 @@ impl<T: Transport> Faulty<T> {
         Faulty {
             inner,
             plan: None,
+            next_send: None,
             stats,
             pending: None,
             scratch: T::Unit::default(),
@@ -78,6 +81,11 @@ impl<T: Transport> Faulty<T> {
 
     pub(crate) fn set_plan(&mut self, plan: Option<Box<dyn FaultPlan>>) {
         self.plan = plan;
+    }
+
+    /// Decides the fate of the next unit sent (a message of several units: its first).
+    pub(crate) fn set_next_send(&mut self, fate: Fate) {
+        self.next_send = Some(fate);
     }
 }
 
@@ -115,7 +123,10 @@ where
     }
 
     async fn send(&mut self, unit: &mut T::Unit) -> Result<(), LinkError> {
-        let fate = self.plan.as_mut().map_or(Fate::Pass, |p| p.on_send());
+        let fate = match self.next_send.take() {
+            Some(fate) => fate,
+            None => self.plan.as_mut().map_or(Fate::Pass, |p| p.on_send()),
+        };
         match fate {
             Fate::Pass => self.inner.send(unit).await,
             Fate::Drop => {

@@ -120,14 +120,19 @@ impl Link {
                 Side::Host => udp::Udp::connect(host, *port).await?,
                 Side::Device => udp::Udp::bind(host, *port).await?,
             })),
-            LinkUri::Serial { path, baud } => {
-                Link::from_port(StreamPort::new(serial::Serial::open(path, *baud)?))
-            }
+            LinkUri::Serial { path, baud } => Link::open_serial(path, *baud)?,
             LinkUri::Can { interface, config } => {
                 Link::from_port(CanPort::new(can::Can::open(interface, *config)?, *config))
             }
             LinkUri::Sim => return Err(LinkError::SimIsInProcess),
         })
+    }
+
+    /// Opens the serial port at `path`, raw 8N1 (the same from both ends).
+    pub fn open_serial(path: &str, baud: u32) -> Result<Link, LinkError> {
+        Ok(Link::from_port(StreamPort::new(serial::Serial::open(
+            path, baud,
+        )?)))
     }
 
     /// A link over an already open serial port, e.g. one end of
@@ -152,6 +157,13 @@ impl Link {
     /// itself failed or closed. Cancel-safe: dropping the future loses nothing.
     pub async fn recv(&mut self) -> Result<Message, LinkError> {
         self.port.recv().await
+    }
+
+    /// Sends one message with the fate given (its first unit, for a message of several:
+    /// on CAN a damaged frame is a lost one). Not cancel-safe.
+    pub async fn send_with(&mut self, msg: &Message, fate: Fate) -> Result<(), LinkError> {
+        self.port.set_next_send(fate);
+        self.port.send(*msg).await
     }
 
     /// Injects faults from now on (`None`: stops).

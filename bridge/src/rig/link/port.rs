@@ -12,7 +12,7 @@ use crate::rig::proto::Message;
 
 use super::LinkError;
 use super::counters::{Counter, LinkStats, SeqTracker};
-use super::faults::FaultPlan;
+use super::faults::{Fate, FaultPlan};
 use super::transport::TransportKind;
 
 /// The future of one [`RigPort`] call.
@@ -37,6 +37,9 @@ pub trait RigPort: Send + fmt::Debug {
     fn peer_addr(&self) -> Option<SocketAddr>;
     /// Puts a fault plan between this protocol and its transport (`None`: no faults).
     fn set_faults(&mut self, plan: Option<Box<dyn FaultPlan>>);
+    /// Decides the fate of the next unit sent, over any plan (a simulated device that
+    /// draws its own faults).
+    fn set_next_send(&mut self, fate: Fate);
 }
 
 /// What every port counts about the messages it delivers: the counters, and the

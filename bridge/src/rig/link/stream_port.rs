@@ -7,7 +7,7 @@ use crate::rig::proto::{FrameDecoder, Message, encode_frame};
 
 use super::LinkError;
 use super::counters::{Counter, LinkStats};
-use super::faults::{FaultPlan, Faulty};
+use super::faults::{Fate, FaultPlan, Faulty};
 use super::port::{Accounting, PortFuture, RigPort};
 use super::transport::{Transport, TransportKind};
 
@@ -91,6 +91,10 @@ impl<T: Transport<Unit = Vec<u8>> + std::fmt::Debug> RigPort for StreamPort<T> {
 
     fn set_faults(&mut self, plan: Option<Box<dyn FaultPlan>>) {
         self.transport.set_plan(plan);
+    }
+
+    fn set_next_send(&mut self, fate: Fate) {
+        self.transport.set_next_send(fate);
     }
 }
 
