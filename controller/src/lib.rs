@@ -7,13 +7,10 @@
 //! - [`fl_ekf`]: the per-sample pipeline shared by scenarios and the daemon.
 //! - [`scenario`]: offline closed-loop runs, the paper's three cases.
 
-pub mod cli;
 pub mod control;
 pub mod daemon;
 pub mod ekf;
-pub mod figure;
 pub mod fl_ekf;
-pub mod ground_cli;
 pub mod model;
 pub mod reference;
 pub mod scenario;

@@ -1,20 +1,20 @@
-//! Closed-loop runs in one process: the truth is `aero-sim-device`'s rig physics,
-//! the controller is [`FlEkf`]. The paper's three Section 4 cases are presets;
-//! every setting can be overridden from TOML.
+//! Closed-loop runs in one process: the paper's three Section 4 cases as presets, and
+//! any other setting from TOML. Thin: the loop is the daemon's own [`Core`] (sequence
+//! handling, millivolt commands, the safety state machine) against `aero-sim-device`'s
+//! synchronous [`DeviceModel`] in lockstep, message structs handed over by value, on no
+//! wall clock. Only the wire is skipped.
 
 use std::io::Write;
 
-use aero_sim_device::{Rig, RigParams};
-use nalgebra::Vector2;
-use rand::SeedableRng;
-use rand::rngs::StdRng;
-use rand_distr::{Distribution, Normal};
+use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
+use aero_sim_device::{DeviceModel, RigConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::control::ControlConfig;
+use crate::daemon::config::SafetyConfig;
+use crate::daemon::core::{AUTO_ARM_AFTER_SAMPLES, Core, Skip};
 use crate::ekf::EkfConfig;
-use crate::fl_ekf::FlEkf;
-use crate::model::{Input, Params};
+use crate::model::Params;
 use crate::reference::ReferencePair;
 
 /// Everything a closed-loop run depends on.
@@ -23,57 +23,29 @@ use crate::reference::ReferencePair;
 pub struct ScenarioConfig {
     /// Simulated time (s).
     pub duration_s: f64,
-    /// Control and sampling rate (Hz); the paper's figures are at 1 kHz.
-    pub rate_hz: f64,
-    /// Seed of the measurement noise.
-    pub seed: u64,
-    /// The plant's true parameters.
-    pub truth: RigParams,
+    /// The simulated rig (`[rig.truth]`, `[rig.effects]`, `[rig.faults]`,
+    /// `[rig.device]`): the plant's truth, what a real rig adds, the rate and the seed.
+    /// `aero sim` always runs it in lockstep.
+    pub rig: RigConfig,
     /// The controller's design model; its `k_pp`, `k_yy` are the initial guesses.
     pub model: Params,
     pub controller: ControlConfig,
     pub ekf: EkfConfig,
     pub reference: ReferencePair,
-    pub noise: NoiseConfig,
+    pub safety: SafetyConfig,
     /// The plant's initial `[θ, θ̇, ψ, ψ̇]`.
     pub initial_state: [f64; 4],
-}
-
-/// What corrupts the measured angles.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct NoiseConfig {
-    /// Standard deviation of Gaussian noise on both measured angles (rad).
-    pub angle_std_rad: f64,
-    /// Resolution of the voltage command on the wire (V; the rig protocol carries
-    /// millivolts, so 0.001 mirrors it); 0 = exact.
-    pub voltage_resolution_v: f64,
-    /// Encoder counts per revolution `[pitch, yaw]` to quantize the measured
-    /// angles to, as a real rig does (AERO 2: `[2880, 4096]`); absent = exact.
-    pub quantize_counts_per_rev: Option<[u32; 2]>,
-}
-
-impl NoiseConfig {
-    fn measure(&self, angle: f64, axis: usize, noise: f64) -> f64 {
-        let y = angle + noise;
-        match self.quantize_counts_per_rev {
-            Some(cpr) => {
-                let per_count = std::f64::consts::TAU / f64::from(cpr[axis]);
-                (y / per_count).round() * per_count
-            }
-            None => y,
-        }
-    }
 }
 
 impl Default for ScenarioConfig {
     /// Case 2 of the paper: wrong initial gains, identified online, no noise.
     fn default() -> Self {
+        let mut rig = RigConfig::default();
+        rig.device.seed = 1;
+        rig.device.lockstep = true;
         Self {
             duration_s: 60.0,
-            rate_hz: 1000.0,
-            seed: 1,
-            truth: RigParams::default(),
+            rig,
             model: Params {
                 k_pp: PAPER_WRONG_GAIN,
                 k_yy: PAPER_WRONG_GAIN,
@@ -82,7 +54,7 @@ impl Default for ScenarioConfig {
             controller: ControlConfig::default(),
             ekf: EkfConfig::default(),
             reference: ReferencePair::default(),
-            noise: NoiseConfig::default(),
+            safety: SafetyConfig::default(),
             initial_state: [0.0; 4],
         }
     }
@@ -122,7 +94,7 @@ impl Case {
         match self {
             Case::FixedWrongGains => cfg.ekf.identify = false,
             Case::Identified => {}
-            Case::IdentifiedNoisy => cfg.noise.angle_std_rad = 0.01,
+            Case::IdentifiedNoisy => cfg.rig.effects.angle_noise_std = 0.01,
         }
         cfg
     }
@@ -137,12 +109,34 @@ pub enum ConfigError {
     Range(String),
 }
 
+/// Keys of older versions of `aero sim`'s config and where they went.
+const MOVED: &[(&str, &str)] = &[
+    ("truth", "[truth] moved to [rig.truth]"),
+    (
+        "noise",
+        "[noise] moved: angle_std_rad is rig.effects.angle_noise_std; \
+         quantize_counts_per_rev is rig.effects.quantize with rig.effects.pitch_cpr and \
+         yaw_cpr; voltage_resolution_v is gone (commands carry millivolts, as on the wire)",
+    ),
+    ("rate_hz", "rate_hz moved to rig.device.rate_hz"),
+    ("seed", "seed moved to rig.device.seed"),
+];
+
+/// An error naming where a key of an older version moved, if `doc` has one.
+pub(crate) fn moved_keys(doc: &toml::Table, moved: &[(&str, &str)]) -> Result<(), String> {
+    match moved.iter().find(|(key, _)| doc.contains_key(*key)) {
+        Some((_, why)) => Err(why.to_string()),
+        None => Ok(()),
+    }
+}
+
 impl ScenarioConfig {
     /// Applies the TOML document `text` on top of `self`: keys it names replace
     /// this config's, tables merge key by key (a reference table that names a
     /// `shape` replaces the old shape whole). Unknown keys are errors naming them.
     pub fn overlay_toml(&self, text: &str) -> Result<ScenarioConfig, ConfigError> {
         let overlay: toml::Table = toml::from_str(text)?;
+        moved_keys(&overlay, MOVED).map_err(ConfigError::Range)?;
         let mut base = toml::Table::try_from(self).expect("a config always serialises");
         merge_tables(&mut base, overlay);
         let cfg: ScenarioConfig = toml::Value::Table(base).try_into()?;
@@ -158,69 +152,28 @@ impl ScenarioConfig {
                 self.duration_s
             ));
         }
-        if !(self.rate_hz.is_finite() && (10.0..=100_000.0).contains(&self.rate_hz)) {
-            return range(format!(
-                "rate_hz = {} is out of range [10, 100000] Hz",
-                self.rate_hz
-            ));
-        }
-        if !(self.noise.voltage_resolution_v.is_finite()
-            && (0.0..=1.0).contains(&self.noise.voltage_resolution_v))
-        {
-            return range(format!(
-                "noise.voltage_resolution_v = {} is out of range [0, 1] V",
-                self.noise.voltage_resolution_v
-            ));
-        }
-        if !(self.noise.angle_std_rad.is_finite() && self.noise.angle_std_rad >= 0.0) {
-            return range(format!(
-                "noise.angle_std_rad = {} is out of range [0, inf)",
-                self.noise.angle_std_rad
-            ));
-        }
-        if self
-            .noise
-            .quantize_counts_per_rev
-            .is_some_and(|c| c.contains(&0))
-        {
-            return range("noise.quantize_counts_per_rev must be > 0 on both axes".into());
-        }
         if let Some(v) = self.initial_state.iter().find(|v| !v.is_finite()) {
             return range(format!("initial_state has {v}: every entry must be finite"));
         }
+        self.rig
+            .validate()
+            .map_err(|e| ConfigError::Range(e.to_string()))?;
         self.model
             .validate()
             .map_err(|e| ConfigError::Range(format!("model.{e}")))?;
-        let truth = Params::from(&self.truth);
-        truth
-            .validate()
-            .map_err(|e| ConfigError::Range(format!("truth.{e}")))?;
         self.controller.validate().map_err(ConfigError::Range)?;
         self.ekf.validate().map_err(ConfigError::Range)?;
         self.reference.validate().map_err(ConfigError::Range)?;
+        self.safety
+            .validate()
+            .map_err(|e| ConfigError::Range(e.to_string()))?;
         Ok(())
     }
 
+    /// Samples after the first one: the run ends at the first sample at or past
+    /// `duration_s`, as `aero run --duration` does.
     pub fn samples(&self) -> usize {
-        (self.duration_s * self.rate_hz).round() as usize
-    }
-}
-
-impl From<&RigParams> for Params {
-    fn from(t: &RigParams) -> Params {
-        Params {
-            i_p: t.i_p,
-            i_y: t.i_y,
-            l_cm: t.l_cm,
-            m: t.m,
-            g: t.g,
-            k_pp: t.k_pp,
-            k_yy: t.k_yy,
-            k_yp: t.k_yp,
-            k_py: t.k_py,
-            d_vp: t.d_vp,
-            d_vy: t.d_vy,
-        }
+        (self.duration_s * self.rig.device.rate_hz).round() as usize
     }
 }
 
@@ -317,6 +270,8 @@ pub struct Metrics {
     pub saturated_samples: usize,
     /// Samples at which the decoupling matrix had to be regularised.
     pub regularised_samples: usize,
+    /// The safety state at the end (`ARMED` unless something failed safe).
+    pub final_state: String,
     /// Every recorded number was finite.
     pub all_finite: bool,
 }
@@ -339,6 +294,22 @@ struct MetricsAccumulator {
 }
 
 impl MetricsAccumulator {
+    fn new(cfg: &ScenarioConfig) -> Self {
+        MetricsAccumulator {
+            half: 0.5 * cfg.duration_s,
+            sq_pitch: 0.0,
+            sq_yaw: 0.0,
+            n_half: 0,
+            max_vp: 0.0,
+            max_vy: 0.0,
+            last_outside: None,
+            saturated: 0,
+            regularised: 0,
+            all_finite: true,
+            truth: (cfg.rig.truth.k_pp, cfg.rig.truth.k_yy),
+        }
+    }
+
     fn add(&mut self, row: &Row, dt: f64, saturated: bool, regularised: bool) {
         if row.t >= self.half {
             self.sq_pitch += (row.x[0] - row.theta_ref).powi(2);
@@ -367,89 +338,110 @@ pub fn run(
     mut progress: impl FnMut(f64),
 ) -> Result<Metrics, ConfigError> {
     cfg.validate()?;
-    let dt = 1.0 / cfg.rate_hz;
-    let n = cfg.samples();
-    let mut rig = Rig::new(cfg.truth);
+    let mut rig = cfg.rig;
+    rig.device.lockstep = true;
+    let mut dev = DeviceModel::new(rig).map_err(|e| ConfigError::Range(e.to_string()))?;
     let [t0, td0, p0, pd0] = cfg.initial_state;
-    rig.state.q = [t0, p0];
-    rig.state.q_dot = [td0, pd0];
-    let mut loop_ = FlEkf::new(cfg.model, cfg.controller, cfg.ekf);
-    let mut rng = StdRng::seed_from_u64(cfg.seed);
-    let noise = Normal::new(0.0, cfg.noise.angle_std_rad)
-        .map_err(|e| ConfigError::Range(format!("noise.angle_std_rad: {e}")))?;
-
-    let mut acc = MetricsAccumulator {
-        half: 0.5 * cfg.duration_s,
-        sq_pitch: 0.0,
-        sq_yaw: 0.0,
-        n_half: 0,
-        max_vp: 0.0,
-        max_vy: 0.0,
-        last_outside: None,
-        saturated: 0,
-        regularised: 0,
-        all_finite: true,
-        truth: (cfg.truth.k_pp, cfg.truth.k_yy),
-    };
+    dev.set_initial_state([t0, p0], [td0, pd0]);
+    let mut core = Core::new(
+        cfg.model,
+        cfg.controller,
+        cfg.ekf,
+        cfg.reference.clone(),
+        cfg.safety.pitch_envelope_deg,
+    );
+    let dt = rig.period_s();
+    let n = cfg.samples();
+    let mut acc = MetricsAccumulator::new(cfg);
     let progress_every = (n / 100).max(1);
-    for k in 0..n {
-        let t = k as f64 * dt;
-        let s = rig.state;
-        let (n0, n1) = if cfg.noise.angle_std_rad > 0.0 {
-            (noise.sample(&mut rng), noise.sample(&mut rng))
-        } else {
-            (0.0, 0.0)
+    let mut inbox = Vec::with_capacity(8);
+    dev.exchange(Message::Hello(Hello::default()), &mut inbox);
+    let mut session_samples = 0u64;
+    let mut auto_arm = true;
+    let mut rows = 0usize;
+    let mut silent = 0;
+    loop {
+        let mut answer: Option<VoltageCommand> = None;
+        let mut done = false;
+        for msg in inbox.drain(..) {
+            match msg {
+                Message::Info(info) => {
+                    core.on_device_info(info);
+                    session_samples = 0;
+                }
+                Message::Sample(s) => match core.on_sample(&s) {
+                    Ok(out) => {
+                        answer = Some(out.command);
+                        session_samples += 1;
+                        let q = dev.plant().rig.state;
+                        let r = &out.row;
+                        let row = Row {
+                            t: r.t,
+                            x: [q.q[0], q.q_dot[0], q.q[1], q.q_dot[1]],
+                            x_hat: r.x_hat,
+                            kpp_hat: r.kpp_hat,
+                            kyy_hat: r.kyy_hat,
+                            vp: r.vp,
+                            vy: r.vy,
+                            theta_ref: r.theta_ref,
+                            psi_ref: r.psi_ref,
+                            y: r.y,
+                        };
+                        acc.add(&row, dt, r.saturated, r.regularised);
+                        sink(&row);
+                        if rows % progress_every == 0 {
+                            progress(rows as f64 / n.max(1) as f64);
+                        }
+                        rows += 1;
+                        done = core.ran_for(cfg.duration_s);
+                    }
+                    Err(Skip::Duplicate) => answer = core.last_command(),
+                    Err(Skip::Stale | Skip::NoDeviceInfo) => {}
+                },
+                Message::Fault(f) => {
+                    let _ = core.on_fault_message(&f);
+                }
+                Message::Heartbeat(_) | Message::Hello(_) | Message::Command(_) => {}
+            }
+        }
+        let Some(command) = answer else {
+            // A rebooted device streams again only after a new handshake, as on a wire.
+            silent += 1;
+            if silent > 2 {
+                return Err(ConfigError::Range(
+                    "the simulated rig stopped answering (stalled or rebooted twice)".into(),
+                ));
+            }
+            dev.exchange(Message::Hello(Hello::default()), &mut inbox);
+            continue;
         };
-        let y = Vector2::new(
-            cfg.noise.measure(s.q[0], 0, n0),
-            cfg.noise.measure(s.q[1], 1, n1),
-        );
-        let r = cfg.reference.eval(t);
-        let out = loop_.correct_and_control(&y, &r);
-        let u = match cfg.noise.voltage_resolution_v {
-            q if q > 0.0 => out.control.u.map(|v| (v / q).round() * q),
-            _ => out.control.u,
-        };
-        let x_hat = loop_.ekf.state();
-        let (kpp_hat, kyy_hat) = loop_.ekf.gains();
-        let row = Row {
-            t,
-            x: [s.q[0], s.q_dot[0], s.q[1], s.q_dot[1]],
-            x_hat: [x_hat[0], x_hat[1], x_hat[2], x_hat[3]],
-            kpp_hat,
-            kyy_hat,
-            vp: u[0],
-            vy: u[1],
-            theta_ref: r.pos[0],
-            psi_ref: r.pos[1],
-            y: [y[0], y[1]],
-        };
-        acc.add(&row, dt, out.control.saturated, out.control.regularised);
-        sink(&row);
-
-        rig.set_voltage([u[0], u[1]]);
-        rig.step(dt);
-        let applied = rig.voltage();
-        loop_.predict(&Input::new(applied[0], applied[1]), dt);
-        if k % progress_every == 0 {
-            progress(k as f64 / n as f64);
+        silent = 0;
+        dev.exchange(Message::Command(command), &mut inbox);
+        core.after_send();
+        if done {
+            break;
+        }
+        if auto_arm && session_samples >= AUTO_ARM_AFTER_SAMPLES {
+            // Armed from the first sample, exactly when `aero run --arm` arms.
+            auto_arm = false;
+            let _ = core.arm(true, "aero sim");
         }
     }
     progress(1.0);
 
     let rms = |sq: f64| (sq / acc.n_half.max(1) as f64).sqrt();
-    let (kpp_final, kyy_final) = loop_.ekf.gains();
+    let (kpp_final, kyy_final) = core.fl().ekf.gains();
     Ok(Metrics {
         case: case.map(Case::number),
         duration_s: cfg.duration_s,
-        rate_hz: cfg.rate_hz,
-        seed: cfg.seed,
+        rate_hz: rig.device.rate_hz,
+        seed: rig.device.seed,
         rms_pitch_rad: rms(acc.sq_pitch),
         rms_yaw_rad: rms(acc.sq_yaw),
         kpp_final,
         kyy_final,
-        kpp_true: cfg.truth.k_pp,
-        kyy_true: cfg.truth.k_yy,
+        kpp_true: cfg.rig.truth.k_pp,
+        kyy_true: cfg.rig.truth.k_yy,
         max_abs_vp: acc.max_vp,
         max_abs_vy: acc.max_vy,
         gain_settle_s: match acc.last_outside {
@@ -459,6 +451,7 @@ pub fn run(
         },
         saturated_samples: acc.saturated,
         regularised_samples: acc.regularised,
+        final_state: format!("{:?}", core.state()).to_uppercase(),
         all_finite: acc.all_finite,
     })
 }
@@ -469,7 +462,7 @@ pub fn run_recorded(
     case: Option<Case>,
     progress: impl FnMut(f64),
 ) -> Result<(Metrics, Vec<Row>), ConfigError> {
-    let mut rows = Vec::with_capacity(cfg.samples());
+    let mut rows = Vec::with_capacity(cfg.samples() + 1);
     let metrics = run(cfg, case, |r| rows.push(*r), progress)?;
     Ok((metrics, rows))
 }
@@ -495,15 +488,20 @@ mod tests {
         let c2 = Case::Identified.preset();
         let c3 = Case::IdentifiedNoisy.preset();
         assert!(!c1.ekf.identify && c2.ekf.identify && c3.ekf.identify);
-        assert_eq!(c3.noise.angle_std_rad, 0.01);
-        assert_eq!(c2.noise.angle_std_rad, 0.0);
+        assert_eq!(c3.rig.effects.angle_noise_std, 0.01);
+        assert_eq!(c2.rig.effects.angle_noise_std, 0.0);
         for c in [&c1, &c2, &c3] {
             assert_eq!((c.model.k_pp, c.model.k_yy), (0.099, 0.099));
-            assert_eq!((c.truth.k_pp, c.truth.k_yy), (0.01144, 0.01144));
+            assert_eq!((c.rig.truth.k_pp, c.rig.truth.k_yy), (0.01144, 0.01144));
             assert_eq!((c.controller.k1, c.controller.k2), (1.7, 7.0));
             assert_eq!(c.ekf.q_diag, [1.0; 6]);
             assert_eq!(c.ekf.r_diag, [4e6; 2]);
-            assert_eq!(c.rate_hz, 1000.0);
+            assert_eq!(c.rig.device.rate_hz, 1000.0);
+            let effects = aero_sim_device::Effects {
+                angle_noise_std: 0.0,
+                ..c.rig.effects
+            };
+            assert_eq!(effects, aero_sim_device::Effects::default());
         }
     }
 
@@ -512,13 +510,16 @@ mod tests {
         let cfg = Case::Identified
             .preset()
             .overlay_toml(
-                "seed = 9\n[truth]\nk_yy = 0.02\n[ekf]\nr_diag = [1.0, 2.0]\n\
+                "[rig.device]\nseed = 9\n[rig.truth]\nk_yy = 0.02\n[ekf]\nr_diag = [1.0, 2.0]\n\
                  [reference.yaw]\nshape = \"smooth_step\"\nfrom = 0.0\nto = 0.2\nstart_s = 1.0\nrise_s = 2.0\n",
             )
             .unwrap();
-        assert_eq!(cfg.seed, 9);
-        assert_eq!(cfg.truth.k_yy, 0.02);
-        assert_eq!(cfg.truth.k_pp, 0.01144, "untouched keys keep the preset");
+        assert_eq!(cfg.rig.device.seed, 9);
+        assert_eq!(cfg.rig.truth.k_yy, 0.02);
+        assert_eq!(
+            cfg.rig.truth.k_pp, 0.01144,
+            "untouched keys keep the preset"
+        );
         assert_eq!(cfg.ekf.r_diag, [1.0, 2.0]);
         assert!(cfg.ekf.identify);
         assert!(matches!(
@@ -532,16 +533,16 @@ mod tests {
     fn overlay_errors_name_the_key() {
         let base = Case::Identified.preset();
         let err = base
-            .overlay_toml("[truth]\nkpp = 1.0\n")
+            .overlay_toml("[rig.truth]\nkpp = 1.0\n")
             .unwrap_err()
             .to_string();
         assert!(err.contains("kpp"), "{err}");
         let err = base
-            .overlay_toml("rate_hz = 5.0\n")
+            .overlay_toml("[rig.device]\nrate_hz = 0.5\n")
             .unwrap_err()
             .to_string();
         assert!(
-            err.contains("rate_hz") && err.contains("[10, 100000]"),
+            err.contains("rig.device.rate_hz = 0.5") && err.contains("[1, 10000]"),
             "{err}"
         );
         let err = base
@@ -550,19 +551,35 @@ mod tests {
             .to_string();
         assert!(err.contains("q_diag"), "{err}");
         let err = base
-            .overlay_toml("[truth]\ni_p = -1.0\n")
+            .overlay_toml("[rig.truth]\ni_p = -1.0\n")
             .unwrap_err()
             .to_string();
-        assert!(err.contains("truth.") && err.contains("i_p"), "{err}");
+        assert!(err.contains("rig.truth.i_p = -1"), "{err}");
     }
 
     #[test]
-    fn quantization_rounds_measurements_and_voltages() {
+    fn old_keys_say_where_they_moved() {
+        let base = Case::Identified.preset();
+        for (doc, moved_to) in [
+            ("[truth]\nk_pp = 0.02\n", "rig.truth"),
+            (
+                "[noise]\nangle_std_rad = 0.01\n",
+                "rig.effects.angle_noise_std",
+            ),
+            ("rate_hz = 500.0\n", "rig.device.rate_hz"),
+            ("seed = 3\n", "rig.device.seed"),
+        ] {
+            let err = base.overlay_toml(doc).unwrap_err().to_string();
+            assert!(err.contains(moved_to), "{doc}: {err}");
+        }
+    }
+
+    #[test]
+    fn quantization_and_millivolts_reach_the_loop() {
         let mut cfg = Case::Identified.preset();
         cfg.duration_s = 2.0;
-        cfg.noise.quantize_counts_per_rev = Some([2880, 4096]);
-        cfg.noise.voltage_resolution_v = 0.001;
-        let (_, rows) = run_recorded(&cfg, None, |_| {}).unwrap();
+        cfg.rig.effects.quantize = true;
+        let (m, rows) = run_recorded(&cfg, None, |_| {}).unwrap();
         let per = std::f64::consts::TAU / 2880.0;
         assert!(rows.iter().any(|r| r.y[0] != 0.0));
         for r in &rows {
@@ -575,6 +592,23 @@ mod tests {
                 r.vp
             );
         }
+        assert_eq!(m.final_state, "ARMED");
+    }
+
+    #[test]
+    fn the_loop_is_the_daemons_core_armed_after_the_first_sample() {
+        let mut cfg = Case::Identified.preset();
+        cfg.duration_s = 0.5;
+        let (_, rows) = run_recorded(&cfg, None, |_| {}).unwrap();
+        // Disarmed at the first sample (0 V), armed from the second: the safety state
+        // machine is in the loop.
+        assert_eq!((rows[0].vp, rows[0].vy), (0.0, 0.0));
+        assert!(rows[1..].iter().any(|r| r.vp != 0.0));
+        // A beam that starts beyond the envelope fails safe and stays at 0 V.
+        cfg.initial_state = [70f64.to_radians(), 0.0, 0.0, 0.0];
+        let (m, rows) = run_recorded(&cfg, None, |_| {}).unwrap();
+        assert_eq!(m.final_state, "FAILSAFE");
+        assert!(rows.iter().all(|r| r.vp == 0.0 && r.vy == 0.0));
     }
 
     #[test]
@@ -582,7 +616,9 @@ mod tests {
         let mut cfg = Case::Identified.preset();
         cfg.duration_s = 4.0;
         let (m, rows) = run_recorded(&cfg, None, |_| {}).unwrap();
-        assert_eq!(rows.len(), 4000);
+        // t = 0 to t = 4 s inclusive, as `aero run --duration 4` stops.
+        assert_eq!(rows.len(), 4001);
+        assert!((rows[4000].t - 4.0).abs() < 1e-9);
         let half: Vec<&Row> = rows.iter().filter(|r| r.t >= 2.0).collect();
         let rms = (half
             .iter()

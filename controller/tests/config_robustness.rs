@@ -10,7 +10,18 @@ const SCENARIO_KEYS: &[&str] = &[
     "rate_hz",
     "seed",
     "truth.k_pp",
-    "truth.i_p",
+    "rig.truth.k_pp",
+    "rig.truth.i_p",
+    "rig.device.rate_hz",
+    "rig.device.seed",
+    "rig.effects.motor_lag_s",
+    "rig.effects.friction_nm",
+    "rig.effects.quantize",
+    "rig.effects.pitch_cpr",
+    "rig.effects.angle_noise_std",
+    "rig.faults.drop_rx",
+    "rig.faults.corrupt",
+    "rig.faults.reboot_at_s",
     "model.k_yy",
     "model.m",
     "controller.k1",
@@ -22,8 +33,7 @@ const SCENARIO_KEYS: &[&str] = &[
     "ekf.k_pp_range",
     "ekf.max_trace",
     "noise.angle_std_rad",
-    "noise.quantize_counts_per_rev",
-    "noise.voltage_resolution_v",
+    "safety.pitch_envelope_deg",
     "initial_state",
     "reference.pitch.shape",
     "reference.pitch.amplitude",
@@ -38,8 +48,11 @@ const DAEMON_KEYS: &[&str] = &[
     "link.reconnect_backoff_ms",
     "safety.pitch_envelope_deg",
     "sim.rate_hz",
-    "sim.watchdog_ms",
-    "sim.truth.k_pp",
+    "rig.device.rate_hz",
+    "rig.device.watchdog_ms",
+    "rig.truth.k_pp",
+    "rig.faults.delay_ms",
+    "rig.effects.gyro",
     "mavlink.sysid",
     "mavlink.endpoints",
     "mavlink.attitude_hz",
@@ -102,7 +115,7 @@ proptest! {
             Ok(mut cfg) => {
                 // Accepted means runnable: a short run must not panic or produce NaN.
                 cfg.duration_s = cfg.duration_s.min(0.05);
-                cfg.rate_hz = cfg.rate_hz.min(2000.0);
+                cfg.rig.device.rate_hz = cfg.rig.device.rate_hz.min(2000.0);
                 let m = scenario::run(&cfg, None, |_| {}, |_| {}).expect("validated");
                 prop_assert!(m.max_abs_vp <= cfg.controller.v_max + 1e-9, "{text}");
             }
@@ -119,8 +132,14 @@ proptest! {
     }
 
     #[test]
-    fn garbage_text_is_an_error(text in ".{0,200}") {
-        let _ = DaemonConfig::default().overlay_toml(&text);
-        let _ = Case::FixedWrongGains.preset().overlay_toml(&text);
+    fn text_that_is_not_toml_is_an_error_saying_where(text in ".{0,200}") {
+        if toml::from_str::<toml::Table>(&text).is_err() {
+            for err in [
+                DaemonConfig::default().overlay_toml(&text).unwrap_err().to_string(),
+                Case::FixedWrongGains.preset().overlay_toml(&text).unwrap_err().to_string(),
+            ] {
+                prop_assert!(err.contains("line"), "{text:?}: {err}");
+            }
+        }
     }
 }

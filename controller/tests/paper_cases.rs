@@ -50,7 +50,7 @@ fn case3_identifies_the_gains_under_noise() {
 fn identification_does_not_depend_on_a_lucky_seed() {
     for seed in [7, 42] {
         let mut cfg = Case::IdentifiedNoisy.preset();
-        cfg.seed = seed;
+        cfg.rig.device.seed = seed;
         let m = scenario::run(&cfg, None, |_| {}, |_| {}).unwrap();
         assert!(within(m.kpp_final, 0.01144, 0.02), "seed {seed}: {m:?}");
         assert!(within(m.kyy_final, 0.01144, 0.02), "seed {seed}: {m:?}");
@@ -61,8 +61,8 @@ fn identification_does_not_depend_on_a_lucky_seed() {
 fn identifies_gains_the_controller_was_not_told() {
     // Truth differs from Table 1 in both direct gains; the guess is still 0.099.
     let mut cfg = Case::Identified.preset();
-    cfg.truth.k_pp = 0.016;
-    cfg.truth.k_yy = 0.013;
+    cfg.rig.truth.k_pp = 0.016;
+    cfg.rig.truth.k_yy = 0.013;
     let m = scenario::run(&cfg, None, |_| {}, |_| {}).unwrap();
     assert!(within(m.kpp_final, 0.016, 0.02), "{m:?}");
     assert!(within(m.kyy_final, 0.013, 0.02), "{m:?}");

@@ -74,7 +74,8 @@ fn out_writes_csv_with_the_header_and_a_png() {
     let rows: Vec<Vec<f64>> = lines
         .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
         .collect();
-    assert_eq!(rows.len(), 2000);
+    // t = 0 to 2 s inclusive.
+    assert_eq!(rows.len(), 2001);
     assert!(rows.iter().all(|r| r.len() == 15));
     assert_eq!(rows[1][0], 0.001);
     let png = std::fs::read(dir.join("case3.png")).unwrap();
@@ -91,7 +92,7 @@ fn config_overrides_preset_and_unknown_keys_are_named() {
     let good = dir.join("good.toml");
     std::fs::write(
         &good,
-        "duration_s = 1.5\n[truth]\nk_pp = 0.02\n[reference.pitch]\nshape = \"constant\"\nvalue = 0.1\n",
+        "duration_s = 1.5\n[rig.truth]\nk_pp = 0.02\n[reference.pitch]\nshape = \"constant\"\nvalue = 0.1\n",
     )
     .unwrap();
     let out = aero(&[

@@ -7,6 +7,7 @@ use std::f64::consts::PI;
 
 use serde::{Deserialize, Serialize};
 
+use crate::config::{RigConfigError, check_range};
 use crate::physics::{Rig, RigParams};
 
 /// Motor time constant from the AERO 2 manual's motor data: `J·Rm/(kt·km)` with
@@ -22,143 +23,112 @@ pub const DEFAULT_COULOMB_NM: f64 = 0.0015;
 pub const FRICTION_SMOOTHING_RAD_S: f64 = 0.005;
 
 /// The AERO's pitch stops.
-pub const DEFAULT_PITCH_LIMIT_RAD: f64 = 60.0 * PI / 180.0;
+pub const PITCH_LIMIT_RAD: f64 = 60.0 * PI / 180.0;
 
-/// The optional physics and sensor effects. `Effects::default()` has all of them off.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+/// `[rig.effects]`: the optional physics and sensor effects, all off by default. A
+/// zero time constant or torque means the effect is off.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Effects {
-    /// First-order lag from commanded voltage to thrust.
-    pub motor_lag: Option<MotorLag>,
-    /// Coulomb friction on both axes.
-    pub friction: Option<CoulombFriction>,
-    /// Mechanical stops on the pitch axis.
-    pub stops: Option<PitchStops>,
-    /// Report angles at the encoders' real resolution (`DeviceConfig::*_counts_per_rev`).
-    /// Off, the device advertises and reports [`crate::sensors::FINE_COUNTS_PER_REV`], so
-    /// the host sees the angle to a few µrad.
+    /// First-order lag from commanded voltage to thrust: its time constant (s); 0 = off.
+    /// [`DEFAULT_MOTOR_TAU_S`] is the AERO 2's.
+    pub motor_lag_s: f64,
+    /// Coulomb friction torque on both axes (N m); 0 = off. [`DEFAULT_COULOMB_NM`] is a
+    /// plausible value.
+    pub friction_nm: f64,
+    /// Mechanical stops at ±60° pitch.
+    pub pitch_stops: bool,
+    /// Fraction of the impact speed the beam bounces back from a stop with (0–1).
+    pub restitution: f64,
+    /// Report angles at the encoders' real resolution ([`Effects::pitch_cpr`],
+    /// [`Effects::yaw_cpr`]). Off, the device advertises and reports
+    /// [`crate::sensors::FINE_COUNTS_PER_REV`], so the host sees the angle to a few µrad.
     pub quantize: bool,
-    /// A body gyro; off, samples carry no gyro readings.
-    pub gyro: Option<GyroModel>,
+    /// Pitch encoder counts per revolution when quantizing; absent = the rig's default
+    /// for its link ([`DEFAULT_PITCH_CPR`] on the rig protocol).
+    pub pitch_cpr: Option<u32>,
+    /// Yaw encoder counts per revolution when quantizing; absent = [`DEFAULT_YAW_CPR`].
+    pub yaw_cpr: Option<u32>,
+    /// A body gyro (with a constant turn-on bias, [`GYRO_BIAS`]); off, samples carry no
+    /// gyro readings.
+    pub gyro: bool,
+    /// Gyro white-noise standard deviation per axis (rad/s).
+    pub gyro_noise_std: f64,
     /// Standard deviation of white Gaussian noise added to both angles (rad); 0 = none.
     pub angle_noise_std: f64,
 }
 
-/// First-order motor/thrust lag.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct MotorLag {
-    /// Time constant (s).
-    pub tau_s: f64,
-}
+/// The AERO 2's pitch encoder (counts per revolution).
+pub const DEFAULT_PITCH_CPR: u32 = 2880;
+/// The AERO's yaw encoder (counts per revolution).
+pub const DEFAULT_YAW_CPR: u32 = 4096;
+/// The gyro's turn-on bias `[x, y, z]` (rad/s): of the order of a MEMS gyro's.
+pub const GYRO_BIAS: [f64; 3] = [0.004, -0.006, 0.005];
+/// Gyro noise when none is given (rad/s): a MEMS gyro's at 1 kHz.
+pub const DEFAULT_GYRO_NOISE_STD: f64 = 0.003;
 
-impl Default for MotorLag {
+impl Default for Effects {
     fn default() -> Self {
-        MotorLag {
-            tau_s: DEFAULT_MOTOR_TAU_S,
-        }
-    }
-}
-
-/// Coulomb (dry) friction.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct CoulombFriction {
-    /// Friction torque magnitude `[pitch, yaw]` (N m).
-    pub torque_nm: [f64; 2],
-}
-
-impl Default for CoulombFriction {
-    fn default() -> Self {
-        CoulombFriction {
-            torque_nm: [DEFAULT_COULOMB_NM; 2],
-        }
-    }
-}
-
-/// Pitch stops at ±`limit_rad`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PitchStops {
-    /// Stop angle (rad), symmetric.
-    pub limit_rad: f64,
-    /// Fraction of the impact speed the beam bounces back with: 0 inelastic, 1 elastic.
-    pub restitution: f64,
-}
-
-impl Default for PitchStops {
-    fn default() -> Self {
-        PitchStops {
-            limit_rad: DEFAULT_PITCH_LIMIT_RAD,
+        Effects {
+            motor_lag_s: 0.0,
+            friction_nm: 0.0,
+            pitch_stops: false,
             restitution: 0.0,
+            quantize: false,
+            pitch_cpr: None,
+            yaw_cpr: None,
+            gyro: false,
+            gyro_noise_std: DEFAULT_GYRO_NOISE_STD,
+            angle_noise_std: 0.0,
         }
     }
-}
-
-/// Body gyro: each axis reads the true rate plus a constant bias plus white noise.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct GyroModel {
-    /// Noise standard deviation per axis (rad/s).
-    pub noise_std: f64,
-    /// Bias `[x, y, z]` (rad/s).
-    pub bias: [f64; 3],
-}
-
-impl Default for GyroModel {
-    fn default() -> Self {
-        // Of the order of a MEMS gyro's turn-on bias and noise at 1 kHz.
-        GyroModel {
-            noise_std: 0.003,
-            bias: [0.004, -0.006, 0.005],
-        }
-    }
-}
-
-/// What is wrong with an [`Effects`].
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("effect `{field}` {reason}")]
-pub struct EffectsError {
-    /// The field, as in the TOML / the flag.
-    pub field: &'static str,
-    /// What it must be.
-    pub reason: &'static str,
 }
 
 impl Effects {
     /// Checks that every number is usable; the simulator never runs on NaN or a
     /// negative time constant.
-    pub fn validate(&self) -> Result<(), EffectsError> {
-        let err = |field, reason| Err(EffectsError { field, reason });
-        if let Some(lag) = self.motor_lag
-            && !(lag.tau_s.is_finite() && lag.tau_s > 0.0)
-        {
-            return err("motor_lag.tau_s", "must be a positive number of seconds");
-        }
-        if let Some(f) = self.friction
-            && !f.torque_nm.iter().all(|t| t.is_finite() && *t >= 0.0)
-        {
-            return err("friction.torque_nm", "must be finite and ≥ 0");
-        }
-        if let Some(s) = self.stops {
-            if !(s.limit_rad.is_finite() && s.limit_rad > 0.0 && s.limit_rad < PI) {
-                return err("stops.limit_rad", "must be between 0 and π");
+    pub fn validate(&self) -> Result<(), RigConfigError> {
+        check_range("effects.motor_lag_s", self.motor_lag_s, 0.0, 10.0, " s")?;
+        check_range("effects.friction_nm", self.friction_nm, 0.0, 10.0, " N m")?;
+        check_range("effects.restitution", self.restitution, 0.0, 1.0, "")?;
+        check_range(
+            "effects.gyro_noise_std",
+            self.gyro_noise_std,
+            0.0,
+            100.0,
+            " rad/s",
+        )?;
+        check_range(
+            "effects.angle_noise_std",
+            self.angle_noise_std,
+            0.0,
+            1.0,
+            " rad",
+        )?;
+        for (key, cpr) in [
+            ("effects.pitch_cpr", self.pitch_cpr),
+            ("effects.yaw_cpr", self.yaw_cpr),
+        ] {
+            if let Some(c) = cpr
+                && !(4..=1 << 24).contains(&c)
+            {
+                return Err(RigConfigError::new(
+                    key,
+                    c,
+                    "is out of range [4, 16777216] counts/rev",
+                ));
             }
-            if !(0.0..=1.0).contains(&s.restitution) {
-                return err("stops.restitution", "must be between 0 and 1");
-            }
-        }
-        if let Some(g) = self.gyro
-            && !(g.noise_std.is_finite()
-                && g.noise_std >= 0.0
-                && g.bias.iter().all(|b| b.is_finite()))
-        {
-            return err("gyro", "noise and bias must be finite, noise ≥ 0");
-        }
-        if !(self.angle_noise_std.is_finite() && self.angle_noise_std >= 0.0) {
-            return err("angle_noise_std", "must be finite and ≥ 0");
         }
         Ok(())
+    }
+
+    /// `[pitch, yaw]` encoder resolution when quantizing, with `defaults` for the
+    /// ones not given.
+    pub fn counts_per_rev(&self, defaults: [u32; 2]) -> [u32; 2] {
+        [
+            self.pitch_cpr.unwrap_or(defaults[0]),
+            self.yaw_cpr.unwrap_or(defaults[1]),
+        ]
     }
 }
 
@@ -189,49 +159,47 @@ impl Plant {
 
     /// The voltage the motors deliver now (equals the held voltage without motor lag).
     pub fn effective_voltage(&self) -> [f64; 2] {
-        match self.effects.motor_lag {
-            Some(_) => self.effective,
-            None => self.rig.voltage(),
+        if self.effects.motor_lag_s > 0.0 {
+            self.effective
+        } else {
+            self.rig.voltage()
         }
     }
 
     /// Advances by `dt` (s).
     pub fn step(&mut self, dt: f64) {
-        if self.effects.motor_lag.is_none() && self.effects.friction.is_none() {
+        let tau = self.effects.motor_lag_s;
+        let friction = self.effects.friction_nm;
+        if tau <= 0.0 && friction <= 0.0 {
             self.rig.step(dt);
         } else {
             let held = self.rig.voltage();
-            let applied = match self.effects.motor_lag {
-                Some(lag) => {
-                    // Exact over the step for a held input: the lag's state decays
-                    // towards `held`; the rigid body gets the step's mean voltage.
-                    let decay = (-dt / lag.tau_s).exp();
-                    let mean_weight = lag.tau_s / dt * (1.0 - decay);
-                    let start = self.effective;
-                    self.effective =
-                        std::array::from_fn(|i| held[i] + (start[i] - held[i]) * decay);
-                    std::array::from_fn(|i| held[i] + (start[i] - held[i]) * mean_weight)
-                }
-                None => held,
+            let applied = if tau > 0.0 {
+                // Exact over the step for a held input: the lag's state decays
+                // towards `held`; the rigid body gets the step's mean voltage.
+                let decay = (-dt / tau).exp();
+                let mean_weight = tau / dt * (1.0 - decay);
+                let start = self.effective;
+                self.effective = std::array::from_fn(|i| held[i] + (start[i] - held[i]) * decay);
+                std::array::from_fn(|i| held[i] + (start[i] - held[i]) * mean_weight)
+            } else {
+                held
             };
-            let friction = self.effects.friction.map(|f| f.torque_nm);
             let params = self.rig.params;
             self.rig.state = params.integrate_with(&self.rig.state, applied, dt, |s| {
-                friction.map_or([0.0; 2], |f| {
-                    std::array::from_fn(|i| {
-                        -f[i] * (s.q_dot[i] / FRICTION_SMOOTHING_RAD_S).clamp(-1.0, 1.0)
-                    })
+                std::array::from_fn(|i| {
+                    -friction * (s.q_dot[i] / FRICTION_SMOOTHING_RAD_S).clamp(-1.0, 1.0)
                 })
             });
         }
-        if let Some(stops) = self.effects.stops {
+        if self.effects.pitch_stops {
             let s = &mut self.rig.state;
-            let limit = stops.limit_rad;
+            let limit = PITCH_LIMIT_RAD;
             if s.q[0].abs() > limit {
                 s.q[0] = limit.copysign(s.q[0]);
                 // Only an outward velocity is reversed: the stop pushes, it never pulls.
                 if s.q_dot[0] * s.q[0] > 0.0 {
-                    s.q_dot[0] *= -stops.restitution;
+                    s.q_dot[0] *= -self.effects.restitution;
                 }
             }
         }
@@ -240,9 +208,7 @@ impl Plant {
     /// Whether the beam is at (within `tolerance_rad` of) a pitch stop. Always false
     /// without stops.
     pub fn at_pitch_stop(&self, tolerance_rad: f64) -> bool {
-        self.effects
-            .stops
-            .is_some_and(|s| self.rig.state.q[0].abs() >= s.limit_rad - tolerance_rad)
+        self.effects.pitch_stops && self.rig.state.q[0].abs() >= PITCH_LIMIT_RAD - tolerance_rad
     }
 }
 
@@ -278,7 +244,7 @@ mod tests {
     #[test]
     fn motor_lag_reaches_63_percent_after_one_time_constant() {
         let effects = Effects {
-            motor_lag: Some(MotorLag { tau_s: 0.02 }),
+            motor_lag_s: 0.02,
             ..Effects::default()
         };
         let p = run(effects, [10.0, 0.0], 20);
@@ -294,7 +260,7 @@ mod tests {
         // 0.1 V of yaw gives ~1.1e-3 N m, below the 1.5e-3 N m of friction: the beam
         // barely creeps (the smoothing band allows a tiny speed), without friction it spins.
         let effects = Effects {
-            friction: Some(CoulombFriction::default()),
+            friction_nm: DEFAULT_COULOMB_NM,
             ..Effects::default()
         };
         let stuck = run(effects, [0.0, 0.1], 2000);
@@ -306,42 +272,40 @@ mod tests {
     #[test]
     fn pitch_stops_hold_the_beam_inelastically() {
         let effects = Effects {
-            stops: Some(PitchStops::default()),
+            pitch_stops: true,
             ..Effects::default()
         };
         let p = run(effects, [24.0, 0.0], 3000);
-        assert_eq!(p.rig.state.q[0], DEFAULT_PITCH_LIMIT_RAD);
+        assert_eq!(p.rig.state.q[0], PITCH_LIMIT_RAD);
         assert_eq!(p.rig.state.q_dot[0], 0.0);
         assert!(p.at_pitch_stop(1e-3));
         let free = run(Effects::default(), [24.0, 0.0], 3000);
-        assert!(free.rig.state.q[0] > 2.0 * DEFAULT_PITCH_LIMIT_RAD);
+        assert!(free.rig.state.q[0] > 2.0 * PITCH_LIMIT_RAD);
         assert!(!free.at_pitch_stop(1e-3));
     }
 
     #[test]
     fn restitution_bounces_back() {
         let effects = Effects {
-            stops: Some(PitchStops {
-                restitution: 0.5,
-                ..PitchStops::default()
-            }),
+            pitch_stops: true,
+            restitution: 0.5,
             ..Effects::default()
         };
         let mut p = Plant::new(RigParams::default(), effects);
         p.rig.state.q = [1.046, 0.0];
         p.rig.state.q_dot = [2.0, 0.0];
         p.step(1e-3);
-        assert_eq!(p.rig.state.q[0], DEFAULT_PITCH_LIMIT_RAD);
+        assert_eq!(p.rig.state.q[0], PITCH_LIMIT_RAD);
         assert!(p.rig.state.q_dot[0] < -0.9 && p.rig.state.q_dot[0] > -1.1);
     }
 
     #[test]
     fn bad_numbers_are_refused() {
         let bad = Effects {
-            motor_lag: Some(MotorLag { tau_s: f64::NAN }),
+            motor_lag_s: f64::NAN,
             ..Effects::default()
         };
-        assert_eq!(bad.validate().unwrap_err().field, "motor_lag.tau_s");
+        assert_eq!(bad.validate().unwrap_err().key, "effects.motor_lag_s");
         let bad = Effects {
             angle_noise_std: -1.0,
             ..Effects::default()

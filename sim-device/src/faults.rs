@@ -8,67 +8,77 @@ use rand::Rng;
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
-/// Which faults to inject. `FaultConfig::default()` injects none.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+use crate::config::{RigConfigError, check_range};
+
+/// `[rig.faults]`: which faults to inject. `FaultConfig::default()` injects none.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FaultConfig {
     /// Fraction of received frames thrown away unread.
     pub drop_rx: f64,
     /// Fraction of frames to send that are never sent.
     pub drop_tx: f64,
-    /// Fraction of received frames with a bit flipped before decoding (the CRC rejects them).
-    pub corrupt_rx: f64,
-    /// Fraction of sent frames with a bit flipped after encoding (the host's CRC rejects them).
-    pub corrupt_tx: f64,
-    /// Every sent frame leaves this much (wall-clock) time late.
-    pub delay: Duration,
+    /// Fraction of frames, each way, with one bit flipped (the CRC rejects them).
+    pub corrupt: f64,
+    /// Every sent frame leaves this much (wall-clock) time late (ms).
+    pub delay_ms: f64,
     /// Device time (s since start) at which the device stops sending anything.
-    pub stall_at: Option<f64>,
+    pub stall_at_s: Option<f64>,
     /// How long the stall lasts (s): device time when free-running, wall-clock time in
     /// lockstep (where device time stands still while nothing is sent).
-    pub stall_for: f64,
+    pub stall_for_s: f64,
     /// Device time (s since start) at which the device reboots once.
-    pub reboot_at: Option<f64>,
+    pub reboot_at_s: Option<f64>,
 }
 
-/// What is wrong with a [`FaultConfig`].
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("fault `{field}` {reason}")]
-pub struct FaultConfigError {
-    /// The field (as the flag names it).
-    pub field: &'static str,
-    /// What it must be.
-    pub reason: &'static str,
+impl Default for FaultConfig {
+    fn default() -> Self {
+        FaultConfig {
+            drop_rx: 0.0,
+            drop_tx: 0.0,
+            corrupt: 0.0,
+            delay_ms: 0.0,
+            stall_at_s: None,
+            stall_for_s: 1.0,
+            reboot_at_s: None,
+        }
+    }
 }
+
+/// Longest transmit delay accepted (ms).
+pub const MAX_DELAY_MS: f64 = 10_000.0;
+
+/// Longest time accepted for a stall, a stall's start or a reboot (s): a year.
+pub const MAX_FAULT_TIME_S: f64 = 365.0 * 86_400.0;
 
 impl FaultConfig {
     /// Checks fractions and times.
-    pub fn validate(&self) -> Result<(), FaultConfigError> {
-        let fraction = |field, x: f64| {
-            if (0.0..=1.0).contains(&x) {
-                Ok(())
-            } else {
-                Err(FaultConfigError {
-                    field,
-                    reason: "must be a fraction between 0 and 1",
-                })
+    pub fn validate(&self) -> Result<(), RigConfigError> {
+        check_range("faults.drop_rx", self.drop_rx, 0.0, 1.0, "")?;
+        check_range("faults.drop_tx", self.drop_tx, 0.0, 1.0, "")?;
+        check_range("faults.corrupt", self.corrupt, 0.0, 1.0, "")?;
+        check_range("faults.delay_ms", self.delay_ms, 0.0, MAX_DELAY_MS, " ms")?;
+        check_range(
+            "faults.stall_for_s",
+            self.stall_for_s,
+            0.0,
+            MAX_FAULT_TIME_S,
+            " s",
+        )?;
+        for (key, t) in [
+            ("faults.stall_at_s", self.stall_at_s),
+            ("faults.reboot_at_s", self.reboot_at_s),
+        ] {
+            if let Some(t) = t {
+                check_range(key, t, 0.0, MAX_FAULT_TIME_S, " s")?;
             }
-        };
-        fraction("drop_rx", self.drop_rx)?;
-        fraction("drop_tx", self.drop_tx)?;
-        fraction("corrupt_rx", self.corrupt_rx)?;
-        fraction("corrupt_tx", self.corrupt_tx)?;
-        let time = |field, t: Option<f64>| match t {
-            Some(t) if !(t.is_finite() && t >= 0.0) => Err(FaultConfigError {
-                field,
-                reason: "must be a time ≥ 0 s",
-            }),
-            _ => Ok(()),
-        };
-        time("stall_at", self.stall_at)?;
-        time("stall_for", Some(self.stall_for))?;
-        time("reboot_at", self.reboot_at)?;
+        }
         Ok(())
+    }
+
+    /// The transmit delay (valid once [`FaultConfig::validate`] passed).
+    pub fn delay(&self) -> Duration {
+        Duration::from_secs_f64(self.delay_ms.clamp(0.0, MAX_DELAY_MS) / 1e3)
     }
 }
 
@@ -121,7 +131,7 @@ impl FaultInjector {
     pub fn tx(&mut self) -> TxFate {
         if self.chance(self.cfg.drop_tx) {
             TxFate::Drop
-        } else if self.chance(self.cfg.corrupt_tx) {
+        } else if self.chance(self.cfg.corrupt) {
             TxFate::Corrupt {
                 pick: self.rng.random(),
             }
@@ -134,7 +144,7 @@ impl FaultInjector {
     pub fn rx(&mut self) -> RxFate {
         if self.chance(self.cfg.drop_rx) {
             RxFate::Drop
-        } else if self.chance(self.cfg.corrupt_rx) {
+        } else if self.chance(self.cfg.corrupt) {
             RxFate::Corrupt {
                 pick: self.rng.random(),
             }
@@ -253,17 +263,17 @@ mod tests {
     #[test]
     fn bad_fractions_are_refused() {
         let bad = FaultConfig {
-            corrupt_tx: 1.5,
+            corrupt: 1.5,
             ..FaultConfig::default()
         };
-        assert_eq!(bad.validate().unwrap_err().field, "corrupt_tx");
+        assert_eq!(bad.validate().unwrap_err().key, "faults.corrupt");
         let bad = FaultConfig {
             drop_rx: f64::NAN,
             ..FaultConfig::default()
         };
         assert!(bad.validate().is_err());
         let bad = FaultConfig {
-            stall_at: Some(-1.0),
+            stall_at_s: Some(-1.0),
             ..FaultConfig::default()
         };
         assert!(bad.validate().is_err());

@@ -2,21 +2,27 @@
 //! effects a real rig adds, its sensors, and a device that speaks the rig protocol over
 //! any link, with a command watchdog and fault injection.
 //!
+//! - [`config`]: the one `[rig]` schema ([`RigConfig`]) and its validation.
 //! - [`physics`]: the rigid body of eqs. 7–8 ([`Rig`]).
 //! - [`effects`]: motor lag, Coulomb friction, pitch stops ([`Plant`]); all off by default.
 //! - [`sensors`]: encoders and gyro.
 //! - [`faults`]: what can go wrong on the wire, seeded.
 //! - [`wire`]: the device's end of a link.
-//! - [`device`]: the device itself: [`device::serve`].
+//! - [`device_model`]: the device's synchronous state machine ([`DeviceModel`]).
+//! - [`device`]: the device on a wire: [`device::serve`].
 
+pub mod config;
 pub mod device;
+pub mod device_model;
 pub mod effects;
 pub mod faults;
 pub mod physics;
 pub mod sensors;
 pub mod wire;
 
-pub use device::{DeviceConfig, DeviceError, DeviceSummary, serve, serve_wire};
+pub use config::{DeviceSettings, RigConfig, RigConfigError};
+pub use device::{DeviceError, serve, serve_wire};
+pub use device_model::{DeviceModel, DeviceSummary};
 pub use effects::{Effects, Plant};
 pub use faults::FaultConfig;
 pub use physics::{MAX_VOLTAGE, Rig, RigParams, RigState};

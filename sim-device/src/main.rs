@@ -4,11 +4,10 @@
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 use aero_bridge::rig::link::{DEFAULT_BAUD, Link, LinkUri};
-use aero_sim_device::effects::{CoulombFriction, GyroModel, MotorLag, PitchStops};
-use aero_sim_device::{DeviceConfig, Effects, FaultConfig, RigParams, Wire, serve_wire};
+use aero_sim_device::effects::{DEFAULT_COULOMB_NM, DEFAULT_MOTOR_TAU_S};
+use aero_sim_device::{RigConfig, Wire, serve_wire};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
@@ -26,26 +25,28 @@ struct Cli {
     /// Create a pseudo-terminal, print its path, serve on it (the default without --link).
     #[arg(long)]
     pty: bool,
+    /// The `[rig]` table of this TOML file (`[rig.truth]`, `[rig.effects]`,
+    /// `[rig.faults]`, `[rig.device]`; other tables are the host's and are ignored).
+    /// Flags override the file.
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
     /// Advance one period per command instead of running on a clock.
     #[arg(long)]
     lockstep: bool,
-    /// Sample rate (Hz).
-    #[arg(long, value_name = "HZ", default_value_t = 1000.0)]
-    rate: f64,
-    /// Command watchdog (ms).
-    #[arg(long, value_name = "MS", default_value_t = 50)]
-    watchdog_ms: u64,
-    /// Seed of the sensor noise and the fault injection.
-    #[arg(long, value_name = "N", default_value_t = 0)]
-    seed: u64,
+    /// Sample rate (Hz) [default 1000].
+    #[arg(long, value_name = "HZ")]
+    rate: Option<f64>,
+    /// Command watchdog (ms) [default 50].
+    #[arg(long, value_name = "MS")]
+    watchdog_ms: Option<u64>,
+    /// Seed of the sensor noise and the fault injection [default 0].
+    #[arg(long, value_name = "N")]
+    seed: Option<u64>,
     /// Device id reported in DeviceInfo.
-    #[arg(long, value_name = "N", default_value_t = DeviceConfig::default().device_id)]
-    device_id: u32,
+    #[arg(long, value_name = "N")]
+    device_id: Option<u32>,
 
-    /// True parameters from a TOML file (fields of RigParams; missing ones keep Table 1).
-    #[arg(long, value_name = "FILE.toml")]
-    truth: Option<PathBuf>,
-    /// Pitch actuator gain (N m/V); overrides --truth.
+    /// Pitch actuator gain (N m/V).
     #[arg(long, value_name = "X")]
     k_pp: Option<f64>,
     /// Yaw actuator gain (N m/V).
@@ -86,135 +87,158 @@ struct Cli {
     #[arg(long)]
     stops: bool,
     /// Fraction of the impact speed the beam bounces back from a stop with (0–1).
-    #[arg(long, value_name = "E", default_value_t = 0.0, requires = "stops")]
-    restitution: f64,
+    #[arg(long, value_name = "E")]
+    restitution: Option<f64>,
     /// Report angles at the encoders' resolution instead of finely.
     #[arg(long)]
     quantize: bool,
-    /// Pitch encoder counts per revolution (with --quantize).
-    #[arg(long, value_name = "N", default_value_t = 2880)]
-    pitch_cpr: u32,
-    /// Yaw encoder counts per revolution (with --quantize).
-    #[arg(long, value_name = "N", default_value_t = 4096)]
-    yaw_cpr: u32,
+    /// Pitch encoder counts per revolution (with --quantize) [default 2880].
+    #[arg(long, value_name = "N")]
+    pitch_cpr: Option<u32>,
+    /// Yaw encoder counts per revolution (with --quantize) [default 4096].
+    #[arg(long, value_name = "N")]
+    yaw_cpr: Option<u32>,
     /// A body gyro with bias and noise.
     #[arg(long)]
     gyro: bool,
     /// Gyro noise standard deviation (rad/s).
-    #[arg(long, value_name = "STD", requires = "gyro")]
+    #[arg(long, value_name = "STD")]
     gyro_noise: Option<f64>,
     /// Gaussian noise on both angles, standard deviation (rad).
-    #[arg(long, value_name = "STD", default_value_t = 0.0)]
-    angle_noise: f64,
+    #[arg(long, value_name = "STD")]
+    angle_noise: Option<f64>,
 
     /// Fraction of received frames to drop.
-    #[arg(long, value_name = "F", default_value_t = 0.0)]
-    drop_rx: f64,
+    #[arg(long, value_name = "F")]
+    drop_rx: Option<f64>,
     /// Fraction of frames to send that are dropped.
-    #[arg(long, value_name = "F", default_value_t = 0.0)]
-    drop_tx: f64,
+    #[arg(long, value_name = "F")]
+    drop_tx: Option<f64>,
     /// Fraction of frames corrupted (one bit flipped), each way.
-    #[arg(long, value_name = "F", default_value_t = 0.0)]
-    corrupt: f64,
+    #[arg(long, value_name = "F")]
+    corrupt: Option<f64>,
     /// Extra delay of every frame sent (ms).
-    #[arg(long, value_name = "MS", default_value_t = 0.0)]
-    delay_ms: f64,
+    #[arg(long, value_name = "MS")]
+    delay_ms: Option<f64>,
     /// Stop sending at this device time (s).
     #[arg(long, value_name = "S")]
     stall_at: Option<f64>,
-    /// Length of the stall (s).
-    #[arg(long, value_name = "S", default_value_t = 1.0, requires = "stall_at")]
-    stall_for: f64,
+    /// Length of the stall (s) [default 1].
+    #[arg(long, value_name = "S")]
+    stall_for: Option<f64>,
     /// Reboot at this device time (s): sequence numbers, clock, session and encoder zero reset.
     #[arg(long, value_name = "S")]
     reboot_at: Option<f64>,
 }
 
+/// The flag that sets a `[rig]` key, for error messages.
+fn flag_of(key: &str) -> Option<&'static str> {
+    Some(match key {
+        "device.rate_hz" => "rate",
+        "device.watchdog_ms" => "watchdog-ms",
+        "truth.k_pp" => "k-pp",
+        "truth.k_yy" => "k-yy",
+        "truth.k_yp" => "k-yp",
+        "truth.k_py" => "k-py",
+        "truth.i_p" => "i-p",
+        "truth.i_y" => "i-y",
+        "truth.d_vp" => "d-vp",
+        "truth.d_vy" => "d-vy",
+        "truth.m" => "mass",
+        "truth.l_cm" => "l-cm",
+        "effects.motor_lag_s" => "motor-lag",
+        "effects.friction_nm" => "friction",
+        "effects.restitution" => "restitution",
+        "effects.pitch_cpr" => "pitch-cpr",
+        "effects.yaw_cpr" => "yaw-cpr",
+        "effects.gyro_noise_std" => "gyro-noise",
+        "effects.angle_noise_std" => "angle-noise",
+        "faults.drop_rx" => "drop-rx",
+        "faults.drop_tx" => "drop-tx",
+        "faults.corrupt" => "corrupt",
+        "faults.delay_ms" => "delay-ms",
+        "faults.stall_at_s" => "stall-at",
+        "faults.stall_for_s" => "stall-for",
+        "faults.reboot_at_s" => "reboot-at",
+        _ => return None,
+    })
+}
+
+/// `*field = v` when the flag was given.
+fn set<T>(field: &mut T, flag: Option<T>) {
+    if let Some(v) = flag {
+        *field = v;
+    }
+}
+
 impl Cli {
-    fn config(&self) -> Result<DeviceConfig> {
-        let mut truth = match &self.truth {
+    /// The file's `[rig]`, then the flags that were given; one validation at the end.
+    fn config(&self) -> Result<RigConfig> {
+        let mut cfg = match &self.config {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("cannot read truth file {}", path.display()))?;
-                toml::from_str::<RigParams>(&text)
-                    .with_context(|| format!("bad truth file {}", path.display()))?
+                    .with_context(|| format!("cannot read config file {}", path.display()))?;
+                RigConfig::from_document(&text)
+                    .with_context(|| format!("bad config file {}", path.display()))?
             }
-            None => RigParams::default(),
+            None => RigConfig::default(),
         };
-        for (field, value) in [
-            (&mut truth.k_pp, self.k_pp),
-            (&mut truth.k_yy, self.k_yy),
-            (&mut truth.k_yp, self.k_yp),
-            (&mut truth.k_py, self.k_py),
-            (&mut truth.i_p, self.i_p),
-            (&mut truth.i_y, self.i_y),
-            (&mut truth.d_vp, self.d_vp),
-            (&mut truth.d_vy, self.d_vy),
-            (&mut truth.m, self.mass),
-            (&mut truth.l_cm, self.l_cm),
-        ] {
-            if let Some(v) = value {
-                *field = v;
-            }
-        }
-        // A bare `--motor-lag` / `--friction` arrives as NaN: it means "on, with the default".
+        let t = &mut cfg.truth;
+        set(&mut t.k_pp, self.k_pp);
+        set(&mut t.k_yy, self.k_yy);
+        set(&mut t.k_yp, self.k_yp);
+        set(&mut t.k_py, self.k_py);
+        set(&mut t.i_p, self.i_p);
+        set(&mut t.i_y, self.i_y);
+        set(&mut t.d_vp, self.d_vp);
+        set(&mut t.d_vy, self.d_vy);
+        set(&mut t.m, self.mass);
+        set(&mut t.l_cm, self.l_cm);
+        // A bare `--motor-lag` / `--friction` arrives as NaN: "on, with the default".
         let or_default = |v: f64, d: f64| if v.is_nan() { d } else { v };
-        let effects = Effects {
-            motor_lag: self.motor_lag.map(|tau| MotorLag {
-                tau_s: or_default(tau, MotorLag::default().tau_s),
-            }),
-            friction: self.friction.map(|f| CoulombFriction {
-                torque_nm: [or_default(f, CoulombFriction::default().torque_nm[0]); 2],
-            }),
-            stops: self.stops.then(|| PitchStops {
-                restitution: self.restitution,
-                ..PitchStops::default()
-            }),
-            quantize: self.quantize,
-            gyro: self.gyro.then(|| GyroModel {
-                noise_std: self.gyro_noise.unwrap_or(GyroModel::default().noise_std),
-                ..GyroModel::default()
-            }),
-            angle_noise_std: self.angle_noise,
-        };
-        for (flag, f) in [
-            ("--drop-rx", self.drop_rx),
-            ("--drop-tx", self.drop_tx),
-            ("--corrupt", self.corrupt),
-        ] {
-            if !(0.0..=1.0).contains(&f) {
-                bail!("{flag} {f} must be a fraction between 0 and 1");
-            }
+        let e = &mut cfg.effects;
+        set(
+            &mut e.motor_lag_s,
+            self.motor_lag.map(|v| or_default(v, DEFAULT_MOTOR_TAU_S)),
+        );
+        set(
+            &mut e.friction_nm,
+            self.friction.map(|v| or_default(v, DEFAULT_COULOMB_NM)),
+        );
+        e.pitch_stops |= self.stops;
+        set(&mut e.restitution, self.restitution);
+        e.quantize |= self.quantize;
+        if self.pitch_cpr.is_some() {
+            e.pitch_cpr = self.pitch_cpr;
         }
-        if !(self.delay_ms.is_finite() && self.delay_ms >= 0.0) {
-            bail!(
-                "--delay-ms {} must be a number of milliseconds ≥ 0",
-                self.delay_ms
-            );
+        if self.yaw_cpr.is_some() {
+            e.yaw_cpr = self.yaw_cpr;
         }
-        let faults = FaultConfig {
-            drop_rx: self.drop_rx,
-            drop_tx: self.drop_tx,
-            corrupt_rx: self.corrupt,
-            corrupt_tx: self.corrupt,
-            delay: Duration::from_secs_f64(self.delay_ms / 1e3),
-            stall_at: self.stall_at,
-            stall_for: self.stall_for,
-            reboot_at: self.reboot_at,
-        };
-        let cfg = DeviceConfig {
-            rate_hz: self.rate,
-            watchdog_ms: self.watchdog_ms,
-            lockstep: self.lockstep,
-            seed: self.seed,
-            truth,
-            effects,
-            faults,
-            device_id: self.device_id,
-            pitch_counts_per_rev: self.pitch_cpr,
-            yaw_counts_per_rev: self.yaw_cpr,
-        };
-        cfg.validate()?;
+        e.gyro |= self.gyro;
+        set(&mut e.gyro_noise_std, self.gyro_noise);
+        set(&mut e.angle_noise_std, self.angle_noise);
+        let f = &mut cfg.faults;
+        set(&mut f.drop_rx, self.drop_rx);
+        set(&mut f.drop_tx, self.drop_tx);
+        set(&mut f.corrupt, self.corrupt);
+        set(&mut f.delay_ms, self.delay_ms);
+        if self.stall_at.is_some() {
+            f.stall_at_s = self.stall_at;
+        }
+        set(&mut f.stall_for_s, self.stall_for);
+        if self.reboot_at.is_some() {
+            f.reboot_at_s = self.reboot_at;
+        }
+        let d = &mut cfg.device;
+        d.lockstep |= self.lockstep;
+        set(&mut d.rate_hz, self.rate);
+        set(&mut d.watchdog_ms, self.watchdog_ms);
+        set(&mut d.seed, self.seed);
+        set(&mut d.device_id, self.device_id);
+        cfg.validate().map_err(|e| match flag_of(e.key) {
+            Some(flag) => anyhow::anyhow!("{e} (--{flag})"),
+            None => e.into(),
+        })?;
         Ok(cfg)
     }
 }

@@ -6,7 +6,7 @@ use aero_bridge::rig::proto::Gyro;
 use rand::Rng;
 use rand_distr::StandardNormal;
 
-use crate::effects::{Effects, GyroModel};
+use crate::effects::{Effects, GYRO_BIAS};
 use crate::physics::RigState;
 
 /// Counts per revolution the device reports when quantization is off: fine enough
@@ -30,7 +30,8 @@ pub struct Reading {
 pub struct Sensors {
     counts_per_rev: [u32; 2],
     angle_noise_std: f64,
-    gyro: Option<GyroModel>,
+    /// Gyro noise standard deviation (rad/s), when there is a gyro.
+    gyro: Option<f64>,
     /// Angles at which the incremental encoders read 0: where the device booted.
     zero: [f64; 2],
 }
@@ -51,7 +52,7 @@ impl Sensors {
                 [FINE_COUNTS_PER_REV; 2]
             },
             angle_noise_std: effects.angle_noise_std,
-            gyro: effects.gyro,
+            gyro: effects.gyro.then_some(effects.gyro_noise_std),
             zero: [0.0; 2],
         }
     }
@@ -81,19 +82,19 @@ impl Sensors {
                 *a += self.angle_noise_std * rng.sample::<f64, _>(StandardNormal);
             }
         }
-        let gyro = self.gyro.map(|g| {
+        let gyro = self.gyro.map(|noise_std| {
             let (theta, [theta_dot, psi_dot]) = (state.q[0], state.q_dot);
             // Body rates in the beam frame of `proto::Gyro`: pitching tilts the yaw rate
             // from z into x.
             let true_rates = [-psi_dot * theta.sin(), theta_dot, psi_dot * theta.cos()];
             let mut rates = [0.0; 3];
             for i in 0..3 {
-                let noise = if g.noise_std > 0.0 {
-                    g.noise_std * rng.sample::<f64, _>(StandardNormal)
+                let noise = if noise_std > 0.0 {
+                    noise_std * rng.sample::<f64, _>(StandardNormal)
                 } else {
                     0.0
                 };
-                rates[i] = true_rates[i] + g.bias[i] + noise;
+                rates[i] = true_rates[i] + GYRO_BIAS[i] + noise;
             }
             Gyro::from_rad_per_s(rates)
         });
@@ -147,13 +148,10 @@ mod tests {
     #[test]
     fn gyro_reads_rates_plus_bias() {
         let mut rng = StdRng::seed_from_u64(1);
-        let model = GyroModel {
-            noise_std: 0.0,
-            bias: [0.0, 0.01, 0.0],
-        };
         let s = Sensors::new(
             &Effects {
-                gyro: Some(model),
+                gyro: true,
+                gyro_noise_std: 0.0,
                 ..Effects::default()
             },
             [2880, 4096],
@@ -163,7 +161,8 @@ mod tests {
             q_dot: [0.5, -1.0],
         };
         let g = s.read(&state, &mut rng).gyro.unwrap();
-        assert_eq!((g.x, g.y, g.z), (0, 510, -1000));
+        // GYRO_BIAS is [0.004, -0.006, 0.005] rad/s; the wire carries mrad/s.
+        assert_eq!((g.x, g.y, g.z), (4, 494, -995));
     }
 
     #[test]

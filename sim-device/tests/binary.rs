@@ -280,15 +280,21 @@ async fn corruption_over_a_pty() {
 #[test]
 fn bad_flags_fail_with_a_reason() {
     for (args, needle) in [
-        (&["--rate", "0"][..], "rate"),
+        (
+            &["--rate", "0"][..],
+            "rig.device.rate_hz = 0 is out of range",
+        ),
         (
             &["--corrupt", "1.5"][..],
-            "--corrupt 1.5 must be a fraction",
+            "rig.faults.corrupt = 1.5 is out of range [0, 1] (--corrupt)",
         ),
-        (&["--drop-tx=-0.1"][..], "--drop-tx"),
+        (&["--drop-tx=-0.1"][..], "(--drop-tx)"),
         (&["--link", "tcp:1.2.3.4:5"][..], "unknown scheme"),
         (&["--link", "sim"][..], "sim"),
-        (&["--truth", "/nonexistent/truth.toml"][..], "truth"),
+        (
+            &["--config", "/nonexistent/rig.toml"][..],
+            "cannot read config file",
+        ),
         (&["--k-pp", "abc"][..], "k-pp"),
     ] {
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_aero-sim-device"))

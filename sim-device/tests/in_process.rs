@@ -5,13 +5,13 @@ mod common;
 
 use aero_bridge::rig::link::mem_pair;
 use aero_bridge::rig::proto::Status;
-use aero_sim_device::device::{DeviceConfig, serve};
-use aero_sim_device::faults::FaultConfig;
+use aero_sim_device::RigConfig;
+use aero_sim_device::device::serve;
 use common::Host;
 use tokio::sync::oneshot;
 
 fn start(
-    cfg: DeviceConfig,
+    cfg: RigConfig,
 ) -> (
     Host,
     oneshot::Sender<()>,
@@ -27,7 +27,7 @@ fn start(
 
 #[tokio::test]
 async fn serves_until_told_to_stop() {
-    let (mut host, stop, task) = start(DeviceConfig::default());
+    let (mut host, stop, task) = start(RigConfig::default());
     host.hello().await;
     for _ in 0..50 {
         let s = host.sample().await;
@@ -43,7 +43,7 @@ async fn serves_until_told_to_stop() {
 
 #[tokio::test]
 async fn ends_when_the_host_closes_the_link() {
-    let (mut host, _stop, task) = start(DeviceConfig::default());
+    let (mut host, _stop, task) = start(RigConfig::default());
     host.hello().await;
     host.sample().await;
     drop(host);
@@ -53,26 +53,21 @@ async fn ends_when_the_host_closes_the_link() {
 
 #[tokio::test]
 async fn bad_config_is_refused_before_serving() {
-    let (_host, _stop, task) = start(DeviceConfig {
-        rate_hz: f64::NAN,
-        ..DeviceConfig::default()
-    });
+    let mut cfg = RigConfig::default();
+    cfg.device.rate_hz = f64::NAN;
+    let (_host, _stop, task) = start(cfg);
     let err = task.await.unwrap().unwrap_err();
     assert!(err.to_string().contains("rate"), "{err}");
 }
 
 #[tokio::test]
 async fn lockstep_survives_lost_frames_by_sending_again() {
-    let (mut host, stop, task) = start(DeviceConfig {
-        lockstep: true,
-        watchdog_ms: 5,
-        faults: FaultConfig {
-            drop_rx: 0.1,
-            drop_tx: 0.1,
-            ..FaultConfig::default()
-        },
-        ..DeviceConfig::default()
-    });
+    let mut cfg = RigConfig::default();
+    cfg.device.lockstep = true;
+    cfg.device.watchdog_ms = 5;
+    cfg.faults.drop_rx = 0.1;
+    cfg.faults.drop_tx = 0.1;
+    let (mut host, stop, task) = start(cfg);
     host.hello().await;
     let mut s = host.sample().await;
     let mut newest = s.seq;
@@ -97,13 +92,9 @@ async fn lockstep_survives_lost_frames_by_sending_again() {
 
 #[tokio::test]
 async fn reboot_restarts_numbering_and_needs_a_new_hello() {
-    let (mut host, stop, task) = start(DeviceConfig {
-        faults: FaultConfig {
-            reboot_at: Some(0.2),
-            ..FaultConfig::default()
-        },
-        ..DeviceConfig::default()
-    });
+    let mut cfg = RigConfig::default();
+    cfg.faults.reboot_at_s = Some(0.2);
+    let (mut host, stop, task) = start(cfg);
     host.hello().await;
     let mut last = host.sample().await;
     loop {

@@ -35,7 +35,7 @@ pub const RELAXED_CONFIG: &str = "\
 [link]
 sample_timeout_ms = 2000.0
 link_lost_ms = 5000
-[sim]
+[rig.device]
 watchdog_ms = 2000
 ";
 

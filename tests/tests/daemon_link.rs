@@ -16,37 +16,42 @@ fn json_f64(v: &serde_json::Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("no number {key} in {v}"))
 }
 
-/// The device's truth differs from the daemon's design model (Table 1, 0.01144);
-/// both quantize like the real rig (encoders, millivolts).
-fn lockstep_device(link: &[&str]) -> Proc {
-    let kpp = TRUE_KPP.to_string();
-    let kyy = TRUE_KYY.to_string();
-    let mut args = link.to_vec();
-    args.extend([
-        "--lockstep",
-        "--quantize",
-        "--seed",
-        "3",
-        "--k-pp",
-        &kpp,
-        "--k-yy",
-        &kyy,
-    ]);
-    Proc::spawn("aero-sim-device", &args)
+/// The case both sides run: the device's truth differs from the daemon's design
+/// model (Table 1, 0.01144); the device quantizes like the real rig and has the
+/// AERO 2's motor lag. One `[rig]` table for `aero-sim-device` and `aero sim`.
+fn case_settings(motor_lag_s: f64) -> String {
+    format!(
+        "[model]\nk_pp = 0.01144\nk_yy = 0.01144\n\
+         [rig.truth]\nk_pp = {TRUE_KPP}\nk_yy = {TRUE_KYY}\n\
+         [rig.effects]\nquantize = true\nmotor_lag_s = {motor_lag_s}\n\
+         [rig.device]\nseed = 3\nlockstep = true\n"
+    )
 }
 
-/// Runs the daemon over `link` for [`SECONDS`] of device time and checks it
-/// against the same scenario run in-process by `aero sim`.
+/// `aero run --link LINK` against `aero-sim-device --lockstep` with the case's
+/// settings, and `aero sim` with the same file in one process: the same loop, so the
+/// same gain estimates to round-off.
 fn identify_and_compare(test: &str, link_args: &[&str], link_uri: impl Fn(&str) -> String) {
     let dir = scratch(test);
-    let device = lockstep_device(link_args);
+    let case = dir.join("case.toml");
+    std::fs::write(&case, case_settings(0.019)).unwrap();
+    let mut args = link_args.to_vec();
+    args.extend(["--lockstep", "--config", case.to_str().unwrap()]);
+    let device = Proc::spawn("aero-sim-device", &args);
     let first = device.first_line(Duration::from_secs(20));
     let record = dir.join("run.csv");
     let duration = SECONDS.to_string();
     // Lockstep has no clock to keep: a generous timeout keeps a loaded machine's
     // scheduling hiccups from ending the run (timeouts have their own tests).
     let run_cfg = dir.join("run.toml");
-    std::fs::write(&run_cfg, "[link]\nsample_timeout_ms = 500.0\n").unwrap();
+    std::fs::write(
+        &run_cfg,
+        format!(
+            "{}[link]\nsample_timeout_ms = 2000.0\nlink_lost_ms = 5000\n",
+            case_settings(0.019)
+        ),
+    )
+    .unwrap();
     let daemon = Proc::aero_run(
         &link_uri(&first),
         &[
@@ -75,46 +80,41 @@ fn identify_and_compare(test: &str, link_args: &[&str], link_uri: impl Fn(&str) 
     let device_out = device.terminate(Duration::from_secs(20));
     assert!(device_out.success, "{}", device_out.stderr);
 
-    // The same situation in one process: same truth, guess, quantization, rate.
-    let cfg = dir.join("sim.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "duration_s = {SECONDS}\n[model]\nk_pp = 0.01144\nk_yy = 0.01144\n\
-             [truth]\nk_pp = {TRUE_KPP}\nk_yy = {TRUE_KYY}\n\
-             [noise]\nquantize_counts_per_rev = [2880, 4096]\nvoltage_resolution_v = 0.001\n"
-        ),
-    )
-    .unwrap();
-    let sim = Proc::spawn(
-        "aero",
-        &[
-            "sim",
-            "--case",
-            "2",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            dir.to_str().unwrap(),
-        ],
-    )
-    .wait(Duration::from_secs(120));
-    assert!(sim.success, "aero sim failed\n{}", sim.stderr);
-
-    // Tracking as the controller sees it (estimate vs reference): the daemon does
-    // not know the true angle, only the quantized one.
-    let daemon_csv = Csv::read(&record);
-    let sim_csv = Csv::read(&dir.join("case2.csv"));
-    let window = (SECONDS / 2.0, SECONDS);
-    for (est, reference) in [("theta_hat", "theta_ref"), ("psi_hat", "psi_ref")] {
-        let d = daemon_csv.rms_diff(est, reference, window.0, window.1);
-        let s = sim_csv.rms_diff(est, reference, window.0, window.1);
-        assert!(d.is_finite() && s > 0.0, "{est}: daemon {d}, sim {s}");
+    let sim = |settings: &str| {
+        let file = dir.join("sim.toml");
+        std::fs::write(&file, settings).unwrap();
+        let out = Proc::spawn(
+            "aero",
+            &[
+                "sim",
+                "--case",
+                "2",
+                "--config",
+                file.to_str().unwrap(),
+                "--duration",
+                &duration,
+                "--json",
+            ],
+        )
+        .wait(Duration::from_secs(120));
+        assert!(out.success, "aero sim failed\n{}", out.stderr);
+        out.json()
+    };
+    let same = sim(&case_settings(0.019));
+    for (over_wire, in_process) in [(kpp, "kpp_final"), (kyy, "kyy_final")] {
+        let v = json_f64(&same, in_process);
         assert!(
-            (d / s - 1.0).abs() < 0.2,
-            "{est} tracking RMS over the wire {d:.3e} vs in-process {s:.3e}"
+            (over_wire / v - 1.0).abs() <= 1e-9,
+            "{in_process}: {v} in process, {over_wire} over the wire"
         );
     }
+    // And the lag is really in that loop: without it the estimates differ.
+    let no_lag = sim(&case_settings(0.0));
+    let lagless = json_f64(&no_lag, "kpp_final");
+    assert!(
+        (lagless / kpp - 1.0).abs() > 1e-6,
+        "k_pp {lagless} without motor lag, {kpp} with"
+    );
 }
 
 #[test]
@@ -239,7 +239,7 @@ fn a_reference_beyond_the_pitch_envelope_goes_failsafe() {
     let cfg = dir.join("run.toml");
     std::fs::write(
         &cfg,
-        "[link]\nsample_timeout_ms = 500.0\n[sim]\nwatchdog_ms = 1000\n",
+        "[link]\nsample_timeout_ms = 500.0\n[rig.device]\nwatchdog_ms = 1000\n",
     )
     .unwrap();
     let run = Proc::spawn(

@@ -1,16 +1,16 @@
 //! The daemon's configuration: every tunable, loadable from TOML, checked with
 //! errors that name the key and its allowed range.
 
-use aero_sim_device::RigParams;
+use aero_sim_device::{RigConfig, RigParams};
 use serde::{Deserialize, Serialize};
 
 use crate::control::ControlConfig;
 use crate::ekf::EkfConfig;
 use crate::model::Params;
 use crate::reference::ReferencePair;
-use crate::scenario::merge_tables;
+use crate::scenario::{merge_tables, moved_keys};
 
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DaemonConfig {
     pub link: LinkConfig,
@@ -20,9 +20,32 @@ pub struct DaemonConfig {
     pub ekf: EkfConfig,
     pub reference: ReferencePair,
     pub safety: SafetyConfig,
-    /// The rig simulated in this process when `link.uri = "sim"`.
-    pub sim: SimConfig,
+    /// The rig simulated in this process when `link.uri = "sim"` (sim-device's one
+    /// `[rig]` schema).
+    pub rig: RigConfig,
     pub mavlink: MavlinkConfig,
+}
+
+impl Default for DaemonConfig {
+    /// The built-in rig's true direct gains are 20 % above Table 1 (the design
+    /// model's guess), so a new user sees the EKF identify them.
+    fn default() -> Self {
+        let table1 = RigParams::default();
+        let mut rig = RigConfig::default();
+        rig.truth.k_pp = table1.k_pp * 1.2;
+        rig.truth.k_yy = table1.k_yy * 1.2;
+        rig.device.seed = 1;
+        Self {
+            link: LinkConfig::default(),
+            model: Params::default(),
+            controller: ControlConfig::default(),
+            ekf: EkfConfig::default(),
+            reference: ReferencePair::default(),
+            safety: SafetyConfig::default(),
+            rig,
+            mavlink: MavlinkConfig::default(),
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -59,37 +82,22 @@ pub struct SafetyConfig {
     pub pitch_envelope_deg: f64,
 }
 
+impl SafetyConfig {
+    pub fn validate(&self) -> Result<(), DaemonConfigError> {
+        in_range(
+            "safety.pitch_envelope_deg",
+            self.pitch_envelope_deg,
+            1.0,
+            90.0,
+            " deg",
+        )
+    }
+}
+
 impl Default for SafetyConfig {
     fn default() -> Self {
         Self {
             pitch_envelope_deg: 60.0,
-        }
-    }
-}
-
-/// The in-process simulated rig. Its default truth has direct gains 20 % above
-/// Table 1, so a new user sees the EKF identify them from the design model's guess.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SimConfig {
-    pub truth: RigParams,
-    pub rate_hz: f64,
-    pub watchdog_ms: u64,
-    pub seed: u64,
-}
-
-impl Default for SimConfig {
-    fn default() -> Self {
-        let table1 = RigParams::default();
-        Self {
-            truth: RigParams {
-                k_pp: table1.k_pp * 1.2,
-                k_yy: table1.k_yy * 1.2,
-                ..table1
-            },
-            rate_hz: 1000.0,
-            watchdog_ms: 50,
-            seed: 1,
         }
     }
 }
@@ -125,6 +133,13 @@ impl Default for MavlinkConfig {
     }
 }
 
+/// Keys of older versions and where they went.
+const MOVED: &[(&str, &str)] = &[(
+    "sim",
+    "[sim] moved to [rig]: [sim.truth] is [rig.truth]; sim.rate_hz, sim.watchdog_ms and \
+     sim.seed are rig.device.rate_hz, rig.device.watchdog_ms and rig.device.seed",
+)];
+
 /// A configuration that cannot be used, naming the key.
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonConfigError {
@@ -148,6 +163,7 @@ impl DaemonConfig {
     /// Applies a TOML document over `self` (tables merge key by key).
     pub fn overlay_toml(&self, text: &str) -> Result<DaemonConfig, DaemonConfigError> {
         let overlay: toml::Table = toml::from_str(text)?;
+        moved_keys(&overlay, MOVED).map_err(DaemonConfigError::Range)?;
         let mut base = toml::Table::try_from(self).expect("a config always serialises");
         merge_tables(&mut base, overlay);
         let cfg: DaemonConfig = toml::Value::Table(base).try_into()?;
@@ -194,24 +210,8 @@ impl DaemonConfig {
         self.controller.validate().map_err(range)?;
         self.ekf.validate().map_err(range)?;
         self.reference.validate().map_err(range)?;
-        in_range(
-            "safety.pitch_envelope_deg",
-            self.safety.pitch_envelope_deg,
-            1.0,
-            90.0,
-            " deg",
-        )?;
-        in_range("sim.rate_hz", self.sim.rate_hz, 10.0, 10_000.0, " Hz")?;
-        in_range(
-            "sim.watchdog_ms",
-            self.sim.watchdog_ms as f64,
-            1.0,
-            10_000.0,
-            " ms",
-        )?;
-        Params::from(&self.sim.truth)
-            .validate()
-            .map_err(|e| range(format!("sim.truth.{e}")))?;
+        self.safety.validate()?;
+        self.rig.validate().map_err(|e| range(e.to_string()))?;
         if self.mavlink.sysid == 0 {
             return Err(range("mavlink.sysid = 0 is out of range [1, 255]".into()));
         }

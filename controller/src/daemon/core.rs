@@ -5,7 +5,9 @@
 //! FL law → saturate → safety → command; after the command is on the wire, the
 //! EKF is propagated with the voltage sent, over the device's measured period.
 
-use aero_bridge::rig::proto::{DeviceInfo, SensorSample, Status, VoltageCommand};
+use aero_bridge::rig::proto::{
+    DeviceInfo, Fault as DeviceFault, FaultCode, SensorSample, Status, VoltageCommand,
+};
 use nalgebra::Vector2;
 
 use super::safety::{ArmCheck, Fault, Safety, SafetyState, Transition};
@@ -18,6 +20,10 @@ use crate::reference::{ReferencePair, Setpoint};
 /// Samples after arming during which a watchdog bit still set from before is
 /// forgiven: the device clears it only once our first enabling command arrives.
 const WATCHDOG_GRACE_SAMPLES: u32 = 5;
+
+/// Samples of a session after which a loop told to arm itself does (`aero run --arm`,
+/// `aero sim`): the same moment on every path, so that their runs agree.
+pub const AUTO_ARM_AFTER_SAMPLES: u64 = 1;
 
 /// A sequence number this small after a much larger one means the device
 /// restarted rather than a reordered datagram.
@@ -54,6 +60,10 @@ pub struct LoopRow {
     pub nis: f64,
     pub state: Option<SafetyState>,
     pub status_bits: u8,
+    /// The law's voltage hit its limit.
+    pub saturated: bool,
+    /// The decoupling matrix was near-singular and regularised.
+    pub regularised: bool,
 }
 
 /// Why a sample was not acted on.
@@ -272,7 +282,11 @@ impl Core {
         Ok(SampleOutput {
             command,
             transition,
-            row: self.row(s, &y, &r, &x_hat, kpp_hat, kyy_hat, out.innovation.nis),
+            row: LoopRow {
+                saturated: out.control.saturated,
+                regularised: out.control.regularised,
+                ..self.row(s, &y, &r, &x_hat, kpp_hat, kyy_hat, out.innovation.nis)
+            },
         })
     }
 
@@ -302,6 +316,8 @@ impl Core {
             nis,
             state: Some(self.safety.state()),
             status_bits: s.status.bits(),
+            saturated: false,
+            regularised: false,
         }
     }
 
@@ -351,6 +367,25 @@ impl Core {
     /// A fault message from the device.
     pub fn on_device_fault(&mut self, why: String) -> Option<Transition> {
         self.safety.fault(Fault::Device(why))
+    }
+
+    /// A `Fault` message from the device: `Ok` with the transition it caused, or
+    /// `Err` with a description when it is benign — a watchdog trip while not armed
+    /// (nothing was being commanded, so there is nothing to fail safe from).
+    pub fn on_fault_message(&mut self, f: &DeviceFault) -> Result<Option<Transition>, String> {
+        let what = format!("code 0x{:04x}, detail {}", f.code.0, f.detail);
+        if f.code == FaultCode::WATCHDOG && self.state() != SafetyState::Armed {
+            Err(format!("device watchdog while not armed ({what})"))
+        } else {
+            Ok(self.on_device_fault(what))
+        }
+    }
+
+    /// Whether the run has covered `duration_s` of device time (to within half a
+    /// period, so that summed timestamps' round-off cannot add a sample): the one rule
+    /// `aero run --duration` and `aero sim` stop by.
+    pub fn ran_for(&self, duration_s: f64) -> bool {
+        self.device_time_s + 0.5 * self.period_s >= duration_s
     }
 
     /// `link_healthy` is the shell's knowledge that samples arrive in time.

@@ -12,13 +12,13 @@ use aero_bridge::mav::{
     VehicleState,
 };
 use aero_bridge::rig::link::{Link, LinkCounters, LinkStats, LinkUri, mem_pair};
-use aero_bridge::rig::proto::{FaultCode, Hello, Message};
+use aero_bridge::rig::proto::{Hello, Message};
 use anyhow::Context;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
 
 use super::config::DaemonConfig;
-use super::core::{Core, LoopRow, Skip};
+use super::core::{AUTO_ARM_AFTER_SAMPLES, Core, LoopRow, Skip};
 use super::latency::{LatencyStats, Percentiles};
 use super::params;
 use super::recorder::{Record, Recorder};
@@ -115,8 +115,6 @@ impl std::fmt::Display for RunSummary {
 /// Publish a MAVLink snapshot every this many samples (200 Hz at 1 kHz: more
 /// than any stream needs).
 const SNAPSHOT_EVERY: u64 = 5;
-/// Samples after the handshake before arming by itself: the filter has seen the rig.
-const AUTO_ARM_AFTER: u64 = 20;
 
 fn vehicle_state(s: SafetyState) -> VehicleState {
     match s {
@@ -155,16 +153,9 @@ pub async fn run(
     let (sim_stop_tx, sim_stop_rx) = tokio::sync::oneshot::channel::<()>();
     let (mut link, sim_task) = if matches!(uri, LinkUri::Sim) {
         let (host, device) = mem_pair();
-        let device_cfg = aero_sim_device::device::DeviceConfig {
-            rate_hz: cfg.sim.rate_hz,
-            watchdog_ms: cfg.sim.watchdog_ms,
-            seed: cfg.sim.seed,
-            truth: cfg.sim.truth,
-            ..aero_sim_device::device::DeviceConfig::default()
-        };
         let task = opts
             .aux
-            .spawn(aero_sim_device::device::serve(device_cfg, device, async {
+            .spawn(aero_sim_device::device::serve(cfg.rig, device, async {
                 let _ = sim_stop_rx.await;
             }));
         (Some(host), Some(task))
@@ -343,7 +334,7 @@ pub async fn run(
                         if let Err(e) = sent {
                             note(core.on_link_lost(e.to_string()), &events_tx, &mav_end.status);
                         }
-                        if auto_arm && session_samples >= AUTO_ARM_AFTER {
+                        if auto_arm && session_samples >= AUTO_ARM_AFTER_SAMPLES {
                             auto_arm = false;
                             match core.arm(true, "--arm") {
                                 Ok(t) => note(t, &events_tx, &mav_end.status),
@@ -360,7 +351,7 @@ pub async fn run(
                         if core.samples().is_multiple_of(SNAPSHOT_EVERY) {
                             publish(&mut snapshot, &out.row, &core, stats.as_ref(), totals, &compute, started, &mav_end.telemetry);
                         }
-                        if opts.duration_s.is_some_and(|d| core.device_time_s() >= d) {
+                        if opts.duration_s.is_some_and(|d| core.ran_for(d)) {
                             break;
                         }
                     }
@@ -376,12 +367,9 @@ pub async fn run(
                         backoff = Duration::from_millis(cfg.link.reconnect_backoff_ms[0]);
                     }
                     Ok(Message::Fault(f)) => {
-                        let what = format!("code 0x{:04x}, detail {}", f.code.0, f.detail);
-                        // The device cutting motors we were not driving is no fault of ours.
-                        if f.code == FaultCode::WATCHDOG && core.state() != SafetyState::Armed {
-                            let _ = events_tx.try_send(Event::Info(format!("device watchdog while not armed ({what})")));
-                        } else {
-                            note(core.on_device_fault(what), &events_tx, &mav_end.status);
+                        match core.on_fault_message(&f) {
+                            Ok(t) => note(t, &events_tx, &mav_end.status),
+                            Err(benign) => { let _ = events_tx.try_send(Event::Info(benign)); }
                         }
                     }
                     Ok(_) => {}

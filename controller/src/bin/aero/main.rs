@@ -2,7 +2,9 @@
 
 use std::process::ExitCode;
 
-use aero_controller::{cli, ground_cli};
+mod cli;
+mod figure;
+mod ground_cli;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]

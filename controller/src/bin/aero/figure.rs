@@ -7,7 +7,7 @@ use std::sync::OnceLock;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
-use crate::scenario::Row;
+use aero_controller::scenario::Row;
 
 /// Why a figure could not be drawn.
 #[derive(Debug, thiserror::Error)]

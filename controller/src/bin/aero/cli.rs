@@ -7,10 +7,10 @@ use std::path::PathBuf;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::daemon::config::DaemonConfig;
-use crate::daemon::run::{self, RunOptions};
 use crate::figure;
-use crate::scenario::{self, Case, Metrics};
+use aero_controller::daemon::config::DaemonConfig;
+use aero_controller::daemon::run::{self, RunOptions};
+use aero_controller::scenario::{self, Case, Metrics};
 
 /// `aero sim`'s flags.
 #[derive(clap::Args, Debug)]
@@ -24,7 +24,7 @@ pub struct SimArgs {
     /// TOML file applied on top of the case's preset.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Seed of the measurement noise.
+    /// Seed of the simulated rig's noise and faults (`rig.device.seed`).
     #[arg(long)]
     pub seed: Option<u64>,
     /// Write DIR/case<N>.csv and DIR/case<N>.png.
@@ -51,7 +51,7 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
         cfg.duration_s = d;
     }
     if let Some(s) = args.seed {
-        cfg.seed = s;
+        cfg.rig.device.seed = s;
     }
     cfg.validate()?;
 
@@ -85,8 +85,8 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
             &png,
             &case_title(case),
             &rows,
-            cfg.truth.k_pp,
-            cfg.truth.k_yy,
+            cfg.rig.truth.k_pp,
+            cfg.rig.truth.k_yy,
         )
         .with_context(|| format!("cannot draw {}", png.display()))?;
         metrics
@@ -131,7 +131,8 @@ pub fn metrics_table(m: &Metrics) -> String {
          {:<28}{:>14.6}{:>14.6}\n\
          {:<28}{:>13.2}%{:>13.2}%\n\
          {:<28}{:>14.3}{:>14.3}\n\
-         gains within 2 % from: {settle}; saturated samples: {sat}; all finite: {fin}\n",
+         gains within 2 % from: {settle}; saturated samples: {sat}; all finite: {fin}; \
+         ends {state}\n",
         "",
         "pitch",
         "yaw",
@@ -156,6 +157,7 @@ pub fn metrics_table(m: &Metrics) -> String {
         seed = m.seed,
         sat = m.saturated_samples,
         fin = m.all_finite,
+        state = m.final_state,
     )
 }
 

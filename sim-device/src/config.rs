@@ -1,0 +1,252 @@
+//! The one `[rig]` schema of the simulated rig: `[rig.truth]`, `[rig.effects]`,
+//! `[rig.faults]` and `[rig.device]`. Read by `aero-sim-device --config`, by `aero sim
+//! --config` and by the built-in rig of `aero run --config`; one struct, one validator,
+//! errors that name the key as it is written in the file.
+
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::effects::Effects;
+use crate::faults::FaultConfig;
+use crate::physics::RigParams;
+
+/// Highest sample rate accepted (Hz). The device's timer has 1 ms resolution; above
+/// 1 kHz it keeps its rate on average, in bursts.
+pub const MAX_RATE_HZ: f64 = 10_000.0;
+
+/// Longest command watchdog accepted (ms).
+pub const MAX_WATCHDOG_MS: u64 = 60_000;
+
+/// The whole simulated rig. `RigConfig::default()` is an AERO 2 at 1 kHz with the
+/// paper's Table 1 parameters, no extra effects and no faults.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RigConfig {
+    /// The true physical parameters.
+    pub truth: RigParams,
+    /// What a real rig adds to the rigid body (all off by default).
+    pub effects: Effects,
+    /// What goes wrong on the wire (nothing by default).
+    pub faults: FaultConfig,
+    /// The device itself: its clock, watchdog, identity and seed.
+    pub device: DeviceSettings,
+}
+
+/// `[rig.device]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DeviceSettings {
+    /// Samples per second (Hz).
+    pub rate_hz: f64,
+    /// Command watchdog (ms).
+    pub watchdog_ms: u64,
+    /// Reported in `DeviceInfo`.
+    pub device_id: u32,
+    /// Seeds the sensor noise and the fault injection.
+    pub seed: u64,
+    /// One period per command instead of a clock (see `device`'s module docs).
+    pub lockstep: bool,
+}
+
+impl Default for DeviceSettings {
+    fn default() -> Self {
+        DeviceSettings {
+            rate_hz: 1000.0,
+            watchdog_ms: 50,
+            device_id: 0xAE50_0001,
+            seed: 0,
+            lockstep: false,
+        }
+    }
+}
+
+/// A setting that cannot be used: the key (relative to `[rig]`, e.g. `device.rate_hz`)
+/// and what it must be.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("rig.{key} = {value} {reason}")]
+pub struct RigConfigError {
+    pub key: &'static str,
+    /// The offending value as written.
+    pub value: String,
+    pub reason: String,
+}
+
+impl RigConfigError {
+    pub(crate) fn new(key: &'static str, value: impl ToString, reason: impl Into<String>) -> Self {
+        RigConfigError {
+            key,
+            value: value.to_string(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// `Ok` when `v` is finite and within `[lo, hi]`.
+pub(crate) fn check_range(
+    key: &'static str,
+    v: f64,
+    lo: f64,
+    hi: f64,
+    unit: &str,
+) -> Result<(), RigConfigError> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(RigConfigError::new(
+            key,
+            v,
+            format!("is out of range [{lo}, {hi}]{unit}"),
+        ))
+    }
+}
+
+impl RigConfig {
+    /// Checks every setting; the device refuses to start on a bad one.
+    pub fn validate(&self) -> Result<(), RigConfigError> {
+        self.truth.validate()?;
+        self.effects.validate()?;
+        self.faults.validate()?;
+        let d = &self.device;
+        check_range("device.rate_hz", d.rate_hz, 1.0, MAX_RATE_HZ, " Hz")?;
+        if !(1..=MAX_WATCHDOG_MS).contains(&d.watchdog_ms) {
+            return Err(RigConfigError::new(
+                "device.watchdog_ms",
+                d.watchdog_ms,
+                format!("is out of range [1, {MAX_WATCHDOG_MS}] ms"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The sample period (s).
+    pub fn period_s(&self) -> f64 {
+        1.0 / self.device.rate_hz
+    }
+
+    /// The sample period as a `Duration` (valid once [`RigConfig::validate`] passed).
+    pub fn period(&self) -> Duration {
+        Duration::from_secs_f64(self.period_s())
+    }
+
+    /// The `[rig]` table of a whole configuration document (other tables belong to the
+    /// host and are ignored). No `[rig]` gives the defaults; unknown keys inside it
+    /// are errors that name them.
+    pub fn from_document(text: &str) -> Result<RigConfig, RigDocumentError> {
+        let mut doc: toml::Table = toml::from_str(text)?;
+        let cfg: RigConfig = match doc.remove("rig") {
+            Some(rig) => rig.try_into().map_err(|e: toml::de::Error| {
+                RigDocumentError::Key(format!("in [rig]: {}", e.message()))
+            })?,
+            None => RigConfig::default(),
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// Why a configuration document gives no rig.
+#[derive(Debug, thiserror::Error)]
+pub enum RigDocumentError {
+    #[error("not valid TOML: {0}")]
+    Toml(#[from] toml::de::Error),
+    #[error("{0}")]
+    Key(String),
+    #[error(transparent)]
+    Range(#[from] RigConfigError),
+}
+
+impl RigParams {
+    /// Physical sense: finite everywhere, positive inertias, no negative mass, arm or
+    /// damping.
+    pub fn validate(&self) -> Result<(), RigConfigError> {
+        let p = self;
+        for (key, v) in [
+            ("truth.i_p", p.i_p),
+            ("truth.i_y", p.i_y),
+            ("truth.l_cm", p.l_cm),
+            ("truth.m", p.m),
+            ("truth.g", p.g),
+            ("truth.k_pp", p.k_pp),
+            ("truth.k_yy", p.k_yy),
+            ("truth.k_yp", p.k_yp),
+            ("truth.k_py", p.k_py),
+            ("truth.d_vp", p.d_vp),
+            ("truth.d_vy", p.d_vy),
+        ] {
+            if !v.is_finite() {
+                return Err(RigConfigError::new(key, v, "is not a number"));
+            }
+        }
+        for (key, v) in [("truth.i_p", p.i_p), ("truth.i_y", p.i_y)] {
+            if v <= 0.0 {
+                return Err(RigConfigError::new(key, v, "must be positive"));
+            }
+        }
+        for (key, v) in [
+            ("truth.m", p.m),
+            ("truth.l_cm", p.l_cm),
+            ("truth.d_vp", p.d_vp),
+            ("truth.d_vy", p.d_vy),
+        ] {
+            if v < 0.0 {
+                return Err(RigConfigError::new(key, v, "must not be negative"));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn document_reads_only_the_rig_table_and_names_bad_keys() {
+        let cfg = RigConfig::from_document(
+            "duration_s = 3.0\n[model]\nk_pp = 1.0\n\
+             [rig.truth]\nk_pp = 0.02\n[rig.effects]\nmotor_lag_s = 0.019\n\
+             [rig.device]\nlockstep = true\nseed = 4\n",
+        )
+        .unwrap();
+        assert_eq!(cfg.truth.k_pp, 0.02);
+        assert_eq!(cfg.truth.k_yy, RigParams::default().k_yy);
+        assert_eq!(cfg.effects.motor_lag_s, 0.019);
+        assert!(cfg.device.lockstep);
+        assert_eq!(cfg.device.seed, 4);
+        assert_eq!(RigConfig::from_document("").unwrap(), RigConfig::default());
+
+        let err = RigConfig::from_document("[rig.effects]\nmotor_lag = 1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("motor_lag"), "{err}");
+        let err = RigConfig::from_document("[rig.device]\nrate_hz = 0.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("rig.device.rate_hz = 0"), "{err}");
+        let err = RigConfig::from_document("[rig.truth]\ni_y = -1.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("rig.truth.i_y = -1"), "{err}");
+    }
+
+    #[test]
+    fn every_part_is_validated() {
+        let mut cfg = RigConfig::default();
+        cfg.validate().unwrap();
+        cfg.device.watchdog_ms = 0;
+        assert_eq!(cfg.validate().unwrap_err().key, "device.watchdog_ms");
+        let mut cfg = RigConfig::default();
+        cfg.truth.k_pp = f64::NAN;
+        assert_eq!(cfg.validate().unwrap_err().key, "truth.k_pp");
+        let mut cfg = RigConfig::default();
+        cfg.effects.motor_lag_s = -1.0;
+        assert_eq!(cfg.validate().unwrap_err().key, "effects.motor_lag_s");
+        let mut cfg = RigConfig::default();
+        cfg.faults.drop_rx = 2.0;
+        assert_eq!(cfg.validate().unwrap_err().key, "faults.drop_rx");
+        let mut cfg = RigConfig::default();
+        cfg.faults.delay_ms = 1e300;
+        assert_eq!(cfg.validate().unwrap_err().key, "faults.delay_ms");
+    }
+}
