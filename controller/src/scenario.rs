@@ -389,7 +389,7 @@ pub fn run(
                         };
                         acc.add(&row, dt, r.saturated, r.regularised);
                         sink(&row);
-                        if rows % progress_every == 0 {
+                        if rows.is_multiple_of(progress_every) {
                             progress(rows as f64 / n.max(1) as f64);
                         }
                         rows += 1;
