@@ -124,7 +124,13 @@ pub async fn serve_wire(
             Event::Tick(due) => dev.on_tick(now, wall.saturating_duration_since(due), rx_errors),
             Event::Flush => {}
             Event::Resend => dev.resend(now),
-            Event::Rx(Ok(msg)) => dev.on_received(msg, now, rx_errors),
+            Event::Rx(Ok(msg)) => {
+                let was = dev.in_session();
+                dev.on_received(msg, now, rx_errors);
+                if dev.in_session() && !was {
+                    info!("host said hello: streaming");
+                }
+            }
             Event::Rx(Err(LinkError::Closed)) => {
                 info!("the host closed the link");
                 break Ok(());

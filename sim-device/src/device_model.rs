@@ -231,6 +231,11 @@ impl DeviceModel {
         self.plant.rig.state.q_dot = q_dot;
     }
 
+    /// A host has said hello and samples are streaming to it.
+    pub fn in_session(&self) -> bool {
+        self.session
+    }
+
     /// Host time at which the first queued message is due.
     pub fn next_due(&self) -> Option<Duration> {
         self.out.front().map(|o| o.due)
@@ -589,7 +594,7 @@ impl DeviceModel {
             return;
         }
         if !self.session {
-            info!("host said hello: streaming");
+            debug!("host said hello: streaming");
             self.session = true;
             self.armed = false;
             self.enabled = false;
