@@ -13,13 +13,13 @@ use aero_bridge::mav::{
     VehicleConfig, VehicleState,
 };
 use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, mem_pair};
-use aero_bridge::rig::proto::{DeviceInfo, Fault, FaultCode, Hello, Message, SensorSample};
+use aero_bridge::rig::proto::{DeviceInfo, Fault, Hello, Message, SensorSample};
 use anyhow::Context;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
 
 use super::config::DaemonConfig;
-use super::core::{Core, LoopRow, Skip};
+use super::core::{AUTO_ARM_AFTER_SAMPLES, Core, LoopRow, Skip};
 use super::latency::{LatencyStats, Percentiles};
 use super::params;
 use super::recorder::{Record, Recorder};
@@ -117,8 +117,6 @@ impl std::fmt::Display for RunSummary {
 /// Publish a MAVLink snapshot every this many samples (200 Hz at 1 kHz: more
 /// than any stream needs).
 const SNAPSHOT_EVERY: u64 = 5;
-/// Samples after the handshake before arming by itself: the filter has seen the rig.
-const AUTO_ARM_AFTER: u64 = 20;
 
 fn vehicle_state(s: SafetyState) -> VehicleState {
     match s {
@@ -160,16 +158,9 @@ pub async fn run(
     // channel pair.
     let (host, device) = mem_pair();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let device_cfg = aero_sim_device::device::DeviceConfig {
-        rate_hz: opts.config.sim.rate_hz,
-        watchdog_ms: opts.config.sim.watchdog_ms,
-        seed: opts.config.sim.seed,
-        truth: opts.config.sim.truth,
-        ..aero_sim_device::device::DeviceConfig::default()
-    };
     let sim = opts
         .aux
-        .spawn(aero_sim_device::device::serve(device_cfg, device, async {
+        .spawn(aero_sim_device::device::serve(opts.config.rig, device, async {
             let _ = stop_rx.await;
         }));
     let (tx, links) = mpsc::unbounded_channel();
@@ -425,7 +416,7 @@ impl Daemon {
             let t = self.core.on_link_lost(e.to_string());
             self.note(t);
         }
-        if self.auto_arm && self.session_samples >= AUTO_ARM_AFTER {
+        if self.auto_arm && self.session_samples >= AUTO_ARM_AFTER_SAMPLES {
             self.auto_arm = false;
             match self.core.arm(true, "--arm") {
                 Ok(t) => self.note(t),
@@ -442,10 +433,7 @@ impl Daemon {
         if self.core.samples().is_multiple_of(SNAPSHOT_EVERY) {
             self.publish(&out.row);
         }
-        if self
-            .duration_s
-            .is_some_and(|d| self.core.device_time_s() >= d)
-        {
+        if self.duration_s.is_some_and(|d| self.core.ran_for(d)) {
             return Flow::Stop;
         }
         Flow::Go
@@ -467,15 +455,9 @@ impl Daemon {
     }
 
     fn on_fault(&mut self, f: Fault) {
-        let what = format!("code 0x{:04x}, detail {}", f.code.0, f.detail);
-        // The device cutting motors we were not driving is no fault of ours.
-        if f.code == FaultCode::WATCHDOG && self.core.state() != SafetyState::Armed {
-            self.event(Event::Info(format!(
-                "device watchdog while not armed ({what})"
-            )));
-        } else {
-            let t = self.core.on_device_fault(what);
-            self.note(t);
+        match self.core.on_fault_message(&f) {
+            Ok(t) => self.note(t),
+            Err(benign) => self.event(Event::Info(benign)),
         }
     }
 
