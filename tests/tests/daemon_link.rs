@@ -154,17 +154,21 @@ fn a_killed_device_means_failsafe_and_a_restarted_one_is_rejoined_disarmed() {
     });
     let log = daemon.stderr();
     let line = log.lines().find(|l| l.contains("-> FAILSAFE")).unwrap();
-    assert!(
-        line.contains("no sensor sample") || line.contains("link lost"),
-        "failsafe for the wrong reason: {line}"
-    );
-    if let Some(ms) = line
-        .split("no sensor sample for ")
-        .nth(1)
-        .and_then(|r| r.split(' ').next())
-        .and_then(|v| v.parse::<f64>().ok())
-    {
-        assert!(ms >= 20.0, "tripped before the 20 ms timeout: {ms}");
+    // One of two reasons, and a timeout must say how long it waited: a line that does
+    // not parse fails the test rather than skipping the check.
+    match line.split_once("no sensor sample for ") {
+        Some((_, rest)) => {
+            let ms: f64 = rest
+                .split(' ')
+                .next()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("no duration in {line}"));
+            assert!(ms >= 20.0, "tripped before the 20 ms timeout: {ms}");
+        }
+        None => assert!(
+            line.contains("rig link lost: "),
+            "failsafe for the wrong reason: {line}"
+        ),
     }
 
     // The same address again: the daemon must find it and redo the handshake.
