@@ -10,7 +10,7 @@ use aero_bridge::rig::proto::{
 use proptest::prelude::*;
 
 fn arb_status() -> impl Strategy<Value = Status> {
-    any::<u8>().prop_map(Status::from_bits)
+    any::<u8>().prop_map(Status::from_byte)
 }
 
 fn arb_message() -> impl Strategy<Value = Message> {

@@ -158,11 +158,13 @@ pub async fn run(
     // channel pair.
     let (host, device) = mem_pair();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let sim = opts
-        .aux
-        .spawn(aero_sim_device::device::serve(opts.config.rig, device, async {
+    let sim = opts.aux.spawn(aero_sim_device::device::serve(
+        opts.config.rig,
+        device,
+        async {
             let _ = stop_rx.await;
-        }));
+        },
+    ));
     let (tx, links) = mpsc::unbounded_channel();
     let _ = tx.send(host);
     let source = RigSource::Links {

@@ -88,62 +88,46 @@ impl fmt::Display for MessageKind {
     }
 }
 
-/// Status bits shared by [`SensorSample`] and [`Heartbeat`].
-///
-/// Bit 7 of the status byte is not part of it: in a sample it says whether the gyro
-/// fields are valid (see [`SensorSample::gyro`]), in a heartbeat it is reserved (0).
-/// Reserved bits 4–6 are kept as received so that a newer device's bits survive a relay.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
-pub struct Status(u8);
+bitflags::bitflags! {
+    /// Status bits shared by [`SensorSample`] and [`Heartbeat`].
+    ///
+    /// Bit 7 of the status byte is not part of it: in a sample it says whether the gyro
+    /// fields are valid (see [`SensorSample::gyro`]), in a heartbeat it is reserved (0).
+    /// Reserved bits 4–6 are kept as received so that a newer device's bits survive a
+    /// relay.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+    pub struct Status: u8 {
+        /// The amplifier is enabled and applies the commanded voltages.
+        const MOTORS_ENABLED = 1 << 0;
+        /// No valid command for longer than the watchdog period: outputs are at 0 V
+        /// until a command with `enable` set arrives.
+        const WATCHDOG_TRIPPED = 1 << 1;
+        /// A fault is latched (see [`Fault`]); outputs are at 0 V.
+        const FAULT = 1 << 2;
+        /// The pitch axis is at (or within a few counts of) one of its mechanical stops.
+        const PITCH_STOP = 1 << 3;
+        // Reserved bits 4–6: known to the type, so operations keep them.
+        const _ = 0x70;
+    }
+}
 
 impl Status {
-    /// The amplifier is enabled and applies the commanded voltages.
-    pub const MOTORS_ENABLED: Status = Status(1 << 0);
-    /// No valid command for longer than the watchdog period: outputs are at 0 V until a
-    /// command with `enable` set arrives.
-    pub const WATCHDOG_TRIPPED: Status = Status(1 << 1);
-    /// A fault is latched (see [`Fault`]); outputs are at 0 V.
-    pub const FAULT: Status = Status(1 << 2);
-    /// The pitch axis is at (or within a few counts of) one of its mechanical stops.
-    pub const PITCH_STOP: Status = Status(1 << 3);
     /// The bits a status can hold; bit 7 belongs to the sample's gyro flag.
     pub const MASK: u8 = 0x7f;
 
-    /// No bit set.
-    pub const fn empty() -> Self {
-        Status(0)
-    }
-
-    /// From a status byte; bit 7 is dropped.
-    pub const fn from_bits(bits: u8) -> Self {
-        Status(bits & Self::MASK)
-    }
-
-    /// The status byte (bit 7 clear).
-    pub const fn bits(self) -> u8 {
-        self.0
-    }
-
-    /// Whether every bit of `other` is set.
-    pub const fn contains(self, other: Status) -> bool {
-        self.0 & other.0 == other.0
+    /// From a status byte; bit 7 is dropped, reserved bits kept.
+    pub const fn from_byte(bits: u8) -> Self {
+        Status::from_bits_retain(bits & Self::MASK)
     }
 
     /// `self` with the bits of `other` set or cleared.
     #[must_use]
     pub const fn with(self, other: Status, on: bool) -> Self {
         if on {
-            Status(self.0 | other.0)
+            self.union(other)
         } else {
-            Status(self.0 & !other.0)
+            self.difference(other)
         }
-    }
-}
-
-impl core::ops::BitOr for Status {
-    type Output = Status;
-    fn bitor(self, rhs: Status) -> Status {
-        Status(self.0 | rhs.0)
     }
 }
 
@@ -578,7 +562,7 @@ impl Message {
                     pitch_counts: r.u32(8) as i32,
                     yaw_counts: r.u32(12) as i32,
                     gyro,
-                    status: Status::from_bits(status_byte),
+                    status: Status::from_byte(status_byte),
                 })
             }
             MessageKind::Command => {
@@ -594,7 +578,7 @@ impl Message {
             }
             MessageKind::Heartbeat => Message::Heartbeat(Heartbeat {
                 uptime_ms: r.u32(0),
-                status: Status::from_bits(r.u8(4)),
+                status: Status::from_byte(r.u8(4)),
                 watchdog_trips: r.u8(5),
                 rx_errors: r.u16(6),
             }),
@@ -769,7 +753,7 @@ mod tests {
 
     #[test]
     fn status_bits_keep_out_of_the_gyro_flag() {
-        let s = Status::from_bits(0xff);
+        let s = Status::from_byte(0xff);
         assert_eq!(s.bits(), 0x7f);
         assert!(s.contains(Status::FAULT | Status::PITCH_STOP));
         let s = s.with(Status::FAULT, false);
