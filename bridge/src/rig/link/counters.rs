@@ -114,38 +114,78 @@ impl LinkStats {
     }
 }
 
-/// Follows the sequence numbers of one message stream.
-#[derive(Debug, Default)]
-pub(crate) struct SeqTracker {
+/// Follows the sequence numbers of one message stream: the one definition of a gap,
+/// a late or repeated message, and a restarted sender.
+#[derive(Debug, Default, Clone)]
+pub struct SeqTracker {
     last: Option<u32>,
 }
 
-/// A jump back by more than this is a restarted sender rather than a late message:
-/// tracking follows the new numbers instead of calling every later one out of order.
-const RESTART_JUMP: u32 = 256;
+/// What one sequence number means after the ones before it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SeqVerdict {
+    /// The first of a session.
+    First,
+    /// The one after the last.
+    Next,
+    /// Ahead of the last, with this many missing in between.
+    Gap(u32),
+    /// The last one again.
+    Repeat,
+    /// Behind the last: reordered or late. The last stays the reference.
+    Late,
+    /// The sender restarted (see [`RESTART_WINDOW`]); numbering follows it from here.
+    Restart,
+}
+
+/// A sender that restarts counts from 0 again: a number below this, after one at
+/// least twice as large, is a restart rather than a late message.
+pub const RESTART_WINDOW: u32 = 64;
 
 impl SeqTracker {
-    pub(crate) fn observe(&mut self, seq: u32, stats: &LinkStats) {
+    /// Classifies `seq` and moves on (unless it is late).
+    pub fn next(&mut self, seq: u32) -> SeqVerdict {
         let Some(last) = self.last else {
             self.last = Some(seq);
-            return;
+            return SeqVerdict::First;
         };
         let ahead = seq.wrapping_sub(last);
-        if ahead == 1 {
-            self.last = Some(seq);
-        } else if ahead != 0 && ahead < 1 << 31 {
-            stats.add(Counter::seq_gaps, u64::from(ahead - 1));
-            self.last = Some(seq);
+        let verdict = if ahead == 1 {
+            SeqVerdict::Next
+        } else if ahead == 0 {
+            SeqVerdict::Repeat
+        } else if ahead < 1 << 31 {
+            SeqVerdict::Gap(ahead - 1)
+        } else if seq < RESTART_WINDOW && last >= 2 * RESTART_WINDOW {
+            SeqVerdict::Restart
         } else {
-            stats.bump(Counter::out_of_order);
-            if last.wrapping_sub(seq) > RESTART_JUMP {
-                self.last = Some(seq);
+            SeqVerdict::Late
+        };
+        if !matches!(verdict, SeqVerdict::Late | SeqVerdict::Repeat) {
+            self.last = Some(seq);
+        }
+        verdict
+    }
+
+    /// Counts `seq` on a link's counters.
+    pub(crate) fn observe(&mut self, seq: u32, stats: &LinkStats) {
+        match self.next(seq) {
+            SeqVerdict::First | SeqVerdict::Next => {}
+            SeqVerdict::Gap(n) => stats.add(Counter::seq_gaps, u64::from(n)),
+            SeqVerdict::Repeat | SeqVerdict::Late | SeqVerdict::Restart => {
+                stats.bump(Counter::out_of_order)
             }
         }
     }
 
-    pub(crate) fn reset(&mut self) {
+    /// Forgets the numbering: the next number starts a session.
+    pub fn reset(&mut self) {
         self.last = None;
+    }
+
+    /// The latest number taken.
+    pub fn last(&self) -> Option<u32> {
+        self.last
     }
 }
 
@@ -162,6 +202,24 @@ mod tests {
         }
         let c = stats.snapshot();
         assert_eq!((c.seq_gaps, c.out_of_order), (2, 2));
+    }
+
+    #[test]
+    fn verdicts() {
+        let mut t = SeqTracker::default();
+        let got: Vec<SeqVerdict> = [500, 501, 504, 504, 502, 505, 3, 4]
+            .into_iter()
+            .map(|s| t.next(s))
+            .collect();
+        use SeqVerdict::*;
+        assert_eq!(
+            got,
+            [First, Next, Gap(2), Repeat, Late, Next, Restart, Next]
+        );
+        // Behind, but not near 0: late, not a restart.
+        let mut t = SeqTracker::default();
+        assert_eq!((t.next(1000), t.next(100)), (First, Late));
+        assert_eq!(t.last(), Some(1000));
     }
 
     #[test]

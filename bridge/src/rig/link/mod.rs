@@ -32,7 +32,7 @@ mod uri;
 use std::io;
 use std::net::SocketAddr;
 
-pub use counters::{LinkCounters, LinkStats};
+pub use counters::{LinkCounters, LinkStats, RESTART_WINDOW, SeqTracker, SeqVerdict};
 pub use faults::{Fate, FaultPlan, flip_bit_in_frame};
 pub use mem::MEM_CAPACITY;
 pub use port::{PortFuture, RigPort};
