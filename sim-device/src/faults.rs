@@ -154,45 +154,9 @@ impl FaultInjector {
     }
 }
 
-/// Flips one bit of one COBS *data* byte of an encoded frame (delimiter included), so
-/// the frame still parses as COBS and it is the CRC that must catch the damage. A flip
-/// that would make the byte 0 (a delimiter in the middle of the frame) takes another bit.
-/// Returns false (frame untouched) if the frame has no data byte.
-pub fn flip_bit_in_frame(frame: &mut [u8], pick: u32) -> bool {
-    // The frame may be led by a delimiter as well as ended by one.
-    let mut i = frame.iter().position(|&b| b != 0).unwrap_or(frame.len());
-    let body = frame
-        .iter()
-        .rposition(|&b| b != 0)
-        .map_or(0, |last| last + 1);
-    // COBS: each code byte `c` is followed by `c - 1` data bytes; code bytes are the
-    // structure, so they are left alone.
-    let mut data = [0usize; 64];
-    let mut n = 0;
-    while i < body {
-        let code = usize::from(frame[i]);
-        if code == 0 {
-            return false;
-        }
-        for j in i + 1..(i + code).min(body) {
-            if n < data.len() {
-                data[n] = j;
-                n += 1;
-            }
-        }
-        i += code;
-    }
-    if n == 0 {
-        return false;
-    }
-    let at = data[(pick as usize) % n];
-    let mut bit = (pick >> 16) % 8;
-    if frame[at] ^ (1 << bit) == 0 {
-        bit = (bit + 1) % 8;
-    }
-    frame[at] ^= 1 << bit;
-    true
-}
+/// Flipping one bit of an encoded frame is the link's (one definition for the wire
+/// and the in-process exchange).
+pub use aero_bridge::rig::link::flip_bit_in_frame;
 
 /// The COBS bytes of an encoded frame, without its delimiters (what `decode_frame` takes).
 pub fn frame_body(frame: &mut [u8]) -> &mut [u8] {
