@@ -4,10 +4,10 @@
 //! ```no_run
 //! # async fn run() -> Result<(), aero_sim_device::device::DeviceError> {
 //! use aero_bridge::rig::link::mem_pair;
-//! use aero_sim_device::device::{DeviceConfig, serve};
+//! use aero_sim_device::{RigConfig, device::serve};
 //! let (host, device) = mem_pair();
 //! let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-//! let rig = tokio::spawn(serve(DeviceConfig::default(), device, async {
+//! let rig = tokio::spawn(serve(RigConfig::default(), device, async {
 //!     let _ = stopped.await;
 //! }));
 //! // … drive `host` …
