@@ -101,8 +101,21 @@ pub fn feedback_linearization(
     x: &State,
     r: &Setpoint,
 ) -> ControlOutput {
+    feedback_linearization_with(params, &Vector2::zeros(), cfg, x, r)
+}
+
+/// [`feedback_linearization`] with a known extra acceleration `extra` (rad/s²)
+/// added to the drift `A(x)`: the identified Coulomb friction, which the law
+/// then cancels like the rest of the drift.
+pub fn feedback_linearization_with(
+    params: &Params,
+    extra: &Vector2<f64>,
+    cfg: &ControlConfig,
+    x: &State,
+    r: &Setpoint,
+) -> ControlOutput {
     let v = virtual_input(cfg, x, r);
-    let w = v - params.drift(x);
+    let w = v - params.drift(x) - extra;
     let b = params.decoupling_matrix(x[0]);
     let (raw, regularised) = bounded_inverse_apply(&b, &w, cfg.min_conditioning);
     if !raw.iter().all(|c| c.is_finite()) {

@@ -1,43 +1,163 @@
 //! The augmented Extended Kalman Filter of Section 3.4: it estimates
-//! `X_e = [θ, θ̇, ψ, ψ̇, k_pp, k_yy]` from the measured angles (eq. 22).
+//! `X_e = [θ, θ̇, ψ, ψ̇, k_pp, k_yy]` from the measured angles (eq. 22), or, with
+//! `identify = "all"`, the eight states `[θ, θ̇, ψ, ψ̇, k_pp, k_yy, k_py, k_yp]`
+//! (the paper's "X_e ∈ ℝ⁸" read literally), optionally followed by the per-axis
+//! Coulomb friction torques `[f_p, f_y]` (`friction = true`).
 //!
 //! The paper writes the continuous Riccati equation (eq. 24) with `Q = I₆`,
 //! `R = 4·10⁶ I₂`. Taken as continuous intensities these leave the gains frozen
 //! for a minute; taken as per-sample covariances of a discrete EKF at 1 kHz they
-//! reproduce Section 4. This is the discrete form, with those values per sample
-//! (see docs/tuning.md).
+//! reproduce Section 4. So the configured values are read as per-sample values
+//! *at 1 kHz* and turned into the intensities `Q_c = Q·1000 /s`, `R_c = R/1000 s`;
+//! a step of `dt` uses `Q_k = Q_c·dt`, `R_k = R_c/dt` — exactly the paper's values
+//! at 1 kHz, and the same filter at any other rate or after a late sample (see
+//! docs/tuning.md).
+//!
+//! Every parameter state enters the dynamics through one row only (pitch or yaw
+//! acceleration), and `H` picks two states: the covariance steps below use that
+//! structure instead of dense products (see `predict_cov` and `update_cov`).
 
-use std::ops::AddAssign;
-
-use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
-use serde::{Deserialize, Serialize};
+use nalgebra::Vector2;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::model::{Input, Params, State};
 
-/// `[θ, θ̇, ψ, ψ̇, k_pp, k_yy]`.
-pub type AugState = SVector<f64, 6>;
-pub type Covariance = SMatrix<f64, 6, 6>;
-type Gain = SMatrix<f64, 6, 2>;
+/// The rate at which the configured `Q` and `R` are per-sample values (Hz).
+pub const PAPER_RATE_HZ: f64 = 1000.0;
+
+/// A prediction over a longer interval is split into steps of at most the
+/// nominal period; this caps the number of steps (a gap that long is a failsafe
+/// anyway, see `daemon::core`).
+const MAX_SPLIT_STEPS: usize = 10_000;
+
+/// The most states the filter can have: 4 + 4 gains + 2 friction torques.
+pub const MAX_STATES: usize = 10;
+
+/// Which thrust gains the filter identifies online.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Identify {
+    /// None: the model's gains are used as they are (the paper's Case 1).
+    None,
+    /// The direct gains `k_pp`, `k_yy` (the paper's Cases 2–3).
+    #[default]
+    Direct,
+    /// All four: `k_pp`, `k_yy`, `k_py`, `k_yp`.
+    All,
+}
+
+impl Identify {
+    pub const NAMES: [&'static str; 3] = ["none", "direct", "all"];
+
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self.index() as usize]
+    }
+
+    /// 0, 1, 2 for none, direct, all (the MAVLink parameter's values).
+    pub fn index(self) -> u8 {
+        match self {
+            Identify::None => 0,
+            Identify::Direct => 1,
+            Identify::All => 2,
+        }
+    }
+
+    pub fn from_index(i: u8) -> Option<Identify> {
+        match i {
+            0 => Some(Identify::None),
+            1 => Some(Identify::Direct),
+            2 => Some(Identify::All),
+            _ => None,
+        }
+    }
+
+    /// How many gains are states of the filter.
+    pub fn gain_count(self) -> usize {
+        match self {
+            Identify::None => 0,
+            Identify::Direct => 2,
+            Identify::All => 4,
+        }
+    }
+}
+
+impl std::str::FromStr for Identify {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(Identify::None),
+            "direct" => Ok(Identify::Direct),
+            "all" => Ok(Identify::All),
+            other => Err(format!(
+                "ekf.identify = {other:?} is not one of \"none\", \"direct\", \"all\""
+            )),
+        }
+    }
+}
+
+impl Serialize for Identify {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for Identify {
+    /// `"none" | "direct" | "all"`; the old booleans still read as none/direct.
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Repr {
+            Bool(bool),
+            Name(String),
+        }
+        match Repr::deserialize(d)? {
+            Repr::Bool(false) => Ok(Identify::None),
+            Repr::Bool(true) => Ok(Identify::Direct),
+            Repr::Name(s) => s.parse().map_err(serde::de::Error::custom),
+        }
+    }
+}
 
 /// Filter settings; every field can come from TOML.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EkfConfig {
-    /// Identify `k_pp`, `k_yy` online (Cases 2–3); `false` freezes them at the
-    /// model's values and filters the four states only (Case 1).
-    pub identify: bool,
-    /// Diagonal of the per-sample process noise covariance `Q`.
+    /// Which gains to identify online: `"none"` (Case 1), `"direct"` (k_pp, k_yy;
+    /// Cases 2–3) or `"all"` (also the cross gains k_py, k_yp).
+    pub identify: Identify,
+    /// Per-axis Coulomb friction torques `[f_p, f_y]` as identified parameters.
+    pub friction: bool,
+    /// Diagonal of the process noise covariance `Q` for `[θ, θ̇, ψ, ψ̇, k_pp, k_yy]`,
+    /// per sample at 1 kHz.
     pub q_diag: [f64; 6],
-    /// Diagonal of the per-sample measurement noise covariance `R` (θ, ψ).
+    /// `Q` for the cross gains `[k_py, k_yp]` (identify = "all"), per sample at 1 kHz.
+    pub q_cross: [f64; 2],
+    /// `Q` for the friction torques `[f_p, f_y]`, per sample at 1 kHz.
+    pub q_friction: [f64; 2],
+    /// Diagonal of the measurement noise covariance `R` (θ, ψ), per sample at 1 kHz.
     pub r_diag: [f64; 2],
     /// Diagonal of the initial covariance `P₀` (not given by the paper).
     pub p0_diag: [f64; 6],
+    /// `P₀` for the cross gains.
+    pub p0_cross: [f64; 2],
+    /// `P₀` for the friction torques.
+    pub p0_friction: [f64; 2],
     /// Initial state estimate `[θ, θ̇, ψ, ψ̇]`; the initial gains are the model's.
     pub x0: [f64; 4],
     /// Physical range the `k_pp` estimate is kept in (N m/V).
     pub k_pp_range: [f64; 2],
     /// Physical range the `k_yy` estimate is kept in (N m/V).
     pub k_yy_range: [f64; 2],
+    /// Range of the `k_py` estimate (N m/V).
+    pub k_py_range: [f64; 2],
+    /// Range of the `k_yp` estimate (N m/V).
+    pub k_yp_range: [f64; 2],
+    /// Range of each friction torque estimate (N m).
+    pub friction_range: [f64; 2],
+    /// Width of the smooth sign `tanh(ω/ε)` of the friction model (rad/s).
+    pub friction_epsilon: f64,
+    /// The estimates keep `k_pp k_yy − k_py k_yp ≥ min_det_fraction · k_pp k_yy`,
+    /// so that `det B` can never change sign.
+    pub min_det_fraction: f64,
     /// Above this trace of `P` the filter is declared diverged.
     pub max_trace: f64,
 }
@@ -45,13 +165,23 @@ pub struct EkfConfig {
 impl Default for EkfConfig {
     fn default() -> Self {
         Self {
-            identify: true,
+            identify: Identify::Direct,
+            friction: false,
             q_diag: [1.0; 6],
+            q_cross: [1.0; 2],
+            q_friction: [1.0; 2],
             r_diag: [4.0e6; 2],
             p0_diag: [1.0; 6],
+            p0_cross: [1.0; 2],
+            p0_friction: [1.0; 2],
             x0: [0.0; 4],
             k_pp_range: [0.001, 0.5],
             k_yy_range: [0.001, 0.5],
+            k_py_range: [0.001, 0.5],
+            k_yp_range: [0.001, 0.5],
+            friction_range: [0.0, 0.05],
+            friction_epsilon: 0.01,
+            min_det_fraction: 0.1,
             max_trace: 1.0e9,
         }
     }
@@ -60,19 +190,24 @@ impl Default for EkfConfig {
 impl EkfConfig {
     /// Checks every field's range; the message names the key and the range.
     pub fn validate(&self) -> Result<(), String> {
-        for (i, q) in self.q_diag.iter().enumerate() {
-            if !(q.is_finite() && *q >= 0.0) {
-                return Err(format!("ekf.q_diag[{i}] = {q} is out of range [0, inf)"));
+        let non_negative = [
+            ("q_diag", &self.q_diag[..]),
+            ("q_cross", &self.q_cross[..]),
+            ("q_friction", &self.q_friction[..]),
+            ("p0_diag", &self.p0_diag[..]),
+            ("p0_cross", &self.p0_cross[..]),
+            ("p0_friction", &self.p0_friction[..]),
+        ];
+        for (name, values) in non_negative {
+            for (i, q) in values.iter().enumerate() {
+                if !(q.is_finite() && *q >= 0.0) {
+                    return Err(format!("ekf.{name}[{i}] = {q} is out of range [0, inf)"));
+                }
             }
         }
         for (i, r) in self.r_diag.iter().enumerate() {
             if !(r.is_finite() && *r > 0.0) {
                 return Err(format!("ekf.r_diag[{i}] = {r} is out of range (0, inf)"));
-            }
-        }
-        for (i, p) in self.p0_diag.iter().enumerate() {
-            if !(p.is_finite() && *p >= 0.0) {
-                return Err(format!("ekf.p0_diag[{i}] = {p} is out of range [0, inf)"));
             }
         }
         if let Some(v) = self.x0.iter().find(|v| !v.is_finite()) {
@@ -81,12 +216,34 @@ impl EkfConfig {
         for (name, [lo, hi]) in [
             ("k_pp_range", self.k_pp_range),
             ("k_yy_range", self.k_yy_range),
+            ("k_py_range", self.k_py_range),
+            ("k_yp_range", self.k_yp_range),
+            ("friction_range", self.friction_range),
         ] {
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
                 return Err(format!(
                     "ekf.{name} = [{lo}, {hi}] must be finite with min < max"
                 ));
             }
+        }
+        if !(self.k_pp_range[0] > 0.0 && self.k_yy_range[0] > 0.0) {
+            return Err(format!(
+                "ekf.k_pp_range = {:?}, ekf.k_yy_range = {:?}: the direct gains must stay > 0 \
+                 (a rotor wired backwards is fixed in the wiring or the model's sign, not here)",
+                self.k_pp_range, self.k_yy_range
+            ));
+        }
+        if !(self.friction_epsilon.is_finite() && self.friction_epsilon > 0.0) {
+            return Err(format!(
+                "ekf.friction_epsilon = {} is out of range (0, inf) rad/s",
+                self.friction_epsilon
+            ));
+        }
+        if !(self.min_det_fraction.is_finite() && (0.0..1.0).contains(&self.min_det_fraction)) {
+            return Err(format!(
+                "ekf.min_det_fraction = {} is out of range [0, 1)",
+                self.min_det_fraction
+            ));
         }
         if !(self.max_trace.is_finite() && self.max_trace > 0.0) {
             return Err(format!(
@@ -119,33 +276,101 @@ pub struct Innovation {
     pub nis: f64,
 }
 
+/// A parameter the filter can estimate; each enters one acceleration row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ParamKind {
+    KPp,
+    KYy,
+    KPy,
+    KYp,
+    /// Coulomb friction torque on pitch.
+    FrictionP,
+    /// Coulomb friction torque on yaw.
+    FrictionY,
+}
+
+impl ParamKind {
+    const ALL: [ParamKind; 6] = [
+        ParamKind::KPp,
+        ParamKind::KYy,
+        ParamKind::KPy,
+        ParamKind::KYp,
+        ParamKind::FrictionP,
+        ParamKind::FrictionY,
+    ];
+
+    fn slot(self) -> usize {
+        self as usize
+    }
+
+    /// Enters the pitch acceleration (row 1) or else the yaw one (row 3).
+    fn is_pitch(self) -> bool {
+        matches!(self, ParamKind::KPp | ParamKind::KPy | ParamKind::FrictionP)
+    }
+}
+
+/// All four gains.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Gains {
+    pub k_pp: f64,
+    pub k_yy: f64,
+    pub k_py: f64,
+    pub k_yp: f64,
+}
+
+type Mat = [[f64; MAX_STATES]; MAX_STATES];
+type Vect = [f64; MAX_STATES];
+
 #[derive(Clone, Debug)]
 pub struct Ekf {
-    /// The known part of the model; its `k_pp`, `k_yy` are replaced by the estimates.
+    /// The known part of the model; its gains are replaced by the estimates.
     model: Params,
-    x: AugState,
-    p: Covariance,
-    q: Covariance,
-    r: Matrix2<f64>,
+    /// `[θ, θ̇, ψ, ψ̇, params…]`; only the first `n` entries are used.
+    x: Vect,
+    p: Mat,
+    n: usize,
+    /// What `x[4..n]` are.
+    kinds: [ParamKind; MAX_STATES - 4],
+    /// Every parameter's current value (`k_pp, k_yy, k_py, k_yp, f_p, f_y`): the
+    /// estimate for those that are states, the held value for the others.
+    values: [f64; 6],
+    /// Continuous process noise intensity `Q_c` per state (per second).
+    q_c: Vect,
+    /// Continuous measurement noise intensity `R_c` (θ, ψ) (times seconds).
+    r_c: [f64; 2],
+    /// Nominal sample period: the longest prediction step, and `R_k`'s period
+    /// before the first prediction.
+    nominal_dt: f64,
+    /// Time predicted since the last measurement update.
+    since_update: f64,
     cfg: EkfConfig,
-    /// Gains are learnt only while this is set (see [`Ekf::set_learning`]).
+    /// Parameters are learnt only while this is set (see [`Ekf::set_learning`]).
     learning: bool,
 }
 
 impl Ekf {
-    /// A filter starting at `cfg.x0` with the model's gains as the initial guess.
+    /// A filter starting at `cfg.x0` with the model's gains as the initial guess,
+    /// at the paper's 1 kHz nominal rate (see [`Ekf::set_nominal_period`]).
     pub fn new(model: Params, cfg: EkfConfig) -> Self {
-        let x0 = cfg.x0;
-        let x = AugState::from([x0[0], x0[1], x0[2], x0[3], model.k_pp, model.k_yy]);
         let mut ekf = Self {
             model,
-            x,
-            p: Covariance::from_diagonal(&AugState::from(cfg.p0_diag)),
-            q: Covariance::zeros(),
-            r: Matrix2::zeros(),
+            x: [0.0; MAX_STATES],
+            p: [[0.0; MAX_STATES]; MAX_STATES],
+            n: 4,
+            kinds: [ParamKind::KPp; MAX_STATES - 4],
+            values: [model.k_pp, model.k_yy, model.k_py, model.k_yp, 0.0, 0.0],
+            q_c: [0.0; MAX_STATES],
+            r_c: [0.0; 2],
+            nominal_dt: 1.0 / PAPER_RATE_HZ,
+            since_update: 0.0,
             cfg,
             learning: true,
         };
+        ekf.x[..4].copy_from_slice(&cfg.x0);
+        for i in 0..4 {
+            ekf.p[i][i] = cfg.p0_diag[i];
+        }
+        ekf.relayout(cfg);
         ekf.retune(cfg);
         ekf
     }
@@ -154,138 +379,341 @@ impl Ekf {
         &self.cfg
     }
 
-    /// `[θ̂, θ̂̇, ψ̂, ψ̂̇]`.
-    pub fn state(&self) -> State {
-        self.x.fixed_rows::<4>(0).into_owned()
+    /// Sets the nominal sample period (s): predictions are split into steps no
+    /// longer than it.
+    pub fn set_nominal_period(&mut self, dt: f64) {
+        if dt.is_finite() && dt > 0.0 {
+            self.nominal_dt = dt;
+        }
     }
 
-    pub fn augmented_state(&self) -> &AugState {
-        &self.x
+    pub fn nominal_period(&self) -> f64 {
+        self.nominal_dt
+    }
+
+    /// Number of states (4, plus the identified parameters).
+    pub fn dim(&self) -> usize {
+        self.n
+    }
+
+    /// `[θ̂, θ̂̇, ψ̂, ψ̂̇]`.
+    pub fn state(&self) -> State {
+        State::new(self.x[0], self.x[1], self.x[2], self.x[3])
+    }
+
+    /// The whole state vector, `dim()` entries.
+    pub fn augmented_state(&self) -> &[f64] {
+        &self.x[..self.n]
+    }
+
+    /// What each state after the first four is.
+    pub fn param_kinds(&self) -> &[ParamKind] {
+        &self.kinds[..self.n - 4]
     }
 
     /// `(k̂_pp, k̂_yy)`.
     pub fn gains(&self) -> (f64, f64) {
-        (self.x[4], self.x[5])
+        (self.values[0], self.values[1])
     }
 
-    pub fn covariance(&self) -> &Covariance {
-        &self.p
+    /// All four gains (estimated or held).
+    pub fn all_gains(&self) -> Gains {
+        Gains {
+            k_pp: self.values[0],
+            k_yy: self.values[1],
+            k_py: self.values[2],
+            k_yp: self.values[3],
+        }
+    }
+
+    /// Estimated Coulomb friction torques `[f_p, f_y]` (0 unless `friction`).
+    pub fn friction(&self) -> [f64; 2] {
+        [self.values[4], self.values[5]]
+    }
+
+    /// `P[i][j]`, `i, j < dim()`.
+    pub fn covariance_entry(&self, i: usize, j: usize) -> f64 {
+        self.p[i][j]
+    }
+
+    /// The variance of a parameter, if it is a state.
+    pub fn param_variance(&self, kind: ParamKind) -> Option<f64> {
+        self.index_of(kind).map(|i| self.p[i][i])
+    }
+
+    pub fn trace_p(&self) -> f64 {
+        (0..self.n).map(|i| self.p[i][i]).sum()
     }
 
     /// The model with the current gain estimates: what the FL law should use.
     pub fn params(&self) -> Params {
         Params {
-            k_pp: self.x[4],
-            k_yy: self.x[5],
+            k_pp: self.values[0],
+            k_yy: self.values[1],
+            k_py: self.values[2],
+            k_yp: self.values[3],
             ..self.model
         }
     }
 
     /// Restart from `x0` with the initial gain guess and `P₀` (after a device reboot).
     pub fn reset(&mut self) {
+        let dt = self.nominal_dt;
         *self = Self::new(self.model, self.cfg);
+        self.nominal_dt = dt;
     }
 
-    /// Retunes the filter between two samples: `Q`, `R`, identification and the
-    /// gain ranges take effect from the next step; the estimate and `P` carry on
-    /// (`x0` and `P₀` only matter at the next reset).
+    /// Retunes the filter between two samples: `Q`, `R`, identification, friction
+    /// and the ranges take effect from the next step; the estimate and `P` carry on
+    /// (`x0` and `P₀` only matter at the next reset, or for a parameter that
+    /// becomes a state now).
     pub fn retune(&mut self, cfg: EkfConfig) {
+        if cfg.identify != self.cfg.identify || cfg.friction != self.cfg.friction {
+            self.relayout(cfg);
+        }
         self.cfg = cfg;
-        self.q = Covariance::from_diagonal(&AugState::from(cfg.q_diag));
-        self.r = Matrix2::from_diagonal(&Vector2::from(cfg.r_diag));
-        if !cfg.identify {
-            self.freeze_gain_covariance();
-            for i in 4..6 {
-                self.q[(i, i)] = 0.0;
+        let per_s = PAPER_RATE_HZ;
+        for i in 0..4 {
+            self.q_c[i] = cfg.q_diag[i] * per_s;
+        }
+        for i in 4..self.n {
+            let q = match self.kinds[i - 4] {
+                ParamKind::KPp => cfg.q_diag[4],
+                ParamKind::KYy => cfg.q_diag[5],
+                ParamKind::KPy => cfg.q_cross[0],
+                ParamKind::KYp => cfg.q_cross[1],
+                ParamKind::FrictionP => cfg.q_friction[0],
+                ParamKind::FrictionY => cfg.q_friction[1],
+            };
+            self.q_c[i] = q * per_s;
+        }
+        self.r_c = [cfg.r_diag[0] / per_s, cfg.r_diag[1] / per_s];
+        self.constrain();
+        self.store_values();
+    }
+
+    /// Which parameters are states under `cfg`.
+    fn layout(cfg: &EkfConfig) -> Vec<ParamKind> {
+        let mut kinds = Vec::with_capacity(6);
+        kinds.extend_from_slice(&ParamKind::ALL[..cfg.identify.gain_count()]);
+        if cfg.friction {
+            kinds.extend([ParamKind::FrictionP, ParamKind::FrictionY]);
+        }
+        kinds
+    }
+
+    /// Rebuilds the state vector for `cfg`'s parameters: states and parameters
+    /// kept keep their values and covariance; a new parameter state starts from
+    /// its current (held) value with its `P₀`, uncorrelated.
+    fn relayout(&mut self, cfg: EkfConfig) {
+        let kinds = Self::layout(&cfg);
+        let old_index: Vec<Option<usize>> = (0..4)
+            .map(Some)
+            .chain(kinds.iter().map(|k| self.index_of(*k)))
+            .collect();
+        let n = 4 + kinds.len();
+        let mut x = [0.0; MAX_STATES];
+        let mut p = [[0.0; MAX_STATES]; MAX_STATES];
+        for (i, oi) in old_index.iter().enumerate() {
+            x[i] = match oi {
+                Some(o) => self.x[*o],
+                None => self.values[kinds[i - 4].slot()],
+            };
+            for (j, oj) in old_index.iter().enumerate() {
+                p[i][j] = match (oi, oj) {
+                    (Some(a), Some(b)) => self.p[*a][*b],
+                    _ if i == j => p0_of(&cfg, kinds[i - 4]),
+                    _ => 0.0,
+                };
             }
         }
-        self.clamp_gains();
+        self.x = x;
+        self.p = p;
+        self.n = n;
+        for (slot, k) in self.kinds.iter_mut().zip(kinds) {
+            *slot = k;
+        }
     }
 
-    /// Pauses (`false`) or resumes gain identification. With the motors off the
+    fn index_of(&self, kind: ParamKind) -> Option<usize> {
+        self.kinds[..self.n - 4]
+            .iter()
+            .position(|k| *k == kind)
+            .map(|i| i + 4)
+    }
+
+    /// Pauses (`false`) or resumes parameter identification. With the motors off the
     /// gains are unobservable (they multiply a zero voltage): learning then would
     /// only let `Q` inflate their variance and the noise walk them off. Paused, the
-    /// gains and their variance hold while the four states are still filtered.
+    /// parameters and their variance hold while the four states are still filtered.
     pub fn set_learning(&mut self, on: bool) {
         self.learning = on;
     }
 
+    pub fn learning(&self) -> bool {
+        self.learning
+    }
+
     /// Forgets the state estimate (a new encoder zero after a device reboot) but
-    /// keeps what was learnt of the gains.
+    /// keeps what was learnt of the parameters.
     pub fn reset_state(&mut self) {
         let x0 = self.cfg.x0;
-        self.x.fixed_rows_mut::<4>(0).copy_from_slice(&x0);
-        let gains = self.p.fixed_view::<2, 2>(4, 4).into_owned();
-        self.p = Covariance::from_diagonal(&AugState::from(self.cfg.p0_diag));
-        self.p.fixed_view_mut::<2, 2>(4, 4).copy_from(&gains);
+        self.restart_state(x0);
     }
 
-    /// Time update over `dt` with the voltage actually applied (held constant).
+    /// Restarts the four states at `[θ, θ̇, ψ, ψ̇] = x` with `P₀` (after a gap too
+    /// long to predict across), keeping the parameters and their covariance.
+    pub fn restart_state(&mut self, x: [f64; 4]) {
+        self.x[..4].copy_from_slice(&x);
+        for i in 0..self.n {
+            for j in 0..self.n {
+                if i < 4 || j < 4 {
+                    self.p[i][j] = if i == j { self.cfg.p0_diag[i] } else { 0.0 };
+                }
+            }
+        }
+        self.since_update = 0.0;
+    }
+
+    /// Time update over `dt` with the voltage actually applied (held constant),
+    /// in steps no longer than the nominal period.
     pub fn predict(&mut self, u: &Input, dt: f64) {
-        let params = self.params();
-        let x = self.state();
-        let a_x = params.state_jacobian(&x, u);
-        let a_k = params.gain_jacobian(&x, u);
-
-        // F = I + A dt: first order is ample at 1 kHz, and the state itself is
-        // propagated by RK4 below.
-        let mut f = Covariance::identity();
-        f.fixed_view_mut::<4, 4>(0, 0).add_assign(a_x * dt);
-        f.fixed_view_mut::<4, 2>(0, 4).add_assign(a_k * dt);
-
-        let x_next = params.rk4_step(&x, u, dt);
-        self.x.fixed_rows_mut::<4>(0).copy_from(&x_next);
-        self.p = f * self.p * f.transpose() + self.q;
-        if !self.learning {
-            self.p[(4, 4)] -= self.q[(4, 4)];
-            self.p[(5, 5)] -= self.q[(5, 5)];
+        if !(dt.is_finite() && dt > 0.0) {
+            return;
         }
-        self.p = (self.p + self.p.transpose()) * 0.5;
-        if !self.cfg.identify {
-            self.freeze_gain_covariance();
+        // A sample a hair late must not cost a second step.
+        let steps = ((dt / self.nominal_dt) * (1.0 - 1e-9)).ceil().max(1.0);
+        let steps = (steps as usize).min(MAX_SPLIT_STEPS);
+        let h = dt / steps as f64;
+        for _ in 0..steps {
+            self.predict_step(u, h);
+        }
+        self.since_update += dt;
+    }
+
+    fn predict_step(&mut self, u: &Input, h: f64) {
+        match self.n {
+            4 => self.predict_n::<4>(u, h),
+            6 => self.predict_n::<6>(u, h),
+            8 => self.predict_n::<8>(u, h),
+            _ => self.predict_n::<10>(u, h),
         }
     }
 
-    /// Measurement update with `y = [θ, ψ]` (eq. 22: `h(x) = [x₁, x₃]`).
+    fn predict_n<const N: usize>(&mut self, u: &Input, h: f64) {
+        let params = self.params();
+        let friction = self.friction_model();
+        let x = self.state();
+        let (a1, a3) = self.jacobian_rows::<N>(&params, friction.as_ref(), &x, u);
+        let x_next = rk4_step(&params, friction.as_ref(), &x, u, h);
+        self.x[..4].copy_from_slice(x_next.as_slice());
+        predict_cov::<N>(&mut self.p, &a1, &a3, h);
+        let q_rows = if self.learning { N } else { 4 };
+        for i in 0..q_rows {
+            self.p[i][i] += self.q_c[i] * h;
+        }
+    }
+
+    /// Rows 1 and 3 of the continuous Jacobian `A = ∂ẋ_e/∂x_e` (rows 0 and 2 are
+    /// the unit rows `θ̇`, `ψ̇`; the parameter rows are zero). Every parameter
+    /// column has one entry: in row 1 for a pitch parameter, in row 3 for yaw.
+    fn jacobian_rows<const N: usize>(
+        &self,
+        params: &Params,
+        friction: Option<&Friction>,
+        x: &State,
+        u: &Input,
+    ) -> (Vect, Vect) {
+        let a = params.state_jacobian(x, u);
+        let (mut a1, mut a3) = ([0.0; MAX_STATES], [0.0; MAX_STATES]);
+        for j in 0..4 {
+            a1[j] = a[(1, j)];
+            a3[j] = a[(3, j)];
+        }
+        let (jp, jy) = (params.pitch_inertia(), params.yaw_inertia(x[0]));
+        if let Some(fr) = friction {
+            let (dp, dy) = fr.rate_derivatives(x);
+            a1[1] += dp / jp;
+            a3[3] += dy / jy;
+            // The friction torque divides by J_y(θ) too.
+            let [_, ty] = fr.torques(x);
+            a3[0] -= ty * params.yaw_inertia_derivative(x[0]) / (jy * jy);
+        }
+        for i in 4..N {
+            let kind = self.kinds[i - 4];
+            let g = param_sensitivity(kind, x, u, self.cfg.friction_epsilon);
+            if kind.is_pitch() {
+                a1[i] = g / jp;
+            } else {
+                a3[i] = g / jy;
+            }
+        }
+        (a1, a3)
+    }
+
+    /// Measurement update with `y = [θ, ψ]` (eq. 22: `h(x) = [x₁, x₃]`), with
+    /// `R_k = R_c / Δt`, `Δt` the time predicted since the last update.
     pub fn update(&mut self, y: &Vector2<f64>) -> Innovation {
-        let residual = y - Vector2::new(self.x[0], self.x[2]);
-        // H picks rows 0 and 2, so P Hᵀ is two columns of P and H P Hᵀ a 2×2 minor.
-        let mut pht = Gain::zeros();
-        pht.set_column(0, &self.p.column(0));
-        pht.set_column(1, &self.p.column(2));
-        let s = Matrix2::new(pht[(0, 0)], pht[(0, 1)], pht[(2, 0)], pht[(2, 1)]) + self.r;
-        let Some(s_inv) = s.try_inverse() else {
-            return Innovation {
-                residual,
-                nis: f64::INFINITY,
-            };
+        let dt = if self.since_update > 0.0 {
+            self.since_update
+        } else {
+            self.nominal_dt
         };
-        let mut k = pht * s_inv;
-        if !self.learning {
-            // A suboptimal gain is fine: the Joseph form below holds for any K.
-            k.fixed_rows_mut::<2>(4).fill(0.0);
+        self.since_update = 0.0;
+        let r = [self.r_c[0] / dt, self.r_c[1] / dt];
+        let residual = [y[0] - self.x[0], y[1] - self.x[2]];
+        let (nis, ok) = match self.n {
+            4 => self.update_n::<4>(residual, r),
+            6 => self.update_n::<6>(residual, r),
+            8 => self.update_n::<8>(residual, r),
+            _ => self.update_n::<10>(residual, r),
+        };
+        if ok {
+            self.constrain();
+            self.store_values();
         }
-        self.x += k * residual;
-        // Joseph form (I−KH) P (I−KH)ᵀ + K R Kᵀ, expanded using H's structure:
-        // P − K (PHᵀ)ᵀ − PHᵀ Kᵀ + K S Kᵀ. It keeps P symmetric positive
-        // semi-definite even when K is not exactly optimal (after gain clamping).
-        let k_pht_t = k * pht.transpose();
-        self.p += k * s * k.transpose() - k_pht_t - k_pht_t.transpose();
-        self.p = (self.p + self.p.transpose()) * 0.5;
-        self.clamp_gains();
         Innovation {
-            residual,
-            nis: (residual.transpose() * s_inv * residual)[0],
+            residual: Vector2::new(residual[0], residual[1]),
+            nis,
         }
+    }
+
+    fn update_n<const N: usize>(&mut self, e: [f64; 2], r: [f64; 2]) -> (f64, bool) {
+        // H picks states 0 and 2: P Hᵀ is two columns of P, H P Hᵀ a 2×2 minor.
+        let p = &mut self.p;
+        let (s00, s01, s11) = (p[0][0] + r[0], p[0][2], p[2][2] + r[1]);
+        let det = s00 * s11 - s01 * s01;
+        if !(det.is_finite() && det > 0.0) {
+            return (f64::INFINITY, false);
+        }
+        let (i00, i01, i11) = (s11 / det, -s01 / det, s00 / det);
+        let mut pht = [[0.0; 2]; MAX_STATES];
+        let mut k = [[0.0; 2]; MAX_STATES];
+        let gain_rows = if self.learning { N } else { 4 };
+        for i in 0..N {
+            pht[i] = [p[i][0], p[i][2]];
+            if i < gain_rows {
+                k[i] = [
+                    pht[i][0] * i00 + pht[i][1] * i01,
+                    pht[i][0] * i01 + pht[i][1] * i11,
+                ];
+            }
+        }
+        for i in 0..N {
+            self.x[i] += k[i][0] * e[0] + k[i][1] * e[1];
+        }
+        update_cov::<N>(p, &pht, &k, [s00, s01, s11]);
+        let nis = e[0] * (i00 * e[0] + i01 * e[1]) + e[1] * (i01 * e[0] + i11 * e[1]);
+        (nis, true)
     }
 
     /// Checks that the estimate can still be trusted.
     pub fn health(&self) -> Result<(), EkfFault> {
-        if !self.x.iter().all(|v| v.is_finite()) {
+        if !self.x[..self.n].iter().all(|v| v.is_finite()) {
             return Err(EkfFault::NonFiniteState);
         }
-        let trace = self.p.trace();
-        if !trace.is_finite() || (0..6).any(|i| self.p[(i, i)] < 0.0) {
+        let trace = self.trace_p();
+        if !trace.is_finite() || (0..self.n).any(|i| self.p[i][i] < 0.0) {
             return Err(EkfFault::BadCovariance);
         }
         if trace > self.cfg.max_trace {
@@ -294,150 +722,219 @@ impl Ekf {
         Ok(())
     }
 
-    fn clamp_gains(&mut self) {
-        let [lo, hi] = self.cfg.k_pp_range;
-        self.x[4] = self.x[4].clamp(lo, hi);
-        let [lo, hi] = self.cfg.k_yy_range;
-        self.x[5] = self.x[5].clamp(lo, hi);
+    fn store_values(&mut self) {
+        for i in 4..self.n {
+            self.values[self.kinds[i - 4].slot()] = self.x[i];
+        }
     }
 
-    fn freeze_gain_covariance(&mut self) {
-        self.p.fixed_view_mut::<2, 6>(4, 0).fill(0.0);
-        self.p.fixed_view_mut::<6, 2>(0, 4).fill(0.0);
+    /// Keeps the parameter states in their ranges and `det B` away from a sign change.
+    fn constrain(&mut self) {
+        for i in 4..self.n {
+            let [lo, hi] = self.range(self.kinds[i - 4]);
+            if self.x[i].is_finite() {
+                self.x[i] = self.x[i].clamp(lo, hi);
+            }
+        }
+        let g = |k: ParamKind, me: &Self| me.index_of(k).map_or(me.values[k.slot()], |i| me.x[i]);
+        let direct = g(ParamKind::KPp, self) * g(ParamKind::KYy, self);
+        let cross = g(ParamKind::KPy, self) * g(ParamKind::KYp, self);
+        let limit = (1.0 - self.cfg.min_det_fraction) * direct;
+        if !(cross > limit && direct > 0.0) {
+            return;
+        }
+        // Too close to det B = 0: scale the estimated direct gains up and the
+        // estimated cross gains down (geometrically, ratios kept) until the
+        // cross product is exactly (1 − margin) of the direct one.
+        let ratio = cross / limit;
+        let estimated = |k: ParamKind| self.index_of(k).is_some();
+        let n_direct = [ParamKind::KPp, ParamKind::KYy]
+            .iter()
+            .filter(|k| estimated(**k))
+            .count();
+        let n_cross = [ParamKind::KPy, ParamKind::KYp]
+            .iter()
+            .filter(|k| estimated(**k))
+            .count();
+        if n_direct + n_cross == 0 {
+            return;
+        }
+        let per_factor = ratio.powf(1.0 / (n_direct + n_cross) as f64);
+        for kind in [ParamKind::KPp, ParamKind::KYy] {
+            if let Some(i) = self.index_of(kind) {
+                self.x[i] *= per_factor;
+            }
+        }
+        for kind in [ParamKind::KPy, ParamKind::KYp] {
+            if let Some(i) = self.index_of(kind) {
+                self.x[i] /= per_factor;
+            }
+        }
+    }
+
+    fn range(&self, kind: ParamKind) -> [f64; 2] {
+        match kind {
+            ParamKind::KPp => self.cfg.k_pp_range,
+            ParamKind::KYy => self.cfg.k_yy_range,
+            ParamKind::KPy => self.cfg.k_py_range,
+            ParamKind::KYp => self.cfg.k_yp_range,
+            ParamKind::FrictionP | ParamKind::FrictionY => self.cfg.friction_range,
+        }
+    }
+
+    /// The Coulomb friction the filter's model includes, if any.
+    pub fn friction_model(&self) -> Option<Friction> {
+        self.cfg.friction.then_some(Friction {
+            torque: [self.values[4], self.values[5]],
+            epsilon: self.cfg.friction_epsilon,
+        })
+    }
+}
+
+fn p0_of(cfg: &EkfConfig, kind: ParamKind) -> f64 {
+    match kind {
+        ParamKind::KPp => cfg.p0_diag[4],
+        ParamKind::KYy => cfg.p0_diag[5],
+        ParamKind::KPy => cfg.p0_cross[0],
+        ParamKind::KYp => cfg.p0_cross[1],
+        ParamKind::FrictionP => cfg.p0_friction[0],
+        ParamKind::FrictionY => cfg.p0_friction[1],
+    }
+}
+
+/// `∂(torque)/∂(parameter)`: divided by the axis inertia it is the parameter's
+/// column of the Jacobian (in row 1 for pitch parameters, row 3 for yaw).
+fn param_sensitivity(kind: ParamKind, x: &State, u: &Input, eps: f64) -> f64 {
+    match kind {
+        ParamKind::KPp | ParamKind::KYp => u[0],
+        ParamKind::KYy | ParamKind::KPy => u[1],
+        ParamKind::FrictionP => -(x[1] / eps).tanh(),
+        ParamKind::FrictionY => -(x[3] / eps).tanh(),
+    }
+}
+
+/// Coulomb friction with a smooth sign: torque `−f tanh(ω/ε)` on each axis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Friction {
+    /// `[f_p, f_y]` (N m).
+    pub torque: [f64; 2],
+    /// ε (rad/s).
+    pub epsilon: f64,
+}
+
+impl Friction {
+    /// `[pitch, yaw]` friction torques at `x`.
+    pub fn torques(&self, x: &State) -> [f64; 2] {
+        [
+            -self.torque[0] * (x[1] / self.epsilon).tanh(),
+            -self.torque[1] * (x[3] / self.epsilon).tanh(),
+        ]
+    }
+
+    /// `∂τ_p/∂θ̇`, `∂τ_y/∂ψ̇`.
+    fn rate_derivatives(&self, x: &State) -> (f64, f64) {
+        let d = |f: f64, w: f64| {
+            let t = (w / self.epsilon).tanh();
+            -f * (1.0 - t * t) / self.epsilon
+        };
+        (d(self.torque[0], x[1]), d(self.torque[1], x[3]))
+    }
+}
+
+/// The model's `ẋ`, plus friction when the filter has it.
+fn dynamics(params: &Params, friction: Option<&Friction>, x: &State, u: &Input) -> State {
+    let mut dx = params.dynamics(x, u);
+    if let Some(f) = friction {
+        let [tp, ty] = f.torques(x);
+        dx[1] += tp / params.pitch_inertia();
+        dx[3] += ty / params.yaw_inertia(x[0]);
+    }
+    dx
+}
+
+fn rk4_step(params: &Params, friction: Option<&Friction>, x: &State, u: &Input, h: f64) -> State {
+    if friction.is_none() {
+        return params.rk4_step(x, u, h);
+    }
+    let f = |x: &State| dynamics(params, friction, x, u);
+    let k1 = f(x);
+    let k2 = f(&(x + k1 * (0.5 * h)));
+    let k3 = f(&(x + k2 * (0.5 * h)));
+    let k4 = f(&(x + k3 * h));
+    x + (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0)
+}
+
+/// `P ← F P Fᵀ` with `F = I + A h`, where `A`'s rows 0 and 2 are the unit rows
+/// `θ̇`, `ψ̇`, rows 1 and 3 are `a1`, `a3`, and the parameter rows are zero.
+/// `F P` changes rows 0–3 only, `(F P) Fᵀ` columns 0–3 only: O(N) work per
+/// changed row instead of two dense N×N products.
+fn predict_cov<const N: usize>(p: &mut Mat, a1: &Vect, a3: &Vect, h: f64) {
+    // M = F P: rows 1 and 3 first (they read the old rows 0..3), then 0 and 2.
+    let mut r1 = [0.0; MAX_STATES];
+    let mut r3 = [0.0; MAX_STATES];
+    for j in 0..N {
+        let mut s1 = 0.0;
+        let mut s3 = 0.0;
+        for k in 0..N {
+            s1 += a1[k] * p[k][j];
+            s3 += a3[k] * p[k][j];
+        }
+        r1[j] = p[1][j] + h * s1;
+        r3[j] = p[3][j] + h * s3;
+    }
+    for j in 0..N {
+        p[0][j] += h * p[1][j];
+        p[2][j] += h * p[3][j];
+        p[1][j] = r1[j];
+        p[3][j] = r3[j];
+    }
+    // N = M Fᵀ: the same on columns.
+    for i in 0..N {
+        let mut s1 = 0.0;
+        let mut s3 = 0.0;
+        for k in 0..N {
+            s1 += a1[k] * p[i][k];
+            s3 += a3[k] * p[i][k];
+        }
+        let c1 = p[i][1] + h * s1;
+        let c3 = p[i][3] + h * s3;
+        p[i][0] += h * p[i][1];
+        p[i][2] += h * p[i][3];
+        p[i][1] = c1;
+        p[i][3] = c3;
+    }
+    for i in 0..N {
+        for j in (i + 1)..N {
+            let m = 0.5 * (p[i][j] + p[j][i]);
+            p[i][j] = m;
+            p[j][i] = m;
+        }
+    }
+}
+
+/// Joseph form `(I−KH) P (I−KH)ᵀ + K R Kᵀ`, expanded with `H`'s structure:
+/// `P + K S Kᵀ − K (PHᵀ)ᵀ − PHᵀ Kᵀ`. It keeps `P` symmetric positive
+/// semi-definite for any `K` (the parameter rows of `K` are zero while learning
+/// is paused). Computed on the upper triangle and mirrored.
+fn update_cov<const N: usize>(
+    p: &mut Mat,
+    pht: &[[f64; 2]; MAX_STATES],
+    k: &[[f64; 2]; MAX_STATES],
+    s: [f64; 3],
+) {
+    let [s00, s01, s11] = s;
+    for i in 0..N {
+        // (K S)_i
+        let ks = [k[i][0] * s00 + k[i][1] * s01, k[i][0] * s01 + k[i][1] * s11];
+        for j in i..N {
+            let v = p[i][j] + ks[0] * k[j][0] + ks[1] * k[j][1]
+                - (k[i][0] * pht[j][0] + k[i][1] * pht[j][1])
+                - (pht[i][0] * k[j][0] + pht[i][1] * k[j][1]);
+            p[i][j] = v;
+            p[j][i] = v;
+        }
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn frozen_gains_do_not_move() {
-        let model = Params {
-            k_pp: 0.099,
-            k_yy: 0.099,
-            ..Params::default()
-        };
-        let mut ekf = Ekf::new(
-            model,
-            EkfConfig {
-                identify: false,
-                ..EkfConfig::default()
-            },
-        );
-        for _ in 0..500 {
-            ekf.update(&Vector2::new(0.1, -0.2));
-            ekf.predict(&Input::new(3.0, 2.0), 1e-3);
-        }
-        assert_eq!(ekf.gains(), (0.099, 0.099));
-        assert!(ekf.health().is_ok());
-    }
-
-    #[test]
-    fn covariance_stays_symmetric_positive_definite() {
-        let mut ekf = Ekf::new(Params::default(), EkfConfig::default());
-        for i in 0..5000 {
-            let t = i as f64 * 1e-3;
-            ekf.update(&Vector2::new(0.05 * t.sin(), 0.1 * (0.5 * t).cos()));
-            ekf.predict(&Input::new(2.0 * t.cos(), -1.5), 1e-3);
-        }
-        let p = ekf.covariance();
-        assert!((p - p.transpose()).amax() == 0.0);
-        let eig = p.symmetric_eigenvalues();
-        assert!(eig.min() > 0.0, "eigenvalues {eig}");
-    }
-
-    #[test]
-    fn gain_estimates_are_kept_in_range() {
-        let cfg = EkfConfig {
-            k_pp_range: [0.005, 0.05],
-            ..EkfConfig::default()
-        };
-        let mut ekf = Ekf::new(
-            Params {
-                k_pp: 0.2,
-                ..Params::default()
-            },
-            cfg,
-        );
-        assert_eq!(ekf.gains().0, 0.05);
-        // A wildly wrong measurement must not push the gain out of its range.
-        ekf.predict(&Input::new(24.0, 0.0), 1e-3);
-        ekf.update(&Vector2::new(-50.0, 0.0));
-        let (k_pp, _) = ekf.gains();
-        assert!((0.005..=0.05).contains(&k_pp), "{k_pp}");
-    }
-
-    #[test]
-    fn identifies_gains_on_an_open_loop_excitation() {
-        // Truth = the design model with other gains; the filter must find them.
-        let truth = Params {
-            k_pp: 0.02,
-            k_yy: 0.015,
-            ..Params::default()
-        };
-        let mut ekf = Ekf::new(Params::default(), EkfConfig::default());
-        let mut x = State::zeros();
-        let dt = 1e-3;
-        for i in 0..30_000 {
-            let t = i as f64 * dt;
-            let u = Input::new(2.0 * (2.0 * t).sin(), 1.5 * (1.3 * t).cos());
-            ekf.update(&Vector2::new(x[0], x[2]));
-            ekf.predict(&u, dt);
-            x = truth.rk4_step(&x, &u, dt);
-        }
-        let (k_pp, k_yy) = ekf.gains();
-        assert!((k_pp / 0.02 - 1.0).abs() < 0.02, "k_pp {k_pp}");
-        assert!((k_yy / 0.015 - 1.0).abs() < 0.02, "k_yy {k_yy}");
-    }
-
-    #[test]
-    fn paused_learning_holds_the_gains_and_their_variance() {
-        let mut ekf = Ekf::new(Params::default(), EkfConfig::default());
-        for i in 0..2000 {
-            let t = i as f64 * 1e-3;
-            ekf.update(&Vector2::new(0.02 * t.sin(), 0.0));
-            ekf.predict(&Input::new(1.0, 0.5), 1e-3);
-        }
-        let gains = ekf.gains();
-        let var = (ekf.covariance()[(4, 4)], ekf.covariance()[(5, 5)]);
-        ekf.set_learning(false);
-        for i in 0..2000 {
-            ekf.update(&Vector2::new(0.01 * (i % 7) as f64, -0.003));
-            ekf.predict(&Input::zeros(), 1e-3);
-        }
-        assert_eq!(ekf.gains(), gains);
-        let held = (ekf.covariance()[(4, 4)], ekf.covariance()[(5, 5)]);
-        assert!((held.0 - var.0).abs() < 1e-9 * var.0 && (held.1 - var.1).abs() < 1e-9 * var.1);
-        assert!(ekf.covariance().symmetric_eigenvalues().min() > 0.0);
-        ekf.set_learning(true);
-        ekf.predict(&Input::zeros(), 1e-3);
-        assert!(
-            ekf.covariance()[(4, 4)] > held.0,
-            "Q again once learning resumes"
-        );
-    }
-
-    #[test]
-    fn reset_state_keeps_the_gains() {
-        let mut ekf = Ekf::new(Params::default(), EkfConfig::default());
-        for _ in 0..100 {
-            ekf.update(&Vector2::new(0.3, 0.1));
-            ekf.predict(&Input::new(1.0, 1.0), 1e-3);
-        }
-        let gains = ekf.gains();
-        let p_gains = ekf.covariance()[(4, 4)];
-        ekf.reset_state();
-        assert_eq!(ekf.state(), State::zeros());
-        assert_eq!(ekf.gains(), gains);
-        assert_eq!(ekf.covariance()[(4, 4)], p_gains);
-        assert_eq!(ekf.covariance()[(0, 4)], 0.0);
-    }
-
-    #[test]
-    fn health_reports_non_finite_state() {
-        let mut ekf = Ekf::new(Params::default(), EkfConfig::default());
-        ekf.update(&Vector2::new(f64::NAN, 0.0));
-        assert_eq!(ekf.health(), Err(EkfFault::NonFiniteState));
-    }
-}
+mod tests;

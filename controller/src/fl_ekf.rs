@@ -7,7 +7,7 @@
 
 use nalgebra::Vector2;
 
-use crate::control::{ControlConfig, ControlOutput, feedback_linearization};
+use crate::control::{ControlConfig, ControlOutput, feedback_linearization_with};
 use crate::ekf::{Ekf, EkfConfig, Innovation};
 use crate::model::{Input, Params};
 use crate::reference::Setpoint;
@@ -38,8 +38,17 @@ impl FlEkf {
     /// Folds in the measurement `y = [θ, ψ]` and returns the voltages for `r`.
     pub fn correct_and_control(&mut self, y: &Vector2<f64>, r: &Setpoint) -> StepOutput {
         let innovation = self.ekf.update(y);
-        let control =
-            feedback_linearization(&self.ekf.params(), &self.control, &self.ekf.state(), r);
+        let x = self.ekf.state();
+        let params = self.ekf.params();
+        // With identified friction the law cancels it like the rest of the drift.
+        let extra = match self.ekf.friction_model() {
+            Some(f) => {
+                let [tp, ty] = f.torques(&x);
+                Vector2::new(tp / params.pitch_inertia(), ty / params.yaw_inertia(x[0]))
+            }
+            None => Vector2::zeros(),
+        };
+        let control = feedback_linearization_with(&params, &extra, &self.control, &x, r);
         StepOutput {
             control,
             innovation,

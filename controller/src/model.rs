@@ -135,6 +135,12 @@ impl Params {
         self.i_y + self.ml2() * s * s
     }
 
+    /// `dJ_y/dθ = 2 m l_cm² sinθ cosθ`.
+    pub fn yaw_inertia_derivative(&self, theta: f64) -> f64 {
+        let (s, c) = theta.sin_cos();
+        2.0 * self.ml2() * s * c
+    }
+
     /// Drift terms `A(x) = [A_1, A_2]` of eqs. 11–12.
     pub fn drift(&self, x: &State) -> Vector2<f64> {
         let (s, c) = x[0].sin_cos();

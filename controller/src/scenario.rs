@@ -12,7 +12,7 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::control::ControlConfig;
-use crate::ekf::EkfConfig;
+use crate::ekf::{EkfConfig, Identify};
 use crate::fl_ekf::FlEkf;
 use crate::model::{Input, Params};
 use crate::reference::ReferencePair;
@@ -120,7 +120,7 @@ impl Case {
     pub fn preset(self) -> ScenarioConfig {
         let mut cfg = ScenarioConfig::default();
         match self {
-            Case::FixedWrongGains => cfg.ekf.identify = false,
+            Case::FixedWrongGains => cfg.ekf.identify = Identify::None,
             Case::Identified => {}
             Case::IdentifiedNoisy => cfg.noise.angle_std_rad = 0.01,
         }
@@ -494,7 +494,11 @@ mod tests {
         let c1 = Case::FixedWrongGains.preset();
         let c2 = Case::Identified.preset();
         let c3 = Case::IdentifiedNoisy.preset();
-        assert!(!c1.ekf.identify && c2.ekf.identify && c3.ekf.identify);
+        assert_eq!(c1.ekf.identify, Identify::None);
+        assert_eq!(
+            (c2.ekf.identify, c3.ekf.identify),
+            (Identify::Direct, Identify::Direct)
+        );
         assert_eq!(c3.noise.angle_std_rad, 0.01);
         assert_eq!(c2.noise.angle_std_rad, 0.0);
         for c in [&c1, &c2, &c3] {
@@ -520,7 +524,7 @@ mod tests {
         assert_eq!(cfg.truth.k_yy, 0.02);
         assert_eq!(cfg.truth.k_pp, 0.01144, "untouched keys keep the preset");
         assert_eq!(cfg.ekf.r_diag, [1.0, 2.0]);
-        assert!(cfg.ekf.identify);
+        assert_eq!(cfg.ekf.identify, Identify::Direct);
         assert!(matches!(
             cfg.reference.yaw,
             Reference::SmoothStep { to: 0.2, .. }

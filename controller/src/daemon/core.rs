@@ -3,7 +3,11 @@
 //!
 //! Order (DESIGN.md): counts → rad with the device's resolution → EKF update →
 //! FL law → saturate → safety → command; after the command is on the wire, the
-//! EKF is propagated with the voltage sent, over the device's measured period.
+//! EKF is propagated over the device's measured period with the voltage the rig applies
+//! in it: the command sent `command_delay_samples` samples ago (see [`LinkTiming`]).
+//! A gap of lost samples is predicted across in nominal steps with the voltage the
+//! device held; a gap longer than the sample timeout is never predicted across (it is a
+//! failsafe anyway): the state estimate restarts at the measurement.
 
 use aero_bridge::rig::proto::{DeviceInfo, SensorSample, Status, VoltageCommand};
 use nalgebra::Vector2;
@@ -22,6 +26,31 @@ const WATCHDOG_GRACE_SAMPLES: u32 = 5;
 /// A sequence number this small after a much larger one means the device
 /// restarted rather than a reordered datagram.
 const REBOOT_SEQ_WINDOW: u32 = 64;
+
+/// The most samples of command delay [`LinkTiming`] can describe.
+pub const MAX_COMMAND_DELAY_SAMPLES: usize = 4;
+
+/// How the link's timing looks to the estimator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LinkTiming {
+    /// A gap between two samples longer than this (device time, s) is not predicted
+    /// across.
+    pub sample_timeout_s: f64,
+    /// Samples between a command's answer and the period it is applied in: 0 in
+    /// lockstep (the device steps with our command), 1 with a free-running device
+    /// or the SPI bus (the command is latched at the next period boundary).
+    pub command_delay_samples: usize,
+}
+
+impl Default for LinkTiming {
+    /// Lockstep, with the daemon's default 20 ms sample timeout.
+    fn default() -> Self {
+        Self {
+            sample_timeout_s: 0.02,
+            command_delay_samples: 0,
+        }
+    }
+}
 
 /// What one sample produced.
 #[derive(Clone, Debug)]
@@ -44,6 +73,9 @@ pub struct LoopRow {
     pub x_hat: [f64; 4],
     pub kpp_hat: f64,
     pub kyy_hat: f64,
+    /// Cross-gain estimates (the model's when `ekf.identify` is not "all").
+    pub kpy_hat: f64,
+    pub kyp_hat: f64,
     /// Voltages sent (V).
     pub vp: f64,
     pub vy: f64,
@@ -83,6 +115,12 @@ pub struct Core {
     period_s: f64,
     /// The voltage sent with the last command (what the device holds).
     last_u: Input,
+    /// The voltages of the last commands, newest first: `applied[d]` is what the
+    /// rig applies over the period after the latest sample with `d` of delay.
+    applied: [Input; MAX_COMMAND_DELAY_SAMPLES + 1],
+    timing: LinkTiming,
+    /// The next sample restarts the state estimate at its measurement.
+    restart_state: bool,
     cmd_seq: u32,
     last_command: Option<VoltageCommand>,
     device_time_s: f64,
@@ -112,6 +150,9 @@ impl Core {
             predicted_s: 0.0,
             period_s: 1e-3,
             last_u: Input::zeros(),
+            applied: [Input::zeros(); MAX_COMMAND_DELAY_SAMPLES + 1],
+            timing: LinkTiming::default(),
+            restart_state: false,
             cmd_seq: 0,
             last_command: None,
             device_time_s: 0.0,
@@ -146,6 +187,19 @@ impl Core {
         self.device_time_s
     }
 
+    /// Sets the link's timing (default: lockstep, 20 ms timeout). The delay is
+    /// capped at [`MAX_COMMAND_DELAY_SAMPLES`].
+    pub fn set_link_timing(&mut self, timing: LinkTiming) {
+        self.timing = LinkTiming {
+            command_delay_samples: timing.command_delay_samples.min(MAX_COMMAND_DELAY_SAMPLES),
+            ..timing
+        };
+    }
+
+    pub fn link_timing(&self) -> LinkTiming {
+        self.timing
+    }
+
     /// Changes the reference between two samples (it restarts at t = 0 when armed).
     pub fn set_reference(&mut self, reference: ReferencePair) {
         self.reference = reference;
@@ -171,6 +225,7 @@ impl Core {
         let rebooted = self.info.is_some() && self.last_seq.is_some();
         self.info = Some(info);
         self.period_s = info.sample_period_s();
+        self.fl.ekf.set_nominal_period(self.period_s);
         self.restart_session();
         if rebooted {
             self.safety.fault(Fault::DeviceReboot)
@@ -184,9 +239,10 @@ impl Core {
         self.last_ts_us = None;
         self.predicted_s = 0.0;
         self.last_u = Input::zeros();
+        self.applied = [Input::zeros(); MAX_COMMAND_DELAY_SAMPLES + 1];
         self.last_command = None;
         // New encoder zero: the old state estimate is meaningless; the gains are not.
-        self.fl.ekf.reset_state();
+        self.restart_state = true;
     }
 
     /// Processes one sample, or says why it was skipped.
@@ -214,8 +270,17 @@ impl Core {
                 } else {
                     info.sample_period_s() * f64::from(ahead.max(1) as u32)
                 };
-                if dt > self.predicted_s + 1e-9 {
-                    // Lost samples: the device held the last voltage meanwhile.
+                if dt > self.timing.sample_timeout_s {
+                    // Too long to predict across: the estimate restarts at this
+                    // measurement, and a controlled rig fails safe.
+                    self.restart_state = true;
+                    if self.safety.motors_enabled() {
+                        transition =
+                            transition.or(self.safety.fault(Fault::SampleTimeout { ms: dt * 1e3 }));
+                    }
+                } else if dt > self.predicted_s + 1e-9 {
+                    // Lost samples: the device held the last voltage meanwhile
+                    // (split into nominal steps by the filter).
                     self.fl.predict(&self.last_u, dt - self.predicted_s);
                 }
                 self.period_s = dt / f64::from(ahead as u32);
@@ -228,6 +293,9 @@ impl Core {
 
         let y = Vector2::new(info.pitch_rad(s.pitch_counts), info.yaw_rad(s.yaw_counts));
         self.last_theta = y[0];
+        if std::mem::take(&mut self.restart_state) {
+            self.fl.ekf.restart_state([y[0], 0.0, y[1], 0.0]);
+        }
         let armed = self.safety.motors_enabled();
         let r = if armed {
             self.reference.eval(self.device_time_s - self.armed_at_s)
@@ -266,39 +334,33 @@ impl Core {
         } else {
             Input::zeros()
         };
+        self.applied.copy_within(0..MAX_COMMAND_DELAY_SAMPLES, 1);
+        self.applied[0] = self.last_u;
         self.last_command = Some(command);
-        let x_hat = self.fl.ekf.state();
-        let (kpp_hat, kyy_hat) = self.fl.ekf.gains();
         Ok(SampleOutput {
             command,
             transition,
-            row: self.row(s, &y, &r, &x_hat, kpp_hat, kyy_hat, out.innovation.nis),
+            row: self.row(s, &y, &r, out.innovation.nis),
         })
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn row(
-        &self,
-        s: &SensorSample,
-        y: &Vector2<f64>,
-        r: &Setpoint,
-        x_hat: &crate::model::State,
-        kpp_hat: f64,
-        kyy_hat: f64,
-        nis: f64,
-    ) -> LoopRow {
+    fn row(&self, s: &SensorSample, y: &Vector2<f64>, r: &Setpoint, nis: f64) -> LoopRow {
+        let x_hat = self.fl.ekf.state();
+        let g = self.fl.ekf.all_gains();
         LoopRow {
             t: self.device_time_s,
             seq: s.seq,
             y: [y[0], y[1]],
             x_hat: [x_hat[0], x_hat[1], x_hat[2], x_hat[3]],
-            kpp_hat,
-            kyy_hat,
+            kpp_hat: g.k_pp,
+            kyy_hat: g.k_yy,
+            kpy_hat: g.k_py,
+            kyp_hat: g.k_yp,
             vp: self.last_u[0],
             vy: self.last_u[1],
             theta_ref: r.pos[0],
             psi_ref: r.pos[1],
-            trace_p: self.fl.ekf.covariance().trace(),
+            trace_p: self.fl.ekf.trace_p(),
             nis,
             state: Some(self.safety.state()),
             status_bits: s.status.bits(),
@@ -332,10 +394,12 @@ impl Core {
         self.last_command
     }
 
-    /// Call once the command is on the wire: propagates the estimate with the
-    /// voltage sent, over the last measured period, off the turnaround path.
+    /// Call once the command is on the wire: propagates the estimate over the last
+    /// measured period with the voltage the rig applies in it (the command sent
+    /// `command_delay_samples` ago), off the turnaround path.
     pub fn after_send(&mut self) {
-        self.fl.predict(&self.last_u, self.period_s);
+        let u = self.applied[self.timing.command_delay_samples];
+        self.fl.predict(&u, self.period_s);
         self.predicted_s = self.period_s;
     }
 
@@ -377,6 +441,7 @@ impl Core {
     pub fn stop_command(&mut self) -> VoltageCommand {
         self.cmd_seq = self.cmd_seq.wrapping_add(1);
         self.last_u = Input::zeros();
+        self.applied[0] = Input::zeros();
         VoltageCommand::from_volts(self.cmd_seq, self.last_seq.unwrap_or(0), 0.0, 0.0, false)
     }
 }

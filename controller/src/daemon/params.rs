@@ -135,9 +135,13 @@ const SPECS: &[Spec] = &[
         1.0,
         Allowed,
         "identify k_pp, k_yy online (1) or freeze them (0)",
-        |c| f64::from(u8::from(c.ekf.identify)),
+        |c| f64::from(c.ekf.identify.index().min(1)),
         |c, v| {
-            c.ekf.identify = v >= 0.5;
+            c.ekf.identify = if v >= 0.5 {
+                crate::ekf::Identify::Direct
+            } else {
+                crate::ekf::Identify::None
+            };
             Ok(())
         }
     ),
