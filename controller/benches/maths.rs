@@ -1,12 +1,13 @@
 //! The per-sample maths and a whole offline run.
 //!
 //! `cargo bench -p aero-controller`. Targets on a 2-core machine: one EKF step
-//! (update + predict) under 0.5 µs; a 60 s Case 2 run under 60 ms.
+//! (update + predict) of the default 6-state filter under 100 ns; a 60 s Case 2
+//! run under 60 ms. The 8-state ("all") and friction filters report their own.
 
 use std::hint::black_box;
 
 use aero_controller::control::{ControlConfig, feedback_linearization};
-use aero_controller::ekf::{Ekf, EkfConfig};
+use aero_controller::ekf::{Ekf, EkfConfig, Identify};
 use aero_controller::model::{Input, Params, State};
 use aero_controller::reference::ReferencePair;
 use aero_controller::scenario::{self, Case};
@@ -14,17 +15,33 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::Vector2;
 
 fn ekf_step(c: &mut Criterion) {
-    let mut ekf = Ekf::new(Params::default(), EkfConfig::default());
-    let u = Input::new(0.3, -0.2);
-    let mut k = 0u32;
-    c.bench_function("ekf_step (update + predict)", |b| {
-        b.iter(|| {
-            k = k.wrapping_add(1);
-            let y = Vector2::new(0.01 * f64::from(k % 7), -0.02);
-            ekf.update(black_box(&y));
-            ekf.predict(black_box(&u), 1e-3);
-        })
-    });
+    let variants = [
+        ("ekf_step (update + predict)", Identify::Direct, false),
+        ("ekf_step all (8 states)", Identify::All, false),
+        (
+            "ekf_step direct + friction (8 states)",
+            Identify::Direct,
+            true,
+        ),
+    ];
+    for (name, identify, friction) in variants {
+        let cfg = EkfConfig {
+            identify,
+            friction,
+            ..EkfConfig::default()
+        };
+        let mut ekf = Ekf::new(Params::default(), cfg);
+        let u = Input::new(0.3, -0.2);
+        let mut k = 0u32;
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                k = k.wrapping_add(1);
+                let y = Vector2::new(0.01 * f64::from(k % 7), -0.02);
+                ekf.update(black_box(&y));
+                ekf.predict(black_box(&u), 1e-3);
+            })
+        });
+    }
 }
 
 fn fl_step(c: &mut Criterion) {

@@ -17,6 +17,10 @@
 //! acceleration), and `H` picks two states: the covariance steps below use that
 //! structure instead of dense products (see `predict_cov` and `update_cov`).
 
+// The covariance kernels index rows and columns of fixed arrays by design: the
+// indices are the structure (which rows of F change), iterators would hide it.
+#![allow(clippy::needless_range_loop, clippy::manual_memcpy)]
+
 use nalgebra::Vector2;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
@@ -604,8 +608,9 @@ impl Ekf {
         let params = self.params();
         let friction = self.friction_model();
         let x = self.state();
-        let (a1, a3) = self.jacobian_rows::<N>(&params, friction.as_ref(), &x, u);
-        let x_next = rk4_step(&params, friction.as_ref(), &x, u, h);
+        let sc = x[0].sin_cos();
+        let (a1, a3) = self.jacobian_rows::<N>(&params, friction.as_ref(), &x, u, sc);
+        let x_next = rk4_step(&params, friction.as_ref(), &x, u, h, sc);
         self.x[..4].copy_from_slice(x_next.as_slice());
         predict_cov::<N>(&mut self.p, &a1, &a3, h);
         let q_rows = if self.learning { N } else { 4 };
@@ -623,21 +628,24 @@ impl Ekf {
         friction: Option<&Friction>,
         x: &State,
         u: &Input,
+        (s, c): (f64, f64),
     ) -> (Vect, Vect) {
-        let a = params.state_jacobian(x, u);
+        let a = params.state_jacobian_at(x, u, s, c);
         let (mut a1, mut a3) = ([0.0; MAX_STATES], [0.0; MAX_STATES]);
         for j in 0..4 {
             a1[j] = a[(1, j)];
             a3[j] = a[(3, j)];
         }
-        let (jp, jy) = (params.pitch_inertia(), params.yaw_inertia(x[0]));
+        let jp = params.pitch_inertia();
+        let jy = params.i_y + params.m * params.l_cm * params.l_cm * s * s;
         if let Some(fr) = friction {
             let (dp, dy) = fr.rate_derivatives(x);
             a1[1] += dp / jp;
             a3[3] += dy / jy;
             // The friction torque divides by J_y(θ) too.
             let [_, ty] = fr.torques(x);
-            a3[0] -= ty * params.yaw_inertia_derivative(x[0]) / (jy * jy);
+            let djy = 2.0 * params.m * params.l_cm * params.l_cm * s * c;
+            a3[0] -= ty * djy / (jy * jy);
         }
         for i in 4..N {
             let kind = self.kinds[i - 4];
@@ -852,9 +860,16 @@ fn dynamics(params: &Params, friction: Option<&Friction>, x: &State, u: &Input) 
     dx
 }
 
-fn rk4_step(params: &Params, friction: Option<&Friction>, x: &State, u: &Input, h: f64) -> State {
+fn rk4_step(
+    params: &Params,
+    friction: Option<&Friction>,
+    x: &State,
+    u: &Input,
+    h: f64,
+    (s, c): (f64, f64),
+) -> State {
     if friction.is_none() {
-        return params.rk4_step(x, u, h);
+        return params.rk4_step_at(x, u, h, s, c);
     }
     let f = |x: &State| dynamics(params, friction, x, u);
     let k1 = f(x);

@@ -10,12 +10,15 @@ use nalgebra::Vector2;
 use crate::control::{ControlConfig, ControlOutput, feedback_linearization_with};
 use crate::ekf::{Ekf, EkfConfig, Innovation};
 use crate::model::{Input, Params};
+use crate::monitor::{IdMonitor, IdState};
 use crate::reference::Setpoint;
 
 #[derive(Clone, Debug)]
 pub struct FlEkf {
     pub ekf: Ekf,
     pub control: ControlConfig,
+    /// Whether the gain estimates can be trusted yet.
+    pub monitor: IdMonitor,
 }
 
 /// The outcome of [`FlEkf::correct_and_control`].
@@ -32,6 +35,7 @@ impl FlEkf {
         Self {
             ekf: Ekf::new(model, ekf),
             control,
+            monitor: IdMonitor::default(),
         }
     }
 
@@ -59,5 +63,19 @@ impl FlEkf {
     /// (which is 0 V when the safety layer overrides the law).
     pub fn predict(&mut self, applied: &Input, dt: f64) {
         self.ekf.predict(applied, dt);
+        if self.ekf.learning() {
+            let g = self.ekf.all_gains();
+            self.monitor.step(
+                dt,
+                [applied[0], applied[1]],
+                [g.k_pp, g.k_yy, g.k_py, g.k_yp],
+                self.ekf.config().identify.gain_count(),
+            );
+        }
+    }
+
+    /// The identification monitor's verdict.
+    pub fn id_state(&self) -> IdState {
+        self.monitor.state()
     }
 }

@@ -4,6 +4,7 @@
 //! - [`control`]: feedback linearization (eqs. 18–20) with its guards.
 //! - [`ekf`]: the augmented EKF that identifies `k_pp`, `k_yy` (Section 3.4).
 //! - [`reference`]: smooth trajectories with analytic derivatives.
+//! - [`monitor`]: the identification monitor (learning / identified / lost).
 //! - [`fl_ekf`]: the per-sample pipeline shared by scenarios and the daemon.
 //! - [`scenario`]: offline closed-loop runs, the paper's three cases.
 
@@ -15,5 +16,6 @@ pub mod figure;
 pub mod fl_ekf;
 pub mod ground_cli;
 pub mod model;
+pub mod monitor;
 pub mod reference;
 pub mod scenario;

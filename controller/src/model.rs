@@ -135,12 +135,6 @@ impl Params {
         self.i_y + self.ml2() * s * s
     }
 
-    /// `dJ_y/dθ = 2 m l_cm² sinθ cosθ`.
-    pub fn yaw_inertia_derivative(&self, theta: f64) -> f64 {
-        let (s, c) = theta.sin_cos();
-        2.0 * self.ml2() * s * c
-    }
-
     /// Drift terms `A(x) = [A_1, A_2]` of eqs. 11–12.
     pub fn drift(&self, x: &State) -> Vector2<f64> {
         let (s, c) = x[0].sin_cos();
@@ -165,14 +159,38 @@ impl Params {
 
     /// `ẋ = f(x) + g(x) u`, eqs. 7–10.
     pub fn dynamics(&self, x: &State, u: &Input) -> State {
-        let a = self.drift(x);
-        let acc = a + self.decoupling_matrix(x[0]) * u;
-        State::new(x[1], acc[0], x[3], acc[1])
+        let (s, c) = x[0].sin_cos();
+        self.dynamics_at(x, u, s, c)
+    }
+
+    /// [`Params::dynamics`] with `sin θ`, `cos θ` given: eqs. 7–10 written out
+    /// so that one evaluation costs no transcendental function.
+    fn dynamics_at(&self, x: &State, u: &Input, s: f64, c: f64) -> State {
+        let ml2 = self.ml2();
+        let (theta_dot, psi_dot) = (x[1], x[3]);
+        let pitch = -self.d_vp * theta_dot + ml2 * psi_dot * psi_dot * s * c
+            - self.m * self.g * self.l_cm * s
+            + self.k_pp * u[0]
+            + self.k_py * u[1];
+        let yaw = -self.d_vy * psi_dot - 2.0 * ml2 * psi_dot * theta_dot * s * c
+            + self.k_yp * u[0]
+            + self.k_yy * u[1];
+        State::new(
+            theta_dot,
+            pitch / self.pitch_inertia(),
+            psi_dot,
+            yaw / (self.i_y + ml2 * s * s),
+        )
     }
 
     /// `∂ẋ/∂x` at `(x, u)`.
     pub fn state_jacobian(&self, x: &State, u: &Input) -> StateJacobian {
         let (s, c) = x[0].sin_cos();
+        self.state_jacobian_at(x, u, s, c)
+    }
+
+    /// [`Params::state_jacobian`] with `sin θ`, `cos θ` given.
+    pub(crate) fn state_jacobian_at(&self, x: &State, u: &Input, s: f64, c: f64) -> StateJacobian {
         let (theta_dot, psi_dot) = (x[1], x[3]);
         let ml2 = self.ml2();
         let jp = self.pitch_inertia();
@@ -213,11 +231,32 @@ impl Params {
     }
 
     /// One classical RK4 step of length `dt` with `u` held constant (zero-order hold).
+    ///
+    /// The stages differ from `θ` by `δ = O(θ̇ dt)`: their sines and cosines come
+    /// from `sin θ`, `cos θ` by the angle-addition formulas with a short Taylor
+    /// series of `sin δ`, `cos δ` (exact to round-off for |δ| ≤ 1e-3), so a step
+    /// costs one `sin_cos` instead of four.
     pub fn rk4_step(&self, x: &State, u: &Input, dt: f64) -> State {
-        let k1 = self.dynamics(x, u);
-        let k2 = self.dynamics(&(x + k1 * (0.5 * dt)), u);
-        let k3 = self.dynamics(&(x + k2 * (0.5 * dt)), u);
-        let k4 = self.dynamics(&(x + k3 * dt), u);
+        let (s, c) = x[0].sin_cos();
+        self.rk4_step_at(x, u, dt, s, c)
+    }
+
+    /// [`Params::rk4_step`] with `sin θ`, `cos θ` of the initial state given.
+    pub(crate) fn rk4_step_at(&self, x: &State, u: &Input, dt: f64, s: f64, c: f64) -> State {
+        let at = |xs: &State| {
+            let d = xs[0] - x[0];
+            let (sd, cd) = if d.abs() <= 1e-3 {
+                let d2 = d * d;
+                (d * (1.0 - d2 / 6.0), 1.0 - d2 * (0.5 - d2 / 24.0))
+            } else {
+                d.sin_cos()
+            };
+            self.dynamics_at(xs, u, s * cd + c * sd, c * cd - s * sd)
+        };
+        let k1 = self.dynamics_at(x, u, s, c);
+        let k2 = at(&(x + k1 * (0.5 * dt)));
+        let k3 = at(&(x + k2 * (0.5 * dt)));
+        let k4 = at(&(x + k3 * dt));
         x + (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0)
     }
 }
@@ -340,5 +379,24 @@ mod tests {
         .unwrap_err();
         assert_eq!(err.name, "k_pp");
         assert!(Params::default().validate().is_ok());
+    }
+
+    #[test]
+    fn rk4_shortcut_agrees_with_direct_stage_evaluation() {
+        let p = heavy();
+        for (x, u) in states() {
+            for dt in [1e-4, 1e-3, 0.05] {
+                let k1 = p.dynamics(&x, &u);
+                let k2 = p.dynamics(&(x + k1 * (0.5 * dt)), &u);
+                let k3 = p.dynamics(&(x + k2 * (0.5 * dt)), &u);
+                let k4 = p.dynamics(&(x + k3 * dt), &u);
+                let direct = x + (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
+                let fast = p.rk4_step(&x, &u, dt);
+                assert!(
+                    (fast - direct).amax() <= 1e-14 * (1.0 + direct.amax()),
+                    "dt {dt}: {fast} vs {direct}"
+                );
+            }
+        }
     }
 }

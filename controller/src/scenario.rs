@@ -15,6 +15,7 @@ use crate::control::ControlConfig;
 use crate::ekf::{EkfConfig, Identify};
 use crate::fl_ekf::FlEkf;
 use crate::model::{Input, Params};
+use crate::monitor::IdState;
 use crate::reference::ReferencePair;
 
 /// Everything a closed-loop run depends on.
@@ -253,9 +254,11 @@ pub struct Row {
     pub psi_ref: f64,
     /// The measured (possibly noisy) `[θ, ψ]`.
     pub y: [f64; 2],
+    /// The identification monitor's verdict.
+    pub id_state: IdState,
 }
 
-pub const CSV_HEADER: &str = "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref";
+pub const CSV_HEADER: &str = "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref,id_state";
 
 impl Row {
     fn values(&self) -> [f64; 15] {
@@ -291,7 +294,7 @@ impl Row {
         for x in &v[1..] {
             write!(out, ",{x}")?;
         }
-        Ok(())
+        write!(out, ",{}", self.id_state)
     }
 }
 
@@ -309,6 +312,14 @@ pub struct Metrics {
     pub kyy_final: f64,
     pub kpp_true: f64,
     pub kyy_true: f64,
+    pub kpy_final: f64,
+    pub kyp_final: f64,
+    pub kpy_true: f64,
+    pub kyp_true: f64,
+    /// The identification monitor's last verdict.
+    pub id_state: IdState,
+    /// When the monitor last said *identified* (s of learning), if it did.
+    pub identified_at_s: Option<f64>,
     pub max_abs_vp: f64,
     pub max_abs_vy: f64,
     /// First time after which both gain estimates stay within 2 % of the truth.
@@ -423,6 +434,7 @@ pub fn run(
             theta_ref: r.pos[0],
             psi_ref: r.pos[1],
             y: [y[0], y[1]],
+            id_state: loop_.id_state(),
         };
         acc.add(&row, dt, out.control.saturated, out.control.regularised);
         sink(&row);
@@ -439,6 +451,7 @@ pub fn run(
 
     let rms = |sq: f64| (sq / acc.n_half.max(1) as f64).sqrt();
     let (kpp_final, kyy_final) = loop_.ekf.gains();
+    let gains = loop_.ekf.all_gains();
     Ok(Metrics {
         case: case.map(Case::number),
         duration_s: cfg.duration_s,
@@ -450,6 +463,12 @@ pub fn run(
         kyy_final,
         kpp_true: cfg.truth.k_pp,
         kyy_true: cfg.truth.k_yy,
+        kpy_final: gains.k_py,
+        kyp_final: gains.k_yp,
+        kpy_true: cfg.truth.k_py,
+        kyp_true: cfg.truth.k_yp,
+        id_state: loop_.id_state(),
+        identified_at_s: loop_.monitor.identified_at_s(),
         max_abs_vp: acc.max_vp,
         max_abs_vy: acc.max_vy,
         gain_settle_s: match acc.last_outside {

@@ -4,6 +4,7 @@
 use aero_sim_device::RigParams;
 use serde::{Deserialize, Serialize};
 
+use super::core::{LinkTiming, MAX_COMMAND_DELAY_SAMPLES};
 use crate::control::ControlConfig;
 use crate::ekf::EkfConfig;
 use crate::model::Params;
@@ -38,6 +39,26 @@ pub struct LinkConfig {
     pub link_lost_ms: u64,
     /// Reconnection back-off, doubling from the first to the second (ms).
     pub reconnect_backoff_ms: [u64; 2],
+    /// Samples between a command's answer and the period the rig applies it in, for
+    /// the estimator's prediction. Unset: 1, right for every link `aero run` drives
+    /// (the free-running devices, the built-in `sim` included, latch a command at the
+    /// next period boundary; so does the SPI bus). 0 is lockstep.
+    pub command_delay_samples: Option<usize>,
+}
+
+impl LinkConfig {
+    /// The default [`LinkConfig::command_delay_samples`]: free-running device.
+    pub const DEFAULT_COMMAND_DELAY_SAMPLES: usize = 1;
+
+    /// What the estimator needs to know of this link's timing.
+    pub fn timing(&self) -> LinkTiming {
+        LinkTiming {
+            sample_timeout_s: self.sample_timeout_ms / 1000.0,
+            command_delay_samples: self
+                .command_delay_samples
+                .unwrap_or(Self::DEFAULT_COMMAND_DELAY_SAMPLES),
+        }
+    }
 }
 
 impl Default for LinkConfig {
@@ -48,6 +69,7 @@ impl Default for LinkConfig {
             handshake_timeout_ms: 250,
             link_lost_ms: 500,
             reconnect_backoff_ms: [50, 2000],
+            command_delay_samples: None,
         }
     }
 }
@@ -186,6 +208,15 @@ impl DaemonConfig {
         if !(1..=600_000).contains(&lo) || hi < lo || hi > 600_000 {
             return Err(range(format!(
                 "link.reconnect_backoff_ms = [{lo}, {hi}] must satisfy 1 <= min <= max <= 600000"
+            )));
+        }
+        if let Some(d) = self
+            .link
+            .command_delay_samples
+            .filter(|d| *d > MAX_COMMAND_DELAY_SAMPLES)
+        {
+            return Err(range(format!(
+                "link.command_delay_samples = {d} is out of range [0, {MAX_COMMAND_DELAY_SAMPLES}]"
             )));
         }
         self.model

@@ -17,6 +17,7 @@ use crate::control::ControlConfig;
 use crate::ekf::EkfConfig;
 use crate::fl_ekf::FlEkf;
 use crate::model::{Input, Params};
+use crate::monitor::IdState;
 use crate::reference::{ReferencePair, Setpoint};
 
 /// Samples after arming during which a watchdog bit still set from before is
@@ -76,6 +77,8 @@ pub struct LoopRow {
     /// Cross-gain estimates (the model's when `ekf.identify` is not "all").
     pub kpy_hat: f64,
     pub kyp_hat: f64,
+    /// The identification monitor's verdict.
+    pub id_state: IdState,
     /// Voltages sent (V).
     pub vp: f64,
     pub vy: f64,
@@ -356,6 +359,7 @@ impl Core {
             kyy_hat: g.k_yy,
             kpy_hat: g.k_py,
             kyp_hat: g.k_yp,
+            id_state: self.fl.id_state(),
             vp: self.last_u[0],
             vy: self.last_u[1],
             theta_ref: r.pos[0],
@@ -591,5 +595,114 @@ mod tests {
         assert!((full.device_time_s() - gappy.device_time_s()).abs() < 1e-12);
         let (a, b) = (full.fl().ekf.state(), gappy.fl().ekf.state());
         assert!((a[0] - b[0]).abs() < 1e-3, "{a} vs {b}");
+    }
+
+    fn armed_core(timing: LinkTiming) -> Core {
+        let mut c = core();
+        c.set_link_timing(timing);
+        c.on_device_info(info());
+        c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        c.after_send();
+        c.arm(true, "test").unwrap().unwrap();
+        c
+    }
+
+    #[test]
+    fn a_gap_longer_than_the_timeout_is_never_predicted_across() {
+        let mut c = armed_core(LinkTiming::default());
+        for seq in 1..50 {
+            c.on_sample(&sample(seq, 3 * seq as i32, Status::empty()))
+                .unwrap();
+            c.after_send();
+        }
+        // One sample 0.5 s ahead (CRC-valid, timestamps consistent).
+        let out = c.on_sample(&sample(549, 40, Status::empty())).unwrap();
+        let t = out.transition.expect("a failsafe");
+        assert_eq!(t.to, SafetyState::Failsafe);
+        assert!(
+            t.reason.contains("no sensor sample for 500.0 ms"),
+            "{}",
+            t.reason
+        );
+        assert!(!out.command.enable);
+        // The estimate restarted at the measurement instead of 0.5 s of prediction.
+        let x = c.fl().ekf.state();
+        assert_eq!(x[0], info().pitch_rad(40));
+        assert_eq!(x[1], 0.0);
+        assert!(c.fl().ekf.health().is_ok());
+        // Disarmed, the same gap restarts the estimate without a transition.
+        let mut c = core();
+        c.on_device_info(info());
+        c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        c.after_send();
+        let out = c.on_sample(&sample(30, 9, Status::empty())).unwrap();
+        assert!(out.transition.is_none());
+        assert_eq!(c.fl().ekf.state()[0], info().pitch_rad(9));
+    }
+
+    #[test]
+    fn a_gap_within_the_timeout_is_predicted_in_nominal_steps() {
+        let mut c = armed_core(LinkTiming::default());
+        let mut reference = c.fl().ekf.clone();
+        reference.set_learning(true);
+        let held = c.on_sample(&sample(1, 5, Status::empty())).unwrap();
+        reference.update(&Vector2::new(info().pitch_rad(5), 0.0));
+        c.after_send();
+        let (vp, vy) = held.command.volts();
+        // Ten samples lost: 11 ms from sample 1 to sample 12, at the held voltage.
+        c.on_sample(&sample(12, 5, Status::empty())).unwrap();
+        reference.predict(&Input::new(vp, vy), 11e-3);
+        reference.update(&Vector2::new(info().pitch_rad(5), 0.0));
+        let (a, b) = (c.fl().ekf.augmented_state(), reference.augmented_state());
+        // The core predicted 1 ms then 10 ms; the reference 11 ms at once: both
+        // in 1 ms steps, so they agree to round-off.
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() <= 1e-9 * (1e-6 + y.abs()), "{a:?} vs {b:?}");
+        }
+    }
+
+    #[test]
+    fn the_prediction_uses_the_voltage_the_rig_applies_after_the_delay() {
+        for delay in [0, 1] {
+            let mut c = armed_core(LinkTiming {
+                command_delay_samples: delay,
+                ..LinkTiming::default()
+            });
+            let mut sent = vec![Input::zeros()];
+            for seq in 1..6 {
+                let out = c.on_sample(&sample(seq, 7, Status::empty())).unwrap();
+                let (vp, vy) = out.command.volts();
+                assert!(vp != 0.0, "armed, the law drives the rig");
+                sent.push(Input::new(vp, vy));
+                let mut expected = c.fl().ekf.clone();
+                expected.predict(&sent[sent.len() - 1 - delay], 1e-3);
+                c.after_send();
+                assert_eq!(
+                    c.fl().ekf.augmented_state(),
+                    expected.augmented_state(),
+                    "delay {delay}, sample {seq}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn link_config_defaults_to_one_sample_of_delay() {
+        use crate::daemon::config::DaemonConfig;
+        let cfg = DaemonConfig::default();
+        assert_eq!(cfg.link.timing().command_delay_samples, 1);
+        assert_eq!(cfg.link.timing().sample_timeout_s, 0.02);
+        let cfg = cfg
+            .overlay_toml("[link]\ncommand_delay_samples = 0\n")
+            .unwrap();
+        assert_eq!(cfg.link.timing().command_delay_samples, 0);
+        let err = cfg
+            .overlay_toml("[link]\ncommand_delay_samples = 9\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("link.command_delay_samples") && err.contains("[0, 4]"),
+            "{err}"
+        );
     }
 }

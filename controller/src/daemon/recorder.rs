@@ -14,7 +14,7 @@ const QUEUE: usize = 4096;
 
 /// The CSV header: `aero sim`'s columns (θ, ψ measured; their rates are not
 /// measured and left empty), then state and timing.
-pub const HEADER: &str = "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref,state,seq,status,trace_p,compute_us,turnaround_us";
+pub const HEADER: &str = "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref,state,seq,status,trace_p,compute_us,turnaround_us,id_state";
 
 /// One row plus the loop's timing for it.
 #[derive(Clone, Copy, Debug)]
@@ -105,12 +105,13 @@ fn write_row(w: &mut impl Write, r: &Record) -> std::io::Result<()> {
     let state = row.state.map_or("-".to_string(), |s| s.to_string());
     writeln!(
         w,
-        "{state},{},{},{},{:.3},{:.3}",
+        "{state},{},{},{},{:.3},{:.3},{}",
         row.seq,
         row.status_bits,
         row.trace_p,
         r.compute_ns as f64 / 1000.0,
-        r.turnaround_ns as f64 / 1000.0
+        r.turnaround_ns as f64 / 1000.0,
+        row.id_state
     )
 }
 

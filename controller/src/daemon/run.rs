@@ -51,6 +51,11 @@ pub struct RunSummary {
     pub device_time_s: f64,
     pub kpp_hat: f64,
     pub kyy_hat: f64,
+    pub kpy_hat: f64,
+    pub kyp_hat: f64,
+    /// The identification monitor's last verdict, and when it said identified.
+    pub id_state: crate::monitor::IdState,
+    pub identified_at_s: Option<f64>,
     pub transitions: u32,
     pub reconnects: u32,
     pub compute: Percentiles,
@@ -243,6 +248,7 @@ pub async fn run(
         cfg.reference.clone(),
         cfg.safety.pitch_envelope_deg,
     );
+    core.set_link_timing(cfg.link.timing());
     let mut compute = LatencyStats::default();
     let mut turnaround = LatencyStats::default();
     let mut phase = if link.is_some() {
@@ -491,13 +497,17 @@ pub async fn run(
         }
         None => (0, 0),
     };
-    let (kpp_hat, kyy_hat) = core.fl().ekf.gains();
+    let gains = core.fl().ekf.all_gains();
     Ok(RunSummary {
         state: core.state().to_string(),
         samples: core.samples(),
         device_time_s: core.device_time_s(),
-        kpp_hat,
-        kyy_hat,
+        kpp_hat: gains.k_pp,
+        kyy_hat: gains.k_yy,
+        kpy_hat: gains.k_py,
+        kyp_hat: gains.k_yp,
+        id_state: core.fl().id_state(),
+        identified_at_s: core.fl().monitor.identified_at_s(),
         transitions,
         reconnects,
         compute: compute.percentiles(),

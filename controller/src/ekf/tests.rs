@@ -363,8 +363,13 @@ fn augmented_jacobian_matches_central_differences() {
             }
             ekf.store_values();
             let xs = ekf.state();
-            let (a1, a3) =
-                ekf.jacobian_rows::<10>(&ekf.params(), ekf.friction_model().as_ref(), &xs, &u);
+            let (a1, a3) = ekf.jacobian_rows::<10>(
+                &ekf.params(),
+                ekf.friction_model().as_ref(),
+                &xs,
+                &u,
+                xs[0].sin_cos(),
+            );
             let base: Vec<f64> = ekf.augmented_state().to_vec();
             for col in 0..n {
                 let h = 1e-6 * (1.0 + base[col].abs()) * if col >= 4 { 1e-2 } else { 1.0 };
@@ -402,7 +407,7 @@ fn sparse_covariance_step_equals_the_dense_product() {
     let n = ekf.dim();
     let x = ekf.state();
     let u = Input::new(3.0, -1.0);
-    let (a1, a3) = ekf.jacobian_rows::<8>(&ekf.params(), None, &x, &u);
+    let (a1, a3) = ekf.jacobian_rows::<8>(&ekf.params(), None, &x, &u, x[0].sin_cos());
     let h = 1e-3;
     let mut f = DMatrix::<f64>::identity(n, n);
     f[(0, 1)] += h;
