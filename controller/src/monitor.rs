@@ -16,7 +16,8 @@
 //!   [`MIN_EXCITATION_V`] for [`LOW_EXCITATION_S`] (a constant reference: the gains
 //!   are unobservable and only hold), or an identified estimate drifts by more than
 //!   [`DRIFT_CHANGE`] over the window;
-//! - *learning* otherwise, and again once excitation returns after *lost*.
+//! - *learning* otherwise, and again after *lost* once the voltages vary and the
+//!   estimates move less than [`DRIFT_CHANGE`] over the window.
 //!
 //! The monitor advances only while the filter learns (armed): a held estimate is
 //! not evidence. With `ekf.identify = "none"` nothing is identified and the verdict
@@ -159,7 +160,7 @@ impl IdMonitor {
             _ if self.low_excitation_for >= LOW_EXCITATION_S => IdState::Lost,
             IdState::Identified if change > DRIFT_CHANGE => IdState::Lost,
             IdState::Identified => IdState::Identified,
-            IdState::Lost if !excited => IdState::Lost,
+            IdState::Lost if !excited || change > DRIFT_CHANGE => IdState::Lost,
             _ if self.converged_for >= HOLD_S => {
                 self.identified_at = Some(self.t);
                 IdState::Identified

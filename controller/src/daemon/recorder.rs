@@ -145,7 +145,9 @@ mod tests {
             rows[3][header.iter().position(|h| *h == "seq").unwrap()],
             "3"
         );
-        assert_eq!(rows[3][header.len() - 2], "1.500");
+        let compute = header.iter().position(|h| *h == "compute_us").unwrap();
+        assert_eq!(rows[3][compute], "1.500");
+        assert_eq!(rows[3][header.len() - 1], "learning");
         std::fs::remove_file(path).ok();
     }
 }
