@@ -130,10 +130,10 @@ impl IdMonitor {
         }
         self.t += dt;
         let a = (dt / EXCITATION_TAU_S).min(1.0);
-        for i in 0..2 {
-            let d = u[i] - self.mean_u[i];
-            self.mean_u[i] += a * d;
-            self.var_u[i] = (1.0 - a) * (self.var_u[i] + a * d * d);
+        for ((u, mean), var) in u.iter().zip(&mut self.mean_u).zip(&mut self.var_u) {
+            let d = u - *mean;
+            *mean += a * d;
+            *var = (1.0 - a) * (*var + a * d * d);
         }
         let excited = self.var_u.iter().all(|v| *v >= MIN_EXCITATION_V.powi(2));
         self.low_excitation_for = if excited {
