@@ -44,9 +44,14 @@ fn identify_and_compare(test: &str, link_args: &[&str], link_uri: impl Fn(&str) 
     let record = dir.join("run.csv");
     let duration = SECONDS.to_string();
     // Lockstep has no clock to keep: a generous timeout keeps a loaded machine's
-    // scheduling hiccups from ending the run (timeouts have their own tests).
+    // scheduling hiccups from ending the run (timeouts have their own tests). A
+    // lockstep device applies each command at once: no command delay to model.
     let run_cfg = dir.join("run.toml");
-    std::fs::write(&run_cfg, "[link]\nsample_timeout_ms = 500.0\n").unwrap();
+    std::fs::write(
+        &run_cfg,
+        "[link]\nsample_timeout_ms = 500.0\ncommand_delay_samples = 0\n",
+    )
+    .unwrap();
     let daemon = Proc::aero_run(
         &link_uri(&first),
         &[
