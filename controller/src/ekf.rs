@@ -636,12 +636,13 @@ impl Ekf {
             a1[j] = a[(1, j)];
             a3[j] = a[(3, j)];
         }
-        let jp = params.pitch_inertia();
+        let inv_jp = 1.0 / params.pitch_inertia();
         let jy = params.i_y + params.m * params.l_cm * params.l_cm * s * s;
+        let inv_jy = 1.0 / jy;
         if let Some(fr) = friction {
             let (dp, dy) = fr.rate_derivatives(x);
-            a1[1] += dp / jp;
-            a3[3] += dy / jy;
+            a1[1] += dp * inv_jp;
+            a3[3] += dy * inv_jy;
             // The friction torque divides by J_y(θ) too.
             let [_, ty] = fr.torques(x);
             let djy = 2.0 * params.m * params.l_cm * params.l_cm * s * c;
@@ -651,9 +652,9 @@ impl Ekf {
             let kind = self.kinds[i - 4];
             let g = param_sensitivity(kind, x, u, self.cfg.friction_epsilon);
             if kind.is_pitch() {
-                a1[i] = g / jp;
+                a1[i] = g * inv_jp;
             } else {
-                a3[i] = g / jy;
+                a3[i] = g * inv_jy;
             }
         }
         (a1, a3)
@@ -668,7 +669,8 @@ impl Ekf {
             self.nominal_dt
         };
         self.since_update = 0.0;
-        let r = [self.r_c[0] / dt, self.r_c[1] / dt];
+        let inv_dt = 1.0 / dt;
+        let r = [self.r_c[0] * inv_dt, self.r_c[1] * inv_dt];
         let residual = [y[0] - self.x[0], y[1] - self.x[2]];
         let (nis, ok) = match self.n {
             4 => self.update_n::<4>(residual, r),
@@ -694,7 +696,8 @@ impl Ekf {
         if !(det.is_finite() && det > 0.0) {
             return (f64::INFINITY, false);
         }
-        let (i00, i01, i11) = (s11 / det, -s01 / det, s00 / det);
+        let inv_det = 1.0 / det;
+        let (i00, i01, i11) = (s11 * inv_det, -s01 * inv_det, s00 * inv_det);
         let mut pht = [[0.0; 2]; MAX_STATES];
         let mut k = [[0.0; 2]; MAX_STATES];
         let gain_rows = if self.learning { N } else { 4 };

@@ -166,6 +166,11 @@ impl Params {
     /// [`Params::dynamics`] with `sin θ`, `cos θ` given: eqs. 7–10 written out
     /// so that one evaluation costs no transcendental function.
     fn dynamics_at(&self, x: &State, u: &Input, s: f64, c: f64) -> State {
+        self.dynamics_inv(x, u, s, c, 1.0 / self.pitch_inertia())
+    }
+
+    /// [`Params::dynamics_at`] with `1/J_p` given (RK4 reuses it over its stages).
+    fn dynamics_inv(&self, x: &State, u: &Input, s: f64, c: f64, inv_jp: f64) -> State {
         let ml2 = self.ml2();
         let (theta_dot, psi_dot) = (x[1], x[3]);
         let pitch = -self.d_vp * theta_dot + ml2 * psi_dot * psi_dot * s * c
@@ -177,7 +182,7 @@ impl Params {
             + self.k_yy * u[1];
         State::new(
             theta_dot,
-            pitch / self.pitch_inertia(),
+            pitch * inv_jp,
             psi_dot,
             yaw / (self.i_y + ml2 * s * s),
         )
@@ -193,14 +198,16 @@ impl Params {
     pub(crate) fn state_jacobian_at(&self, x: &State, u: &Input, s: f64, c: f64) -> StateJacobian {
         let (theta_dot, psi_dot) = (x[1], x[3]);
         let ml2 = self.ml2();
-        let jp = self.pitch_inertia();
-        let jy = self.i_y + ml2 * s * s;
+        // Reciprocals once: divisions are the slow part of this hot path.
+        let inv_jp = 1.0 / self.pitch_inertia();
+        let inv_jy = 1.0 / (self.i_y + ml2 * s * s);
         let cos2 = c * c - s * s;
         let sc = s * c;
 
-        let dth_dtheta = (ml2 * psi_dot * psi_dot * cos2 - self.m * self.g * self.l_cm * c) / jp;
-        let dth_dthetadot = -self.d_vp / jp;
-        let dth_dpsidot = 2.0 * ml2 * psi_dot * sc / jp;
+        let dth_dtheta =
+            (ml2 * psi_dot * psi_dot * cos2 - self.m * self.g * self.l_cm * c) * inv_jp;
+        let dth_dthetadot = -self.d_vp * inv_jp;
+        let dth_dpsidot = 2.0 * ml2 * psi_dot * sc * inv_jp;
 
         // ψ̈ = N / J_y(θ): the quotient rule brings in dJ_y/dθ = 2 m l² sinθ cosθ.
         let n = self.k_yy * u[1] + self.k_yp * u[0]
@@ -208,9 +215,9 @@ impl Params {
             - 2.0 * ml2 * psi_dot * theta_dot * sc;
         let dn_dtheta = -2.0 * ml2 * psi_dot * theta_dot * cos2;
         let djy_dtheta = 2.0 * ml2 * sc;
-        let dps_dtheta = (dn_dtheta * jy - n * djy_dtheta) / (jy * jy);
-        let dps_dthetadot = -2.0 * ml2 * psi_dot * sc / jy;
-        let dps_dpsidot = (-self.d_vy - 2.0 * ml2 * theta_dot * sc) / jy;
+        let dps_dtheta = (dn_dtheta - n * djy_dtheta * inv_jy) * inv_jy;
+        let dps_dthetadot = -2.0 * ml2 * psi_dot * sc * inv_jy;
+        let dps_dpsidot = (-self.d_vy - 2.0 * ml2 * theta_dot * sc) * inv_jy;
 
         #[rustfmt::skip]
         let j = StateJacobian::new(
@@ -243,6 +250,7 @@ impl Params {
 
     /// [`Params::rk4_step`] with `sin θ`, `cos θ` of the initial state given.
     pub(crate) fn rk4_step_at(&self, x: &State, u: &Input, dt: f64, s: f64, c: f64) -> State {
+        let inv_jp = 1.0 / self.pitch_inertia();
         let at = |xs: &State| {
             let d = xs[0] - x[0];
             let (sd, cd) = if d.abs() <= 1e-3 {
@@ -251,9 +259,9 @@ impl Params {
             } else {
                 d.sin_cos()
             };
-            self.dynamics_at(xs, u, s * cd + c * sd, c * cd - s * sd)
+            self.dynamics_inv(xs, u, s * cd + c * sd, c * cd - s * sd, inv_jp)
         };
-        let k1 = self.dynamics_at(x, u, s, c);
+        let k1 = self.dynamics_inv(x, u, s, c, inv_jp);
         let k2 = at(&(x + k1 * (0.5 * dt)));
         let k3 = at(&(x + k2 * (0.5 * dt)));
         let k4 = at(&(x + k3 * dt));

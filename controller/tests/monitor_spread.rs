@@ -11,14 +11,20 @@ use rand::{Rng, SeedableRng};
 #[test]
 #[ignore = "a measurement, not a check: about 20 s"]
 fn monitor_precision_over_a_spread_of_plants() {
-    let runs = 300;
+    let runs = 200;
     let mut rng = StdRng::seed_from_u64(13);
     let (mut identified, mut precise, mut rejected, mut failed) = (0, 0, 0, 0);
     let mut worst_identified: f64 = 0.0;
+    let mut at = Vec::new();
+    let mut all_err = Vec::new();
     for i in 0..runs {
         let mut cfg = Case::Identified.preset();
-        cfg.duration_s = 30.0;
+        cfg.duration_s = 60.0;
         cfg.seed = i;
+        // The design model's gains (Table 1) as the initial guess, as `aero run`
+        // starts: from the paper's 0.099 a 30 s run ends before identification.
+        cfg.model.k_pp = cfg.truth.k_pp;
+        cfg.model.k_yy = cfg.truth.k_yy;
         let t = &mut cfg.truth;
         loop {
             let base = Case::Identified.preset().truth;
@@ -45,8 +51,10 @@ fn monitor_precision_over_a_spread_of_plants() {
         let err = (m.kpp_final / m.kpp_true - 1.0)
             .abs()
             .max((m.kyy_final / m.kyy_true - 1.0).abs());
+        all_err.push(err);
         if m.id_state == IdState::Identified {
             identified += 1;
+            at.push(m.identified_at_s.unwrap_or(f64::NAN));
             precise += usize::from(err <= 0.02);
             worst_identified = worst_identified.max(err);
         }
@@ -56,5 +64,16 @@ fn monitor_precision_over_a_spread_of_plants() {
          of which within 2 %: {precise} ({:.1} %), worst {:.2} %",
         100.0 * precise as f64 / identified.max(1) as f64,
         100.0 * worst_identified
+    );
+    at.sort_by(f64::total_cmp);
+    all_err.sort_by(f64::total_cmp);
+    let q = |v: &[f64], p: f64| v.get(((v.len() as f64 - 1.0) * p) as usize).copied();
+    eprintln!(
+        "identified_at_s p50 {:?} p95 {:?}; final worst gain error (all runs) p50 {:?} p95 {:?} max {:?}",
+        q(&at, 0.5),
+        q(&at, 0.95),
+        q(&all_err, 0.5),
+        q(&all_err, 0.95),
+        all_err.last()
     );
 }
