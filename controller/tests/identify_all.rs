@@ -5,8 +5,8 @@ use aero_controller::scenario::{self, Case, Metrics};
 
 fn cross_off_plant(identify: Identify) -> Metrics {
     let mut cfg = Case::Identified.preset();
-    cfg.truth.k_py *= 1.2;
-    cfg.truth.k_yp *= 0.8;
+    cfg.rig.truth.k_py *= 1.2;
+    cfg.rig.truth.k_yp *= 0.8;
     cfg.ekf.identify = identify;
     scenario::run(&cfg, None, |_| {}, |_| {}).unwrap()
 }

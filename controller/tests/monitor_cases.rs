@@ -7,7 +7,7 @@ use aero_controller::scenario::{self, Case, GAIN_SETTLE_TOLERANCE};
 #[test]
 fn case2_says_identified_late_enough_and_soon_enough() {
     let cfg = Case::Identified.preset();
-    let truth = (cfg.truth.k_pp, cfg.truth.k_yy);
+    let truth = (cfg.rig.truth.k_pp, cfg.rig.truth.k_yy);
     let mut first_identified = None;
     let mut worst_error_when_identified: f64 = 0.0;
     let m = scenario::run(

@@ -20,14 +20,14 @@ fn monitor_precision_over_a_spread_of_plants() {
     for i in 0..runs {
         let mut cfg = Case::Identified.preset();
         cfg.duration_s = 60.0;
-        cfg.seed = i;
+        cfg.rig.device.seed = i;
         // The design model's gains (Table 1) as the initial guess, as `aero run`
         // starts: from the paper's 0.099 a 30 s run ends before identification.
-        cfg.model.k_pp = cfg.truth.k_pp;
-        cfg.model.k_yy = cfg.truth.k_yy;
-        let t = &mut cfg.truth;
+        cfg.model.k_pp = cfg.rig.truth.k_pp;
+        cfg.model.k_yy = cfg.rig.truth.k_yy;
+        let t = &mut cfg.rig.truth;
         loop {
-            let base = Case::Identified.preset().truth;
+            let base = Case::Identified.preset().rig.truth;
             *t = base;
             t.k_pp *= rng.random_range(0.5..2.0);
             t.k_yy *= rng.random_range(0.5..2.0);
@@ -42,7 +42,7 @@ fn monitor_precision_over_a_spread_of_plants() {
             }
             rejected += 1;
         }
-        cfg.noise.angle_std_rad = rng.random_range(0.0..0.002);
+        cfg.rig.effects.angle_noise_std = rng.random_range(0.0..0.002);
         let m = scenario::run(&cfg, None, |_| {}, |_| {}).unwrap();
         if !m.all_finite {
             failed += 1;
