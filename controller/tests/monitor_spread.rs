@@ -1,6 +1,6 @@
 //! A small Monte Carlo of the identification monitor's precision over random
-//! plants (the truth spread of issue 13, without the device effects, which
-//! `aero sim` does not model yet). Not a CI test: run it by hand,
+//! plants (issue 13's default spread: truth and device effects). Not a CI test:
+//! run it by hand,
 //! `cargo test -p aero-controller --test monitor_spread -- --ignored --nocapture`.
 
 use aero_controller::monitor::IdState;
@@ -43,6 +43,9 @@ fn monitor_precision_over_a_spread_of_plants() {
             rejected += 1;
         }
         cfg.rig.effects.angle_noise_std = rng.random_range(0.0..0.002);
+        cfg.rig.effects.friction_nm = rng.random_range(0.0..0.003);
+        cfg.rig.effects.motor_lag_s = rng.random_range(0.0..0.03);
+        cfg.rig.effects.quantize = rng.random_bool(0.5);
         let m = scenario::run(&cfg, None, |_| {}, |_| {}).unwrap();
         if !m.all_finite {
             failed += 1;
