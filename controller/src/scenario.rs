@@ -13,8 +13,9 @@ use serde::{Deserialize, Serialize};
 use crate::control::ControlConfig;
 use crate::daemon::config::SafetyConfig;
 use crate::daemon::core::{AUTO_ARM_AFTER_SAMPLES, Core, Skip};
-use crate::ekf::EkfConfig;
+use crate::ekf::{EkfConfig, Identify};
 use crate::model::Params;
+use crate::monitor::IdState;
 use crate::reference::ReferencePair;
 
 /// Everything a closed-loop run depends on.
@@ -92,7 +93,7 @@ impl Case {
     pub fn preset(self) -> ScenarioConfig {
         let mut cfg = ScenarioConfig::default();
         match self {
-            Case::FixedWrongGains => cfg.ekf.identify = false,
+            Case::FixedWrongGains => cfg.ekf.identify = Identify::None,
             Case::Identified => {}
             Case::IdentifiedNoisy => cfg.rig.effects.angle_noise_std = 0.01,
         }
@@ -206,9 +207,11 @@ pub struct Row {
     pub psi_ref: f64,
     /// The measured (possibly noisy) `[θ, ψ]`.
     pub y: [f64; 2],
+    /// The identification monitor's verdict.
+    pub id_state: IdState,
 }
 
-pub const CSV_HEADER: &str = "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref";
+pub const CSV_HEADER: &str = "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref,id_state";
 
 impl Row {
     fn values(&self) -> [f64; 15] {
@@ -244,7 +247,7 @@ impl Row {
         for x in &v[1..] {
             write!(out, ",{x}")?;
         }
-        Ok(())
+        write!(out, ",{}", self.id_state)
     }
 }
 
@@ -262,6 +265,14 @@ pub struct Metrics {
     pub kyy_final: f64,
     pub kpp_true: f64,
     pub kyy_true: f64,
+    pub kpy_final: f64,
+    pub kyp_final: f64,
+    pub kpy_true: f64,
+    pub kyp_true: f64,
+    /// The identification monitor's last verdict.
+    pub id_state: IdState,
+    /// When the monitor last said *identified* (s of learning), if it did.
+    pub identified_at_s: Option<f64>,
     pub max_abs_vp: f64,
     pub max_abs_vy: f64,
     /// First time after which both gain estimates stay within 2 % of the truth.
@@ -386,6 +397,7 @@ pub fn run(
                             theta_ref: r.theta_ref,
                             psi_ref: r.psi_ref,
                             y: r.y,
+                            id_state: r.id_state,
                         };
                         acc.add(&row, dt, r.saturated, r.regularised);
                         sink(&row);
@@ -431,6 +443,7 @@ pub fn run(
 
     let rms = |sq: f64| (sq / acc.n_half.max(1) as f64).sqrt();
     let (kpp_final, kyy_final) = core.fl().ekf.gains();
+    let gains = core.fl().ekf.all_gains();
     Ok(Metrics {
         case: case.map(Case::number),
         duration_s: cfg.duration_s,
@@ -442,6 +455,12 @@ pub fn run(
         kyy_final,
         kpp_true: cfg.rig.truth.k_pp,
         kyy_true: cfg.rig.truth.k_yy,
+        kpy_final: gains.k_py,
+        kyp_final: gains.k_yp,
+        kpy_true: cfg.rig.truth.k_py,
+        kyp_true: cfg.rig.truth.k_yp,
+        id_state: core.fl().id_state(),
+        identified_at_s: core.fl().monitor.identified_at_s(),
         max_abs_vp: acc.max_vp,
         max_abs_vy: acc.max_vy,
         gain_settle_s: match acc.last_outside {
@@ -487,7 +506,11 @@ mod tests {
         let c1 = Case::FixedWrongGains.preset();
         let c2 = Case::Identified.preset();
         let c3 = Case::IdentifiedNoisy.preset();
-        assert!(!c1.ekf.identify && c2.ekf.identify && c3.ekf.identify);
+        assert_eq!(c1.ekf.identify, Identify::None);
+        assert_eq!(
+            (c2.ekf.identify, c3.ekf.identify),
+            (Identify::Direct, Identify::Direct)
+        );
         assert_eq!(c3.rig.effects.angle_noise_std, 0.01);
         assert_eq!(c2.rig.effects.angle_noise_std, 0.0);
         for c in [&c1, &c2, &c3] {
@@ -521,7 +544,7 @@ mod tests {
             "untouched keys keep the preset"
         );
         assert_eq!(cfg.ekf.r_diag, [1.0, 2.0]);
-        assert!(cfg.ekf.identify);
+        assert_eq!(cfg.ekf.identify, Identify::Direct);
         assert!(matches!(
             cfg.reference.yaw,
             Reference::SmoothStep { to: 0.2, .. }

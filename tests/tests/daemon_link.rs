@@ -42,12 +42,13 @@ fn identify_and_compare(test: &str, link_args: &[&str], link_uri: impl Fn(&str) 
     let record = dir.join("run.csv");
     let duration = SECONDS.to_string();
     // Lockstep has no clock to keep: a generous timeout keeps a loaded machine's
-    // scheduling hiccups from ending the run (timeouts have their own tests).
+    // scheduling hiccups from ending the run (timeouts have their own tests). A
+    // lockstep device applies each command at once: no command delay to model.
     let run_cfg = dir.join("run.toml");
     std::fs::write(
         &run_cfg,
         format!(
-            "{}[link]\nsample_timeout_ms = 2000.0\nlink_lost_ms = 5000\n",
+            "{}[link]\nsample_timeout_ms = 2000.0\nlink_lost_ms = 5000\ncommand_delay_samples = 0\n",
             case_settings(0.019)
         ),
     )

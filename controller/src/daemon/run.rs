@@ -53,6 +53,11 @@ pub struct RunSummary {
     pub device_time_s: f64,
     pub kpp_hat: f64,
     pub kyy_hat: f64,
+    pub kpy_hat: f64,
+    pub kyp_hat: f64,
+    /// The identification monitor's last verdict, and when it said identified.
+    pub id_state: crate::monitor::IdState,
+    pub identified_at_s: Option<f64>,
     pub transitions: u32,
     pub reconnects: u32,
     pub compute: Percentiles,
@@ -313,13 +318,14 @@ impl Daemon {
         events: mpsc::Sender<Event>,
         recorder: Option<Recorder>,
     ) -> Self {
-        let core = Core::new(
+        let mut core = Core::new(
             cfg.model,
             cfg.controller,
             cfg.ekf,
             cfg.reference.clone(),
             cfg.safety.pitch_envelope_deg,
         );
+        core.set_link_timing(cfg.link.timing());
         Daemon {
             supervisor: LinkSupervisor::new(&cfg.link),
             config_path: opts.config_path.clone(),
@@ -638,13 +644,17 @@ impl Daemon {
         };
         let totals = self.closed_totals;
         let core = &self.core;
-        let (kpp_hat, kyy_hat) = core.fl().ekf.gains();
+        let gains = core.fl().ekf.all_gains();
         Ok(RunSummary {
             state: core.state().to_string(),
             samples: core.samples(),
             device_time_s: core.device_time_s(),
-            kpp_hat,
-            kyy_hat,
+            kpp_hat: gains.k_pp,
+            kyy_hat: gains.k_yy,
+            kpy_hat: gains.k_py,
+            kyp_hat: gains.k_yp,
+            id_state: core.fl().id_state(),
+            identified_at_s: core.fl().monitor.identified_at_s(),
             transitions: self.transitions,
             reconnects: self.reconnects,
             compute: self.compute.percentiles(),
