@@ -8,6 +8,7 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::daemon::config::DaemonConfig;
+use crate::daemon::realtime::{self, RealtimeArgs};
 use crate::daemon::run::{self, RunOptions};
 use crate::figure;
 use crate::scenario::{self, Case, Metrics};
@@ -204,6 +205,8 @@ pub struct RunArgs {
     /// No live status line, even on a terminal.
     #[arg(long)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub realtime: RealtimeArgs,
 }
 
 /// Builds the daemon's config from the file and the flags (flags win).
@@ -285,8 +288,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         .enable_all()
         .thread_name("aero-aux")
         .build()?;
+    // After the auxiliary runtime exists, so that only this (the control) thread
+    // becomes real-time; threads it starts later reset to the normal policy.
+    let realtime = realtime::apply(&args.realtime.config())?;
     let opts = RunOptions {
         aux: aux.handle().clone(),
+        realtime,
         config: cfg,
         config_path: args.config.clone(),
         arm: args.arm || on_sim,

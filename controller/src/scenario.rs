@@ -131,10 +131,18 @@ impl Case {
 /// A configuration that cannot be run.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
+    // Not `#[from]` (which would make it the source as well): a chain printed
+    // with `{:#}` would repeat the TOML error's message.
     #[error("config is not valid TOML or has a wrong key: {0}")]
-    Toml(#[from] toml::de::Error),
+    Toml(toml::de::Error),
     #[error("{0}")]
     Range(String),
+}
+
+impl From<toml::de::Error> for ConfigError {
+    fn from(e: toml::de::Error) -> Self {
+        ConfigError::Toml(e)
+    }
 }
 
 impl ScenarioConfig {

@@ -69,6 +69,8 @@ use crate::wire::{Sent, Wire, WireCounters};
 /// Highest sample rate accepted (Hz). The timer has 1 ms resolution; above 1 kHz the
 /// device still keeps its rate on average, in bursts.
 pub const MAX_RATE_HZ: f64 = 10_000.0;
+/// The longest command watchdog accepted (ms): a minute without commands is a dead host.
+pub const MAX_WATCHDOG_MS: u64 = 60_000;
 
 /// Heartbeats per second (docs/protocol.md).
 pub const HEARTBEAT_HZ: f64 = 10.0;
@@ -137,8 +139,11 @@ impl DeviceConfig {
                 self.rate_hz
             ));
         }
-        if self.watchdog_ms == 0 {
-            return bad("watchdog must be at least 1 ms".into());
+        if !(1..=MAX_WATCHDOG_MS).contains(&self.watchdog_ms) {
+            return bad(format!(
+                "watchdog {} ms must be between 1 and {MAX_WATCHDOG_MS} ms",
+                self.watchdog_ms
+            ));
         }
         if self.pitch_counts_per_rev == 0 || self.yaw_counts_per_rev == 0 {
             return bad("encoder counts per revolution must not be 0".into());

@@ -42,6 +42,10 @@ pub struct FaultConfigError {
 }
 
 impl FaultConfig {
+    /// The longest `delay` accepted: beyond it the link is simply dead, and a
+    /// deadline `now + delay` must stay representable.
+    pub const MAX_DELAY: Duration = Duration::from_secs(10);
+
     /// Checks fractions and times.
     pub fn validate(&self) -> Result<(), FaultConfigError> {
         let fraction = |field, x: f64| {
@@ -68,6 +72,12 @@ impl FaultConfig {
         time("stall_at", self.stall_at)?;
         time("stall_for", Some(self.stall_for))?;
         time("reboot_at", self.reboot_at)?;
+        if self.delay > Self::MAX_DELAY {
+            return Err(FaultConfigError {
+                field: "delay",
+                reason: "must be at most 10 s",
+            });
+        }
         Ok(())
     }
 }

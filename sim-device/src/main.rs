@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+use aero_bridge::realtime::{self, RealtimeArgs};
 use aero_bridge::rig::link::{DEFAULT_BAUD, Link, LinkUri};
 use aero_sim_device::effects::{CoulombFriction, GyroModel, MotorLag, PitchStops};
 use aero_sim_device::{DeviceConfig, Effects, FaultConfig, RigParams, Wire, serve_wire};
@@ -128,6 +129,9 @@ struct Cli {
     /// Reboot at this device time (s): sequence numbers, clock, session and encoder zero reset.
     #[arg(long, value_name = "S")]
     reboot_at: Option<f64>,
+
+    #[command(flatten)]
+    realtime: RealtimeArgs,
 }
 
 impl Cli {
@@ -186,18 +190,22 @@ impl Cli {
                 bail!("{flag} {f} must be a fraction between 0 and 1");
             }
         }
-        if !(self.delay_ms.is_finite() && self.delay_ms >= 0.0) {
-            bail!(
-                "--delay-ms {} must be a number of milliseconds ≥ 0",
-                self.delay_ms
-            );
-        }
+        let delay = Duration::try_from_secs_f64(self.delay_ms / 1e3)
+            .ok()
+            .filter(|d| *d <= FaultConfig::MAX_DELAY)
+            .with_context(|| {
+                format!(
+                    "--delay-ms {:?} must be a number of milliseconds from 0 to {}",
+                    self.delay_ms,
+                    FaultConfig::MAX_DELAY.as_millis()
+                )
+            })?;
         let faults = FaultConfig {
             drop_rx: self.drop_rx,
             drop_tx: self.drop_tx,
             corrupt_rx: self.corrupt,
             corrupt_tx: self.corrupt,
-            delay: Duration::from_secs_f64(self.delay_ms / 1e3),
+            delay,
             stall_at: self.stall_at,
             stall_for: self.stall_for,
             reboot_at: self.reboot_at,
@@ -297,8 +305,9 @@ fn main() -> ExitCode {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .init();
-    let runtime = match tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
+    // One thread runs the device (its clock, the link, the physics), so that
+    // --realtime makes exactly that thread SCHED_FIFO.
+    let runtime = match tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
     {
@@ -308,6 +317,13 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    match realtime::apply(&cli.realtime.config()) {
+        Ok(r) => r.log(),
+        Err(e) => {
+            eprintln!("aero-sim-device: error: {e}");
+            return ExitCode::FAILURE;
+        }
+    }
     match runtime.block_on(run(cli)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

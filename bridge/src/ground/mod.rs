@@ -65,7 +65,7 @@ pub enum GroundError {
     UnknownParam(String),
     #[error("parameter name '{0}' is longer than 16 characters")]
     BadParamName(String),
-    #[error("{0}")]
+    #[error(transparent)]
     Io(#[from] std::io::Error),
     #[error("link error: {0}")]
     Link(String),

@@ -128,7 +128,9 @@ impl Default for MavlinkConfig {
 /// A configuration that cannot be used, naming the key.
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonConfigError {
-    #[error("{0}")]
+    // Transparent: with `#[from]` the TOML error is also the source, and a chain
+    // printed with `{:#}` would repeat it.
+    #[error(transparent)]
     Toml(#[from] toml::de::Error),
     #[error("{0}")]
     Range(String),
@@ -140,6 +142,20 @@ fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Daemo
     } else {
         Err(DaemonConfigError::Range(format!(
             "{key} = {v} is out of range [{lo}, {hi}]{unit}"
+        )))
+    }
+}
+
+/// The slowest stream rate accepted (Hz); below it a period no longer fits a
+/// `Duration` sensibly (1e-30 Hz would overflow it). 0 turns the stream off.
+pub const MIN_STREAM_HZ: f64 = 0.01;
+
+fn rate_or_off(key: &str, v: f64, hi: f64) -> Result<(), DaemonConfigError> {
+    if v == 0.0 || (v.is_finite() && (MIN_STREAM_HZ..=hi).contains(&v)) {
+        Ok(())
+    } else {
+        Err(DaemonConfigError::Range(format!(
+            "{key} = {v} must be 0 (off) or in [{MIN_STREAM_HZ}, {hi}] Hz"
         )))
     }
 }
@@ -215,19 +231,11 @@ impl DaemonConfig {
         if self.mavlink.sysid == 0 {
             return Err(range("mavlink.sysid = 0 is out of range [1, 255]".into()));
         }
-        in_range(
-            "mavlink.attitude_hz",
-            self.mavlink.attitude_hz,
-            0.0,
-            500.0,
-            " Hz",
-        )?;
-        in_range(
+        rate_or_off("mavlink.attitude_hz", self.mavlink.attitude_hz, 500.0)?;
+        rate_or_off(
             "mavlink.named_values_hz",
             self.mavlink.named_values_hz,
-            0.0,
             100.0,
-            " Hz",
         )?;
         Ok(())
     }
@@ -265,5 +273,12 @@ mod tests {
         assert_eq!(cfg.link.uri, "udp:127.0.0.1:9000");
         assert_eq!(cfg.controller.k2, 9.0);
         assert_eq!(cfg.controller.k1, 1.7);
+        // A rate whose period overflows a Duration is refused, not passed on.
+        let err = cfg
+            .overlay_toml("[mavlink]\nattitude_hz = 1e-30\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("mavlink.attitude_hz"), "{err}");
+        assert!(cfg.overlay_toml("[mavlink]\nattitude_hz = 0\n").is_ok());
     }
 }

@@ -6,11 +6,13 @@
 //! - [`run`]: the async shell (link, handshake, reconnection, requests, hand-offs).
 //! - [`config`], [`params`]: the tunables, from TOML and as MAVLink parameters.
 //! - [`recorder`], [`status`], [`latency`]: what the loop hands off without waiting.
+//! - [`realtime`]: `SCHED_FIFO`, locked memory and pinning for the control thread.
 
 pub mod config;
 pub mod core;
 pub mod latency;
 pub mod params;
+pub mod realtime;
 pub mod recorder;
 pub mod run;
 pub mod safety;

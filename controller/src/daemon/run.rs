@@ -41,6 +41,8 @@ pub struct RunOptions {
     /// current-thread runtime there keeps its wake-ups on one thread (see
     /// README, "Speed").
     pub aux: tokio::runtime::Handle,
+    /// What real-time scheduling the caller got for this thread (shown and summarised).
+    pub realtime: super::realtime::RealtimeReport,
 }
 
 /// What the run did, printed on exit.
@@ -64,6 +66,7 @@ pub struct RunSummary {
     pub records_written: u64,
     pub records_dropped: u64,
     pub last_fault: Option<String>,
+    pub realtime: super::realtime::RealtimeReport,
 }
 
 impl std::fmt::Display for RunSummary {
@@ -107,6 +110,9 @@ impl std::fmt::Display for RunSummary {
         }
         if let Some(fault) = &self.last_fault {
             write!(f, "\n  last fault: {fault}")?;
+        }
+        if self.realtime.requested || self.realtime.cpu.is_some() {
+            write!(f, "\n  real-time: {}", self.realtime)?;
         }
         Ok(())
     }
@@ -233,7 +239,8 @@ pub async fn run(
     });
     let status_task = opts.status_line.then(|| {
         let rx = mav_end.telemetry.subscribe();
-        opts.aux.spawn(super::status::status_line(rx))
+        opts.aux
+            .spawn(super::status::status_line(rx, opts.realtime.tag()))
     });
 
     let mut core = Core::new(
@@ -511,6 +518,7 @@ pub async fn run(
         records_written,
         records_dropped,
         last_fault: core.safety().last_fault().map(|f| f.to_string()),
+        realtime: opts.realtime,
     })
 }
 

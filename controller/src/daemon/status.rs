@@ -7,14 +7,16 @@ use std::time::Duration;
 use aero_bridge::mav::{Telemetry, VehicleState};
 use tokio::sync::watch;
 
-pub fn format_status(t: &Telemetry) -> String {
+/// `realtime` is the scheduling tag (`RT 50`, `no RT`, or empty when not asked for).
+pub fn format_status(t: &Telemetry, realtime: &str) -> String {
     let state = match t.state {
         VehicleState::Disarmed => "DISARMED",
         VehicleState::Armed => "ARMED   ",
         VehicleState::Failsafe => "FAILSAFE",
     };
+    let sep = if realtime.is_empty() { "" } else { " " };
     format!(
-        "{state} t {:7.1}s  θ {:+7.4} (ref {:+7.4})  ψ {:+7.4} (ref {:+7.4}) rad  k̂pp {:.5} k̂yy {:.5}  V {:+6.2} {:+6.2}  p99 {:.1} µs",
+        "{state}{sep}{realtime} t {:7.1}s  θ {:+7.4} (ref {:+7.4})  ψ {:+7.4} (ref {:+7.4}) rad  k̂pp {:.5} k̂yy {:.5}  V {:+6.2} {:+6.2}  p99 {:.1} µs",
         t.t_s,
         t.theta,
         t.theta_ref,
@@ -29,13 +31,13 @@ pub fn format_status(t: &Telemetry) -> String {
 }
 
 /// Redraws the status line five times a second until aborted.
-pub async fn status_line(mut rx: watch::Receiver<Telemetry>) {
+pub async fn status_line(mut rx: watch::Receiver<Telemetry>, realtime: String) {
     let mut tick = tokio::time::interval(Duration::from_millis(200));
     loop {
         tick.tick().await;
         let t = *rx.borrow_and_update();
         let mut err = std::io::stderr().lock();
-        let _ = write!(err, "\r\x1b[2K{}", format_status(&t));
+        let _ = write!(err, "\r\x1b[2K{}", format_status(&t, &realtime));
         let _ = err.flush();
     }
 }
