@@ -7,6 +7,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use aero_bridge::rig::link::LinkUri;
+
 use crate::daemon::config::DaemonConfig;
 use crate::daemon::realtime::{self, RealtimeArgs};
 use crate::daemon::run::{self, RunOptions};
@@ -187,6 +189,10 @@ pub struct RunArgs {
     /// Stop after this much device time (s).
     #[arg(long, allow_negative_numbers = true)]
     pub duration: Option<f64>,
+    /// Exit with an error if no rig has answered after S seconds (link.connect_timeout_s;
+    /// default: keep trying, e.g. for a USB adapter plugged in later).
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub link_timeout: Option<f64>,
     /// Write the per-sample log to this CSV file.
     #[arg(long, value_name = "FILE.csv")]
     pub record: Option<PathBuf>,
@@ -220,14 +226,15 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
             .with_context(|| format!("in config file {}", p.display()))?;
     }
     let mut overlay = toml::Table::new();
-    if let Some(link) = &args.link {
-        overlay.insert(
-            "link".into(),
-            toml::Value::Table(toml::Table::from_iter([(
-                "uri".to_string(),
-                toml::Value::String(link.clone()),
-            )])),
-        );
+    let mut link = toml::Table::new();
+    if let Some(uri) = &args.link {
+        link.insert("uri".into(), toml::Value::String(uri.clone()));
+    }
+    if let Some(s) = args.link_timeout {
+        link.insert("connect_timeout_s".into(), toml::Value::Float(s));
+    }
+    if !link.is_empty() {
+        overlay.insert("link".into(), toml::Value::Table(link));
     }
     if let Some(r) = &args.reference {
         let table: toml::Table = toml::from_str(r).context("--reference is not TOML")?;
@@ -277,9 +284,26 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
     Ok(cfg)
 }
 
+/// A host name that does not resolve is a typo, not a rig that is late: an error
+/// now rather than retries for ever. (A missing serial device is retried.)
+fn check_resolves(uri: &str) -> anyhow::Result<()> {
+    use std::net::ToSocketAddrs;
+    if let Ok(LinkUri::Udp { host, port }) = uri.parse::<LinkUri>() {
+        let found = (host.as_str(), port)
+            .to_socket_addrs()
+            .with_context(|| format!("link {uri}: cannot resolve host `{host}`"))?;
+        anyhow::ensure!(
+            found.count() > 0,
+            "link {uri}: host `{host}` has no address"
+        );
+    }
+    Ok(())
+}
+
 /// `aero run`: the daemon until Ctrl-C, SIGTERM or `--duration`.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let cfg = run_config(&args)?;
+    check_resolves(&cfg.link.uri)?;
     let on_sim = cfg.link.uri == "sim";
     // The control loop gets the main thread's current-thread runtime to itself;
     // MAVLink, the built-in rig and logging run on one auxiliary worker.

@@ -38,6 +38,9 @@ pub struct LinkConfig {
     pub link_lost_ms: u64,
     /// Reconnection back-off, doubling from the first to the second (ms).
     pub reconnect_backoff_ms: [u64; 2],
+    /// Give up (an error) if no rig has answered this long after start (s); 0 waits
+    /// for ever, as for a USB adapter plugged in later.
+    pub connect_timeout_s: f64,
 }
 
 impl Default for LinkConfig {
@@ -48,6 +51,7 @@ impl Default for LinkConfig {
             handshake_timeout_ms: 250,
             link_lost_ms: 500,
             reconnect_backoff_ms: [50, 2000],
+            connect_timeout_s: 0.0,
         }
     }
 }
@@ -146,6 +150,9 @@ fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Daemo
     }
 }
 
+/// The longest `link.connect_timeout_s` (a day); 0 means no limit.
+pub const MAX_CONNECT_TIMEOUT_S: f64 = 86_400.0;
+
 /// The slowest stream rate accepted (Hz); below it a period no longer fits a
 /// `Duration` sensibly (1e-30 Hz would overflow it). 0 turns the stream off.
 pub const MIN_STREAM_HZ: f64 = 0.01;
@@ -204,6 +211,13 @@ impl DaemonConfig {
                 "link.reconnect_backoff_ms = [{lo}, {hi}] must satisfy 1 <= min <= max <= 600000"
             )));
         }
+        in_range(
+            "link.connect_timeout_s",
+            self.link.connect_timeout_s,
+            0.0,
+            MAX_CONNECT_TIMEOUT_S,
+            " s (0 = wait for ever)",
+        )?;
         self.model
             .validate()
             .map_err(|e| range(format!("model.{e}")))?;

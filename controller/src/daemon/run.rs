@@ -121,6 +121,8 @@ impl std::fmt::Display for RunSummary {
 /// Publish a MAVLink snapshot every this many samples (200 Hz at 1 kHz: more
 /// than any stream needs).
 const SNAPSHOT_EVERY: u64 = 5;
+/// At most one "cannot open" line per this long while the rig is missing.
+const OPEN_WARN_EVERY: Duration = Duration::from_secs(5);
 /// Samples after the handshake before arming by itself: the filter has seen the rig.
 const AUTO_ARM_AFTER: u64 = 20;
 
@@ -268,6 +270,7 @@ pub async fn run(
     let mut auto_arm = opts.arm;
     let mut snapshot = Telemetry::default();
     let started = Instant::now();
+    let mut open_warned: Option<Instant> = None;
     let is_mem = link.is_some();
     if let Some(l) = link.as_mut() {
         l.send(&Message::Hello(Hello::default())).await?;
@@ -412,6 +415,10 @@ pub async fn run(
                 }
             }
             _ = sleep_until(deadline) => {
+                let give_up = Duration::try_from_secs_f64(cfg.link.connect_timeout_s).ok().filter(|t| !t.is_zero());
+                if core.device_info().is_none() && give_up.is_some_and(|t| started.elapsed() >= t) {
+                    anyhow::bail!("no rig answered on {} within {} s (link.connect_timeout_s, --link-timeout)", cfg.link.uri, cfg.link.connect_timeout_s);
+                }
                 match phase {
                     Phase::Closed => {
                         match Link::connect(&uri).await {
@@ -426,7 +433,11 @@ pub async fn run(
                                 phase = Phase::Handshake(Instant::now());
                             }
                             Err(e) => {
-                                let _ = events_tx.try_send(Event::Warn(format!("cannot open {}: {e}; retrying in {} ms", cfg.link.uri, backoff.as_millis())));
+                                // A USB adapter may appear late: say so every few seconds, not at every try.
+                                if open_warned.is_none_or(|t: Instant| t.elapsed() >= OPEN_WARN_EVERY) {
+                                    open_warned = Some(Instant::now());
+                                    let _ = events_tx.try_send(Event::Warn(format!("{e}; retrying")));
+                                }
                                 retry_at = Instant::now() + backoff;
                                 backoff = (backoff * 2).min(Duration::from_millis(cfg.link.reconnect_backoff_ms[1]));
                             }
