@@ -43,6 +43,8 @@ const DAEMON_KEYS: &[&str] = &[
     "mavlink.sysid",
     "mavlink.endpoints",
     "mavlink.attitude_hz",
+    "mavlink.named_values_hz",
+    "link.connect_timeout_s",
     "controller.k4",
     "ekf.p0_diag",
     "reference.pitch.shape",
@@ -54,6 +56,7 @@ const VALUES: &[&str] = &[
     "-1",
     "1e308",
     "-1e308",
+    "1e-30",
     "nan",
     "inf",
     "-inf",
@@ -113,8 +116,17 @@ proptest! {
     #[test]
     fn daemon_config_never_panics(p in pairs(DAEMON_KEYS)) {
         let text = doc(&p);
-        if let Err(e) = DaemonConfig::default().overlay_toml(&text) {
-            prop_assert!(!e.to_string().is_empty());
+        match DaemonConfig::default().overlay_toml(&text) {
+            // Accepted means usable: the vehicle turns each stream rate into a period.
+            Ok(cfg) => {
+                for hz in [cfg.mavlink.attitude_hz, cfg.mavlink.named_values_hz] {
+                    prop_assert!(
+                        hz == 0.0 || std::time::Duration::try_from_secs_f32(1.0 / hz as f32).is_ok(),
+                        "{text}"
+                    );
+                }
+            }
+            Err(e) => prop_assert!(!e.to_string().is_empty()),
         }
     }
 
