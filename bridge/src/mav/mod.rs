@@ -158,6 +158,26 @@ pub struct MavVehicle {
     tasks: Vec<JoinHandle<()>>,
     local: Vec<Option<SocketAddr>>,
     tlog: Option<tlog::TlogSink>,
+    /// For [`MavVehicle::injector`]; weak so that the inbound side still closes
+    /// when every endpoint is gone.
+    inject: mpsc::WeakSender<transport::Inbound>,
+}
+
+/// Hands datagrams to a running vehicle as if an endpoint had received them: the
+/// inbound handler without a socket, for fuzzing and tests.
+#[derive(Clone)]
+pub struct Injector(mpsc::Sender<transport::Inbound>);
+
+impl Injector {
+    /// Splits `datagram` into MAVLink frames as a UDP endpoint does and queues
+    /// them; returns how many were queued (a full queue drops, never waits).
+    pub fn datagram(&self, datagram: &[u8]) -> usize {
+        let mut n = 0;
+        frame::split_datagram(datagram, |frame| {
+            n += usize::from(self.0.try_send(transport::Inbound { frame }).is_ok());
+        });
+        n
+    }
 }
 
 impl MavVehicle {
@@ -203,6 +223,7 @@ impl MavVehicle {
             tasks,
             local,
             tlog,
+            inject: in_tx.downgrade(),
         })
     }
 
@@ -213,6 +234,11 @@ impl MavVehicle {
 
     pub fn counters(&self) -> Arc<VehicleCounters> {
         self.counters.clone()
+    }
+
+    /// A way in that bypasses the endpoints (see [`Injector`]).
+    pub fn injector(&self) -> Option<Injector> {
+        self.inject.upgrade().map(Injector)
     }
 
     /// Serves the ground until `shutdown` completes or the daemon drops its
