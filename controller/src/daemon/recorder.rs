@@ -14,7 +14,7 @@ const QUEUE: usize = 4096;
 
 /// The CSV header: `aero sim`'s columns (θ, ψ measured; their rates are not
 /// measured and left empty), then state and timing.
-pub const HEADER: &str = "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref,state,seq,status,trace_p,compute_us,turnaround_us";
+pub const HEADER: &str = "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref,state,seq,status,trace_p,compute_us,turnaround_us,received_us";
 
 /// One row plus the loop's timing for it.
 #[derive(Clone, Copy, Debug)]
@@ -22,6 +22,9 @@ pub struct Record {
     pub row: LoopRow,
     pub compute_ns: u64,
     pub turnaround_ns: u64,
+    /// When the sample arrived, on the host's monotonic clock since the run began:
+    /// against `t` (the device's clock) it shows how late the loop ran.
+    pub received_ns: u64,
 }
 
 pub struct Recorder {
@@ -105,12 +108,13 @@ fn write_row(w: &mut impl Write, r: &Record) -> std::io::Result<()> {
     let state = row.state.map_or("-".to_string(), |s| s.to_string());
     writeln!(
         w,
-        "{state},{},{},{},{:.3},{:.3}",
+        "{state},{},{},{},{:.3},{:.3},{:.3}",
         row.seq,
         row.status_bits,
         row.trace_p,
         r.compute_ns as f64 / 1000.0,
-        r.turnaround_ns as f64 / 1000.0
+        r.turnaround_ns as f64 / 1000.0,
+        r.received_ns as f64 / 1000.0
     )
 }
 
@@ -131,6 +135,7 @@ mod tests {
                 },
                 compute_ns: 1500,
                 turnaround_ns: 2500,
+                received_ns: 1_000_000 + u64::from(i) * 1_000_000,
             });
         }
         assert_eq!(rec.finish().unwrap(), 10);
@@ -144,7 +149,9 @@ mod tests {
             rows[3][header.iter().position(|h| *h == "seq").unwrap()],
             "3"
         );
-        assert_eq!(rows[3][header.len() - 2], "1.500");
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        assert_eq!(rows[3][col("compute_us")], "1.500");
+        assert_eq!(rows[3][col("received_us")], "4000.000");
         std::fs::remove_file(path).ok();
     }
 }

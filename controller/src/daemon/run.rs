@@ -365,6 +365,7 @@ pub async fn run(
                                 row: out.row,
                                 compute_ns: (computed - now).as_nanos() as u64,
                                 turnaround_ns: (done - now).as_nanos() as u64,
+                                received_ns: (now - started).as_nanos() as u64,
                             });
                         }
                         if core.samples().is_multiple_of(SNAPSHOT_EVERY) {
