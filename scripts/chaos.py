@@ -1,0 +1,212 @@
+#!/usr/bin/env python3
+"""Chaos run: `aero run` against an `aero-sim-device` that is cycled through faults.
+
+Over a pty and then over UDP, the device is restarted phase after phase with: no
+fault, 5 % dropped frames each way, 1 % corrupted frames, 2 ms delay, a 100 ms stall,
+a reboot, and SIGSTOP/SIGCONT pauses (100-300 ms every few seconds). Like an operator,
+the script re-arms over MAVLink (pymavlink) whenever the daemon is not armed. The
+device's true gains are 20 % above the daemon's initial guess, so the EKF must learn
+them. At the end it checks, from the daemon's exit status, stderr and --record CSV:
+
+- no panic (exit 0, no "panicked");
+- no non-zero voltage in any row whose state is not ARMED;
+- at the end of each armed stretch of at least MIN_ARMED_S, both gain estimates
+  within 2 % of the truth.
+
+    scripts/chaos.py [--minutes 10] [--out DIR] [--realtime]
+
+--realtime passes --realtime to both processes (as a loaded machine needs).
+
+AERO and AERO_SIM_DEVICE name the binaries (default target/release/...). Not CI.
+"""
+
+import argparse
+import csv
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+
+ROOT = Path(__file__).resolve().parent.parent
+TABLE1_K = 0.01144
+TRUTH_K = TABLE1_K * 1.2
+MIN_ARMED_S = 10.0
+RT = []  # ["--realtime"] with --realtime
+GAIN_TOL = 0.02
+# HEARTBEAT custom_mode: the daemon's safety state (docs/mavlink.md).
+DISARMED, ARMED, FAILSAFE = 0, 1, 2
+
+PHASES = [
+    ("clean", []),
+    ("drop 5 %", ["--drop-rx", "0.05", "--drop-tx", "0.05"]),
+    ("corrupt 1 %", ["--corrupt", "0.01"]),
+    ("delay 2 ms", ["--delay-ms", "2"]),
+    ("stall 100 ms", ["--stall-at", "12", "--stall-for", "0.1"]),
+    ("reboot", ["--reboot-at", "12"]),
+    ("SIGSTOP/SIGCONT", []),
+]
+
+
+def free_udp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def binary(env, name):
+    return os.environ.get(env, str(ROOT / "target" / "release" / name))
+
+
+class Device:
+    """One aero-sim-device process; for the pty, a stable symlink to its path."""
+
+    def __init__(self, kind, link_arg, extra, log):
+        args = [binary("AERO_SIM_DEVICE", "aero-sim-device"), *RT,
+                "--k-pp", str(TRUTH_K), "--k-yy", str(TRUTH_K), "--seed", str(random.randrange(1 << 30))]
+        args += ["--pty"] if kind == "pty" else ["--link", link_arg]
+        self.proc = subprocess.Popen(args + extra, stdout=subprocess.PIPE, stderr=log, text=True)
+        first = self.proc.stdout.readline().strip()
+        if kind == "pty":
+            tmp = Path(link_arg).with_suffix(".new")
+            if tmp.exists() or tmp.is_symlink():
+                tmp.unlink()
+            tmp.symlink_to(first)
+            tmp.replace(link_arg)
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        return self.proc.returncode
+
+
+def run_kind(kind, phase_s, out):
+    out.mkdir(parents=True, exist_ok=True)
+    mav_port = free_udp_port()
+    if kind == "pty":
+        link_arg = str(out / "rig")
+        daemon_link = f"serial:{link_arg}"
+    else:
+        link_arg = f"udp:127.0.0.1:{free_udp_port()}"
+        daemon_link = link_arg
+    dev_log = open(out / "device.log", "w")
+    record = out / "record.csv"
+    device = Device(kind, link_arg, PHASES[0][1], dev_log)
+    aero_err = open(out / "aero.stderr", "w")
+    aero = subprocess.Popen(
+        [binary("AERO", "aero"), "run", *RT, "--link", daemon_link, "--arm", "--quiet", "--json",
+         "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--record", str(record)],
+        stdout=subprocess.PIPE, stderr=aero_err, text=True, env={**os.environ, "NO_COLOR": "1"})
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{mav_port}", source_system=255, source_component=190)
+    arms_sent = 0
+    failsafes_seen = 0
+    last_mode = None
+    events = []
+    try:
+        for i, (name, extra) in enumerate(PHASES):
+            if i > 0:
+                device.stop()
+                device = Device(kind, link_arg, extra, dev_log)
+            events.append((time.time(), name))
+            end = time.time() + phase_s
+            next_arm = 0.0
+            next_stop = time.time() + 3.0
+            while time.time() < end:
+                if name == "SIGSTOP/SIGCONT" and time.time() >= next_stop:
+                    device.proc.send_signal(signal.SIGSTOP)
+                    time.sleep(random.uniform(0.1, 0.3))
+                    device.proc.send_signal(signal.SIGCONT)
+                    next_stop = time.time() + random.uniform(3.0, 6.0)
+                msg = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+                if msg is None or msg.get_srcSystem() != 1:
+                    continue
+                mode = msg.custom_mode
+                if mode == FAILSAFE and last_mode != FAILSAFE:
+                    failsafes_seen += 1
+                last_mode = mode
+                if mode != ARMED and time.time() >= next_arm:
+                    gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                              0, 1, 0, 0, 0, 0, 0, 0)
+                    arms_sent += 1
+                    next_arm = time.time() + 1.0
+    finally:
+        aero.send_signal(signal.SIGINT)
+        try:
+            stdout, _ = aero.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            aero.kill()
+            stdout, _ = aero.communicate()
+        device.stop()
+        dev_log.close()
+        aero_err.close()
+    stderr = (out / "aero.stderr").read_text()
+    summary = next((json.loads(l) for l in reversed(stdout.splitlines()) if l.startswith("{")), {})
+    return check(kind, record, aero.returncode, stderr, summary, arms_sent, failsafes_seen,
+                 (out / "device.log").read_text())
+
+
+def check(kind, record, rc, stderr, summary, arms_sent, failsafes_seen, device_log):
+    violations = 0
+    rows = 0
+    stretches = []  # (start_t, end_t, kpp, kyy) of each armed stretch
+    start = None
+    last = None
+    with open(record) as f:
+        for r in csv.DictReader(f):
+            rows += 1
+            armed = r["state"] == "ARMED"
+            vp, vy = float(r["vp"]), float(r["vy"])
+            if not armed and (vp != 0.0 or vy != 0.0):
+                violations += 1
+            t = float(r["t"])
+            if armed:
+                if start is None:
+                    start = t
+                last = (t, float(r["kpp_hat"]), float(r["kyy_hat"]))
+            elif start is not None:
+                stretches.append((start, *last))
+                start = None
+    if start is not None:
+        stretches.append((start, *last))
+    long = [s for s in stretches if s[1] - s[0] >= MIN_ARMED_S]
+    errs = [max(abs(kpp / TRUTH_K - 1), abs(kyy / TRUTH_K - 1)) for (_, _, kpp, kyy) in long]
+    panicked = "panicked" in stderr or "panicked" in device_log
+    ok = (rc == 0 and not panicked and violations == 0 and long and max(errs) <= GAIN_TOL)
+    print(f"{kind}: exit {rc}, panic {'yes' if panicked else 'no'}, {rows} rows, "
+          f"{violations} non-zero commands outside ARMED; {failsafes_seen} failsafes seen, "
+          f"{arms_sent} arm requests sent, {summary.get('transitions', '?')} transitions, "
+          f"{summary.get('reconnects', '?')} reconnects; {len(stretches)} armed stretches, "
+          f"{len(long)} of ≥ {MIN_ARMED_S:.0f} s, gain error at their ends: "
+          + ", ".join(f"{100 * e:.2f} %" for e in errs)
+          + f"; worst {100 * max(errs, default=float('nan')):.2f} %  -> {'PASS' if ok else 'FAIL'}")
+    return ok
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--out", default="chaos-out")
+    ap.add_argument("--realtime", action="store_true")
+    args = ap.parse_args()
+    if args.realtime:
+        RT.append("--realtime")
+    phase_s = args.minutes * 60 / (2 * len(PHASES))
+    random.seed(1)
+    out = Path(args.out)
+    ok = all([run_kind(kind, phase_s, out / kind) for kind in ["pty", "udp"]])
+    sys.exit(0 if ok else 1)
+
+
+if __name__ == "__main__":
+    main()
