@@ -138,3 +138,26 @@ fn bad_flags_are_refused_with_a_reason() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read config file"));
 }
+
+#[test]
+fn a_config_error_is_printed_once() {
+    let dir = tmp("config-once");
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[link]\nuri = 3\n").unwrap();
+    for sub in ["run", "sim"] {
+        let mut args = vec![sub, "--config", bad.to_str().unwrap()];
+        if sub == "sim" {
+            args.extend(["--case", "1"]);
+        }
+        let out = aero(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{sub}: {err}");
+        // The TOML error names the key; a chain that repeats its source says it twice.
+        let key = if sub == "run" {
+            "link.uri"
+        } else {
+            "unknown field `link`"
+        };
+        assert_eq!(err.matches(key).count(), 1, "aero {sub}: {err}");
+    }
+}
