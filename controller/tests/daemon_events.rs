@@ -40,6 +40,7 @@ fn start(arm: bool) -> Daemon {
         record: None,
         status_line: false,
         aux: tokio::runtime::Handle::current(),
+        realtime: Default::default(),
     };
     let source = RigSource::Links {
         links: rx,

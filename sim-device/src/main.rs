@@ -5,6 +5,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use aero_bridge::realtime::{self, RealtimeArgs};
 use aero_bridge::rig::link::{DEFAULT_BAUD, Link, LinkUri};
 use aero_sim_device::effects::{DEFAULT_COULOMB_NM, DEFAULT_MOTOR_TAU_S};
 use aero_sim_device::{RigConfig, Wire, serve_wire};
@@ -129,6 +130,9 @@ struct Cli {
     /// Reboot at this device time (s): sequence numbers, clock, session and encoder zero reset.
     #[arg(long, value_name = "S")]
     reboot_at: Option<f64>,
+
+    #[command(flatten)]
+    realtime: RealtimeArgs,
 }
 
 /// The flag that sets a `[rig]` key, for error messages.
@@ -321,8 +325,9 @@ fn main() -> ExitCode {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .init();
-    let runtime = match tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
+    // One thread runs the device (its clock, the link, the physics), so that
+    // --realtime makes exactly that thread SCHED_FIFO.
+    let runtime = match tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
     {
@@ -332,6 +337,13 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    match realtime::apply(&cli.realtime.config()) {
+        Ok(r) => r.log(),
+        Err(e) => {
+            eprintln!("aero-sim-device: error: {e}");
+            return ExitCode::FAILURE;
+        }
+    }
     match runtime.block_on(run(cli)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

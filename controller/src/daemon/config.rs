@@ -62,6 +62,9 @@ pub struct LinkConfig {
     pub link_lost_ms: u64,
     /// Reconnection back-off, doubling from the first to the second (ms).
     pub reconnect_backoff_ms: [u64; 2],
+    /// Give up (an error) if no rig has answered this long after start (s); 0 waits
+    /// for ever, as for a USB adapter plugged in later.
+    pub connect_timeout_s: f64,
     /// Samples between a command's answer and the period the rig applies it in, for
     /// the estimator's prediction. Unset: 1, right for every link `aero run` drives
     /// (the free-running devices, the built-in `sim` included, latch a command at the
@@ -93,6 +96,7 @@ impl Default for LinkConfig {
             link_lost_ms: 500,
             reconnect_backoff_ms: [50, 2000],
             command_delay_samples: None,
+            connect_timeout_s: 0.0,
         }
     }
 }
@@ -165,7 +169,9 @@ const MOVED: &[(&str, &str)] = &[(
 /// A configuration that cannot be used, naming the key.
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonConfigError {
-    #[error("{0}")]
+    // Transparent: with `#[from]` the TOML error is also the source, and a chain
+    // printed with `{:#}` would repeat it.
+    #[error(transparent)]
     Toml(#[from] toml::de::Error),
     #[error("{0}")]
     Range(String),
@@ -177,6 +183,23 @@ fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Daemo
     } else {
         Err(DaemonConfigError::Range(format!(
             "{key} = {v} is out of range [{lo}, {hi}]{unit}"
+        )))
+    }
+}
+
+/// The longest `link.connect_timeout_s` (a day); 0 means no limit.
+pub const MAX_CONNECT_TIMEOUT_S: f64 = 86_400.0;
+
+/// The slowest stream rate accepted (Hz); below it a period no longer fits a
+/// `Duration` sensibly (1e-30 Hz would overflow it). 0 turns the stream off.
+pub const MIN_STREAM_HZ: f64 = 0.01;
+
+fn rate_or_off(key: &str, v: f64, hi: f64) -> Result<(), DaemonConfigError> {
+    if v == 0.0 || (v.is_finite() && (MIN_STREAM_HZ..=hi).contains(&v)) {
+        Ok(())
+    } else {
+        Err(DaemonConfigError::Range(format!(
+            "{key} = {v} must be 0 (off) or in [{MIN_STREAM_HZ}, {hi}] Hz"
         )))
     }
 }
@@ -235,6 +258,13 @@ impl DaemonConfig {
                 "link.command_delay_samples = {d} is out of range [0, {MAX_COMMAND_DELAY_SAMPLES}]"
             )));
         }
+        in_range(
+            "link.connect_timeout_s",
+            self.link.connect_timeout_s,
+            0.0,
+            MAX_CONNECT_TIMEOUT_S,
+            " s (0 = wait for ever)",
+        )?;
         self.model
             .validate()
             .map_err(|e| range(format!("model.{e}")))?;
@@ -246,19 +276,11 @@ impl DaemonConfig {
         if self.mavlink.sysid == 0 {
             return Err(range("mavlink.sysid = 0 is out of range [1, 255]".into()));
         }
-        in_range(
-            "mavlink.attitude_hz",
-            self.mavlink.attitude_hz,
-            0.0,
-            500.0,
-            " Hz",
-        )?;
-        in_range(
+        rate_or_off("mavlink.attitude_hz", self.mavlink.attitude_hz, 500.0)?;
+        rate_or_off(
             "mavlink.named_values_hz",
             self.mavlink.named_values_hz,
-            0.0,
             100.0,
-            " Hz",
         )?;
         Ok(())
     }
@@ -296,5 +318,12 @@ mod tests {
         assert_eq!(cfg.link.uri, "udp:127.0.0.1:9000");
         assert_eq!(cfg.controller.k2, 9.0);
         assert_eq!(cfg.controller.k1, 1.7);
+        // A rate whose period overflows a Duration is refused, not passed on.
+        let err = cfg
+            .overlay_toml("[mavlink]\nattitude_hz = 1e-30\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("mavlink.attitude_hz"), "{err}");
+        assert!(cfg.overlay_toml("[mavlink]\nattitude_hz = 0\n").is_ok());
     }
 }

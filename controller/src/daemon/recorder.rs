@@ -18,6 +18,9 @@ pub struct Record {
     pub row: LoopRow,
     pub compute_ns: u64,
     pub turnaround_ns: u64,
+    /// When the sample arrived, on the host's monotonic clock since the run began:
+    /// against `t` (the device's clock) it shows how late the loop ran.
+    pub received_ns: u64,
 }
 
 /// A line of the file; its field names are the header: `aero sim`'s columns (θ, ψ
@@ -46,6 +49,7 @@ struct CsvRow {
     compute_us: f64,
     turnaround_us: f64,
     id_state: &'static str,
+    received_us: f64,
 }
 
 impl From<&Record> for CsvRow {
@@ -75,6 +79,7 @@ impl From<&Record> for CsvRow {
             compute_us: r.compute_ns as f64 / 1000.0,
             turnaround_us: r.turnaround_ns as f64 / 1000.0,
             id_state: row.id_state.name(),
+            received_us: r.received_ns as f64 / 1000.0,
         }
     }
 }
@@ -153,6 +158,7 @@ mod tests {
                 },
                 compute_ns: 1500,
                 turnaround_ns: 2500,
+                received_ns: 1_000_000 + u64::from(i) * 1_000_000,
             });
         }
         assert_eq!(rec.finish().unwrap(), 10);
@@ -170,6 +176,7 @@ mod tests {
         assert_eq!(&rows[3][col("theta_dot")], "", "not measured");
         assert_eq!(rows[3][col("compute_us")].parse::<f64>().unwrap(), 1.5);
         assert_eq!(&rows[3][col("id_state")], "learning");
+        assert_eq!(rows[3][col("received_us")].parse::<f64>().unwrap(), 4000.0);
         std::fs::remove_file(path).ok();
     }
 }

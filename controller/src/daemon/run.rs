@@ -43,6 +43,8 @@ pub struct RunOptions {
     /// current-thread runtime there keeps its wake-ups on one thread (see
     /// README, "Speed").
     pub aux: tokio::runtime::Handle,
+    /// What real-time scheduling the caller got for this thread (shown and summarised).
+    pub realtime: super::realtime::RealtimeReport,
 }
 
 /// What the run did, printed on exit.
@@ -71,6 +73,7 @@ pub struct RunSummary {
     pub records_written: u64,
     pub records_dropped: u64,
     pub last_fault: Option<String>,
+    pub realtime: super::realtime::RealtimeReport,
 }
 
 impl std::fmt::Display for RunSummary {
@@ -115,6 +118,9 @@ impl std::fmt::Display for RunSummary {
         if let Some(fault) = &self.last_fault {
             write!(f, "\n  last fault: {fault}")?;
         }
+        if self.realtime.requested || self.realtime.cpu.is_some() {
+            write!(f, "\n  real-time: {}", self.realtime)?;
+        }
         Ok(())
     }
 }
@@ -122,6 +128,8 @@ impl std::fmt::Display for RunSummary {
 /// Publish a MAVLink snapshot every this many samples (200 Hz at 1 kHz: more
 /// than any stream needs).
 const SNAPSHOT_EVERY: u64 = 5;
+/// At most one "cannot open" line per this long while the rig is missing.
+const OPEN_WARN_EVERY: Duration = Duration::from_secs(5);
 
 fn vehicle_state(s: SafetyState) -> VehicleState {
     match s {
@@ -228,7 +236,8 @@ pub async fn run_on(
     });
     let status_task = opts.status_line.then(|| {
         let rx = mav_end.telemetry.subscribe();
-        opts.aux.spawn(super::status::status_line(rx))
+        opts.aux
+            .spawn(super::status::status_line(rx, opts.realtime.tag()))
     });
 
     let mut daemon = Daemon::new(cfg, &opts, source, mav_end, events, recorder);
@@ -307,6 +316,11 @@ struct Daemon {
     recorder: Option<Recorder>,
     events: mpsc::Sender<Event>,
     mav: DaemonEnd,
+    realtime: super::realtime::RealtimeReport,
+    /// Why the run stopped as a failure (`link.connect_timeout_s`).
+    gave_up: Option<String>,
+    /// When the last "cannot open" line was logged.
+    open_warned: Option<Instant>,
 }
 
 impl Daemon {
@@ -345,6 +359,9 @@ impl Daemon {
             recorder,
             events,
             mav,
+            realtime: opts.realtime.clone(),
+            gave_up: None,
+            open_warned: None,
             cfg,
         }
     }
@@ -375,6 +392,9 @@ impl Daemon {
                 }
             };
             if flow == Flow::Stop {
+                if let Some(why) = self.gave_up.take() {
+                    anyhow::bail!(why);
+                }
                 return Ok(());
             }
         }
@@ -436,6 +456,7 @@ impl Daemon {
                 row: out.row,
                 compute_ns: (computed - now).as_nanos() as u64,
                 turnaround_ns: (done - now).as_nanos() as u64,
+                received_ns: (now - self.started).as_nanos() as u64,
             });
         }
         if self.core.samples().is_multiple_of(SNAPSHOT_EVERY) {
@@ -495,6 +516,16 @@ impl Daemon {
 
     async fn on_deadline(&mut self) -> Flow {
         let now = Instant::now();
+        let limit = Duration::try_from_secs_f64(self.cfg.link.connect_timeout_s)
+            .ok()
+            .filter(|t| !t.is_zero());
+        if self.core.device_info().is_none() && limit.is_some_and(|t| now - self.started >= t) {
+            self.gave_up = Some(format!(
+                "no rig answered on {} within {} s (link.connect_timeout_s, --link-timeout)",
+                self.cfg.link.uri, self.cfg.link.connect_timeout_s
+            ));
+            return Flow::Stop;
+        }
         match self.supervisor.on_deadline(now) {
             Due::Open => self.open_link().await,
             Due::Hello { still_asking_every } => {
@@ -534,11 +565,14 @@ impl Daemon {
                 self.hello().await;
             }
             Err(e) => {
-                self.event(Event::Warn(format!(
-                    "cannot open {}: {e}; retrying in {} ms",
-                    self.cfg.link.uri,
-                    self.supervisor.backoff().as_millis()
-                )));
+                // A USB adapter may appear late: say so every few seconds, not at every try.
+                if self
+                    .open_warned
+                    .is_none_or(|t: Instant| now - t >= OPEN_WARN_EVERY)
+                {
+                    self.open_warned = Some(now);
+                    self.event(Event::Warn(format!("{e}; retrying")));
+                }
                 self.supervisor.open_failed(now);
             }
         }
@@ -668,6 +702,7 @@ impl Daemon {
             records_written,
             records_dropped,
             last_fault: core.safety().last_fault().map(|f| f.to_string()),
+            realtime: self.realtime,
         })
     }
 }
