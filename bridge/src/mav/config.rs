@@ -12,10 +12,13 @@ use super::MavError;
 /// `udpout:127.0.0.1:14550` (QGroundControl's default port), no signing, no tlog.
 #[derive(Debug, Clone)]
 pub struct VehicleConfig {
-    /// MAVLink system id of the vehicle (1..=254; 255 is conventionally a GCS).
+    /// MAVLink system id of the vehicle, in [`SYSID_RANGE`] (0 is broadcast,
+    /// 251–255 are ground stations' by convention; 255 is QGC's own).
     pub sysid: u8,
-    /// MAVLink component id (1 = autopilot, what QGC follows).
+    /// MAVLink component id: must be [`COMPID`] (QGC follows the autopilot only).
     pub compid: u8,
+    /// AUTOPILOT_VERSION `uid`: 0 (unknown) or a real device id, never made up.
+    pub uid: u64,
     /// Connection strings, all served at once; see [`Endpoint::parse`].
     pub endpoints: Vec<String>,
     /// MAVLink 2 signing key. With a key, every frame sent is signed and unsigned or
@@ -29,18 +32,28 @@ pub struct VehicleConfig {
     /// How long the daemon may take to answer a [`super::Request`] before the
     /// ground station is told it failed.
     pub request_timeout: Duration,
+    /// A refusal is explained by STATUSTEXT at most once per subject (parameter,
+    /// command) in this long; the PARAM_VALUE / COMMAND_ACK outcome is always sent.
+    pub refusal_quiet: Duration,
 }
+
+/// Vehicle system ids accepted.
+pub const SYSID_RANGE: std::ops::RangeInclusive<u8> = 1..=250;
+/// The only component id accepted: the autopilot's.
+pub const COMPID: u8 = 1;
 
 impl Default for VehicleConfig {
     fn default() -> Self {
         Self {
             sysid: 1,
-            compid: 1,
+            compid: COMPID,
+            uid: 0,
             endpoints: vec!["udpout:127.0.0.1:14550".to_owned()],
             signing_key: None,
             tlog: None,
             rates: StreamRates::default(),
             request_timeout: Duration::from_secs(2),
+            refusal_quiet: Duration::from_secs(5),
         }
     }
 }
@@ -56,6 +69,8 @@ pub struct StreamRates {
     pub named_values_hz: f32,
     /// SYS_STATUS (rig-link error and drop rates, loop load).
     pub sys_status_hz: f32,
+    /// SYSTEM_TIME (clients align logs with it).
+    pub system_time_hz: f32,
 }
 
 impl Default for StreamRates {
@@ -65,6 +80,7 @@ impl Default for StreamRates {
             attitude_hz: 50.0,
             named_values_hz: 10.0,
             sys_status_hz: 2.0,
+            system_time_hz: 1.0,
         }
     }
 }
@@ -172,11 +188,12 @@ pub fn parse_signing_key(bytes: &[u8]) -> Result<[u8; 32], MavError> {
 
 impl VehicleConfig {
     pub(crate) fn validate(&self) -> Result<Vec<Endpoint>, MavError> {
-        if self.sysid == 0 {
-            return Err(MavError::BadConfig("sysid 0 is the broadcast id".into()));
-        }
-        if self.compid == 0 {
-            return Err(MavError::BadConfig("compid 0 is the broadcast id".into()));
+        check_ids(self.sysid, self.compid).map_err(MavError::BadConfig)?;
+        let hb = self.rates.heartbeat_hz;
+        if hb < 1.0 / super::streams::MAX_HEARTBEAT_INTERVAL_S {
+            return Err(MavError::BadConfig(format!(
+                "heartbeat rate {hb} Hz under 1 Hz: ground stations declare the link lost after 3.5 s"
+            )));
         }
         if self.endpoints.is_empty() {
             return Err(MavError::BadConfig("no MAVLink endpoint".into()));
@@ -186,6 +203,7 @@ impl VehicleConfig {
             ("attitude", self.rates.attitude_hz),
             ("named values", self.rates.named_values_hz),
             ("sys_status", self.rates.sys_status_hz),
+            ("system_time", self.rates.system_time_hz),
         ] {
             if !(0.0..=super::streams::MAX_RATE_HZ).contains(&hz) {
                 return Err(MavError::BadConfig(format!(
@@ -198,9 +216,50 @@ impl VehicleConfig {
     }
 }
 
+/// Checks a vehicle's ids; the error names the id and why (for config validation too).
+pub fn check_ids(sysid: u8, compid: u8) -> Result<(), String> {
+    if !SYSID_RANGE.contains(&sysid) {
+        return Err(format!(
+            "sysid = {sysid} is out of range [{}, {}] (0 is broadcast, 251-255 belong to ground stations)",
+            SYSID_RANGE.start(),
+            SYSID_RANGE.end()
+        ));
+    }
+    if compid != COMPID {
+        return Err(format!(
+            "compid = {compid} must be {COMPID}: ground stations follow the autopilot component only"
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ids_and_heartbeat_rate_are_enforced() {
+        let ok = VehicleConfig::default();
+        assert!(ok.validate().is_ok());
+        for (sysid, compid, what) in [
+            (0, 1, "sysid"),
+            (255, 1, "sysid"),
+            (251, 1, "sysid"),
+            (1, 2, "compid"),
+            (1, 0, "compid"),
+        ] {
+            let c = VehicleConfig {
+                sysid,
+                compid,
+                ..VehicleConfig::default()
+            };
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(what), "{sysid}/{compid}: {e}");
+        }
+        let mut c = VehicleConfig::default();
+        c.rates.heartbeat_hz = 0.2;
+        assert!(c.validate().unwrap_err().to_string().contains("heartbeat"));
+    }
 
     #[test]
     fn parses_every_scheme() {

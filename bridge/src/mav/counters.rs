@@ -49,6 +49,8 @@ counters! {
     snapshots_superseded,
     /// PARAM_SET, COMMAND_LONG… refused (range, unknown, denied by the daemon, busy).
     requests_rejected,
+    /// Commands answered `MAV_RESULT_UNSUPPORTED` (probes; no text is sent for them).
+    commands_unsupported,
     /// Requests the daemon did not answer in time.
     requests_timed_out,
     /// Status texts sent.

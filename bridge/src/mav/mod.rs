@@ -51,7 +51,10 @@ mod commands;
 mod config;
 mod counters;
 mod frame;
+mod ftp;
+mod mission;
 mod params;
+mod refusals;
 mod requests;
 pub mod streams;
 mod telemetry;
@@ -68,7 +71,10 @@ use tokio::task::JoinHandle;
 /// The `mavlink` crate whose types this API hands out (`tlog::TlogRecord::message`).
 pub use mavlink;
 
-pub use config::{Endpoint, StreamRates, VehicleConfig, load_signing_key, parse_signing_key};
+pub use config::{
+    COMPID, Endpoint, SYSID_RANGE, StreamRates, VehicleConfig, check_ids, load_signing_key,
+    parse_signing_key,
+};
 pub use counters::{CountersSnapshot, VehicleCounters};
 pub use params::ParamDef;
 pub use requests::Request;
@@ -227,6 +233,8 @@ impl MavVehicle {
         let v = vehicle::Vehicle {
             sysid: self.cfg.sysid,
             compid: self.cfg.compid,
+            uid: self.cfg.uid,
+            refusals: refusals::Refusals::new(self.cfg.refusal_quiet),
             enc: frame::Encoder::new(self.cfg.sysid, self.cfg.compid, signing.clone()),
             outs: self.outs,
             tlog: self.tlog,
@@ -241,7 +249,6 @@ impl MavVehicle {
             done_tx,
             request_timeout: self.cfg.request_timeout,
             statustext_id: 0,
-            last_unsigned_notice: None,
         };
         let tasks = self.tasks;
         let r = v.run(self.inbound, done_rx, links.status, shutdown).await;

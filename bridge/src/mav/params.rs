@@ -20,6 +20,9 @@ pub struct ParamDef {
     pub max: f32,
     /// One line for docs and `aero ground params`.
     pub doc: &'static str,
+    /// Only whole numbers in `[min, max]` are accepted (a choice such as `EKF_IDENT`);
+    /// still published as REAL32, which every client reads.
+    pub integer: bool,
 }
 
 impl ParamDef {
@@ -30,7 +33,14 @@ impl ParamDef {
             min,
             max,
             doc,
+            integer: false,
         }
+    }
+
+    /// Marks the parameter as integer-valued (see the `integer` field).
+    pub fn integer(mut self) -> Self {
+        self.integer = true;
+        self
     }
 }
 
@@ -40,6 +50,7 @@ pub(crate) enum SetCheck {
     Unknown,
     NotFinite,
     OutOfRange { min: f32, max: f32 },
+    NotInteger,
 }
 
 #[derive(Debug)]
@@ -71,6 +82,13 @@ impl ParamTable {
             if !d.min.is_finite() || !d.max.is_finite() || d.min > d.max || !d.value.is_finite() {
                 return Err(MavError::BadParam(format!(
                     "{}: value {} / range [{}, {}] invalid",
+                    d.name, d.value, d.min, d.max
+                )));
+            }
+            if d.integer && (d.value.fract() != 0.0 || d.min.fract() != 0.0 || d.max.fract() != 0.0)
+            {
+                return Err(MavError::BadParam(format!(
+                    "{}: integer parameter with value {} / range [{}, {}] not whole",
                     d.name, d.value, d.min, d.max
                 )));
             }
@@ -111,6 +129,9 @@ impl ParamTable {
                 max: d.max,
             });
         }
+        if d.integer && value.fract() != 0.0 {
+            return Err(SetCheck::NotInteger);
+        }
         Ok(i)
     }
 
@@ -148,6 +169,7 @@ mod tests {
         ParamTable::new(vec![
             ParamDef::new("KP_THETA", 2.0, 0.0, 10.0, ""),
             ParamDef::new("A_SIXTEEN_CHARS_", 1.0, -1.0, 1.0, ""),
+            ParamDef::new("CHOICE", 0.0, 0.0, 2.0, "").integer(),
         ])
         .unwrap()
     }
@@ -165,6 +187,12 @@ mod tests {
                 max: 10.0
             })
         );
+        assert_eq!(t.check_set("CHOICE", 2.0), Ok(2));
+        assert_eq!(t.check_set("CHOICE", 0.3), Err(SetCheck::NotInteger));
+        assert!(matches!(
+            t.check_set("CHOICE", 3.0),
+            Err(SetCheck::OutOfRange { .. })
+        ));
     }
 
     #[test]
@@ -172,7 +200,7 @@ mod tests {
         let t = table();
         let m = t.value_msg(1).unwrap();
         assert_eq!(param_name(&m.param_id), "A_SIXTEEN_CHARS_");
-        assert_eq!((m.param_index, m.param_count), (1, 2));
+        assert_eq!((m.param_index, m.param_count), (1, 3));
     }
 
     #[test]
@@ -182,6 +210,7 @@ mod tests {
             vec![ParamDef::new("", 0.0, 0.0, 1.0, "")],
             vec![ParamDef::new("A", 2.0, 0.0, 1.0, "")],
             vec![ParamDef::new("A", 0.0, 1.0, 0.0, "")],
+            vec![ParamDef::new("A", 0.5, 0.0, 1.0, "").integer()],
             vec![
                 ParamDef::new("A", 0.0, 0.0, 1.0, ""),
                 ParamDef::new("A", 0.0, 0.0, 1.0, ""),

@@ -15,23 +15,38 @@ pub const MAX_RATE_HZ: f32 = 200.0;
 /// MAVLink message ids of the streams, in [`Stream`] order.
 pub(crate) const HEARTBEAT_ID: u32 = 0;
 pub(crate) const SYS_STATUS_ID: u32 = 1;
+pub(crate) const SYSTEM_TIME_ID: u32 = 2;
+pub(crate) const PARAM_VALUE_ID: u32 = 22;
 pub(crate) const ATTITUDE_ID: u32 = 30;
-pub(crate) const NAMED_VALUE_FLOAT_ID: u32 = 251;
+pub(crate) const NAV_CONTROLLER_OUTPUT_ID: u32 = 62;
 pub(crate) const AUTOPILOT_VERSION_ID: u32 = 148;
+pub(crate) const MESSAGE_INTERVAL_ID: u32 = 244;
+pub(crate) const NAMED_VALUE_FLOAT_ID: u32 = 251;
+pub(crate) const PROTOCOL_VERSION_ID: u32 = 300;
+pub(crate) const AVAILABLE_MODES_ID: u32 = 435;
+pub(crate) const CURRENT_MODE_ID: u32 = 436;
+
+/// QGroundControl declares the link lost after 3.5 s without a HEARTBEAT; one a
+/// second leaves room for two lost in a row.
+pub const MAX_HEARTBEAT_INTERVAL_S: f32 = 1.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Stream {
     Heartbeat,
     Attitude,
+    /// The NAMED_VALUE_FLOAT group and the one chartable NAV_CONTROLLER_OUTPUT.
     NamedValues,
     SysStatus,
+    SystemTime,
 }
 
-const ALL: [Stream; 4] = [
+const N: usize = 5;
+const ALL: [Stream; N] = [
     Stream::Heartbeat,
     Stream::Attitude,
     Stream::NamedValues,
     Stream::SysStatus,
+    Stream::SystemTime,
 ];
 
 impl Stream {
@@ -39,8 +54,9 @@ impl Stream {
         match id {
             HEARTBEAT_ID => Some(Self::Heartbeat),
             ATTITUDE_ID => Some(Self::Attitude),
-            NAMED_VALUE_FLOAT_ID => Some(Self::NamedValues),
+            NAMED_VALUE_FLOAT_ID | NAV_CONTROLLER_OUTPUT_ID => Some(Self::NamedValues),
             SYS_STATUS_ID => Some(Self::SysStatus),
+            SYSTEM_TIME_ID => Some(Self::SystemTime),
             _ => None,
         }
     }
@@ -53,9 +69,9 @@ fn period(hz: f32) -> Option<Duration> {
 /// When each stream is next due. Deadlines advance by whole periods so the mean rate
 /// holds, but never fall more than one period behind (no bursts after a stall).
 pub(crate) struct Scheduler {
-    defaults: [Option<Duration>; 4],
-    periods: [Option<Duration>; 4],
-    due: [Instant; 4],
+    defaults: [Option<Duration>; N],
+    periods: [Option<Duration>; N],
+    due: [Instant; N],
 }
 
 /// Outcome of a SET_MESSAGE_INTERVAL request.
@@ -73,16 +89,17 @@ impl Scheduler {
             period(rates.attitude_hz),
             period(rates.named_values_hz),
             period(rates.sys_status_hz),
+            period(rates.system_time_hz),
         ];
         Self {
             defaults,
             periods: defaults,
-            due: [now; 4],
+            due: [now; N],
         }
     }
 
     pub(crate) fn next_due(&self) -> Option<Instant> {
-        (0..4)
+        (0..N)
             .filter(|&i| self.periods[i].is_some())
             .map(|i| self.due[i])
             .min()
@@ -90,7 +107,7 @@ impl Scheduler {
 
     /// Streams due at `now`, with their deadlines moved on.
     pub(crate) fn take_due(&mut self, now: Instant) -> impl Iterator<Item = Stream> + use<> {
-        let mut out = Vec::with_capacity(4);
+        let mut out = Vec::with_capacity(N);
         for (i, s) in ALL.iter().enumerate() {
             if let Some(p) = self.periods[i]
                 && self.due[i] <= now
@@ -132,6 +149,11 @@ impl Scheduler {
             None
         } else if interval_us == 0.0 {
             self.defaults[i]
+        } else if s == Stream::Heartbeat && interval_us > MAX_HEARTBEAT_INTERVAL_S * 1e6 {
+            return IntervalChange::Refused(format!(
+                "HEARTBEAT interval {interval_us} us over {} us: ground stations would lose the link",
+                MAX_HEARTBEAT_INTERVAL_S * 1e6
+            ));
         } else if interval_us.is_finite() && interval_us >= min_us && interval_us <= 60e6 {
             Some(Duration::from_micros(interval_us as u64))
         } else {
@@ -167,7 +189,7 @@ pub(crate) fn heartbeat(t: &Telemetry) -> MavMessage {
         base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
     }
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: t.state as u32,
+        custom_mode: TRACK_MODE,
         mavtype: MavType::MAV_TYPE_GENERIC,
         autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
         base_mode,
@@ -198,6 +220,73 @@ pub(crate) fn attitude(t: &Telemetry) -> MavMessage {
         rollspeed: 0.0,
         pitchspeed: t.theta_dot,
         yawspeed: t.psi_dot,
+    })
+}
+
+/// The one mode (`custom_mode`): track the configured references. Armed or not and
+/// failsafe are the HEARTBEAT's armed bit and `system_status`, not modes.
+pub(crate) const TRACK_MODE: u32 = 0;
+const TRACK_MODE_NAME: &str = "Track";
+
+/// AVAILABLE_MODES for mode `index` (1-based; 0 is "all", answered by the caller).
+pub(crate) fn available_mode(index: u8) -> Option<MavMessage> {
+    (index == 1).then(|| {
+        MavMessage::AVAILABLE_MODES(AVAILABLE_MODES_DATA {
+            custom_mode: TRACK_MODE,
+            properties: MavModeProperty::MAV_MODE_PROPERTY_NOT_USER_SELECTABLE,
+            number_modes: 1,
+            mode_index: 1,
+            standard_mode: MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
+            mode_name: CharArray::from(TRACK_MODE_NAME),
+        })
+    })
+}
+
+pub(crate) fn current_mode() -> MavMessage {
+    MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
+        custom_mode: TRACK_MODE,
+        intended_custom_mode: TRACK_MODE,
+        standard_mode: MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
+    })
+}
+
+/// MAVLink 2 only, as the version handshake says: signing needs it. Deprecated in
+/// the spec, but QGC 4.x asks for it first and drops to MAVLink 1 without an answer.
+#[allow(deprecated)]
+pub(crate) fn protocol_version() -> MavMessage {
+    MavMessage::PROTOCOL_VERSION(PROTOCOL_VERSION_DATA {
+        version: 200,
+        min_version: 200,
+        max_version: 200,
+        spec_version_hash: [0; 8],
+        library_version_hash: [0; 8],
+    })
+}
+
+pub(crate) fn system_time(t: &Telemetry) -> MavMessage {
+    let unix_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros().min(u128::from(u64::MAX)) as u64);
+    MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+        time_unix_usec: unix_us,
+        time_boot_ms: time_boot_ms(t),
+    })
+}
+
+/// References, gains and voltages in one message, so that QGC's MAVLink Inspector
+/// (which keys by message id) can chart them together; the mapping is in
+/// `docs/mavlink.md`.
+pub(crate) fn tracking(t: &Telemetry) -> MavMessage {
+    let centivolts = |v: f32| (v * 100.0).round().clamp(-32768.0, 32767.0) as i16;
+    MavMessage::NAV_CONTROLLER_OUTPUT(NAV_CONTROLLER_OUTPUT_DATA {
+        nav_roll: t.psi_ref,
+        nav_pitch: t.theta_ref,
+        alt_error: t.kpp_hat,
+        aspd_error: t.kyy_hat,
+        xtrack_error: t.ekf_trace_p,
+        nav_bearing: centivolts(t.vp),
+        target_bearing: centivolts(t.vy),
+        wp_dist: 0,
     })
 }
 
@@ -262,15 +351,18 @@ impl LinkRate {
             0
         };
         // Spelled out: the generated bitflags' Default is their first flag, not empty.
+        // No sensor is present; those absent are reported healthy, as PX4 does, so
+        // that clients do not read "not healthy" as a failure (MAVProxy announces
+        // "fence breach" for a clear GEOFENCE health bit).
         let none = MavSysStatusSensor::empty();
         let none_ext = MavSysStatusSensorExtended::empty();
         MavMessage::SYS_STATUS(SYS_STATUS_DATA {
             onboard_control_sensors_present: none,
             onboard_control_sensors_enabled: none,
-            onboard_control_sensors_health: none,
+            onboard_control_sensors_health: MavSysStatusSensor::all(),
             onboard_control_sensors_present_extended: none_ext,
             onboard_control_sensors_enabled_extended: none_ext,
-            onboard_control_sensors_health_extended: none_ext,
+            onboard_control_sensors_health_extended: MavSysStatusSensorExtended::all(),
             load,
             voltage_battery: u16::MAX,
             current_battery: -1,
@@ -285,7 +377,8 @@ impl LinkRate {
     }
 }
 
-pub(crate) fn autopilot_version(sysid: u8) -> MavMessage {
+/// `uid` is 0 (unknown) or a real device id: ground stations key caches by it.
+pub(crate) fn autopilot_version(uid: u64) -> MavMessage {
     let v = |s: &str| s.parse::<u32>().unwrap_or(0);
     let sw = (v(env!("CARGO_PKG_VERSION_MAJOR")) << 24)
         | (v(env!("CARGO_PKG_VERSION_MINOR")) << 16)
@@ -293,8 +386,9 @@ pub(crate) fn autopilot_version(sysid: u8) -> MavMessage {
         | 0xFF; // FIRMWARE_VERSION_TYPE_OFFICIAL
     MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
         capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
-        uid: u64::from(sysid),
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+        uid,
         flight_sw_version: sw,
         ..Default::default()
     })
@@ -341,6 +435,19 @@ mod tests {
     }
 
     #[test]
+    fn absent_sensors_are_healthy() {
+        let MavMessage::SYS_STATUS(s) = LinkRate::default().sys_status(&Telemetry::default(), 0)
+        else {
+            panic!()
+        };
+        assert!(s.onboard_control_sensors_present.is_empty());
+        assert!(
+            s.onboard_control_sensors_health
+                .contains(MavSysStatusSensor::MAV_SYS_STATUS_GEOFENCE)
+        );
+    }
+
+    #[test]
     fn drop_rate_is_from_deltas() {
         let mut r = LinkRate::default();
         let mut t = Telemetry::default();
@@ -381,5 +488,14 @@ mod tests {
             IntervalChange::Refused(_)
         ));
         assert_eq!(s.set_interval(77, 1000.0, now), IntervalChange::Unknown);
+        assert_eq!(
+            s.set_interval(HEARTBEAT_ID, 500_000.0, now),
+            IntervalChange::Done
+        );
+        assert!(matches!(
+            s.set_interval(HEARTBEAT_ID, 3_000_000.0, now),
+            IntervalChange::Refused(_)
+        ));
+        assert_eq!(s.interval_us(HEARTBEAT_ID), 500_000);
     }
 }

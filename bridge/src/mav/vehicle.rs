@@ -13,11 +13,13 @@ use tokio::time::Instant;
 use super::counters::{VehicleCounters, add, inc};
 use super::frame::{self, Encoder, Signature};
 use super::params::{ParamTable, SetCheck, param_name};
+use super::refusals::Refusals;
 use super::streams::{self, LinkRate, Scheduler, Stream};
 use super::telemetry::{Severity, StatusText, Telemetry};
 use super::tlog::TlogSink;
 use super::transport::Inbound;
 use super::{MavError, Request};
+use super::{ftp, mission};
 
 /// Who asked, so the answer can be addressed.
 #[derive(Debug, Clone, Copy)]
@@ -47,6 +49,8 @@ pub(super) struct Done {
 pub(super) struct Vehicle {
     pub(super) sysid: u8,
     pub(super) compid: u8,
+    pub(super) uid: u64,
+    pub(super) refusals: Refusals,
     pub(super) enc: Encoder,
     pub(super) outs: Vec<mpsc::Sender<Arc<[u8]>>>,
     pub(super) tlog: Option<TlogSink>,
@@ -61,7 +65,6 @@ pub(super) struct Vehicle {
     pub(super) done_tx: mpsc::Sender<Done>,
     pub(super) request_timeout: Duration,
     pub(super) statustext_id: u16,
-    pub(super) last_unsigned_notice: Option<Instant>,
 }
 
 /// A request the daemon must answer, and how its answer maps to our bookkeeping.
@@ -142,6 +145,11 @@ impl Vehicle {
             rest = &rest[cut..];
         }
         chunks.push(rest);
+        // A text split into chunks ends with one shorter than 50 bytes; when the
+        // length is a multiple of 50 that is an empty one (receivers wait otherwise).
+        if chunks.len() > 1 && rest.len() == 50 {
+            chunks.push("");
+        }
         let id = if chunks.len() == 1 {
             0
         } else {
@@ -158,9 +166,29 @@ impl Vehicle {
         }
     }
 
-    pub(super) fn reject(&mut self, text: &str) {
+    /// Counts a refusal and explains it, once per `subject` per quiet period. INFO:
+    /// shown, not spoken — the outcome is in the PARAM_VALUE / COMMAND_ACK.
+    pub(super) fn reject(&mut self, subject: &str, text: &str) {
+        self.reject_at(Severity::Info, subject, text);
+    }
+
+    pub(super) fn reject_at(&mut self, severity: Severity, subject: &str, text: &str) {
         inc(&self.counters.requests_rejected);
-        self.statustext(Severity::Warning, text);
+        if self.refusals.should_explain(subject, Instant::now()) {
+            self.statustext(severity, text);
+        }
+    }
+
+    /// PARAM_ERROR for a name or index we do not have: the machine-readable answer
+    /// (QGC ignores it; `aero ground` relies on it rather than on texts).
+    fn param_error(&mut self, to: Requester, name: &str, index: i16, error: MavParamError) {
+        self.send(&MavMessage::PARAM_ERROR(PARAM_ERROR_DATA {
+            param_index: index,
+            target_system: to.sysid,
+            target_component: to.compid,
+            param_id: CharArray::from(name),
+            error,
+        }));
     }
 
     fn for_me(&self, target_system: u8, target_component: u8) -> bool {
@@ -192,10 +220,12 @@ impl Vehicle {
             Stream::Heartbeat => self.send(&streams::heartbeat(t)),
             Stream::Attitude => self.send(&streams::attitude(t)),
             Stream::NamedValues => {
+                self.send(&streams::tracking(t));
                 for m in streams::named_values(t) {
                     self.send(&m);
                 }
             }
+            Stream::SystemTime => self.send(&streams::system_time(t)),
             Stream::SysStatus => {
                 let garbage = self
                     .counters
@@ -247,62 +277,69 @@ impl Vehicle {
                 };
                 match index {
                     Some(i) => self.send_param(i),
-                    None if d.param_index >= 0 => self.reject(&format!(
-                        "PARAM_REQUEST_READ: no parameter index {}",
-                        d.param_index
-                    )),
-                    None => self.reject(&format!("PARAM_REQUEST_READ: unknown parameter '{name}'")),
+                    None => {
+                        inc(&self.counters.requests_rejected);
+                        self.param_error(
+                            from,
+                            &name,
+                            d.param_index,
+                            MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
+                        );
+                    }
                 }
             }
             MavMessage::PARAM_SET(d) if self.for_me(d.target_system, d.target_component) => {
                 let name = param_name(&d.param_id);
                 if must_be_signed {
-                    inc(&self.counters.rx_unsigned_rejected);
-                    self.unsigned_notice("PARAM_SET");
+                    self.unsigned_refused("PARAM_SET");
                     if let Some(i) = self.params.index_of(&name) {
                         self.send_param(i);
                     }
                     return;
                 }
-                self.on_param_set(name, d.param_value);
+                self.on_param_set(from, name, d.param_value);
             }
             MavMessage::COMMAND_LONG(d) if self.for_me(d.target_system, d.target_component) => {
                 if must_be_signed {
-                    inc(&self.counters.rx_unsigned_rejected);
-                    self.unsigned_notice("COMMAND_LONG");
+                    self.unsigned_refused("COMMAND_LONG");
                     self.ack(from, d.command, MavResult::MAV_RESULT_DENIED);
                     return;
                 }
-                self.on_command(from, &d);
+                self.on_command(from, &super::commands::Command::from(&d));
             }
             MavMessage::COMMAND_INT(d) if self.for_me(d.target_system, d.target_component) => {
                 if must_be_signed {
-                    inc(&self.counters.rx_unsigned_rejected);
-                    self.unsigned_notice("COMMAND_INT");
+                    self.unsigned_refused("COMMAND_INT");
                     self.ack(from, d.command, MavResult::MAV_RESULT_DENIED);
                     return;
                 }
-                // Everything we do is a COMMAND_LONG; say so, so the GCS retries as one.
-                self.ack(from, d.command, MavResult::MAV_RESULT_COMMAND_LONG_ONLY);
+                self.on_command(from, &super::commands::Command::from(&d));
             }
-            _ => {}
+            MavMessage::FILE_TRANSFER_PROTOCOL(d)
+                if (d.target_network == 0) && self.for_me(d.target_system, d.target_component) =>
+            {
+                if let Some(m) = ftp::nak(&d, from) {
+                    self.send(&m);
+                }
+            }
+            m => {
+                if let Some((ts, tc)) = mission::target(&m)
+                    && self.for_me(ts, tc)
+                    && let Some(answer) = mission::answer(&m, from)
+                {
+                    self.send(&answer);
+                }
+            }
         }
     }
 
-    /// STATUSTEXT for refused unsigned traffic, at most once a second so that an
-    /// unsigned flood cannot turn us into an amplifier.
-    fn unsigned_notice(&mut self, what: &str) {
-        inc(&self.counters.requests_rejected);
-        let now = Instant::now();
-        if self
-            .last_unsigned_notice
-            .is_some_and(|t| now.duration_since(t) < Duration::from_secs(1))
-        {
-            return;
-        }
-        self.last_unsigned_notice = Some(now);
-        self.statustext(
+    /// Refused unsigned traffic: counted always, explained once per quiet period
+    /// (WARNING: a person has to set up signing on the ground station).
+    fn unsigned_refused(&mut self, what: &str) {
+        inc(&self.counters.rx_unsigned_rejected);
+        self.reject_at(
             Severity::Warning,
+            "unsigned",
             &format!("{what} rejected: unsigned, signing required"),
         );
     }
@@ -313,20 +350,23 @@ impl Vehicle {
         }
     }
 
-    fn on_param_set(&mut self, name: String, value: f32) {
-        match self.params.check_set(&name, value) {
+    fn on_param_set(&mut self, from: Requester, name: String, value: f32) {
+        let refused = match self.params.check_set(&name, value) {
             Err(SetCheck::Unknown) => {
-                self.reject(&format!("PARAM_SET rejected: unknown parameter '{name}'"));
+                inc(&self.counters.requests_rejected);
+                return self.param_error(
+                    from,
+                    &name,
+                    -1,
+                    MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
+                );
             }
-            Err(SetCheck::NotFinite) => {
-                self.reject(&format!("PARAM_SET {name} rejected: value is not finite"));
-                self.resend_by_name(&name);
-            }
+            Err(SetCheck::NotFinite) => format!("PARAM_SET {name} rejected: value is not finite"),
             Err(SetCheck::OutOfRange { min, max }) => {
-                self.reject(&format!(
-                    "PARAM_SET {name}={value} rejected: outside [{min}, {max}]"
-                ));
-                self.resend_by_name(&name);
+                format!("PARAM_SET {name}={value} rejected: outside [{min}, {max}]")
+            }
+            Err(SetCheck::NotInteger) => {
+                format!("PARAM_SET {name}={value} rejected: takes whole numbers only")
             }
             Ok(index) => {
                 let n = name.clone();
@@ -335,7 +375,7 @@ impl Vehicle {
                     value,
                     reply,
                 });
-                if let Err(why) = self.forward(
+                match self.forward(
                     make,
                     Pending::Param {
                         index,
@@ -343,11 +383,14 @@ impl Vehicle {
                     },
                     Some,
                 ) {
-                    self.reject(&format!("PARAM_SET {name} rejected: {why}"));
-                    self.send_param(index);
+                    Ok(()) => return,
+                    Err(why) => format!("PARAM_SET {name} rejected: {why}"),
                 }
             }
-        }
+        };
+        // The outcome is the unchanged value; the text is for the person.
+        self.reject(&name, &refused);
+        self.resend_by_name(&name);
     }
 
     fn resend_by_name(&mut self, name: &str) {
@@ -411,14 +454,23 @@ impl Vehicle {
                     .get(index)
                     .map(|p| p.name.clone())
                     .unwrap_or_default();
-                self.reject(&format!("PARAM_SET {name}={requested} rejected: {why}"));
+                self.reject(
+                    &name,
+                    &format!("PARAM_SET {name}={requested} rejected: {why}"),
+                );
                 self.send_param(index);
             }
             (Pending::Command { to, command, .. }, Ok(_)) => {
                 self.ack(to, command, MavResult::MAV_RESULT_ACCEPTED);
             }
             (Pending::Command { to, command, what }, Err(why)) => {
-                self.reject(&format!("{what} denied: {why}"));
+                let text = format!("{what}: {why}");
+                // Arm refusals are for a person to act on; QGC groups "PreArm: ".
+                if what == super::commands::PREARM {
+                    self.reject_at(Severity::Warning, what, &text);
+                } else {
+                    self.reject(what, &text);
+                }
                 self.ack(to, command, MavResult::MAV_RESULT_DENIED);
             }
         }
