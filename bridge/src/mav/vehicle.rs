@@ -134,22 +134,7 @@ impl Vehicle {
             Severity::Debug => MavSeverity::MAV_SEVERITY_DEBUG,
         };
         inc(&self.counters.status_texts);
-        let mut chunks: Vec<&str> = Vec::new();
-        let mut rest = text;
-        while rest.len() > 50 {
-            let mut cut = 50;
-            while !rest.is_char_boundary(cut) {
-                cut -= 1;
-            }
-            chunks.push(&rest[..cut]);
-            rest = &rest[cut..];
-        }
-        chunks.push(rest);
-        // A text split into chunks ends with one shorter than 50 bytes; when the
-        // length is a multiple of 50 that is an empty one (receivers wait otherwise).
-        if chunks.len() > 1 && rest.len() == 50 {
-            chunks.push("");
-        }
+        let chunks = statustext_chunks(text);
         let id = if chunks.len() == 1 {
             0
         } else {
@@ -485,5 +470,47 @@ impl Vehicle {
             target_system: to.sysid,
             target_component: to.compid,
         }));
+    }
+}
+
+/// `text` in STATUSTEXT chunks of at most 50 bytes, cut on character boundaries.
+/// A text split into chunks ends with one shorter than 50 bytes; when its length is
+/// a multiple of 50 that is an empty one (QGC waits a second for it otherwise).
+fn statustext_chunks(text: &str) -> Vec<&str> {
+    let mut chunks: Vec<&str> = Vec::new();
+    let mut rest = text;
+    while rest.len() > 50 {
+        let mut cut = 50;
+        while !rest.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        chunks.push(&rest[..cut]);
+        rest = &rest[cut..];
+    }
+    chunks.push(rest);
+    if chunks.len() > 1 && rest.len() == 50 {
+        chunks.push("");
+    }
+    chunks
+}
+
+#[cfg(test)]
+mod tests {
+    use super::statustext_chunks;
+
+    #[test]
+    fn chunked_texts_end_with_a_short_chunk() {
+        assert_eq!(statustext_chunks("short"), ["short"]);
+        let fifty = "x".repeat(50);
+        assert_eq!(statustext_chunks(&fifty), [fifty.as_str()]);
+        let hundred = "y".repeat(100);
+        assert_eq!(
+            statustext_chunks(&hundred),
+            [&hundred[..50], &hundred[50..], ""]
+        );
+        let long = "z".repeat(120);
+        let c = statustext_chunks(&long);
+        assert_eq!(c.len(), 3);
+        assert_eq!(c[2].len(), 20);
     }
 }
