@@ -174,6 +174,11 @@ pub async fn list_params(cfg: &GroundConfig) -> Result<Vec<ParamEntry>, GroundEr
     }
 }
 
+/// The vehicle's machine-readable "no such parameter".
+fn does_not_exist(e: &PARAM_ERROR_DATA, name: &str) -> bool {
+    e.error == MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST && name_of(&e.param_id) == name
+}
+
 fn check_name(name: &str) -> Result<(), GroundError> {
     if name.is_empty() || name.len() > 16 {
         return Err(GroundError::BadParamName(name.to_owned()));
@@ -193,7 +198,6 @@ pub async fn get_param(cfg: &GroundConfig, name: &str) -> Result<f32, GroundErro
         param_id: CharArray::from(name),
     });
     let mut next_try = Instant::now();
-    let mut texts = TextJoiner::default();
     loop {
         if Instant::now() >= next_try {
             s.send(&ask).await?;
@@ -203,13 +207,8 @@ pub async fn get_param(cfg: &GroundConfig, name: &str) -> Result<f32, GroundErro
             Some(MavMessage::PARAM_VALUE(p)) if name_of(&p.param_id) == name => {
                 return Ok(p.param_value);
             }
-            Some(MavMessage::STATUSTEXT(t)) => {
-                if let Some(t) = texts.push(&t)
-                    && t.contains("unknown parameter")
-                    && t.contains(name)
-                {
-                    return Err(GroundError::UnknownParam(name.to_owned()));
-                }
+            Some(MavMessage::PARAM_ERROR(e)) if does_not_exist(&e, name) => {
+                return Err(GroundError::UnknownParam(name.to_owned()));
             }
             _ => {}
         }
@@ -248,12 +247,15 @@ pub async fn set_param(cfg: &GroundConfig, name: &str, value: f32) -> Result<f32
                     format!("{name}: vehicle kept {v} instead of {value}")
                 })));
             }
+            Some(MavMessage::PARAM_ERROR(e)) if does_not_exist(&e, name) => {
+                return Err(GroundError::UnknownParam(name.to_owned()));
+            }
+            // The outcome is the echoed value; a text naming the parameter only
+            // explains it to the person.
             Some(MavMessage::STATUSTEXT(t)) => {
-                let Some(t) = texts.push(&t) else { continue };
-                if t.contains(name) && t.contains("rejected") {
-                    if t.contains("unknown parameter") {
-                        return Err(GroundError::UnknownParam(name.to_owned()));
-                    }
+                if let Some(t) = texts.push(&t)
+                    && t.contains(name)
+                {
                     reason = Some(t);
                 }
             }

@@ -1,16 +1,38 @@
 //! One ground-station connection to one vehicle, with a deadline.
 
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use mavlink::dialects::common::{HEARTBEAT_DATA, MavMessage, MavType};
+use mavlink::dialects::common::{
+    HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState, MavType,
+};
 use mavlink::{AsyncConnection, AsyncMavConnection, MAVLinkMessageRaw, MavHeader, SigningConfig};
+use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
 use super::{GroundConfig, GroundError};
 
+/// How often the ground station says it is there. A vehicle on `udpin:` learns
+/// where to send only from frames it receives, so a silent ground station on
+/// `udpout:` would never hear it; vehicles also time out ground stations (MAVLink's
+/// heartbeat rule is 1 Hz).
+const GCS_HEARTBEAT: Duration = Duration::from_secs(1);
+
+fn gcs_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_GCS,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        // Spelled out: the generated bitflags' Default is their first flag.
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
 pub(super) struct Session {
-    conn: AsyncConnection<MavMessage>,
+    conn: Arc<AsyncConnection<MavMessage>>,
+    heartbeat: JoinHandle<()>,
     me: MavHeader,
     target: (u8, u8),
     deadline: Instant,
@@ -33,8 +55,27 @@ impl Session {
         if let Some(key) = cfg.signing_key {
             conn.setup_signing(Some(SigningConfig::new(key, 1, true, false)));
         }
+        let conn = Arc::new(conn);
+        let me = MavHeader {
+            system_id: u32::from(cfg.sysid),
+            component_id: cfg.compid,
+            sequence: 0,
+        };
+        // The first tick is immediate: the vehicle hears us as the session opens.
+        let heartbeat = tokio::spawn({
+            let conn = conn.clone();
+            async move {
+                let mut tick = tokio::time::interval(GCS_HEARTBEAT);
+                loop {
+                    tick.tick().await;
+                    // A link error here shows up on the receive side as well.
+                    let _ = conn.send(&me, &gcs_heartbeat()).await;
+                }
+            }
+        });
         let mut s = Self {
             conn,
+            heartbeat,
             me: MavHeader {
                 system_id: u32::from(cfg.sysid),
                 component_id: cfg.compid,
@@ -155,5 +196,11 @@ impl Session {
             })),
             Ok(Err(e)) => Err(GroundError::Link(e.to_string())),
         }
+    }
+}
+
+impl Drop for Session {
+    fn drop(&mut self) {
+        self.heartbeat.abort();
     }
 }
