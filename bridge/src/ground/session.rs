@@ -62,12 +62,15 @@ impl Session {
             sequence: 0,
         };
         // The first tick is immediate: the vehicle hears us as the session opens.
+        // Weak: closing the session must close its socket at once (the next
+        // session may bind the same port), not when the aborted task is reaped.
         let heartbeat = tokio::spawn({
-            let conn = conn.clone();
+            let conn = Arc::downgrade(&conn);
             async move {
                 let mut tick = tokio::time::interval(GCS_HEARTBEAT);
                 loop {
                     tick.tick().await;
+                    let Some(conn) = conn.upgrade() else { return };
                     // A link error here shows up on the receive side as well.
                     let _ = conn.send(&me, &gcs_heartbeat()).await;
                 }

@@ -187,7 +187,9 @@ pub fn parse_signing_key(bytes: &[u8]) -> Result<[u8; 32], MavError> {
 }
 
 impl VehicleConfig {
-    pub(crate) fn validate(&self) -> Result<Vec<Endpoint>, MavError> {
+    /// What [`super::MavVehicle::bind`] checks before binding anything: ids, rates,
+    /// endpoints (parsed, not bound).
+    pub fn validate(&self) -> Result<Vec<Endpoint>, MavError> {
         check_ids(self.sysid, self.compid).map_err(MavError::BadConfig)?;
         let hb = self.rates.heartbeat_hz;
         if hb < 1.0 / super::streams::MAX_HEARTBEAT_INTERVAL_S {

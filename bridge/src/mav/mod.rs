@@ -107,6 +107,12 @@ pub enum MavError {
     },
 }
 
+/// Checks a parameter table as [`MavVehicle::bind`] will (names, ranges, initial
+/// values), so a daemon can refuse a config before anything starts.
+pub fn check_params(params: &[ParamDef]) -> Result<(), MavError> {
+    params::ParamTable::new(params.to_vec()).map(|_| ())
+}
+
 /// Capacity of the status-text queue (daemon → vehicle).
 pub const STATUS_QUEUE: usize = 32;
 /// Capacity of the request queue (vehicle → daemon). Small on purpose: a ground

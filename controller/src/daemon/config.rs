@@ -1,6 +1,7 @@
 //! The daemon's configuration: every tunable, loadable from TOML, checked with
 //! errors that name the key and its allowed range.
 
+use aero_bridge::mav;
 use aero_sim_device::RigParams;
 use serde::{Deserialize, Serialize};
 
@@ -125,6 +126,44 @@ impl Default for MavlinkConfig {
     }
 }
 
+impl MavlinkConfig {
+    /// What the vehicle side itself checks, named by config key, so that a config
+    /// that validates also starts MAVLink.
+    pub fn validate(&self) -> Result<(), String> {
+        mav::check_ids(self.sysid, self.compid).map_err(|e| format!("mavlink.{e}"))?;
+        let max = f64::from(mav::streams::MAX_RATE_HZ);
+        for (key, hz) in [
+            ("mavlink.attitude_hz", self.attitude_hz),
+            ("mavlink.named_values_hz", self.named_values_hz),
+        ] {
+            if !(hz.is_finite() && (0.0..=max).contains(&hz)) {
+                return Err(format!("{key} = {hz} is out of range [0, {max}] Hz"));
+            }
+        }
+        for e in &self.endpoints {
+            mav::Endpoint::parse(e).map_err(|err| format!("mavlink.endpoints: {err}"))?;
+        }
+        Ok(())
+    }
+
+    /// The vehicle side's config; `signing_key` is read by the caller (a file).
+    pub fn vehicle_config(&self, signing_key: Option<[u8; 32]>) -> mav::VehicleConfig {
+        mav::VehicleConfig {
+            sysid: self.sysid,
+            compid: self.compid,
+            endpoints: self.endpoints.clone(),
+            signing_key,
+            tlog: self.tlog.as_ref().map(std::path::PathBuf::from),
+            rates: mav::StreamRates {
+                attitude_hz: self.attitude_hz as f32,
+                named_values_hz: self.named_values_hz as f32,
+                ..mav::StreamRates::default()
+            },
+            ..mav::VehicleConfig::default()
+        }
+    }
+}
+
 /// A configuration that cannot be used, naming the key.
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonConfigError {
@@ -144,12 +183,34 @@ fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Daemo
     }
 }
 
+/// `ekf.identify` is spelled `"none" | "direct" | "all"` (or `false` / `true`) in
+/// the file; the estimator takes a bool until it identifies all four gains.
+fn identify_as_bool(t: &mut toml::Table) -> Result<(), DaemonConfigError> {
+    use super::params::Identify;
+    let Some(v) = t
+        .get_mut("ekf")
+        .and_then(|e| e.as_table_mut())
+        .and_then(|e| e.get_mut("identify"))
+    else {
+        return Ok(());
+    };
+    *v = match Identify::from_toml(v).map_err(DaemonConfigError::Range)? {
+        Identify::None => toml::Value::Boolean(false),
+        Identify::Direct => toml::Value::Boolean(true),
+        Identify::All => {
+            return Err(DaemonConfigError::Range(Identify::ALL_NOT_YET.to_string()));
+        }
+    };
+    Ok(())
+}
+
 impl DaemonConfig {
     /// Applies a TOML document over `self` (tables merge key by key).
     pub fn overlay_toml(&self, text: &str) -> Result<DaemonConfig, DaemonConfigError> {
         let overlay: toml::Table = toml::from_str(text)?;
         let mut base = toml::Table::try_from(self).expect("a config always serialises");
         merge_tables(&mut base, overlay);
+        identify_as_bool(&mut base)?;
         let cfg: DaemonConfig = toml::Value::Table(base).try_into()?;
         cfg.validate()?;
         Ok(cfg)
@@ -161,6 +222,8 @@ impl DaemonConfig {
             .uri
             .parse::<aero_bridge::rig::link::LinkUri>()
             .map_err(|e| range(format!("link.uri = {:?}: {e}", self.link.uri)))?;
+        // Every setting that is a MAVLink parameter, against the parameter's range.
+        super::params::validate_config(self).map_err(range)?;
         in_range(
             "link.sample_timeout_ms",
             self.link.sample_timeout_ms,
@@ -212,23 +275,7 @@ impl DaemonConfig {
         Params::from(&self.sim.truth)
             .validate()
             .map_err(|e| range(format!("sim.truth.{e}")))?;
-        if self.mavlink.sysid == 0 {
-            return Err(range("mavlink.sysid = 0 is out of range [1, 255]".into()));
-        }
-        in_range(
-            "mavlink.attitude_hz",
-            self.mavlink.attitude_hz,
-            0.0,
-            500.0,
-            " Hz",
-        )?;
-        in_range(
-            "mavlink.named_values_hz",
-            self.mavlink.named_values_hz,
-            0.0,
-            100.0,
-            " Hz",
-        )?;
+        self.mavlink.validate().map_err(range)?;
         Ok(())
     }
 }

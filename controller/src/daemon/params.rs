@@ -16,10 +16,15 @@ enum WhenArmed {
 
 struct Spec {
     name: &'static str,
+    /// The config key it stands for (`table.key`, `table.array[i]`): the one place
+    /// that says which setting a parameter is, for validation and for saving.
+    key: &'static str,
     min: f32,
     max: f32,
     doc: &'static str,
     armed: WhenArmed,
+    /// Whole numbers only (a choice).
+    integer: bool,
     get: fn(&DaemonConfig) -> f64,
     set: fn(&mut DaemonConfig, f64) -> Result<(), String>,
 }
@@ -54,13 +59,18 @@ fn set_sine_field(r: &mut Reference, axis: &str, field: usize, v: f64) -> Result
 }
 
 macro_rules! spec {
-    ($name:literal, $min:expr, $max:expr, $armed:ident, $doc:literal, |$c:ident| $get:expr, |$m:ident, $v:ident| $set:expr) => {
+    (integer $($rest:tt)*) => {
+        Spec { integer: true, ..spec!($($rest)*) }
+    };
+    ($name:literal, $key:literal, $min:expr, $max:expr, $armed:ident, $doc:literal, |$c:ident| $get:expr, |$m:ident, $v:ident| $set:expr) => {
         Spec {
             name: $name,
+            key: $key,
             min: $min,
             max: $max,
             doc: $doc,
             armed: WhenArmed::$armed,
+            integer: false,
             get: |$c: &DaemonConfig| $get,
             set: |$m: &mut DaemonConfig, $v: f64| $set,
         }
@@ -71,6 +81,7 @@ macro_rules! spec {
 const SPECS: &[Spec] = &[
     spec!(
         "CTL_K1",
+        "controller.k1",
         0.0,
         100.0,
         Allowed,
@@ -83,6 +94,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "CTL_K2",
+        "controller.k2",
         0.0,
         1000.0,
         Allowed,
@@ -95,6 +107,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "CTL_K3",
+        "controller.k3",
         0.0,
         100.0,
         Allowed,
@@ -107,6 +120,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "CTL_K4",
+        "controller.k4",
         0.0,
         1000.0,
         Allowed,
@@ -119,6 +133,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "CTL_VMAX",
+        "controller.v_max",
         0.1,
         24.0,
         Refused,
@@ -129,20 +144,26 @@ const SPECS: &[Spec] = &[
             Ok(())
         }
     ),
-    spec!(
+    spec!(integer
         "EKF_IDENT",
+        "ekf.identify",
         0.0,
-        1.0,
+        2.0,
         Allowed,
-        "identify k_pp, k_yy online (1) or freeze them (0)",
+        "what the EKF identifies online: 0 none (gains frozen), 1 direct gains, 2 all four",
         |c| f64::from(u8::from(c.ekf.identify)),
         |c, v| {
-            c.ekf.identify = v >= 0.5;
+            c.ekf.identify = match Identify::from_param(v)? {
+                Identify::None => false,
+                Identify::Direct => true,
+                Identify::All => return Err(Identify::ALL_NOT_YET.into()),
+            };
             Ok(())
         }
     ),
     spec!(
         "EKF_Q_TH",
+        "ekf.q_diag[0]",
         0.0,
         1e9,
         Allowed,
@@ -155,6 +176,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_Q_THD",
+        "ekf.q_diag[1]",
         0.0,
         1e9,
         Allowed,
@@ -167,6 +189,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_Q_PSI",
+        "ekf.q_diag[2]",
         0.0,
         1e9,
         Allowed,
@@ -179,6 +202,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_Q_PSID",
+        "ekf.q_diag[3]",
         0.0,
         1e9,
         Allowed,
@@ -191,6 +215,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_Q_KPP",
+        "ekf.q_diag[4]",
         0.0,
         1e9,
         Allowed,
@@ -203,6 +228,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_Q_KYY",
+        "ekf.q_diag[5]",
         0.0,
         1e9,
         Allowed,
@@ -215,6 +241,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_R_TH",
+        "ekf.r_diag[0]",
         1e-9,
         1e12,
         Allowed,
@@ -227,6 +254,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_R_PSI",
+        "ekf.r_diag[1]",
         1e-9,
         1e12,
         Allowed,
@@ -239,6 +267,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "SAFE_PITCH_DEG",
+        "safety.pitch_envelope_deg",
         1.0,
         90.0,
         Refused,
@@ -251,6 +280,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "SAFE_TMO_MS",
+        "link.sample_timeout_ms",
         1.0,
         10000.0,
         Refused,
@@ -263,6 +293,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_P_AMP",
+        "reference.pitch.amplitude",
         -1.6,
         1.6,
         Allowed,
@@ -272,6 +303,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_P_FREQ",
+        "reference.pitch.frequency_hz",
         0.0,
         50.0,
         Allowed,
@@ -281,6 +313,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_P_OFS",
+        "reference.pitch.offset",
         -1.6,
         1.6,
         Allowed,
@@ -290,6 +323,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_Y_AMP",
+        "reference.yaw.amplitude",
         -100.0,
         100.0,
         Allowed,
@@ -299,6 +333,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_Y_FREQ",
+        "reference.yaw.frequency_hz",
         0.0,
         50.0,
         Allowed,
@@ -308,6 +343,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_Y_OFS",
+        "reference.yaw.offset",
         -100.0,
         100.0,
         Allowed,
@@ -317,12 +353,137 @@ const SPECS: &[Spec] = &[
     ),
 ];
 
+/// What the EKF identifies online: `ekf.identify` in the config, `EKF_IDENT` as a
+/// parameter. The config takes `"none" | "direct" | "all"`, and `false` / `true`
+/// as none / direct (the older form).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Identify {
+    None,
+    Direct,
+    All,
+}
+
+impl Identify {
+    pub(crate) const ALL_NOT_YET: &'static str =
+        "identifying all four gains (EKF_IDENT 2, ekf.identify = \"all\") is not implemented yet";
+
+    fn from_param(v: f64) -> Result<Self, String> {
+        match v {
+            0.0 => Ok(Self::None),
+            1.0 => Ok(Self::Direct),
+            2.0 => Ok(Self::All),
+            _ => Err(format!("EKF_IDENT = {v}: 0 none, 1 direct, 2 all")),
+        }
+    }
+
+    /// The config's spelling of `ekf.identify`.
+    pub fn from_toml(v: &toml::Value) -> Result<Self, String> {
+        match v {
+            toml::Value::Boolean(false) => Ok(Self::None),
+            toml::Value::Boolean(true) => Ok(Self::Direct),
+            toml::Value::String(s) if s == "none" => Ok(Self::None),
+            toml::Value::String(s) if s == "direct" => Ok(Self::Direct),
+            toml::Value::String(s) if s == "all" => Ok(Self::All),
+            other => Err(format!(
+                "ekf.identify = {other}: expected \"none\", \"direct\" or \"all\" (or false / true)"
+            )),
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Direct => "direct",
+            Self::All => "all",
+        }
+    }
+}
+
 /// The parameter list the vehicle side serves, with the config's current values.
 pub fn param_defs(cfg: &DaemonConfig) -> Vec<ParamDef> {
     SPECS
         .iter()
-        .map(|s| ParamDef::new(s.name, (s.get)(cfg) as f32, s.min, s.max, s.doc))
+        .map(|s| {
+            let d = ParamDef::new(s.name, (s.get)(cfg) as f32, s.min, s.max, s.doc);
+            if s.integer { d.integer() } else { d }
+        })
         .collect()
+}
+
+/// Checks every setting that is a parameter against the parameter's range: the
+/// one range for both (a config the MAVLink side would refuse is refused here,
+/// naming the key).
+pub fn validate_config(cfg: &DaemonConfig) -> Result<(), String> {
+    for s in SPECS {
+        let v = (s.get)(cfg);
+        let (lo, hi) = (f64::from(s.min), f64::from(s.max));
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return Err(format!(
+                "{} = {v} is out of range [{lo}, {hi}] (MAVLink parameter {})",
+                s.key, s.name
+            ));
+        }
+        if s.integer && v.fract() != 0.0 {
+            return Err(format!(
+                "{} = {v} must be a whole number (MAVLink parameter {})",
+                s.key, s.name
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A setting to write back to a config file: its key and value, and for keys
+/// inside a table that must be whole (a reference's `shape` and its fields), that
+/// whole table to write instead when the file does not have it yet.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SaveEntry {
+    pub key: &'static str,
+    pub value: toml::Value,
+    pub table: Option<(&'static str, toml::Value)>,
+}
+
+/// The entries for parameters `names` (every parameter when `None`) as `cfg` has them.
+pub fn save_entries(cfg: &DaemonConfig, names: Option<&[&str]>) -> Vec<SaveEntry> {
+    SPECS
+        .iter()
+        .filter(|s| names.is_none_or(|n| n.contains(&s.name)))
+        .map(|s| {
+            let value = match s.name {
+                "EKF_IDENT" => {
+                    let id = if cfg.ekf.identify {
+                        Identify::Direct
+                    } else {
+                        Identify::None
+                    };
+                    toml::Value::String(id.as_str().into())
+                }
+                _ => toml::Value::Float((s.get)(cfg)),
+            };
+            let table = s.key.strip_prefix("reference.").map(|rest| {
+                let axis = rest.split('.').next().unwrap_or(rest);
+                let (key, r) = if axis == "pitch" {
+                    ("reference.pitch", &cfg.reference.pitch)
+                } else {
+                    ("reference.yaw", &cfg.reference.yaw)
+                };
+                (
+                    key,
+                    toml::Value::try_from(r).unwrap_or(toml::Value::Table(toml::Table::new())),
+                )
+            });
+            SaveEntry {
+                key: s.key,
+                value,
+                table,
+            }
+        })
+        .collect()
+}
+
+/// The parameter named `name`'s config key.
+pub fn key_of(name: &str) -> Option<&'static str> {
+    SPECS.iter().find(|s| s.name == name).map(|s| s.key)
 }
 
 /// Applies `name = value` to a copy of `cfg`; the result is validated as a whole
@@ -344,6 +505,9 @@ pub fn apply(
             spec.min, spec.max
         ));
     }
+    if spec.integer && value.fract() != 0.0 {
+        return Err(format!("{name} = {value} must be a whole number"));
+    }
     if armed && spec.armed == WhenArmed::Refused {
         return Err(format!("{name} cannot change while armed: disarm first"));
     }
@@ -358,6 +522,109 @@ pub fn apply(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// A config with every parameter somewhere in its range (`u` in [0, 1] of it)
+    /// except one, `stray`, which may land outside on either side.
+    fn config_from(u: &[f64], stray: (usize, f64)) -> DaemonConfig {
+        let mut cfg = DaemonConfig::default();
+        for (i, (s, &u)) in SPECS.iter().zip(u).enumerate() {
+            let u = if i == stray.0 { stray.1 } else { u };
+            let (lo, hi) = (f64::from(s.min), f64::from(s.max));
+            let mut v = lo + u * (hi - lo);
+            if s.integer {
+                v = v.round();
+            }
+            // Some sets refuse (a reference that is not a sine, "all" not yet):
+            // the config then keeps its value, as a PARAM_SET would.
+            let _ = (s.set)(&mut cfg, v);
+        }
+        cfg
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(1024))]
+
+        /// The one-table property: whatever the config accepts, the MAVLink side
+        /// starts with (`controller.k2 = 2000` once passed one and not the other).
+        #[test]
+        fn accepted_configs_start_the_vehicle_side(
+            u in prop::collection::vec(0.0f64..=1.0, SPECS.len()),
+            stray in (0..SPECS.len(), -0.5f64..1.5),
+            attitude_hz in 0.0f64..600.0,
+            named_values_hz in 0.0f64..300.0,
+            sysid in any::<u8>(),
+            compid in 0u8..3,
+        ) {
+            let mut cfg = config_from(&u, stray);
+            cfg.mavlink.attitude_hz = attitude_hz;
+            cfg.mavlink.named_values_hz = named_values_hz;
+            cfg.mavlink.sysid = sysid;
+            cfg.mavlink.compid = compid;
+            if cfg.validate().is_ok() {
+                let defs = param_defs(&cfg);
+                prop_assert!(aero_bridge::mav::check_params(&defs).is_ok(),
+                    "{:?}", aero_bridge::mav::check_params(&defs));
+                let v = cfg.mavlink.vehicle_config(None);
+                prop_assert!(v.validate().is_ok(), "{:?}", v.validate());
+            }
+        }
+    }
+
+    #[test]
+    fn config_keys_out_of_a_parameter_range_are_named() {
+        let mut cfg = DaemonConfig::default();
+        cfg.controller.k2 = 2000.0;
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(e.contains("controller.k2") && e.contains("CTL_K2"), "{e}");
+        let e = DaemonConfig::default()
+            .overlay_toml("[mavlink]\nattitude_hz = 300.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("mavlink.attitude_hz"), "{e}");
+        for (toml, key) in [
+            ("[mavlink]\ncompid = 0\n", "mavlink.compid"),
+            ("[mavlink]\nsysid = 255\n", "mavlink.sysid"),
+        ] {
+            let e = DaemonConfig::default()
+                .overlay_toml(toml)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{toml}: {e}");
+        }
+    }
+
+    #[test]
+    fn ekf_identify_spellings() {
+        let base = DaemonConfig::default();
+        for (text, want) in [
+            ("\"none\"", false),
+            ("false", false),
+            ("\"direct\"", true),
+            ("true", true),
+        ] {
+            let cfg = base
+                .overlay_toml(&format!("[ekf]\nidentify = {text}\n"))
+                .unwrap();
+            assert_eq!(cfg.ekf.identify, want, "{text}");
+        }
+        let e = base
+            .overlay_toml("[ekf]\nidentify = \"all\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not implemented yet"), "{e}");
+        let e = base
+            .overlay_toml("[ekf]\nidentify = \"some\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ekf.identify"), "{e}");
+        // As a parameter: whole numbers of the set only.
+        assert!(apply(&base, "EKF_IDENT", 0.3, false).is_err());
+        let (next, v) = apply(&base, "EKF_IDENT", 0.0, false).unwrap();
+        assert_eq!((next.ekf.identify, v), (false, 0.0));
+        let e = apply(&base, "EKF_IDENT", 2.0, false).unwrap_err();
+        assert!(e.contains("not implemented yet"), "{e}");
+    }
 
     #[test]
     fn names_fit_mavlink_and_are_unique() {

@@ -8,8 +8,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use aero_bridge::mav::{
-    self, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry, VehicleConfig,
-    VehicleState,
+    self, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry, VehicleState,
 };
 use aero_bridge::rig::link::{Link, LinkCounters, LinkStats, LinkUri, mem_pair};
 use aero_bridge::rig::proto::{FaultCode, Hello, Message};
@@ -187,19 +186,7 @@ pub async fn run(
             Some(p) => Some(mav::load_signing_key(p.as_ref()).context("mavlink.signing_key_file")?),
             None => None,
         };
-        let vcfg = VehicleConfig {
-            sysid: cfg.mavlink.sysid,
-            compid: cfg.mavlink.compid,
-            endpoints: cfg.mavlink.endpoints.clone(),
-            signing_key,
-            tlog: cfg.mavlink.tlog.as_ref().map(PathBuf::from),
-            rates: mav::StreamRates {
-                attitude_hz: cfg.mavlink.attitude_hz as f32,
-                named_values_hz: cfg.mavlink.named_values_hz as f32,
-                ..mav::StreamRates::default()
-            },
-            ..VehicleConfig::default()
-        };
+        let vcfg = cfg.mavlink.vehicle_config(signing_key);
         // Bound on the aux runtime so that its sockets and endpoint tasks live there.
         let defs = params::param_defs(&cfg);
         let vehicle = opts
