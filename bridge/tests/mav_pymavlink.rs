@@ -125,8 +125,10 @@ async fn param_read_by_name_and_by_index() {
     assert_eq!(r["name"], "REF_AMPLITUDE_16", "16-char name intact: {r}");
     let r = client(&v.gcs(), &["get", "--name", "NO_SUCH"]).await;
     assert!(r["value"].is_null());
-    assert!(
-        texts(&r).iter().any(|t| t.contains("unknown parameter")),
+    // MAV_PARAM_ERROR_DOES_NOT_EXIST, not a text to parse.
+    assert_eq!(
+        r["param_errors"],
+        serde_json::json!([["NO_SUCH", 1]]),
         "{r}"
     );
     v.stop().await;
@@ -177,8 +179,9 @@ async fn param_set_out_of_range_or_unsafe_is_rejected_unchanged() {
 
     let r = client(&v.gcs(), &["set", "NO_SUCH", "1"]).await;
     assert!(r["value"].is_null());
-    assert!(
-        texts(&r).iter().any(|t| t.contains("unknown parameter")),
+    assert_eq!(
+        r["param_errors"],
+        serde_json::json!([["NO_SUCH", 1]]),
         "{r}"
     );
     assert!(v.counters.snapshot().requests_rejected >= 3);

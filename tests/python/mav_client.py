@@ -54,6 +54,8 @@ class Client:
         if args.key:
             self.m.setup_signing(bytes.fromhex(args.key), sign_outgoing=True)
         self.statustexts = []
+        # PARAM_ERROR (the vehicle's machine-readable refusal): [name, error code].
+        self.param_errors = []
         self.target = args.target
 
     def recv(self, types, timeout):
@@ -63,13 +65,17 @@ class Client:
             left = deadline - time.time()
             if left <= 0:
                 return None
-            want = list(types) + ["STATUSTEXT"]
+            want = list(types) + ["STATUSTEXT", "PARAM_ERROR"]
             m = self.m.recv_match(type=want, blocking=True, timeout=left)
             if m is None:
                 return None
             if m.get_type() == "STATUSTEXT":
                 self.statustexts.append(text_of(m))
                 if "STATUSTEXT" not in types:
+                    continue
+            if m.get_type() == "PARAM_ERROR":
+                self.param_errors.append([name_of(m), m.error])
+                if "PARAM_ERROR" not in types:
                     continue
             return m
 
@@ -215,7 +221,7 @@ def cmd_get(c, a):
     # Give a refusal's STATUSTEXT a moment to arrive.
     c.recv(["NONE"], 0.3)
     if m is None:
-        return {"value": None, "statustexts": c.statustexts}
+        return {"value": None, "statustexts": c.statustexts, "param_errors": c.param_errors}
     return {
         "name": name_of(m),
         "value": m.param_value,
@@ -244,7 +250,7 @@ def cmd_set(c, a):
             value = m.param_value
             break
     c.recv(["NONE"], 0.3)
-    return {"value": value, "statustexts": c.statustexts}
+    return {"value": value, "statustexts": c.statustexts, "param_errors": c.param_errors}
 
 
 def cmd_command(c, a):

@@ -257,10 +257,11 @@ pub async fn run(
         |t: Option<Transition>, events: &mpsc::Sender<Event>, status: &mpsc::Sender<StatusText>| {
             if let Some(t) = t {
                 transitions += 1;
+                // Spoken (NOTICE and above) only when a person must act: a failsafe.
+                // Arming was asked for and shows in the HEARTBEAT.
                 let severity = match t.to {
                     SafetyState::Failsafe => Severity::Critical,
-                    SafetyState::Armed => Severity::Notice,
-                    SafetyState::Disarmed => Severity::Info,
+                    SafetyState::Armed | SafetyState::Disarmed => Severity::Info,
                 };
                 let line = t.to_string();
                 let _ = status.try_send(StatusText::new(severity, line.clone()));
