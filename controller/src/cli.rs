@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::daemon::config::DaemonConfig;
 use crate::daemon::run::{self, RunOptions};
+use crate::daemon::saver;
 use crate::figure;
 use crate::scenario::{self, Case, Metrics};
 
@@ -204,6 +205,10 @@ pub struct RunArgs {
     /// No live status line, even on a terminal.
     #[arg(long)]
     pub quiet: bool,
+    /// Do not save accepted parameter changes (to the --config file, or without it
+    /// to $XDG_CONFIG_HOME/aero/params.toml).
+    #[arg(long)]
+    pub no_save: bool,
 }
 
 /// Builds the daemon's config from the file and the flags (flags win).
@@ -215,6 +220,17 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
         cfg = cfg
             .overlay_toml(&text)
             .with_context(|| format!("in config file {}", p.display()))?;
+    } else if let Some(p) = saver::default_params_file() {
+        // Parameters saved by an earlier run without --config.
+        let (next, changed) = saver::load_saved(&cfg, &p).map_err(anyhow::Error::msg)?;
+        if !changed.is_empty() {
+            tracing::info!(
+                "loaded saved parameters from {}: {}",
+                p.display(),
+                changed.join(", ")
+            );
+        }
+        cfg = next;
     }
     let mut overlay = toml::Table::new();
     if let Some(link) = &args.link {
@@ -288,7 +304,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let opts = RunOptions {
         aux: aux.handle().clone(),
         config: cfg,
-        config_path: args.config.clone(),
+        params_file: if args.no_save {
+            None
+        } else {
+            args.config.clone().or_else(saver::default_params_file)
+        },
         arm: args.arm || on_sim,
         duration_s: args.duration,
         record: args.record.clone(),

@@ -5,6 +5,7 @@
 //! - [`safety`]: Disarmed / Armed / Failsafe.
 //! - [`run`]: the async shell (link, handshake, reconnection, requests, hand-offs).
 //! - [`config`], [`params`]: the tunables, from TOML and as MAVLink parameters.
+//! - [`saver`]: accepted parameter changes written back to the file, off the loop.
 //! - [`recorder`], [`status`], [`latency`]: what the loop hands off without waiting.
 
 pub mod config;
@@ -14,4 +15,5 @@ pub mod params;
 pub mod recorder;
 pub mod run;
 pub mod safety;
+pub mod saver;
 pub mod status;

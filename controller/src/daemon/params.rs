@@ -443,40 +443,41 @@ pub struct SaveEntry {
     pub table: Option<(&'static str, toml::Value)>,
 }
 
-/// The entries for parameters `names` (every parameter when `None`) as `cfg` has them.
+/// The entries for parameters `names` (every parameter when `None`) as `cfg` has
+/// them. A parameter that is one element of an array saves the whole array.
 pub fn save_entries(cfg: &DaemonConfig, names: Option<&[&str]>) -> Vec<SaveEntry> {
+    let whole = toml::Value::try_from(cfg).unwrap_or(toml::Value::Table(toml::Table::new()));
+    let at = |key: &str| {
+        key.split('.')
+            .try_fold(&whole, |v, seg| v.get(seg))
+            .cloned()
+            .unwrap_or(toml::Value::Table(toml::Table::new()))
+    };
     SPECS
         .iter()
         .filter(|s| names.is_none_or(|n| n.contains(&s.name)))
         .map(|s| {
-            let value = match s.name {
-                "EKF_IDENT" => {
-                    let id = if cfg.ekf.identify {
-                        Identify::Direct
-                    } else {
-                        Identify::None
-                    };
-                    toml::Value::String(id.as_str().into())
-                }
-                _ => toml::Value::Float((s.get)(cfg)),
-            };
-            let table = s.key.strip_prefix("reference.").map(|rest| {
-                let axis = rest.split('.').next().unwrap_or(rest);
-                let (key, r) = if axis == "pitch" {
-                    ("reference.pitch", &cfg.reference.pitch)
+            let key: &'static str = s.key.split('[').next().unwrap_or(s.key);
+            let value = if s.name == "EKF_IDENT" {
+                let id = if cfg.ekf.identify {
+                    Identify::Direct
                 } else {
-                    ("reference.yaw", &cfg.reference.yaw)
+                    Identify::None
                 };
-                (
-                    key,
-                    toml::Value::try_from(r).unwrap_or(toml::Value::Table(toml::Table::new())),
-                )
+                toml::Value::String(id.as_str().into())
+            } else {
+                at(key)
+            };
+            let table = key.strip_prefix("reference.").map(|rest| {
+                let axis = rest.split('.').next().unwrap_or(rest);
+                let tkey = if axis == "pitch" {
+                    "reference.pitch"
+                } else {
+                    "reference.yaw"
+                };
+                (tkey, at(tkey))
             });
-            SaveEntry {
-                key: s.key,
-                value,
-                table,
-            }
+            SaveEntry { key, value, table }
         })
         .collect()
 }

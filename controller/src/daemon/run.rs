@@ -22,12 +22,14 @@ use super::latency::{LatencyStats, Percentiles};
 use super::params;
 use super::recorder::{Record, Recorder};
 use super::safety::{SafetyState, Transition};
+use super::saver::{self, Saver};
 
 /// What `aero run` was asked to do.
 pub struct RunOptions {
     pub config: DaemonConfig,
-    /// Where `MAV_CMD_PREFLIGHT_STORAGE` saves the parameters.
-    pub config_path: Option<PathBuf>,
+    /// Where accepted parameter changes (and `MAV_CMD_PREFLIGHT_STORAGE`) are
+    /// saved: the config file, or the default parameter file; `None` with `--no-save`.
+    pub params_file: Option<PathBuf>,
     /// Arm once the link is up (always true for the built-in simulated rig).
     pub arm: bool,
     /// Stop after this much device time (s).
@@ -146,6 +148,13 @@ pub async fn run(
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<RunSummary> {
     let mut cfg = opts.config.clone();
+    // Written off the loop, on its own thread; dropped (pending writes flushed) at exit.
+    let saver = match &opts.params_file {
+        Some(p) => Some(
+            Saver::start(p.clone(), saver::DEBOUNCE).context("cannot start the parameter saver")?,
+        ),
+        None => None,
+    };
     cfg.validate()?;
     let uri: LinkUri = cfg.link.uri.parse().context("link.uri")?;
 
@@ -445,7 +454,7 @@ pub async fn run(
             }
             Some(req) = mav_end.requests.recv() => {
                 let link_ok = matches!(phase, Phase::Streaming { timed_out: false, .. });
-                handle_request(req, &mut core, &mut cfg, link_ok, opts.config_path.as_ref(), &mut note, &events_tx, &mav_end.status);
+                handle_request(req, &mut core, &mut cfg, link_ok, saver.as_ref(), &mut note, &events_tx, &mav_end.status);
             }
         }
     }
@@ -569,7 +578,7 @@ fn handle_request(
     core: &mut Core,
     cfg: &mut DaemonConfig,
     link_ok: bool,
-    config_path: Option<&PathBuf>,
+    saver: Option<&Saver>,
     note: &mut impl FnMut(Option<Transition>, &mpsc::Sender<Event>, &mpsc::Sender<StatusText>),
     events: &mpsc::Sender<Event>,
     status: &mpsc::Sender<StatusText>,
@@ -599,22 +608,19 @@ fn handle_request(
                     core.set_reference(next.reference.clone());
                 }
                 *cfg = next;
+                if let Some(s) = saver {
+                    s.changed(cfg, &name);
+                }
                 let _ = events.try_send(Event::Info(format!("parameter {name} = {applied}")));
                 applied
             });
             let _ = reply.send(answer);
         }
-        Request::SaveParams { reply } => {
-            let answer = match config_path {
-                None => Err("no --config file to save to".to_string()),
-                Some(p) => toml::to_string_pretty(cfg)
-                    .map_err(|e| e.to_string())
-                    .and_then(|text| {
-                        std::fs::write(p, text)
-                            .map_err(|e| format!("cannot write {}: {e}", p.display()))
-                    }),
-            };
-            let _ = reply.send(answer);
-        }
+        Request::SaveParams { reply } => match saver {
+            None => {
+                let _ = reply.send(Err("parameters are not saved (--no-save)".to_string()));
+            }
+            Some(s) => s.save_all(cfg, reply),
+        },
     }
 }
