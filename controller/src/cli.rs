@@ -193,6 +193,10 @@ pub struct RunArgs {
     /// 32-byte MAVLink signing key file (raw or 64 hex digits).
     #[arg(long, value_name = "FILE")]
     pub signing_key: Option<PathBuf>,
+    /// MAVLink signing passphrase file, as QGroundControl and MAVProxy take it
+    /// (key = SHA-256 of the text, one trailing newline stripped).
+    #[arg(long, value_name = "FILE", conflicts_with = "signing_key")]
+    pub signing_passphrase_file: Option<PathBuf>,
     /// Write all MAVLink traffic to this tlog.
     #[arg(long, value_name = "FILE.tlog")]
     pub tlog: Option<PathBuf>,
@@ -264,6 +268,12 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
     if let Some(k) = &args.signing_key {
         mav.insert(
             "signing_key_file".into(),
+            toml::Value::String(k.display().to_string()),
+        );
+    }
+    if let Some(k) = &args.signing_passphrase_file {
+        mav.insert(
+            "signing_passphrase_file".into(),
             toml::Value::String(k.display().to_string()),
         );
     }

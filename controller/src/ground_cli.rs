@@ -39,6 +39,15 @@ pub struct GroundArgs {
     /// Sign with this 32-byte key (raw or 64 hex digits), as the vehicle's `--signing-key`.
     #[arg(long, global = true, value_name = "FILE")]
     pub signing_key: Option<PathBuf>,
+    /// Sign with the key of this passphrase file (SHA-256 of its text, one trailing
+    /// newline stripped), as the vehicle's `--signing-passphrase-file` and QGC.
+    #[arg(
+        long,
+        global = true,
+        value_name = "FILE",
+        conflicts_with = "signing_key"
+    )]
+    pub signing_passphrase_file: Option<PathBuf>,
     /// Talk to this system id only (default: the first vehicle heard).
     #[arg(long, global = true, value_name = "SYSID")]
     pub target: Option<u8>,
@@ -104,7 +113,10 @@ fn config(args: &GroundArgs) -> anyhow::Result<GroundConfig> {
         Some(p) => {
             Some(mav::load_signing_key(p).with_context(|| format!("signing key {}", p.display()))?)
         }
-        None => None,
+        None => match &args.signing_passphrase_file {
+            Some(p) => Some(mav::signing::load_passphrase(p)?),
+            None => None,
+        },
     };
     Ok(GroundConfig {
         connect: args.connect.clone(),

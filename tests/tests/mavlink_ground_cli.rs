@@ -33,6 +33,39 @@ fn refused(d: &Daemon, args: &[&str]) -> String {
     out.stderr
 }
 
+/// The file's text once it contains `needle` (the saver writes within a second
+/// of the last change; 10 s is the give-up point, not a speed target).
+fn wait_for_file(path: &std::path::Path, needle: &str) -> String {
+    let end = Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        if text.contains(needle) || Instant::now() >= end {
+            assert!(text.contains(needle), "{needle:?} never saved:\n{text}");
+            return text;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// `aero ground --connect udpout:` to a vehicle on `udpin:`: the vehicle learns
+/// where the ground is only from the ground's own HEARTBEAT.
+#[test]
+fn ground_on_udpout_reaches_a_vehicle_on_udpin() {
+    let port = free_udp_port();
+    let listen = format!("udpin:127.0.0.1:{port}");
+    let d = Daemon::start(&["--mavlink", &listen]);
+    let out = ground(&[
+        "params",
+        "--connect",
+        &format!("udpout:127.0.0.1:{port}"),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{out}");
+    let p = out.json();
+    assert_eq!(p["count"], param_defs(&daemon_config("")).len(), "{p}");
+    d.stop();
+}
+
 fn value(v: &serde_json::Value) -> f64 {
     v["value"]
         .as_f64()
@@ -65,6 +98,11 @@ fn params_get_set_arm_disarm_and_refusals() {
         9.5,
         "a refused set changed it"
     );
+    // An accepted set is saved to --config by itself (debounced, off the loop),
+    // editing the file rather than rewriting it: the keys already there stay.
+    let saved = wait_for_file(d.config_path(), "k2 = 9.5");
+    assert!(saved.starts_with(RELAXED_CONFIG), "layout kept: {saved}");
+    assert!(saved.contains("offset = -0.2"), "{saved}");
     // MAV_CMD_PREFLIGHT_STORAGE writes the parameters in force back to --config,
     // as a file the daemon loads again.
     ok(&d, &["save"]);

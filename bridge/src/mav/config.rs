@@ -24,6 +24,9 @@ pub struct VehicleConfig {
     /// MAVLink 2 signing key. With a key, every frame sent is signed and unsigned or
     /// badly signed state-changing requests are rejected (see `docs/mavlink.md`).
     pub signing_key: Option<[u8; 32]>,
+    /// Where the signing timestamps are kept across restarts (`KEYFILE.timestamp`,
+    /// see [`super::signing`]); `None` keeps them in memory only.
+    pub signing_store: Option<PathBuf>,
     /// Write every frame sent and received to this file in the standard tlog format.
     pub tlog: Option<PathBuf>,
     /// Initial stream rates; ground stations can change them with
@@ -50,6 +53,7 @@ impl Default for VehicleConfig {
             uid: 0,
             endpoints: vec!["udpout:127.0.0.1:14550".to_owned()],
             signing_key: None,
+            signing_store: None,
             tlog: None,
             rates: StreamRates::default(),
             request_timeout: Duration::from_secs(2),

@@ -3,9 +3,9 @@
 use std::sync::Arc;
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::{
-    MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message, SigningConfig, SigningData,
-};
+use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message};
+
+use super::signing::Signer;
 
 /// Turns messages into MAVLink 2 frames from one sysid/compid with one sequence
 /// counter, signed when a key is set. Encoding once and fanning the same bytes out to
@@ -14,20 +14,19 @@ pub(crate) struct Encoder {
     sysid: u8,
     compid: u8,
     sequence: u8,
-    signing: Option<Arc<SigningData>>,
 }
 
 impl Encoder {
-    pub(crate) fn new(sysid: u8, compid: u8, signing: Option<Arc<SigningData>>) -> Self {
+    pub(crate) fn new(sysid: u8, compid: u8) -> Self {
         Self {
             sysid,
             compid,
             sequence: 0,
-            signing,
         }
     }
 
-    pub(crate) fn encode(&mut self, msg: &MavMessage) -> Arc<[u8]> {
+    /// One frame, signed by `signer` when there is one.
+    pub(crate) fn encode(&mut self, msg: &MavMessage, signer: Option<&mut Signer>) -> Arc<[u8]> {
         let header = MavHeader {
             system_id: u32::from(self.sysid),
             component_id: self.compid,
@@ -35,23 +34,15 @@ impl Encoder {
         };
         self.sequence = self.sequence.wrapping_add(1);
         let mut raw = MAVLinkV2MessageRaw::new();
-        match &self.signing {
+        match signer {
             Some(s) => {
                 raw.serialize_message_for_signing(header, msg);
-                s.sign_message(&mut raw);
+                s.sign(&mut raw);
             }
             None => raw.serialize_message(header, msg),
         }
         Arc::from(raw.raw_bytes())
     }
-}
-
-/// Signing state shared by the encoder (signing) and the receive path (verifying).
-pub(crate) fn signing_data(key: [u8; 32]) -> Arc<SigningData> {
-    // allow_unsigned is decided per message type by the vehicle, not here.
-    Arc::new(SigningData::from_config(SigningConfig::new(
-        key, 0, true, true,
-    )))
 }
 
 /// How an incoming frame stands with respect to signing.
@@ -69,16 +60,21 @@ pub(crate) fn raw_bytes(raw: &MAVLinkMessageRaw) -> &[u8] {
     }
 }
 
-pub(crate) fn signature(raw: &MAVLinkMessageRaw, signing: Option<&SigningData>) -> Signature {
+pub(crate) fn signature(raw: &MAVLinkMessageRaw, signer: Option<&mut Signer>) -> Signature {
     let MAVLinkMessageRaw::V2(v2) = raw else {
         return Signature::Unsigned;
     };
     if v2.incompatibility_flags() & mavlink::consts::v2::IFLAG_SIGNED == 0 {
         return Signature::Unsigned;
     }
-    match signing {
-        Some(s) if s.verify_signature(v2) => Signature::Valid,
-        Some(_) => Signature::Invalid,
+    match signer {
+        Some(s) => {
+            if s.verify(v2) {
+                Signature::Valid
+            } else {
+                Signature::Invalid
+            }
+        }
         // Without a key of our own we cannot check; treat as unsigned traffic.
         None => Signature::Unsigned,
     }
@@ -114,17 +110,18 @@ mod tests {
     #[test]
     fn signed_frames_verify_only_with_the_same_key() {
         let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
-        let mut enc = Encoder::new(1, 1, Some(signing_data([1; 32])));
-        let bytes = enc.encode(&msg);
+        let mut enc = Encoder::new(1, 1);
+        let mut ours = Signer::new([1; 32], None).unwrap();
+        let bytes = enc.encode(&msg, Some(&mut ours));
         let mut frames = Vec::new();
         assert_eq!(split_datagram(&bytes, |f| frames.push(f)), 0);
         assert_eq!(frames.len(), 1);
-        let good = signing_data([1; 32]);
-        let bad = signing_data([2; 32]);
-        assert_eq!(signature(&frames[0], Some(&bad)), Signature::Invalid);
-        assert_eq!(signature(&frames[0], Some(&good)), Signature::Valid);
+        let mut good = Signer::new([1; 32], None).unwrap();
+        let mut bad = Signer::new([2; 32], None).unwrap();
+        assert_eq!(signature(&frames[0], Some(&mut bad)), Signature::Invalid);
+        assert_eq!(signature(&frames[0], Some(&mut good)), Signature::Valid);
         // Replaying the same frame must fail: its timestamp is not newer.
-        assert_eq!(signature(&frames[0], Some(&good)), Signature::Invalid);
+        assert_eq!(signature(&frames[0], Some(&mut good)), Signature::Invalid);
         assert!(
             matches!(decode(&frames[0]), Some((h, MavMessage::HEARTBEAT(_))) if h.system_id == 1)
         );
@@ -133,8 +130,8 @@ mod tests {
     #[test]
     fn garbage_around_frames_is_counted() {
         let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
-        let mut enc = Encoder::new(3, 1, None);
-        let frame = enc.encode(&msg);
+        let mut enc = Encoder::new(3, 1);
+        let frame = enc.encode(&msg, None);
         let mut buf = vec![0x55u8; 7];
         buf.extend_from_slice(&frame);
         buf.extend_from_slice(&[0xFD, 0x09, 0, 0]);

@@ -56,6 +56,7 @@ mod mission;
 mod params;
 mod refusals;
 mod requests;
+pub mod signing;
 pub mod streams;
 mod telemetry;
 pub mod tlog;
@@ -170,6 +171,7 @@ pub struct MavVehicle {
     tasks: Vec<JoinHandle<()>>,
     local: Vec<Option<SocketAddr>>,
     tlog: Option<tlog::TlogSink>,
+    signer: Option<signing::Signer>,
 }
 
 impl MavVehicle {
@@ -178,13 +180,17 @@ impl MavVehicle {
     pub async fn bind(cfg: VehicleConfig, params: Vec<ParamDef>) -> Result<Self, MavError> {
         let endpoints = cfg.validate()?;
         let params = params::ParamTable::new(params)?;
+        let signer = match cfg.signing_key {
+            Some(k) => Some(signing::Signer::new(k, cfg.signing_store.clone())?),
+            None => None,
+        };
         let counters = Arc::new(VehicleCounters::default());
         let (in_tx, inbound) = mpsc::channel(1024);
         let mut outs = Vec::new();
         let mut tasks = Vec::new();
         let mut local = Vec::new();
         for ep in endpoints {
-            match transport::open(ep, in_tx.clone(), counters.clone()).await {
+            match transport::open(ep, in_tx.clone(), counters.clone(), cfg.signing_key).await {
                 Ok(o) => {
                     outs.push(o.tx);
                     tasks.push(o.task);
@@ -215,6 +221,7 @@ impl MavVehicle {
             tasks,
             local,
             tlog,
+            signer,
         })
     }
 
@@ -234,18 +241,17 @@ impl MavVehicle {
         links: VehicleLinks,
         shutdown: impl std::future::Future<Output = ()>,
     ) -> Result<(), MavError> {
-        let signing = self.cfg.signing_key.map(frame::signing_data);
         let (done_tx, done_rx) = mpsc::channel(REQUEST_QUEUE * 2);
         let v = vehicle::Vehicle {
             sysid: self.cfg.sysid,
             compid: self.cfg.compid,
             uid: self.cfg.uid,
             refusals: refusals::Refusals::new(self.cfg.refusal_quiet),
-            enc: frame::Encoder::new(self.cfg.sysid, self.cfg.compid, signing.clone()),
+            enc: frame::Encoder::new(self.cfg.sysid, self.cfg.compid),
             outs: self.outs,
             tlog: self.tlog,
             counters: self.counters,
-            signing,
+            signer: self.signer,
             params: self.params,
             sched: streams::Scheduler::new(&self.cfg.rates, tokio::time::Instant::now()),
             link_rate: streams::LinkRate::default(),

@@ -285,11 +285,15 @@ mod tests {
 
     #[test]
     fn round_trip_keeps_timestamps_and_messages() {
-        let mut enc = Encoder::new(1, 1, Some(crate::mav::frame::signing_data([9; 32])));
+        let mut enc = Encoder::new(1, 1);
+        let mut signer = crate::mav::signing::Signer::new([9; 32], None).unwrap();
         let mut w = TlogWriter::new(Vec::new());
         w.write(
             1_700_000_000_000_001,
-            &enc.encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())),
+            &enc.encode(
+                &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+                Some(&mut signer),
+            ),
         )
         .unwrap();
         let att = ATTITUDE_DATA {
@@ -298,7 +302,7 @@ mod tests {
         };
         w.write(
             1_700_000_000_500_000,
-            &enc.encode(&MavMessage::ATTITUDE(att)),
+            &enc.encode(&MavMessage::ATTITUDE(att), Some(&mut signer)),
         )
         .unwrap();
         let bytes = w.into_inner();
@@ -314,11 +318,11 @@ mod tests {
 
     #[test]
     fn truncated_and_corrupt_files_end_with_an_error() {
-        let mut enc = Encoder::new(1, 1, None);
+        let mut enc = Encoder::new(1, 1);
         let mut w = TlogWriter::new(Vec::new());
         w.write(
             5,
-            &enc.encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())),
+            &enc.encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()), None),
         )
         .unwrap();
         let bytes = w.into_inner();

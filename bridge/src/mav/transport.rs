@@ -18,6 +18,7 @@ use tokio::task::JoinHandle;
 
 use super::config::Endpoint;
 use super::counters::{VehicleCounters, add, inc};
+use super::signing::Signer;
 use super::{MavError, frame};
 
 /// A frame received on endpoint `endpoint`.
@@ -43,6 +44,19 @@ pub(crate) struct Opened {
 struct Ctx {
     inbound: mpsc::Sender<Inbound>,
     counters: Arc<VehicleCounters>,
+    /// With signing on, only frames signed with this key make a `udpin` sender a
+    /// peer: a spoofed unsigned datagram cannot point telemetry elsewhere.
+    key: Option<[u8; 32]>,
+}
+
+impl Ctx {
+    fn admits_peer(&self, f: &MAVLinkMessageRaw) -> bool {
+        match (&self.key, f) {
+            (None, _) => true,
+            (Some(k), MAVLinkMessageRaw::V2(v2)) => Signer::signature_matches(k, v2),
+            (Some(_), MAVLinkMessageRaw::V1(_)) => false,
+        }
+    }
 }
 
 impl Ctx {
@@ -60,8 +74,13 @@ pub(crate) async fn open(
     ep: Endpoint,
     inbound: mpsc::Sender<Inbound>,
     counters: Arc<VehicleCounters>,
+    key: Option<[u8; 32]>,
 ) -> Result<Opened, MavError> {
-    let ctx = Ctx { inbound, counters };
+    let ctx = Ctx {
+        inbound,
+        counters,
+        key,
+    };
     let (tx, rx) = mpsc::channel(OUT_QUEUE);
     let io = |e: std::io::Error| MavError::Io {
         endpoint: format!("{ep:?}"),
@@ -134,15 +153,16 @@ async fn udp_task(
                     tokio::time::sleep(Duration::from_millis(10)).await;
                     continue;
                 };
-                let mut valid = false;
+                let (mut valid, mut admitted) = (false, false);
                 let garbage = frame::split_datagram(&buf[..n], |f| {
                     valid = true;
+                    admitted |= ctx.admits_peer(&f);
                     ctx.forward(f);
                 });
                 add(&ctx.counters.rx_garbage_bytes, garbage as u64);
                 if !valid {
                     inc(&ctx.counters.rx_garbage_datagrams);
-                } else if dest.is_none() {
+                } else if dest.is_none() && admitted {
                     let now = Instant::now();
                     peers.retain(|(_, seen)| now.duration_since(*seen) < PEER_EXPIRY);
                     if let Some(p) = peers.iter_mut().find(|(a, _)| *a == from) {

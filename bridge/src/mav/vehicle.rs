@@ -4,7 +4,6 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use mavlink::SigningData;
 use mavlink::dialects::common::*;
 use mavlink::types::CharArray;
 use tokio::sync::{mpsc, oneshot, watch};
@@ -14,6 +13,7 @@ use super::counters::{VehicleCounters, add, inc};
 use super::frame::{self, Encoder, Signature};
 use super::params::{ParamTable, SetCheck, param_name};
 use super::refusals::Refusals;
+use super::signing::Signer;
 use super::streams::{self, LinkRate, Scheduler, Stream};
 use super::telemetry::{Severity, StatusText, Telemetry};
 use super::tlog::TlogSink;
@@ -55,7 +55,7 @@ pub(super) struct Vehicle {
     pub(super) outs: Vec<mpsc::Sender<Arc<[u8]>>>,
     pub(super) tlog: Option<TlogSink>,
     pub(super) counters: Arc<VehicleCounters>,
-    pub(super) signing: Option<Arc<SigningData>>,
+    pub(super) signer: Option<Signer>,
     pub(super) params: ParamTable,
     pub(super) sched: Scheduler,
     pub(super) link_rate: LinkRate,
@@ -81,14 +81,14 @@ impl Vehicle {
     ) -> Result<(), MavError> {
         tokio::pin!(shutdown);
         let mut status_open = true;
-        loop {
+        let r = loop {
             let due = self
                 .sched
                 .next_due()
                 .unwrap_or_else(|| Instant::now() + Duration::from_secs(1));
             tokio::select! {
                 biased;
-                _ = &mut shutdown => return Ok(()),
+                _ = &mut shutdown => break Ok(()),
                 Some(d) = done_rx.recv() => self.on_done(d),
                 s = status.recv(), if status_open => match s {
                     Some(s) => self.statustext(s.severity, &s.text),
@@ -97,19 +97,37 @@ impl Vehicle {
                 _ = tokio::time::sleep_until(due) => {
                     if !self.emit_due() {
                         // The daemon dropped its telemetry sender: it is gone.
-                        return Ok(());
+                        break Ok(());
                     }
+                    self.store_signing(false);
                 }
                 f = inbound.recv() => match f {
                     Some(f) => self.on_frame(f),
-                    None => return Ok(()),
+                    None => break Ok(()),
                 },
             }
+        };
+        self.store_signing(true);
+        r
+    }
+
+    /// Stores the signing timestamps once a minute, and at exit (`now`).
+    fn store_signing(&mut self, now: bool) {
+        let Some(s) = self.signer.as_mut() else {
+            return;
+        };
+        let r = if now {
+            s.save()
+        } else {
+            s.save_if_due(Instant::now())
+        };
+        if let Err(e) = r {
+            tracing::warn!("cannot store the MAVLink signing timestamp: {e}");
         }
     }
 
     pub(super) fn send(&mut self, msg: &MavMessage) {
-        let bytes = self.enc.encode(msg);
+        let bytes = self.enc.encode(msg, self.signer.as_mut());
         inc(&self.counters.tx_frames);
         if let Some(t) = &self.tlog {
             t.record(bytes.clone());
@@ -227,7 +245,7 @@ impl Vehicle {
         if let Some(t) = &self.tlog {
             t.record(Arc::from(frame::raw_bytes(&raw)));
         }
-        let sig = frame::signature(&raw, self.signing.as_deref());
+        let sig = frame::signature(&raw, self.signer.as_mut());
         if sig == Signature::Invalid {
             // Could be a replay or a wrong key: drop silently, answering would only
             // help an attacker probe.
@@ -242,7 +260,7 @@ impl Vehicle {
             sysid: header.system_id.min(255) as u8,
             compid: header.component_id,
         };
-        let must_be_signed = self.signing.is_some() && sig == Signature::Unsigned;
+        let must_be_signed = self.signer.is_some() && sig == Signature::Unsigned;
         match msg {
             MavMessage::PARAM_REQUEST_LIST(d)
                 if self.for_me(d.target_system, d.target_component) =>

@@ -104,6 +104,9 @@ pub struct MavlinkConfig {
     pub compid: u8,
     /// A file holding the 32-byte signing key (raw, or 64 hex digits).
     pub signing_key_file: Option<String>,
+    /// A file holding a signing passphrase, as QGroundControl and MAVProxy take
+    /// it (key = SHA-256 of the text, one trailing newline stripped).
+    pub signing_passphrase_file: Option<String>,
     /// Write every MAVLink frame, both ways, to this tlog.
     pub tlog: Option<String>,
     /// ATTITUDE rate (Hz).
@@ -119,6 +122,7 @@ impl Default for MavlinkConfig {
             sysid: 1,
             compid: 1,
             signing_key_file: None,
+            signing_passphrase_file: None,
             tlog: None,
             attitude_hz: 50.0,
             named_values_hz: 10.0,
@@ -143,16 +147,47 @@ impl MavlinkConfig {
         for e in &self.endpoints {
             mav::Endpoint::parse(e).map_err(|err| format!("mavlink.endpoints: {err}"))?;
         }
+        if self.signing_key_file.is_some() && self.signing_passphrase_file.is_some() {
+            return Err(
+                "mavlink.signing_key_file and mavlink.signing_passphrase_file: give one".into(),
+            );
+        }
         Ok(())
     }
 
-    /// The vehicle side's config; `signing_key` is read by the caller (a file).
-    pub fn vehicle_config(&self, signing_key: Option<[u8; 32]>) -> mav::VehicleConfig {
+    /// The signing key, read from its file, and where its timestamps are stored
+    /// (`FILE.timestamp` beside it); `None` without signing.
+    pub fn signing(&self) -> Result<Option<([u8; 32], std::path::PathBuf)>, mav::MavError> {
+        use std::path::Path;
+        Ok(
+            match (&self.signing_key_file, &self.signing_passphrase_file) {
+                (Some(k), _) => Some((
+                    mav::load_signing_key(Path::new(k))?,
+                    mav::signing::store_path(Path::new(k)),
+                )),
+                (None, Some(p)) => Some((
+                    mav::signing::load_passphrase(Path::new(p))?,
+                    mav::signing::store_path(Path::new(p)),
+                )),
+                (None, None) => None,
+            },
+        )
+    }
+
+    /// The vehicle side's config; `signing` (from [`Self::signing`]) is read by the
+    /// caller, being files.
+    pub fn vehicle_config(
+        &self,
+        signing: Option<([u8; 32], std::path::PathBuf)>,
+    ) -> mav::VehicleConfig {
+        let (signing_key, signing_store) =
+            signing.map_or((None, None), |(k, p)| (Some(k), Some(p)));
         mav::VehicleConfig {
             sysid: self.sysid,
             compid: self.compid,
             endpoints: self.endpoints.clone(),
             signing_key,
+            signing_store,
             tlog: self.tlog.as_ref().map(std::path::PathBuf::from),
             rates: mav::StreamRates {
                 attitude_hz: self.attitude_hz as f32,

@@ -477,9 +477,28 @@ pub fn save_entries(cfg: &DaemonConfig, names: Option<&[&str]>) -> Vec<SaveEntry
                 };
                 (tkey, at(tkey))
             });
-            SaveEntry { key, value, table }
+            SaveEntry {
+                key,
+                value: tidy(value),
+                table: table.map(|(k, v)| (k, tidy(v))),
+            }
         })
         .collect()
+}
+
+/// A value set through a REAL32 parameter is an `f32` widened to `f64`
+/// (-0.2 becomes -0.20000000298…); it is saved as the `f32`'s shortest decimal.
+fn tidy(v: toml::Value) -> toml::Value {
+    match v {
+        toml::Value::Float(f) if f64::from(f as f32) == f => {
+            toml::Value::Float((f as f32).to_string().parse().unwrap_or(f))
+        }
+        toml::Value::Array(a) => toml::Value::Array(a.into_iter().map(tidy).collect()),
+        toml::Value::Table(t) => {
+            toml::Value::Table(t.into_iter().map(|(k, v)| (k, tidy(v))).collect())
+        }
+        other => other,
+    }
 }
 
 /// The parameter named `name`'s config key.

@@ -191,11 +191,8 @@ pub async fn run(
     let mav_task = if cfg.mavlink.endpoints.is_empty() {
         None
     } else {
-        let signing_key = match &cfg.mavlink.signing_key_file {
-            Some(p) => Some(mav::load_signing_key(p.as_ref()).context("mavlink.signing_key_file")?),
-            None => None,
-        };
-        let vcfg = cfg.mavlink.vehicle_config(signing_key);
+        let signing = cfg.mavlink.signing().context("MAVLink signing")?;
+        let vcfg = cfg.mavlink.vehicle_config(signing);
         // Bound on the aux runtime so that its sockets and endpoint tasks live there.
         let defs = params::param_defs(&cfg);
         let vehicle = opts
