@@ -259,7 +259,16 @@ def cmd_command(c, a):
     elif c.wait_heartbeat(a.timeout) is None:
         return {"error": "no heartbeat"}
     p = (a.params + [0.0] * 7)[:7]
-    c.m.mav.command_long_send(c.target, a.target_component, a.cmd, 0, *p)
+    if a.replay_frame:
+        # Bytes recorded earlier, signature and all: a replay.
+        with open(a.replay_frame, "rb") as f:
+            c.m.write(f.read())
+    else:
+        msg = c.m.mav.command_long_encode(c.target, a.target_component, a.cmd, 0, *p)
+        c.m.mav.send(msg)
+        if a.save_frame:
+            with open(a.save_frame, "wb") as f:
+                f.write(msg.get_msgbuf())
     deadline = time.time() + a.reply_timeout
     ack = None
     extra = None
@@ -309,6 +318,8 @@ def main():
     k.add_argument("--target-component", type=int, default=0)
     k.add_argument("--expect", help="message type expected after the ack")
     k.add_argument("--heartbeat-after", action="store_true")
+    k.add_argument("--save-frame", help="write the command frame sent to this file")
+    k.add_argument("--replay-frame", help="send this file's bytes instead of a command")
     a = ap.parse_args()
     c = Client(a)
     fn = {

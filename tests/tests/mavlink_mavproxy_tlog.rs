@@ -9,8 +9,13 @@ use aero_bridge::mav::tlog::TlogReader;
 use aero_controller::daemon::params::param_defs;
 use aero_tests::mav::*;
 
+/// MAVProxy's own protocol patience: with its default modules it tries MAVLink FTP
+/// for parameters first, and a vehicle that does not NAK FTP costs seconds of
+/// retries before the fallback. Measured from its "Detected vehicle" line.
+const PARAMS_WITHIN: Duration = Duration::from_secs(5);
+
 #[test]
-fn mavproxy_fetches_the_whole_parameter_list() {
+fn mavproxy_with_default_modules_fetches_the_whole_parameter_list() {
     require_pymavlink();
     let d = Daemon::start(&[]);
     let dir = temp_path("mavproxy");
@@ -19,8 +24,6 @@ fn mavproxy_fetches_the_whole_parameter_list() {
         .arg(format!("--master={}", d.gcs()))
         .arg("--non-interactive")
         .arg(format!("--state-basedir={}", dir.display()))
-        .arg("--default-modules=param")
-        .arg("--cmd=param fetch")
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -40,23 +43,35 @@ fn mavproxy_fetches_the_whole_parameter_list() {
     let mut seen = Vec::new();
     let end = std::time::Instant::now() + Duration::from_secs(60);
     let mut found = false;
+    let mut detected = None;
+    let mut took = None;
     while let Some(left) = end.checked_duration_since(std::time::Instant::now()) {
         match rx.recv_timeout(left) {
             Ok(l) => {
+                if detected.is_none() && l.contains("Detected vehicle") {
+                    detected = Some(std::time::Instant::now());
+                }
                 found = l.contains(&needle);
                 seen.push(l);
                 if found {
+                    took = detected.map(|t| t.elapsed());
                     break;
                 }
             }
             Err(_) => break,
         }
     }
+    let seen = seen.join("\n");
+    assert!(found, "MAVProxy never said '{needle}':\n{seen}");
+    let took = took.unwrap_or_else(|| panic!("no 'Detected vehicle' line:\n{seen}"));
     assert!(
-        found,
-        "MAVProxy never said '{needle}':\n{}",
-        seen.join("\n")
+        took <= PARAMS_WITHIN,
+        "parameters took {took:?} after the vehicle was detected (FTP not NAKed?):\n{seen}"
     );
+    // What its default modules announce on a vehicle without a fence or a home.
+    for bad in ["fence breach", "unsupported"] {
+        assert!(!seen.contains(bad), "MAVProxy said '{bad}':\n{seen}");
+    }
 
     // It writes what it fetched to mav.parm right after: every name with its value.
     let mut text = String::new();
