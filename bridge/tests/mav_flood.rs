@@ -5,7 +5,7 @@
 mod mav_support;
 
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use aero_bridge::ground::{self, GroundConfig};
 use aero_bridge::mav::*;
@@ -47,6 +47,8 @@ async fn flood_and_silent_daemon_cost_the_loop_nothing() {
 
     // The flooder: list requests (each answered by every parameter) and sets the
     // daemon will never answer, as fast as the socket takes them, never reading.
+    let flooding = Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let still = flooding.clone();
     let flooder = tokio::spawn(async move {
         let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
         let list = frame(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
@@ -67,28 +69,36 @@ async fn flood_and_silent_daemon_cost_the_loop_nothing() {
                 tokio::task::yield_now().await;
             }
         }
+        still.store(false, std::sync::atomic::Ordering::SeqCst);
     });
 
     // The "control loop": a plain thread publishing as fast as it can.
     let tx = Arc::new(daemon.telemetry);
     let tx2 = tx.clone();
+    // It publishes for as long as the flood lasts (and at least 200k times), and
+    // counts how often it got to while the flood was on.
     let publisher = std::thread::spawn(move || {
-        let start = Instant::now();
-        for seq in 1..=200_000u64 {
+        let (mut seq, mut during) = (0u64, 0u64);
+        while seq < 200_000 || flooding.load(std::sync::atomic::Ordering::SeqCst) {
+            seq += 1;
             tx2.send_replace(Telemetry {
                 seq,
                 t_s: seq as f64 * 1e-3,
                 ..Default::default()
             });
+            if flooding.load(std::sync::atomic::Ordering::Relaxed) {
+                during += 1;
+            }
         }
-        start.elapsed()
+        during
     });
-    let took = tokio::task::spawn_blocking(move || publisher.join().unwrap())
+    let during = tokio::task::spawn_blocking(move || publisher.join().unwrap())
         .await
         .unwrap();
     flooder.await.unwrap();
-    // Generous: 200k publishes take milliseconds; seconds would mean it waited.
-    assert!(took < Duration::from_secs(10), "publishing took {took:?}");
+    // A loop that waited on the vehicle side would have published a handful of
+    // times while 20 000 requests poured in; one that never waits, thousands.
+    assert!(during >= 1_000, "only {during} publishes during the flood");
 
     let c = counters.snapshot();
     assert!(c.rx_frames > 1_000, "{c:?}");
@@ -96,10 +106,14 @@ async fn flood_and_silent_daemon_cost_the_loop_nothing() {
         c.requests_rejected > 0,
         "busy/timeout answers for the silent daemon: {c:?}"
     );
-    assert!(
-        daemon.requests.len() <= REQUEST_QUEUE,
-        "request queue is bounded"
-    );
+    // The silent daemon's queue holds exactly its capacity: the flood reached it
+    // (more sets than that were sent) and it did not grow past it.
+    let mut requests = daemon.requests;
+    let mut queued = 0;
+    while requests.try_recv().is_ok() {
+        queued += 1;
+    }
+    assert_eq!(queued, REQUEST_QUEUE, "request queue bounded and full");
     assert!(c.snapshots_superseded > 0, "{c:?}");
 
     // Still a working vehicle once the flood is over.

@@ -57,6 +57,19 @@ def name_of(m):
     return n.rstrip("\x00")
 
 
+def protocol_version(d):
+    """PROTOCOL_VERSION.version from a decoded message or an UNKNOWN_300 frame."""
+    if d is None:
+        return None
+    if "version" in d:
+        return d["version"]
+    raw = d["data"]
+    frame = bytes(int(x, 16) if isinstance(x, str) else x for x in raw)
+    header = 10 if frame[0] == 0xFD else 6
+    payload = frame[header:header + frame[1]] + bytes(2)
+    return payload[0] | payload[1] << 8
+
+
 class Gcs:
     def __init__(self, a):
         self.m = mavutil.mavlink_connection(
@@ -90,7 +103,12 @@ class Gcs:
                 continue
             if m.get_type() == "BAD_DATA":
                 continue
-            if self.sysid is not None and m.get_srcSystem() != self.sysid:
+            src = m.get_srcSystem()
+            if m.get_type().startswith("UNKNOWN_"):
+                # pymavlink leaves the header of messages it does not know empty.
+                d = bytes(m.data)
+                src = d[5] if d[0] == 0xFD else d[3]
+            if self.sysid is not None and src != self.sysid:
                 continue
             if m.get_type() == "STATUSTEXT":
                 self.texts.append([m.severity, text_of(m)])
@@ -158,11 +176,13 @@ def main():
     g.sysid = hb.get_srcSystem()
     out["heartbeat_compid"] = hb.get_srcComponent()
 
+    # pymavlink's definitions no longer carry the (deprecated) PROTOCOL_VERSION:
+    # it arrives as UNKNOWN_300, whose frame is decoded here (QGC knows it).
     pv = g.command(
         "protocol_version", M.MAV_CMD_REQUEST_MESSAGE, [300],
-        want_extra=lambda m: m.get_type() == "PROTOCOL_VERSION",
+        want_extra=lambda m: m.get_type() in ("PROTOCOL_VERSION", "UNKNOWN_300"),
     )
-    out["protocol_version"] = pv.get("extra", {}).get("version")
+    out["protocol_version"] = protocol_version(pv.get("extra"))
     av = g.command(
         "autopilot_version", M.MAV_CMD_REQUEST_MESSAGE, [148],
         want_extra=lambda m: m.get_type() == "AUTOPILOT_VERSION",

@@ -30,9 +30,15 @@ fn passphrase_signing_accepts_the_key_refuses_unsigned_and_replays_after_restart
     let r = client(&g, &["--key", &key, "set", "CTL_K1", "2.5"]);
     assert!((num(&r["value"]) - 2.5).abs() < 1e-6, "signed set: {r}");
     let r = client(&g, &["set", "CTL_K1", "9"]);
-    assert!((num(&r["value"]) - 2.5).abs() < 1e-6, "unsigned set applied: {r}");
+    assert!(
+        (num(&r["value"]) - 2.5).abs() < 1e-6,
+        "unsigned set applied: {r}"
+    );
     // A signed disarm, kept to be replayed later.
-    let r = client(&g, &["--key", &key, "command", "400", "0", "--save-frame", f]);
+    let r = client(
+        &g,
+        &["--key", &key, "command", "400", "0", "--save-frame", f],
+    );
     assert_eq!(r["result"], MAV_RESULT_ACCEPTED, "{r}");
     let s = d.stop();
     assert_eq!(s["state"], "DISARMED", "{s}");
@@ -45,9 +51,20 @@ fn passphrase_signing_accepts_the_key_refuses_unsigned_and_replays_after_restart
     let g = d.gcs();
     let r = client(
         &g,
-        &["--reply-timeout", "2", "command", "400", "0", "--replay-frame", f],
+        &[
+            "--reply-timeout",
+            "2",
+            "command",
+            "400",
+            "0",
+            "--replay-frame",
+            f,
+        ],
     );
-    assert!(r["result"].is_null(), "the replayed disarm was answered: {r}");
+    assert!(
+        r["result"].is_null(),
+        "the replayed disarm was answered: {r}"
+    );
     let s = d.stop();
     assert_eq!(s["state"], "ARMED", "the replay disarmed the vehicle: {s}");
 

@@ -49,6 +49,8 @@ counters! {
     snapshots_superseded,
     /// PARAM_SET, COMMAND_LONG… refused (range, unknown, denied by the daemon, busy).
     requests_rejected,
+    /// PARAM_REQUEST_LIST ignored: the same requester asked again within a second.
+    param_lists_limited,
     /// Commands answered `MAV_RESULT_UNSUPPORTED` (probes; no text is sent for them).
     commands_unsupported,
     /// Requests the daemon did not answer in time.

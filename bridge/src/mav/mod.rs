@@ -261,6 +261,7 @@ impl MavVehicle {
             done_tx,
             request_timeout: self.cfg.request_timeout,
             statustext_id: 0,
+            lists_served: std::collections::HashMap::new(),
         };
         let tasks = self.tasks;
         let r = v.run(self.inbound, done_rx, links.status, shutdown).await;

@@ -65,7 +65,11 @@ pub(super) struct Vehicle {
     pub(super) done_tx: mpsc::Sender<Done>,
     pub(super) request_timeout: Duration,
     pub(super) statustext_id: u16,
+    pub(super) lists_served: std::collections::HashMap<(u8, u8), Instant>,
 }
+
+/// The shortest interval between two full parameter lists for one requester.
+const LIST_EVERY: Duration = Duration::from_secs(1);
 
 /// A request the daemon must answer, and how its answer maps to our bookkeeping.
 pub(super) type MakeRequest<T> =
@@ -265,6 +269,23 @@ impl Vehicle {
             MavMessage::PARAM_REQUEST_LIST(d)
                 if self.for_me(d.target_system, d.target_component) =>
             {
+                // One full list per requester per LIST_EVERY: each request costs the
+                // whole table in replies, so a repeating client would be an amplifier.
+                let now = Instant::now();
+                let key = (from.sysid, from.compid);
+                if self
+                    .lists_served
+                    .get(&key)
+                    .is_some_and(|t| now.duration_since(*t) < LIST_EVERY)
+                {
+                    inc(&self.counters.param_lists_limited);
+                    return;
+                }
+                if self.lists_served.len() >= 64 {
+                    self.lists_served
+                        .retain(|_, t| now.duration_since(*t) < LIST_EVERY);
+                }
+                self.lists_served.insert(key, now);
                 for i in 0..self.params.len() {
                     self.send_param(i);
                 }

@@ -153,8 +153,10 @@ pub fn write(path: &Path, entries: &[SaveEntry]) -> Result<(), String> {
     let mut doc: DocumentMut = text
         .parse()
         .map_err(|e| format!("cannot save to {}: {e}", path.display()))?;
+    // New tables go after every table already there, in the order they are made.
+    let mut next = max_position(doc.as_table()) + 1;
     for e in entries {
-        apply(&mut doc, e)?;
+        apply(&mut doc, e, &mut next)?;
     }
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
@@ -188,13 +190,26 @@ fn to_item(v: &toml::Value) -> Result<Item, String> {
     })
 }
 
+fn max_position(t: &Table) -> isize {
+    t.iter()
+        .filter_map(|(_, i)| i.as_table())
+        .map(|c| c.position().unwrap_or(0).max(max_position(c)))
+        .fold(t.position().unwrap_or(0), isize::max)
+}
+
 /// The table at dotted `path`, made (implicitly) where missing.
-fn table_mut<'a>(doc: &'a mut DocumentMut, path: &[&str]) -> Result<&'a mut Table, String> {
+fn table_mut<'a>(
+    doc: &'a mut DocumentMut,
+    path: &[&str],
+    next: &mut isize,
+) -> Result<&'a mut Table, String> {
     let mut t = doc.as_table_mut();
     for seg in path {
         let item = t.entry(seg).or_insert_with(|| {
             let mut new = Table::new();
             new.set_implicit(true);
+            new.set_position(Some(*next));
+            *next += 1;
             Item::Table(new)
         });
         t = item
@@ -204,7 +219,7 @@ fn table_mut<'a>(doc: &'a mut DocumentMut, path: &[&str]) -> Result<&'a mut Tabl
     Ok(t)
 }
 
-fn apply(doc: &mut DocumentMut, e: &SaveEntry) -> Result<(), String> {
+fn apply(doc: &mut DocumentMut, e: &SaveEntry, next: &mut isize) -> Result<(), String> {
     let parts: Vec<&str> = e.key.split('.').collect();
     let (field, parents) = parts.split_last().ok_or("empty key")?;
     if let Some((table_key, whole)) = &e.table {
@@ -222,11 +237,15 @@ fn apply(doc: &mut DocumentMut, e: &SaveEntry) -> Result<(), String> {
             if let Some(v) = item.as_inline_table().cloned() {
                 item = Item::Table(v.into_table());
             }
-            table_mut(doc, up)?.insert(last, item);
+            if let Some(t) = item.as_table_mut() {
+                t.set_position(Some(*next));
+                *next += 1;
+            }
+            table_mut(doc, up, next)?.insert(last, item);
             return Ok(());
         }
     }
-    let t = table_mut(doc, parents)?;
+    let t = table_mut(doc, parents, next)?;
     let new = to_item(&e.value)?;
     match t.get_mut(field).and_then(Item::as_value_mut) {
         // Keep the comment and spacing around the old value.
@@ -309,6 +328,11 @@ pitch_envelope_deg = 50.0 # stops at 55
             "{text}"
         );
         assert!(text.contains("identify = \"none\""), "{text}");
+        let (safety, reference) = (text.find("[safety]"), text.find("[reference.pitch]"));
+        assert!(
+            safety.is_some() && reference.is_some() && safety < reference,
+            "new tables go after the user's: {text}"
+        );
         // The file reads back as the config that was saved.
         let back = DaemonConfig::default().overlay_toml(&text).unwrap();
         assert_eq!(back, cfg, "{text}");
