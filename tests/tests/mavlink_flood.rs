@@ -10,12 +10,14 @@ use aero_bridge::mav::mavlink::types::CharArray;
 use aero_bridge::mav::mavlink::{MAVLinkV2MessageRaw, MavHeader};
 use aero_tests::mav::*;
 
-fn frame(seq: u8, msg: &MavMessage) -> Vec<u8> {
+/// From one of 200 invented ground stations (sysid 2..=201), so that the vehicle's
+/// one-list-per-requester-per-second limit does not make the flood cheap.
+fn frame(i: u32, msg: &MavMessage) -> Vec<u8> {
     let mut raw = MAVLinkV2MessageRaw::new();
     let h = MavHeader {
-        system_id: 254,
+        system_id: 2 + i % 200,
         component_id: 190,
-        sequence: seq,
+        sequence: i as u8,
     };
     raw.serialize_message(h, msg);
     raw.raw_bytes().to_vec()
@@ -56,7 +58,7 @@ fn absent_and_flooding_ground_stations_cost_the_loop_nothing() {
     // ~3 s of flood: bursts as fast as the socket takes them, with pauses so that
     // the flood overlaps the whole run rather than one instant of it.
     for i in 0..30_000u32 {
-        let f = frame(i as u8, if i % 10 == 0 { &set } else { &list });
+        let f = frame(i, if i % 10 == 0 { &set } else { &list });
         if sock.send_to(&f, ("127.0.0.1", flood_port)).is_ok() {
             sent += 1;
         }
