@@ -52,6 +52,7 @@ mod config;
 mod counters;
 mod frame;
 mod ftp;
+mod lanes;
 mod mission;
 mod params;
 mod refusals;
@@ -167,7 +168,7 @@ pub struct MavVehicle {
     params: params::ParamTable,
     counters: Arc<VehicleCounters>,
     inbound: mpsc::Receiver<transport::Inbound>,
-    outs: Vec<mpsc::Sender<Arc<[u8]>>>,
+    outs: Vec<lanes::LaneTx>,
     tasks: Vec<JoinHandle<()>>,
     local: Vec<Option<SocketAddr>>,
     tlog: Option<tlog::TlogSink>,

@@ -18,6 +18,7 @@ use tokio::task::JoinHandle;
 
 use super::config::Endpoint;
 use super::counters::{VehicleCounters, add, inc};
+use super::lanes::{LaneRx, LaneTx, lanes};
 use super::signing::Signer;
 use super::{MavError, frame};
 
@@ -35,7 +36,7 @@ const MAX_PEERS: usize = 8;
 const RECONNECT: Duration = Duration::from_secs(1);
 
 pub(crate) struct Opened {
-    pub(crate) tx: mpsc::Sender<Arc<[u8]>>,
+    pub(crate) tx: LaneTx,
     pub(crate) task: JoinHandle<()>,
     pub(crate) local: Option<SocketAddr>,
 }
@@ -81,7 +82,7 @@ pub(crate) async fn open(
         counters,
         key,
     };
-    let (tx, rx) = mpsc::channel(OUT_QUEUE);
+    let (tx, rx) = lanes(OUT_QUEUE);
     let io = |e: std::io::Error| MavError::Io {
         endpoint: format!("{ep:?}"),
         source: e,
@@ -136,12 +137,7 @@ pub(crate) async fn open(
     Ok(Opened { tx, task, local })
 }
 
-async fn udp_task(
-    sock: UdpSocket,
-    dest: Option<SocketAddr>,
-    mut out: mpsc::Receiver<Arc<[u8]>>,
-    ctx: Ctx,
-) {
+async fn udp_task(sock: UdpSocket, dest: Option<SocketAddr>, mut out: LaneRx, ctx: Ctx) {
     let mut peers: Vec<(SocketAddr, Instant)> = Vec::new();
     let mut buf = vec![0u8; 65536];
     loop {
@@ -173,7 +169,7 @@ async fn udp_task(
                 }
             }
             f = out.recv() => {
-                let Some(f) = f else { return };
+                let Some((_, f)) = f else { return };
                 let targets = dest.into_iter().chain(peers.iter().map(|(a, _)| *a));
                 for to in targets {
                     // Never wait on the network: a full socket buffer drops the frame.
@@ -186,34 +182,34 @@ async fn udp_task(
     }
 }
 
-async fn tcpin_task(listener: TcpListener, mut out: mpsc::Receiver<Arc<[u8]>>, ctx: Ctx) {
-    let mut clients: Vec<mpsc::Sender<Arc<[u8]>>> = Vec::new();
+async fn tcpin_task(listener: TcpListener, mut out: LaneRx, ctx: Ctx) {
+    let mut clients: Vec<LaneTx> = Vec::new();
     loop {
         tokio::select! {
             acc = listener.accept() => {
                 let Ok((stream, _)) = acc else { continue };
                 let _ = stream.set_nodelay(true);
-                let (tx, mut rx) = mpsc::channel(OUT_QUEUE);
+                let (tx, mut rx) = lanes(OUT_QUEUE);
                 let ctx = ctx.clone();
                 tokio::spawn(async move { run_stream(stream, &mut rx, &ctx).await });
                 clients.push(tx);
             }
             f = out.recv() => {
-                let Some(f) = f else { return };
-                clients.retain(|c| match c.try_send(f.clone()) {
+                let Some((lane, f)) = f else { return };
+                clients.retain(|c| match c.try_send(lane, f.clone()) {
                     Ok(()) => true,
-                    Err(mpsc::error::TrySendError::Full(_)) => {
+                    Err(false) => {
                         inc(&ctx.counters.tx_dropped);
                         true
                     }
-                    Err(mpsc::error::TrySendError::Closed(_)) => false,
+                    Err(true) => false,
                 });
             }
         }
     }
 }
 
-async fn reconnecting<S, F, Fut>(mut out: mpsc::Receiver<Arc<[u8]>>, ctx: Ctx, connect: F)
+async fn reconnecting<S, F, Fut>(mut out: LaneRx, ctx: Ctx, connect: F)
 where
     S: AsyncRead + AsyncWrite + Send + Unpin + 'static,
     F: Fn() -> Fut,
@@ -245,7 +241,7 @@ where
 }
 
 /// Serves one byte stream until it fails or the vehicle stops.
-async fn run_stream<S>(stream: S, out: &mut mpsc::Receiver<Arc<[u8]>>, ctx: &Ctx)
+async fn run_stream<S>(stream: S, out: &mut LaneRx, ctx: &Ctx)
 where
     S: AsyncRead + AsyncWrite + Unpin,
 {
@@ -259,7 +255,7 @@ where
                 Err(_) => return,
             },
             f = out.recv() => match f {
-                Some(f) => if w.write_all(&f).await.is_err() { return },
+                Some((_, f)) => if w.write_all(&f).await.is_err() { return },
                 None => return,
             },
         }

@@ -11,6 +11,7 @@ use tokio::time::Instant;
 
 use super::counters::{VehicleCounters, add, inc};
 use super::frame::{self, Encoder, Signature};
+use super::lanes::{Lane, LaneTx};
 use super::params::{ParamTable, SetCheck, param_name};
 use super::refusals::Refusals;
 use super::signing::Signer;
@@ -52,7 +53,7 @@ pub(super) struct Vehicle {
     pub(super) uid: u64,
     pub(super) refusals: Refusals,
     pub(super) enc: Encoder,
-    pub(super) outs: Vec<mpsc::Sender<Arc<[u8]>>>,
+    pub(super) outs: Vec<LaneTx>,
     pub(super) tlog: Option<TlogSink>,
     pub(super) counters: Arc<VehicleCounters>,
     pub(super) signer: Option<Signer>,
@@ -136,8 +137,9 @@ impl Vehicle {
         if let Some(t) = &self.tlog {
             t.record(bytes.clone());
         }
+        let lane = Lane::of(msg);
         for out in &self.outs {
-            if out.try_send(bytes.clone()).is_err() {
+            if out.try_send(lane, bytes.clone()).is_err() {
                 inc(&self.counters.tx_dropped);
             }
         }

@@ -501,9 +501,9 @@ fn tidy(v: toml::Value) -> toml::Value {
     }
 }
 
-/// The parameter named `name`'s config key.
-pub fn key_of(name: &str) -> Option<&'static str> {
-    SPECS.iter().find(|s| s.name == name).map(|s| s.key)
+/// The table's own `&'static` spelling of `name`, if it is a parameter.
+pub fn static_name(name: &str) -> Option<&'static str> {
+    SPECS.iter().find(|s| s.name == name).map(|s| s.name)
 }
 
 /// Applies `name = value` to a copy of `cfg`; the result is validated as a whole

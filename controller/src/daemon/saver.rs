@@ -31,7 +31,9 @@ pub fn default_params_file() -> Option<PathBuf> {
 pub type SaveReply = tokio::sync::oneshot::Sender<Result<(), String>>;
 
 enum Job {
-    Update(Vec<SaveEntry>),
+    /// The config after a change, and the parameters that changed (`None`: all).
+    /// Turned into file entries on the saver's thread, not the loop's.
+    Update(Box<DaemonConfig>, Option<&'static str>),
     Now(SaveReply),
 }
 
@@ -62,14 +64,17 @@ impl Saver {
         &self.path
     }
 
-    /// Parameter `name` changed in `cfg`: save it (later). Never blocks.
+    /// Parameter `name` changed in `cfg`: save it (later). Never blocks; costs the
+    /// caller a copy of the config.
     pub fn changed(&self, cfg: &DaemonConfig, name: &str) {
-        self.send(Job::Update(params::save_entries(cfg, Some(&[name]))));
+        if let Some(name) = params::static_name(name) {
+            self.send(Job::Update(Box::new(cfg.clone()), Some(name)));
+        }
     }
 
     /// Saves every parameter of `cfg` now, answering through `reply` once written.
     pub fn save_all(&self, cfg: &DaemonConfig, reply: SaveReply) {
-        self.send(Job::Update(params::save_entries(cfg, None)));
+        self.send(Job::Update(Box::new(cfg.clone()), None));
         self.send(Job::Now(reply));
     }
 
@@ -101,8 +106,9 @@ fn serve(path: &Path, debounce: Duration, rx: &mpsc::Receiver<Job>) {
             Some(d) => rx.recv_timeout(d.saturating_duration_since(Instant::now())),
         };
         match job {
-            Ok(Job::Update(entries)) => {
-                for e in entries {
+            Ok(Job::Update(cfg, name)) => {
+                let names = name.map(|n| [n]);
+                for e in params::save_entries(&cfg, names.as_ref().map(|n| &n[..])) {
                     pending.insert(e.key, e);
                 }
                 due = Some(Instant::now() + debounce);
