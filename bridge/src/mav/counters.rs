@@ -45,6 +45,8 @@ counters! {
     tx_frames,
     /// Frames not sent to an endpoint whose queue was full (slow link).
     tx_dropped,
+    /// Stream frames not sent on a radio endpoint, to keep within its byte budget.
+    tx_thinned,
     /// Telemetry snapshots the loop published that were superseded before one was sent.
     snapshots_superseded,
     /// PARAM_SET, COMMAND_LONG… refused (range, unknown, denied by the daemon, busy).

@@ -6,9 +6,20 @@
 //! Every endpoint task takes the reply lane first; streams get what is left.
 
 use std::sync::Arc;
+use std::time::Duration;
 
 use mavlink::dialects::common::MavMessage;
 use tokio::sync::mpsc;
+use tokio::time::Instant;
+
+use super::counters::{VehicleCounters, inc};
+
+/// Serial endpoints at or below this baud rate are radios: their streams are held
+/// to [`Budget::radio`].
+pub const RADIO_MAX_BAUD: u32 = 115_200;
+/// The share of a radio's bytes streams may take; the rest is for replies (a full
+/// parameter list, acks) and signing's 13 bytes a frame.
+const RADIO_STREAM_SHARE: f64 = 0.5;
 
 /// Replies queued per endpoint before new ones are dropped (they are few).
 const REPLY_QUEUE: usize = 64;
@@ -43,6 +54,51 @@ pub(crate) struct LaneTx {
 pub(crate) struct LaneRx {
     reply: mpsc::Receiver<Arc<[u8]>>,
     stream: mpsc::Receiver<Arc<[u8]>>,
+    budget: Option<(Budget, Arc<VehicleCounters>)>,
+}
+
+/// A byte budget for streams (a token bucket): frames beyond it are not sent —
+/// they would only be superseded by the next one after queueing behind it.
+#[derive(Debug, Clone)]
+pub(crate) struct Budget {
+    bytes_per_s: f64,
+    burst: f64,
+    tokens: f64,
+    last: Option<Instant>,
+}
+
+impl Budget {
+    pub(crate) fn new(bytes_per_s: f64, burst: Duration) -> Self {
+        let burst = bytes_per_s * burst.as_secs_f64();
+        Self {
+            bytes_per_s,
+            burst,
+            tokens: burst,
+            last: None,
+        }
+    }
+
+    /// The `radio` profile of a serial link at `baud` (8N1: 10 bits a byte).
+    pub(crate) fn radio(baud: u32) -> Self {
+        Self::new(
+            f64::from(baud) / 10.0 * RADIO_STREAM_SHARE,
+            Duration::from_millis(250),
+        )
+    }
+
+    pub(crate) fn admit(&mut self, len: usize, now: Instant) -> bool {
+        if let Some(last) = self.last {
+            let dt = now.saturating_duration_since(last).as_secs_f64();
+            self.tokens = (self.tokens + dt * self.bytes_per_s).min(self.burst);
+        }
+        self.last = Some(now);
+        if self.tokens >= len as f64 {
+            self.tokens -= len as f64;
+            true
+        } else {
+            false
+        }
+    }
 }
 
 /// The two lanes of one endpoint (or TCP client); `stream_queue` frames of streams.
@@ -57,6 +113,7 @@ pub(crate) fn lanes(stream_queue: usize) -> (LaneTx, LaneRx) {
         LaneRx {
             reply: rr,
             stream: sr,
+            budget: None,
         },
     )
 }
@@ -75,14 +132,30 @@ impl LaneTx {
 }
 
 impl LaneRx {
+    /// Holds streams to `budget`; frames over it are counted in `tx_thinned`.
+    pub(crate) fn with_budget(mut self, budget: Budget, counters: Arc<VehicleCounters>) -> Self {
+        self.budget = Some((budget, counters));
+        self
+    }
+
     /// The next frame, replies first; `None` once both lanes are closed.
-    /// Cancel-safe (both receives are).
+    /// Cancel-safe (both receives are, and a thinned frame is gone either way).
     pub(crate) async fn recv(&mut self) -> Option<(Lane, Arc<[u8]>)> {
-        tokio::select! {
-            biased;
-            Some(f) = self.reply.recv() => Some((Lane::Reply, f)),
-            Some(f) = self.stream.recv() => Some((Lane::Stream, f)),
-            else => None,
+        loop {
+            let got = tokio::select! {
+                biased;
+                Some(f) = self.reply.recv() => (Lane::Reply, f),
+                Some(f) = self.stream.recv() => (Lane::Stream, f),
+                else => return None,
+            };
+            if got.0 == Lane::Stream
+                && let Some((b, counters)) = &mut self.budget
+                && !b.admit(got.1.len(), Instant::now())
+            {
+                inc(&counters.tx_thinned);
+                continue;
+            }
+            return Some(got);
         }
     }
 
@@ -124,6 +197,27 @@ mod tests {
         }
         assert_eq!(n, 9, "everything queued is still delivered after close");
         assert!(rx.is_closed());
+    }
+
+    #[test]
+    fn radio_budget_holds_the_byte_rate() {
+        // 57600 baud: 2880 B/s for streams, 720 B of burst.
+        let mut b = Budget::radio(57_600);
+        let t0 = Instant::now();
+        let mut sent = 0usize;
+        // Ten seconds of 50 Hz × 40-byte ATTITUDE plus 80 Hz × 30-byte named values.
+        for ms in 0..10_000u64 {
+            let now = t0 + Duration::from_millis(ms);
+            if ms % 20 == 0 && b.admit(40, now) {
+                sent += 40;
+            }
+            if ms % 12 == 0 && b.admit(30, now) {
+                sent += 30;
+            }
+        }
+        // Offered ≈ 4.5 KB/s; admitted within the budget (plus the first burst).
+        assert!(sent <= 2880 * 10 + 720, "{sent} B in 10 s");
+        assert!(sent >= 2880 * 9, "{sent} B in 10 s: the budget is used");
     }
 
     #[test]

@@ -18,7 +18,7 @@ use tokio::task::JoinHandle;
 
 use super::config::Endpoint;
 use super::counters::{VehicleCounters, add, inc};
-use super::lanes::{LaneRx, LaneTx, lanes};
+use super::lanes::{Budget, LaneRx, LaneTx, RADIO_MAX_BAUD, lanes};
 use super::signing::Signer;
 use super::{MavError, frame};
 
@@ -122,6 +122,12 @@ pub(crate) async fn open(
         }
         Endpoint::Serial { port, baud } => {
             let (port, baud) = (port.clone(), *baud);
+            // A radio: streams get part of its bytes, replies the rest.
+            let rx = if baud <= RADIO_MAX_BAUD {
+                rx.with_budget(Budget::radio(baud), ctx.counters.clone())
+            } else {
+                rx
+            };
             let task = tokio::spawn(reconnecting(rx, ctx, move || {
                 let (port, baud) = (port.clone(), baud);
                 async move {
