@@ -257,7 +257,7 @@ fn apply(doc: &mut DocumentMut, e: &SaveEntry, next: &mut isize) -> Result<(), S
         // Keep the comment and spacing around the old value.
         Some(old) => {
             let decor = old.decor().clone();
-            if let Some(mut v) = new.into_value().ok() {
+            if let Ok(mut v) = new.into_value() {
                 *v.decor_mut() = decor;
                 *old = v;
             }
