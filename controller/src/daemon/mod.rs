@@ -3,7 +3,9 @@
 //!
 //! - [`core`]: the per-sample work, no I/O.
 //! - [`safety`]: Disarmed / Armed / Failsafe.
-//! - [`run`]: the async shell (link, handshake, reconnection, requests, hand-offs).
+//! - [`run`]: the async shell: a `Daemon` with one handler per event (rig message,
+//!   link deadline, ground request) and the hand-offs.
+//! - [`supervisor`]: the rig link's states (closed, handshake, streaming, back-off).
 //! - [`config`], [`params`]: the tunables, from TOML and as MAVLink parameters.
 //! - [`saver`]: accepted parameter changes written back to the file, off the loop.
 //! - [`recorder`], [`status`], [`latency`]: what the loop hands off without waiting.
@@ -17,3 +19,4 @@ pub mod run;
 pub mod safety;
 pub mod saver;
 pub mod status;
+pub mod supervisor;
