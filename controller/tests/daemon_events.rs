@@ -34,7 +34,7 @@ fn start(arm: bool) -> Daemon {
     let (stop, stopped) = oneshot::channel::<()>();
     let opts = RunOptions {
         config: config(),
-        config_path: None,
+        params_file: None,
         arm,
         duration_s: None,
         record: None,
