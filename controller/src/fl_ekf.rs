@@ -7,15 +7,18 @@
 
 use nalgebra::Vector2;
 
-use crate::control::{ControlConfig, ControlOutput, feedback_linearization};
+use crate::control::{ControlConfig, ControlOutput, feedback_linearization_with};
 use crate::ekf::{Ekf, EkfConfig, Innovation};
 use crate::model::{Input, Params};
+use crate::monitor::{IdMonitor, IdState};
 use crate::reference::Setpoint;
 
 #[derive(Clone, Debug)]
 pub struct FlEkf {
     pub ekf: Ekf,
     pub control: ControlConfig,
+    /// Whether the gain estimates can be trusted yet.
+    pub monitor: IdMonitor,
 }
 
 /// The outcome of [`FlEkf::correct_and_control`].
@@ -32,14 +35,24 @@ impl FlEkf {
         Self {
             ekf: Ekf::new(model, ekf),
             control,
+            monitor: IdMonitor::default(),
         }
     }
 
     /// Folds in the measurement `y = [θ, ψ]` and returns the voltages for `r`.
     pub fn correct_and_control(&mut self, y: &Vector2<f64>, r: &Setpoint) -> StepOutput {
         let innovation = self.ekf.update(y);
-        let control =
-            feedback_linearization(&self.ekf.params(), &self.control, &self.ekf.state(), r);
+        let x = self.ekf.state();
+        let params = self.ekf.params();
+        // With identified friction the law cancels it like the rest of the drift.
+        let extra = match self.ekf.friction_model() {
+            Some(f) => {
+                let [tp, ty] = f.torques(&x);
+                Vector2::new(tp / params.pitch_inertia(), ty / params.yaw_inertia(x[0]))
+            }
+            None => Vector2::zeros(),
+        };
+        let control = feedback_linearization_with(&params, &extra, &self.control, &x, r);
         StepOutput {
             control,
             innovation,
@@ -50,5 +63,19 @@ impl FlEkf {
     /// (which is 0 V when the safety layer overrides the law).
     pub fn predict(&mut self, applied: &Input, dt: f64) {
         self.ekf.predict(applied, dt);
+        if self.ekf.learning() {
+            let g = self.ekf.all_gains();
+            self.monitor.step(
+                dt,
+                [applied[0], applied[1]],
+                [g.k_pp, g.k_yy, g.k_py, g.k_yp],
+                self.ekf.config().identify.gain_count(),
+            );
+        }
+    }
+
+    /// The identification monitor's verdict.
+    pub fn id_state(&self) -> IdState {
+        self.monitor.state()
     }
 }

@@ -5,6 +5,7 @@ use aero_bridge::mav;
 use aero_sim_device::{RigConfig, RigParams};
 use serde::{Deserialize, Serialize};
 
+use super::core::{LinkTiming, MAX_COMMAND_DELAY_SAMPLES};
 use crate::control::ControlConfig;
 use crate::ekf::EkfConfig;
 use crate::model::Params;
@@ -62,6 +63,26 @@ pub struct LinkConfig {
     pub link_lost_ms: u64,
     /// Reconnection back-off, doubling from the first to the second (ms).
     pub reconnect_backoff_ms: [u64; 2],
+    /// Samples between a command's answer and the period the rig applies it in, for
+    /// the estimator's prediction. Unset: 1, right for every link `aero run` drives
+    /// (the free-running devices, the built-in `sim` included, latch a command at the
+    /// next period boundary; so does the SPI bus). 0 is lockstep.
+    pub command_delay_samples: Option<usize>,
+}
+
+impl LinkConfig {
+    /// The default [`LinkConfig::command_delay_samples`]: free-running device.
+    pub const DEFAULT_COMMAND_DELAY_SAMPLES: usize = 1;
+
+    /// What the estimator needs to know of this link's timing.
+    pub fn timing(&self) -> LinkTiming {
+        LinkTiming {
+            sample_timeout_s: self.sample_timeout_ms / 1000.0,
+            command_delay_samples: self
+                .command_delay_samples
+                .unwrap_or(Self::DEFAULT_COMMAND_DELAY_SAMPLES),
+        }
+    }
 }
 
 impl Default for LinkConfig {
@@ -72,6 +93,7 @@ impl Default for LinkConfig {
             handshake_timeout_ms: 250,
             link_lost_ms: 500,
             reconnect_backoff_ms: [50, 2000],
+            command_delay_samples: None,
         }
     }
 }
@@ -233,27 +255,6 @@ fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Daemo
     }
 }
 
-/// `ekf.identify` is spelled `"none" | "direct" | "all"` (or `false` / `true`) in
-/// the file; the estimator takes a bool until it identifies all four gains.
-fn identify_as_bool(t: &mut toml::Table) -> Result<(), DaemonConfigError> {
-    use super::params::Identify;
-    let Some(v) = t
-        .get_mut("ekf")
-        .and_then(|e| e.as_table_mut())
-        .and_then(|e| e.get_mut("identify"))
-    else {
-        return Ok(());
-    };
-    *v = match Identify::from_toml(v).map_err(DaemonConfigError::Range)? {
-        Identify::None => toml::Value::Boolean(false),
-        Identify::Direct => toml::Value::Boolean(true),
-        Identify::All => {
-            return Err(DaemonConfigError::Range(Identify::ALL_NOT_YET.to_string()));
-        }
-    };
-    Ok(())
-}
-
 impl DaemonConfig {
     /// Applies a TOML document over `self` (tables merge key by key).
     pub fn overlay_toml(&self, text: &str) -> Result<DaemonConfig, DaemonConfigError> {
@@ -261,7 +262,6 @@ impl DaemonConfig {
         moved_keys(&overlay, MOVED).map_err(DaemonConfigError::Range)?;
         let mut base = toml::Table::try_from(self).expect("a config always serialises");
         merge_tables(&mut base, overlay);
-        identify_as_bool(&mut base)?;
         let cfg: DaemonConfig = toml::Value::Table(base).try_into()?;
         cfg.validate()?;
         Ok(cfg)
@@ -300,6 +300,15 @@ impl DaemonConfig {
         if !(1..=600_000).contains(&lo) || hi < lo || hi > 600_000 {
             return Err(range(format!(
                 "link.reconnect_backoff_ms = [{lo}, {hi}] must satisfy 1 <= min <= max <= 600000"
+            )));
+        }
+        if let Some(d) = self
+            .link
+            .command_delay_samples
+            .filter(|d| *d > MAX_COMMAND_DELAY_SAMPLES)
+        {
+            return Err(range(format!(
+                "link.command_delay_samples = {d} is out of range [0, {MAX_COMMAND_DELAY_SAMPLES}]"
             )));
         }
         self.model

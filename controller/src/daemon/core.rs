@@ -3,7 +3,11 @@
 //!
 //! Order (DESIGN.md): counts → rad with the device's resolution → EKF update →
 //! FL law → saturate → safety → command; after the command is on the wire, the
-//! EKF is propagated with the voltage sent, over the device's measured period.
+//! EKF is propagated over the device's measured period with the voltage the rig applies
+//! in it: the command sent `command_delay_samples` samples ago (see [`LinkTiming`]).
+//! A gap of lost samples is predicted across in nominal steps with the voltage the
+//! device held; a gap longer than the sample timeout is never predicted across (it is a
+//! failsafe anyway): the state estimate restarts at the measurement.
 
 use aero_bridge::rig::proto::{
     DeviceInfo, Fault as DeviceFault, FaultCode, SensorSample, Status, VoltageCommand,
@@ -15,6 +19,7 @@ use crate::control::ControlConfig;
 use crate::ekf::EkfConfig;
 use crate::fl_ekf::FlEkf;
 use crate::model::{Input, Params};
+use crate::monitor::IdState;
 use crate::reference::{ReferencePair, Setpoint};
 
 /// Samples after arming during which a watchdog bit still set from before is
@@ -28,6 +33,31 @@ pub const AUTO_ARM_AFTER_SAMPLES: u64 = 1;
 /// A sequence number this small after a much larger one means the device
 /// restarted rather than a reordered datagram.
 const REBOOT_SEQ_WINDOW: u32 = 64;
+
+/// The most samples of command delay [`LinkTiming`] can describe.
+pub const MAX_COMMAND_DELAY_SAMPLES: usize = 4;
+
+/// How the link's timing looks to the estimator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LinkTiming {
+    /// A gap between two samples longer than this (device time, s) is not predicted
+    /// across.
+    pub sample_timeout_s: f64,
+    /// Samples between a command's answer and the period it is applied in: 0 in
+    /// lockstep (the device steps with our command), 1 with a free-running device
+    /// or the SPI bus (the command is latched at the next period boundary).
+    pub command_delay_samples: usize,
+}
+
+impl Default for LinkTiming {
+    /// Lockstep, with the daemon's default 20 ms sample timeout.
+    fn default() -> Self {
+        Self {
+            sample_timeout_s: 0.02,
+            command_delay_samples: 0,
+        }
+    }
+}
 
 /// What one sample produced.
 #[derive(Clone, Debug)]
@@ -50,6 +80,11 @@ pub struct LoopRow {
     pub x_hat: [f64; 4],
     pub kpp_hat: f64,
     pub kyy_hat: f64,
+    /// Cross-gain estimates (the model's when `ekf.identify` is not "all").
+    pub kpy_hat: f64,
+    pub kyp_hat: f64,
+    /// The identification monitor's verdict.
+    pub id_state: IdState,
     /// Voltages sent (V).
     pub vp: f64,
     pub vy: f64,
@@ -93,6 +128,12 @@ pub struct Core {
     period_s: f64,
     /// The voltage sent with the last command (what the device holds).
     last_u: Input,
+    /// The voltages of the last commands, newest first: `applied[d]` is what the
+    /// rig applies over the period after the latest sample with `d` of delay.
+    applied: [Input; MAX_COMMAND_DELAY_SAMPLES + 1],
+    timing: LinkTiming,
+    /// The next sample restarts the state estimate at its measurement.
+    restart_state: bool,
     cmd_seq: u32,
     last_command: Option<VoltageCommand>,
     device_time_s: f64,
@@ -122,6 +163,9 @@ impl Core {
             predicted_s: 0.0,
             period_s: 1e-3,
             last_u: Input::zeros(),
+            applied: [Input::zeros(); MAX_COMMAND_DELAY_SAMPLES + 1],
+            timing: LinkTiming::default(),
+            restart_state: false,
             cmd_seq: 0,
             last_command: None,
             device_time_s: 0.0,
@@ -156,6 +200,19 @@ impl Core {
         self.device_time_s
     }
 
+    /// Sets the link's timing (default: lockstep, 20 ms timeout). The delay is
+    /// capped at [`MAX_COMMAND_DELAY_SAMPLES`].
+    pub fn set_link_timing(&mut self, timing: LinkTiming) {
+        self.timing = LinkTiming {
+            command_delay_samples: timing.command_delay_samples.min(MAX_COMMAND_DELAY_SAMPLES),
+            ..timing
+        };
+    }
+
+    pub fn link_timing(&self) -> LinkTiming {
+        self.timing
+    }
+
     /// Changes the reference between two samples (it restarts at t = 0 when armed).
     pub fn set_reference(&mut self, reference: ReferencePair) {
         self.reference = reference;
@@ -181,6 +238,7 @@ impl Core {
         let rebooted = self.info.is_some() && self.last_seq.is_some();
         self.info = Some(info);
         self.period_s = info.sample_period_s();
+        self.fl.ekf.set_nominal_period(self.period_s);
         self.restart_session();
         if rebooted {
             self.safety.fault(Fault::DeviceReboot)
@@ -194,9 +252,10 @@ impl Core {
         self.last_ts_us = None;
         self.predicted_s = 0.0;
         self.last_u = Input::zeros();
+        self.applied = [Input::zeros(); MAX_COMMAND_DELAY_SAMPLES + 1];
         self.last_command = None;
         // New encoder zero: the old state estimate is meaningless; the gains are not.
-        self.fl.ekf.reset_state();
+        self.restart_state = true;
     }
 
     /// Processes one sample, or says why it was skipped.
@@ -224,8 +283,17 @@ impl Core {
                 } else {
                     info.sample_period_s() * f64::from(ahead.max(1) as u32)
                 };
-                if dt > self.predicted_s + 1e-9 {
-                    // Lost samples: the device held the last voltage meanwhile.
+                if dt > self.timing.sample_timeout_s {
+                    // Too long to predict across: the estimate restarts at this
+                    // measurement, and a controlled rig fails safe.
+                    self.restart_state = true;
+                    if self.safety.motors_enabled() {
+                        transition =
+                            transition.or(self.safety.fault(Fault::SampleTimeout { ms: dt * 1e3 }));
+                    }
+                } else if dt > self.predicted_s + 1e-9 {
+                    // Lost samples: the device held the last voltage meanwhile
+                    // (split into nominal steps by the filter).
                     self.fl.predict(&self.last_u, dt - self.predicted_s);
                 }
                 self.period_s = dt / f64::from(ahead as u32);
@@ -238,6 +306,9 @@ impl Core {
 
         let y = Vector2::new(info.pitch_rad(s.pitch_counts), info.yaw_rad(s.yaw_counts));
         self.last_theta = y[0];
+        if std::mem::take(&mut self.restart_state) {
+            self.fl.ekf.restart_state([y[0], 0.0, y[1], 0.0]);
+        }
         let armed = self.safety.motors_enabled();
         let r = if armed {
             self.reference.eval(self.device_time_s - self.armed_at_s)
@@ -276,43 +347,38 @@ impl Core {
         } else {
             Input::zeros()
         };
+        self.applied.copy_within(0..MAX_COMMAND_DELAY_SAMPLES, 1);
+        self.applied[0] = self.last_u;
         self.last_command = Some(command);
-        let x_hat = self.fl.ekf.state();
-        let (kpp_hat, kyy_hat) = self.fl.ekf.gains();
         Ok(SampleOutput {
             command,
             transition,
             row: LoopRow {
                 saturated: out.control.saturated,
                 regularised: out.control.regularised,
-                ..self.row(s, &y, &r, &x_hat, kpp_hat, kyy_hat, out.innovation.nis)
+                ..self.row(s, &y, &r, out.innovation.nis)
             },
         })
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn row(
-        &self,
-        s: &SensorSample,
-        y: &Vector2<f64>,
-        r: &Setpoint,
-        x_hat: &crate::model::State,
-        kpp_hat: f64,
-        kyy_hat: f64,
-        nis: f64,
-    ) -> LoopRow {
+    fn row(&self, s: &SensorSample, y: &Vector2<f64>, r: &Setpoint, nis: f64) -> LoopRow {
+        let x_hat = self.fl.ekf.state();
+        let g = self.fl.ekf.all_gains();
         LoopRow {
             t: self.device_time_s,
             seq: s.seq,
             y: [y[0], y[1]],
             x_hat: [x_hat[0], x_hat[1], x_hat[2], x_hat[3]],
-            kpp_hat,
-            kyy_hat,
+            kpp_hat: g.k_pp,
+            kyy_hat: g.k_yy,
+            kpy_hat: g.k_py,
+            kyp_hat: g.k_yp,
+            id_state: self.fl.id_state(),
             vp: self.last_u[0],
             vy: self.last_u[1],
             theta_ref: r.pos[0],
             psi_ref: r.pos[1],
-            trace_p: self.fl.ekf.covariance().trace(),
+            trace_p: self.fl.ekf.trace_p(),
             nis,
             state: Some(self.safety.state()),
             status_bits: s.status.bits(),
@@ -348,10 +414,12 @@ impl Core {
         self.last_command
     }
 
-    /// Call once the command is on the wire: propagates the estimate with the
-    /// voltage sent, over the last measured period, off the turnaround path.
+    /// Call once the command is on the wire: propagates the estimate over the last
+    /// measured period with the voltage the rig applies in it (the command sent
+    /// `command_delay_samples` ago), off the turnaround path.
     pub fn after_send(&mut self) {
-        self.fl.predict(&self.last_u, self.period_s);
+        let u = self.applied[self.timing.command_delay_samples];
+        self.fl.predict(&u, self.period_s);
         self.predicted_s = self.period_s;
     }
 
@@ -412,6 +480,7 @@ impl Core {
     pub fn stop_command(&mut self) -> VoltageCommand {
         self.cmd_seq = self.cmd_seq.wrapping_add(1);
         self.last_u = Input::zeros();
+        self.applied[0] = Input::zeros();
         VoltageCommand::from_volts(self.cmd_seq, self.last_seq.unwrap_or(0), 0.0, 0.0, false)
     }
 }
@@ -561,5 +630,114 @@ mod tests {
         assert!((full.device_time_s() - gappy.device_time_s()).abs() < 1e-12);
         let (a, b) = (full.fl().ekf.state(), gappy.fl().ekf.state());
         assert!((a[0] - b[0]).abs() < 1e-3, "{a} vs {b}");
+    }
+
+    fn armed_core(timing: LinkTiming) -> Core {
+        let mut c = core();
+        c.set_link_timing(timing);
+        c.on_device_info(info());
+        c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        c.after_send();
+        c.arm(true, "test").unwrap().unwrap();
+        c
+    }
+
+    #[test]
+    fn a_gap_longer_than_the_timeout_is_never_predicted_across() {
+        let mut c = armed_core(LinkTiming::default());
+        for seq in 1..50 {
+            c.on_sample(&sample(seq, 3 * seq as i32, Status::empty()))
+                .unwrap();
+            c.after_send();
+        }
+        // One sample 0.5 s ahead (CRC-valid, timestamps consistent).
+        let out = c.on_sample(&sample(549, 40, Status::empty())).unwrap();
+        let t = out.transition.expect("a failsafe");
+        assert_eq!(t.to, SafetyState::Failsafe);
+        assert!(
+            t.reason.contains("no sensor sample for 500.0 ms"),
+            "{}",
+            t.reason
+        );
+        assert!(!out.command.enable);
+        // The estimate restarted at the measurement instead of 0.5 s of prediction.
+        let x = c.fl().ekf.state();
+        assert_eq!(x[0], info().pitch_rad(40));
+        assert_eq!(x[1], 0.0);
+        assert!(c.fl().ekf.health().is_ok());
+        // Disarmed, the same gap restarts the estimate without a transition.
+        let mut c = core();
+        c.on_device_info(info());
+        c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        c.after_send();
+        let out = c.on_sample(&sample(30, 9, Status::empty())).unwrap();
+        assert!(out.transition.is_none());
+        assert_eq!(c.fl().ekf.state()[0], info().pitch_rad(9));
+    }
+
+    #[test]
+    fn a_gap_within_the_timeout_is_predicted_in_nominal_steps() {
+        let mut c = armed_core(LinkTiming::default());
+        let mut reference = c.fl().ekf.clone();
+        reference.set_learning(true);
+        let held = c.on_sample(&sample(1, 5, Status::empty())).unwrap();
+        reference.update(&Vector2::new(info().pitch_rad(5), 0.0));
+        c.after_send();
+        let (vp, vy) = held.command.volts();
+        // Ten samples lost: 11 ms from sample 1 to sample 12, at the held voltage.
+        c.on_sample(&sample(12, 5, Status::empty())).unwrap();
+        reference.predict(&Input::new(vp, vy), 11e-3);
+        reference.update(&Vector2::new(info().pitch_rad(5), 0.0));
+        let (a, b) = (c.fl().ekf.augmented_state(), reference.augmented_state());
+        // The core predicted 1 ms then 10 ms; the reference 11 ms at once: both
+        // in 1 ms steps, so they agree to round-off.
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() <= 1e-9 * (1e-6 + y.abs()), "{a:?} vs {b:?}");
+        }
+    }
+
+    #[test]
+    fn the_prediction_uses_the_voltage_the_rig_applies_after_the_delay() {
+        for delay in [0, 1] {
+            let mut c = armed_core(LinkTiming {
+                command_delay_samples: delay,
+                ..LinkTiming::default()
+            });
+            let mut sent = vec![Input::zeros()];
+            for seq in 1..6 {
+                let out = c.on_sample(&sample(seq, 7, Status::empty())).unwrap();
+                let (vp, vy) = out.command.volts();
+                assert!(vp != 0.0, "armed, the law drives the rig");
+                sent.push(Input::new(vp, vy));
+                let mut expected = c.fl().ekf.clone();
+                expected.predict(&sent[sent.len() - 1 - delay], 1e-3);
+                c.after_send();
+                assert_eq!(
+                    c.fl().ekf.augmented_state(),
+                    expected.augmented_state(),
+                    "delay {delay}, sample {seq}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn link_config_defaults_to_one_sample_of_delay() {
+        use crate::daemon::config::DaemonConfig;
+        let cfg = DaemonConfig::default();
+        assert_eq!(cfg.link.timing().command_delay_samples, 1);
+        assert_eq!(cfg.link.timing().sample_timeout_s, 0.02);
+        let cfg = cfg
+            .overlay_toml("[link]\ncommand_delay_samples = 0\n")
+            .unwrap();
+        assert_eq!(cfg.link.timing().command_delay_samples, 0);
+        let err = cfg
+            .overlay_toml("[link]\ncommand_delay_samples = 9\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("link.command_delay_samples") && err.contains("[0, 4]"),
+            "{err}"
+        );
     }
 }

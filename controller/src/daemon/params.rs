@@ -151,13 +151,11 @@ const SPECS: &[Spec] = &[
         2.0,
         Allowed,
         "what the EKF identifies online: 0 none (gains frozen), 1 direct gains, 2 all four",
-        |c| f64::from(u8::from(c.ekf.identify)),
+        |c| f64::from(c.ekf.identify.index()),
         |c, v| {
-            c.ekf.identify = match Identify::from_param(v)? {
-                Identify::None => false,
-                Identify::Direct => true,
-                Identify::All => return Err(Identify::ALL_NOT_YET.into()),
-            };
+            c.ekf.identify = crate::ekf::Identify::from_index(v as u8)
+                .filter(|_| v.fract() == 0.0)
+                .ok_or_else(|| format!("EKF_IDENT = {v}: 0 none, 1 direct, 2 all"))?;
             Ok(())
         }
     ),
@@ -353,52 +351,6 @@ const SPECS: &[Spec] = &[
     ),
 ];
 
-/// What the EKF identifies online: `ekf.identify` in the config, `EKF_IDENT` as a
-/// parameter. The config takes `"none" | "direct" | "all"`, and `false` / `true`
-/// as none / direct (the older form).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Identify {
-    None,
-    Direct,
-    All,
-}
-
-impl Identify {
-    pub(crate) const ALL_NOT_YET: &'static str =
-        "identifying all four gains (EKF_IDENT 2, ekf.identify = \"all\") is not implemented yet";
-
-    fn from_param(v: f64) -> Result<Self, String> {
-        match v {
-            0.0 => Ok(Self::None),
-            1.0 => Ok(Self::Direct),
-            2.0 => Ok(Self::All),
-            _ => Err(format!("EKF_IDENT = {v}: 0 none, 1 direct, 2 all")),
-        }
-    }
-
-    /// The config's spelling of `ekf.identify`.
-    pub fn from_toml(v: &toml::Value) -> Result<Self, String> {
-        match v {
-            toml::Value::Boolean(false) => Ok(Self::None),
-            toml::Value::Boolean(true) => Ok(Self::Direct),
-            toml::Value::String(s) if s == "none" => Ok(Self::None),
-            toml::Value::String(s) if s == "direct" => Ok(Self::Direct),
-            toml::Value::String(s) if s == "all" => Ok(Self::All),
-            other => Err(format!(
-                "ekf.identify = {other}: expected \"none\", \"direct\" or \"all\" (or false / true)"
-            )),
-        }
-    }
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::None => "none",
-            Self::Direct => "direct",
-            Self::All => "all",
-        }
-    }
-}
-
 /// The parameter list the vehicle side serves, with the config's current values.
 pub fn param_defs(cfg: &DaemonConfig) -> Vec<ParamDef> {
     SPECS
@@ -459,12 +411,7 @@ pub fn save_entries(cfg: &DaemonConfig, names: Option<&[&str]>) -> Vec<SaveEntry
         .map(|s| {
             let key: &'static str = s.key.split('[').next().unwrap_or(s.key);
             let value = if s.name == "EKF_IDENT" {
-                let id = if cfg.ekf.identify {
-                    Identify::Direct
-                } else {
-                    Identify::None
-                };
-                toml::Value::String(id.as_str().into())
+                toml::Value::String(cfg.ekf.identify.name().into())
             } else {
                 at(key)
             };
@@ -615,35 +562,18 @@ mod tests {
     }
 
     #[test]
-    fn ekf_identify_spellings() {
+    fn ekf_ident_is_a_whole_number_of_the_set() {
+        use crate::ekf::Identify;
         let base = DaemonConfig::default();
-        for (text, want) in [
-            ("\"none\"", false),
-            ("false", false),
-            ("\"direct\"", true),
-            ("true", true),
-        ] {
-            let cfg = base
-                .overlay_toml(&format!("[ekf]\nidentify = {text}\n"))
-                .unwrap();
-            assert_eq!(cfg.ekf.identify, want, "{text}");
-        }
-        let e = base
-            .overlay_toml("[ekf]\nidentify = \"all\"\n")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("not implemented yet"), "{e}");
-        let e = base
-            .overlay_toml("[ekf]\nidentify = \"some\"\n")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("ekf.identify"), "{e}");
-        // As a parameter: whole numbers of the set only.
         assert!(apply(&base, "EKF_IDENT", 0.3, false).is_err());
-        let (next, v) = apply(&base, "EKF_IDENT", 0.0, false).unwrap();
-        assert_eq!((next.ekf.identify, v), (false, 0.0));
-        let e = apply(&base, "EKF_IDENT", 2.0, false).unwrap_err();
-        assert!(e.contains("not implemented yet"), "{e}");
+        for (v, want) in [
+            (0.0, Identify::None),
+            (1.0, Identify::Direct),
+            (2.0, Identify::All),
+        ] {
+            let (next, got) = apply(&base, "EKF_IDENT", v, false).unwrap();
+            assert_eq!((next.ekf.identify, got), (want, v));
+        }
     }
 
     #[test]
