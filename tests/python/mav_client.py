@@ -54,6 +54,8 @@ class Client:
         if args.key:
             self.m.setup_signing(bytes.fromhex(args.key), sign_outgoing=True)
         self.statustexts = []
+        # PARAM_ERROR (the vehicle's machine-readable refusal): [name, error code].
+        self.param_errors = []
         self.target = args.target
 
     def recv(self, types, timeout):
@@ -63,13 +65,17 @@ class Client:
             left = deadline - time.time()
             if left <= 0:
                 return None
-            want = list(types) + ["STATUSTEXT"]
+            want = list(types) + ["STATUSTEXT", "PARAM_ERROR"]
             m = self.m.recv_match(type=want, blocking=True, timeout=left)
             if m is None:
                 return None
             if m.get_type() == "STATUSTEXT":
                 self.statustexts.append(text_of(m))
                 if "STATUSTEXT" not in types:
+                    continue
+            if m.get_type() == "PARAM_ERROR":
+                self.param_errors.append([name_of(m), m.error])
+                if "PARAM_ERROR" not in types:
                     continue
             return m
 
@@ -215,7 +221,7 @@ def cmd_get(c, a):
     # Give a refusal's STATUSTEXT a moment to arrive.
     c.recv(["NONE"], 0.3)
     if m is None:
-        return {"value": None, "statustexts": c.statustexts}
+        return {"value": None, "statustexts": c.statustexts, "param_errors": c.param_errors}
     return {
         "name": name_of(m),
         "value": m.param_value,
@@ -244,7 +250,7 @@ def cmd_set(c, a):
             value = m.param_value
             break
     c.recv(["NONE"], 0.3)
-    return {"value": value, "statustexts": c.statustexts}
+    return {"value": value, "statustexts": c.statustexts, "param_errors": c.param_errors}
 
 
 def cmd_command(c, a):
@@ -253,7 +259,16 @@ def cmd_command(c, a):
     elif c.wait_heartbeat(a.timeout) is None:
         return {"error": "no heartbeat"}
     p = (a.params + [0.0] * 7)[:7]
-    c.m.mav.command_long_send(c.target, a.target_component, a.cmd, 0, *p)
+    if a.replay_frame:
+        # Bytes recorded earlier, signature and all: a replay.
+        with open(a.replay_frame, "rb") as f:
+            c.m.write(f.read())
+    else:
+        msg = c.m.mav.command_long_encode(c.target, a.target_component, a.cmd, 0, *p)
+        c.m.mav.send(msg)
+        if a.save_frame:
+            with open(a.save_frame, "wb") as f:
+                f.write(msg.get_msgbuf())
     deadline = time.time() + a.reply_timeout
     ack = None
     extra = None
@@ -303,6 +318,8 @@ def main():
     k.add_argument("--target-component", type=int, default=0)
     k.add_argument("--expect", help="message type expected after the ack")
     k.add_argument("--heartbeat-after", action="store_true")
+    k.add_argument("--save-frame", help="write the command frame sent to this file")
+    k.add_argument("--replay-frame", help="send this file's bytes instead of a command")
     a = ap.parse_args()
     c = Client(a)
     fn = {

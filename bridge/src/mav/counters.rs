@@ -45,10 +45,16 @@ counters! {
     tx_frames,
     /// Frames not sent to an endpoint whose queue was full (slow link).
     tx_dropped,
+    /// Stream frames not sent on a radio endpoint, to keep within its byte budget.
+    tx_thinned,
     /// Telemetry snapshots the loop published that were superseded before one was sent.
     snapshots_superseded,
     /// PARAM_SET, COMMAND_LONG… refused (range, unknown, denied by the daemon, busy).
     requests_rejected,
+    /// PARAM_REQUEST_LIST ignored: the same requester asked again within a second.
+    param_lists_limited,
+    /// Commands answered `MAV_RESULT_UNSUPPORTED` (probes; no text is sent for them).
+    commands_unsupported,
     /// Requests the daemon did not answer in time.
     requests_timed_out,
     /// Status texts sent.

@@ -51,8 +51,13 @@ mod commands;
 mod config;
 mod counters;
 mod frame;
+mod ftp;
+mod lanes;
+mod mission;
 mod params;
+mod refusals;
 mod requests;
+pub mod signing;
 pub mod streams;
 mod telemetry;
 pub mod tlog;
@@ -68,7 +73,10 @@ use tokio::task::JoinHandle;
 /// The `mavlink` crate whose types this API hands out (`tlog::TlogRecord::message`).
 pub use mavlink;
 
-pub use config::{Endpoint, StreamRates, VehicleConfig, load_signing_key, parse_signing_key};
+pub use config::{
+    COMPID, Endpoint, SYSID_RANGE, StreamRates, VehicleConfig, check_ids, load_signing_key,
+    parse_signing_key,
+};
 pub use counters::{CountersSnapshot, VehicleCounters};
 pub use params::ParamDef;
 pub use requests::Request;
@@ -99,6 +107,12 @@ pub enum MavError {
         #[source]
         source: std::io::Error,
     },
+}
+
+/// Checks a parameter table as [`MavVehicle::bind`] will (names, ranges, initial
+/// values), so a daemon can refuse a config before anything starts.
+pub fn check_params(params: &[ParamDef]) -> Result<(), MavError> {
+    params::ParamTable::new(params.to_vec()).map(|_| ())
 }
 
 /// Capacity of the status-text queue (daemon → vehicle).
@@ -154,10 +168,11 @@ pub struct MavVehicle {
     params: params::ParamTable,
     counters: Arc<VehicleCounters>,
     inbound: mpsc::Receiver<transport::Inbound>,
-    outs: Vec<mpsc::Sender<Arc<[u8]>>>,
+    outs: Vec<lanes::LaneTx>,
     tasks: Vec<JoinHandle<()>>,
     local: Vec<Option<SocketAddr>>,
     tlog: Option<tlog::TlogSink>,
+    signer: Option<signing::Signer>,
     /// For [`MavVehicle::injector`]; weak so that the inbound side still closes
     /// when every endpoint is gone.
     inject: mpsc::WeakSender<transport::Inbound>,
@@ -186,13 +201,17 @@ impl MavVehicle {
     pub async fn bind(cfg: VehicleConfig, params: Vec<ParamDef>) -> Result<Self, MavError> {
         let endpoints = cfg.validate()?;
         let params = params::ParamTable::new(params)?;
+        let signer = match cfg.signing_key {
+            Some(k) => Some(signing::Signer::new(k, cfg.signing_store.clone())?),
+            None => None,
+        };
         let counters = Arc::new(VehicleCounters::default());
         let (in_tx, inbound) = mpsc::channel(1024);
         let mut outs = Vec::new();
         let mut tasks = Vec::new();
         let mut local = Vec::new();
         for ep in endpoints {
-            match transport::open(ep, in_tx.clone(), counters.clone()).await {
+            match transport::open(ep, in_tx.clone(), counters.clone(), cfg.signing_key).await {
                 Ok(o) => {
                     outs.push(o.tx);
                     tasks.push(o.task);
@@ -224,6 +243,7 @@ impl MavVehicle {
             local,
             tlog,
             inject: in_tx.downgrade(),
+            signer,
         })
     }
 
@@ -248,16 +268,17 @@ impl MavVehicle {
         links: VehicleLinks,
         shutdown: impl std::future::Future<Output = ()>,
     ) -> Result<(), MavError> {
-        let signing = self.cfg.signing_key.map(frame::signing_data);
         let (done_tx, done_rx) = mpsc::channel(REQUEST_QUEUE * 2);
         let v = vehicle::Vehicle {
             sysid: self.cfg.sysid,
             compid: self.cfg.compid,
-            enc: frame::Encoder::new(self.cfg.sysid, self.cfg.compid, signing.clone()),
+            uid: self.cfg.uid,
+            refusals: refusals::Refusals::new(self.cfg.refusal_quiet),
+            enc: frame::Encoder::new(self.cfg.sysid, self.cfg.compid),
             outs: self.outs,
             tlog: self.tlog,
             counters: self.counters,
-            signing,
+            signer: self.signer,
             params: self.params,
             sched: streams::Scheduler::new(&self.cfg.rates, tokio::time::Instant::now()),
             link_rate: streams::LinkRate::default(),
@@ -267,7 +288,7 @@ impl MavVehicle {
             done_tx,
             request_timeout: self.cfg.request_timeout,
             statustext_id: 0,
-            last_unsigned_notice: None,
+            lists_served: std::collections::HashMap::new(),
         };
         let tasks = self.tasks;
         let r = v.run(self.inbound, done_rx, links.status, shutdown).await;

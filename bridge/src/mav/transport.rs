@@ -18,6 +18,8 @@ use tokio::task::JoinHandle;
 
 use super::config::Endpoint;
 use super::counters::{VehicleCounters, add, inc};
+use super::lanes::{Budget, LaneRx, LaneTx, RADIO_MAX_BAUD, lanes};
+use super::signing::Signer;
 use super::{MavError, frame};
 
 /// A frame received on endpoint `endpoint`.
@@ -34,7 +36,7 @@ const MAX_PEERS: usize = 8;
 const RECONNECT: Duration = Duration::from_secs(1);
 
 pub(crate) struct Opened {
-    pub(crate) tx: mpsc::Sender<Arc<[u8]>>,
+    pub(crate) tx: LaneTx,
     pub(crate) task: JoinHandle<()>,
     pub(crate) local: Option<SocketAddr>,
 }
@@ -43,6 +45,19 @@ pub(crate) struct Opened {
 struct Ctx {
     inbound: mpsc::Sender<Inbound>,
     counters: Arc<VehicleCounters>,
+    /// With signing on, only frames signed with this key make a `udpin` sender a
+    /// peer: a spoofed unsigned datagram cannot point telemetry elsewhere.
+    key: Option<[u8; 32]>,
+}
+
+impl Ctx {
+    fn admits_peer(&self, f: &MAVLinkMessageRaw) -> bool {
+        match (&self.key, f) {
+            (None, _) => true,
+            (Some(k), MAVLinkMessageRaw::V2(v2)) => Signer::signature_matches(k, v2),
+            (Some(_), MAVLinkMessageRaw::V1(_)) => false,
+        }
+    }
 }
 
 impl Ctx {
@@ -60,9 +75,14 @@ pub(crate) async fn open(
     ep: Endpoint,
     inbound: mpsc::Sender<Inbound>,
     counters: Arc<VehicleCounters>,
+    key: Option<[u8; 32]>,
 ) -> Result<Opened, MavError> {
-    let ctx = Ctx { inbound, counters };
-    let (tx, rx) = mpsc::channel(OUT_QUEUE);
+    let ctx = Ctx {
+        inbound,
+        counters,
+        key,
+    };
+    let (tx, rx) = lanes(OUT_QUEUE);
     let io = |e: std::io::Error| MavError::Io {
         endpoint: format!("{ep:?}"),
         source: e,
@@ -102,6 +122,12 @@ pub(crate) async fn open(
         }
         Endpoint::Serial { port, baud } => {
             let (port, baud) = (port.clone(), *baud);
+            // A radio: streams get part of its bytes, replies the rest.
+            let rx = if baud <= RADIO_MAX_BAUD {
+                rx.with_budget(Budget::radio(baud), ctx.counters.clone())
+            } else {
+                rx
+            };
             let task = tokio::spawn(reconnecting(rx, ctx, move || {
                 let (port, baud) = (port.clone(), baud);
                 async move {
@@ -117,12 +143,7 @@ pub(crate) async fn open(
     Ok(Opened { tx, task, local })
 }
 
-async fn udp_task(
-    sock: UdpSocket,
-    dest: Option<SocketAddr>,
-    mut out: mpsc::Receiver<Arc<[u8]>>,
-    ctx: Ctx,
-) {
+async fn udp_task(sock: UdpSocket, dest: Option<SocketAddr>, mut out: LaneRx, ctx: Ctx) {
     let mut peers: Vec<(SocketAddr, Instant)> = Vec::new();
     let mut buf = vec![0u8; 65536];
     loop {
@@ -134,15 +155,16 @@ async fn udp_task(
                     tokio::time::sleep(Duration::from_millis(10)).await;
                     continue;
                 };
-                let mut valid = false;
+                let (mut valid, mut admitted) = (false, false);
                 let garbage = frame::split_datagram(&buf[..n], |f| {
                     valid = true;
+                    admitted |= ctx.admits_peer(&f);
                     ctx.forward(f);
                 });
                 add(&ctx.counters.rx_garbage_bytes, garbage as u64);
                 if !valid {
                     inc(&ctx.counters.rx_garbage_datagrams);
-                } else if dest.is_none() {
+                } else if dest.is_none() && admitted {
                     let now = Instant::now();
                     peers.retain(|(_, seen)| now.duration_since(*seen) < PEER_EXPIRY);
                     if let Some(p) = peers.iter_mut().find(|(a, _)| *a == from) {
@@ -153,7 +175,7 @@ async fn udp_task(
                 }
             }
             f = out.recv() => {
-                let Some(f) = f else { return };
+                let Some((_, f)) = f else { return };
                 let targets = dest.into_iter().chain(peers.iter().map(|(a, _)| *a));
                 for to in targets {
                     // Never wait on the network: a full socket buffer drops the frame.
@@ -166,34 +188,34 @@ async fn udp_task(
     }
 }
 
-async fn tcpin_task(listener: TcpListener, mut out: mpsc::Receiver<Arc<[u8]>>, ctx: Ctx) {
-    let mut clients: Vec<mpsc::Sender<Arc<[u8]>>> = Vec::new();
+async fn tcpin_task(listener: TcpListener, mut out: LaneRx, ctx: Ctx) {
+    let mut clients: Vec<LaneTx> = Vec::new();
     loop {
         tokio::select! {
             acc = listener.accept() => {
                 let Ok((stream, _)) = acc else { continue };
                 let _ = stream.set_nodelay(true);
-                let (tx, mut rx) = mpsc::channel(OUT_QUEUE);
+                let (tx, mut rx) = lanes(OUT_QUEUE);
                 let ctx = ctx.clone();
                 tokio::spawn(async move { run_stream(stream, &mut rx, &ctx).await });
                 clients.push(tx);
             }
             f = out.recv() => {
-                let Some(f) = f else { return };
-                clients.retain(|c| match c.try_send(f.clone()) {
+                let Some((lane, f)) = f else { return };
+                clients.retain(|c| match c.try_send(lane, f.clone()) {
                     Ok(()) => true,
-                    Err(mpsc::error::TrySendError::Full(_)) => {
+                    Err(false) => {
                         inc(&ctx.counters.tx_dropped);
                         true
                     }
-                    Err(mpsc::error::TrySendError::Closed(_)) => false,
+                    Err(true) => false,
                 });
             }
         }
     }
 }
 
-async fn reconnecting<S, F, Fut>(mut out: mpsc::Receiver<Arc<[u8]>>, ctx: Ctx, connect: F)
+async fn reconnecting<S, F, Fut>(mut out: LaneRx, ctx: Ctx, connect: F)
 where
     S: AsyncRead + AsyncWrite + Send + Unpin + 'static,
     F: Fn() -> Fut,
@@ -225,7 +247,7 @@ where
 }
 
 /// Serves one byte stream until it fails or the vehicle stops.
-async fn run_stream<S>(stream: S, out: &mut mpsc::Receiver<Arc<[u8]>>, ctx: &Ctx)
+async fn run_stream<S>(stream: S, out: &mut LaneRx, ctx: &Ctx)
 where
     S: AsyncRead + AsyncWrite + Unpin,
 {
@@ -239,7 +261,7 @@ where
                 Err(_) => return,
             },
             f = out.recv() => match f {
-                Some(f) => if w.write_all(&f).await.is_err() { return },
+                Some((_, f)) => if w.write_all(&f).await.is_err() { return },
                 None => return,
             },
         }

@@ -1,6 +1,7 @@
 //! The daemon's configuration: every tunable, loadable from TOML, checked with
 //! errors that name the key and its allowed range.
 
+use aero_bridge::mav;
 use aero_sim_device::{RigConfig, RigParams};
 use serde::{Deserialize, Serialize};
 
@@ -137,6 +138,9 @@ pub struct MavlinkConfig {
     pub compid: u8,
     /// A file holding the 32-byte signing key (raw, or 64 hex digits).
     pub signing_key_file: Option<String>,
+    /// A file holding a signing passphrase, as QGroundControl and MAVProxy take
+    /// it (key = SHA-256 of the text, one trailing newline stripped).
+    pub signing_passphrase_file: Option<String>,
     /// Write every MAVLink frame, both ways, to this tlog.
     pub tlog: Option<String>,
     /// ATTITUDE rate (Hz).
@@ -152,9 +156,79 @@ impl Default for MavlinkConfig {
             sysid: 1,
             compid: 1,
             signing_key_file: None,
+            signing_passphrase_file: None,
             tlog: None,
             attitude_hz: 50.0,
             named_values_hz: 10.0,
+        }
+    }
+}
+
+impl MavlinkConfig {
+    /// What the vehicle side itself checks, named by config key, so that a config
+    /// that validates also starts MAVLink.
+    pub fn validate(&self) -> Result<(), String> {
+        mav::check_ids(self.sysid, self.compid).map_err(|e| format!("mavlink.{e}"))?;
+        let max = f64::from(mav::streams::MAX_RATE_HZ);
+        for (key, hz) in [
+            ("mavlink.attitude_hz", self.attitude_hz),
+            ("mavlink.named_values_hz", self.named_values_hz),
+        ] {
+            if !(hz.is_finite() && (0.0..=max).contains(&hz)) {
+                return Err(format!("{key} = {hz} is out of range [0, {max}] Hz"));
+            }
+        }
+        for e in &self.endpoints {
+            mav::Endpoint::parse(e).map_err(|err| format!("mavlink.endpoints: {err}"))?;
+        }
+        if self.signing_key_file.is_some() && self.signing_passphrase_file.is_some() {
+            return Err(
+                "mavlink.signing_key_file and mavlink.signing_passphrase_file: give one".into(),
+            );
+        }
+        Ok(())
+    }
+
+    /// The signing key, read from its file, and where its timestamps are stored
+    /// (`FILE.timestamp` beside it); `None` without signing.
+    pub fn signing(&self) -> Result<Option<([u8; 32], std::path::PathBuf)>, mav::MavError> {
+        use std::path::Path;
+        Ok(
+            match (&self.signing_key_file, &self.signing_passphrase_file) {
+                (Some(k), _) => Some((
+                    mav::load_signing_key(Path::new(k))?,
+                    mav::signing::store_path(Path::new(k)),
+                )),
+                (None, Some(p)) => Some((
+                    mav::signing::load_passphrase(Path::new(p))?,
+                    mav::signing::store_path(Path::new(p)),
+                )),
+                (None, None) => None,
+            },
+        )
+    }
+
+    /// The vehicle side's config; `signing` (from [`Self::signing`]) is read by the
+    /// caller, being files.
+    pub fn vehicle_config(
+        &self,
+        signing: Option<([u8; 32], std::path::PathBuf)>,
+    ) -> mav::VehicleConfig {
+        let (signing_key, signing_store) =
+            signing.map_or((None, None), |(k, p)| (Some(k), Some(p)));
+        mav::VehicleConfig {
+            sysid: self.sysid,
+            compid: self.compid,
+            endpoints: self.endpoints.clone(),
+            signing_key,
+            signing_store,
+            tlog: self.tlog.as_ref().map(std::path::PathBuf::from),
+            rates: mav::StreamRates {
+                attitude_hz: self.attitude_hz as f32,
+                named_values_hz: self.named_values_hz as f32,
+                ..mav::StreamRates::default()
+            },
+            ..mav::VehicleConfig::default()
         }
     }
 }
@@ -222,6 +296,8 @@ impl DaemonConfig {
             .uri
             .parse::<aero_bridge::rig::link::LinkUri>()
             .map_err(|e| range(format!("link.uri = {:?}: {e}", self.link.uri)))?;
+        // Every setting that is a MAVLink parameter, against the parameter's range.
+        super::params::validate_config(self).map_err(range)?;
         in_range(
             "link.sample_timeout_ms",
             self.link.sample_timeout_ms,
@@ -273,9 +349,7 @@ impl DaemonConfig {
         self.reference.validate().map_err(range)?;
         self.safety.validate()?;
         self.rig.validate().map_err(|e| range(e.to_string()))?;
-        if self.mavlink.sysid == 0 {
-            return Err(range("mavlink.sysid = 0 is out of range [1, 255]".into()));
-        }
+        self.mavlink.validate().map_err(range)?;
         rate_or_off("mavlink.attitude_hz", self.mavlink.attitude_hz, 500.0)?;
         rate_or_off(
             "mavlink.named_values_hz",

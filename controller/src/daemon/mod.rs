@@ -7,6 +7,7 @@
 //!   link deadline, ground request) and the hand-offs.
 //! - [`supervisor`]: the rig link's states (closed, handshake, streaming, back-off).
 //! - [`config`], [`params`]: the tunables, from TOML and as MAVLink parameters.
+//! - [`saver`]: accepted parameter changes written back to the file, off the loop.
 //! - [`recorder`], [`status`], [`latency`]: what the loop hands off without waiting.
 //! - [`realtime`]: `SCHED_FIFO`, locked memory and pinning for the control thread.
 
@@ -18,5 +19,6 @@ pub mod realtime;
 pub mod recorder;
 pub mod run;
 pub mod safety;
+pub mod saver;
 pub mod status;
 pub mod supervisor;

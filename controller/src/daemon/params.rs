@@ -16,10 +16,15 @@ enum WhenArmed {
 
 struct Spec {
     name: &'static str,
+    /// The config key it stands for (`table.key`, `table.array[i]`): the one place
+    /// that says which setting a parameter is, for validation and for saving.
+    key: &'static str,
     min: f32,
     max: f32,
     doc: &'static str,
     armed: WhenArmed,
+    /// Whole numbers only (a choice).
+    integer: bool,
     get: fn(&DaemonConfig) -> f64,
     set: fn(&mut DaemonConfig, f64) -> Result<(), String>,
 }
@@ -54,13 +59,18 @@ fn set_sine_field(r: &mut Reference, axis: &str, field: usize, v: f64) -> Result
 }
 
 macro_rules! spec {
-    ($name:literal, $min:expr, $max:expr, $armed:ident, $doc:literal, |$c:ident| $get:expr, |$m:ident, $v:ident| $set:expr) => {
+    (integer $($rest:tt)*) => {
+        Spec { integer: true, ..spec!($($rest)*) }
+    };
+    ($name:literal, $key:literal, $min:expr, $max:expr, $armed:ident, $doc:literal, |$c:ident| $get:expr, |$m:ident, $v:ident| $set:expr) => {
         Spec {
             name: $name,
+            key: $key,
             min: $min,
             max: $max,
             doc: $doc,
             armed: WhenArmed::$armed,
+            integer: false,
             get: |$c: &DaemonConfig| $get,
             set: |$m: &mut DaemonConfig, $v: f64| $set,
         }
@@ -71,6 +81,7 @@ macro_rules! spec {
 const SPECS: &[Spec] = &[
     spec!(
         "CTL_K1",
+        "controller.k1",
         0.0,
         100.0,
         Allowed,
@@ -83,6 +94,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "CTL_K2",
+        "controller.k2",
         0.0,
         1000.0,
         Allowed,
@@ -95,6 +107,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "CTL_K3",
+        "controller.k3",
         0.0,
         100.0,
         Allowed,
@@ -107,6 +120,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "CTL_K4",
+        "controller.k4",
         0.0,
         1000.0,
         Allowed,
@@ -119,6 +133,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "CTL_VMAX",
+        "controller.v_max",
         0.1,
         24.0,
         Refused,
@@ -129,24 +144,24 @@ const SPECS: &[Spec] = &[
             Ok(())
         }
     ),
-    spec!(
+    spec!(integer
         "EKF_IDENT",
+        "ekf.identify",
         0.0,
-        1.0,
+        2.0,
         Allowed,
-        "identify k_pp, k_yy online (1) or freeze them (0)",
-        |c| f64::from(c.ekf.identify.index().min(1)),
+        "what the EKF identifies online: 0 none (gains frozen), 1 direct gains, 2 all four",
+        |c| f64::from(c.ekf.identify.index()),
         |c, v| {
-            c.ekf.identify = if v >= 0.5 {
-                crate::ekf::Identify::Direct
-            } else {
-                crate::ekf::Identify::None
-            };
+            c.ekf.identify = crate::ekf::Identify::from_index(v as u8)
+                .filter(|_| v.fract() == 0.0)
+                .ok_or_else(|| format!("EKF_IDENT = {v}: 0 none, 1 direct, 2 all"))?;
             Ok(())
         }
     ),
     spec!(
         "EKF_Q_TH",
+        "ekf.q_diag[0]",
         0.0,
         1e9,
         Allowed,
@@ -159,6 +174,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_Q_THD",
+        "ekf.q_diag[1]",
         0.0,
         1e9,
         Allowed,
@@ -171,6 +187,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_Q_PSI",
+        "ekf.q_diag[2]",
         0.0,
         1e9,
         Allowed,
@@ -183,6 +200,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_Q_PSID",
+        "ekf.q_diag[3]",
         0.0,
         1e9,
         Allowed,
@@ -195,6 +213,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_Q_KPP",
+        "ekf.q_diag[4]",
         0.0,
         1e9,
         Allowed,
@@ -207,6 +226,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_Q_KYY",
+        "ekf.q_diag[5]",
         0.0,
         1e9,
         Allowed,
@@ -219,6 +239,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_R_TH",
+        "ekf.r_diag[0]",
         1e-9,
         1e12,
         Allowed,
@@ -231,6 +252,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "EKF_R_PSI",
+        "ekf.r_diag[1]",
         1e-9,
         1e12,
         Allowed,
@@ -243,6 +265,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "SAFE_PITCH_DEG",
+        "safety.pitch_envelope_deg",
         1.0,
         90.0,
         Refused,
@@ -255,6 +278,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "SAFE_TMO_MS",
+        "link.sample_timeout_ms",
         1.0,
         10000.0,
         Refused,
@@ -267,6 +291,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_P_AMP",
+        "reference.pitch.amplitude",
         -1.6,
         1.6,
         Allowed,
@@ -276,6 +301,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_P_FREQ",
+        "reference.pitch.frequency_hz",
         0.0,
         50.0,
         Allowed,
@@ -285,6 +311,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_P_OFS",
+        "reference.pitch.offset",
         -1.6,
         1.6,
         Allowed,
@@ -294,6 +321,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_Y_AMP",
+        "reference.yaw.amplitude",
         -100.0,
         100.0,
         Allowed,
@@ -303,6 +331,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_Y_FREQ",
+        "reference.yaw.frequency_hz",
         0.0,
         50.0,
         Allowed,
@@ -312,6 +341,7 @@ const SPECS: &[Spec] = &[
     ),
     spec!(
         "REF_Y_OFS",
+        "reference.yaw.offset",
         -100.0,
         100.0,
         Allowed,
@@ -325,8 +355,102 @@ const SPECS: &[Spec] = &[
 pub fn param_defs(cfg: &DaemonConfig) -> Vec<ParamDef> {
     SPECS
         .iter()
-        .map(|s| ParamDef::new(s.name, (s.get)(cfg) as f32, s.min, s.max, s.doc))
+        .map(|s| {
+            let d = ParamDef::new(s.name, (s.get)(cfg) as f32, s.min, s.max, s.doc);
+            if s.integer { d.integer() } else { d }
+        })
         .collect()
+}
+
+/// Checks every setting that is a parameter against the parameter's range: the
+/// one range for both (a config the MAVLink side would refuse is refused here,
+/// naming the key).
+pub fn validate_config(cfg: &DaemonConfig) -> Result<(), String> {
+    for s in SPECS {
+        let v = (s.get)(cfg);
+        let (lo, hi) = (f64::from(s.min), f64::from(s.max));
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return Err(format!(
+                "{} = {v} is out of range [{lo}, {hi}] (MAVLink parameter {})",
+                s.key, s.name
+            ));
+        }
+        if s.integer && v.fract() != 0.0 {
+            return Err(format!(
+                "{} = {v} must be a whole number (MAVLink parameter {})",
+                s.key, s.name
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A setting to write back to a config file: its key and value, and for keys
+/// inside a table that must be whole (a reference's `shape` and its fields), that
+/// whole table to write instead when the file does not have it yet.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SaveEntry {
+    pub key: &'static str,
+    pub value: toml::Value,
+    pub table: Option<(&'static str, toml::Value)>,
+}
+
+/// The entries for parameters `names` (every parameter when `None`) as `cfg` has
+/// them. A parameter that is one element of an array saves the whole array.
+pub fn save_entries(cfg: &DaemonConfig, names: Option<&[&str]>) -> Vec<SaveEntry> {
+    let whole = toml::Value::try_from(cfg).unwrap_or(toml::Value::Table(toml::Table::new()));
+    let at = |key: &str| {
+        key.split('.')
+            .try_fold(&whole, |v, seg| v.get(seg))
+            .cloned()
+            .unwrap_or(toml::Value::Table(toml::Table::new()))
+    };
+    SPECS
+        .iter()
+        .filter(|s| names.is_none_or(|n| n.contains(&s.name)))
+        .map(|s| {
+            let key: &'static str = s.key.split('[').next().unwrap_or(s.key);
+            let value = if s.name == "EKF_IDENT" {
+                toml::Value::String(cfg.ekf.identify.name().into())
+            } else {
+                at(key)
+            };
+            let table = key.strip_prefix("reference.").map(|rest| {
+                let axis = rest.split('.').next().unwrap_or(rest);
+                let tkey = if axis == "pitch" {
+                    "reference.pitch"
+                } else {
+                    "reference.yaw"
+                };
+                (tkey, at(tkey))
+            });
+            SaveEntry {
+                key,
+                value: tidy(value),
+                table: table.map(|(k, v)| (k, tidy(v))),
+            }
+        })
+        .collect()
+}
+
+/// A value set through a REAL32 parameter is an `f32` widened to `f64`
+/// (-0.2 becomes -0.20000000298…); it is saved as the `f32`'s shortest decimal.
+fn tidy(v: toml::Value) -> toml::Value {
+    match v {
+        toml::Value::Float(f) if f64::from(f as f32) == f => {
+            toml::Value::Float((f as f32).to_string().parse().unwrap_or(f))
+        }
+        toml::Value::Array(a) => toml::Value::Array(a.into_iter().map(tidy).collect()),
+        toml::Value::Table(t) => {
+            toml::Value::Table(t.into_iter().map(|(k, v)| (k, tidy(v))).collect())
+        }
+        other => other,
+    }
+}
+
+/// The table's own `&'static` spelling of `name`, if it is a parameter.
+pub fn static_name(name: &str) -> Option<&'static str> {
+    SPECS.iter().find(|s| s.name == name).map(|s| s.name)
 }
 
 /// Applies `name = value` to a copy of `cfg`; the result is validated as a whole
@@ -348,6 +472,9 @@ pub fn apply(
             spec.min, spec.max
         ));
     }
+    if spec.integer && value.fract() != 0.0 {
+        return Err(format!("{name} = {value} must be a whole number"));
+    }
     if armed && spec.armed == WhenArmed::Refused {
         return Err(format!("{name} cannot change while armed: disarm first"));
     }
@@ -362,6 +489,92 @@ pub fn apply(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// A config with every parameter somewhere in its range (`u` in [0, 1] of it)
+    /// except one, `stray`, which may land outside on either side.
+    fn config_from(u: &[f64], stray: (usize, f64)) -> DaemonConfig {
+        let mut cfg = DaemonConfig::default();
+        for (i, (s, &u)) in SPECS.iter().zip(u).enumerate() {
+            let u = if i == stray.0 { stray.1 } else { u };
+            let (lo, hi) = (f64::from(s.min), f64::from(s.max));
+            let mut v = lo + u * (hi - lo);
+            if s.integer {
+                v = v.round();
+            }
+            // Some sets refuse (a reference that is not a sine, "all" not yet):
+            // the config then keeps its value, as a PARAM_SET would.
+            let _ = (s.set)(&mut cfg, v);
+        }
+        cfg
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(1024))]
+
+        /// The one-table property: whatever the config accepts, the MAVLink side
+        /// starts with (`controller.k2 = 2000` once passed one and not the other).
+        #[test]
+        fn accepted_configs_start_the_vehicle_side(
+            u in prop::collection::vec(0.0f64..=1.0, SPECS.len()),
+            stray in (0..SPECS.len(), -0.5f64..1.5),
+            attitude_hz in 0.0f64..600.0,
+            named_values_hz in 0.0f64..300.0,
+            sysid in any::<u8>(),
+            compid in 0u8..3,
+        ) {
+            let mut cfg = config_from(&u, stray);
+            cfg.mavlink.attitude_hz = attitude_hz;
+            cfg.mavlink.named_values_hz = named_values_hz;
+            cfg.mavlink.sysid = sysid;
+            cfg.mavlink.compid = compid;
+            if cfg.validate().is_ok() {
+                let defs = param_defs(&cfg);
+                prop_assert!(aero_bridge::mav::check_params(&defs).is_ok(),
+                    "{:?}", aero_bridge::mav::check_params(&defs));
+                let v = cfg.mavlink.vehicle_config(None);
+                prop_assert!(v.validate().is_ok(), "{:?}", v.validate());
+            }
+        }
+    }
+
+    #[test]
+    fn config_keys_out_of_a_parameter_range_are_named() {
+        let mut cfg = DaemonConfig::default();
+        cfg.controller.k2 = 2000.0;
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(e.contains("controller.k2") && e.contains("CTL_K2"), "{e}");
+        let e = DaemonConfig::default()
+            .overlay_toml("[mavlink]\nattitude_hz = 300.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("mavlink.attitude_hz"), "{e}");
+        for (toml, key) in [
+            ("[mavlink]\ncompid = 0\n", "mavlink.compid"),
+            ("[mavlink]\nsysid = 255\n", "mavlink.sysid"),
+        ] {
+            let e = DaemonConfig::default()
+                .overlay_toml(toml)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{toml}: {e}");
+        }
+    }
+
+    #[test]
+    fn ekf_ident_is_a_whole_number_of_the_set() {
+        use crate::ekf::Identify;
+        let base = DaemonConfig::default();
+        assert!(apply(&base, "EKF_IDENT", 0.3, false).is_err());
+        for (v, want) in [
+            (0.0, Identify::None),
+            (1.0, Identify::Direct),
+            (2.0, Identify::All),
+        ] {
+            let (next, got) = apply(&base, "EKF_IDENT", v, false).unwrap();
+            assert_eq!((next.ekf.identify, got), (want, v));
+        }
+    }
 
     #[test]
     fn names_fit_mavlink_and_are_unique() {

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use aero_bridge::mav::{
     self, DaemonEnd, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry,
-    VehicleConfig, VehicleState,
+    VehicleState,
 };
 use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, mem_pair};
 use aero_bridge::rig::proto::{DeviceInfo, Fault, Hello, Message, SensorSample};
@@ -24,13 +24,15 @@ use super::latency::{LatencyStats, Percentiles};
 use super::params;
 use super::recorder::{Record, Recorder};
 use super::safety::{SafetyState, Transition};
+use super::saver::{self, Saver};
 use super::supervisor::{Due, LinkSupervisor};
 
 /// What `aero run` was asked to do.
 pub struct RunOptions {
     pub config: DaemonConfig,
-    /// Where `MAV_CMD_PREFLIGHT_STORAGE` saves the parameters.
-    pub config_path: Option<PathBuf>,
+    /// Where accepted parameter changes (and `MAV_CMD_PREFLIGHT_STORAGE`) are
+    /// saved: the config file, or the default parameter file; `None` with `--no-save`.
+    pub params_file: Option<PathBuf>,
     /// Arm once the link is up (always true for the built-in simulated rig).
     pub arm: bool,
     /// Stop after this much device time (s).
@@ -240,7 +242,7 @@ pub async fn run_on(
             .spawn(super::status::status_line(rx, opts.realtime.tag()))
     });
 
-    let mut daemon = Daemon::new(cfg, &opts, source, mav_end, events, recorder);
+    let mut daemon = Daemon::new(cfg, &opts, source, mav_end, events, recorder)?;
     let outcome = daemon.serve(shutdown).await;
     daemon.stop().await;
 
@@ -261,23 +263,8 @@ async fn start_mavlink(
     cfg: &DaemonConfig,
     aux: &tokio::runtime::Handle,
 ) -> anyhow::Result<MavVehicle> {
-    let signing_key = match &cfg.mavlink.signing_key_file {
-        Some(p) => Some(mav::load_signing_key(p.as_ref()).context("mavlink.signing_key_file")?),
-        None => None,
-    };
-    let vcfg = VehicleConfig {
-        sysid: cfg.mavlink.sysid,
-        compid: cfg.mavlink.compid,
-        endpoints: cfg.mavlink.endpoints.clone(),
-        signing_key,
-        tlog: cfg.mavlink.tlog.as_ref().map(PathBuf::from),
-        rates: mav::StreamRates {
-            attitude_hz: cfg.mavlink.attitude_hz as f32,
-            named_values_hz: cfg.mavlink.named_values_hz as f32,
-            ..mav::StreamRates::default()
-        },
-        ..VehicleConfig::default()
-    };
+    let signing = cfg.mavlink.signing().context("MAVLink signing")?;
+    let vcfg = cfg.mavlink.vehicle_config(signing);
     // Bound on the aux runtime so that its sockets and endpoint tasks live there.
     let defs = params::param_defs(cfg);
     aux.spawn(MavVehicle::bind(vcfg, defs))
@@ -296,7 +283,9 @@ enum Flow {
 /// The daemon's state between events; one handler per event.
 struct Daemon {
     cfg: DaemonConfig,
-    config_path: Option<PathBuf>,
+    /// Writes accepted parameter changes off the loop; dropped (pending writes
+    /// flushed) with the daemon.
+    saver: Option<Saver>,
     duration_s: Option<f64>,
     core: Core,
     source: RigSource,
@@ -331,7 +320,14 @@ impl Daemon {
         mav: DaemonEnd,
         events: mpsc::Sender<Event>,
         recorder: Option<Recorder>,
-    ) -> Self {
+    ) -> anyhow::Result<Self> {
+        let saver = match &opts.params_file {
+            Some(p) => Some(
+                Saver::start(p.clone(), saver::DEBOUNCE)
+                    .context("cannot start the parameter saver")?,
+            ),
+            None => None,
+        };
         let mut core = Core::new(
             cfg.model,
             cfg.controller,
@@ -340,9 +336,9 @@ impl Daemon {
             cfg.safety.pitch_envelope_deg,
         );
         core.set_link_timing(cfg.link.timing());
-        Daemon {
+        Ok(Daemon {
             supervisor: LinkSupervisor::new(&cfg.link),
-            config_path: opts.config_path.clone(),
+            saver,
             duration_s: opts.duration_s,
             auto_arm: opts.arm,
             core,
@@ -363,7 +359,7 @@ impl Daemon {
             gave_up: None,
             open_warned: None,
             cfg,
-        }
+        })
     }
 
     /// The event loop: a message from the rig, a deadline of the link supervisor, or a
@@ -593,10 +589,7 @@ impl Daemon {
     fn on_request(&mut self, req: Request) {
         let healthy = self.supervisor.healthy();
         let Daemon {
-            core,
-            cfg,
-            config_path,
-            ..
+            core, cfg, saver, ..
         } = self;
         let mut transitions = Vec::new();
         let mut lines = Vec::new();
@@ -605,7 +598,7 @@ impl Daemon {
             core,
             cfg,
             healthy,
-            config_path.as_ref(),
+            saver.as_ref(),
             &mut transitions,
             &mut lines,
         );
@@ -621,10 +614,11 @@ impl Daemon {
     fn note(&mut self, t: Option<Transition>) {
         let Some(t) = t else { return };
         self.transitions += 1;
+        // Spoken (NOTICE and above) only when a person must act: a failsafe.
+        // Arming was asked for and shows in the HEARTBEAT.
         let severity = match t.to {
             SafetyState::Failsafe => Severity::Critical,
-            SafetyState::Armed => Severity::Notice,
-            SafetyState::Disarmed => Severity::Info,
+            SafetyState::Armed | SafetyState::Disarmed => Severity::Info,
         };
         let line = t.to_string();
         let _ = self
@@ -756,7 +750,7 @@ fn handle_request(
     core: &mut Core,
     cfg: &mut DaemonConfig,
     link_healthy: bool,
-    config_path: Option<&PathBuf>,
+    saver: Option<&Saver>,
     transitions: &mut Vec<Transition>,
     lines: &mut Vec<String>,
 ) {
@@ -780,22 +774,19 @@ fn handle_request(
                     core.set_reference(next.reference.clone());
                 }
                 *cfg = next;
+                if let Some(s) = saver {
+                    s.changed(cfg, &name);
+                }
                 lines.push(format!("parameter {name} = {applied}"));
                 applied
             });
             let _ = reply.send(answer);
         }
-        Request::SaveParams { reply } => {
-            let answer = match config_path {
-                None => Err("no --config file to save to".to_string()),
-                Some(p) => toml::to_string_pretty(cfg)
-                    .map_err(|e| e.to_string())
-                    .and_then(|text| {
-                        std::fs::write(p, text)
-                            .map_err(|e| format!("cannot write {}: {e}", p.display()))
-                    }),
-            };
-            let _ = reply.send(answer);
-        }
+        Request::SaveParams { reply } => match saver {
+            None => {
+                let _ = reply.send(Err("parameters are not saved (--no-save)".to_string()));
+            }
+            Some(s) => s.save_all(cfg, reply),
+        },
     }
 }

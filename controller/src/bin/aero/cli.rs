@@ -13,6 +13,7 @@ use crate::figure;
 use aero_controller::daemon::config::DaemonConfig;
 use aero_controller::daemon::realtime::{self, RealtimeArgs};
 use aero_controller::daemon::run::{self, RunOptions};
+use aero_controller::daemon::saver;
 use aero_controller::scenario::{self, Case, Metrics};
 
 /// `aero sim`'s flags.
@@ -201,6 +202,10 @@ pub struct RunArgs {
     /// 32-byte MAVLink signing key file (raw or 64 hex digits).
     #[arg(long, value_name = "FILE")]
     pub signing_key: Option<PathBuf>,
+    /// MAVLink signing passphrase file, as QGroundControl and MAVProxy take it
+    /// (key = SHA-256 of the text, one trailing newline stripped).
+    #[arg(long, value_name = "FILE", conflicts_with = "signing_key")]
+    pub signing_passphrase_file: Option<PathBuf>,
     /// Write all MAVLink traffic to this tlog.
     #[arg(long, value_name = "FILE.tlog")]
     pub tlog: Option<PathBuf>,
@@ -215,6 +220,10 @@ pub struct RunArgs {
     pub quiet: bool,
     #[command(flatten)]
     pub realtime: RealtimeArgs,
+    /// Do not save accepted parameter changes (to the --config file, or without it
+    /// to $XDG_CONFIG_HOME/aero/params.toml).
+    #[arg(long)]
+    pub no_save: bool,
 }
 
 /// Builds the daemon's config from the file and the flags (flags win).
@@ -226,6 +235,17 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
         cfg = cfg
             .overlay_toml(&text)
             .with_context(|| format!("in config file {}", p.display()))?;
+    } else if let Some(p) = saver::default_params_file() {
+        // Parameters saved by an earlier run without --config.
+        let (next, changed) = saver::load_saved(&cfg, &p).map_err(anyhow::Error::msg)?;
+        if !changed.is_empty() {
+            tracing::info!(
+                "loaded saved parameters from {}: {}",
+                p.display(),
+                changed.join(", ")
+            );
+        }
+        cfg = next;
     }
     let mut overlay = toml::Table::new();
     let mut link = toml::Table::new();
@@ -260,6 +280,12 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
     if let Some(k) = &args.signing_key {
         mav.insert(
             "signing_key_file".into(),
+            toml::Value::String(k.display().to_string()),
+        );
+    }
+    if let Some(k) = &args.signing_passphrase_file {
+        mav.insert(
+            "signing_passphrase_file".into(),
             toml::Value::String(k.display().to_string()),
         );
     }
@@ -321,7 +347,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         aux: aux.handle().clone(),
         realtime,
         config: cfg,
-        config_path: args.config.clone(),
+        params_file: if args.no_save {
+            None
+        } else {
+            args.config.clone().or_else(saver::default_params_file)
+        },
         arm: args.arm || on_sim,
         duration_s: args.duration,
         record: args.record.clone(),
