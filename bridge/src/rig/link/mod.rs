@@ -20,6 +20,7 @@ mod counters;
 mod mem;
 mod rx;
 mod serial;
+pub mod spi;
 mod udp;
 mod uri;
 

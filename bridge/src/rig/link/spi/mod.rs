@@ -1,0 +1,62 @@
+//! The Quanser Aero's SPI panel as a link: a synchronous bus ([`SpiBus`]: one
+//! full-duplex transaction of [`TRANSACTION_LEN`] bytes) and the host-clocked port that
+//! drives it ([`port`]) and speaks our rig messages to the daemon.
+//!
+//! Two buses: `spi:/dev/spidevB.C` (Linux spidev, [`spidev_bus`]) and `spi-sim:PATH`
+//! (a Unix-domain `SOCK_SEQPACKET` peer, [`seqpacket`]), used by the tests and
+//! `aero-sim-device --spi-sim`.
+
+pub mod port;
+pub mod seqpacket;
+pub mod spidev_bus;
+
+use std::io;
+use std::time::Duration;
+
+pub use crate::rig::quanser::TRANSACTION_LEN;
+
+/// One transaction's bytes.
+pub type Frame = [u8; TRANSACTION_LEN];
+
+/// Why a transaction did not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// The peer did not answer in time (a simulated panel only; spidev always answers).
+    #[error("no answer within {0:?}")]
+    Timeout(Duration),
+    /// The peer went away.
+    #[error("the SPI peer closed the connection")]
+    Closed,
+    /// The peer answered with the wrong number of bytes.
+    #[error("the SPI peer answered {got} bytes, expected {TRANSACTION_LEN}")]
+    Short {
+        /// Bytes received.
+        got: usize,
+    },
+    /// The OS refused the transfer.
+    #[error("SPI transfer failed: {0}")]
+    Io(#[from] io::Error),
+}
+
+/// A synchronous SPI bus with the panel on it: the host clocks, the panel answers.
+pub trait SpiBus: Send {
+    /// One full-duplex transaction: `mosi` out while `miso` comes in, chip select held
+    /// throughout. Waits at most `timeout` for an answer.
+    fn transfer(
+        &mut self,
+        mosi: &Frame,
+        miso: &mut Frame,
+        timeout: Duration,
+    ) -> Result<(), BusError>;
+}
+
+impl<B: SpiBus + ?Sized> SpiBus for Box<B> {
+    fn transfer(
+        &mut self,
+        mosi: &Frame,
+        miso: &mut Frame,
+        timeout: Duration,
+    ) -> Result<(), BusError> {
+        (**self).transfer(mosi, miso, timeout)
+    }
+}

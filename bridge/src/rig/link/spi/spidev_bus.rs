@@ -1,0 +1,109 @@
+//! `spi:/dev/spidevB.C`: the panel on a Linux spidev node, SPI mode 2 (CPOL 1, CPHA 0),
+//! MSB first, 8-bit words, one full-duplex transfer per transaction.
+
+use std::io;
+use std::path::Path;
+use std::time::Duration;
+
+use super::{BusError, Frame, SpiBus};
+
+/// Why a spidev node cannot be opened, said for a user at the board.
+fn open_error(path: &Path, e: io::Error) -> io::Error {
+    let hint = match e.kind() {
+        io::ErrorKind::NotFound => {
+            "no such device node: enable SPI (Raspberry Pi: `dtparam=spi=on` in config.txt) \
+             and check `ls /dev/spidev*`"
+        }
+        io::ErrorKind::PermissionDenied => {
+            "permission denied: add the user to the `spi` group (or a udev rule) and log in again"
+        }
+        _ => "is it a spidev node?",
+    };
+    io::Error::new(e.kind(), format!("{}: {e} ({hint})", path.display()))
+}
+
+/// The host's end of the panel's SPI bus on Linux.
+#[cfg(target_os = "linux")]
+#[derive(Debug)]
+pub struct SpidevBus {
+    dev: spidev::Spidev,
+}
+
+#[cfg(target_os = "linux")]
+impl SpidevBus {
+    /// Opens and configures `path` at `hz`.
+    pub fn open(path: &Path, hz: u32) -> io::Result<SpidevBus> {
+        use spidev::{SpiModeFlags, Spidev, SpidevOptions};
+        let mut dev = Spidev::open(path).map_err(|e| open_error(path, e))?;
+        let options = SpidevOptions::new()
+            .bits_per_word(8)
+            .max_speed_hz(hz)
+            .lsb_first(false)
+            .mode(SpiModeFlags::SPI_MODE_2)
+            .build();
+        dev.configure(&options).map_err(|e| {
+            io::Error::new(
+                e.kind(),
+                format!("{}: cannot set SPI mode 2 at {hz} Hz: {e}", path.display()),
+            )
+        })?;
+        Ok(SpidevBus { dev })
+    }
+}
+
+#[cfg(target_os = "linux")]
+impl SpiBus for SpidevBus {
+    /// The kernel clocks the whole transaction in one ioctl; there is no answer to wait
+    /// for, so `timeout` does not apply.
+    fn transfer(
+        &mut self,
+        mosi: &Frame,
+        miso: &mut Frame,
+        _timeout: Duration,
+    ) -> Result<(), BusError> {
+        let mut t = spidev::SpidevTransfer::read_write(mosi, miso);
+        self.dev.transfer(&mut t)?;
+        Ok(())
+    }
+}
+
+/// Not Linux: there is no spidev.
+#[cfg(not(target_os = "linux"))]
+#[derive(Debug)]
+pub struct SpidevBus;
+
+#[cfg(not(target_os = "linux"))]
+impl SpidevBus {
+    /// Always fails: spidev is Linux's.
+    pub fn open(path: &Path, _hz: u32) -> io::Result<SpidevBus> {
+        Err(io::Error::new(
+            io::ErrorKind::Unsupported,
+            format!(
+                "{}: spi: links need Linux spidev (this build is not for Linux)",
+                path.display()
+            ),
+        ))
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+impl SpiBus for SpidevBus {
+    fn transfer(&mut self, _: &Frame, _: &mut Frame, _: Duration) -> Result<(), BusError> {
+        Err(BusError::Io(io::ErrorKind::Unsupported.into()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_node_says_what_to_do() {
+        let e = SpidevBus::open(Path::new("/dev/spidev-none.9"), 1_000_000).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("/dev/spidev-none.9") && msg.contains("enable SPI"),
+            "{msg}"
+        );
+    }
+}

@@ -1,0 +1,19 @@
+//! The Quanser Aero's SPI interface panel: one 51-byte full-duplex transaction per
+//! sample, a Base Node segment (15 bytes) followed by a Core Node segment (36 bytes).
+//!
+//! Pure functions over byte arrays: no allocation, no I/O, `no_std`. `docs/quanser.md`
+//! gives the layout (from Quanser's published Arduino examples for the first Aero), the
+//! hand-worked vectors and what is unverified for the AERO 2.
+//!
+//! - [`codec`]: the raw MOSI ([`Mosi`]) and MISO ([`Miso`]) transactions, every field.
+//! - [`config`]: [`QuanserConfig`], the host-side rig facts (`[link.quanser]`).
+//! - [`i24`]: the panel's 24-bit two's-complement counts.
+
+pub mod codec;
+pub mod config;
+pub mod i24;
+
+pub use codec::{
+    BASE_LEN, CORE_LEN, Leds, Miso, MisoError, Mosi, Node, TRANSACTION_LEN, motor_volts, motor_word,
+};
+pub use config::{Layout, QuanserConfig, QuanserConfigError};
