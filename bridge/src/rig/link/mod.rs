@@ -1,5 +1,6 @@
 //! One async link to the rig over any transport: serial (a tty or a pty), SocketCAN,
-//! UDP, or in-memory channels (for a rig simulated in the same process).
+//! UDP, in-memory channels (for a rig simulated in the same process), or a Quanser
+//! Aero's SPI panel driven by a host-clocked port ([`spi`]).
 //!
 //! ```no_run
 //! # async fn run() -> Result<(), aero_bridge::rig::link::LinkError> {
@@ -52,6 +53,12 @@ pub enum LinkError {
          and hand the device end to the simulator"
     )]
     SimIsInProcess,
+    /// An SPI panel is a slave: there is no device side to serve.
+    #[error(
+        "spi: and spi-sim: are host links (the panel is the SPI slave); serve a simulated \
+         panel with `aero-sim-device --spi-sim PATH`"
+    )]
+    SpiIsHostOnly,
     /// Reading or writing failed.
     #[error("link I/O failed: {0}")]
     Io(#[from] io::Error),
@@ -78,6 +85,8 @@ pub enum Transport {
     Udp,
     /// In-memory channels.
     Mem,
+    /// A Quanser Aero's SPI panel (spidev or simulated), through the host-clocked port.
+    Spi,
 }
 
 #[derive(Debug)]
@@ -86,6 +95,7 @@ enum Inner {
     Can(can::Can),
     Udp(udp::Udp),
     Mem(mem::Mem),
+    Spi(spi::port::QuanserPort),
 }
 
 /// A link to the rig (host side) or to the host (device side).
@@ -115,13 +125,32 @@ impl Link {
     }
 
     /// Host side: opens the link to the device at `uri`. `sim` is refused with
-    /// [`LinkError::SimIsInProcess`]: use [`mem_pair`].
+    /// [`LinkError::SimIsInProcess`]: use [`mem_pair`]. SPI links get the default
+    /// [`PortConfig`](spi::port::PortConfig) (see [`Link::connect_with`]).
     pub async fn connect(uri: &LinkUri) -> Result<Link, LinkError> {
+        Link::connect_with(uri, &spi::port::PortConfig::default()).await
+    }
+
+    /// [`Link::connect`], with what an SPI link needs to know about the rig and its clock
+    /// (other transports ignore it).
+    pub async fn connect_with(
+        uri: &LinkUri,
+        spi_cfg: &spi::port::PortConfig,
+    ) -> Result<Link, LinkError> {
+        if let Some(bus) = spi::open_bus(uri, spi_cfg)? {
+            let stats = LinkStats::default();
+            let port = spi::port::QuanserPort::start(bus, *spi_cfg, stats.clone())
+                .map_err(LinkError::Io)?;
+            let mut link = Link::new(Inner::Spi(port));
+            link.stats = stats;
+            return Ok(link);
+        }
         let inner = match uri {
             LinkUri::Udp { host, port } => Inner::Udp(udp::Udp::connect(host, *port).await?),
             LinkUri::Serial { path, baud } => Inner::Serial(open_serial(path, *baud).await?),
             LinkUri::Can { interface, config } => Inner::Can(can::Can::open(interface, *config)?),
             LinkUri::Sim => return Err(LinkError::SimIsInProcess),
+            LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => unreachable!("opened above"),
         };
         Ok(Link::new(inner))
     }
@@ -135,6 +164,7 @@ impl Link {
             LinkUri::Serial { path, baud } => Inner::Serial(open_serial(path, *baud).await?),
             LinkUri::Can { interface, config } => Inner::Can(can::Can::open(interface, *config)?),
             LinkUri::Sim => return Err(LinkError::SimIsInProcess),
+            LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => return Err(LinkError::SpiIsHostOnly),
         };
         Ok(Link::new(inner))
     }
@@ -153,6 +183,7 @@ impl Link {
             Inner::Can(t) => t.send(msg, stats).await?,
             Inner::Udp(t) => t.send(msg, stats).await?,
             Inner::Mem(t) => t.send(msg, stats).await?,
+            Inner::Spi(t) => t.send(msg)?,
         }
         stats.bump(Counter::messages_out);
         Ok(())
@@ -167,6 +198,8 @@ impl Link {
             Inner::Can(t) => t.recv(stats).await?,
             Inner::Udp(t) => t.recv(stats).await?,
             Inner::Mem(t) => t.recv(stats).await?,
+            // The port counts what it delivers.
+            Inner::Spi(t) => return t.recv().await,
         };
         stats.bump(Counter::messages_in);
         match &msg {
@@ -197,6 +230,15 @@ impl Link {
             Inner::Can(_) => Transport::Can,
             Inner::Udp(_) => Transport::Udp,
             Inner::Mem(_) => Transport::Mem,
+            Inner::Spi(_) => Transport::Spi,
+        }
+    }
+
+    /// The SPI port's counters, on an SPI link.
+    pub fn spi_counters(&self) -> Option<spi::port::PortCounters> {
+        match &self.inner {
+            Inner::Spi(p) => Some(p.counters()),
+            _ => None,
         }
     }
 

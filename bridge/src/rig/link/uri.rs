@@ -1,4 +1,5 @@
-//! Link URIs: the one place where `serial:…`, `can:…`, `udp:…` and `sim` are parsed.
+//! Link URIs: the one place where `serial:…`, `can:…`, `udp:…`, `spi:…`, `spi-sim:…` and
+//! `sim` are parsed.
 
 use std::fmt;
 use std::str::FromStr;
@@ -16,7 +17,7 @@ pub const DEFAULT_BAUD: u32 = 921_600;
 /// assert_eq!(uri, LinkUri::Serial { path: "/dev/ttyUSB0".into(), baud: 115_200 });
 /// assert_eq!(uri.to_string(), "serial:/dev/ttyUSB0?baud=115200");
 /// let err = "foo:bar".parse::<LinkUri>().unwrap_err();
-/// assert_eq!(err.to_string(), "unknown scheme `foo` (expected serial:, can:, udp: or sim)");
+/// assert_eq!(err.to_string(), "unknown scheme `foo` (expected serial:, can:, udp:, spi:, spi-sim: or sim)");
 /// ```
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub enum LinkUri {
@@ -42,6 +43,20 @@ pub enum LinkUri {
         /// UDP port.
         port: u16,
     },
+    /// `spi:DEV[?hz=N]`: a Quanser Aero's SPI panel on a Linux spidev node (Linux only);
+    /// without `hz` the clock is `link.quanser.spi_hz`.
+    Spi {
+        /// The spidev node, e.g. `/dev/spidev0.0`.
+        path: String,
+        /// SPI clock (Hz), if given.
+        hz: Option<u32>,
+    },
+    /// `spi-sim:PATH`: a simulated SPI panel serving a Unix-domain `SOCK_SEQPACKET`
+    /// socket at PATH (`aero-sim-device --spi-sim PATH`).
+    SpiSim {
+        /// The socket's path.
+        path: String,
+    },
     /// `sim`: the simulated rig in this process (see [`mem_pair`](super::mem_pair)).
     Sim,
 }
@@ -50,10 +65,12 @@ pub enum LinkUri {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum UriError {
     /// Nothing given.
-    #[error("empty link URI (expected serial:PATH, can:IFACE, udp:HOST:PORT or sim)")]
+    #[error(
+        "empty link URI (expected serial:PATH, can:IFACE, udp:HOST:PORT, spi:DEV, spi-sim:PATH or sim)"
+    )]
     Empty,
     /// A scheme this crate does not know.
-    #[error("unknown scheme `{0}` (expected serial:, can:, udp: or sim)")]
+    #[error("unknown scheme `{0}` (expected serial:, can:, udp:, spi:, spi-sim: or sim)")]
     UnknownScheme(String),
     /// The part after the scheme is missing.
     #[error("`{scheme}:` needs {what}, e.g. `{example}`")]
@@ -81,6 +98,9 @@ pub enum UriError {
     /// The baud rate is not a positive integer.
     #[error("baud `{0}` is not a positive whole number")]
     BadBaud(String),
+    /// The SPI clock is not a positive integer.
+    #[error("hz `{0}` is not a positive whole number")]
+    BadHz(String),
     /// The CAN base identifier is not a number.
     #[error("CAN id `{0}` is not a number (write it in hex as 0x100 or in decimal)")]
     BadCanId(String),
@@ -113,6 +133,8 @@ impl FromStr for LinkUri {
             "serial" => parse_serial(rest),
             "can" => parse_can(rest),
             "udp" => parse_udp(rest),
+            "spi" => parse_spi(rest),
+            "spi-sim" => parse_spi_sim(rest),
             other => Err(UriError::UnknownScheme(other.to_owned())),
         }
     }
@@ -225,6 +247,64 @@ fn parse_udp(rest: &str) -> Result<LinkUri, UriError> {
     })
 }
 
+fn parse_spi(rest: &str) -> Result<LinkUri, UriError> {
+    let (path, query) = split_query(rest);
+    if path.is_empty() {
+        return Err(UriError::Missing {
+            scheme: "spi",
+            what: "a spidev node",
+            example: "spi:/dev/spidev0.0?hz=1000000",
+        });
+    }
+    let mut hz = None;
+    for param in params(query) {
+        match param? {
+            ("hz", v) => {
+                hz = Some(
+                    v.parse()
+                        .ok()
+                        .filter(|&h: &u32| h > 0)
+                        .ok_or_else(|| UriError::BadHz(v.to_owned()))?,
+                );
+            }
+            (other, _) => {
+                return Err(UriError::UnknownParam {
+                    scheme: "spi",
+                    param: other.to_owned(),
+                    expected: "hz",
+                });
+            }
+        }
+    }
+    Ok(LinkUri::Spi {
+        path: path.to_owned(),
+        hz,
+    })
+}
+
+fn parse_spi_sim(rest: &str) -> Result<LinkUri, UriError> {
+    let (path, query) = split_query(rest);
+    if path.is_empty() {
+        return Err(UriError::Missing {
+            scheme: "spi-sim",
+            what: "a socket path",
+            example: "spi-sim:/tmp/aero-spi.sock",
+        });
+    }
+    if let Some(q) = query.filter(|q| !q.is_empty()) {
+        let first = q.split('&').next().unwrap_or(q);
+        let name = first.split_once('=').map_or(first, |(k, _)| k);
+        return Err(UriError::UnknownParam {
+            scheme: "spi-sim",
+            param: name.to_owned(),
+            expected: "none",
+        });
+    }
+    Ok(LinkUri::SpiSim {
+        path: path.to_owned(),
+    })
+}
+
 fn split_query(s: &str) -> (&str, Option<&str>) {
     match s.split_once('?') {
         Some((a, q)) => (a, Some(q)),
@@ -241,6 +321,9 @@ impl fmt::Display for LinkUri {
             }
             LinkUri::Udp { host, port } if host.contains(':') => write!(f, "udp:[{host}]:{port}"),
             LinkUri::Udp { host, port } => write!(f, "udp:{host}:{port}"),
+            LinkUri::Spi { path, hz: None } => write!(f, "spi:{path}"),
+            LinkUri::Spi { path, hz: Some(hz) } => write!(f, "spi:{path}?hz={hz}"),
+            LinkUri::SpiSim { path } => write!(f, "spi-sim:{path}"),
             LinkUri::Sim => f.write_str("sim"),
         }
     }
@@ -296,6 +379,26 @@ mod tests {
             })
         );
         assert_eq!(parse(" sim "), Ok(LinkUri::Sim));
+        assert_eq!(
+            parse("spi:/dev/spidev0.0"),
+            Ok(LinkUri::Spi {
+                path: "/dev/spidev0.0".into(),
+                hz: None
+            })
+        );
+        assert_eq!(
+            parse("spi:/dev/spidev1.2?hz=500000"),
+            Ok(LinkUri::Spi {
+                path: "/dev/spidev1.2".into(),
+                hz: Some(500_000)
+            })
+        );
+        assert_eq!(
+            parse("spi-sim:/tmp/aero.sock"),
+            Ok(LinkUri::SpiSim {
+                path: "/tmp/aero.sock".into()
+            })
+        );
     }
 
     #[test]
@@ -305,6 +408,9 @@ mod tests {
             "can:can0?id=0x100",
             "udp:localhost:14",
             "udp:[::1]:9000",
+            "spi:/dev/spidev0.0",
+            "spi:/dev/spidev0.1?hz=2000000",
+            "spi-sim:/tmp/a b.sock",
             "sim",
         ] {
             let uri = s.parse::<LinkUri>().unwrap();
@@ -318,15 +424,15 @@ mod tests {
         let cases = [
             (
                 "",
-                "empty link URI (expected serial:PATH, can:IFACE, udp:HOST:PORT or sim)",
+                "empty link URI (expected serial:PATH, can:IFACE, udp:HOST:PORT, spi:DEV, spi-sim:PATH or sim)",
             ),
             (
                 "foo:bar",
-                "unknown scheme `foo` (expected serial:, can:, udp: or sim)",
+                "unknown scheme `foo` (expected serial:, can:, udp:, spi:, spi-sim: or sim)",
             ),
             (
                 "tcp",
-                "unknown scheme `tcp` (expected serial:, can:, udp: or sim)",
+                "unknown scheme `tcp` (expected serial:, can:, udp:, spi:, spi-sim: or sim)",
             ),
             (
                 "serial:/dev/ttyS0?baud=abc",
@@ -371,6 +477,26 @@ mod tests {
             (
                 "udp:::1:9000",
                 "`udp:::1:9000` has no port (write udp:HOST:PORT, e.g. udp:127.0.0.1:9000)",
+            ),
+            (
+                "spi:",
+                "`spi:` needs a spidev node, e.g. `spi:/dev/spidev0.0?hz=1000000`",
+            ),
+            (
+                "spi:/dev/spidev0.0?hz=0",
+                "hz `0` is not a positive whole number",
+            ),
+            (
+                "spi:/dev/spidev0.0?mode=2",
+                "unknown parameter `mode` for `spi:` (expected hz)",
+            ),
+            (
+                "spi-sim:",
+                "`spi-sim:` needs a socket path, e.g. `spi-sim:/tmp/aero-spi.sock`",
+            ),
+            (
+                "spi-sim:/tmp/s?hz=1",
+                "unknown parameter `hz` for `spi-sim:` (expected none)",
             ),
             (
                 "sim:fast",

@@ -15,6 +15,27 @@ use std::time::Duration;
 
 pub use crate::rig::quanser::TRANSACTION_LEN;
 
+/// The bus an `spi:` or `spi-sim:` URI names, opened; `None` for other URIs.
+pub fn open_bus(
+    uri: &super::LinkUri,
+    cfg: &port::PortConfig,
+) -> Result<Option<Box<dyn SpiBus>>, super::LinkError> {
+    let open_err = |uri: &super::LinkUri, source| super::LinkError::Open {
+        uri: uri.to_string(),
+        source,
+    };
+    Ok(Some(match uri {
+        super::LinkUri::Spi { path, hz } => Box::new(
+            spidev_bus::SpidevBus::open(path.as_ref(), hz.unwrap_or(cfg.quanser.spi_hz))
+                .map_err(|e| open_err(uri, e))?,
+        ),
+        super::LinkUri::SpiSim { path } => {
+            Box::new(seqpacket::SeqpacketBus::connect(path.as_ref()).map_err(|e| open_err(uri, e))?)
+        }
+        _ => return Ok(None),
+    }))
+}
+
 /// One transaction's bytes.
 pub type Frame = [u8; TRANSACTION_LEN];
 
