@@ -14,6 +14,7 @@ pub mod config;
 pub mod i24;
 
 pub use codec::{
-    BASE_LEN, CORE_LEN, Leds, Miso, MisoError, Mosi, Node, TRANSACTION_LEN, motor_volts, motor_word,
+    BASE_LEN, CORE_LEN, Leds, MOTOR_OFF, Miso, MisoError, Mosi, Node, TRANSACTION_LEN, motor_volts,
+    motor_word,
 };
 pub use config::{Layout, QuanserConfig, QuanserConfigError};

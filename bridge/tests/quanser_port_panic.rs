@@ -1,0 +1,60 @@
+//! A panic anywhere in the process ends with both amplifiers off: the SPI port's panic
+//! hook stops its thread, whose last transaction switches them off. Its own test binary,
+//! because the hook stops every port in the process.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use aero_bridge::rig::link::LinkStats;
+use aero_bridge::rig::link::spi::port::{PortConfig, QuanserPort};
+use aero_bridge::rig::link::spi::{BusError, Frame, SpiBus};
+use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
+use aero_bridge::rig::quanser::{Miso, Mosi};
+
+struct Panel(Arc<Mutex<Vec<Mosi>>>);
+
+impl SpiBus for Panel {
+    fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, _: Duration) -> Result<(), BusError> {
+        self.0.lock().unwrap().push(Mosi::decode(mosi));
+        *miso = Miso {
+            base_id: 772,
+            core_id: 775,
+            ..Miso::default()
+        }
+        .encode();
+        Ok(())
+    }
+}
+
+#[test]
+fn a_panic_elsewhere_switches_the_amplifiers_off() {
+    let log = Arc::new(Mutex::new(Vec::new()));
+    let cfg = PortConfig {
+        rate_hz: 200.0,
+        max_missed_deadlines: 1000,
+        ..PortConfig::default()
+    };
+    let port = QuanserPort::start(Box::new(Panel(log.clone())), cfg, LinkStats::default()).unwrap();
+    port.send(&Message::Hello(Hello::default())).unwrap();
+    let driving = || {
+        log.lock()
+            .unwrap()
+            .last()
+            .is_some_and(|m| !m.amplifiers_off())
+    };
+    while !driving() {
+        port.send(&Message::Command(VoltageCommand::from_volts(
+            1, 0, 3.0, 3.0, true,
+        )))
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let r = std::thread::spawn(|| panic!("a bug in the controller")).join();
+    assert!(r.is_err());
+    // The hook has waited for the port's last transaction.
+    assert!(!driving(), "the motors are still driven after a panic");
+    assert!(
+        port.send(&Message::Hello(Hello::default())).is_err(),
+        "the port stopped"
+    );
+}
