@@ -8,12 +8,14 @@
 //! - [`faults`]: what can go wrong on the wire, seeded.
 //! - [`wire`]: the device's end of a link.
 //! - [`device`]: the device itself: [`device::serve`].
+//! - [`spi_panel`]: a Quanser Aero's SPI panel on a `spi-sim:` socket: [`spi_panel::serve`].
 
 pub mod device;
 pub mod effects;
 pub mod faults;
 pub mod physics;
 pub mod sensors;
+pub mod spi_panel;
 pub mod wire;
 
 pub use device::{DeviceConfig, DeviceError, DeviceSummary, serve, serve_wire};

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use aero_bridge::rig::link::{DEFAULT_BAUD, Link, LinkUri};
 use aero_sim_device::effects::{CoulombFriction, GyroModel, MotorLag, PitchStops};
-use aero_sim_device::{DeviceConfig, Effects, FaultConfig, RigParams, Wire, serve_wire};
+use aero_sim_device::{DeviceConfig, Effects, FaultConfig, RigParams, Wire, serve_wire, spi_panel};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
@@ -21,8 +21,20 @@ use clap::Parser;
 #[command(name = "aero-sim-device", version)]
 struct Cli {
     /// Where to serve: serial:PATH[?baud=N], udp:BIND_HOST:PORT (port 0 picks one), can:IFACE.
-    #[arg(long, value_name = "URI", conflicts_with = "pty")]
+    #[arg(long, value_name = "URI", conflicts_with_all = ["pty", "spi_sim"])]
     link: Option<String>,
+    /// Serve a Quanser Aero SPI panel (not the rig protocol) on a SOCK_SEQPACKET socket
+    /// at PATH, for `aero run --link spi-sim:PATH`. No command watchdog unless
+    /// --watchdog-ms is given; on exit prints a JSON line with the last motor words.
+    #[arg(long, value_name = "PATH", conflicts_with = "pty")]
+    spi_sim: Option<PathBuf>,
+    /// The SPI panel's facts as a `[link.quanser]`-style TOML table (module IDs,
+    /// resolutions, wiring); first-Aero defaults.
+    #[arg(long, value_name = "FILE.toml", requires = "spi_sim")]
+    spi_config: Option<PathBuf>,
+    /// With --spi-sim: from this rig time (s) on, MISO floats (every byte 0xFF).
+    #[arg(long, value_name = "S", requires = "spi_sim")]
+    spi_float_at: Option<f64>,
     /// Create a pseudo-terminal, print its path, serve on it (the default without --link).
     #[arg(long)]
     pty: bool,
@@ -32,9 +44,9 @@ struct Cli {
     /// Sample rate (Hz).
     #[arg(long, value_name = "HZ", default_value_t = 1000.0)]
     rate: f64,
-    /// Command watchdog (ms).
-    #[arg(long, value_name = "MS", default_value_t = 50)]
-    watchdog_ms: u64,
+    /// Command watchdog (ms); 50 on the rig protocol, none on --spi-sim unless given.
+    #[arg(long, value_name = "MS")]
+    watchdog_ms: Option<u64>,
     /// Seed of the sensor noise and the fault injection.
     #[arg(long, value_name = "N", default_value_t = 0)]
     seed: u64,
@@ -204,7 +216,9 @@ impl Cli {
         };
         let cfg = DeviceConfig {
             rate_hz: self.rate,
-            watchdog_ms: self.watchdog_ms,
+            watchdog_ms: self
+                .watchdog_ms
+                .unwrap_or(DeviceConfig::default().watchdog_ms),
             lockstep: self.lockstep,
             seed: self.seed,
             truth,
@@ -256,6 +270,10 @@ async fn open(cli: &Cli) -> Result<(Wire, String)> {
             "--link sim is the rig inside `aero run`'s own process; this binary serves \
              serial:, udp: or can: (or --pty)"
         ),
+        LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => bail!(
+            "--link {uri}: an SPI panel is served with --spi-sim PATH (and the host \
+             connects with spi-sim:PATH)"
+        ),
     })
 }
 
@@ -275,7 +293,72 @@ async fn shutdown_signal() {
     }
 }
 
+/// `--spi-sim PATH`: the panel on its own thread until SIGINT/SIGTERM.
+async fn run_spi(cli: &Cli, path: &std::path::Path) -> Result<()> {
+    let cfg = cli.config()?;
+    let quanser = match &cli.spi_config {
+        Some(file) => {
+            let text = std::fs::read_to_string(file)
+                .with_context(|| format!("cannot read {}", file.display()))?;
+            let q: aero_bridge::rig::quanser::QuanserConfig =
+                toml::from_str(&text).with_context(|| format!("bad {}", file.display()))?;
+            q.validate()
+                .with_context(|| format!("bad {}", file.display()))?;
+            q
+        }
+        None => Default::default(),
+    };
+    let panel = spi_panel::PanelConfig {
+        quanser,
+        truth: cfg.truth,
+        effects: cfg.effects,
+        lockstep: cli.lockstep,
+        rate_hz: cli.rate,
+        watchdog: cli.watchdog_ms.map(Duration::from_millis),
+        seed: cli.seed,
+        stall_at: cli.stall_at,
+        stall_for: Duration::from_secs_f64(cli.stall_for),
+        reply_delay: Duration::from_secs_f64(cli.delay_ms / 1e3),
+        float_at: cli.spi_float_at,
+    };
+    if path.exists() {
+        bail!(
+            "--spi-sim {}: the path exists (remove it first)",
+            path.display()
+        );
+    }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (p, s) = (path.to_owned(), stop.clone());
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let thread = std::thread::spawn(move || {
+        spi_panel::serve(&p, panel, s, move || {
+            let _ = ready_tx.send(());
+        })
+    });
+    if ready_rx.recv().is_ok() {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "spi-sim:{}", path.display())?;
+        out.flush()?;
+        drop(out);
+        shutdown_signal().await;
+    }
+    stop.store(true, std::sync::atomic::Ordering::Release);
+    let summary = thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the SPI panel thread panicked"))?
+        .with_context(|| format!("--spi-sim {}", path.display()))?;
+    let _ = std::fs::remove_file(path);
+    println!(
+        "aero-sim-device: spi panel {}",
+        serde_json::to_string(&summary)?
+    );
+    Ok(())
+}
+
 async fn run(cli: Cli) -> Result<()> {
+    if let Some(path) = cli.spi_sim.clone() {
+        return run_spi(&cli, &path).await;
+    }
     let cfg = cli.config()?;
     let (wire, connect_to) = open(&cli).await?;
     {
