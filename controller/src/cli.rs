@@ -4,6 +4,7 @@ use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Write};
 use std::path::PathBuf;
 
+use aero_bridge::rig::link::LinkUri;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -162,7 +163,8 @@ pub fn metrics_table(m: &Metrics) -> String {
 /// `aero run`'s flags; they override the config file.
 #[derive(clap::Args, Debug)]
 pub struct RunArgs {
-    /// The rig: `sim` (built in), `serial:/dev/ttyUSB0?baud=921600`, `can:can0`, `udp:HOST:PORT`.
+    /// The rig: `sim` (built in), `serial:/dev/ttyUSB0?baud=921600`, `can:can0`, `udp:HOST:PORT`,
+    /// `spi:/dev/spidev0.0` (a Quanser Aero's panel), `spi-sim:PATH`.
     #[arg(long)]
     pub link: Option<String>,
     /// A MAVLink endpoint (repeatable): `udpout:HOST:PORT`, `udpin:HOST:PORT`, `tcpin:HOST:PORT`,
@@ -209,12 +211,16 @@ pub struct RunArgs {
 /// Builds the daemon's config from the file and the flags (flags win).
 pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
     let mut cfg = DaemonConfig::default();
+    // Whether the user chose a reference (else an SPI rig gets one it can identify from).
+    let mut reference_given = args.reference.is_some();
     if let Some(p) = &args.config {
         let text = std::fs::read_to_string(p)
             .with_context(|| format!("cannot read config file {}", p.display()))?;
         cfg = cfg
             .overlay_toml(&text)
             .with_context(|| format!("in config file {}", p.display()))?;
+        reference_given |=
+            toml::from_str::<toml::Table>(&text).is_ok_and(|t| t.contains_key("reference"));
     }
     let mut overlay = toml::Table::new();
     if let Some(link) = &args.link {
@@ -264,6 +270,13 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
         cfg = cfg
             .overlay_toml(&toml::to_string(&overlay)?)
             .context("in the command-line flags")?;
+    }
+    let spi = matches!(
+        cfg.link.uri.parse(),
+        Ok(LinkUri::Spi { .. } | LinkUri::SpiSim { .. })
+    );
+    if spi && !reference_given {
+        cfg.reference = crate::daemon::config::spi_default_reference();
     }
     if let Some(d) = args.duration {
         anyhow::ensure!(

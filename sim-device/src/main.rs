@@ -35,6 +35,9 @@ struct Cli {
     /// With --spi-sim: from this rig time (s) on, MISO floats (every byte 0xFF).
     #[arg(long, value_name = "S", requires = "spi_sim")]
     spi_float_at: Option<f64>,
+    /// With --spi-sim: --delay-ms applies from this rig time (s) on, not from the start.
+    #[arg(long, value_name = "S", requires = "spi_sim")]
+    spi_slow_at: Option<f64>,
     /// Create a pseudo-terminal, print its path, serve on it (the default without --link).
     #[arg(long)]
     pty: bool,
@@ -319,6 +322,7 @@ async fn run_spi(cli: &Cli, path: &std::path::Path) -> Result<()> {
         stall_at: cli.stall_at,
         stall_for: Duration::from_secs_f64(cli.stall_for),
         reply_delay: Duration::from_secs_f64(cli.delay_ms / 1e3),
+        slow_at: cli.spi_slow_at,
         float_at: cli.spi_float_at,
     };
     if path.exists() {

@@ -48,8 +48,10 @@ pub struct PanelConfig {
     pub stall_at: Option<f64>,
     /// See `stall_at`.
     pub stall_for: Duration,
-    /// Every answer this late.
+    /// Every answer this late (from `slow_at`, if given).
     pub reply_delay: Duration,
+    /// Rig time (s) from which answers are late by `reply_delay`; `None`: always.
+    pub slow_at: Option<f64>,
     /// Rig time (s) from which MISO floats (all bytes 0xFF): the panel lost.
     pub float_at: Option<f64>,
 }
@@ -67,6 +69,7 @@ impl Default for PanelConfig {
             stall_at: None,
             stall_for: Duration::from_secs(1),
             reply_delay: Duration::ZERO,
+            slow_at: None,
             float_at: None,
         }
     }
@@ -91,6 +94,9 @@ pub struct PanelSummary {
     pub rig_time_s: f64,
     /// The angles at the end, rad `[pitch, yaw]`.
     pub final_angles_rad: [f64; 2],
+    /// After a stall, whether each of the first transactions switched both amplifiers
+    /// off (the first is the host's, sent before the stall; the next its fresh one).
+    pub after_stall_off: Vec<bool>,
 }
 
 /// The panel's state between transactions.
@@ -204,6 +210,9 @@ impl Panel {
             ]);
             self.summary.last_motor_words = mosi.motors;
             self.summary.last_amplifiers_off = mosi.amplifiers_off();
+            if self.stalled_once && self.summary.after_stall_off.len() < 3 {
+                self.summary.after_stall_off.push(mosi.amplifiers_off());
+            }
         }
     }
 
@@ -226,7 +235,8 @@ impl Panel {
                 }
                 PeerEvent::Transaction(mosi) => {
                     let miso = self.transact(&mosi, Instant::now());
-                    if !self.cfg.reply_delay.is_zero() {
+                    let slow = self.cfg.slow_at.is_none_or(|t| self.time_s >= t);
+                    if slow && !self.cfg.reply_delay.is_zero() {
                         std::thread::sleep(self.cfg.reply_delay);
                     }
                     peer.answer(&miso)?;

@@ -1,6 +1,8 @@
 //! The daemon's configuration: every tunable, loadable from TOML, checked with
 //! errors that name the key and its allowed range.
 
+use aero_bridge::rig::link::spi::port::PortConfig;
+use aero_bridge::rig::quanser::QuanserConfig;
 use aero_sim_device::RigParams;
 use serde::{Deserialize, Serialize};
 
@@ -38,6 +40,40 @@ pub struct LinkConfig {
     pub link_lost_ms: u64,
     /// Reconnection back-off, doubling from the first to the second (ms).
     pub reconnect_backoff_ms: [u64; 2],
+    /// SPI links: the host's sample clock, transactions per second (Hz).
+    pub rate_hz: f64,
+    /// SPI links: missed deadlines in a row that make a failsafe.
+    pub max_missed_deadlines: u32,
+    /// SPI links: the Quanser Aero's facts (docs/quanser.md).
+    pub quanser: QuanserConfig,
+}
+
+impl LinkConfig {
+    /// What the SPI port needs from this table.
+    pub fn port_config(&self) -> PortConfig {
+        PortConfig {
+            quanser: self.quanser,
+            rate_hz: self.rate_hz,
+            max_missed_deadlines: self.max_missed_deadlines,
+        }
+    }
+}
+
+/// The reference of a real SPI rig when none is configured. The paper's 0.0316 rad is
+/// about 10 counts of the first Aero's pitch encoder: the EKF would identify the gains
+/// from quantization noise. These move pitch by ~50 counts and yaw by ~400.
+pub fn spi_default_reference() -> ReferencePair {
+    use crate::reference::Reference;
+    let sine = |amplitude, frequency_hz| Reference::Sine {
+        amplitude,
+        frequency_hz,
+        offset: 0.0,
+        phase_rad: 0.0,
+    };
+    ReferencePair {
+        pitch: sine(0.15, 0.2),
+        yaw: sine(0.6, 0.1),
+    }
 }
 
 impl Default for LinkConfig {
@@ -48,6 +84,9 @@ impl Default for LinkConfig {
             handshake_timeout_ms: 250,
             link_lost_ms: 500,
             reconnect_backoff_ms: [50, 2000],
+            rate_hz: PortConfig::default().rate_hz,
+            max_missed_deadlines: PortConfig::default().max_missed_deadlines,
+            quanser: QuanserConfig::default(),
         }
     }
 }
@@ -188,6 +227,18 @@ impl DaemonConfig {
                 "link.reconnect_backoff_ms = [{lo}, {hi}] must satisfy 1 <= min <= max <= 600000"
             )));
         }
+        in_range("link.rate_hz", self.link.rate_hz, 10.0, 5000.0, " Hz")?;
+        in_range(
+            "link.max_missed_deadlines",
+            f64::from(self.link.max_missed_deadlines),
+            1.0,
+            100_000.0,
+            "",
+        )?;
+        self.link
+            .quanser
+            .validate()
+            .map_err(|e| range(e.to_string()))?;
         self.model
             .validate()
             .map_err(|e| range(format!("model.{e}")))?;
@@ -265,5 +316,35 @@ mod tests {
         assert_eq!(cfg.link.uri, "udp:127.0.0.1:9000");
         assert_eq!(cfg.controller.k2, 9.0);
         assert_eq!(cfg.controller.k1, 1.7);
+    }
+
+    #[test]
+    fn spi_keys_are_checked_by_name() {
+        let cfg = DaemonConfig::default();
+        for (toml, key) in [
+            ("[link]\nrate_hz = 5\n", "link.rate_hz"),
+            (
+                "[link]\nmax_missed_deadlines = 0\n",
+                "link.max_missed_deadlines",
+            ),
+            (
+                "[link.quanser]\npitch_sign = 2\n",
+                "link.quanser.pitch_sign",
+            ),
+            ("[link.quanser]\nlayout = \"aero9\"\n", "aero9"),
+            ("[link.quanser]\nbase = 1\n", "base"),
+        ] {
+            let err = cfg.overlay_toml(toml).unwrap_err().to_string();
+            assert!(err.contains(key), "{toml}: {err}");
+        }
+        let cfg = cfg
+            .overlay_toml("[link]\nuri = \"spi:/dev/spidev0.0\"\nrate_hz = 500\n[link.quanser]\npitch_cpr = 2880\nmax_current_raw = 900\n")
+            .unwrap();
+        let port = cfg.link.port_config();
+        assert_eq!(
+            (port.rate_hz, port.quanser.pitch_cpr, port.quanser.yaw_cpr),
+            (500.0, 2880, 4096)
+        );
+        assert_eq!(port.quanser.max_current_raw, Some(900));
     }
 }

@@ -407,7 +407,7 @@ pub async fn run(
             _ = sleep_until(deadline) => {
                 match phase {
                     Phase::Closed => {
-                        match Link::connect(&uri).await {
+                        match Link::connect_with(&uri, &cfg.link.port_config()).await {
                             Ok(mut l) => {
                                 if ever_connected {
                                     reconnects += 1;
