@@ -38,6 +38,10 @@ struct Cli {
     /// With --spi-sim: --delay-ms applies from this rig time (s) on, not from the start.
     #[arg(long, value_name = "S", requires = "spi_sim")]
     spi_slow_at: Option<f64>,
+    /// With --spi-sim: run the panel's thread at this SCHED_FIFO priority (1–99), so
+    /// a loaded machine does not make it answer late; 0 = normal scheduling.
+    #[arg(long, value_name = "PRIO", default_value_t = 0, requires = "spi_sim")]
+    spi_realtime: u8,
     /// Create a pseudo-terminal, print its path, serve on it (the default without --link).
     #[arg(long)]
     pty: bool,
@@ -334,7 +338,13 @@ async fn run_spi(cli: &Cli, path: &std::path::Path) -> Result<()> {
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let (p, s) = (path.to_owned(), stop.clone());
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let prio = cli.spi_realtime;
     let thread = std::thread::spawn(move || {
+        if prio > 0
+            && let Err(e) = aero_bridge::rig::link::spi::set_realtime(prio)
+        {
+            tracing::warn!("cannot run the SPI panel at SCHED_FIFO {prio}: {e}");
+        }
         spi_panel::serve(&p, panel, s, move || {
             let _ = ready_tx.send(());
         })

@@ -44,6 +44,8 @@ pub struct LinkConfig {
     pub rate_hz: f64,
     /// SPI links: missed deadlines in a row that make a failsafe.
     pub max_missed_deadlines: u32,
+    /// SPI links: `SCHED_FIFO` priority of the port's thread (1–99; 0 = normal).
+    pub realtime_priority: u8,
     /// SPI links: the Quanser Aero's facts (docs/quanser.md).
     pub quanser: QuanserConfig,
 }
@@ -55,6 +57,7 @@ impl LinkConfig {
             quanser: self.quanser,
             rate_hz: self.rate_hz,
             max_missed_deadlines: self.max_missed_deadlines,
+            realtime_priority: self.realtime_priority,
         }
     }
 }
@@ -86,6 +89,7 @@ impl Default for LinkConfig {
             reconnect_backoff_ms: [50, 2000],
             rate_hz: PortConfig::default().rate_hz,
             max_missed_deadlines: PortConfig::default().max_missed_deadlines,
+            realtime_priority: PortConfig::default().realtime_priority,
             quanser: QuanserConfig::default(),
         }
     }
@@ -233,6 +237,13 @@ impl DaemonConfig {
             f64::from(self.link.max_missed_deadlines),
             1.0,
             100_000.0,
+            "",
+        )?;
+        in_range(
+            "link.realtime_priority",
+            f64::from(self.link.realtime_priority),
+            0.0,
+            99.0,
             "",
         )?;
         self.link

@@ -50,6 +50,9 @@ pub const FAULT_DEADLINES: FaultCode = FaultCode(0x8003);
 pub const DEFAULT_RATE_HZ: f64 = 1000.0;
 /// See [`DEFAULT_RATE_HZ`].
 pub const DEFAULT_MAX_MISSED_DEADLINES: u32 = 5;
+/// Default of `link.realtime_priority`: above ordinary work, below the kernel's own
+/// real-time threads (which run at 50 and up on PREEMPT_RT kernels).
+pub const DEFAULT_REALTIME_PRIORITY: u8 = 40;
 /// A transaction not answered within this many periods is lost (simulated panel only).
 const ANSWER_TIMEOUT_PERIODS: u32 = 4;
 /// Messages to the daemon in flight before samples are dropped (and counted).
@@ -64,6 +67,8 @@ pub struct PortConfig {
     pub rate_hz: f64,
     /// Missed deadlines in a row that make a fault.
     pub max_missed_deadlines: u32,
+    /// `SCHED_FIFO` priority of the port's thread (1–99); 0 keeps normal scheduling.
+    pub realtime_priority: u8,
 }
 
 impl Default for PortConfig {
@@ -72,6 +77,7 @@ impl Default for PortConfig {
             quanser: QuanserConfig::default(),
             rate_hz: DEFAULT_RATE_HZ,
             max_missed_deadlines: DEFAULT_MAX_MISSED_DEADLINES,
+            realtime_priority: DEFAULT_REALTIME_PRIORITY,
         }
     }
 }
@@ -415,6 +421,16 @@ impl Driver {
     }
 
     fn run(mut self) {
+        let prio = self.cfg.realtime_priority;
+        if prio > 0
+            && let Err(e) = super::set_realtime(prio)
+        {
+            tracing::warn!(
+                "cannot run the SPI port at SCHED_FIFO {prio} ({e}): deadlines may be missed \
+                 on a busy machine (run as root, or grant CAP_SYS_NICE or an rtprio limit; \
+                 link.realtime_priority = 0 silences this)"
+            );
+        }
         // Whatever a previous run left the amplifiers at, they go off now.
         if let Err(e) = self.exchange(&Mosi::off(Leds::BLUE)) {
             if self.fatal(e) {

@@ -1,0 +1,191 @@
+//! `aero run --link spi-sim:PATH` against `aero-sim-device --spi-sim PATH` in its own
+//! process: the host-clocked SPI port identifies the gains, switches the amplifiers off
+//! on the way out, refuses a wrong panel, and fails safe on a floating bus, a silent
+//! panel and missed deadlines.
+//!
+//! These run in real time on a loaded 2-core machine, so they get slack: 250 Hz (4 ms
+//! per transaction, where a loaded machine's scheduling hiccups are mostly shorter),
+//! 50 missed deadlines in a row before a failsafe (the missed-deadline test lowers it
+//! and makes every answer three periods late), and a 500 ms sample timeout (the silent
+//! panel stays silent for 1.5 s). The simulated panel has no watchdog, so a test that
+//! finds both amplifiers off in its last transaction proves the host switched them off.
+
+use std::path::Path;
+use std::time::Duration;
+
+use aero_tests::procs::{Exited, Proc, scratch};
+
+/// The daemon's design model is Table 1 (0.01144 N m/V); the panel's truth is 20 % above.
+const MODEL_K: f64 = 0.01144;
+const TRUE_K: f64 = MODEL_K * 1.2;
+
+const SLACK: &str = "[link]\nrate_hz = 250\nmax_missed_deadlines = 50\nsample_timeout_ms = 500.0\n";
+
+fn json_f64(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no number {key} in {v}"))
+}
+
+/// The panel at `dir/spi`, with `extra` flags; returns it and its `spi-sim:` URI.
+fn panel(dir: &Path, extra: &[&str]) -> (Proc, String) {
+    let sock = dir.join("spi");
+    let kpp = TRUE_K.to_string();
+    let mut args = vec![
+        "--spi-sim",
+        sock.to_str().unwrap(),
+        "--k-pp",
+        &kpp,
+        "--k-yy",
+        &kpp,
+        "--seed",
+        "3",
+        "--spi-realtime",
+        "30",
+    ];
+    args.extend_from_slice(extra);
+    let p = Proc::spawn("aero-sim-device", &args);
+    let uri = p.first_line(Duration::from_secs(20));
+    assert!(uri.starts_with("spi-sim:"), "{uri}");
+    (p, uri)
+}
+
+fn daemon(dir: &Path, uri: &str, toml: &str, extra: &[&str]) -> Proc {
+    let cfg = dir.join("run.toml");
+    std::fs::write(&cfg, toml).unwrap();
+    let mut args = vec!["--config", cfg.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    Proc::aero_run(uri, &args)
+}
+
+/// The panel's exit summary (`aero-sim-device: spi panel {...}`).
+fn panel_summary(out: &Exited) -> serde_json::Value {
+    assert!(out.success, "{}", out.stderr);
+    let line = out
+        .stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("aero-sim-device: spi panel "))
+        .unwrap_or_else(|| panic!("no panel summary\n{}", out.stdout));
+    serde_json::from_str(line).unwrap()
+}
+
+fn assert_amplifiers_off(panel: &serde_json::Value) {
+    assert_eq!(panel["last_amplifiers_off"], true, "{panel}");
+    assert_eq!(
+        panel["last_motor_words"],
+        serde_json::json!([0, 0]),
+        "{panel}"
+    );
+}
+
+#[test]
+fn identifies_the_gains_and_leaves_the_amplifiers_off() {
+    let dir = scratch("spi-identify");
+    let (panel, uri) = panel(&dir, &[]);
+    let run = daemon(&dir, &uri, SLACK, &["--duration", "30"]).wait(Duration::from_secs(120));
+    assert!(run.success, "aero run failed\n{}", run.stderr);
+    let summary = run.json();
+    assert_eq!(summary["state"], "ARMED", "{summary}\n{}", run.stderr);
+    for key in ["kpp_hat", "kyy_hat"] {
+        let k = json_f64(&summary, key);
+        assert!(
+            (k / TRUE_K - 1.0).abs() < 0.02,
+            "{key} {k} vs truth {TRUE_K} (model {MODEL_K})\n{summary}"
+        );
+    }
+    let p = panel_summary(&panel.terminate(Duration::from_secs(20)));
+    assert_eq!(p["resets"], 1, "{p}");
+    assert_amplifiers_off(&p);
+}
+
+#[test]
+fn a_wrong_panel_is_never_armed_and_the_log_names_both_ids() {
+    let dir = scratch("spi-wrong-ids");
+    let facts = dir.join("panel.toml");
+    std::fs::write(&facts, "base_id = 1234\n").unwrap();
+    let (panel, uri) = panel(&dir, &["--spi-config", facts.to_str().unwrap()]);
+    let run = daemon(&dir, &uri, SLACK, &[]);
+    run.wait_for("the module ID error", Duration::from_secs(30), |_, err| {
+        err.contains("read 1234")
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    let run = run.terminate(Duration::from_secs(20));
+    assert!(
+        run.stderr
+            .contains("expected module IDs 772 (Base Node) and 775 (Core Node)"),
+        "{}",
+        run.stderr
+    );
+    let summary = run.json();
+    assert_ne!(summary["state"], "ARMED", "{summary}");
+    assert_eq!(summary["samples"], 0, "{summary}");
+    assert_amplifiers_off(&panel_summary(&panel.terminate(Duration::from_secs(20))));
+}
+
+/// Runs until the daemon logs a failsafe, then stops it; returns both summaries.
+fn until_failsafe(
+    test: &str,
+    panel_args: &[&str],
+    toml: &str,
+) -> (serde_json::Value, Exited, serde_json::Value) {
+    let dir = scratch(test);
+    let (panel, uri) = panel(&dir, panel_args);
+    let run = daemon(&dir, &uri, toml, &[]);
+    run.wait_for("a failsafe", Duration::from_secs(60), |_, err| {
+        err.contains("FAILSAFE")
+    });
+    // Time for the failsafe's commands to reach the panel.
+    std::thread::sleep(Duration::from_millis(500));
+    let run = run.terminate(Duration::from_secs(20));
+    let summary = run.json();
+    let p = panel_summary(&panel.terminate(Duration::from_secs(20)));
+    (summary, run, p)
+}
+
+#[test]
+fn a_floating_bus_mid_run_fails_safe() {
+    let (summary, run, p) = until_failsafe("spi-float", &["--spi-float-at", "2"], SLACK);
+    assert!(run.stderr.contains("nothing drives MISO"), "{}", run.stderr);
+    assert_eq!(summary["state"], "FAILSAFE", "{summary}");
+    assert_amplifiers_off(&p);
+}
+
+#[test]
+fn a_silent_panel_fails_safe_then_gets_zero_volts() {
+    let (summary, _, p) = until_failsafe(
+        "spi-silent",
+        &["--stall-at", "2", "--stall-for", "1.5"],
+        SLACK,
+    );
+    assert_eq!(summary["state"], "FAILSAFE", "{summary}");
+    // The first transaction after the silence is the one the host sent as it began
+    // (still driving); the host's next one, after its failsafe, has both amplifiers off.
+    let after = p["after_stall_off"].as_array().expect("after_stall_off");
+    assert!(after.len() >= 2, "{p}");
+    assert_eq!(after[1], true, "{p}");
+    assert_amplifiers_off(&p);
+}
+
+#[test]
+fn missed_deadlines_fail_safe() {
+    // From 2 s on every answer takes 12 ms: three periods at 250 Hz.
+    let toml = "[link]\nrate_hz = 250\nmax_missed_deadlines = 10\nsample_timeout_ms = 500.0\n";
+    let (summary, run, p) = until_failsafe(
+        "spi-deadlines",
+        &["--delay-ms", "12", "--spi-slow-at", "2"],
+        toml,
+    );
+    assert!(
+        run.stderr.contains("deadlines missed in a row"),
+        "{}",
+        run.stderr
+    );
+    assert_eq!(summary["state"], "FAILSAFE", "{summary}");
+    assert!(
+        summary["last_fault"]
+            .as_str()
+            .is_some_and(|f| f.contains("0x8003")),
+        "{summary}"
+    );
+    assert_amplifiers_off(&p);
+}
