@@ -16,4 +16,5 @@ pub mod fl_ekf;
 pub mod ground_cli;
 pub mod model;
 pub mod reference;
+pub mod rig_cli;
 pub mod scenario;

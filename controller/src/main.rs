@@ -2,7 +2,7 @@
 
 use std::process::ExitCode;
 
-use aero_controller::{cli, ground_cli};
+use aero_controller::{cli, ground_cli, rig_cli};
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -24,6 +24,8 @@ enum Command {
     Ground(ground_cli::GroundArgs),
     /// Run one of the paper's Section 4 cases offline, in one process.
     Sim(cli::SimArgs),
+    /// Bring-up and shutdown of a real rig: `rig check`, `rig stop`.
+    Rig(rig_cli::RigArgs),
 }
 
 fn main() -> ExitCode {
@@ -39,6 +41,7 @@ fn main() -> ExitCode {
         Command::Run(args) => cli::run(args),
         Command::Ground(args) => ground_cli::ground(args),
         Command::Sim(args) => cli::sim(args),
+        Command::Rig(args) => rig_cli::rig(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -243,6 +243,12 @@ impl Panel {
                 }
             }
         }
+        // Stopping: what the host already sent still takes effect (its last word may be
+        // the amplifiers-off transaction).
+        while let Ok(PeerEvent::Transaction(mosi)) = peer.next(Duration::ZERO) {
+            let miso = self.transact(&mosi, Instant::now());
+            let _ = peer.answer(&miso);
+        }
         Ok(())
     }
 }

@@ -4,10 +4,10 @@
 //! panel and missed deadlines.
 //!
 //! These run in real time on a loaded 2-core machine, so they get slack: 250 Hz (4 ms
-//! per transaction, where a loaded machine's scheduling hiccups are mostly shorter),
-//! 50 missed deadlines in a row before a failsafe (the missed-deadline test lowers it
-//! and makes every answer three periods late), and a 500 ms sample timeout (the silent
-//! panel stays silent for 1.5 s). The simulated panel has no watchdog, so a test that
+//! per transaction), both ends at SCHED_FIFO (the port by default, the panel with
+//! --spi-realtime), 250 missed deadlines in a row (1 s) before a failsafe (the
+//! missed-deadline test lowers it to 10 and makes every answer three periods late),
+//! and a 1 s sample timeout (the silent panel stays silent for 1.5 s). The simulated panel has no watchdog, so a test that
 //! finds both amplifiers off in its last transaction proves the host switched them off.
 
 use std::path::Path;
@@ -19,7 +19,8 @@ use aero_tests::procs::{Exited, Proc, scratch};
 const MODEL_K: f64 = 0.01144;
 const TRUE_K: f64 = MODEL_K * 1.2;
 
-const SLACK: &str = "[link]\nrate_hz = 250\nmax_missed_deadlines = 50\nsample_timeout_ms = 500.0\n";
+const SLACK: &str =
+    "[link]\nrate_hz = 250\nmax_missed_deadlines = 250\nsample_timeout_ms = 1000.0\n";
 
 fn json_f64(v: &serde_json::Value, key: &str) -> f64 {
     v[key]
@@ -122,11 +123,13 @@ fn a_wrong_panel_is_never_armed_and_the_log_names_both_ids() {
     assert_amplifiers_off(&panel_summary(&panel.terminate(Duration::from_secs(20))));
 }
 
-/// Runs until the daemon logs a failsafe, then stops it; returns both summaries.
+/// Runs until the daemon logs a failsafe, then `after` more, then stops it; returns
+/// both summaries.
 fn until_failsafe(
     test: &str,
     panel_args: &[&str],
     toml: &str,
+    after: Duration,
 ) -> (serde_json::Value, Exited, serde_json::Value) {
     let dir = scratch(test);
     let (panel, uri) = panel(&dir, panel_args);
@@ -134,8 +137,7 @@ fn until_failsafe(
     run.wait_for("a failsafe", Duration::from_secs(60), |_, err| {
         err.contains("FAILSAFE")
     });
-    // Time for the failsafe's commands to reach the panel.
-    std::thread::sleep(Duration::from_millis(500));
+    std::thread::sleep(after);
     let run = run.terminate(Duration::from_secs(20));
     let summary = run.json();
     let p = panel_summary(&panel.terminate(Duration::from_secs(20)));
@@ -144,7 +146,12 @@ fn until_failsafe(
 
 #[test]
 fn a_floating_bus_mid_run_fails_safe() {
-    let (summary, run, p) = until_failsafe("spi-float", &["--spi-float-at", "2"], SLACK);
+    let (summary, run, p) = until_failsafe(
+        "spi-float",
+        &["--spi-float-at", "2"],
+        SLACK,
+        Duration::from_millis(500),
+    );
     assert!(run.stderr.contains("nothing drives MISO"), "{}", run.stderr);
     assert_eq!(summary["state"], "FAILSAFE", "{summary}");
     assert_amplifiers_off(&p);
@@ -154,8 +161,10 @@ fn a_floating_bus_mid_run_fails_safe() {
 fn a_silent_panel_fails_safe_then_gets_zero_volts() {
     let (summary, _, p) = until_failsafe(
         "spi-silent",
-        &["--stall-at", "2", "--stall-for", "1.5"],
+        &["--stall-at", "2", "--stall-for", "2"],
         SLACK,
+        // The failsafe comes 1 s into the 2 s silence: wait until the panel answers.
+        Duration::from_millis(2500),
     );
     assert_eq!(summary["state"], "FAILSAFE", "{summary}");
     // The first transaction after the silence is the one the host sent as it began
@@ -169,11 +178,12 @@ fn a_silent_panel_fails_safe_then_gets_zero_volts() {
 #[test]
 fn missed_deadlines_fail_safe() {
     // From 2 s on every answer takes 12 ms: three periods at 250 Hz.
-    let toml = "[link]\nrate_hz = 250\nmax_missed_deadlines = 10\nsample_timeout_ms = 500.0\n";
+    let toml = "[link]\nrate_hz = 250\nmax_missed_deadlines = 10\nsample_timeout_ms = 1000.0\n";
     let (summary, run, p) = until_failsafe(
         "spi-deadlines",
         &["--delay-ms", "12", "--spi-slow-at", "2"],
         toml,
+        Duration::from_millis(500),
     );
     assert!(
         run.stderr.contains("deadlines missed in a row"),

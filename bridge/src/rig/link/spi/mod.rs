@@ -91,6 +91,17 @@ pub trait SpiBus: Send {
         miso: &mut Frame,
         timeout: Duration,
     ) -> Result<(), BusError>;
+
+    /// The last transaction before the host lets go (amplifiers off): sent even when
+    /// an earlier one is still unanswered, since nothing may come after it.
+    fn final_transfer(
+        &mut self,
+        mosi: &Frame,
+        miso: &mut Frame,
+        timeout: Duration,
+    ) -> Result<(), BusError> {
+        self.transfer(mosi, miso, timeout)
+    }
 }
 
 impl<B: SpiBus + ?Sized> SpiBus for Box<B> {
@@ -101,5 +112,14 @@ impl<B: SpiBus + ?Sized> SpiBus for Box<B> {
         timeout: Duration,
     ) -> Result<(), BusError> {
         (**self).transfer(mosi, miso, timeout)
+    }
+
+    fn final_transfer(
+        &mut self,
+        mosi: &Frame,
+        miso: &mut Frame,
+        timeout: Duration,
+    ) -> Result<(), BusError> {
+        (**self).final_transfer(mosi, miso, timeout)
     }
 }

@@ -432,9 +432,16 @@ impl Driver {
             );
         }
         // Whatever a previous run left the amplifiers at, they go off now.
-        if let Err(e) = self.exchange(&Mosi::off(Leds::BLUE)) {
-            if self.fatal(e) {
-                return;
+        match self.exchange(&Mosi::off(Leds::BLUE)) {
+            Ok(_) => {}
+            // A slow first answer is not the end of the link; the ticks will tell.
+            Err(BusError::Timeout(_)) => {
+                self.counters().no_answer.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => {
+                if self.fatal(e) {
+                    return;
+                }
             }
         }
         let mut next = now_ns();
@@ -638,7 +645,13 @@ impl Driver {
 impl Drop for Driver {
     fn drop(&mut self) {
         // The last transaction, whatever ended the thread (including a panic in it).
-        let _ = self.exchange(&Mosi::off(Leds::BLUE));
+        let out = Mosi::off(Leds::BLUE).encode();
+        let mut miso = [0u8; super::TRANSACTION_LEN];
+        self.counters().transactions.fetch_add(1, Ordering::Relaxed);
+        self.stats.bump(Counter::frames_out);
+        let timeout =
+            Duration::from_nanos(self.period_ns as u64 * u64::from(ANSWER_TIMEOUT_PERIODS));
+        let _ = self.bus.final_transfer(&out, &mut miso, timeout);
         self.shared.stopped.store(true, Ordering::Release);
     }
 }

@@ -136,6 +136,25 @@ impl SpiBus for SeqpacketBus {
             e => e,
         })
     }
+
+    /// Queued behind an unanswered transaction if need be: a silent peer that wakes
+    /// up works through the stale one and then this one, so this one has the last word.
+    fn final_transfer(
+        &mut self,
+        mosi: &Frame,
+        miso: &mut Frame,
+        timeout: Duration,
+    ) -> Result<(), BusError> {
+        let owed = std::mem::replace(&mut self.outstanding, false);
+        send_packet(&self.fd, mosi).map_err(closed_or)?;
+        for _ in 0..=u8::from(owed) {
+            if !wait_readable(&self.fd, timeout)? {
+                return Err(BusError::Timeout(timeout));
+            }
+            self.read_answer(miso)?;
+        }
+        Ok(())
+    }
 }
 
 /// The peer's end: listens at a path and accepts hosts one at a time.
