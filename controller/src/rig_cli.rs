@@ -265,7 +265,8 @@ fn pulse(panel: &mut Panel, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Result<
     }
     let vpc = panel.cfg.volts_per_count;
     for motor in 0..2 {
-        let before = panel.degrees(&panel.exchange(&Mosi::off(Leds::BLUE))?);
+        let m = panel.exchange(&Mosi::off(Leds::BLUE))?;
+        let before = panel.degrees(&m);
         let mut words = [0u16; 2];
         words[motor] = motor_word(a.volts, vpc);
         let start = Instant::now();
@@ -276,7 +277,8 @@ fn pulse(panel: &mut Panel, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Result<
         panel.exchange(&Mosi::off(Leds::BLUE))?;
         // Let the beam coast so the motion is seen, amplifiers off.
         std::thread::sleep(Duration::from_millis(200));
-        let after = panel.degrees(&panel.exchange(&Mosi::off(Leds::BLUE))?);
+        let m = panel.exchange(&Mosi::off(Leds::BLUE))?;
+        let after = panel.degrees(&m);
         let moved = [after[0] - before[0], after[1] - before[1]];
         let axis = if moved[0].abs() >= moved[1].abs() {
             0

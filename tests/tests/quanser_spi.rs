@@ -3,11 +3,12 @@
 //! on the way out, refuses a wrong panel, and fails safe on a floating bus, a silent
 //! panel and missed deadlines.
 //!
-//! These run in real time on a loaded 2-core machine, so they get slack: 250 Hz (4 ms
+//! These run in real time on a loaded 2-core machine, so they get slack: 500 Hz (2 ms
 //! per transaction), both ends at SCHED_FIFO (the port by default, the panel with
-//! --spi-realtime), 250 missed deadlines in a row (1 s) before a failsafe (the
+//! --spi-realtime), 500 missed deadlines in a row (1 s) before a failsafe (the
 //! missed-deadline test lowers it to 10 and makes every answer three periods late),
-//! and a 1 s sample timeout (the silent panel stays silent for 1.5 s). The simulated panel has no watchdog, so a test that
+//! and a 1 s sample timeout (the silent panel stays silent for 2 s). The panel runs
+//! on the host's elapsed time, as a real one does. The simulated panel has no watchdog, so a test that
 //! finds both amplifiers off in its last transaction proves the host switched them off.
 
 use std::path::Path;
@@ -20,7 +21,7 @@ const MODEL_K: f64 = 0.01144;
 const TRUE_K: f64 = MODEL_K * 1.2;
 
 const SLACK: &str =
-    "[link]\nrate_hz = 250\nmax_missed_deadlines = 250\nsample_timeout_ms = 1000.0\n";
+    "[link]\nrate_hz = 500\nmax_missed_deadlines = 500\nsample_timeout_ms = 1000.0\n";
 
 fn json_f64(v: &serde_json::Value, key: &str) -> f64 {
     v[key]
@@ -177,11 +178,11 @@ fn a_silent_panel_fails_safe_then_gets_zero_volts() {
 
 #[test]
 fn missed_deadlines_fail_safe() {
-    // From 2 s on every answer takes 12 ms: three periods at 250 Hz.
-    let toml = "[link]\nrate_hz = 250\nmax_missed_deadlines = 10\nsample_timeout_ms = 1000.0\n";
+    // From 2 s on every answer takes 6 ms: three periods at 500 Hz.
+    let toml = "[link]\nrate_hz = 500\nmax_missed_deadlines = 10\nsample_timeout_ms = 1000.0\n";
     let (summary, run, p) = until_failsafe(
         "spi-deadlines",
-        &["--delay-ms", "12", "--spi-slow-at", "2"],
+        &["--delay-ms", "6", "--spi-slow-at", "2"],
         toml,
         Duration::from_millis(500),
     );
