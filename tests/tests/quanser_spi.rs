@@ -169,7 +169,8 @@ fn a_silent_panel_fails_safe_then_gets_zero_volts() {
     );
     assert_eq!(summary["state"], "FAILSAFE", "{summary}");
     // The first transaction after the silence is the one the host sent as it began
-    // (still driving); the host's next one, after its failsafe, has both amplifiers off.
+    // (still driving); the host's next one has both amplifiers off: a second of
+    // unanswered transactions was a fault that switched them off.
     let after = p["after_stall_off"].as_array().expect("after_stall_off");
     assert!(after.len() >= 2, "{p}");
     assert_eq!(after[1], true, "{p}");

@@ -13,7 +13,8 @@
 //! - [`Message::Command`] → held (latest wins) and sent in the next transaction.
 //! - [`Message::Fault`] on a wrong or floating module ID, a non-zero module status, an
 //!   encoder step no rig can make in one period, `max_missed_deadlines` missed deadlines
-//!   in a row, or a motor current above `max_current_raw`. A fault switches both
+//!   in a row (a transaction that ends late or gets no answer), or a motor current
+//!   above `max_current_raw`. A fault switches both
 //!   amplifiers off until the daemon sends a command with `enable` clear.
 //!
 //! LEDs: blue disarmed, green amplifiers enabled, red after a fault (until enabled again).
@@ -457,9 +458,11 @@ impl Driver {
             } else {
                 self.next_mosi()
             };
+            let mut answered = true;
             match self.exchange(&mosi) {
                 Ok(miso) => self.on_answer(&miso, hello, reset, enabled),
                 Err(BusError::Timeout(_)) => {
+                    answered = false;
                     self.counters().no_answer.fetch_add(1, Ordering::Relaxed);
                     if hello {
                         // Ask again next tick.
@@ -475,18 +478,25 @@ impl Driver {
             next += self.period_ns;
             self.tick += 1;
             let end = now_ns();
-            if end > next {
-                let late = (end - next) / self.period_ns + 1;
+            // A transaction without an answer did not make its deadline either.
+            if end > next || !answered {
+                let late = if end > next {
+                    (end - next) / self.period_ns + 1
+                } else {
+                    0
+                };
                 next += late * self.period_ns;
                 self.tick += late as u64;
+                let missed = late.max(1) as u32;
                 self.counters()
                     .missed_deadlines
-                    .fetch_add(late as u64, Ordering::Relaxed);
-                self.missed_in_row = self.missed_in_row.saturating_add(late as u32);
+                    .fetch_add(u64::from(missed), Ordering::Relaxed);
+                self.missed_in_row = self.missed_in_row.saturating_add(missed);
                 if self.streaming && self.missed_in_row >= self.cfg.max_missed_deadlines {
                     let n = self.missed_in_row;
                     let why = format!(
-                        "{n} deadlines missed in a row at {} Hz (link.max_missed_deadlines = {})",
+                        "{n} deadlines missed in a row at {} Hz, late or unanswered \
+                         (link.max_missed_deadlines = {})",
                         self.cfg.rate_hz, self.cfg.max_missed_deadlines
                     );
                     self.raise(Kind::Deadlines, FAULT_DEADLINES, n, &why);
