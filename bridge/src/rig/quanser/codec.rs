@@ -382,7 +382,7 @@ fn check_id(node: Node, expected: u16, read: u16) -> Result<(), MisoError> {
 /// Quanser's examples truncate; rounding halves the worst error and removes the bias
 /// towards 0 V that truncation would put into the gain estimates.
 pub fn motor_word(volts: f64, volts_per_count: f64) -> u16 {
-    if volts.is_nan() || !(volts_per_count > 0.0) {
+    if volts.is_nan() || volts_per_count.is_nan() || volts_per_count <= 0.0 {
         return MOTOR_OFF;
     }
     let max = f64::from(MAX_MILLIVOLTS) / 1000.0;

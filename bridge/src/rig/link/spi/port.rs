@@ -672,6 +672,9 @@ mod tests {
     use crate::rig::proto::{Hello, VoltageCommand};
     use crate::rig::quanser::motor_volts;
 
+    /// Every MOSI the fake panel saw.
+    type Log = Arc<Mutex<Vec<Mosi>>>;
+
     /// A panel in memory: answers every transaction from `answer`, records the MOSI.
     struct FakeBus {
         log: Arc<Mutex<Vec<Mosi>>>,
@@ -702,7 +705,7 @@ mod tests {
     fn start(
         answer: Miso,
         cfg: PortConfig,
-    ) -> (QuanserPort, Arc<Mutex<Vec<Mosi>>>, Arc<Mutex<Miso>>) {
+    ) -> (QuanserPort, Log, Arc<Mutex<Miso>>) {
         let log = Arc::new(Mutex::new(Vec::new()));
         let answer = Arc::new(Mutex::new(answer));
         let bus = FakeBus {
