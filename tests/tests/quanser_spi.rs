@@ -201,3 +201,45 @@ fn missed_deadlines_fail_safe() {
     );
     assert_amplifiers_off(&p);
 }
+
+#[test]
+fn rig_check_reads_the_panel_pulses_each_motor_and_rig_stop_answers() {
+    let dir = scratch("spi-rig-cli");
+    let (panel, uri) = panel(&dir, &[]);
+    let check = Proc::spawn(
+        "aero",
+        &[
+            "rig",
+            "check",
+            "--link",
+            &uri,
+            "--duration",
+            "0.5",
+            "--pulse",
+            "--yes",
+        ],
+    )
+    .wait(Duration::from_secs(30));
+    assert!(check.success, "{}", check.stderr);
+    assert!(
+        check
+            .stdout
+            .contains("module IDs 772 (Base Node) and 775 (Core Node)"),
+        "{}",
+        check.stdout
+    );
+    for motor in ["motor 0 at +2 V", "motor 1 at +2 V"] {
+        assert!(check.stdout.contains(motor), "{}", check.stdout);
+    }
+    let stop = Proc::spawn("aero", &["rig", "stop", "--link", &uri]).wait(Duration::from_secs(30));
+    assert!(stop.success, "{}", stop.stderr);
+    assert!(
+        stop.stdout
+            .contains("amplifiers off (module IDs read 772 and 775)"),
+        "{}",
+        stop.stdout
+    );
+    let p = panel_summary(&panel.terminate(Duration::from_secs(20)));
+    assert_eq!(p["hosts"], 2, "{p}");
+    assert_amplifiers_off(&p);
+}

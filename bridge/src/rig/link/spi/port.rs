@@ -702,10 +702,7 @@ mod tests {
         }
     }
 
-    fn start(
-        answer: Miso,
-        cfg: PortConfig,
-    ) -> (QuanserPort, Log, Arc<Mutex<Miso>>) {
+    fn start(answer: Miso, cfg: PortConfig) -> (QuanserPort, Log, Arc<Mutex<Miso>>) {
         let log = Arc::new(Mutex::new(Vec::new()));
         let answer = Arc::new(Mutex::new(answer));
         let bus = FakeBus {
