@@ -150,6 +150,7 @@ struct Shared {
 /// The host's end of an SPI link: the daemon's side of the port thread.
 #[derive(Debug)]
 pub struct QuanserPort {
+    stats: LinkStats,
     shared: Arc<Shared>,
     rx: mpsc::Receiver<Result<Message, LinkError>>,
     thread: Option<JoinHandle<()>>,
@@ -167,13 +168,14 @@ impl QuanserPort {
         install_panic_hook();
         let shared = Arc::new(Shared::default());
         let (tx, rx) = mpsc::channel(QUEUE);
-        let driver = Driver::new(bus, cfg, shared.clone(), tx, stats);
+        let driver = Driver::new(bus, cfg, shared.clone(), tx, stats.clone());
         let thread = thread::Builder::new()
             .name("aero-spi".into())
             .spawn(move || driver.run())?;
         let _ = shared.thread.set(thread.thread().id());
         live_ports().push(Arc::downgrade(&shared));
         Ok(QuanserPort {
+            stats,
             shared,
             rx,
             thread: Some(thread),
@@ -183,6 +185,7 @@ impl QuanserPort {
     /// Hands a message to the port: `Hello` starts a session, a `VoltageCommand` is
     /// held for the next transaction; anything else is not for a device and ignored.
     pub fn send(&self, msg: &Message) -> Result<(), LinkError> {
+        self.stats.bump(Counter::messages_out);
         if self.shared.stopped.load(Ordering::Acquire) {
             return Err(LinkError::Closed);
         }
@@ -203,7 +206,7 @@ impl QuanserPort {
     }
 
     /// The next message from the rig. Cancel-safe.
-    pub async fn recv(&mut self) -> Result<Message, LinkError> {
+    pub async fn recv_message(&mut self) -> Result<Message, LinkError> {
         match self.rx.recv().await {
             Some(r) => r,
             None => Err(LinkError::Closed),
@@ -214,6 +217,38 @@ impl QuanserPort {
     pub fn counters(&self) -> PortCounters {
         self.shared.counters.snapshot()
     }
+}
+
+impl crate::rig::link::RigPort for QuanserPort {
+    fn send(&mut self, msg: Message) -> crate::rig::link::PortFuture<'_, ()> {
+        let r = QuanserPort::send(self, &msg);
+        Box::pin(async move { r })
+    }
+
+    fn recv(&mut self) -> crate::rig::link::PortFuture<'_, Message> {
+        Box::pin(self.recv_message())
+    }
+
+    fn stats(&self) -> &LinkStats {
+        &self.stats
+    }
+
+    fn transport(&self) -> crate::rig::link::TransportKind {
+        crate::rig::link::TransportKind::Spi
+    }
+
+    fn local_addr(&self) -> Option<std::net::SocketAddr> {
+        None
+    }
+
+    fn peer_addr(&self) -> Option<std::net::SocketAddr> {
+        None
+    }
+
+    /// The SPI port has no frames to damage: its faults come from the simulated panel.
+    fn set_faults(&mut self, _plan: Option<Box<dyn crate::rig::link::FaultPlan>>) {}
+
+    fn set_next_send(&mut self, _fate: crate::rig::link::Fate) {}
 }
 
 impl Drop for QuanserPort {
@@ -723,7 +758,7 @@ mod tests {
     }
 
     async fn next(port: &mut QuanserPort) -> Message {
-        tokio::time::timeout(Duration::from_secs(5), port.recv())
+        tokio::time::timeout(Duration::from_secs(5), port.recv_message())
             .await
             .unwrap()
             .unwrap()

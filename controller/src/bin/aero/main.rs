@@ -2,7 +2,10 @@
 
 use std::process::ExitCode;
 
-use aero_controller::{cli, ground_cli, rig_cli};
+mod cli;
+mod figure;
+mod ground_cli;
+mod rig_cli;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]

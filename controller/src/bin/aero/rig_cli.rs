@@ -21,7 +21,7 @@ use aero_bridge::rig::quanser::{Leds, Miso, Mosi, QuanserConfig, motor_word};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 
-use crate::daemon::config::DaemonConfig;
+use aero_controller::daemon::config::DaemonConfig;
 
 #[derive(Args, Debug)]
 pub struct RigArgs {
