@@ -69,14 +69,21 @@ fn out_writes_csv_with_the_header_and_a_png() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next().unwrap(),
-        "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref"
+        "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref,id_state"
     );
+    let mut states = Vec::new();
     let rows: Vec<Vec<f64>> = lines
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .map(|l| {
+            let (numbers, state) = l.rsplit_once(',').unwrap();
+            states.push(state.to_string());
+            numbers.split(',').map(|v| v.parse().unwrap()).collect()
+        })
         .collect();
     // t = 0 to 2 s inclusive.
     assert_eq!(rows.len(), 2001);
     assert!(rows.iter().all(|r| r.len() == 15));
+    // 2 s is far too short to identify: the monitor says so on every row.
+    assert!(states.iter().all(|s| s == "learning"), "{:?}", &states[..3]);
     assert_eq!(rows[1][0], 0.001);
     let png = std::fs::read(dir.join("case3.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");

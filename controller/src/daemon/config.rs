@@ -6,6 +6,7 @@ use aero_bridge::rig::quanser::QuanserConfig;
 use aero_sim_device::{RigConfig, RigParams};
 use serde::{Deserialize, Serialize};
 
+use super::core::{LinkTiming, MAX_COMMAND_DELAY_SAMPLES};
 use crate::control::ControlConfig;
 use crate::ekf::EkfConfig;
 use crate::model::Params;
@@ -71,6 +72,11 @@ pub struct LinkConfig {
     pub realtime_priority: u8,
     /// SPI links: the Quanser Aero's facts (docs/quanser.md).
     pub quanser: QuanserConfig,
+    /// Samples between a command's answer and the period the rig applies it in, for
+    /// the estimator's prediction. Unset: 1, right for every link `aero run` drives
+    /// (the free-running devices, the built-in `sim` included, latch a command at the
+    /// next period boundary; so does the SPI bus). 0 is lockstep.
+    pub command_delay_samples: Option<usize>,
 }
 
 impl LinkConfig {
@@ -102,6 +108,21 @@ pub fn spi_default_reference() -> ReferencePair {
     }
 }
 
+impl LinkConfig {
+    /// The default [`LinkConfig::command_delay_samples`]: free-running device.
+    pub const DEFAULT_COMMAND_DELAY_SAMPLES: usize = 1;
+
+    /// What the estimator needs to know of this link's timing.
+    pub fn timing(&self) -> LinkTiming {
+        LinkTiming {
+            sample_timeout_s: self.sample_timeout_ms / 1000.0,
+            command_delay_samples: self
+                .command_delay_samples
+                .unwrap_or(Self::DEFAULT_COMMAND_DELAY_SAMPLES),
+        }
+    }
+}
+
 impl Default for LinkConfig {
     fn default() -> Self {
         Self {
@@ -114,6 +135,7 @@ impl Default for LinkConfig {
             max_missed_deadlines: PortConfig::default().max_missed_deadlines,
             realtime_priority: PortConfig::default().realtime_priority,
             quanser: QuanserConfig::default(),
+            command_delay_samples: None,
         }
     }
 }
@@ -266,6 +288,15 @@ impl DaemonConfig {
             .quanser
             .validate()
             .map_err(|e| range(e.to_string()))?;
+        if let Some(d) = self
+            .link
+            .command_delay_samples
+            .filter(|d| *d > MAX_COMMAND_DELAY_SAMPLES)
+        {
+            return Err(range(format!(
+                "link.command_delay_samples = {d} is out of range [0, {MAX_COMMAND_DELAY_SAMPLES}]"
+            )));
+        }
         self.model
             .validate()
             .map_err(|e| range(format!("model.{e}")))?;

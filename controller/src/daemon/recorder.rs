@@ -45,6 +45,7 @@ struct CsvRow {
     trace_p: f64,
     compute_us: f64,
     turnaround_us: f64,
+    id_state: &'static str,
 }
 
 impl From<&Record> for CsvRow {
@@ -73,6 +74,7 @@ impl From<&Record> for CsvRow {
             trace_p: row.trace_p,
             compute_us: r.compute_ns as f64 / 1000.0,
             turnaround_us: r.turnaround_ns as f64 / 1000.0,
+            id_state: row.id_state.name(),
         }
     }
 }
