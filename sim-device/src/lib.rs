@@ -10,6 +10,7 @@
 //! - [`wire`]: the device's end of a link.
 //! - [`device_model`]: the device's synchronous state machine ([`DeviceModel`]).
 //! - [`device`]: the device on a wire: [`device::serve`].
+//! - [`spi_panel`]: a Quanser Aero's SPI panel on a `spi-sim:` socket: [`spi_panel::serve`].
 
 pub mod config;
 pub mod device;
@@ -18,6 +19,7 @@ pub mod effects;
 pub mod faults;
 pub mod physics;
 pub mod sensors;
+pub mod spi_panel;
 pub mod wire;
 
 pub use config::{DeviceSettings, RigConfig, RigConfigError};

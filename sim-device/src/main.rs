@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use aero_bridge::realtime::{self, RealtimeArgs};
 use aero_bridge::rig::link::{DEFAULT_BAUD, Link, LinkUri};
 use aero_sim_device::effects::{DEFAULT_COULOMB_NM, DEFAULT_MOTOR_TAU_S};
-use aero_sim_device::{RigConfig, Wire, serve_wire};
+use aero_sim_device::{RigConfig, Wire, serve_wire, spi_panel};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
@@ -21,8 +21,27 @@ use clap::Parser;
 #[command(name = "aero-sim-device", version)]
 struct Cli {
     /// Where to serve: serial:PATH[?baud=N], udp:BIND_HOST:PORT (port 0 picks one), can:IFACE.
-    #[arg(long, value_name = "URI", conflicts_with = "pty")]
+    #[arg(long, value_name = "URI", conflicts_with_all = ["pty", "spi_sim"])]
     link: Option<String>,
+    /// Serve a Quanser Aero SPI panel (not the rig protocol) on a SOCK_SEQPACKET socket
+    /// at PATH, for `aero run --link spi-sim:PATH`. No command watchdog unless
+    /// --watchdog-ms is given; on exit prints a JSON line with the last motor words.
+    #[arg(long, value_name = "PATH", conflicts_with = "pty")]
+    spi_sim: Option<PathBuf>,
+    /// The SPI panel's facts as a `[link.quanser]`-style TOML table (module IDs,
+    /// resolutions, wiring); first-Aero defaults.
+    #[arg(long, value_name = "FILE.toml", requires = "spi_sim")]
+    spi_config: Option<PathBuf>,
+    /// With --spi-sim: from this rig time (s) on, MISO floats (every byte 0xFF).
+    #[arg(long, value_name = "S", requires = "spi_sim")]
+    spi_float_at: Option<f64>,
+    /// With --spi-sim: --delay-ms applies from this rig time (s) on, not from the start.
+    #[arg(long, value_name = "S", requires = "spi_sim")]
+    spi_slow_at: Option<f64>,
+    /// With --spi-sim: run the panel's thread at this SCHED_FIFO priority (1–99), so
+    /// a loaded machine does not make it answer late; 0 = normal scheduling.
+    #[arg(long, value_name = "PRIO", default_value_t = 0, requires = "spi_sim")]
+    spi_realtime: u8,
     /// Create a pseudo-terminal, print its path, serve on it (the default without --link).
     #[arg(long)]
     pty: bool,
@@ -284,6 +303,10 @@ async fn open(cli: &Cli) -> Result<(Wire, String)> {
             "--link sim is the rig inside `aero run`'s own process; this binary serves \
              serial:, udp: or can: (or --pty)"
         ),
+        LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => bail!(
+            "--link {uri}: an SPI panel is served with --spi-sim PATH (and the host \
+             connects with spi-sim:PATH)"
+        ),
     })
 }
 
@@ -303,7 +326,82 @@ async fn shutdown_signal() {
     }
 }
 
+/// `--spi-sim PATH`: the panel on its own thread until SIGINT/SIGTERM.
+async fn run_spi(cli: &Cli, path: &std::path::Path) -> Result<()> {
+    use std::time::Duration;
+    let cfg = cli.config()?;
+    let quanser = match &cli.spi_config {
+        Some(file) => {
+            let text = std::fs::read_to_string(file)
+                .with_context(|| format!("cannot read {}", file.display()))?;
+            let q: aero_bridge::rig::quanser::QuanserConfig =
+                toml::from_str(&text).with_context(|| format!("bad {}", file.display()))?;
+            q.validate()
+                .with_context(|| format!("bad {}", file.display()))?;
+            q
+        }
+        None => Default::default(),
+    };
+    let f = &cfg.faults;
+    let panel = spi_panel::PanelConfig {
+        quanser,
+        truth: cfg.truth,
+        effects: cfg.effects,
+        lockstep: cfg.device.lockstep,
+        rate_hz: cfg.device.rate_hz,
+        // Like the real panel: no watchdog unless asked for on the command line.
+        watchdog: cli.watchdog_ms.map(Duration::from_millis),
+        seed: cfg.device.seed,
+        stall_at: f.stall_at_s,
+        stall_for: Duration::from_secs_f64(f.stall_for_s),
+        reply_delay: Duration::from_secs_f64(f.delay_ms / 1e3),
+        slow_at: cli.spi_slow_at,
+        float_at: cli.spi_float_at,
+    };
+    if path.exists() {
+        bail!(
+            "--spi-sim {}: the path exists (remove it first)",
+            path.display()
+        );
+    }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (p, s) = (path.to_owned(), stop.clone());
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let prio = cli.spi_realtime;
+    let thread = std::thread::spawn(move || {
+        if prio > 0
+            && let Err(e) = aero_bridge::rig::link::spi::set_realtime(prio)
+        {
+            tracing::warn!("cannot run the SPI panel at SCHED_FIFO {prio}: {e}");
+        }
+        spi_panel::serve(&p, panel, s, move || {
+            let _ = ready_tx.send(());
+        })
+    });
+    if ready_rx.recv().is_ok() {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "spi-sim:{}", path.display())?;
+        out.flush()?;
+        drop(out);
+        shutdown_signal().await;
+    }
+    stop.store(true, std::sync::atomic::Ordering::Release);
+    let summary = thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the SPI panel thread panicked"))?
+        .with_context(|| format!("--spi-sim {}", path.display()))?;
+    let _ = std::fs::remove_file(path);
+    println!(
+        "aero-sim-device: spi panel {}",
+        serde_json::to_string(&summary)?
+    );
+    Ok(())
+}
+
 async fn run(cli: Cli) -> Result<()> {
+    if let Some(path) = cli.spi_sim.clone() {
+        return run_spi(&cli, &path).await;
+    }
     let cfg = cli.config()?;
     let (wire, connect_to) = open(&cli).await?;
     {

@@ -167,7 +167,12 @@ mod tests {
         let col = |name: &str| header.iter().position(|h| h == name).unwrap();
         assert_eq!(header.len(), 22);
         assert_eq!(
-            (col("t"), col("theta_dot"), col("turnaround_us"), col("id_state")),
+            (
+                col("t"),
+                col("theta_dot"),
+                col("turnaround_us"),
+                col("id_state")
+            ),
             (0, 2, 20, 21)
         );
         let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();

@@ -546,7 +546,9 @@ impl Daemon {
 
     async fn open_link(&mut self) {
         let opened = match &mut self.source {
-            RigSource::Uri(uri) => Link::connect(uri).await.map_err(|e| e.to_string()),
+            RigSource::Uri(uri) => Link::connect_with(uri, &self.cfg.link.port_config())
+                .await
+                .map_err(|e| e.to_string()),
             RigSource::Links { links, .. } => links
                 .try_recv()
                 .map_err(|_| "no link to the rig is left".to_string()),

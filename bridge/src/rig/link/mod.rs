@@ -2,6 +2,8 @@
 //! over serial, a pty, UDP or in-memory channels; frames over SocketCAN), and a
 //! [`RigPort`] speaks the rig protocol over it. A [`Link`] holds one port, chosen by
 //! URI; fault injection ([`FaultPlan`]) can sit between the two layers of any link.
+//! A Quanser Aero's SPI panel is a port of its own ([`spi`]): a host-clocked thread
+//! that owns the bus and speaks our messages to the daemon.
 //!
 //! ```no_run
 //! # async fn run() -> Result<(), aero_bridge::rig::link::LinkError> {
@@ -24,6 +26,7 @@ mod faults;
 mod mem;
 mod port;
 mod serial;
+pub mod spi;
 mod stream_port;
 mod transport;
 mod udp;
@@ -61,6 +64,12 @@ pub enum LinkError {
          and hand the device end to the simulator"
     )]
     SimIsInProcess,
+    /// An SPI panel is a slave: there is no device side to serve.
+    #[error(
+        "spi: and spi-sim: are host links (the panel is the SPI slave); serve a simulated \
+         panel with `aero-sim-device --spi-sim PATH`"
+    )]
+    SpiIsHostOnly,
     /// Reading or writing failed.
     #[error("link I/O failed: {0}")]
     Io(#[from] io::Error),
@@ -102,7 +111,24 @@ impl Link {
 
     /// Host side: opens the link to the device at `uri`. `sim` is refused with
     /// [`LinkError::SimIsInProcess`]: use [`mem_pair`].
+    ///
+    /// SPI links get the default [`PortConfig`](spi::port::PortConfig) (see
+    /// [`Link::connect_with`]).
     pub async fn connect(uri: &LinkUri) -> Result<Link, LinkError> {
+        Link::connect_with(uri, &spi::port::PortConfig::default()).await
+    }
+
+    /// [`Link::connect`], with what an SPI link needs to know about the rig and its clock
+    /// (other transports ignore it).
+    pub async fn connect_with(
+        uri: &LinkUri,
+        spi_cfg: &spi::port::PortConfig,
+    ) -> Result<Link, LinkError> {
+        if let Some(bus) = spi::open_bus(uri, spi_cfg)? {
+            let port = spi::port::QuanserPort::start(bus, *spi_cfg, LinkStats::default())
+                .map_err(LinkError::Io)?;
+            return Ok(Link::from_port(port));
+        }
         Link::open(uri, Side::Host).await
     }
 
@@ -125,6 +151,7 @@ impl Link {
                 Link::from_port(CanPort::new(can::Can::open(interface, *config)?, *config))
             }
             LinkUri::Sim => return Err(LinkError::SimIsInProcess),
+            LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => return Err(LinkError::SpiIsHostOnly),
         })
     }
 

@@ -4,10 +4,9 @@ use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Write};
 use std::path::PathBuf;
 
+use aero_bridge::rig::link::LinkUri;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-
-use aero_bridge::rig::link::LinkUri;
 
 use crate::figure;
 use aero_controller::daemon::config::DaemonConfig;
@@ -168,7 +167,8 @@ pub fn metrics_table(m: &Metrics) -> String {
 /// `aero run`'s flags; they override the config file.
 #[derive(clap::Args, Debug)]
 pub struct RunArgs {
-    /// The rig: `sim` (built in), `serial:/dev/ttyUSB0?baud=921600`, `can:can0`, `udp:HOST:PORT`.
+    /// The rig: `sim` (built in), `serial:/dev/ttyUSB0?baud=921600`, `can:can0`, `udp:HOST:PORT`,
+    /// `spi:/dev/spidev0.0` (a Quanser Aero's panel), `spi-sim:PATH`.
     #[arg(long)]
     pub link: Option<String>,
     /// A MAVLink endpoint (repeatable): `udpout:HOST:PORT`, `udpin:HOST:PORT`, `tcpin:HOST:PORT`,
@@ -229,12 +229,16 @@ pub struct RunArgs {
 /// Builds the daemon's config from the file and the flags (flags win).
 pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
     let mut cfg = DaemonConfig::default();
+    // Whether the user chose a reference (else an SPI rig gets one it can identify from).
+    let mut reference_given = args.reference.is_some();
     if let Some(p) = &args.config {
         let text = std::fs::read_to_string(p)
             .with_context(|| format!("cannot read config file {}", p.display()))?;
         cfg = cfg
             .overlay_toml(&text)
             .with_context(|| format!("in config file {}", p.display()))?;
+        reference_given |=
+            toml::from_str::<toml::Table>(&text).is_ok_and(|t| t.contains_key("reference"));
     } else if let Some(p) = saver::default_params_file() {
         // Parameters saved by an earlier run without --config.
         let (next, changed) = saver::load_saved(&cfg, &p).map_err(anyhow::Error::msg)?;
@@ -302,6 +306,13 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
         cfg = cfg
             .overlay_toml(&toml::to_string(&overlay)?)
             .context("in the command-line flags")?;
+    }
+    let spi = matches!(
+        cfg.link.uri.parse(),
+        Ok(LinkUri::Spi { .. } | LinkUri::SpiSim { .. })
+    );
+    if spi && !reference_given {
+        cfg.reference = aero_controller::daemon::config::spi_default_reference();
     }
     if let Some(d) = args.duration {
         anyhow::ensure!(

@@ -1,0 +1,125 @@
+//! The Quanser Aero's SPI panel as a link: a synchronous bus ([`SpiBus`]: one
+//! full-duplex transaction of [`TRANSACTION_LEN`] bytes) and the host-clocked port that
+//! drives it ([`port`]) and speaks our rig messages to the daemon.
+//!
+//! Two buses: `spi:/dev/spidevB.C` (Linux spidev, [`spidev_bus`]) and `spi-sim:PATH`
+//! (a Unix-domain `SOCK_SEQPACKET` peer, [`seqpacket`]), used by the tests and
+//! `aero-sim-device --spi-sim`.
+
+pub mod port;
+pub mod seqpacket;
+pub mod spidev_bus;
+
+use std::io;
+use std::time::Duration;
+
+pub use crate::rig::quanser::TRANSACTION_LEN;
+
+/// The bus an `spi:` or `spi-sim:` URI names, opened; `None` for other URIs.
+pub fn open_bus(
+    uri: &super::LinkUri,
+    cfg: &port::PortConfig,
+) -> Result<Option<Box<dyn SpiBus>>, super::LinkError> {
+    let open_err = |uri: &super::LinkUri, source| super::LinkError::Open {
+        uri: uri.to_string(),
+        source,
+    };
+    Ok(Some(match uri {
+        super::LinkUri::Spi { path, hz } => Box::new(
+            spidev_bus::SpidevBus::open(path.as_ref(), hz.unwrap_or(cfg.quanser.spi_hz))
+                .map_err(|e| open_err(uri, e))?,
+        ),
+        super::LinkUri::SpiSim { path } => {
+            Box::new(seqpacket::SeqpacketBus::connect(path.as_ref()).map_err(|e| open_err(uri, e))?)
+        }
+        _ => return Ok(None),
+    }))
+}
+
+/// Puts the calling thread in `SCHED_FIFO` at `priority` (1–99), so a loaded machine
+/// cannot make it miss its deadlines. Needs root, `CAP_SYS_NICE` or an `rtprio` limit.
+#[cfg(target_os = "linux")]
+pub fn set_realtime(priority: u8) -> io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: reads `param` only; pid 0 is the calling thread.
+    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
+}
+
+/// Not Linux: no `SCHED_FIFO` here.
+#[cfg(not(target_os = "linux"))]
+pub fn set_realtime(_priority: u8) -> io::Result<()> {
+    Err(io::ErrorKind::Unsupported.into())
+}
+
+/// One transaction's bytes.
+pub type Frame = [u8; TRANSACTION_LEN];
+
+/// Why a transaction did not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// The peer did not answer in time (a simulated panel only; spidev always answers).
+    #[error("no answer within {0:?}")]
+    Timeout(Duration),
+    /// The peer went away.
+    #[error("the SPI peer closed the connection")]
+    Closed,
+    /// The peer answered with the wrong number of bytes.
+    #[error("the SPI peer answered {got} bytes, expected {TRANSACTION_LEN}")]
+    Short {
+        /// Bytes received.
+        got: usize,
+    },
+    /// The OS refused the transfer.
+    #[error("SPI transfer failed: {0}")]
+    Io(#[from] io::Error),
+}
+
+/// A synchronous SPI bus with the panel on it: the host clocks, the panel answers.
+pub trait SpiBus: Send {
+    /// One full-duplex transaction: `mosi` out while `miso` comes in, chip select held
+    /// throughout. Waits at most `timeout` for an answer.
+    fn transfer(
+        &mut self,
+        mosi: &Frame,
+        miso: &mut Frame,
+        timeout: Duration,
+    ) -> Result<(), BusError>;
+
+    /// The last transaction before the host lets go (amplifiers off): sent even when
+    /// an earlier one is still unanswered, since nothing may come after it.
+    fn final_transfer(
+        &mut self,
+        mosi: &Frame,
+        miso: &mut Frame,
+        timeout: Duration,
+    ) -> Result<(), BusError> {
+        self.transfer(mosi, miso, timeout)
+    }
+}
+
+impl<B: SpiBus + ?Sized> SpiBus for Box<B> {
+    fn transfer(
+        &mut self,
+        mosi: &Frame,
+        miso: &mut Frame,
+        timeout: Duration,
+    ) -> Result<(), BusError> {
+        (**self).transfer(mosi, miso, timeout)
+    }
+
+    fn final_transfer(
+        &mut self,
+        mosi: &Frame,
+        miso: &mut Frame,
+        timeout: Duration,
+    ) -> Result<(), BusError> {
+        (**self).final_transfer(mosi, miso, timeout)
+    }
+}
