@@ -425,13 +425,13 @@ pub fn run(
             }
         }
         let Some(command) = answer else {
-            // A rebooted device streams again only after a new handshake, as on a wire.
             silent += 1;
-            if silent > 2 {
-                return Err(ConfigError::Range(
-                    "the simulated rig stopped answering (stalled or rebooted twice)".into(),
-                ));
+            if dev.in_session() || silent > 2 {
+                // Nothing comes any more: on a wire the sample timeout would fire.
+                core.on_sample_timeout(cfg.rig.device.watchdog_ms as f64);
+                break;
             }
+            // A rebooted device streams again only after a new handshake, as on a wire.
             dev.exchange(Message::Hello(Hello::default()), &mut inbox);
             continue;
         };

@@ -20,6 +20,10 @@ use crate::effects::{DEFAULT_PITCH_CPR, DEFAULT_YAW_CPR, Plant};
 use crate::faults::{FaultInjector, RxFate, TxFate, flip_bit_in_frame, frame_body};
 use crate::sensors::Sensors;
 
+/// [`DeviceModel::exchange`]: how often a lost sample is sent again before the host
+/// is left without one (what a wire's sample timeout would then see).
+pub const MAX_SYNC_RESENDS: usize = 64;
+
 /// Heartbeats per second (docs/protocol.md).
 pub const HEARTBEAT_HZ: f64 = 10.0;
 
@@ -268,12 +272,19 @@ impl DeviceModel {
         self.on_received(msg, Duration::ZERO, 0);
         let before = out.len();
         self.drain_into(out);
-        if matches!(msg, Message::Command(_))
-            && self.session
-            && !out[before..]
-                .iter()
-                .any(|m| matches!(m, Message::Sample(_)))
-        {
+        if !matches!(msg, Message::Command(_)) {
+            return;
+        }
+        // The re-sent sample may be lost too: send again, as the watchdog would, but
+        // not for ever (a device that drops everything never answers).
+        for _ in 0..MAX_SYNC_RESENDS {
+            if !self.session
+                || out[before..]
+                    .iter()
+                    .any(|m| matches!(m, Message::Sample(_)))
+            {
+                break;
+            }
             self.resend(Duration::ZERO);
             self.drain_into(out);
         }
