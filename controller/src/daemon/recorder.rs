@@ -165,7 +165,7 @@ mod tests {
         let mut reader = csv::Reader::from_path(&path).unwrap();
         let header = reader.headers().unwrap().clone();
         let col = |name: &str| header.iter().position(|h| h == name).unwrap();
-        assert_eq!(header.len(), 22);
+        assert_eq!(header.len(), 23);
         assert_eq!(
             (
                 col("t"),
