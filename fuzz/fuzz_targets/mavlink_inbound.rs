@@ -116,12 +116,14 @@ async fn one(data: &[u8]) {
     let cfg = VehicleConfig {
         endpoints: vec!["udpin:127.0.0.1:0".into()],
         signing_key: signed.then_some([7u8; 32]),
-        // No periodic streams: the handler is what is under test, and they cost time.
+        // No periodic streams but the heartbeat (it may not be off): the handler is
+        // what is under test, and streams cost time.
         rates: mav::StreamRates {
-            heartbeat_hz: 0.0,
+            heartbeat_hz: 1.0,
             attitude_hz: 0.0,
             named_values_hz: 0.0,
             sys_status_hz: 0.0,
+            system_time_hz: 0.0,
         },
         request_timeout: std::time::Duration::from_millis(5),
         ..VehicleConfig::default()
