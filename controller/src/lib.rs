@@ -7,6 +7,7 @@
 //! - [`monitor`]: the identification monitor (learning / identified / lost).
 //! - [`fl_ekf`]: the per-sample pipeline shared by scenarios and the daemon.
 //! - [`scenario`]: offline closed-loop runs, the paper's three cases.
+//! - [`sweep`]: Monte Carlo of closed-loop runs over randomised plants.
 
 pub mod control;
 pub mod daemon;
@@ -16,3 +17,4 @@ pub mod model;
 pub mod monitor;
 pub mod reference;
 pub mod scenario;
+pub mod sweep;

@@ -23,7 +23,7 @@
 //! not evidence. With `ekf.identify = "none"` nothing is identified and the verdict
 //! stays *learning*. Thresholds are calibrated in docs/tuning.md.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Spacing of the gain snapshots the window is made of (s).
 pub const SNAPSHOT_S: f64 = 0.25;
@@ -46,7 +46,7 @@ pub const LOW_EXCITATION_S: f64 = 5.0;
 const RING: usize = (WINDOW_S / SNAPSHOT_S) as usize + 1;
 
 /// The verdict.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum IdState {
     #[default]

@@ -209,6 +209,10 @@ pub struct Row {
     pub x_hat: [f64; 4],
     pub kpp_hat: f64,
     pub kyy_hat: f64,
+    /// The cross-gain estimates (held at the model's unless `identify = "all"`); not
+    /// in the CSV.
+    pub kpy_hat: f64,
+    pub kyp_hat: f64,
     pub vp: f64,
     pub vy: f64,
     pub theta_ref: f64,
@@ -400,6 +404,8 @@ pub fn run(
                             x_hat: r.x_hat,
                             kpp_hat: r.kpp_hat,
                             kyy_hat: r.kyy_hat,
+                            kpy_hat: r.kpy_hat,
+                            kyp_hat: r.kyp_hat,
                             vp: r.vp,
                             vy: r.vy,
                             theta_ref: r.theta_ref,

@@ -25,7 +25,7 @@ pub enum FigureError {
     Empty,
 }
 
-fn draw_err<E: std::fmt::Display>(e: E) -> FigureError {
+pub(crate) fn draw_err<E: std::fmt::Display>(e: E) -> FigureError {
     FigureError::Draw(e.to_string())
 }
 
@@ -64,7 +64,7 @@ fn find_font() -> Option<PathBuf> {
 }
 
 /// plotters' pure-Rust text backend needs a font registered once per process.
-fn ensure_font() -> Result<(), FigureError> {
+pub(crate) fn ensure_font() -> Result<(), FigureError> {
     static FONT: OnceLock<Result<(), PathBuf>> = OnceLock::new();
     let result = FONT.get_or_init(|| {
         let Some(path) = find_font() else {
@@ -98,11 +98,11 @@ pub struct Panel<'a> {
     pub series: Vec<Series<'a>>,
 }
 
-const BLUE_: RGBColor = RGBColor(31, 119, 180);
-const ORANGE_: RGBColor = RGBColor(255, 127, 14);
-const GREEN_: RGBColor = RGBColor(44, 160, 44);
-const RED_: RGBColor = RGBColor(214, 39, 40);
-const GREY_: RGBColor = RGBColor(150, 150, 150);
+pub(crate) const BLUE_: RGBColor = RGBColor(31, 119, 180);
+pub(crate) const ORANGE_: RGBColor = RGBColor(255, 127, 14);
+pub(crate) const GREEN_: RGBColor = RGBColor(44, 160, 44);
+pub(crate) const RED_: RGBColor = RGBColor(214, 39, 40);
+pub(crate) const GREY_: RGBColor = RGBColor(150, 150, 150);
 
 /// Draws `panels` in a grid of `cols` columns into a PNG at `path`.
 pub fn draw_panels(

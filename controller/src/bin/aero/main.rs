@@ -6,6 +6,8 @@ mod cli;
 mod figure;
 mod ground_cli;
 mod rig_cli;
+mod sweep_cli;
+mod sweep_figure;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -27,6 +29,8 @@ enum Command {
     Ground(ground_cli::GroundArgs),
     /// Run one of the paper's Section 4 cases offline, in one process.
     Sim(cli::SimArgs),
+    /// Monte Carlo: many closed-loop runs over randomised plants, in parallel.
+    Sweep(sweep_cli::SweepArgs),
     /// Bring-up and shutdown of a real rig: `rig check`, `rig stop`.
     Rig(rig_cli::RigArgs),
 }
@@ -44,6 +48,7 @@ fn main() -> ExitCode {
         Command::Run(args) => cli::run(args),
         Command::Ground(args) => ground_cli::ground(args),
         Command::Sim(args) => cli::sim(args),
+        Command::Sweep(args) => sweep_cli::sweep(args),
         Command::Rig(args) => rig_cli::rig(args),
     };
     match result {

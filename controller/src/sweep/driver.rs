@@ -1,0 +1,185 @@
+//! The parallel driver: every run is the one loop ([`scenario::run`]) on a drawn
+//! plant, spread over a rayon pool; a flag checked between runs stops it early.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use rayon::prelude::*;
+
+use super::draw::{self, Draw};
+use super::spread::{Spread, SpreadError};
+use super::stats::{PRECISION_TOLERANCE, RunResult};
+use crate::ekf::Identify;
+use crate::scenario::{self, ScenarioConfig};
+
+/// What a sweep runs.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    pub base: ScenarioConfig,
+    pub spread: Spread,
+    pub runs: usize,
+    pub seed: u64,
+}
+
+impl Plan {
+    /// The drawn config of run `index` (what `aero sim --config` replays).
+    pub fn draw(&self, index: u64) -> Result<Draw, SpreadError> {
+        draw::draw(&self.base, &self.spread, self.seed, index)
+    }
+}
+
+/// The runs that finished (in index order) and how many were never started.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    pub results: Vec<RunResult>,
+    pub cancelled: usize,
+}
+
+/// Why a sweep could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum SweepError {
+    #[error(transparent)]
+    Spread(#[from] SpreadError),
+    #[error("cannot start {0} worker threads: {1}")]
+    Pool(usize, String),
+}
+
+/// Runs `plan` on `jobs` threads (0 = one per core). `cancel` is checked before
+/// each run; `done` is called after each.
+pub fn run(
+    plan: &Plan,
+    jobs: usize,
+    cancel: &AtomicBool,
+    done: impl Fn() + Sync,
+) -> Result<Outcome, SweepError> {
+    // A spread that gives no plant is an error before anything runs.
+    plan.draw(0)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .thread_name(|i| format!("aero-sweep-{i}"))
+        .build()
+        .map_err(|e| SweepError::Pool(jobs, e.to_string()))?;
+    let results: Vec<Option<Result<RunResult, SpreadError>>> = pool.install(|| {
+        (0..plan.runs as u64)
+            .into_par_iter()
+            .map(|i| {
+                if cancel.load(Ordering::Relaxed) {
+                    return None;
+                }
+                let r = run_one(plan, i);
+                done();
+                Some(r)
+            })
+            .collect()
+    });
+    let cancelled = results.iter().filter(|r| r.is_none()).count();
+    let results = results
+        .into_iter()
+        .flatten()
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Outcome { results, cancelled })
+}
+
+/// Run `index` of `plan`, alone.
+pub fn run_one(plan: &Plan, index: u64) -> Result<RunResult, SpreadError> {
+    let Draw { cfg, rejected } = plan.draw(index)?;
+    Ok(evaluate(&cfg, index, rejected))
+}
+
+/// Runs `cfg` through the one loop and judges its gains against the identifiable
+/// values ([`draw::identifiable_gains`]).
+pub fn evaluate(cfg: &ScenarioConfig, index: u64, rejected: u32) -> RunResult {
+    let ident = draw::identifiable_gains(cfg);
+    let truth = {
+        let t = &cfg.rig.truth;
+        [t.k_pp, t.k_yy, t.k_py, t.k_yp]
+    };
+    // "none" identifies nothing: its error is that of the direct gains it holds.
+    let judged = match cfg.ekf.identify {
+        Identify::All => 4,
+        Identify::Direct | Identify::None => 2,
+    };
+    let worst = |est: [f64; 4], reference: [f64; 4]| {
+        est.iter()
+            .zip(reference)
+            .take(judged)
+            .map(|(e, r)| (e / r - 1.0).abs())
+            .fold(0.0, f64::max)
+    };
+    let dt = cfg.rig.period_s();
+    let mut last_outside: Option<f64> = None;
+    let sink = |r: &scenario::Row| {
+        let est = [r.kpp_hat, r.kyy_hat, r.kpy_hat, r.kyp_hat];
+        if !(worst(est, ident) <= PRECISION_TOLERANCE) {
+            last_outside = Some(r.t + dt);
+        }
+    };
+    let t = &cfg.rig.truth;
+    let fx = &cfg.rig.effects;
+    let mut result = RunResult {
+        index,
+        seed: cfg.rig.device.seed,
+        rejected,
+        k_pp: t.k_pp,
+        k_yy: t.k_yy,
+        k_py: t.k_py,
+        k_yp: t.k_yp,
+        i_p: t.i_p,
+        i_y: t.i_y,
+        d_vp: t.d_vp,
+        d_vy: t.d_vy,
+        motor_lag_s: fx.motor_lag_s,
+        friction_nm: fx.friction_nm,
+        angle_noise_std: fx.angle_noise_std,
+        quantize: fx.quantize,
+        kpp_ident: ident[0],
+        kyy_ident: ident[1],
+        kpp_ratio: ident[0] / cfg.model.k_pp,
+        kyy_ratio: ident[1] / cfg.model.k_yy,
+        kpp_final: f64::NAN,
+        kyy_final: f64::NAN,
+        kpy_final: f64::NAN,
+        kyp_final: f64::NAN,
+        gain_error: f64::NAN,
+        gain_error_truth: f64::NAN,
+        settle_s: None,
+        rms_pitch_rad: f64::NAN,
+        rms_yaw_rad: f64::NAN,
+        id_state: Default::default(),
+        identified_at_s: None,
+        final_state: String::new(),
+        failure: String::new(),
+    };
+    let m = match scenario::run(cfg, None, sink, |_| {}) {
+        Ok(m) => m,
+        Err(e) => {
+            result.failure = format!("error: {e}");
+            return result;
+        }
+    };
+    let est = [m.kpp_final, m.kyy_final, m.kpy_final, m.kyp_final];
+    result.kpp_final = m.kpp_final;
+    result.kyy_final = m.kyy_final;
+    result.kpy_final = m.kpy_final;
+    result.kyp_final = m.kyp_final;
+    result.gain_error = worst(est, ident);
+    result.gain_error_truth = worst(est, truth);
+    result.settle_s = match last_outside {
+        None => Some(0.0),
+        Some(t) if t < cfg.duration_s => Some(t),
+        Some(_) => None,
+    };
+    result.rms_pitch_rad = m.rms_pitch_rad;
+    result.rms_yaw_rad = m.rms_yaw_rad;
+    result.id_state = m.id_state;
+    result.identified_at_s = m.identified_at_s;
+    result.final_state = m.final_state;
+    result.failure = if !m.all_finite || !result.gain_error.is_finite() {
+        "non-finite".into()
+    } else if result.final_state != "ARMED" {
+        // The filter's divergence guard and every other fault end here.
+        "failsafe".into()
+    } else {
+        String::new()
+    };
+    result
+}
