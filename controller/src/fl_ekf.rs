@@ -42,6 +42,7 @@ impl FlEkf {
     /// Folds in the measurement `y = [θ, ψ]` and returns the voltages for `r`.
     pub fn correct_and_control(&mut self, y: &Vector2<f64>, r: &Setpoint) -> StepOutput {
         let innovation = self.ekf.update(y);
+        self.monitor.observe([y[0], y[1]], [r.pos[0], r.pos[1]]);
         let x = self.ekf.state();
         let params = self.ekf.params();
         // With identified friction the law cancels it like the rest of the drift.

@@ -16,6 +16,15 @@
 //!   [`MIN_EXCITATION_V`] for [`LOW_EXCITATION_S`] (a constant reference: the gains
 //!   are unobservable and only hold), or an identified estimate drifts by more than
 //!   [`DRIFT_CHANGE`] over the window;
+//! - *consistent*: a still estimate can still be wrong (a stable bias: unmodelled
+//!   friction, cross gains or damping off the model). The FL law built on exact
+//!   gains tracks its reference to round-off, and a gain error ε shows as a
+//!   tracking error of about a third of ε times the reference's swing. So
+//!   *identified* also needs the measured tracking error (`y − ref`, both low-passed
+//!   with [`TRACKING_LP_S`] so that sensor noise averages out), RMS over an
+//!   exponential window of [`TRACKING_TAU_S`], to be under
+//!   [`MAX_TRACKING_RATIO`] of the reference's own standard deviation on both axes;
+//!   an *identified* verdict whose ratio rises past [`LOST_TRACKING_RATIO`] is *lost*;
 //! - *learning* otherwise, and again after *lost* once the voltages vary and the
 //!   estimates move less than [`DRIFT_CHANGE`] over the window.
 //!
@@ -42,6 +51,19 @@ pub const EXCITATION_TAU_S: f64 = 1.5;
 pub const MIN_EXCITATION_V: f64 = 1e-3;
 /// How long the excitation must be low before saying *lost* (s).
 pub const LOW_EXCITATION_S: f64 = 5.0;
+
+/// Time constant of the low-pass applied to the measured angle and the reference
+/// before they are compared (s): noise averages down by `√(dt / 2τ)`.
+pub const TRACKING_LP_S: f64 = 0.5;
+/// Largest RMS tracking error, as a fraction of the reference's standard deviation,
+/// with which a still estimate counts as *identified* (each axis).
+pub const MAX_TRACKING_RATIO: f64 = 0.01;
+/// An *identified* verdict whose tracking ratio exceeds this is *lost*.
+pub const LOST_TRACKING_RATIO: f64 = 0.05;
+/// Time constant of the window the RMS tracking error is taken over (s): short,
+/// because the law's slow closed-loop pole (≈ 4 s with the paper's k₁, k₂) keeps
+/// an old transient in any long window after the gains are right.
+pub const TRACKING_TAU_S: f64 = 0.5;
 
 const RING: usize = (WINDOW_S / SNAPSHOT_S) as usize + 1;
 
@@ -86,6 +108,16 @@ pub struct IdMonitor {
     converged_for: f64,
     low_excitation_for: f64,
     identified_at: Option<f64>,
+    /// The latest measured angles and reference, `[θ, ψ]` (see [`IdMonitor::observe`]).
+    y: [f64; 2],
+    r: [f64; 2],
+    /// Low-passed `y` and `r`.
+    y_lp: [f64; 2],
+    r_lp: [f64; 2],
+    /// Windowed mean square of `y_lp − r_lp`; windowed mean and variance of `r`.
+    track_sq: [f64; 2],
+    mean_r: [f64; 2],
+    var_r: [f64; 2],
 }
 
 impl Default for IdMonitor {
@@ -102,6 +134,13 @@ impl Default for IdMonitor {
             converged_for: 0.0,
             low_excitation_for: 0.0,
             identified_at: None,
+            y: [0.0; 2],
+            r: [0.0; 2],
+            y_lp: [0.0; 2],
+            r_lp: [0.0; 2],
+            track_sq: [0.0; 2],
+            mean_r: [0.0; 2],
+            var_r: [0.0; 2],
         }
     }
 }
@@ -121,6 +160,31 @@ impl IdMonitor {
         [self.var_u[0].sqrt(), self.var_u[1].sqrt()]
     }
 
+    /// The measured angles `y` and the reference `r` of this sample, `[θ, ψ]`; used
+    /// by the next [`IdMonitor::step`].
+    pub fn observe(&mut self, y: [f64; 2], r: [f64; 2]) {
+        if self.t == 0.0 {
+            self.y_lp = y;
+            self.r_lp = r;
+            self.mean_r = r;
+        }
+        self.y = y;
+        self.r = r;
+    }
+
+    /// RMS tracking error over the reference's standard deviation, per axis
+    /// (infinite for a reference that does not move).
+    pub fn tracking_ratio(&self) -> [f64; 2] {
+        std::array::from_fn(|i| {
+            let sd = self.var_r[i].sqrt();
+            if sd > 0.0 {
+                self.track_sq[i].sqrt() / sd
+            } else {
+                f64::INFINITY
+            }
+        })
+    }
+
     /// One prediction step of `dt` with the applied voltage `u`; `gains` are the
     /// current `[k_pp, k_yy, k_py, k_yp]`, of which the first `identified` are
     /// estimated (2 for "direct", 4 for "all").
@@ -136,6 +200,20 @@ impl IdMonitor {
             *var = (1.0 - a) * (*var + a * d * d);
         }
         let excited = self.var_u.iter().all(|v| *v >= MIN_EXCITATION_V.powi(2));
+        let lp = (dt / TRACKING_LP_S).min(1.0);
+        let at = (dt / TRACKING_TAU_S).min(1.0);
+        for i in 0..2 {
+            self.y_lp[i] += lp * (self.y[i] - self.y_lp[i]);
+            self.r_lp[i] += lp * (self.r[i] - self.r_lp[i]);
+            let e = self.y_lp[i] - self.r_lp[i];
+            self.track_sq[i] += at * (e * e - self.track_sq[i]);
+            let d = self.r[i] - self.mean_r[i];
+            self.mean_r[i] += a * d;
+            self.var_r[i] = (1.0 - a) * (self.var_r[i] + a * d * d);
+        }
+        let ratio = self.tracking_ratio();
+        let consistent = ratio.iter().all(|r| *r <= MAX_TRACKING_RATIO);
+        let inconsistent = ratio.iter().any(|r| !(*r <= LOST_TRACKING_RATIO));
         self.low_excitation_for = if excited {
             0.0
         } else {
@@ -150,7 +228,7 @@ impl IdMonitor {
             self.filled = (self.filled + 1).min(RING);
         }
         let change = self.change(&gains[..identified]);
-        self.converged_for = if excited && change <= CONVERGED_CHANGE {
+        self.converged_for = if excited && consistent && change <= CONVERGED_CHANGE {
             self.converged_for + dt
         } else {
             0.0
@@ -158,7 +236,7 @@ impl IdMonitor {
 
         self.state = match self.state {
             _ if self.low_excitation_for >= LOW_EXCITATION_S => IdState::Lost,
-            IdState::Identified if change > DRIFT_CHANGE => IdState::Lost,
+            IdState::Identified if change > DRIFT_CHANGE || inconsistent => IdState::Lost,
             IdState::Identified => IdState::Identified,
             IdState::Lost if !excited || change > DRIFT_CHANGE => IdState::Lost,
             _ if self.converged_for >= HOLD_S => {
@@ -201,6 +279,9 @@ mod tests {
         let t0 = m.t;
         for k in 0..(seconds / dt) as usize {
             let t = t0 + k as f64 * dt;
+            // Perfect tracking of a moving reference.
+            let r = [0.03 * (1.3 * t).sin(), 0.03 * (0.6 * t).sin()];
+            m.observe(r, r);
             m.step(dt, u(t), g(t), 2);
         }
     }
@@ -235,6 +316,23 @@ mod tests {
             [0.02 * (1.0 + 0.05 * (t - t1)), 0.015, 0.0, 0.0]
         });
         assert_eq!(m.state(), IdState::Lost);
+    }
+
+    #[test]
+    fn a_still_estimate_that_does_not_track_is_not_identified() {
+        let mut m = IdMonitor::default();
+        let dt = 1e-3;
+        for k in 0..20_000 {
+            let t = k as f64 * dt;
+            let r = [0.03 * (1.3 * t).sin(), 0.03 * (0.6 * t).sin()];
+            // 2 % of the swing off on pitch: a biased estimate.
+            let y = [r[0] * 1.02 + 0.0006 * (1.3 * t).cos(), r[1]];
+            m.observe(y, r);
+            m.step(dt, sine(t), [0.02, 0.015, 0.0, 0.0], 2);
+        }
+        assert_eq!(m.state(), IdState::Learning);
+        assert!(m.tracking_ratio()[0] > MAX_TRACKING_RATIO);
+        assert!(m.tracking_ratio()[1] < 1e-9);
     }
 
     #[test]

@@ -34,7 +34,8 @@ pub fn default_base() -> ScenarioConfig {
 }
 
 /// The seed of run `index` of a sweep seeded with `seed` (SplitMix64 of both):
-/// the plant's draws and `rig.device.seed` (its noise) come from it.
+/// the plant's draws and `rig.device.seed` (its noise) come from it. 63 bits, so
+/// that it fits a TOML integer (a run's printed config must read back).
 pub fn run_seed(seed: u64, index: u64) -> u64 {
     let mut z = seed
         ^ index
@@ -42,7 +43,7 @@ pub fn run_seed(seed: u64, index: u64) -> u64 {
             .wrapping_add(0xA076_1D64_78BD_642F);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    (z ^ (z >> 31)) >> 1
 }
 
 /// A drawn run.
@@ -127,6 +128,29 @@ pub fn draw(
             *field = rng.random_bool(p);
         }
     }
+    let t = cfg.rig.truth;
+    let m = &mut cfg.model;
+    for name in &spread.model.known {
+        let (model, truth) = match name.as_str() {
+            "i_p" => (&mut m.i_p, t.i_p),
+            "i_y" => (&mut m.i_y, t.i_y),
+            "l_cm" => (&mut m.l_cm, t.l_cm),
+            "m" => (&mut m.m, t.m),
+            "g" => (&mut m.g, t.g),
+            "k_pp" => (&mut m.k_pp, t.k_pp),
+            "k_yy" => (&mut m.k_yy, t.k_yy),
+            "k_yp" => (&mut m.k_yp, t.k_yp),
+            "k_py" => (&mut m.k_py, t.k_py),
+            "d_vp" => (&mut m.d_vp, t.d_vp),
+            "d_vy" => (&mut m.d_vy, t.d_vy),
+            other => {
+                return Err(SpreadError(format!(
+                    "spread.model.known has `{other}`, which is not a [rig.truth] field"
+                )));
+            }
+        };
+        *model = truth;
+    }
     cfg.rig.device.seed = run_seed;
     Ok(Draw { cfg, rejected })
 }
@@ -190,6 +214,16 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("det B"), "{err}");
+    }
+
+    #[test]
+    fn a_drawn_config_reads_back_from_its_toml_exactly() {
+        for i in 0..20 {
+            let d = draw(&default_base(), &Spread::default(), 9, i).unwrap();
+            let text = toml::to_string(&d.cfg).unwrap();
+            let back = Case::Identified.preset().overlay_toml(&text).unwrap();
+            assert_eq!(back, d.cfg, "run {i}:\n{text}");
+        }
     }
 
     #[test]

@@ -15,6 +15,22 @@ pub type Range = [f64; 2];
 pub struct Spread {
     pub truth: TruthSpread,
     pub effects: EffectsSpread,
+    pub model: ModelSpread,
+}
+
+/// `[spread.model]`: which `[rig.truth]` fields the design model knows, i.e. takes
+/// as drawn for the plant (measured offline, as a lab measures inertia and damping
+/// with a swing test) instead of keeping the base config's value.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelSpread {
+    pub known: Vec<String>,
+}
+
+impl Default for ModelSpread {
+    fn default() -> Self {
+        ModelSpread { known: vec![] }
+    }
 }
 
 /// `[spread.truth]`: for each `[rig.truth]` field, the range of the factor the base
@@ -126,6 +142,18 @@ impl Spread {
                      (they multiply the base value)"
                 )));
             }
+        }
+        let names = self.truth.fields().map(|(name, _)| name);
+        if let Some(k) = self
+            .model
+            .known
+            .iter()
+            .find(|k| !names.contains(&k.as_str()))
+        {
+            return Err(SpreadError(format!(
+                "spread.model.known has `{k}`, which is not a [rig.truth] field ({})",
+                names.join(", ")
+            )));
         }
         let e = &self.effects;
         type Set = fn(&mut Effects, f64);

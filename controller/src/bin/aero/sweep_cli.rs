@@ -122,6 +122,15 @@ pub fn sweep(args: SweepArgs) -> anyhow::Result<()> {
         "--jobs 0: at least one worker is needed"
     );
     let cancel = cancel_on_ctrl_c()?;
+    let threads = if jobs == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        jobs
+    };
+    tracing::info!(
+        "sweep: {} runs on {threads} threads (Ctrl-C stops after the runs in flight)",
+        plan.runs
+    );
 
     let bar = if std::io::stderr().is_terminal() && !args.json {
         ProgressBar::new(plan.runs as u64)
