@@ -49,6 +49,7 @@ pub fn draw_sweep(
         .map_err(draw_err)?;
     chart
         .configure_mesh()
+        .light_line_style(WHITE)
         .x_desc("relative error (log)")
         .y_desc("runs")
         .label_style(("sans-serif", 13))
@@ -106,6 +107,7 @@ pub fn draw_sweep(
         .map_err(draw_err)?;
     chart
         .configure_mesh()
+        .light_line_style(WHITE)
         .x_desc("settle time (s)")
         .y_desc("runs")
         .label_style(("sans-serif", 13))
@@ -141,6 +143,7 @@ pub fn draw_sweep(
         .map_err(draw_err)?;
     chart
         .configure_mesh()
+        .light_line_style(WHITE)
         .x_desc("identifiable gain / model gain (log)")
         .y_desc("relative error (log)")
         .label_style(("sans-serif", 13))
