@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::ControlConfig;
 use crate::daemon::config::SafetyConfig;
-use crate::daemon::core::{AUTO_ARM_AFTER_SAMPLES, Core, Skip};
+use crate::daemon::core::{Core, Handled, LoopRow};
 use crate::ekf::{EkfConfig, Identify};
 use crate::model::Params;
 use crate::monitor::IdState;
@@ -219,43 +219,87 @@ pub struct Row {
     pub id_state: IdState,
 }
 
-pub const CSV_HEADER: &str = "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref,id_state";
+/// A line of `caseN.csv`; its field names are the header (the paper's signals, then
+/// the monitor's verdict).
+#[derive(Serialize)]
+struct CsvLine {
+    t: f64,
+    theta: f64,
+    theta_dot: f64,
+    psi: f64,
+    psi_dot: f64,
+    theta_hat: f64,
+    theta_dot_hat: f64,
+    psi_hat: f64,
+    psi_dot_hat: f64,
+    kpp_hat: f64,
+    kyy_hat: f64,
+    vp: f64,
+    vy: f64,
+    theta_ref: f64,
+    psi_ref: f64,
+    id_state: &'static str,
+}
+
+impl From<&Row> for CsvLine {
+    fn from(r: &Row) -> Self {
+        let [theta, theta_dot, psi, psi_dot] = r.x;
+        let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = r.x_hat;
+        CsvLine {
+            t: r.t,
+            theta,
+            theta_dot,
+            psi,
+            psi_dot,
+            theta_hat,
+            theta_dot_hat,
+            psi_hat,
+            psi_dot_hat,
+            kpp_hat: r.kpp_hat,
+            kyy_hat: r.kyy_hat,
+            vp: r.vp,
+            vy: r.vy,
+            theta_ref: r.theta_ref,
+            psi_ref: r.psi_ref,
+            id_state: r.id_state.name(),
+        }
+    }
+}
 
 impl Row {
-    fn values(&self) -> [f64; 15] {
-        let [a, b, c, d] = self.x;
-        let [e, f, g, h] = self.x_hat;
-        [
+    /// The loop's row of a sample, with the plant's true state `x` beside it.
+    pub fn new(r: &LoopRow, x: [f64; 4]) -> Self {
+        Row {
+            t: r.t,
+            x,
+            x_hat: r.x_hat,
+            kpp_hat: r.kpp_hat,
+            kyy_hat: r.kyy_hat,
+            vp: r.vp,
+            vy: r.vy,
+            theta_ref: r.theta_ref,
+            psi_ref: r.psi_ref,
+            y: r.y,
+            id_state: r.id_state,
+        }
+    }
+
+    pub fn is_finite(&self) -> bool {
+        let scalars = [
             self.t,
-            a,
-            b,
-            c,
-            d,
-            e,
-            f,
-            g,
-            h,
             self.kpp_hat,
             self.kyy_hat,
             self.vp,
             self.vy,
             self.theta_ref,
             self.psi_ref,
-        ]
-    }
-
-    pub fn is_finite(&self) -> bool {
-        self.values().iter().all(|v| v.is_finite()) && self.y.iter().all(|v| v.is_finite())
-    }
-
-    /// One CSV line in [`CSV_HEADER`]'s order, without the newline.
-    pub fn write_csv(&self, out: &mut impl Write) -> std::io::Result<()> {
-        let v = self.values();
-        write!(out, "{}", v[0])?;
-        for x in &v[1..] {
-            write!(out, ",{x}")?;
-        }
-        write!(out, ",{}", self.id_state)
+        ];
+        scalars
+            .iter()
+            .chain(&self.x)
+            .chain(&self.x_hat)
+            .chain(&self.y)
+            .all(|v| v.is_finite())
     }
 }
 
@@ -375,56 +419,35 @@ pub fn run(
     let progress_every = (n / 100).max(1);
     let mut inbox = Vec::with_capacity(8);
     dev.exchange(Message::Hello(Hello::default()), &mut inbox);
-    let mut session_samples = 0u64;
-    let mut auto_arm = true;
+    // Armed from the first sample, exactly when `aero run --arm` arms.
+    core.arm_when_streaming();
     let mut rows = 0usize;
     let mut silent = 0;
     loop {
-        let mut answer: Option<VoltageCommand> = None;
+        let mut answer: Option<(VoltageCommand, bool)> = None;
         let mut done = false;
         for msg in inbox.drain(..) {
-            match msg {
-                Message::Info(info) => {
-                    core.on_device_info(info);
-                    session_samples = 0;
-                }
-                Message::Sample(s) => match core.on_sample(&s) {
-                    Ok(out) => {
-                        answer = Some(out.command);
-                        session_samples += 1;
-                        let q = dev.plant().rig.state;
-                        let r = &out.row;
-                        let row = Row {
-                            t: r.t,
-                            x: [q.q[0], q.q_dot[0], q.q[1], q.q_dot[1]],
-                            x_hat: r.x_hat,
-                            kpp_hat: r.kpp_hat,
-                            kyy_hat: r.kyy_hat,
-                            vp: r.vp,
-                            vy: r.vy,
-                            theta_ref: r.theta_ref,
-                            psi_ref: r.psi_ref,
-                            y: r.y,
-                            id_state: r.id_state,
-                        };
-                        acc.add(&row, dt, r.saturated, r.regularised);
-                        sink(&row);
-                        if rows.is_multiple_of(progress_every) {
-                            progress(rows as f64 / n.max(1) as f64);
-                        }
-                        rows += 1;
-                        done = core.ran_for(cfg.duration_s);
+            match core.on_message(&msg) {
+                Handled::Sample(out) => {
+                    answer = Some((out.command, true));
+                    let q = dev.plant().rig.state;
+                    let row = Row::new(&out.row, [q.q[0], q.q_dot[0], q.q[1], q.q_dot[1]]);
+                    acc.add(&row, dt, out.row.saturated, out.row.regularised);
+                    sink(&row);
+                    if rows.is_multiple_of(progress_every) {
+                        progress(rows as f64 / n.max(1) as f64);
                     }
-                    Err(Skip::Duplicate) => answer = core.last_command(),
-                    Err(Skip::Stale | Skip::NoDeviceInfo) => {}
-                },
-                Message::Fault(f) => {
-                    let _ = core.on_fault_message(&f);
+                    rows += 1;
+                    done = core.ran_for(cfg.duration_s);
                 }
-                Message::Heartbeat(_) | Message::Hello(_) | Message::Command(_) => {}
+                Handled::Resend(c) => answer = Some((c, false)),
+                Handled::Skipped(_)
+                | Handled::Info { .. }
+                | Handled::Fault(_)
+                | Handled::Ignored => {}
             }
         }
-        let Some(command) = answer else {
+        let Some((command, fresh)) = answer else {
             silent += 1;
             if dev.in_session() || silent > 2 {
                 // Nothing comes any more: on a wire the sample timeout would fire.
@@ -437,15 +460,14 @@ pub fn run(
         };
         silent = 0;
         dev.exchange(Message::Command(command), &mut inbox);
+        if !fresh {
+            continue;
+        }
         core.after_send();
         if done {
             break;
         }
-        if auto_arm && session_samples >= AUTO_ARM_AFTER_SAMPLES {
-            // Armed from the first sample, exactly when `aero run --arm` arms.
-            auto_arm = false;
-            let _ = core.arm(true, "aero sim");
-        }
+        let _ = core.auto_arm(true, "aero sim");
     }
     progress(1.0);
 
@@ -494,13 +516,13 @@ pub fn run_recorded(
     Ok((metrics, rows))
 }
 
-/// Writes the rows as CSV with [`CSV_HEADER`].
-pub fn write_csv(rows: &[Row], out: &mut impl Write) -> std::io::Result<()> {
-    writeln!(out, "{CSV_HEADER}")?;
+/// Writes the rows as CSV, a header line first.
+pub fn write_csv(rows: &[Row], out: impl Write) -> csv::Result<()> {
+    let mut w = csv::Writer::from_writer(out);
     for row in rows {
-        row.write_csv(out)?;
-        writeln!(out)?;
+        w.serialize(CsvLine::from(row))?;
     }
+    w.flush()?;
     Ok(())
 }
 

@@ -49,7 +49,7 @@
 use std::future::Future;
 use std::time::Duration;
 
-use aero_bridge::rig::link::{Link, LinkError};
+use aero_bridge::rig::link::{Fate, Link, LinkError};
 use aero_bridge::rig::proto::Message;
 use tokio::time::{Instant, MissedTickBehavior};
 use tracing::{info, warn};
@@ -57,7 +57,6 @@ use tracing::{info, warn};
 pub use crate::config::MAX_RATE_HZ;
 use crate::config::{RigConfig, RigConfigError};
 pub use crate::device_model::{DeviceModel, DeviceSummary, HEARTBEAT_HZ};
-use crate::wire::{Sent, Wire};
 
 /// Why the device could not start or had to stop.
 #[derive(Debug, thiserror::Error)]
@@ -70,27 +69,27 @@ pub enum DeviceError {
     Link(#[from] LinkError),
 }
 
-/// Serves the simulated rig on the device end of a bridge [`Link`] (e.g. the second
-/// half of `mem_pair()`) until the link closes (`Ok`) or `shutdown` completes (`Ok`).
-///
-/// A bridge link only sends good frames: injected transmit corruption becomes a lost
-/// frame on it (counted in `corrupted_tx` all the same). Use [`serve_wire`] with a
-/// [`Wire`] of this crate for real bit flips.
+/// A write that cannot finish in this time is given up: nobody is reading the port
+/// (no host has opened the pty yet, or it went away), and a real UART would drop bytes
+/// rather than stop the device's clock. Long enough that a host merely descheduled on
+/// a busy machine loses nothing.
+const WRITE_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// Once a write has timed out, writes get only this long until the host is heard from
+/// again, so that a port nobody reads costs the device's loop next to nothing.
+const WRITE_TIMEOUT_NO_READER: Duration = Duration::from_millis(1);
+
+/// Serves the simulated rig on the device's end of a bridge [`Link`] (a serial port, a
+/// pty, UDP, CAN, or the second half of `mem_pair()`) until the link closes (`Ok`) or
+/// `shutdown` completes (`Ok`). Faults go through the link's own fault injection: a
+/// corrupted frame is a real bit flip that the receiver's CRC must catch.
 pub async fn serve(
     cfg: RigConfig,
-    link: Link,
-    shutdown: impl Future<Output = ()>,
-) -> Result<DeviceSummary, DeviceError> {
-    serve_wire(cfg, Wire::from(link), shutdown).await
-}
-
-/// As [`serve`], on any [`Wire`] (a bridge link, a serial port, a pty, UDP).
-pub async fn serve_wire(
-    cfg: RigConfig,
-    mut wire: Wire,
+    mut link: Link,
     shutdown: impl Future<Output = ()>,
 ) -> Result<DeviceSummary, DeviceError> {
     let mut dev = DeviceModel::new(cfg)?;
+    link.set_faults(dev.rx_faults_for_link());
     let period = cfg.period();
     let lockstep = cfg.device.lockstep;
     let mut ticker = tokio::time::interval(period);
@@ -105,6 +104,13 @@ pub async fn serve_wire(
     let start = Instant::now();
     let far = start + Duration::from_secs(86_400 * 365);
     let at = |d: Option<Duration>| d.map_or(far, |d| start + d);
+    // A write timed out and nothing has been read since.
+    let mut unread = false;
+    let mut tx_overflows = 0;
+    let rx_errors = |link: &Link| {
+        let c = link.counters();
+        c.crc_errors + c.framing_errors + c.malformed
+    };
     let outcome = loop {
         let next_out = dev.next_due();
         let resend_at = dev.resend_deadline();
@@ -114,17 +120,18 @@ pub async fn serve_wire(
             due = ticker.tick(), if !lockstep => Event::Tick(due),
             () = tokio::time::sleep_until(at(next_out)), if next_out.is_some() => Event::Flush,
             () = tokio::time::sleep_until(at(resend_at)), if resend_at.is_some() => Event::Resend,
-            r = wire.recv() => Event::Rx(r),
+            r = link.recv() => Event::Rx(r),
         };
         let wall = Instant::now();
         let now = wall.duration_since(start);
-        let rx_errors = wire.counters().rx_errors;
+        let rx_errors = rx_errors(&link);
         match event {
             Event::Stop => break Ok(()),
             Event::Tick(due) => dev.on_tick(now, wall.saturating_duration_since(due), rx_errors),
             Event::Flush => {}
             Event::Resend => dev.resend(now),
             Event::Rx(Ok(msg)) => {
+                unread = false;
                 let was = dev.in_session();
                 dev.on_received(msg, now, rx_errors);
                 if dev.in_session() && !was {
@@ -138,8 +145,14 @@ pub async fn serve_wire(
             Event::Rx(Err(e)) => break Err(e),
         }
         while let Some(o) = dev.pop_due(now) {
-            match wire.send(&o.msg, o.corrupt).await {
-                Ok(Sent::Yes) => {
+            let fate = o.corrupt.map_or(Fate::Pass, Fate::Damage);
+            let limit = if unread {
+                WRITE_TIMEOUT_NO_READER
+            } else {
+                WRITE_TIMEOUT
+            };
+            match tokio::time::timeout(limit, link.send_with(&o.msg, fate)).await {
+                Ok(Ok(())) => {
                     if let Message::Sample(_) = o.msg {
                         dev.summary.samples += 1;
                     }
@@ -147,28 +160,34 @@ pub async fn serve_wire(
                         dev.summary.corrupted_tx += 1;
                     }
                 }
-                Ok(Sent::CannotCorrupt) => {
-                    dev.summary.corrupted_tx += 1;
-                    dev.summary.dropped_tx += 1;
-                }
-                Ok(Sent::NoPeer) => {}
-                Err(LinkError::Closed) => {
+                Ok(Err(LinkError::NoPeer)) => {}
+                Ok(Err(LinkError::Closed)) => {
                     info!("the host closed the link");
                     break;
                 }
-                Err(e) => {
+                Ok(Err(e)) => {
                     dev.summary.send_errors += 1;
                     warn!("send failed: {e}");
+                }
+                Err(_) => {
+                    if !unread {
+                        warn!("nobody reads the link: dropping frames");
+                    }
+                    unread = true;
+                    tx_overflows += 1;
                 }
             }
         }
     };
     let mut summary = dev.summary();
-    let c = wire.counters();
+    let c = link.counters();
     summary.frames_in = c.frames_in;
-    summary.frames_out = c.frames_out;
-    summary.errors = c.rx_errors + summary.corrupted_rx;
-    summary.tx_overflows = c.tx_overflows;
+    summary.frames_out = c.frames_out - c.fault_tx_dropped;
+    // Received frames' faults were the link's: its damaged frames are in its CRC errors.
+    summary.dropped_rx += c.fault_rx_dropped;
+    summary.corrupted_rx += c.fault_rx_damaged;
+    summary.errors = rx_errors(&link);
+    summary.tx_overflows = tx_overflows;
     info!("simulated rig down: {summary}");
     outcome.map(|()| summary).map_err(DeviceError::from)
 }

@@ -7,9 +7,10 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
+use aero_bridge::rig::link::FaultPlan;
 use aero_bridge::rig::proto::{
     DeviceInfo, Fault, FaultCode, Heartbeat, Hello, Message, PROTOCOL_VERSION, SensorSample,
-    Status, VoltageCommand, decode_frame, encode_frame_into, serial::MAX_WIRE_LEN,
+    Status, VoltageCommand,
 };
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -17,7 +18,7 @@ use tracing::{debug, info, warn};
 
 use crate::config::{RigConfig, RigConfigError};
 use crate::effects::{DEFAULT_PITCH_CPR, DEFAULT_YAW_CPR, Plant};
-use crate::faults::{FaultInjector, RxFate, TxFate, flip_bit_in_frame, frame_body};
+use crate::faults::{FaultInjector, RxFate, TxFate};
 use crate::sensors::Sensors;
 
 /// [`DeviceModel::exchange`]: how often a lost sample is sent again before the host
@@ -116,6 +117,8 @@ pub struct DeviceModel {
     sensors: Sensors,
     noise: StdRng,
     faults: FaultInjector,
+    /// Received frames' faults are the wire's ([`DeviceModel::rx_faults_for_link`]).
+    rx_faults_on_link: bool,
     dt: f64,
     /// Periods since start (device time; a reboot does not reset it).
     tick: u64,
@@ -178,6 +181,7 @@ impl DeviceModel {
             sensors,
             noise,
             faults,
+            rx_faults_on_link: false,
             dt,
             tick: 0,
             boot_tick: 0,
@@ -531,33 +535,41 @@ impl DeviceModel {
         }
     }
 
+    /// Hands the received frames' fault injection to the wire this device serves on:
+    /// the link then drops and bit-flips real frames and its CRC check judges them
+    /// (counted by the link, see [`crate::device::serve`]). `None` when no receive
+    /// fault is configured. Drawn from a stream of its own, seeded by the device's seed.
+    pub fn rx_faults_for_link(&mut self) -> Option<Box<dyn FaultPlan>> {
+        let f = self.cfg.faults;
+        if f.drop_rx <= 0.0 && f.corrupt <= 0.0 {
+            return None;
+        }
+        self.rx_faults_on_link = true;
+        Some(Box::new(FaultInjector::new(
+            f,
+            StdRng::seed_from_u64(self.cfg.device.seed ^ 0x5eed_fa17_0000_0002),
+        )))
+    }
+
     /// A message from the host arrived; `rx_errors` as for [`DeviceModel::on_tick`].
     pub fn on_received(&mut self, msg: Message, now: Duration, rx_errors: u64) {
         self.wire_rx_errors = rx_errors;
-        let msg = match self.faults.rx() {
-            RxFate::Keep => msg,
-            RxFate::Drop => {
-                self.summary.dropped_rx += 1;
-                return;
-            }
-            RxFate::Corrupt { pick } => {
-                self.summary.corrupted_rx += 1;
-                // Damage the frame as the wire would have and let the CRC judge it.
-                let mut frame = [0u8; MAX_WIRE_LEN];
-                let Ok(len) = encode_frame_into(&msg, &mut frame) else {
+        if !self.rx_faults_on_link {
+            match self.faults.rx() {
+                RxFate::Keep => {}
+                RxFate::Drop => {
+                    self.summary.dropped_rx += 1;
                     return;
-                };
-                flip_bit_in_frame(&mut frame[..len], pick);
-                match decode_frame(frame_body(&mut frame[..len])) {
-                    Ok(m) => m,
-                    Err(e) => {
-                        debug!("injected corruption caught: {e}");
-                        debug_assert!(matches!(e, aero_bridge::rig::proto::FrameError::Crc { .. }));
-                        return;
-                    }
+                }
+                RxFate::Corrupt { .. } => {
+                    // In process there are no bytes to flip. On a wire one flipped bit
+                    // never passes the frame's CRC-16 (it detects every single-bit
+                    // error), so the frame would be lost: it is.
+                    self.summary.corrupted_rx += 1;
+                    return;
                 }
             }
-        };
+        }
         match msg {
             Message::Hello(hello) => self.on_hello(hello, now),
             Message::Command(cmd) if self.session => {

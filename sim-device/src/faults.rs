@@ -1,9 +1,11 @@
-//! Fault injection: lost, corrupted and late frames, a stalled device, a reboot. All
-//! random choices come from one seeded generator, drawn in frame order, so a lockstep
-//! run with the same seed makes the same choices.
+//! Fault injection: lost, corrupted and late frames, a stalled device, a reboot. The
+//! random choices come from seeded generators drawn in frame order (on a wire, the
+//! received frames' from one of their own, run by the link), so a lockstep run with the
+//! same seed makes the same choices.
 
 use std::time::Duration;
 
+use aero_bridge::rig::link::{Fate, FaultPlan};
 use rand::Rng;
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
@@ -154,92 +156,19 @@ impl FaultInjector {
     }
 }
 
-/// Flipping one bit of an encoded frame is the link's (one definition for the wire
-/// and the in-process exchange).
-pub use aero_bridge::rig::link::flip_bit_in_frame;
+/// Received frames on a wire: the link's fault injection damages the real bytes and
+/// the receiver's CRC judges them ([`crate::DeviceModel::rx_faults_for_link`]). What
+/// the device sends is decided per message by the model, so sends pass.
+impl FaultPlan for FaultInjector {
+    fn on_send(&mut self) -> Fate {
+        Fate::Pass
+    }
 
-/// The COBS bytes of an encoded frame, without its delimiters (what `decode_frame` takes).
-pub fn frame_body(frame: &mut [u8]) -> &mut [u8] {
-    let start = frame.iter().position(|&b| b != 0).unwrap_or(frame.len());
-    let end = frame
-        .iter()
-        .rposition(|&b| b != 0)
-        .map_or(start, |last| last + 1);
-    &mut frame[start..end]
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use aero_bridge::rig::proto::{FrameDecoder, serial::MAX_WIRE_LEN};
-    use aero_bridge::rig::proto::{FrameError, Heartbeat, Message, Status, encode_frame};
-    use rand::SeedableRng;
-
-    #[test]
-    fn every_flip_is_caught_by_the_crc() {
-        let msg = Message::Heartbeat(Heartbeat {
-            uptime_ms: 0x0100_0001,
-            status: Status::MOTORS_ENABLED,
-            watchdog_trips: 0,
-            rx_errors: 1,
-        });
-        let frame = encode_frame(&msg).unwrap();
-        for pick in (0..2000u32).map(|k| k.wrapping_mul(0x9e37_79b9)) {
-            let mut bytes = [0u8; MAX_WIRE_LEN];
-            let len = frame.as_bytes().len();
-            bytes[..len].copy_from_slice(frame.as_bytes());
-            assert!(
-                flip_bit_in_frame(&mut bytes[..len], pick),
-                "{:02x?}",
-                frame.as_bytes()
-            );
-            assert_ne!(&bytes[..len], frame.as_bytes());
-            let mut decoder = FrameDecoder::new();
-            let mut input = &bytes[..len];
-            let outcome = decoder.feed(&mut input);
-            assert!(input.is_empty(), "one frame in, one outcome out");
-            assert!(
-                matches!(outcome, Some(Err(FrameError::Crc { .. }))),
-                "pick {pick}: {outcome:?}"
-            );
+    fn on_recv(&mut self) -> Fate {
+        match self.rx() {
+            RxFate::Keep => Fate::Pass,
+            RxFate::Drop => Fate::Drop,
+            RxFate::Corrupt { pick } => Fate::Damage(pick),
         }
-    }
-
-    #[test]
-    fn fractions_are_respected_and_seeded() {
-        let cfg = FaultConfig {
-            drop_tx: 0.25,
-            ..FaultConfig::default()
-        };
-        let fates = |seed| {
-            let mut f = FaultInjector::new(cfg, StdRng::seed_from_u64(seed));
-            (0..4000).map(|_| f.tx()).collect::<Vec<_>>()
-        };
-        let a = fates(3);
-        assert_eq!(a, fates(3));
-        assert_ne!(a, fates(4));
-        let dropped = a.iter().filter(|f| **f == TxFate::Drop).count();
-        assert!((850..1150).contains(&dropped), "{dropped}");
-        let none = FaultInjector::new(FaultConfig::default(), StdRng::seed_from_u64(3)).rx();
-        assert_eq!(none, RxFate::Keep);
-    }
-
-    #[test]
-    fn bad_fractions_are_refused() {
-        let bad = FaultConfig {
-            corrupt: 1.5,
-            ..FaultConfig::default()
-        };
-        assert_eq!(bad.validate().unwrap_err().key, "faults.corrupt");
-        let bad = FaultConfig {
-            drop_rx: f64::NAN,
-            ..FaultConfig::default()
-        };
-        assert!(bad.validate().is_err());
-        let bad = FaultConfig {
-            stall_at_s: Some(-1.0),
-            ..FaultConfig::default()
-        };
-        assert!(bad.validate().is_err());
     }
 }

@@ -7,7 +7,6 @@
 //! - [`effects`]: motor lag, Coulomb friction, pitch stops ([`Plant`]); all off by default.
 //! - [`sensors`]: encoders and gyro.
 //! - [`faults`]: what can go wrong on the wire, seeded.
-//! - [`wire`]: the device's end of a link.
 //! - [`device_model`]: the device's synchronous state machine ([`DeviceModel`]).
 //! - [`device`]: the device on a wire: [`device::serve`].
 //! - [`spi_panel`]: a Quanser Aero's SPI panel on a `spi-sim:` socket: [`spi_panel::serve`].
@@ -20,12 +19,10 @@ pub mod faults;
 pub mod physics;
 pub mod sensors;
 pub mod spi_panel;
-pub mod wire;
 
 pub use config::{DeviceSettings, RigConfig, RigConfigError};
-pub use device::{DeviceError, serve, serve_wire};
+pub use device::{DeviceError, serve};
 pub use device_model::{DeviceModel, DeviceSummary};
 pub use effects::{Effects, Plant};
 pub use faults::FaultConfig;
 pub use physics::{MAX_VOLTAGE, Rig, RigParams, RigState};
-pub use wire::Wire;

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use aero_bridge::realtime::{self, RealtimeArgs};
 use aero_bridge::rig::link::{DEFAULT_BAUD, Link, LinkUri};
 use aero_sim_device::effects::{DEFAULT_COULOMB_NM, DEFAULT_MOTOR_TAU_S};
-use aero_sim_device::{RigConfig, Wire, serve_wire, spi_panel};
+use aero_sim_device::{RigConfig, serve, spi_panel};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
@@ -267,17 +267,16 @@ impl Cli {
 }
 
 /// Opens the device's end; returns it and what the host should connect to.
-async fn open(cli: &Cli) -> Result<(Wire, String)> {
+async fn open(cli: &Cli) -> Result<(Link, String)> {
     let Some(link) = &cli.link else {
-        let (wire, path) = Wire::pty()?;
-        return Ok((wire, path));
+        return Ok(Link::pty()?);
     };
     let uri: LinkUri = link
         .parse()
         .with_context(|| format!("bad --link `{link}`"))?;
     Ok(match uri {
         LinkUri::Serial { path, baud } => {
-            let wire = Wire::open_serial(&path, baud)?;
+            let wire = Link::open_serial(&path, baud)?;
             let shown = if baud == DEFAULT_BAUD {
                 format!("serial:{path}")
             } else {
@@ -285,19 +284,16 @@ async fn open(cli: &Cli) -> Result<(Wire, String)> {
             };
             (wire, shown)
         }
-        LinkUri::Udp { host, port } => {
-            let bind = if host.contains(':') {
-                format!("[{host}]:{port}")
-            } else {
-                format!("{host}:{port}")
-            };
-            let wire = Wire::bind_udp(&bind).await?;
-            let bound = wire.local_addr().map_or(bind, |a| a.to_string());
-            (wire, format!("udp:{bound}"))
+        LinkUri::Udp { .. } => {
+            let wire = Link::serve(&uri).await?;
+            let bound = wire
+                .local_addr()
+                .map_or_else(|| uri.to_string(), |a| format!("udp:{a}"));
+            (wire, bound)
         }
         LinkUri::Can { .. } => {
             let shown = uri.to_string();
-            (Wire::from(Link::serve(&uri).await?), shown)
+            (Link::serve(&uri).await?, shown)
         }
         LinkUri::Sim => bail!(
             "--link sim is the rig inside `aero run`'s own process; this binary serves \
@@ -409,7 +405,7 @@ async fn run(cli: Cli) -> Result<()> {
         writeln!(out, "{connect_to}")?;
         out.flush()?;
     }
-    let summary = serve_wire(cfg, wire, shutdown_signal()).await?;
+    let summary = serve(cfg, wire, shutdown_signal()).await?;
     println!("aero-sim-device: {summary}");
     Ok(())
 }

@@ -204,7 +204,11 @@ fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
         ],
     );
     let uri = device.first_line(Duration::from_secs(20));
-    let daemon = Proc::aero_run(&uri, &[]);
+    // Only the 500 ms stall may trip the daemon, not a loaded machine's hiccup.
+    let dir = scratch("stall");
+    let cfg = dir.join("run.toml");
+    std::fs::write(&cfg, "[link]\nsample_timeout_ms = 250.0\n").unwrap();
+    let daemon = Proc::aero_run(&uri, &["--config", cfg.to_str().unwrap()]);
     wait_armed(&daemon);
     daemon.wait_for("FAILSAFE", Duration::from_secs(20), |_, err| {
         err.contains("-> FAILSAFE")
@@ -220,12 +224,9 @@ fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
         .find(|l| l.contains("-> FAILSAFE"))
         .unwrap()
         .to_string();
-    // Whichever fires first on this machine's schedule: the daemon's 20 ms
-    // sample timeout, or the device's 50 ms watchdog reported as a fault.
-    assert!(
-        line.contains("no sensor sample") || line.contains("code 0x0001"),
-        "{line}"
-    );
+    // The daemon's sample timeout: the device's watchdog fault is dropped by the
+    // stall with everything else it sends.
+    assert!(line.contains("no sensor sample"), "{line}");
     let trips: u64 = dev
         .stdout
         .split("watchdog_trips=")
@@ -341,7 +342,11 @@ fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
         &["--link", "udp:127.0.0.1:0", "--reboot-at", "2.0"],
     );
     let uri = device.first_line(Duration::from_secs(20));
-    let daemon = Proc::aero_run(&uri, &[]);
+    // Only the 500 ms stall may trip the daemon, not a loaded machine's hiccup.
+    let dir = scratch("stall");
+    let cfg = dir.join("run.toml");
+    std::fs::write(&cfg, "[link]\nsample_timeout_ms = 250.0\n").unwrap();
+    let daemon = Proc::aero_run(&uri, &["--config", cfg.to_str().unwrap()]);
     wait_armed(&daemon);
     daemon.wait_for("FAILSAFE", Duration::from_secs(20), |_, err| {
         err.contains("-> FAILSAFE")

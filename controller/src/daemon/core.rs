@@ -9,8 +9,9 @@
 //! device held; a gap longer than the sample timeout is never predicted across (it is a
 //! failsafe anyway): the state estimate restarts at the measurement.
 
+use aero_bridge::rig::link::{SeqTracker, SeqVerdict};
 use aero_bridge::rig::proto::{
-    DeviceInfo, Fault as DeviceFault, FaultCode, SensorSample, Status, VoltageCommand,
+    DeviceInfo, Fault as DeviceFault, FaultCode, Message, SensorSample, Status, VoltageCommand,
 };
 use nalgebra::Vector2;
 
@@ -29,10 +30,6 @@ const WATCHDOG_GRACE_SAMPLES: u32 = 5;
 /// Samples of a session after which a loop told to arm itself does (`aero run --arm`,
 /// `aero sim`): the same moment on every path, so that their runs agree.
 pub const AUTO_ARM_AFTER_SAMPLES: u64 = 1;
-
-/// A sequence number this small after a much larger one means the device
-/// restarted rather than a reordered datagram.
-const REBOOT_SEQ_WINDOW: u32 = 64;
 
 /// The most samples of command delay [`LinkTiming`] can describe.
 pub const MAX_COMMAND_DELAY_SAMPLES: usize = 4;
@@ -101,6 +98,27 @@ pub struct LoopRow {
     pub regularised: bool,
 }
 
+/// What one message from the rig came to (see [`Core::on_message`]).
+#[derive(Clone, Debug)]
+pub enum Handled {
+    /// A sample was processed: send `command`, then call [`Core::after_send`].
+    Sample(SampleOutput),
+    /// The device asked again for the answer to its last sample (ours was lost):
+    /// send this again; the estimate does not step.
+    Resend(VoltageCommand),
+    /// A sample that was not acted on, and why.
+    Skipped(Skip),
+    /// A handshake: the device's description, and the fault if it means a reboot.
+    Info {
+        info: DeviceInfo,
+        transition: Option<Transition>,
+    },
+    /// A fault message: the transition it caused, or why it was benign.
+    Fault(Result<Option<Transition>, String>),
+    /// Nothing for the loop (heartbeats, messages only a device takes).
+    Ignored,
+}
+
 /// Why a sample was not acted on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Skip {
@@ -120,7 +138,7 @@ pub struct Core {
     envelope_rad: f64,
     safety: Safety,
     info: Option<DeviceInfo>,
-    last_seq: Option<u32>,
+    seq: SeqTracker,
     last_ts_us: Option<u32>,
     /// Seconds the EKF has been propagated since the last sample.
     predicted_s: f64,
@@ -142,6 +160,10 @@ pub struct Core {
     armed_samples: u32,
     last_theta: f64,
     samples: u64,
+    /// Samples of the current session (since the last handshake or reboot).
+    session_samples: u64,
+    /// Arm once, on the [`AUTO_ARM_AFTER_SAMPLES`]th sample of a session.
+    auto_arm: bool,
 }
 
 impl Core {
@@ -158,7 +180,7 @@ impl Core {
             envelope_rad: pitch_envelope_deg.to_radians(),
             safety: Safety::default(),
             info: None,
-            last_seq: None,
+            seq: SeqTracker::default(),
             last_ts_us: None,
             predicted_s: 0.0,
             period_s: 1e-3,
@@ -173,7 +195,15 @@ impl Core {
             armed_samples: 0,
             last_theta: 0.0,
             samples: 0,
+            session_samples: 0,
+            auto_arm: false,
         }
+    }
+
+    /// Arms once, after the first [`AUTO_ARM_AFTER_SAMPLES`] samples of a session (see
+    /// [`Core::auto_arm`]).
+    pub fn arm_when_streaming(&mut self) {
+        self.auto_arm = true;
     }
 
     pub fn state(&self) -> SafetyState {
@@ -235,7 +265,7 @@ impl Core {
     /// A DeviceInfo arrived: a new session. A second one while samples were
     /// flowing means the device rebooted.
     pub fn on_device_info(&mut self, info: DeviceInfo) -> Option<Transition> {
-        let rebooted = self.info.is_some() && self.last_seq.is_some();
+        let rebooted = self.info.is_some() && self.seq.last().is_some();
         self.info = Some(info);
         self.period_s = info.sample_period_s();
         self.fl.ekf.set_nominal_period(self.period_s);
@@ -248,7 +278,8 @@ impl Core {
     }
 
     fn restart_session(&mut self) {
-        self.last_seq = None;
+        self.seq.reset();
+        self.session_samples = 0;
         self.last_ts_us = None;
         self.predicted_s = 0.0;
         self.last_u = Input::zeros();
@@ -262,47 +293,47 @@ impl Core {
     pub fn on_sample(&mut self, s: &SensorSample) -> Result<SampleOutput, Skip> {
         let info = self.info.ok_or(Skip::NoDeviceInfo)?;
         let mut transition = None;
-        if let (Some(last), Some(last_ts)) = (self.last_seq, self.last_ts_us) {
-            let ahead = s.seq.wrapping_sub(last) as i32;
-            if ahead == 0 && self.last_command.is_some() {
-                return Err(Skip::Duplicate);
+        let ahead = match self.seq.next(s.seq) {
+            SeqVerdict::First => None,
+            SeqVerdict::Next => Some(1),
+            SeqVerdict::Gap(missing) => Some(missing.saturating_add(1)),
+            SeqVerdict::Repeat if self.last_command.is_some() => return Err(Skip::Duplicate),
+            SeqVerdict::Repeat | SeqVerdict::Late => return Err(Skip::Stale),
+            SeqVerdict::Restart => {
+                transition = self.safety.fault(Fault::DeviceReboot);
+                self.restart_session();
+                self.seq.next(s.seq);
+                None
             }
-            if ahead <= 0 {
-                if s.seq < REBOOT_SEQ_WINDOW && last > 2 * REBOOT_SEQ_WINDOW {
-                    transition = self.safety.fault(Fault::DeviceReboot);
-                    self.restart_session();
-                } else {
-                    return Err(Skip::Stale);
-                }
+        };
+        if let (Some(ahead), Some(last_ts)) = (ahead, self.last_ts_us) {
+            let dt = f64::from(s.timestamp_us.wrapping_sub(last_ts)) * 1e-6;
+            // A clock jump (or a wrap we cannot tell apart) falls back to the
+            // nominal period rather than propagating the filter for an hour.
+            let dt = if dt > 0.0 && dt < 1.0 {
+                dt
             } else {
-                let dt = f64::from(s.timestamp_us.wrapping_sub(last_ts)) * 1e-6;
-                // A clock jump (or a wrap we cannot tell apart) falls back to the
-                // nominal period rather than propagating the filter for an hour.
-                let dt = if dt > 0.0 && dt < 1.0 {
-                    dt
-                } else {
-                    info.sample_period_s() * f64::from(ahead.max(1) as u32)
-                };
-                if dt > self.timing.sample_timeout_s {
-                    // Too long to predict across: the estimate restarts at this
-                    // measurement, and a controlled rig fails safe.
-                    self.restart_state = true;
-                    if self.safety.motors_enabled() {
-                        transition =
-                            transition.or(self.safety.fault(Fault::SampleTimeout { ms: dt * 1e3 }));
-                    }
-                } else if dt > self.predicted_s + 1e-9 {
-                    // Lost samples: the device held the last voltage meanwhile
-                    // (split into nominal steps by the filter).
-                    self.fl.predict(&self.last_u, dt - self.predicted_s);
+                info.sample_period_s() * f64::from(ahead)
+            };
+            if dt > self.timing.sample_timeout_s {
+                // Too long to predict across: the estimate restarts at this
+                // measurement, and a controlled rig fails safe.
+                self.restart_state = true;
+                if self.safety.motors_enabled() {
+                    transition =
+                        transition.or(self.safety.fault(Fault::SampleTimeout { ms: dt * 1e3 }));
                 }
-                self.period_s = dt / f64::from(ahead as u32);
-                self.device_time_s += dt;
+            } else if dt > self.predicted_s + 1e-9 {
+                // Lost samples: the device held the last voltage meanwhile
+                // (split into nominal steps by the filter).
+                self.fl.predict(&self.last_u, dt - self.predicted_s);
             }
+            self.period_s = dt / f64::from(ahead);
+            self.device_time_s += dt;
         }
-        self.last_seq = Some(s.seq);
         self.last_ts_us = Some(s.timestamp_us);
         self.samples += 1;
+        self.session_samples += 1;
 
         let y = Vector2::new(info.pitch_rad(s.pitch_counts), info.yaw_rad(s.yaw_counts));
         self.last_theta = y[0];
@@ -423,6 +454,42 @@ impl Core {
         self.predicted_s = self.period_s;
     }
 
+    /// One message from the rig, whatever it is: the per-message rule every loop
+    /// follows (`aero run` on a wire, `aero sim` in process).
+    pub fn on_message(&mut self, msg: &Message) -> Handled {
+        match msg {
+            Message::Sample(s) => match self.on_sample(s) {
+                Ok(out) => Handled::Sample(out),
+                Err(Skip::Duplicate) => match self.last_command {
+                    Some(c) => Handled::Resend(c),
+                    None => Handled::Skipped(Skip::Duplicate),
+                },
+                Err(skip) => Handled::Skipped(skip),
+            },
+            Message::Info(info) => Handled::Info {
+                info: *info,
+                transition: self.on_device_info(*info),
+            },
+            Message::Fault(f) => Handled::Fault(self.on_fault_message(f)),
+            Message::Hello(_) | Message::Command(_) | Message::Heartbeat(_) => Handled::Ignored,
+        }
+    }
+
+    /// After a sample's command went out: arms, once, if [`Core::arm_when_streaming`]
+    /// asked for it and the session has had [`AUTO_ARM_AFTER_SAMPLES`] samples. `None`
+    /// when it is not time; else what arming did.
+    pub fn auto_arm(
+        &mut self,
+        link_healthy: bool,
+        source: &str,
+    ) -> Option<Result<Option<Transition>, String>> {
+        if !self.auto_arm || self.session_samples < AUTO_ARM_AFTER_SAMPLES {
+            return None;
+        }
+        self.auto_arm = false;
+        Some(self.arm(link_healthy, source))
+    }
+
     /// No sample for `ms`.
     pub fn on_sample_timeout(&mut self, ms: f64) -> Option<Transition> {
         self.safety.fault(Fault::SampleTimeout { ms })
@@ -459,7 +526,7 @@ impl Core {
     /// `link_healthy` is the shell's knowledge that samples arrive in time.
     pub fn arm(&mut self, link_healthy: bool, source: &str) -> Result<Option<Transition>, String> {
         let check = ArmCheck {
-            link_healthy: link_healthy && self.info.is_some() && self.last_seq.is_some(),
+            link_healthy: link_healthy && self.info.is_some() && self.seq.last().is_some(),
             in_envelope: self.last_theta.abs() <= self.envelope_rad,
             estimator_ok: self.fl.ekf.health().is_ok(),
             device_ok: true,
@@ -481,7 +548,7 @@ impl Core {
         self.cmd_seq = self.cmd_seq.wrapping_add(1);
         self.last_u = Input::zeros();
         self.applied[0] = Input::zeros();
-        VoltageCommand::from_volts(self.cmd_seq, self.last_seq.unwrap_or(0), 0.0, 0.0, false)
+        VoltageCommand::from_volts(self.cmd_seq, self.seq.last().unwrap_or(0), 0.0, 0.0, false)
     }
 }
 

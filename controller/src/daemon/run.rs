@@ -13,13 +13,13 @@ use aero_bridge::mav::{
     VehicleState,
 };
 use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, mem_pair};
-use aero_bridge::rig::proto::{DeviceInfo, Fault, Hello, Message, SensorSample};
+use aero_bridge::rig::proto::{DeviceInfo, Hello, Message};
 use anyhow::Context;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
 
 use super::config::DaemonConfig;
-use super::core::{AUTO_ARM_AFTER_SAMPLES, Core, LoopRow, Skip};
+use super::core::{Core, Handled, LoopRow, SampleOutput};
 use super::latency::{LatencyStats, Percentiles};
 use super::params;
 use super::recorder::{Record, Recorder};
@@ -297,9 +297,6 @@ struct Daemon {
     turnaround: LatencyStats,
     transitions: u32,
     reconnects: u32,
-    /// Samples since the last device info.
-    session_samples: u64,
-    auto_arm: bool,
     snapshot: Telemetry,
     started: Instant,
     recorder: Option<Recorder>,
@@ -336,11 +333,13 @@ impl Daemon {
             cfg.safety.pitch_envelope_deg,
         );
         core.set_link_timing(cfg.link.timing());
+        if opts.arm {
+            core.arm_when_streaming();
+        }
         Ok(Daemon {
             supervisor: LinkSupervisor::new(&cfg.link),
             saver,
             duration_s: opts.duration_s,
-            auto_arm: opts.arm,
             core,
             source,
             link: None,
@@ -349,7 +348,6 @@ impl Daemon {
             turnaround: LatencyStats::default(),
             transitions: 0,
             reconnects: 0,
-            session_samples: 0,
             snapshot: Telemetry::default(),
             started: Instant::now(),
             recorder,
@@ -398,34 +396,27 @@ impl Daemon {
 
     async fn on_message(&mut self, msg: Message) -> Flow {
         let now = Instant::now();
-        match msg {
-            Message::Sample(s) => return self.on_sample(&s, now).await,
-            Message::Info(info) => self.on_info(info, now),
-            Message::Fault(f) => self.on_fault(f),
-            Message::Hello(_) | Message::Command(_) | Message::Heartbeat(_) => {}
+        match self.core.on_message(&msg) {
+            Handled::Sample(out) => return self.on_sample(out, now).await,
+            Handled::Resend(c) => {
+                // Our answer was lost and the device asks again.
+                if let Some(link) = self.link.as_mut() {
+                    let _ = link.send(&Message::Command(c)).await;
+                }
+                self.supervisor.on_sample(now);
+            }
+            Handled::Info { info, transition } => self.on_info(info, transition, now),
+            Handled::Fault(Ok(t)) => self.note(t),
+            Handled::Fault(Err(benign)) => self.event(Event::Info(benign)),
+            Handled::Skipped(_) | Handled::Ignored => {}
         }
         Flow::Go
     }
 
-    /// The per-sample path: estimate, control, answer — then the hand-offs.
-    async fn on_sample(&mut self, s: &SensorSample, now: Instant) -> Flow {
-        if self.supervisor.in_handshake() && self.core.device_info().is_none() {
-            return Flow::Go;
-        }
+    /// The per-sample path: answer, then the hand-offs.
+    async fn on_sample(&mut self, out: SampleOutput, now: Instant) -> Flow {
         let Some(link) = self.link.as_mut() else {
             return Flow::Go;
-        };
-        let out = match self.core.on_sample(s) {
-            Ok(out) => out,
-            Err(Skip::Duplicate) => {
-                // Our answer was lost and the device asks again.
-                if let Some(c) = self.core.last_command() {
-                    let _ = link.send(&Message::Command(c)).await;
-                }
-                self.supervisor.on_sample(now);
-                return Flow::Go;
-            }
-            Err(_) => return Flow::Go,
         };
         let computed = Instant::now();
         let sent = link.send(&Message::Command(out.command)).await;
@@ -434,18 +425,15 @@ impl Daemon {
         self.compute.record(computed - now);
         self.turnaround.record(done - now);
         self.supervisor.on_sample(now);
-        self.session_samples += 1;
         self.note(out.transition);
         if let Err(e) = sent {
             let t = self.core.on_link_lost(e.to_string());
             self.note(t);
         }
-        if self.auto_arm && self.session_samples >= AUTO_ARM_AFTER_SAMPLES {
-            self.auto_arm = false;
-            match self.core.arm(true, "--arm") {
-                Ok(t) => self.note(t),
-                Err(why) => self.event(Event::Warn(why)),
-            }
+        match self.core.auto_arm(true, "--arm") {
+            Some(Ok(t)) => self.note(t),
+            Some(Err(why)) => self.event(Event::Warn(why)),
+            None => {}
         }
         if let Some(r) = self.recorder.as_mut() {
             r.push(Record {
@@ -464,7 +452,7 @@ impl Daemon {
         Flow::Go
     }
 
-    fn on_info(&mut self, info: DeviceInfo, now: Instant) {
+    fn on_info(&mut self, info: DeviceInfo, transition: Option<Transition>, now: Instant) {
         self.event(Event::Info(format!(
             "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
             info.device_id,
@@ -473,17 +461,8 @@ impl Daemon {
             info.yaw_counts_per_rev,
             info.sample_rate_hz
         )));
-        let t = self.core.on_device_info(info);
-        self.note(t);
+        self.note(transition);
         self.supervisor.on_info(now);
-        self.session_samples = 0;
-    }
-
-    fn on_fault(&mut self, f: Fault) {
-        match self.core.on_fault_message(&f) {
-            Ok(t) => self.note(t),
-            Err(benign) => self.event(Event::Info(benign)),
-        }
     }
 
     /// The open link failed: fail safe (if there was a rig to fail safe from), close

@@ -81,7 +81,6 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
             File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?,
         );
         scenario::write_csv(&rows, &mut w)
-            .and_then(|_| w.flush())
             .with_context(|| format!("cannot write {}", csv.display()))?;
         let png = dir.join(format!("case{n}.png"));
         figure::draw_case(
