@@ -111,6 +111,14 @@ pub struct IdMonitor {
     /// The latest measured angles and reference, `[θ, ψ]` (see [`IdMonitor::observe`]).
     y: [f64; 2],
     r: [f64; 2],
+    tracking: Tracking,
+}
+
+/// The tracking-consistency measure: RMS of the low-passed `y − ref` over the
+/// reference's standard deviation, per axis (see the module docs).
+#[derive(Clone, Debug, Default)]
+pub struct Tracking {
+    started: bool,
     /// Low-passed `y` and `r`.
     y_lp: [f64; 2],
     r_lp: [f64; 2],
@@ -118,6 +126,41 @@ pub struct IdMonitor {
     track_sq: [f64; 2],
     mean_r: [f64; 2],
     var_r: [f64; 2],
+}
+
+impl Tracking {
+    /// One sample `dt` after the last: measured angles `y`, reference `r`.
+    pub fn step(&mut self, dt: f64, y: [f64; 2], r: [f64; 2]) {
+        if !std::mem::replace(&mut self.started, true) {
+            self.y_lp = y;
+            self.r_lp = r;
+            self.mean_r = r;
+        }
+        let lp = (dt / TRACKING_LP_S).min(1.0);
+        let at = (dt / TRACKING_TAU_S).min(1.0);
+        let a = (dt / EXCITATION_TAU_S).min(1.0);
+        for i in 0..2 {
+            self.y_lp[i] += lp * (y[i] - self.y_lp[i]);
+            self.r_lp[i] += lp * (r[i] - self.r_lp[i]);
+            let e = self.y_lp[i] - self.r_lp[i];
+            self.track_sq[i] += at * (e * e - self.track_sq[i]);
+            let d = r[i] - self.mean_r[i];
+            self.mean_r[i] += a * d;
+            self.var_r[i] = (1.0 - a) * (self.var_r[i] + a * d * d);
+        }
+    }
+
+    /// Per axis; infinite for a reference that does not move.
+    pub fn ratio(&self) -> [f64; 2] {
+        std::array::from_fn(|i| {
+            let sd = self.var_r[i].sqrt();
+            if sd > 0.0 {
+                self.track_sq[i].sqrt() / sd
+            } else {
+                f64::INFINITY
+            }
+        })
+    }
 }
 
 impl Default for IdMonitor {
@@ -136,11 +179,7 @@ impl Default for IdMonitor {
             identified_at: None,
             y: [0.0; 2],
             r: [0.0; 2],
-            y_lp: [0.0; 2],
-            r_lp: [0.0; 2],
-            track_sq: [0.0; 2],
-            mean_r: [0.0; 2],
-            var_r: [0.0; 2],
+            tracking: Tracking::default(),
         }
     }
 }
@@ -163,11 +202,6 @@ impl IdMonitor {
     /// The measured angles `y` and the reference `r` of this sample, `[θ, ψ]`; used
     /// by the next [`IdMonitor::step`].
     pub fn observe(&mut self, y: [f64; 2], r: [f64; 2]) {
-        if self.t == 0.0 {
-            self.y_lp = y;
-            self.r_lp = r;
-            self.mean_r = r;
-        }
         self.y = y;
         self.r = r;
     }
@@ -175,14 +209,7 @@ impl IdMonitor {
     /// RMS tracking error over the reference's standard deviation, per axis
     /// (infinite for a reference that does not move).
     pub fn tracking_ratio(&self) -> [f64; 2] {
-        std::array::from_fn(|i| {
-            let sd = self.var_r[i].sqrt();
-            if sd > 0.0 {
-                self.track_sq[i].sqrt() / sd
-            } else {
-                f64::INFINITY
-            }
-        })
+        self.tracking.ratio()
     }
 
     /// One prediction step of `dt` with the applied voltage `u`; `gains` are the
@@ -200,17 +227,7 @@ impl IdMonitor {
             *var = (1.0 - a) * (*var + a * d * d);
         }
         let excited = self.var_u.iter().all(|v| *v >= MIN_EXCITATION_V.powi(2));
-        let lp = (dt / TRACKING_LP_S).min(1.0);
-        let at = (dt / TRACKING_TAU_S).min(1.0);
-        for i in 0..2 {
-            self.y_lp[i] += lp * (self.y[i] - self.y_lp[i]);
-            self.r_lp[i] += lp * (self.r[i] - self.r_lp[i]);
-            let e = self.y_lp[i] - self.r_lp[i];
-            self.track_sq[i] += at * (e * e - self.track_sq[i]);
-            let d = self.r[i] - self.mean_r[i];
-            self.mean_r[i] += a * d;
-            self.var_r[i] = (1.0 - a) * (self.var_r[i] + a * d * d);
-        }
+        self.tracking.step(dt, self.y, self.r);
         let ratio = self.tracking_ratio();
         let consistent = ratio.iter().all(|r| *r <= MAX_TRACKING_RATIO);
         let inconsistent = ratio.iter().any(|r| !(*r <= LOST_TRACKING_RATIO));

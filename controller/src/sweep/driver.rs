@@ -9,6 +9,7 @@ use super::draw::{self, Draw};
 use super::spread::{Spread, SpreadError};
 use super::stats::{PRECISION_TOLERANCE, RunResult};
 use crate::ekf::Identify;
+use crate::monitor::Tracking;
 use crate::scenario::{self, ScenarioConfig};
 
 /// What a sweep runs.
@@ -107,7 +108,10 @@ pub fn evaluate(cfg: &ScenarioConfig, index: u64, rejected: u32) -> RunResult {
     };
     let dt = cfg.rig.period_s();
     let mut last_outside: Option<f64> = None;
+    // The monitor's tracking measure, recomputed from the rows for runs.csv.
+    let mut tracking = Tracking::default();
     let sink = |r: &scenario::Row| {
+        tracking.step(dt, r.y, [r.theta_ref, r.psi_ref]);
         let est = [r.kpp_hat, r.kyy_hat, r.kpy_hat, r.kyp_hat];
         if !(worst(est, ident) <= PRECISION_TOLERANCE) {
             last_outside = Some(r.t + dt);
@@ -142,6 +146,7 @@ pub fn evaluate(cfg: &ScenarioConfig, index: u64, rejected: u32) -> RunResult {
         gain_error: f64::NAN,
         gain_error_truth: f64::NAN,
         settle_s: None,
+        tracking_ratio: f64::NAN,
         rms_pitch_rad: f64::NAN,
         rms_yaw_rad: f64::NAN,
         id_state: Default::default(),
@@ -168,6 +173,7 @@ pub fn evaluate(cfg: &ScenarioConfig, index: u64, rejected: u32) -> RunResult {
         Some(t) if t < cfg.duration_s => Some(t),
         Some(_) => None,
     };
+    result.tracking_ratio = tracking.ratio().into_iter().fold(0.0, f64::max);
     result.rms_pitch_rad = m.rms_pitch_rad;
     result.rms_yaw_rad = m.rms_yaw_rad;
     result.id_state = m.id_state;

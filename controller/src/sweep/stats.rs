@@ -46,6 +46,8 @@ pub struct RunResult {
     /// First time after which every identified gain stays within 2 % of its
     /// identifiable value; empty if never.
     pub settle_s: Option<f64>,
+    /// The monitor's tracking ratio at the end, worse axis (see `monitor`).
+    pub tracking_ratio: f64,
     pub rms_pitch_rad: f64,
     pub rms_yaw_rad: f64,
     pub id_state: IdState,
