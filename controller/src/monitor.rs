@@ -57,9 +57,9 @@ pub const LOW_EXCITATION_S: f64 = 5.0;
 pub const TRACKING_LP_S: f64 = 0.5;
 /// Largest RMS tracking error, as a fraction of the reference's standard deviation,
 /// with which a still estimate counts as *identified* (each axis).
-pub const MAX_TRACKING_RATIO: f64 = 0.01;
+pub const MAX_TRACKING_RATIO: f64 = 0.006;
 /// An *identified* verdict whose tracking ratio exceeds this is *lost*.
-pub const LOST_TRACKING_RATIO: f64 = 0.05;
+pub const LOST_TRACKING_RATIO: f64 = 0.01;
 /// Time constant of the window the RMS tracking error is taken over (s): short,
 /// because the law's slow closed-loop pole (≈ 4 s with the paper's k₁, k₂) keeps
 /// an old transient in any long window after the gains are right.
