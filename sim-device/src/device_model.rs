@@ -7,7 +7,7 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use aero_bridge::rig::link::FaultPlan;
+use aero_bridge::rig::link::{FaultPlan, LockstepDevice};
 use aero_bridge::rig::proto::{
     DeviceInfo, Fault, FaultCode, Heartbeat, Hello, Message, PROTOCOL_VERSION, SensorSample,
     Status, VoltageCommand,
@@ -273,7 +273,13 @@ impl DeviceModel {
     /// the device sends its latest one again at once (where over a wire it would after
     /// its watchdog), so the host answers it as a duplicate.
     pub fn exchange(&mut self, msg: Message, out: &mut Vec<Message>) {
-        self.on_received(msg, Duration::ZERO, 0);
+        self.exchange_at(msg, Duration::ZERO, out);
+    }
+
+    /// [`DeviceModel::exchange`] at host time `now` (the wall-clock length of a lockstep
+    /// stall counts from it).
+    pub fn exchange_at(&mut self, msg: Message, now: Duration, out: &mut Vec<Message>) {
+        self.on_received(msg, now, 0);
         let before = out.len();
         self.drain_into(out);
         if !matches!(msg, Message::Command(_)) {
@@ -289,7 +295,7 @@ impl DeviceModel {
             {
                 break;
             }
-            self.resend(Duration::ZERO);
+            self.resend(now);
             self.drain_into(out);
         }
     }
@@ -631,6 +637,27 @@ impl DeviceModel {
             };
             self.emit(Message::Sample(sample), now);
         }
+    }
+}
+
+/// `aero run`'s built-in rig: this model in lockstep behind a
+/// [`PacedPort`](aero_bridge::rig::link::PacedPort) on the host's clock.
+impl LockstepDevice for DeviceModel {
+    fn exchange(&mut self, msg: Message, now: Duration, out: &mut Vec<Message>) {
+        self.exchange_at(msg, now, out);
+    }
+
+    fn resend_deadline(&self) -> Option<Duration> {
+        DeviceModel::resend_deadline(self)
+    }
+
+    fn resend(&mut self, now: Duration, out: &mut Vec<Message>) {
+        DeviceModel::resend(self, now);
+        self.drain_into(out);
+    }
+
+    fn period(&self) -> Duration {
+        self.cfg.period()
     }
 }
 

@@ -2,6 +2,7 @@
 //! errors that name the key and its allowed range.
 
 use aero_bridge::mav;
+use aero_bridge::rig::link::LinkUri;
 use aero_bridge::rig::link::spi::port::PortConfig;
 use aero_bridge::rig::quanser::QuanserConfig;
 use aero_sim_device::{RigConfig, RigParams};
@@ -113,16 +114,28 @@ pub fn spi_default_reference() -> ReferencePair {
 }
 
 impl LinkConfig {
-    /// The default [`LinkConfig::command_delay_samples`]: free-running device.
+    /// The default [`LinkConfig::command_delay_samples`] of a link to a rig with a clock
+    /// of its own (a free-running device, the SPI bus).
     pub const DEFAULT_COMMAND_DELAY_SAMPLES: usize = 1;
+
+    /// [`LinkConfig::command_delay_samples`] unless set: none for the built-in rig,
+    /// which steps in lockstep with our commands, else
+    /// [`LinkConfig::DEFAULT_COMMAND_DELAY_SAMPLES`].
+    pub fn command_delay_samples(&self) -> usize {
+        self.command_delay_samples.unwrap_or_else(|| {
+            if matches!(self.uri.parse(), Ok(LinkUri::Sim)) {
+                0
+            } else {
+                Self::DEFAULT_COMMAND_DELAY_SAMPLES
+            }
+        })
+    }
 
     /// What the estimator needs to know of this link's timing.
     pub fn timing(&self) -> LinkTiming {
         LinkTiming {
             sample_timeout_s: self.sample_timeout_ms / 1000.0,
-            command_delay_samples: self
-                .command_delay_samples
-                .unwrap_or(Self::DEFAULT_COMMAND_DELAY_SAMPLES),
+            command_delay_samples: self.command_delay_samples(),
         }
     }
 }

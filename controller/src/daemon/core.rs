@@ -789,13 +789,24 @@ mod tests {
     }
 
     #[test]
-    fn link_config_defaults_to_one_sample_of_delay() {
+    fn link_config_delay_is_none_on_the_built_in_rig_and_one_elsewhere() {
         use crate::daemon::config::DaemonConfig;
         let cfg = DaemonConfig::default();
-        assert_eq!(cfg.link.timing().command_delay_samples, 1);
+        // The built-in rig steps in lockstep with our commands.
+        assert_eq!(cfg.link.timing().command_delay_samples, 0);
         assert_eq!(cfg.link.timing().sample_timeout_s, 0.02);
+        for uri in [
+            "serial:/dev/ttyUSB0",
+            "udp:127.0.0.1:9000",
+            "spi-sim:/tmp/panel",
+        ] {
+            let cfg = cfg
+                .overlay_toml(&format!("[link]\nuri = \"{uri}\"\n"))
+                .unwrap();
+            assert_eq!(cfg.link.timing().command_delay_samples, 1, "{uri}");
+        }
         let cfg = cfg
-            .overlay_toml("[link]\ncommand_delay_samples = 0\n")
+            .overlay_toml("[link]\nuri = \"udp:127.0.0.1:9000\"\ncommand_delay_samples = 0\n")
             .unwrap();
         assert_eq!(cfg.link.timing().command_delay_samples, 0);
         let err = cfg

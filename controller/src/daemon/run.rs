@@ -12,8 +12,9 @@ use aero_bridge::mav::{
     self, DaemonEnd, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry,
     VehicleState,
 };
-use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, mem_pair};
+use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, PacedPort};
 use aero_bridge::rig::proto::{DeviceInfo, Hello, Message};
+use aero_sim_device::DeviceModel;
 use anyhow::Context;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
@@ -72,6 +73,9 @@ pub struct RunSummary {
     pub link_framing_errors: u64,
     pub link_seq_gaps: u64,
     pub link_out_of_order: u64,
+    /// The built-in rig: how far, in all, the simulation fell behind the wall clock
+    /// when the machine could not keep its pace (ms; see `rig::link::paced`).
+    pub sim_behind_ms: f64,
     pub records_written: u64,
     pub records_dropped: u64,
     pub last_fault: Option<String>,
@@ -110,6 +114,13 @@ impl std::fmt::Display for RunSummary {
             self.link_seq_gaps,
             self.link_out_of_order
         )?;
+        if self.sim_behind_ms > 0.0 {
+            write!(
+                f,
+                "\n  built-in rig: {:.1} ms behind the wall clock (the machine was busy)",
+                self.sim_behind_ms
+            )?;
+        }
         if self.records_written + self.records_dropped > 0 {
             write!(
                 f,
@@ -169,27 +180,18 @@ pub async fn run(
     if !matches!(uri, LinkUri::Sim) {
         return run_on(opts, RigSource::Uri(uri), shutdown).await;
     }
-    // The built-in simulated rig runs on the aux runtime, on the device end of a
-    // channel pair.
-    let (host, device) = mem_pair();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let sim = opts.aux.spawn(aero_sim_device::device::serve(
-        opts.config.rig,
-        device,
-        async {
-            let _ = stop_rx.await;
-        },
-    ));
+    // The built-in simulated rig: the device model in lockstep in the loop's own
+    // thread, paced to the wall clock (see `aero_bridge::rig::link::paced`).
+    let mut rig = opts.config.rig;
+    rig.device.lockstep = true;
+    let device = DeviceModel::new(rig).context("the built-in rig ([rig])")?;
     let (tx, links) = mpsc::unbounded_channel();
-    let _ = tx.send(host);
+    let _ = tx.send(Link::from_port(PacedPort::new(device)));
     let source = RigSource::Links {
         links,
         fatal_on_loss: true,
     };
-    let summary = run_on(opts, source, shutdown).await;
-    let _ = stop_tx.send(());
-    let _ = tokio::time::timeout(Duration::from_secs(2), sim).await;
-    summary
+    run_on(opts, source, shutdown).await
 }
 
 /// Runs the daemon on links from `source` (see [`run`]).
@@ -674,6 +676,7 @@ impl Daemon {
             link_framing_errors: totals.framing_errors,
             link_seq_gaps: totals.seq_gaps,
             link_out_of_order: totals.out_of_order,
+            sim_behind_ms: totals.paced_behind_us as f64 / 1000.0,
             records_written,
             records_dropped,
             last_fault: core.safety().last_fault().map(|f| f.to_string()),

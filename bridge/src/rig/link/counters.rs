@@ -92,6 +92,9 @@ counters! {
     fault_rx_dropped,
     /// Received units that fault injection damaged before decoding.
     fault_rx_damaged,
+    /// The built-in rig ([`PacedPort`](super::paced::PacedPort)): microseconds its
+    /// schedule was given up by, in all, when the loop fell too far behind it.
+    paced_behind_us,
 }
 
 /// A handle on a link's counters that another task can keep and read (cheap to clone).

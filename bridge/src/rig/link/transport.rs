@@ -21,6 +21,9 @@ pub enum TransportKind {
     Udp,
     /// In-memory channels: datagrams, like UDP.
     Mem,
+    /// A device model in the host's own process, in lockstep on the host's clock
+    /// ([`PacedPort`](super::paced::PacedPort)): no units at all.
+    InProcess,
     /// A Quanser Aero's SPI panel (spidev or simulated) behind the host-clocked port:
     /// one transaction per tick, not a carrier of our frames.
     Spi,
