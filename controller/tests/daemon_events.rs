@@ -41,6 +41,7 @@ fn start(arm: bool) -> Daemon {
         status_line: false,
         aux: tokio::runtime::Handle::current(),
         realtime: Default::default(),
+        json_events: false,
     };
     let source = RigSource::Links {
         links: rx,

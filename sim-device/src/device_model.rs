@@ -30,7 +30,7 @@ pub const HEARTBEAT_HZ: f64 = 10.0;
 
 /// What the device did, for the log and for tests. Counters are totals over the run
 /// (reboots included).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct DeviceSummary {
     /// Frames received, good or bad.
     pub frames_in: u64,

@@ -53,6 +53,9 @@ struct Cli {
     /// Advance one period per command instead of running on a clock.
     #[arg(long)]
     lockstep: bool,
+    /// Print the exit summary as one JSON object (the last line on stdout).
+    #[arg(long)]
+    json: bool,
     /// Sample rate (Hz) [default 1000].
     #[arg(long, value_name = "HZ")]
     rate: Option<f64>,
@@ -406,7 +409,11 @@ async fn run(cli: Cli) -> Result<()> {
         out.flush()?;
     }
     let summary = serve(cfg, wire, shutdown_signal()).await?;
-    println!("aero-sim-device: {summary}");
+    if cli.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!("aero-sim-device: {summary}");
+    }
     Ok(())
 }
 

@@ -313,7 +313,9 @@ fn bad_flags_fail_with_a_reason() {
 /// blamed for the burst by the watchdog.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_descheduled_device_does_not_trip_its_watchdog_on_catching_up() {
-    let mut dev = Device::spawn(&["--link", UDP]);
+    // A watchdog long enough that the host's own hiccups on a loaded machine cannot
+    // trip it, and a stop much longer still.
+    let mut dev = Device::spawn(&["--link", UDP, "--watchdog-ms", "400"]);
     let mut host = Host::connect(&dev.uri()).await;
     host.hello().await;
     let pid = dev.child.id().to_string();
@@ -324,7 +326,7 @@ async fn a_descheduled_device_does_not_trip_its_watchdog_on_catching_up() {
                 .args(["-STOP", &pid])
                 .status();
             assert!(stop.unwrap().success());
-            tokio::time::sleep(std::time::Duration::from_millis(150)).await;
+            tokio::time::sleep(std::time::Duration::from_millis(1200)).await;
             let cont = std::process::Command::new("kill")
                 .args(["-CONT", &pid])
                 .status();

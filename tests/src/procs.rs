@@ -165,6 +165,27 @@ impl Proc {
         Proc::spawn("aero", &args)
     }
 
+    /// `aero run --json`: the events of `kind` (`"transition"`, `"device"`) printed so
+    /// far, in order.
+    pub fn events(&self, kind: &str) -> Vec<serde_json::Value> {
+        events(&self.stdout(), kind)
+    }
+
+    /// `aero run --json`: waits for the transition event into `state` (`"ARMED"`,
+    /// `"FAILSAFE"`, …) on stdout and returns it (with `from`, `reason`,
+    /// `device_time_s`); panics with both streams after `timeout`.
+    pub fn wait_transition(&self, state: &str, timeout: Duration) -> serde_json::Value {
+        let find = |out: &str| {
+            events(out, "transition")
+                .into_iter()
+                .find(|e| e["to"] == state)
+        };
+        self.wait_for(&format!("transition to {state}"), timeout, |out, _| {
+            find(out).is_some()
+        });
+        find(&self.stdout()).unwrap()
+    }
+
     /// The first line of stdout (where a device says it listens).
     pub fn first_line(&self, timeout: Duration) -> String {
         self.wait_for("first stdout line", timeout, |out, _| out.contains('\n'));
@@ -251,6 +272,22 @@ impl Exited {
                 )
             })
     }
+}
+
+/// The JSON event lines of `kind` in `stdout` (`aero run --json`).
+pub fn events(stdout: &str, kind: &str) -> Vec<serde_json::Value> {
+    stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|e| e["event"] == kind)
+        .collect()
+}
+
+/// The number at `key` of a JSON object (a run's summary); panics naming it if absent.
+pub fn json_f64(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no number {key} in {v}"))
 }
 
 /// A CSV file as a header and rows of numbers (empty or non-numeric cells → NaN).

@@ -3,19 +3,13 @@
 
 use std::time::Duration;
 
-use aero_tests::procs::{Proc, scratch};
+use aero_tests::procs::{Proc, json_f64, scratch};
 
 /// The device's truth differs from the design model; quantized, with motor lag.
 const CASE: &str = "[model]\nk_pp = 0.01144\nk_yy = 0.01144\n\
     [rig.truth]\nk_pp = 0.0137\nk_yy = 0.0125\n\
     [rig.effects]\nquantize = true\nmotor_lag_s = 0.019\n\
     [rig.device]\nseed = 3\n";
-
-fn json_f64(v: &serde_json::Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("no number {key} in {v}"))
-}
 
 #[test]
 fn the_built_in_rig_runs_aero_sims_loop_on_the_wall_clock() {
@@ -58,9 +52,7 @@ fn the_built_in_rig_runs_aero_sims_loop_on_the_wall_clock() {
 #[test]
 fn a_stalled_machine_slows_the_built_in_rig_without_failing_it_safe() {
     let daemon = Proc::aero_run("sim", &["--duration", "3"]);
-    daemon.wait_for("ARMED", Duration::from_secs(30), |_, err| {
-        err.contains("-> ARMED")
-    });
+    daemon.wait_transition("ARMED", Duration::from_secs(30));
     // The whole process stops for far longer than the 20 ms sample timeout, as on a
     // machine too busy to run it.
     daemon.signal("-STOP");

@@ -4,17 +4,11 @@
 
 use std::time::Duration;
 
-use aero_tests::procs::{Csv, Exited, Proc, free_udp_port, scratch};
+use aero_tests::procs::{Csv, Exited, Proc, events, free_udp_port, json_f64, scratch};
 
 const TRUE_KPP: f64 = 0.0137;
 const TRUE_KYY: f64 = 0.0125;
 const SECONDS: f64 = 40.0;
-
-fn json_f64(v: &serde_json::Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("no number {key} in {v}"))
-}
 
 /// The case both sides run: the device's truth differs from the daemon's design
 /// model (Table 1, 0.01144); the device quantizes like the real rig and has the
@@ -128,14 +122,16 @@ fn lockstep_over_udp_identifies_the_device_gains() {
     identify_and_compare("udp", &["--link", "udp:127.0.0.1:0"], str::to_string);
 }
 
-fn count(haystack: &str, needle: &str) -> usize {
-    haystack.matches(needle).count()
+fn wait_armed(daemon: &Proc) {
+    daemon.wait_transition("ARMED", Duration::from_secs(30));
 }
 
-fn wait_armed(daemon: &Proc) {
-    daemon.wait_for("ARMED", Duration::from_secs(30), |_, err| {
-        err.contains("-> ARMED")
-    });
+/// How many times the run's JSON events went into `state`.
+fn entered(stdout: &str, state: &str) -> usize {
+    events(stdout, "transition")
+        .iter()
+        .filter(|e| e["to"] == state)
+        .count()
 }
 
 #[test]
@@ -146,17 +142,14 @@ fn a_killed_device_means_failsafe_and_a_restarted_one_is_rejoined_disarmed() {
     device.first_line(Duration::from_secs(20));
     let daemon = Proc::aero_run(&uri, &[]);
     wait_armed(&daemon);
-    assert_eq!(count(&daemon.stderr(), "rig: device"), 1);
+    assert_eq!(daemon.events("device").len(), 1);
 
     device.signal("-KILL");
     drop(device);
-    daemon.wait_for("FAILSAFE", Duration::from_secs(10), |_, err| {
-        err.contains("-> FAILSAFE")
-    });
-    let log = daemon.stderr();
-    let line = log.lines().find(|l| l.contains("-> FAILSAFE")).unwrap();
-    // One of two reasons, and a timeout must say how long it waited: a line that does
-    // not parse fails the test rather than skipping the check.
+    let failsafe = daemon.wait_transition("FAILSAFE", Duration::from_secs(10));
+    let line = failsafe["reason"].as_str().unwrap_or_default();
+    // One of two reasons, and a timeout must say how long it waited: a reason that
+    // does not parse fails the test rather than skipping the check.
     match line.split_once("no sensor sample for ") {
         Some((_, rest)) => {
             let ms: f64 = rest
@@ -175,8 +168,8 @@ fn a_killed_device_means_failsafe_and_a_restarted_one_is_rejoined_disarmed() {
     // The same address again: the daemon must find it and redo the handshake.
     let device = Proc::spawn("aero-sim-device", &["--link", &uri]);
     device.first_line(Duration::from_secs(20));
-    daemon.wait_for("second handshake", Duration::from_secs(20), |_, err| {
-        count(err, "rig: device") >= 2
+    daemon.wait_for("second handshake", Duration::from_secs(20), |out, _| {
+        events(out, "device").len() >= 2
     });
     std::thread::sleep(Duration::from_millis(500));
     let run: Exited = daemon.terminate(Duration::from_secs(20));
@@ -186,7 +179,7 @@ fn a_killed_device_means_failsafe_and_a_restarted_one_is_rejoined_disarmed() {
         summary["state"], "FAILSAFE",
         "re-armed by itself? {summary}"
     );
-    assert_eq!(count(&run.stderr, "-> ARMED"), 1, "{}", run.stderr);
+    assert_eq!(entered(&run.stdout, "ARMED"), 1, "{}", run.stdout);
     drop(device);
 }
 
@@ -201,6 +194,7 @@ fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
             "2.0",
             "--stall-for",
             "0.5",
+            "--json",
         ],
     );
     let uri = device.first_line(Duration::from_secs(20));
@@ -210,31 +204,26 @@ fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
     std::fs::write(&cfg, "[link]\nsample_timeout_ms = 250.0\n").unwrap();
     let daemon = Proc::aero_run(&uri, &["--config", cfg.to_str().unwrap()]);
     wait_armed(&daemon);
-    daemon.wait_for("FAILSAFE", Duration::from_secs(20), |_, err| {
-        err.contains("-> FAILSAFE")
-    });
+    let failsafe = daemon.wait_transition("FAILSAFE", Duration::from_secs(20));
     // Let the stall end and samples (with the watchdog bit) flow again.
     std::thread::sleep(Duration::from_millis(1000));
     let run = daemon.terminate(Duration::from_secs(20));
     let dev = device.terminate(Duration::from_secs(20));
     assert!(run.success && dev.success, "{}\n{}", run.stderr, dev.stderr);
-    let line = run
-        .stderr
-        .lines()
-        .find(|l| l.contains("-> FAILSAFE"))
-        .unwrap()
-        .to_string();
     // The daemon's sample timeout: the device's watchdog fault is dropped by the
     // stall with everything else it sends.
-    assert!(line.contains("no sensor sample"), "{line}");
-    let trips: u64 = dev
-        .stdout
-        .split("watchdog_trips=")
-        .nth(1)
-        .and_then(|r| r.split(|c: char| !c.is_ascii_digit()).next())
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("no watchdog_trips in {}", dev.stdout));
-    assert!(trips >= 1, "device watchdog did not trip: {}", dev.stdout);
+    assert!(
+        failsafe["reason"]
+            .as_str()
+            .unwrap_or_default()
+            .contains("no sensor sample"),
+        "{failsafe}"
+    );
+    // Not long before the stall began at 2 s of the device's time (the daemon's
+    // clock starts at its first sample, a little later).
+    assert!(json_f64(&failsafe, "device_time_s") >= 1.5, "{failsafe}");
+    let trips = json_f64(&dev.json(), "watchdog_trips");
+    assert!(trips >= 1.0, "device watchdog did not trip: {}", dev.stdout);
     assert_eq!(run.json()["state"], "FAILSAFE");
 }
 
@@ -339,32 +328,32 @@ fn dropped_and_corrupted_frames_are_counted_and_survived() {
 fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
     let device = Proc::spawn(
         "aero-sim-device",
-        &["--link", "udp:127.0.0.1:0", "--reboot-at", "2.0"],
+        &["--link", "udp:127.0.0.1:0", "--reboot-at", "2.0", "--json"],
     );
     let uri = device.first_line(Duration::from_secs(20));
-    // Only the 500 ms stall may trip the daemon, not a loaded machine's hiccup.
-    let dir = scratch("stall");
+    // Only the reboot may trip the daemon, not a loaded machine's hiccup.
+    let dir = scratch("reboot");
     let cfg = dir.join("run.toml");
     std::fs::write(&cfg, "[link]\nsample_timeout_ms = 250.0\n").unwrap();
     let daemon = Proc::aero_run(&uri, &["--config", cfg.to_str().unwrap()]);
     wait_armed(&daemon);
-    daemon.wait_for("FAILSAFE", Duration::from_secs(20), |_, err| {
-        err.contains("-> FAILSAFE")
-    });
+    let failsafe = daemon.wait_transition("FAILSAFE", Duration::from_secs(20));
+    // Not long before the reboot at 2 s of the device's time.
+    assert!(json_f64(&failsafe, "device_time_s") >= 1.5, "{failsafe}");
     // The rebooted device streams again only after a new Hello: the daemon's.
-    daemon.wait_for("second handshake", Duration::from_secs(20), |_, err| {
-        count(err, "rig: device") >= 2
+    daemon.wait_for("second handshake", Duration::from_secs(20), |out, _| {
+        events(out, "device").len() >= 2
     });
     let run = daemon.terminate(Duration::from_secs(20));
     let dev = device.terminate(Duration::from_secs(20));
     assert!(run.success && dev.success, "{}\n{}", run.stderr, dev.stderr);
-    assert!(dev.stdout.contains("reboots=1"), "{}", dev.stdout);
+    assert_eq!(dev.json()["reboots"], 1, "{}", dev.stdout);
     let summary = run.json();
     assert_eq!(
         summary["state"], "FAILSAFE",
         "re-armed after a reboot? {summary}"
     );
-    assert_eq!(count(&run.stderr, "-> ARMED"), 1, "{}", run.stderr);
+    assert_eq!(entered(&run.stdout, "ARMED"), 1, "{}", run.stdout);
 }
 
 #[test]
@@ -379,7 +368,7 @@ fn a_device_that_comes_up_after_the_daemon_is_found_and_armed() {
     wait_armed(&daemon);
     let run = daemon.terminate(Duration::from_secs(20));
     assert!(run.success, "{}", run.stderr);
-    assert_eq!(count(&run.stderr, "rig: device"), 1, "{}", run.stderr);
-    assert!(!run.stderr.contains("-> FAILSAFE"), "{}", run.stderr);
+    assert_eq!(events(&run.stdout, "device").len(), 1, "{}", run.stdout);
+    assert_eq!(entered(&run.stdout, "FAILSAFE"), 0, "{}", run.stdout);
     drop(device);
 }

@@ -48,6 +48,9 @@ pub struct RunOptions {
     pub aux: tokio::runtime::Handle,
     /// What real-time scheduling the caller got for this thread (shown and summarised).
     pub realtime: super::realtime::RealtimeReport,
+    /// Also print each transition as a JSON line on stdout (`--json`), so that a
+    /// script can follow the run without reading its log.
+    pub json_events: bool,
 }
 
 /// What the run did, printed on exit.
@@ -156,6 +159,30 @@ fn vehicle_state(s: SafetyState) -> VehicleState {
 enum Event {
     Info(String),
     Warn(String),
+    /// A change of safety state, at this device time (s).
+    Transition(Transition, f64),
+    /// A handshake: the device described itself.
+    Device(DeviceInfo),
+}
+
+/// `aero run --json`: a handshake as one line on stdout.
+#[derive(serde::Serialize)]
+struct DeviceEvent {
+    event: &'static str,
+    device_id: u32,
+    protocol: u8,
+    counts_per_rev: [u32; 2],
+    rate_hz: u32,
+}
+
+/// `aero run --json`: a transition as one line on stdout, before the exit summary.
+#[derive(serde::Serialize)]
+struct TransitionEvent<'a> {
+    event: &'static str,
+    from: String,
+    to: String,
+    reason: &'a str,
+    device_time_s: f64,
 }
 
 /// Where the daemon's links come from.
@@ -230,11 +257,53 @@ pub async fn run_on(
 
     // Transitions are logged by their own task: the loop never writes to a terminal.
     let (events, mut events_rx) = mpsc::channel::<Event>(64);
+    let json_events = opts.json_events;
     let logger = opts.aux.spawn(async move {
         while let Some(e) = events_rx.recv().await {
             match e {
                 Event::Info(line) => tracing::info!("{line}"),
                 Event::Warn(line) => tracing::warn!("{line}"),
+                Event::Device(info) => {
+                    tracing::info!(
+                        "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
+                        info.device_id,
+                        info.version,
+                        info.pitch_counts_per_rev,
+                        info.yaw_counts_per_rev,
+                        info.sample_rate_hz
+                    );
+                    if json_events {
+                        let e = DeviceEvent {
+                            event: "device",
+                            device_id: info.device_id,
+                            protocol: info.version,
+                            counts_per_rev: [info.pitch_counts_per_rev, info.yaw_counts_per_rev],
+                            rate_hz: info.sample_rate_hz.into(),
+                        };
+                        if let Ok(line) = serde_json::to_string(&e) {
+                            println!("{line}");
+                        }
+                    }
+                }
+                Event::Transition(t, device_time_s) => {
+                    if t.to == SafetyState::Failsafe {
+                        tracing::warn!("{t}");
+                    } else {
+                        tracing::info!("{t}");
+                    }
+                    if json_events {
+                        let e = TransitionEvent {
+                            event: "transition",
+                            from: t.from.to_string(),
+                            to: t.to.to_string(),
+                            reason: &t.reason,
+                            device_time_s,
+                        };
+                        if let Ok(line) = serde_json::to_string(&e) {
+                            println!("{line}");
+                        }
+                    }
+                }
             }
         }
     });
@@ -455,14 +524,7 @@ impl Daemon {
     }
 
     fn on_info(&mut self, info: DeviceInfo, transition: Option<Transition>, now: Instant) {
-        self.event(Event::Info(format!(
-            "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
-            info.device_id,
-            info.version,
-            info.pitch_counts_per_rev,
-            info.yaw_counts_per_rev,
-            info.sample_rate_hz
-        )));
+        self.event(Event::Device(info));
         self.note(transition);
         self.supervisor.on_info(now);
     }
@@ -603,16 +665,11 @@ impl Daemon {
             SafetyState::Failsafe => Severity::Critical,
             SafetyState::Armed | SafetyState::Disarmed => Severity::Info,
         };
-        let line = t.to_string();
         let _ = self
             .mav
             .status
-            .try_send(StatusText::new(severity, line.clone()));
-        self.event(if t.to == SafetyState::Failsafe {
-            Event::Warn(line)
-        } else {
-            Event::Info(line)
-        });
+            .try_send(StatusText::new(severity, t.to_string()));
+        self.event(Event::Transition(t, self.core.device_time_s()));
     }
 
     fn event(&self, e: Event) {

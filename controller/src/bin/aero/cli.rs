@@ -366,6 +366,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         duration_s: args.duration,
         record: args.record.clone(),
         status_line: !args.quiet && std::io::stderr().is_terminal(),
+        json_events: args.json,
     };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
