@@ -585,28 +585,17 @@ mod tests {
     #[test]
     fn overlay_errors_name_the_key() {
         let base = Case::Identified.preset();
-        let err = base
-            .overlay_toml("[rig.truth]\nkpp = 1.0\n")
-            .unwrap_err()
-            .to_string();
+        let error = |toml: &str| base.overlay_toml(toml).unwrap_err().to_string();
+        let err = error("[rig.truth]\nkpp = 1.0\n");
         assert!(err.contains("kpp"), "{err}");
-        let err = base
-            .overlay_toml("[rig.device]\nrate_hz = 0.5\n")
-            .unwrap_err()
-            .to_string();
+        let err = error("[rig.device]\nrate_hz = 0.5\n");
         assert!(
             err.contains("rig.device.rate_hz = 0.5") && err.contains("[1, 10000]"),
             "{err}"
         );
-        let err = base
-            .overlay_toml("[ekf]\nq_diag = [1.0]\n")
-            .unwrap_err()
-            .to_string();
+        let err = error("[ekf]\nq_diag = [1.0]\n");
         assert!(err.contains("q_diag"), "{err}");
-        let err = base
-            .overlay_toml("[rig.truth]\ni_p = -1.0\n")
-            .unwrap_err()
-            .to_string();
+        let err = error("[rig.truth]\ni_p = -1.0\n");
         assert!(err.contains("rig.truth.i_p = -1"), "{err}");
     }
 

@@ -52,22 +52,29 @@ fn warn_if_stale(built: SystemTime) {
 }
 
 fn newest(dir: &Path) -> Option<(PathBuf, SystemTime)> {
-    let mut best: Option<(PathBuf, SystemTime)> = None;
+    files_under(dir)
+        .into_iter()
+        .filter(|p| p.extension().is_some_and(|x| x == "rs"))
+        .filter_map(|p| Some((p.metadata().and_then(|m| m.modified()).ok()?, p)))
+        .max()
+        .map(|(t, p)| (p, t))
+}
+
+/// Every file below `dir`, at any depth (none if it cannot be read).
+pub fn files_under(dir: &Path) -> Vec<PathBuf> {
+    let mut files = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
             let p = e.path();
             if p.is_dir() {
                 stack.push(p);
-            } else if p.extension().is_some_and(|x| x == "rs")
-                && let Ok(t) = e.metadata().and_then(|m| m.modified())
-                && best.as_ref().is_none_or(|b| t > b.1)
-            {
-                best = Some((p, t));
+            } else {
+                files.push(p);
             }
         }
     }
-    best
+    files
 }
 
 /// A fresh scratch directory for one test.

@@ -103,18 +103,9 @@ fn mavproxy_with_default_modules_fetches_the_whole_parameter_list() {
 }
 
 fn find(dir: &std::path::Path, name: &str) -> Option<std::path::PathBuf> {
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.file_name().is_some_and(|f| f == name) {
-                return Some(p);
-            }
-        }
-    }
-    None
+    aero_tests::procs::files_under(dir)
+        .into_iter()
+        .find(|p| p.file_name().is_some_and(|f| f == name))
 }
 
 #[test]
