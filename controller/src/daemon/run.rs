@@ -12,8 +12,9 @@ use aero_bridge::mav::{
     self, DaemonEnd, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry,
     VehicleState,
 };
-use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, mem_pair};
+use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, PacedPort};
 use aero_bridge::rig::proto::{DeviceInfo, Hello, Message};
+use aero_sim_device::DeviceModel;
 use anyhow::Context;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
@@ -47,6 +48,9 @@ pub struct RunOptions {
     pub aux: tokio::runtime::Handle,
     /// What real-time scheduling the caller got for this thread (shown and summarised).
     pub realtime: super::realtime::RealtimeReport,
+    /// Also print each transition as a JSON line on stdout (`--json`), so that a
+    /// script can follow the run without reading its log.
+    pub json_events: bool,
 }
 
 /// What the run did, printed on exit.
@@ -72,6 +76,9 @@ pub struct RunSummary {
     pub link_framing_errors: u64,
     pub link_seq_gaps: u64,
     pub link_out_of_order: u64,
+    /// The built-in rig: how far, in all, the simulation fell behind the wall clock
+    /// when the machine could not keep its pace (ms; see `rig::link::paced`).
+    pub sim_behind_ms: f64,
     pub records_written: u64,
     pub records_dropped: u64,
     pub last_fault: Option<String>,
@@ -110,6 +117,13 @@ impl std::fmt::Display for RunSummary {
             self.link_seq_gaps,
             self.link_out_of_order
         )?;
+        if self.sim_behind_ms > 0.0 {
+            write!(
+                f,
+                "\n  built-in rig: {:.1} ms behind the wall clock (the machine was busy)",
+                self.sim_behind_ms
+            )?;
+        }
         if self.records_written + self.records_dropped > 0 {
             write!(
                 f,
@@ -145,6 +159,30 @@ fn vehicle_state(s: SafetyState) -> VehicleState {
 enum Event {
     Info(String),
     Warn(String),
+    /// A change of safety state, at this device time (s).
+    Transition(Transition, f64),
+    /// A handshake: the device described itself.
+    Device(DeviceInfo),
+}
+
+/// `aero run --json`: a handshake as one line on stdout.
+#[derive(serde::Serialize)]
+struct DeviceEvent {
+    event: &'static str,
+    device_id: u32,
+    protocol: u8,
+    counts_per_rev: [u32; 2],
+    rate_hz: u32,
+}
+
+/// `aero run --json`: a transition as one line on stdout, before the exit summary.
+#[derive(serde::Serialize)]
+struct TransitionEvent<'a> {
+    event: &'static str,
+    from: String,
+    to: String,
+    reason: &'a str,
+    device_time_s: f64,
 }
 
 /// Where the daemon's links come from.
@@ -169,27 +207,18 @@ pub async fn run(
     if !matches!(uri, LinkUri::Sim) {
         return run_on(opts, RigSource::Uri(uri), shutdown).await;
     }
-    // The built-in simulated rig runs on the aux runtime, on the device end of a
-    // channel pair.
-    let (host, device) = mem_pair();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let sim = opts.aux.spawn(aero_sim_device::device::serve(
-        opts.config.rig,
-        device,
-        async {
-            let _ = stop_rx.await;
-        },
-    ));
+    // The built-in simulated rig: the device model in lockstep in the loop's own
+    // thread, paced to the wall clock (see `aero_bridge::rig::link::paced`).
+    let mut rig = opts.config.rig;
+    rig.device.lockstep = true;
+    let device = DeviceModel::new(rig).context("the built-in rig ([rig])")?;
     let (tx, links) = mpsc::unbounded_channel();
-    let _ = tx.send(host);
+    let _ = tx.send(Link::from_port(PacedPort::new(device)));
     let source = RigSource::Links {
         links,
         fatal_on_loss: true,
     };
-    let summary = run_on(opts, source, shutdown).await;
-    let _ = stop_tx.send(());
-    let _ = tokio::time::timeout(Duration::from_secs(2), sim).await;
-    summary
+    run_on(opts, source, shutdown).await
 }
 
 /// Runs the daemon on links from `source` (see [`run`]).
@@ -228,11 +257,53 @@ pub async fn run_on(
 
     // Transitions are logged by their own task: the loop never writes to a terminal.
     let (events, mut events_rx) = mpsc::channel::<Event>(64);
+    let json_events = opts.json_events;
     let logger = opts.aux.spawn(async move {
         while let Some(e) = events_rx.recv().await {
             match e {
                 Event::Info(line) => tracing::info!("{line}"),
                 Event::Warn(line) => tracing::warn!("{line}"),
+                Event::Device(info) => {
+                    tracing::info!(
+                        "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
+                        info.device_id,
+                        info.version,
+                        info.pitch_counts_per_rev,
+                        info.yaw_counts_per_rev,
+                        info.sample_rate_hz
+                    );
+                    if json_events {
+                        let e = DeviceEvent {
+                            event: "device",
+                            device_id: info.device_id,
+                            protocol: info.version,
+                            counts_per_rev: [info.pitch_counts_per_rev, info.yaw_counts_per_rev],
+                            rate_hz: info.sample_rate_hz.into(),
+                        };
+                        if let Ok(line) = serde_json::to_string(&e) {
+                            println!("{line}");
+                        }
+                    }
+                }
+                Event::Transition(t, device_time_s) => {
+                    if t.to == SafetyState::Failsafe {
+                        tracing::warn!("{t}");
+                    } else {
+                        tracing::info!("{t}");
+                    }
+                    if json_events {
+                        let e = TransitionEvent {
+                            event: "transition",
+                            from: t.from.to_string(),
+                            to: t.to.to_string(),
+                            reason: &t.reason,
+                            device_time_s,
+                        };
+                        if let Ok(line) = serde_json::to_string(&e) {
+                            println!("{line}");
+                        }
+                    }
+                }
             }
         }
     });
@@ -453,14 +524,7 @@ impl Daemon {
     }
 
     fn on_info(&mut self, info: DeviceInfo, transition: Option<Transition>, now: Instant) {
-        self.event(Event::Info(format!(
-            "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
-            info.device_id,
-            info.version,
-            info.pitch_counts_per_rev,
-            info.yaw_counts_per_rev,
-            info.sample_rate_hz
-        )));
+        self.event(Event::Device(info));
         self.note(transition);
         self.supervisor.on_info(now);
     }
@@ -601,16 +665,11 @@ impl Daemon {
             SafetyState::Failsafe => Severity::Critical,
             SafetyState::Armed | SafetyState::Disarmed => Severity::Info,
         };
-        let line = t.to_string();
         let _ = self
             .mav
             .status
-            .try_send(StatusText::new(severity, line.clone()));
-        self.event(if t.to == SafetyState::Failsafe {
-            Event::Warn(line)
-        } else {
-            Event::Info(line)
-        });
+            .try_send(StatusText::new(severity, t.to_string()));
+        self.event(Event::Transition(t, self.core.device_time_s()));
     }
 
     fn event(&self, e: Event) {
@@ -674,6 +733,7 @@ impl Daemon {
             link_framing_errors: totals.framing_errors,
             link_seq_gaps: totals.seq_gaps,
             link_out_of_order: totals.out_of_order,
+            sim_behind_ms: totals.paced_behind_us as f64 / 1000.0,
             records_written,
             records_dropped,
             last_fault: core.safety().last_fault().map(|f| f.to_string()),
