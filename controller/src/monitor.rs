@@ -230,7 +230,7 @@ impl IdMonitor {
         self.tracking.step(dt, self.y, self.r);
         let ratio = self.tracking_ratio();
         let consistent = ratio.iter().all(|r| *r <= MAX_TRACKING_RATIO);
-        let inconsistent = ratio.iter().any(|r| !(*r <= LOST_TRACKING_RATIO));
+        let inconsistent = ratio.iter().any(|r| r.is_nan() || *r > LOST_TRACKING_RATIO);
         self.low_excitation_for = if excited {
             0.0
         } else {

@@ -113,7 +113,8 @@ pub fn evaluate(cfg: &ScenarioConfig, index: u64, rejected: u32) -> RunResult {
     let sink = |r: &scenario::Row| {
         tracking.step(dt, r.y, [r.theta_ref, r.psi_ref]);
         let est = [r.kpp_hat, r.kyy_hat, r.kpy_hat, r.kyp_hat];
-        if !(worst(est, ident) <= PRECISION_TOLERANCE) {
+        let w = worst(est, ident);
+        if w.is_nan() || w > PRECISION_TOLERANCE {
             last_outside = Some(r.t + dt);
         }
     };

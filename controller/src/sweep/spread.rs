@@ -21,16 +21,10 @@ pub struct Spread {
 /// `[spread.model]`: which `[rig.truth]` fields the design model knows, i.e. takes
 /// as drawn for the plant (measured offline, as a lab measures inertia and damping
 /// with a swing test) instead of keeping the base config's value.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ModelSpread {
     pub known: Vec<String>,
-}
-
-impl Default for ModelSpread {
-    fn default() -> Self {
-        ModelSpread { known: vec![] }
-    }
 }
 
 /// `[spread.truth]`: for each `[rig.truth]` field, the range of the factor the base

@@ -13,6 +13,9 @@ use aero_controller::sweep::RunResult;
 const ERR_RANGE: (f64, f64) = (1e-5, 2.0);
 const ERR_BINS: usize = 30;
 
+/// A run's point in panel (c): (gain ratio, relative error) of one axis.
+type PointOf = fn(&RunResult) -> (f64, f64);
+
 pub fn draw_sweep(
     path: &Path,
     title: &str,
@@ -150,7 +153,7 @@ pub fn draw_sweep(
         .y_label_formatter(&|v| format!("{:.0e}", v))
         .draw()
         .map_err(draw_err)?;
-    let series: [(&str, RGBColor, fn(&RunResult) -> (f64, f64)); 2] = [
+    let series: [(&str, RGBColor, PointOf); 2] = [
         ("k_pp", BLUE_, |r| {
             (r.kpp_ratio, r.kpp_final / r.kpp_ident - 1.0)
         }),
