@@ -5,7 +5,6 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use aero_bridge::rig::link::LinkStats;
 use aero_bridge::rig::link::spi::port::{PortConfig, QuanserPort};
 use aero_bridge::rig::link::spi::{BusError, Frame, SpiBus};
 use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
@@ -34,7 +33,7 @@ fn a_panic_elsewhere_switches_the_amplifiers_off() {
         max_missed_deadlines: 1000,
         ..PortConfig::default()
     };
-    let port = QuanserPort::start(Box::new(Panel(log.clone())), cfg, LinkStats::default()).unwrap();
+    let port = QuanserPort::start(Box::new(Panel(log.clone())), cfg).unwrap();
     port.send(&Message::Hello(Hello::default())).unwrap();
     let driving = || {
         log.lock()

@@ -369,10 +369,16 @@ async fn run_spi(cli: &Cli, path: &std::path::Path) -> Result<()> {
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let prio = cli.spi_realtime;
     let thread = std::thread::spawn(move || {
-        if prio > 0
-            && let Err(e) = aero_bridge::rig::link::spi::set_realtime(prio)
-        {
-            tracing::warn!("cannot run the SPI panel at SCHED_FIFO {prio}: {e}");
+        if prio > 0 {
+            let rt = aero_bridge::realtime::RealtimeConfig {
+                enabled: true,
+                priority: i32::from(prio),
+                ..Default::default()
+            };
+            match aero_bridge::realtime::apply(&rt) {
+                Ok(report) => report.log(),
+                Err(e) => tracing::warn!("SPI panel thread: {e}"),
+            }
         }
         spi_panel::serve(&p, panel, s, move || {
             let _ = ready_tx.send(());

@@ -80,7 +80,7 @@ pub use config::{
 pub use counters::{CountersSnapshot, VehicleCounters};
 pub use params::ParamDef;
 pub use requests::Request;
-pub use streams::NAMED_VALUES;
+pub use streams::{CURRENT_VALUES, NAMED_VALUES};
 pub use telemetry::{RigLinkHealth, Severity, StatusText, Telemetry, VehicleState};
 
 /// Errors that stop the vehicle side from starting. Once running, bad input is

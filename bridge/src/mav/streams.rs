@@ -323,6 +323,21 @@ pub(crate) fn named_values(t: &Telemetry) -> [MavMessage; 8] {
     })
 }
 
+/// The named values sent beside [`NAMED_VALUES`] on links that carry motor currents.
+pub const CURRENT_VALUES: [&str; 2] = ["I_PITCH", "I_YAW"];
+
+pub(crate) fn motor_currents(t: &Telemetry) -> Option<[MavMessage; 2]> {
+    let raw = t.motor_current_raw?;
+    let ms = time_boot_ms(t);
+    Some(std::array::from_fn(|i| {
+        MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+            time_boot_ms: ms,
+            value: f32::from(raw[i]),
+            name: CharArray::from(CURRENT_VALUES[i]),
+        })
+    }))
+}
+
 /// Rig-link counters at the previous SYS_STATUS, to turn totals into a drop rate.
 #[derive(Default)]
 pub(crate) struct LinkRate {
@@ -432,6 +447,27 @@ mod tests {
         );
         assert!((wrap_pi(0.5) - 0.5).abs() < 1e-6);
         assert!((wrap_pi(-0.5 - std::f32::consts::TAU) + 0.5).abs() < 1e-5);
+    }
+
+    #[test]
+    fn motor_currents_are_sent_only_where_the_link_carries_them() {
+        assert!(motor_currents(&Telemetry::default()).is_none());
+        let t = Telemetry {
+            motor_current_raw: Some([120, 45]),
+            ..Telemetry::default()
+        };
+        let got: Vec<(String, f32)> = motor_currents(&t)
+            .unwrap()
+            .iter()
+            .map(|m| match m {
+                MavMessage::NAMED_VALUE_FLOAT(v) => (v.name.to_str().unwrap().to_string(), v.value),
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        assert_eq!(
+            got,
+            [("I_PITCH".to_string(), 120.0), ("I_YAW".to_string(), 45.0)]
+        );
     }
 
     #[test]

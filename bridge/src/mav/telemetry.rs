@@ -71,6 +71,9 @@ pub struct Telemetry {
     /// (their ratio is SYS_STATUS `load`).
     pub loop_p99_us: f32,
     pub loop_period_us: f32,
+    /// Motor currents (raw panel units) `[pitch, yaw]` where the link carries them
+    /// (SPI); sent as the named values `I_PITCH`, `I_YAW`.
+    pub motor_current_raw: Option<[u16; 2]>,
 }
 
 /// MAVLink severities, most severe first.

@@ -233,6 +233,9 @@ impl Vehicle {
                 for m in streams::named_values(t) {
                     self.send(&m);
                 }
+                for m in streams::motor_currents(t).into_iter().flatten() {
+                    self.send(&m);
+                }
             }
             Stream::SystemTime => self.send(&streams::system_time(t)),
             Stream::SysStatus => {

@@ -21,6 +21,8 @@ pub struct Record {
     /// When the sample arrived, on the host's monotonic clock since the run began:
     /// against `t` (the device's clock) it shows how late the loop ran.
     pub received_ns: u64,
+    /// Motor currents (raw panel units) `[pitch, yaw]`, on links that carry them (SPI).
+    pub motor_current_raw: Option<[u16; 2]>,
 }
 
 /// A line of the file; its field names are the header: `aero sim`'s columns (θ, ψ
@@ -50,6 +52,9 @@ struct CsvRow {
     turnaround_us: f64,
     id_state: &'static str,
     received_us: f64,
+    /// Empty on our protocol, which carries no currents.
+    pitch_current_raw: Option<u16>,
+    yaw_current_raw: Option<u16>,
 }
 
 impl From<&Record> for CsvRow {
@@ -80,6 +85,8 @@ impl From<&Record> for CsvRow {
             turnaround_us: r.turnaround_ns as f64 / 1000.0,
             id_state: row.id_state.name(),
             received_us: r.received_ns as f64 / 1000.0,
+            pitch_current_raw: r.motor_current_raw.map(|c| c[0]),
+            yaw_current_raw: r.motor_current_raw.map(|c| c[1]),
         }
     }
 }
@@ -159,13 +166,14 @@ mod tests {
                 compute_ns: 1500,
                 turnaround_ns: 2500,
                 received_ns: 1_000_000 + u64::from(i) * 1_000_000,
+                motor_current_raw: (i >= 5).then_some([100 + i as u16, 7]),
             });
         }
         assert_eq!(rec.finish().unwrap(), 10);
         let mut reader = csv::Reader::from_path(&path).unwrap();
         let header = reader.headers().unwrap().clone();
         let col = |name: &str| header.iter().position(|h| h == name).unwrap();
-        assert_eq!(header.len(), 23);
+        assert_eq!(header.len(), 25);
         assert_eq!(
             (
                 col("t"),
@@ -182,6 +190,11 @@ mod tests {
         assert_eq!(rows[3][col("compute_us")].parse::<f64>().unwrap(), 1.5);
         assert_eq!(&rows[3][col("id_state")], "learning");
         assert_eq!(rows[3][col("received_us")].parse::<f64>().unwrap(), 4000.0);
+        // Currents: empty where the link carries none, raw counts where it does.
+        assert_eq!(&rows[3][col("pitch_current_raw")], "");
+        assert_eq!(&rows[3][col("yaw_current_raw")], "");
+        assert_eq!(&rows[6][col("pitch_current_raw")], "106");
+        assert_eq!(&rows[6][col("yaw_current_raw")], "7");
         std::fs::remove_file(path).ok();
     }
 }

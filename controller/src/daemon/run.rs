@@ -12,7 +12,10 @@ use aero_bridge::mav::{
     self, DaemonEnd, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry,
     VehicleState,
 };
-use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, mem_pair};
+use aero_bridge::rig::link::spi::port::SpiReport;
+use aero_bridge::rig::link::{
+    Link, LinkCounters, LinkError, LinkUri, Received, SampleExtras, mem_pair,
+};
 use aero_bridge::rig::proto::{DeviceInfo, Fault, Hello, Message, SensorSample};
 use anyhow::Context;
 use tokio::sync::mpsc;
@@ -76,6 +79,9 @@ pub struct RunSummary {
     pub records_dropped: u64,
     pub last_fault: Option<String>,
     pub realtime: super::realtime::RealtimeReport,
+    /// On an SPI link: the port's counters (transactions, missed deadlines, ID
+    /// faults, encoder jumps, the largest motor currents) and its thread's scheduling.
+    pub spi: Option<SpiReport>,
 }
 
 impl std::fmt::Display for RunSummary {
@@ -122,6 +128,9 @@ impl std::fmt::Display for RunSummary {
         }
         if self.realtime.requested || self.realtime.cpu.is_some() {
             write!(f, "\n  real-time: {}", self.realtime)?;
+        }
+        if let Some(spi) = &self.spi {
+            write!(f, "\n  SPI: {spi}")?;
         }
         Ok(())
     }
@@ -293,6 +302,10 @@ struct Daemon {
     supervisor: LinkSupervisor,
     /// Counters of links closed so far.
     closed_totals: LinkCounters,
+    /// The SPI port's counters of links closed so far (SPI links only).
+    closed_spi: Option<SpiReport>,
+    /// What came beside the last sample (the SPI panel's motor currents).
+    extras: SampleExtras,
     compute: LatencyStats,
     turnaround: LatencyStats,
     transitions: u32,
@@ -345,6 +358,8 @@ impl Daemon {
             source,
             link: None,
             closed_totals: LinkCounters::default(),
+            closed_spi: None,
+            extras: SampleExtras::default(),
             compute: LatencyStats::default(),
             turnaround: LatencyStats::default(),
             transitions: 0,
@@ -370,7 +385,7 @@ impl Daemon {
             let deadline = self.supervisor.deadline(Instant::now());
             let recv = async {
                 match self.link.as_mut() {
-                    Some(l) => l.recv().await,
+                    Some(l) => l.recv_with_extras().await,
                     None => std::future::pending().await,
                 }
             };
@@ -396,10 +411,13 @@ impl Daemon {
         }
     }
 
-    async fn on_message(&mut self, msg: Message) -> Flow {
+    async fn on_message(&mut self, r: Received) -> Flow {
         let now = Instant::now();
-        match msg {
-            Message::Sample(s) => return self.on_sample(&s, now).await,
+        match r.msg {
+            Message::Sample(s) => {
+                self.extras = r.extras;
+                return self.on_sample(&s, now).await;
+            }
             Message::Info(info) => self.on_info(info, now),
             Message::Fault(f) => self.on_fault(f),
             Message::Hello(_) | Message::Command(_) | Message::Heartbeat(_) => {}
@@ -453,6 +471,7 @@ impl Daemon {
                 compute_ns: (computed - now).as_nanos() as u64,
                 turnaround_ns: (done - now).as_nanos() as u64,
                 received_ns: (now - self.started).as_nanos() as u64,
+                motor_current_raw: self.extras.motor_current_raw,
             });
         }
         if self.core.samples().is_multiple_of(SNAPSHOT_EVERY) {
@@ -585,6 +604,7 @@ impl Daemon {
     fn close_link(&mut self) {
         if let Some(l) = self.link.take() {
             self.closed_totals = self.closed_totals + l.counters();
+            self.closed_spi = combine(self.closed_spi.take(), l.spi_report());
         }
     }
 
@@ -649,6 +669,7 @@ impl Daemon {
             row,
             &self.core,
             c,
+            self.extras,
             &self.compute,
             self.started,
             &self.mav.telemetry,
@@ -699,7 +720,16 @@ impl Daemon {
             records_dropped,
             last_fault: core.safety().last_fault().map(|f| f.to_string()),
             realtime: self.realtime,
+            spi: self.closed_spi,
         })
+    }
+}
+
+/// SPI reports over two links (either may be absent).
+fn combine(a: Option<SpiReport>, b: Option<SpiReport>) -> Option<SpiReport> {
+    match (a, b) {
+        (Some(a), Some(b)) => Some(a + b),
+        (a, b) => a.or(b),
     }
 }
 
@@ -709,6 +739,7 @@ fn publish(
     row: &LoopRow,
     core: &Core,
     c: LinkCounters,
+    extras: SampleExtras,
     compute: &LatencyStats,
     started: Instant,
     tx: &tokio::sync::watch::Sender<Telemetry>,
@@ -741,6 +772,7 @@ fn publish(
         // The histogram walk is a few thousand adds, at most 200 times a second.
         loop_p99_us: compute.percentiles().p99_us as f32,
         loop_period_us: period_us as f32,
+        motor_current_raw: extras.motor_current_raw,
     };
     tx.send_replace(*snap);
 }

@@ -15,7 +15,7 @@ pub fn format_status(t: &Telemetry, realtime: &str) -> String {
         VehicleState::Failsafe => "FAILSAFE",
     };
     let sep = if realtime.is_empty() { "" } else { " " };
-    format!(
+    let mut line = format!(
         "{state}{sep}{realtime} t {:7.1}s  θ {:+7.4} (ref {:+7.4})  ψ {:+7.4} (ref {:+7.4}) rad  k̂pp {:.5} k̂yy {:.5}  V {:+6.2} {:+6.2}  p99 {:.1} µs",
         t.t_s,
         t.theta,
@@ -27,7 +27,16 @@ pub fn format_status(t: &Telemetry, realtime: &str) -> String {
         t.vp,
         t.vy,
         t.loop_p99_us
-    )
+    );
+    // Only where there is something to show: lost samples (on SPI, missed deadlines
+    // and unanswered transactions) and the currents of links that carry them.
+    if t.link.drops > 0 {
+        line.push_str(&format!("  lost {}", t.link.drops));
+    }
+    if let Some([p, y]) = t.motor_current_raw {
+        line.push_str(&format!("  I {p}/{y}"));
+    }
+    line
 }
 
 /// Redraws the status line five times a second until aborted.
@@ -39,5 +48,27 @@ pub async fn status_line(mut rx: watch::Receiver<Telemetry>, realtime: String) {
         let mut err = std::io::stderr().lock();
         let _ = write!(err, "\r\x1b[2K{}", format_status(&t, &realtime));
         let _ = err.flush();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aero_bridge::mav::RigLinkHealth;
+
+    #[test]
+    fn lost_samples_and_currents_show_only_where_there_are_some() {
+        let plain = format_status(&Telemetry::default(), "");
+        assert!(!plain.contains("lost") && !plain.contains(" I "), "{plain}");
+        let spi = Telemetry {
+            link: RigLinkHealth {
+                drops: 3,
+                ..RigLinkHealth::default()
+            },
+            motor_current_raw: Some([120, 45]),
+            ..Telemetry::default()
+        };
+        let line = format_status(&spi, "RT 40");
+        assert!(line.ends_with("  lost 3  I 120/45"), "{line}");
     }
 }

@@ -8,7 +8,7 @@ use crate::rig::proto::{CanConfig, CanFrame, CanReassembler, Message};
 use super::LinkError;
 use super::counters::{Counter, LinkStats};
 use super::faults::{Fate, FaultPlan, Faulty};
-use super::port::{Accounting, PortFuture, RigPort};
+use super::port::{Accounting, PortFuture, Received, RigPort};
 use super::transport::{Transport, TransportKind};
 
 /// Our messages over any transport of CAN frames.
@@ -78,8 +78,8 @@ impl<T: Transport<Unit = CanFrame> + std::fmt::Debug> RigPort for CanPort<T> {
         Box::pin(self.send_msg(msg))
     }
 
-    fn recv(&mut self) -> PortFuture<'_, Message> {
-        Box::pin(self.recv_msg())
+    fn recv(&mut self) -> PortFuture<'_, Received> {
+        Box::pin(async { self.recv_msg().await.map(Received::from) })
     }
 
     fn stats(&self) -> &LinkStats {

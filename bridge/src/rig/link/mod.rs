@@ -38,7 +38,7 @@ use std::net::SocketAddr;
 pub use counters::{LinkCounters, LinkStats, RESTART_WINDOW, SeqTracker, SeqVerdict};
 pub use faults::{Fate, FaultPlan, flip_bit_in_frame};
 pub use mem::MEM_CAPACITY;
-pub use port::{PortFuture, RigPort};
+pub use port::{PortFuture, Received, RigPort, SampleExtras};
 pub use transport::{Damage, Transport, TransportKind};
 pub use uri::{DEFAULT_BAUD, LinkUri, UriError};
 
@@ -125,8 +125,7 @@ impl Link {
         spi_cfg: &spi::port::PortConfig,
     ) -> Result<Link, LinkError> {
         if let Some(bus) = spi::open_bus(uri, spi_cfg)? {
-            let port = spi::port::QuanserPort::start(bus, *spi_cfg, LinkStats::default())
-                .map_err(LinkError::Io)?;
+            let port = spi::port::QuanserPort::start(bus, *spi_cfg).map_err(LinkError::Io)?;
             return Ok(Link::from_port(port));
         }
         Link::open(uri, Side::Host).await
@@ -183,7 +182,18 @@ impl Link {
     /// The next good message. Bad frames are skipped and counted; `Err` means the link
     /// itself failed or closed. Cancel-safe: dropping the future loses nothing.
     pub async fn recv(&mut self) -> Result<Message, LinkError> {
+        Ok(self.port.recv().await?.msg)
+    }
+
+    /// [`Link::recv`], with the readings the protocol carries beside the message (the
+    /// SPI panel's motor currents). Cancel-safe.
+    pub async fn recv_with_extras(&mut self) -> Result<Received, LinkError> {
         self.port.recv().await
+    }
+
+    /// What a host-clocked SPI port has counted; `None` on other links.
+    pub fn spi_report(&self) -> Option<spi::port::SpiReport> {
+        self.port.spi_report()
     }
 
     /// Sends one message with the fate given (its first unit, for a message of several:

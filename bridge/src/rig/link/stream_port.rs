@@ -8,7 +8,7 @@ use crate::rig::proto::{FrameDecoder, Message, encode_frame};
 use super::LinkError;
 use super::counters::{Counter, LinkStats};
 use super::faults::{Fate, FaultPlan, Faulty};
-use super::port::{Accounting, PortFuture, RigPort};
+use super::port::{Accounting, PortFuture, Received, RigPort};
 use super::transport::{Transport, TransportKind};
 
 /// Our messages over any transport of byte chunks.
@@ -69,8 +69,8 @@ impl<T: Transport<Unit = Vec<u8>> + std::fmt::Debug> RigPort for StreamPort<T> {
         Box::pin(self.send_msg(msg))
     }
 
-    fn recv(&mut self) -> PortFuture<'_, Message> {
-        Box::pin(self.recv_msg())
+    fn recv(&mut self) -> PortFuture<'_, Received> {
+        Box::pin(async { self.recv_msg().await.map(Received::from) })
     }
 
     fn stats(&self) -> &LinkStats {

@@ -36,28 +36,6 @@ pub fn open_bus(
     }))
 }
 
-/// Puts the calling thread in `SCHED_FIFO` at `priority` (1–99), so a loaded machine
-/// cannot make it miss its deadlines. Needs root, `CAP_SYS_NICE` or an `rtprio` limit.
-#[cfg(target_os = "linux")]
-pub fn set_realtime(priority: u8) -> io::Result<()> {
-    let param = libc::sched_param {
-        sched_priority: i32::from(priority),
-    };
-    // SAFETY: reads `param` only; pid 0 is the calling thread.
-    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-    if r == 0 {
-        Ok(())
-    } else {
-        Err(io::Error::last_os_error())
-    }
-}
-
-/// Not Linux: no `SCHED_FIFO` here.
-#[cfg(not(target_os = "linux"))]
-pub fn set_realtime(_priority: u8) -> io::Result<()> {
-    Err(io::ErrorKind::Unsupported.into())
-}
-
 /// One transaction's bytes.
 pub type Frame = [u8; TRANSACTION_LEN];
 

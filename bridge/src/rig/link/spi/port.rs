@@ -32,8 +32,10 @@ use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use tokio::sync::mpsc;
 
 use super::{BusError, Frame, SpiBus};
-use crate::rig::link::LinkError;
+use crate::realtime::{self, RealtimeConfig, RealtimeReport};
 use crate::rig::link::counters::{Counter, LinkStats};
+use crate::rig::link::port::Accounting;
+use crate::rig::link::{LinkError, Received, SampleExtras};
 use crate::rig::proto::{
     DeviceInfo, Fault, FaultCode, Message, PROTOCOL_VERSION, SensorSample, Status,
 };
@@ -84,24 +86,47 @@ impl Default for PortConfig {
 }
 
 macro_rules! port_counters {
-    ($($(#[doc = $doc:literal])* $name:ident),* $(,)?) => {
-        /// What the port has done, a snapshot; every counter only grows (but
-        /// `max_current_raw`, the largest current seen).
+    (
+        counts { $($(#[doc = $doc:literal])* $name:ident),* $(,)? }
+        maxima { $($(#[doc = $mdoc:literal])* $max:ident),* $(,)? }
+    ) => {
+        /// What the port has done, a snapshot: counts, which only grow, and the largest
+        /// values seen.
         #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-        pub struct PortCounters { $($(#[doc = $doc])* pub $name: u64,)* }
+        #[cfg_attr(feature = "serde", derive(serde::Serialize))]
+        pub struct PortCounters {
+            $($(#[doc = $doc])* pub $name: u64,)*
+            $($(#[doc = $mdoc])* pub $max: u64,)*
+        }
 
         #[derive(Debug, Default)]
-        struct Atomics { $($name: AtomicU64,)* }
+        struct Atomics { $($name: AtomicU64,)* $($max: AtomicU64,)* }
 
         impl Atomics {
             fn snapshot(&self) -> PortCounters {
-                PortCounters { $($name: self.$name.load(Ordering::Relaxed),)* }
+                PortCounters {
+                    $($name: self.$name.load(Ordering::Relaxed),)*
+                    $($max: self.$max.load(Ordering::Relaxed),)*
+                }
+            }
+        }
+
+        impl std::ops::Add for PortCounters {
+            type Output = PortCounters;
+            /// Over two ports (before and after a reconnection): counts add up, maxima
+            /// are the larger.
+            fn add(self, o: PortCounters) -> PortCounters {
+                PortCounters {
+                    $($name: self.$name + o.$name,)*
+                    $($max: self.$max.max(o.$max),)*
+                }
             }
         }
     };
 }
 
 port_counters! {
+    counts {
     /// Transactions clocked.
     transactions,
     /// Transactions answered with both module IDs right.
@@ -124,8 +149,65 @@ port_counters! {
     faults,
     /// Samples dropped because the daemon did not take them.
     samples_dropped,
-    /// The largest motor current (raw) seen.
-    max_current_raw,
+    }
+    maxima {
+    /// The largest pitch motor current (raw) seen.
+    max_pitch_current_raw,
+    /// The largest yaw motor current (raw) seen.
+    max_yaw_current_raw,
+    }
+}
+
+/// What an SPI port reports about itself: its counters, and the real-time scheduling
+/// its thread got (`None` until the thread has tried, or with
+/// `link.realtime_priority = 0`).
+#[derive(Debug, Clone, Default, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+pub struct SpiReport {
+    /// The counters.
+    pub counters: PortCounters,
+    /// The port thread's scheduling and memory locking.
+    pub realtime: Option<RealtimeReport>,
+}
+
+impl std::ops::Add for SpiReport {
+    type Output = SpiReport;
+    /// Over two ports: counters combined, the later port's scheduling.
+    fn add(self, later: SpiReport) -> SpiReport {
+        SpiReport {
+            counters: self.counters + later.counters,
+            realtime: later.realtime.or(self.realtime),
+        }
+    }
+}
+
+impl std::fmt::Display for SpiReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let c = &self.counters;
+        write!(
+            f,
+            "{} transactions ({} good, {} unanswered), {} missed deadlines, {} wrong IDs, \
+             {} floating, {} status errors, {} encoder jumps, {} overcurrent, {} faults, \
+             {} samples dropped; max current (raw) pitch {} yaw {}",
+            c.transactions,
+            c.good,
+            c.no_answer,
+            c.missed_deadlines,
+            c.wrong_ids,
+            c.floating,
+            c.status_errors,
+            c.encoder_jumps,
+            c.overcurrent,
+            c.faults,
+            c.samples_dropped,
+            c.max_pitch_current_raw,
+            c.max_yaw_current_raw
+        )?;
+        match &self.realtime {
+            Some(rt) => write!(f, "; port thread {rt}"),
+            None => Ok(()),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -145,14 +227,16 @@ struct Shared {
     stopped: AtomicBool,
     thread: std::sync::OnceLock<ThreadId>,
     counters: Atomics,
+    /// What the thread's real-time request got.
+    realtime: std::sync::OnceLock<RealtimeReport>,
 }
 
 /// The host's end of an SPI link: the daemon's side of the port thread.
 #[derive(Debug)]
 pub struct QuanserPort {
-    stats: LinkStats,
+    acct: Accounting,
     shared: Arc<Shared>,
-    rx: mpsc::Receiver<Result<Message, LinkError>>,
+    rx: mpsc::Receiver<Result<Received, LinkError>>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -160,22 +244,19 @@ impl QuanserPort {
     /// Starts the port's thread on `bus`. Its first transaction switches both
     /// amplifiers off (whatever a previous run left them at); samples start after a
     /// `Hello`.
-    pub fn start(
-        bus: Box<dyn SpiBus>,
-        cfg: PortConfig,
-        stats: LinkStats,
-    ) -> std::io::Result<QuanserPort> {
+    pub fn start(bus: Box<dyn SpiBus>, cfg: PortConfig) -> std::io::Result<QuanserPort> {
         install_panic_hook();
         let shared = Arc::new(Shared::default());
         let (tx, rx) = mpsc::channel(QUEUE);
-        let driver = Driver::new(bus, cfg, shared.clone(), tx, stats.clone());
+        let acct = Accounting::default();
+        let driver = Driver::new(bus, cfg, shared.clone(), tx, acct.stats.clone());
         let thread = thread::Builder::new()
             .name("aero-spi".into())
             .spawn(move || driver.run())?;
         let _ = shared.thread.set(thread.thread().id());
         live_ports().push(Arc::downgrade(&shared));
         Ok(QuanserPort {
-            stats,
+            acct,
             shared,
             rx,
             thread: Some(thread),
@@ -185,7 +266,7 @@ impl QuanserPort {
     /// Hands a message to the port: `Hello` starts a session, a `VoltageCommand` is
     /// held for the next transaction; anything else is not for a device and ignored.
     pub fn send(&self, msg: &Message) -> Result<(), LinkError> {
-        self.stats.bump(Counter::messages_out);
+        self.acct.stats.bump(Counter::messages_out);
         if self.shared.stopped.load(Ordering::Acquire) {
             return Err(LinkError::Closed);
         }
@@ -205,17 +286,27 @@ impl QuanserPort {
         Ok(())
     }
 
-    /// The next message from the rig. Cancel-safe.
-    pub async fn recv_message(&mut self) -> Result<Message, LinkError> {
-        match self.rx.recv().await {
-            Some(r) => r,
-            None => Err(LinkError::Closed),
-        }
+    /// The next message from the rig, with the motor currents beside a sample.
+    /// Cancel-safe.
+    pub async fn recv_message(&mut self) -> Result<Received, LinkError> {
+        let r = self.rx.recv().await.unwrap_or(Err(LinkError::Closed))?;
+        // Counted here, as every port counts: a tick skipped (a missed deadline, an
+        // unanswered transaction) is a gap in the samples' numbers.
+        self.acct.delivered(&r.msg);
+        Ok(r)
     }
 
     /// The port's counters.
     pub fn counters(&self) -> PortCounters {
         self.shared.counters.snapshot()
+    }
+
+    /// The counters and the port thread's scheduling.
+    pub fn report(&self) -> SpiReport {
+        SpiReport {
+            counters: self.counters(),
+            realtime: self.shared.realtime.get().cloned(),
+        }
     }
 }
 
@@ -225,12 +316,16 @@ impl crate::rig::link::RigPort for QuanserPort {
         Box::pin(async move { r })
     }
 
-    fn recv(&mut self) -> crate::rig::link::PortFuture<'_, Message> {
+    fn recv(&mut self) -> crate::rig::link::PortFuture<'_, Received> {
         Box::pin(self.recv_message())
     }
 
     fn stats(&self) -> &LinkStats {
-        &self.stats
+        &self.acct.stats
+    }
+
+    fn spi_report(&self) -> Option<SpiReport> {
+        Some(self.report())
     }
 
     fn transport(&self) -> crate::rig::link::TransportKind {
@@ -332,7 +427,7 @@ struct Driver {
     bus: Box<dyn SpiBus>,
     cfg: PortConfig,
     shared: Arc<Shared>,
-    tx: mpsc::Sender<Result<Message, LinkError>>,
+    tx: mpsc::Sender<Result<Received, LinkError>>,
     stats: LinkStats,
     period_ns: i64,
     max_step: [i32; 2],
@@ -356,7 +451,7 @@ impl Driver {
         bus: Box<dyn SpiBus>,
         cfg: PortConfig,
         shared: Arc<Shared>,
-        tx: mpsc::Sender<Result<Message, LinkError>>,
+        tx: mpsc::Sender<Result<Received, LinkError>>,
         stats: LinkStats,
     ) -> Driver {
         let period_ns = (1e9 / cfg.rate_hz).round() as i64;
@@ -399,12 +494,14 @@ impl Driver {
     }
 
     fn emit(&self, msg: Message) {
-        if self.tx.try_send(Ok(msg)).is_err() {
+        self.emit_with(msg, SampleExtras::default());
+    }
+
+    fn emit_with(&self, msg: Message, extras: SampleExtras) {
+        if self.tx.try_send(Ok(Received { msg, extras })).is_err() {
             self.counters()
                 .samples_dropped
                 .fetch_add(1, Ordering::Relaxed);
-        } else {
-            self.stats.bump(Counter::messages_in);
         }
     }
 
@@ -458,14 +555,25 @@ impl Driver {
 
     fn run(mut self) {
         let prio = self.cfg.realtime_priority;
-        if prio > 0
-            && let Err(e) = super::set_realtime(prio)
-        {
-            tracing::warn!(
-                "cannot run the SPI port at SCHED_FIFO {prio} ({e}): deadlines may be missed \
-                 on a busy machine (run as root, or grant CAP_SYS_NICE or an rtprio limit; \
-                 link.realtime_priority = 0 silences this)"
-            );
+        if prio > 0 {
+            // SCHED_FIFO for this thread, and mlockall for the process: a page fault on
+            // the bus thread is a missed deadline.
+            match realtime::apply(&RealtimeConfig {
+                enabled: true,
+                priority: i32::from(prio),
+                ..RealtimeConfig::default()
+            }) {
+                Ok(report) => {
+                    if let Some(w) = &report.warning {
+                        tracing::warn!(
+                            "SPI port thread: {w} (deadlines may be missed on a busy machine; \
+                             link.realtime_priority = 0 silences this)"
+                        );
+                    }
+                    let _ = self.shared.realtime.set(report);
+                }
+                Err(e) => tracing::warn!("SPI port thread: {e}"),
+            }
         }
         // Whatever a previous run left the amplifiers at, they go off now.
         match self.exchange(&Mosi::off(Leds::BLUE)) {
@@ -650,10 +758,15 @@ impl Driver {
         } else {
             self.clear(Kind::Status);
         }
-        let current = miso.currents[0].max(miso.currents[1]);
+        let [pm, ym] = q.motor_of_axis();
+        let currents = [miso.currents[pm], miso.currents[ym]];
         self.counters()
-            .max_current_raw
-            .fetch_max(u64::from(current), Ordering::Relaxed);
+            .max_pitch_current_raw
+            .fetch_max(u64::from(currents[0]), Ordering::Relaxed);
+        self.counters()
+            .max_yaw_current_raw
+            .fetch_max(u64::from(currents[1]), Ordering::Relaxed);
+        let current = currents[0].max(currents[1]);
         match q.max_current_raw {
             Some(max) if current > max => {
                 self.counters().overcurrent.fetch_add(1, Ordering::Relaxed);
@@ -674,16 +787,22 @@ impl Driver {
                 as i32
         };
         let period_us = self.period_ns as u64 / 1000;
-        self.emit(Message::Sample(SensorSample {
-            seq: self.tick as u32,
-            timestamp_us: (self.tick.wrapping_mul(period_us)) as u32,
-            pitch_counts: signed(0, q.pitch_sign),
-            yaw_counts: signed(1, q.yaw_sign),
-            gyro: None,
-            status: Status::empty()
-                .with(Status::MOTORS_ENABLED, enabled)
-                .with(Status::FAULT, self.latched_at.is_some()),
-        }));
+        let extras = SampleExtras {
+            motor_current_raw: Some(currents),
+        };
+        self.emit_with(
+            Message::Sample(SensorSample {
+                seq: self.tick as u32,
+                timestamp_us: (self.tick.wrapping_mul(period_us)) as u32,
+                pitch_counts: signed(0, q.pitch_sign),
+                yaw_counts: signed(1, q.yaw_sign),
+                gyro: None,
+                status: Status::empty()
+                    .with(Status::MOTORS_ENABLED, enabled)
+                    .with(Status::FAULT, self.latched_at.is_some()),
+            }),
+            extras,
+        );
     }
 }
 
@@ -744,7 +863,7 @@ mod tests {
             log: log.clone(),
             answer: answer.clone(),
         };
-        let port = QuanserPort::start(Box::new(bus), cfg, LinkStats::default()).unwrap();
+        let port = QuanserPort::start(Box::new(bus), cfg).unwrap();
         (port, log, answer)
     }
 
@@ -762,6 +881,7 @@ mod tests {
             .await
             .unwrap()
             .unwrap()
+            .msg
     }
 
     async fn sample(port: &mut QuanserPort) -> SensorSample {
@@ -859,6 +979,56 @@ mod tests {
             "last transaction drives the motors"
         );
         assert_eq!(log.iter().filter(|m| **m == Mosi::reset()).count(), 1);
+    }
+
+    #[tokio::test]
+    async fn samples_carry_the_currents_by_axis_and_the_report_counts_them() {
+        // Motor 1 drives pitch: its current is the pitch current.
+        let (mut port, _, _) = start(
+            Miso {
+                currents: [30, 700],
+                ..panel()
+            },
+            PortConfig {
+                quanser: QuanserConfig {
+                    pitch_motor: 1,
+                    ..QuanserConfig::default()
+                },
+                ..cfg()
+            },
+        );
+        port.send(&Message::Hello(Hello::default())).unwrap();
+        let r = loop {
+            let r = tokio::time::timeout(Duration::from_secs(5), port.recv_message())
+                .await
+                .unwrap()
+                .unwrap();
+            if matches!(r.msg, Message::Sample(_)) {
+                break r;
+            }
+            assert_eq!(r.extras, SampleExtras::default(), "nothing beside {r:?}");
+        };
+        assert_eq!(r.extras.motor_current_raw, Some([700, 30]));
+        let report = port.report();
+        assert_eq!(
+            (
+                report.counters.max_pitch_current_raw,
+                report.counters.max_yaw_current_raw
+            ),
+            (700, 30)
+        );
+        assert!(report.counters.transactions >= 2, "{report}");
+        // The default priority asks for real time; the outcome (granted or not) is kept.
+        assert!(
+            report.realtime.as_ref().is_some_and(|rt| rt.requested),
+            "{report}"
+        );
+        let twice = report.clone() + report.clone();
+        assert_eq!(
+            twice.counters.transactions,
+            2 * report.counters.transactions
+        );
+        assert_eq!(twice.counters.max_pitch_current_raw, 700);
     }
 
     #[tokio::test]
