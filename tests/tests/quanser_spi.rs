@@ -228,8 +228,14 @@ fn rig_check_reads_the_panel_pulses_each_motor_and_rig_stop_answers() {
         "{}",
         check.stdout
     );
-    for motor in ["motor 0 at +2 V", "motor 1 at +2 V"] {
-        assert!(check.stdout.contains(motor), "{}", check.stdout);
+    for axis in ["pitch", "yaw"] {
+        assert!(
+            check
+                .stdout
+                .contains(&format!("→ OK: {axis} moves the way the volts say")),
+            "{}",
+            check.stdout
+        );
     }
     let stop = Proc::spawn("aero", &["rig", "stop", "--link", &uri]).wait(Duration::from_secs(30));
     assert!(stop.success, "{}", stop.stderr);

@@ -169,6 +169,18 @@ impl QuanserConfig {
         [p, 1 - p]
     }
 
+    /// The motor words `[motor 0, motor 1]` for axis voltages `[pitch, yaw]`: each on
+    /// its motor (`pitch_motor`), with its sign, rounded to the nearest count.
+    pub fn motor_words(&self, volts: [f64; 2]) -> [u16; 2] {
+        let signs = [self.pitch_sign, self.yaw_sign];
+        let mut words = [0u16; 2];
+        for (axis, motor) in self.motor_of_axis().into_iter().enumerate() {
+            words[motor] =
+                super::motor_word(volts[axis] * f64::from(signs[axis]), self.volts_per_count);
+        }
+        words
+    }
+
     /// The largest encoder step `[pitch, yaw]` one period of `period_s` allows, counts.
     pub fn max_step_counts(&self, period_s: f64) -> [i32; 2] {
         [self.pitch_cpr, self.yaw_cpr].map(|cpr| {

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 mod cli;
 mod figure;
 mod ground_cli;
+mod pulse;
 mod rig_cli;
 use clap::{Parser, Subcommand};
 

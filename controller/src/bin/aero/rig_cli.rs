@@ -2,11 +2,12 @@
 //! without the controller.
 //!
 //! On SPI they speak the panel's transaction directly (no port thread, no session):
-//! `check` resets the encoders, prints module IDs, angles, tachometers, currents and
-//! status live, and with `--pulse` drives each motor in turn to show which axis it
-//! moves and which way; `stop` is one amplifiers-off transaction. On our protocol
-//! `check` prints the device info, angles, status and gyro, and `stop` sends 0 V with
-//! the motors disabled.
+//! `check` resets the encoders and prints module IDs, angles, tachometers, currents and
+//! status live; `stop` is one amplifiers-off transaction. On our protocol `check`
+//! prints the device info, angles, status and gyro, and `stop` sends 0 V with the
+//! motors disabled. On every link `check --pulse` drives pitch, then yaw, through the
+//! same axis→motor mapping as `aero run`, and [`crate::pulse`] judges from the angles
+//! whether each moved, which way, and whether the mapping or a sign is wrong.
 
 use std::io::{BufRead, IsTerminal, Write};
 use std::path::PathBuf;
@@ -16,12 +17,14 @@ use std::time::{Duration, Instant};
 
 use aero_bridge::rig::link::spi::{self, Frame, SpiBus};
 use aero_bridge::rig::link::{Link, LinkUri};
-use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
-use aero_bridge::rig::quanser::{Leds, Miso, Mosi, QuanserConfig, motor_word};
+use aero_bridge::rig::proto::{DeviceInfo, Hello, Message, SensorSample, VoltageCommand};
+use aero_bridge::rig::quanser::{Leds, Miso, Mosi, QuanserConfig};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 
 use aero_controller::daemon::config::DaemonConfig;
+
+use crate::pulse::{self, PulseResult, Verdict};
 
 #[derive(Args, Debug)]
 pub struct RigArgs {
@@ -50,7 +53,8 @@ pub struct CheckArgs {
     /// How long to print (s).
     #[arg(long, default_value_t = 3.0)]
     pub duration: f64,
-    /// Then drive each motor in turn and report which angle moved which way (SPI).
+    /// Then drive pitch, then yaw, and judge from the angles whether each moved, which
+    /// way, and whether the motor→axis mapping and signs are right (every link).
     #[arg(long)]
     pub pulse: bool,
     /// Pulse voltage (V).
@@ -103,14 +107,29 @@ fn parse_link(link: &str) -> anyhow::Result<LinkUri> {
         .with_context(|| format!("--link {link:?}"))
 }
 
+/// A rig that `check` reads and `--pulse` drives, whatever the link: each step holds
+/// `volts` (`[pitch, yaw]`; `None`: amplifiers off, motors disabled) until the next
+/// and returns the angles `[pitch, yaw]` in encoder counts.
+trait Bench {
+    fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<[f64; 2]>;
+    fn counts_per_rev(&self) -> [u32; 2];
+    /// The last reading, for the live print.
+    fn line(&self) -> String;
+    /// What to change when a pulse's verdict is not [`Verdict::Ok`].
+    fn fix(&self, r: &PulseResult) -> String;
+}
+
 /// The panel's bus with a guard: whatever ends the command, its last transaction
 /// switches both amplifiers off.
 struct Panel {
     bus: Box<dyn SpiBus>,
     cfg: QuanserConfig,
+    last: Miso,
 }
 
 const TIMEOUT: Duration = Duration::from_millis(100);
+/// Between two SPI transactions (the panel has no clock of its own).
+const SPI_STEP: Duration = Duration::from_millis(5);
 
 impl Panel {
     fn open(uri: &LinkUri, cfg: QuanserConfig) -> anyhow::Result<Panel> {
@@ -119,7 +138,11 @@ impl Panel {
             ..Default::default()
         };
         let bus = spi::open_bus(uri, &port_cfg)?.context("not an SPI link")?;
-        Ok(Panel { bus, cfg })
+        Ok(Panel {
+            bus,
+            cfg,
+            last: Miso::default(),
+        })
     }
 
     fn exchange(&mut self, mosi: &Mosi) -> anyhow::Result<Miso> {
@@ -127,21 +150,202 @@ impl Panel {
         self.bus
             .transfer(&mosi.encode(), &mut miso, TIMEOUT)
             .context("SPI transaction")?;
-        Ok(Miso::decode(&miso))
+        self.last = Miso::decode(&miso);
+        Ok(self.last)
+    }
+}
+
+impl Bench for Panel {
+    fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<[f64; 2]> {
+        let mosi = match volts {
+            Some(v) => Mosi::normal(Leds::GREEN, self.cfg.motor_words(v)),
+            None => Mosi::off(Leds::BLUE),
+        };
+        let m = self.exchange(&mosi)?;
+        std::thread::sleep(SPI_STEP);
+        let q = &self.cfg;
+        Ok([
+            f64::from(m.pitch) * f64::from(q.pitch_sign),
+            f64::from(m.yaw) * f64::from(q.yaw_sign),
+        ])
     }
 
-    fn degrees(&self, m: &Miso) -> [f64; 2] {
-        let q = &self.cfg;
-        [
-            f64::from(m.pitch) * f64::from(q.pitch_sign) * 360.0 / f64::from(q.pitch_cpr),
-            f64::from(m.yaw) * f64::from(q.yaw_sign) * 360.0 / f64::from(q.yaw_cpr),
-        ]
+    fn counts_per_rev(&self) -> [u32; 2] {
+        [self.cfg.pitch_cpr, self.cfg.yaw_cpr]
+    }
+
+    fn line(&self) -> String {
+        let (m, q) = (&self.last, &self.cfg);
+        let deg =
+            |c: i32, sign: i8, cpr: u32| f64::from(c) * f64::from(sign) * 360.0 / f64::from(cpr);
+        format!(
+            "ids {}/{}  pitch {:+8.2}°  yaw {:+8.2}°  tach {}/{}  current {}/{}  status 0x{:02x}",
+            m.base_id,
+            m.core_id,
+            deg(m.pitch, q.pitch_sign, q.pitch_cpr),
+            deg(m.yaw, q.yaw_sign, q.yaw_cpr),
+            m.tach_pitch,
+            m.tach_yaw,
+            m.currents[0],
+            m.currents[1],
+            m.status
+        )
+    }
+
+    fn fix(&self, r: &PulseResult) -> String {
+        let axis = pulse::AXES[r.driven];
+        match r.verdict {
+            Verdict::Ok => String::new(),
+            Verdict::Swapped => format!(
+                "the motor→axis mapping is swapped: motor {} drives {}, not {axis}; set \
+                 link.quanser.pitch_motor = {}",
+                self.cfg.motor_of_axis()[r.driven],
+                pulse::AXES[1 - r.driven],
+                1 - self.cfg.pitch_motor
+            ),
+            Verdict::Reversed => format!(
+                "{axis} moves against the voltage: set link.quanser.{axis}_sign = {}",
+                -[self.cfg.pitch_sign, self.cfg.yaw_sign][r.driven]
+            ),
+            Verdict::NoMotion => "nothing moved: check the amplifier supply, the motor \
+                                  cables and --volts"
+                .to_string(),
+        }
     }
 }
 
 impl Drop for Panel {
     fn drop(&mut self) {
         let _ = self.exchange(&Mosi::off(Leds::BLUE));
+    }
+}
+
+/// Our protocol: a session (Hello, DeviceInfo), one command answering each sample.
+/// Its guard sends 0 V with the motors disabled, whatever ends the command.
+struct Device {
+    rt: tokio::runtime::Runtime,
+    link: Link,
+    info: DeviceInfo,
+    last: Option<SensorSample>,
+}
+
+/// How long `check` waits for a device's first answer or next sample.
+const PROTOCOL_WAIT: Duration = Duration::from_secs(2);
+
+impl Device {
+    fn open(uri: &LinkUri) -> anyhow::Result<Device> {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()?;
+        let (link, info) = rt.block_on(async {
+            let mut link = Link::connect(uri).await?;
+            link.send(&Message::Hello(Hello::default())).await?;
+            let deadline = tokio::time::Instant::now() + PROTOCOL_WAIT;
+            loop {
+                let msg = tokio::time::timeout_at(deadline, link.recv())
+                    .await
+                    .map_err(|_| anyhow::anyhow!("no answer from the rig on {uri}"))??;
+                if let Message::Info(i) = msg {
+                    break anyhow::Ok((link, i));
+                }
+            }
+        })?;
+        println!(
+            "device {} protocol v{}: {}/{} counts/rev, {} Hz, gyro {}",
+            info.device_id,
+            info.version,
+            info.pitch_counts_per_rev,
+            info.yaw_counts_per_rev,
+            info.sample_rate_hz,
+            if info.has_gyro { "yes" } else { "no" }
+        );
+        Ok(Device {
+            rt,
+            link,
+            info,
+            last: None,
+        })
+    }
+
+    fn send(&mut self, cmd: VoltageCommand) -> anyhow::Result<()> {
+        let link = &mut self.link;
+        self.rt.block_on(link.send(&Message::Command(cmd)))?;
+        Ok(())
+    }
+}
+
+impl Bench for Device {
+    fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<[f64; 2]> {
+        let link = &mut self.link;
+        let s = self.rt.block_on(async {
+            loop {
+                match tokio::time::timeout(PROTOCOL_WAIT, link.recv()).await {
+                    Err(_) => anyhow::bail!("the rig stopped sending samples"),
+                    Ok(Ok(Message::Sample(s))) => break Ok(s),
+                    Ok(Ok(Message::Fault(f))) => {
+                        println!("fault: code 0x{:04x}, detail {}", f.code.0, f.detail)
+                    }
+                    Ok(Ok(_)) => {}
+                    Ok(Err(e)) => break Err(e.into()),
+                }
+            }
+        })?;
+        self.last = Some(s);
+        let [p, y] = volts.unwrap_or_default();
+        // Answering every sample keeps the device's watchdog quiet.
+        self.send(VoltageCommand::from_volts(
+            s.seq,
+            s.seq,
+            p,
+            y,
+            volts.is_some(),
+        ))?;
+        Ok([f64::from(s.pitch_counts), f64::from(s.yaw_counts)])
+    }
+
+    fn counts_per_rev(&self) -> [u32; 2] {
+        [self.info.pitch_counts_per_rev, self.info.yaw_counts_per_rev]
+    }
+
+    fn line(&self) -> String {
+        let Some(s) = self.last else {
+            return "no sample yet".into();
+        };
+        let gyro = s.gyro.map_or("none".to_string(), |g| {
+            let [x, y, z] = g.rad_per_s();
+            format!("{x:+.3} {y:+.3} {z:+.3} rad/s")
+        });
+        format!(
+            "pitch {:+8.2}°  yaw {:+8.2}°  status 0x{:02x}  gyro {gyro}",
+            self.info.pitch_rad(s.pitch_counts).to_degrees(),
+            self.info.yaw_rad(s.yaw_counts).to_degrees(),
+            s.status.bits()
+        )
+    }
+
+    fn fix(&self, r: &PulseResult) -> String {
+        let axis = pulse::AXES[r.driven];
+        match r.verdict {
+            Verdict::Ok => String::new(),
+            Verdict::Swapped => format!(
+                "the motor→axis mapping is swapped: a {axis} command moves {}; the device \
+                 must put the {axis} voltage on the other motor",
+                pulse::AXES[1 - r.driven]
+            ),
+            Verdict::Reversed => format!(
+                "{axis} moves against the voltage: the device must flip its {axis} motor or \
+                 encoder sign"
+            ),
+            Verdict::NoMotion => {
+                "nothing moved: check the device's amplifiers and --volts".to_string()
+            }
+        }
+    }
+}
+
+impl Drop for Device {
+    fn drop(&mut self) {
+        let _ = self.send(VoltageCommand::from_volts(0, 0, 0.0, 0.0, false));
     }
 }
 
@@ -170,27 +374,45 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
         "--duration {} must be between 0 and 3600 s",
         a.duration
     );
+    if a.pulse {
+        anyhow::ensure!(
+            a.volts.is_finite() && a.volts != 0.0 && a.volts.abs() <= 24.0,
+            "--volts {} must be within ±24 V and not 0",
+            a.volts
+        );
+        anyhow::ensure!(
+            a.seconds.is_finite() && (0.01..=5.0).contains(&a.seconds),
+            "--seconds {} must be between 0.01 and 5 s",
+            a.seconds
+        );
+    }
     let uri = parse_link(&a.link)?;
-    match uri {
+    let stop = interrupted();
+    let mut bench: Box<dyn Bench> = match uri {
         LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => {
-            check_spi(&uri, quanser_config(a.config.as_ref())?, &a)
+            Box::new(open_panel(&uri, quanser_config(a.config.as_ref())?)?)
         }
         LinkUri::Sim => bail!("`sim` is the rig inside `aero run`; there is nothing to check"),
-        _ => {
-            if a.pulse {
-                bail!(
-                    "--pulse drives an SPI panel's motors directly; on our protocol use `aero run`"
-                );
-            }
-            check_protocol(&uri, a.duration)
+        _ => Box::new(Device::open(&uri)?),
+    };
+    let start = Instant::now();
+    let mut last_print = None::<Instant>;
+    while start.elapsed().as_secs_f64() < a.duration && !stop.load(Ordering::Acquire) {
+        bench.step(None)?;
+        if last_print.is_none_or(|t| t.elapsed() >= Duration::from_millis(200)) {
+            last_print = Some(Instant::now());
+            println!("{}", bench.line());
         }
     }
+    if a.pulse {
+        pulse(bench.as_mut(), &a, &stop)?;
+    }
+    Ok(())
 }
 
-fn check_spi(uri: &LinkUri, cfg: QuanserConfig, a: &CheckArgs) -> anyhow::Result<()> {
-    let stop = interrupted();
+/// The panel, reset (the encoders read 0 where the rig rests now), its IDs checked.
+fn open_panel(uri: &LinkUri, cfg: QuanserConfig) -> anyhow::Result<Panel> {
     let mut panel = Panel::open(uri, cfg)?;
-    // Reset: the encoders read 0 where the rig rests now.
     panel.exchange(&Mosi::reset())?;
     let first = panel.exchange(&Mosi::off(Leds::BLUE))?;
     match first.check_ids(cfg.base_id, cfg.core_id) {
@@ -206,30 +428,7 @@ fn check_spi(uri: &LinkUri, cfg: QuanserConfig, a: &CheckArgs) -> anyhow::Result
             first.core_id
         ),
     }
-    let start = Instant::now();
-    let mut last_print = None::<Instant>;
-    while start.elapsed().as_secs_f64() < a.duration && !stop.load(Ordering::Acquire) {
-        let m = panel.exchange(&Mosi::off(Leds::BLUE))?;
-        if last_print.is_none_or(|t| t.elapsed() >= Duration::from_millis(200)) {
-            last_print = Some(Instant::now());
-            let [p, y] = panel.degrees(&m);
-            println!(
-                "ids {}/{}  pitch {p:+8.2}°  yaw {y:+8.2}°  tach {}/{}  current {}/{}  status 0x{:02x}",
-                m.base_id,
-                m.core_id,
-                m.tach_pitch,
-                m.tach_yaw,
-                m.currents[0],
-                m.currents[1],
-                m.status
-            );
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    if a.pulse {
-        pulse(&mut panel, a, &stop)?;
-    }
-    Ok(())
+    Ok(panel)
 }
 
 fn confirm(question: &str) -> anyhow::Result<bool> {
@@ -243,134 +442,84 @@ fn confirm(question: &str) -> anyhow::Result<bool> {
     Ok(matches!(line.trim(), "y" | "Y" | "yes"))
 }
 
-fn pulse(panel: &mut Panel, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        a.volts.is_finite() && a.volts.abs() <= 24.0,
-        "--volts {} must be within ±24 V",
-        a.volts
-    );
-    anyhow::ensure!(
-        a.seconds.is_finite() && (0.01..=5.0).contains(&a.seconds),
-        "--seconds {} must be between 0.01 and 5 s",
-        a.seconds
-    );
+/// Still before each pulse (the noise floor and any drift), and the coast after it.
+const STILL_S: f64 = 0.5;
+const COAST_S: f64 = 0.3;
+
+/// Steps `bench` for `seconds` holding `volts`, recording the angles from `t0`.
+fn hold(
+    bench: &mut dyn Bench,
+    volts: Option<[f64; 2]>,
+    seconds: f64,
+    t0: Instant,
+    out: &mut Vec<pulse::Reading>,
+    stop: &AtomicBool,
+) -> anyhow::Result<()> {
+    let start = Instant::now();
+    while start.elapsed().as_secs_f64() < seconds && !stop.load(Ordering::Acquire) {
+        let q = bench.step(volts)?;
+        out.push((t0.elapsed().as_secs_f64(), q));
+    }
+    Ok(())
+}
+
+fn pulse(bench: &mut dyn Bench, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Result<()> {
     if !a.yes
         && !confirm(&format!(
-            "drive each motor at {:+} V for {} s in turn (keep clear of the rotors)?",
+            "drive pitch, then yaw, at {:+} V for {} s each (keep clear of the rotors)?",
             a.volts, a.seconds
         ))?
     {
         println!("not driving the motors");
         return Ok(());
     }
-    let vpc = panel.cfg.volts_per_count;
-    for motor in 0..2 {
-        let m = panel.exchange(&Mosi::off(Leds::BLUE))?;
-        let before = panel.degrees(&m);
-        let mut words = [0u16; 2];
-        words[motor] = motor_word(a.volts, vpc);
-        let start = Instant::now();
-        while start.elapsed().as_secs_f64() < a.seconds && !stop.load(Ordering::Acquire) {
-            panel.exchange(&Mosi::normal(Leds::GREEN, words))?;
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        panel.exchange(&Mosi::off(Leds::BLUE))?;
-        // Let the beam coast so the motion is seen, amplifiers off.
-        std::thread::sleep(Duration::from_millis(200));
-        let m = panel.exchange(&Mosi::off(Leds::BLUE))?;
-        let after = panel.degrees(&m);
-        let moved = [after[0] - before[0], after[1] - before[1]];
-        let axis = if moved[0].abs() >= moved[1].abs() {
-            0
-        } else {
-            1
-        };
-        println!(
-            "motor {motor} at {:+} V: pitch {:+.2}°, yaw {:+.2}° → drives {} ({} the sign the controller expects)",
-            a.volts,
-            moved[0],
-            moved[1],
-            ["pitch", "yaw"][axis],
-            if moved[axis] * a.volts > 0.0 {
-                "with"
-            } else {
-                "against"
-            }
-        );
+    let mut all_ok = true;
+    for axis in 0..2 {
+        let t0 = Instant::now();
+        let mut readings = Vec::new();
+        hold(bench, None, STILL_S, t0, &mut readings, stop)?;
+        let t_on = t0.elapsed().as_secs_f64();
+        let mut volts = [0.0; 2];
+        volts[axis] = a.volts;
+        hold(bench, Some(volts), a.seconds, t0, &mut readings, stop)?;
+        let t_off = t0.elapsed().as_secs_f64();
+        // Off again; the coast lets the next still window see where this one went.
+        hold(bench, None, COAST_S, t0, &mut readings, stop)?;
         if stop.load(Ordering::Acquire) {
             break;
         }
+        let Some(r) = pulse::judge(
+            &readings,
+            [t_on, t_off],
+            axis,
+            a.volts,
+            bench.counts_per_rev(),
+        ) else {
+            bail!("too few readings around the {} pulse", pulse::AXES[axis]);
+        };
+        all_ok &= r.verdict == Verdict::Ok;
+        let verdict = match r.verdict {
+            Verdict::Ok => format!("OK: {} moves the way the volts say", pulse::AXES[axis]),
+            _ => bench.fix(&r),
+        };
+        let cpr = bench.counts_per_rev();
+        println!(
+            "{} at {:+} V: pitch {}; yaw {} → {verdict}",
+            pulse::AXES[axis],
+            a.volts,
+            r.motion[0].describe(cpr[0]),
+            r.motion[1].describe(cpr[1])
+        );
     }
     println!(
-        "amplifiers off. The controller expects motor {} on pitch (link.quanser.pitch_motor) and \
-         positive volts to move each axis positive (else flip link.quanser.pitch_sign / yaw_sign).",
-        panel.cfg.pitch_motor
+        "amplifiers off; {}",
+        if all_ok {
+            "mapping and signs as the controller expects"
+        } else {
+            "fix the mapping before arming"
+        }
     );
     Ok(())
-}
-
-fn check_protocol(uri: &LinkUri, duration: f64) -> anyhow::Result<()> {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    rt.block_on(async {
-        let mut link = Link::connect(uri).await?;
-        link.send(&Message::Hello(Hello::default())).await?;
-        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(duration.max(0.5));
-        let mut info = None;
-        let mut last_print = None::<Instant>;
-        loop {
-            let msg = tokio::select! {
-                m = link.recv() => m?,
-                _ = tokio::time::sleep_until(deadline) => break,
-                _ = tokio::signal::ctrl_c() => break,
-            };
-            match msg {
-                Message::Info(i) => {
-                    println!(
-                        "device {} protocol v{}: {}/{} counts/rev, {} Hz, gyro {}",
-                        i.device_id,
-                        i.version,
-                        i.pitch_counts_per_rev,
-                        i.yaw_counts_per_rev,
-                        i.sample_rate_hz,
-                        if i.has_gyro { "yes" } else { "no" }
-                    );
-                    info = Some(i);
-                }
-                Message::Sample(s) => {
-                    let Some(i) = info else { continue };
-                    // Keep the device's watchdog quiet: motors disabled, 0 V.
-                    let _ = link
-                        .send(&Message::Command(VoltageCommand::from_volts(
-                            s.seq, s.seq, 0.0, 0.0, false,
-                        )))
-                        .await;
-                    if last_print.is_none_or(|t| t.elapsed() >= Duration::from_millis(200)) {
-                        last_print = Some(Instant::now());
-                        let gyro = s.gyro.map_or("none".to_string(), |g| {
-                            let [x, y, z] = g.rad_per_s();
-                            format!("{x:+.3} {y:+.3} {z:+.3} rad/s")
-                        });
-                        println!(
-                            "pitch {:+8.2}°  yaw {:+8.2}°  status 0x{:02x}  gyro {gyro}",
-                            i.pitch_rad(s.pitch_counts).to_degrees(),
-                            i.yaw_rad(s.yaw_counts).to_degrees(),
-                            s.status.bits()
-                        );
-                    }
-                }
-                Message::Fault(f) => {
-                    println!("fault: code 0x{:04x}, detail {}", f.code.0, f.detail)
-                }
-                _ => {}
-            }
-        }
-        if info.is_none() {
-            bail!("no answer from the rig on {uri}");
-        }
-        Ok(())
-    })
 }
 
 fn stop(a: StopArgs) -> anyhow::Result<()> {

@@ -39,7 +39,7 @@ use crate::rig::link::{LinkError, Received, SampleExtras};
 use crate::rig::proto::{
     DeviceInfo, Fault, FaultCode, Message, PROTOCOL_VERSION, SensorSample, Status,
 };
-use crate::rig::quanser::{Leds, Miso, MisoError, Mosi, Node, QuanserConfig, i24, motor_word};
+use crate::rig::quanser::{Leds, Miso, MisoError, Mosi, Node, QuanserConfig, i24};
 
 /// A module ID that is not the configured one; `detail` = node (0 Base, 1 Core) << 16 |
 /// the ID read.
@@ -545,12 +545,8 @@ impl Driver {
         if !enabled {
             return (Mosi::off(leds), false);
         }
-        let volts = |mv: i16, sign: i8| f64::from(mv) / 1000.0 * f64::from(sign);
-        let [pm, ym] = q.motor_of_axis();
-        let mut motors = [0u16; 2];
-        motors[pm] = motor_word(volts(held.pitch_mv, q.pitch_sign), q.volts_per_count);
-        motors[ym] = motor_word(volts(held.yaw_mv, q.yaw_sign), q.volts_per_count);
-        (Mosi::normal(leds, motors), true)
+        let volts = [held.pitch_mv, held.yaw_mv].map(|mv| f64::from(mv) / 1000.0);
+        (Mosi::normal(leds, q.motor_words(volts)), true)
     }
 
     fn run(mut self) {

@@ -1,0 +1,123 @@
+//! `aero rig check --pulse` on every link: against `aero-sim-device` over a pty (our
+//! protocol) and over `spi-sim:` (the Quanser panel), the verdict says which way each
+//! axis moved and whether the motor→axis mapping is right — and names the fix when
+//! the host's `[link.quanser] pitch_motor` has the motors the wrong way round.
+//!
+//! The panel and the device run on their host's elapsed time, so the motion does not
+//! depend on how fast the check steps; a loaded machine only gives it fewer readings.
+
+use std::path::Path;
+use std::time::Duration;
+
+use aero_tests::procs::{Exited, Proc, scratch};
+
+fn check(link: &str, extra: &[&str]) -> Exited {
+    let mut args = vec![
+        "rig",
+        "check",
+        "--link",
+        link,
+        "--duration",
+        "0.3",
+        "--pulse",
+        "--yes",
+    ];
+    args.extend_from_slice(extra);
+    let out = Proc::spawn("aero", &args).wait(Duration::from_secs(60));
+    assert!(out.success, "{}\n{}", out.stdout, out.stderr);
+    out
+}
+
+/// The verdict line of the pulse on `axis`.
+fn verdict<'a>(out: &'a Exited, axis: &str) -> &'a str {
+    out.stdout
+        .lines()
+        .find(|l| l.starts_with(&format!("{axis} at ")))
+        .unwrap_or_else(|| panic!("no {axis} verdict\n{}", out.stdout))
+}
+
+fn spi_panel(dir: &Path) -> (Proc, String) {
+    let sock = dir.join("spi");
+    let p = Proc::spawn(
+        "aero-sim-device",
+        &["--spi-sim", sock.to_str().unwrap(), "--seed", "3"],
+    );
+    let uri = p.first_line(Duration::from_secs(20));
+    assert!(uri.starts_with("spi-sim:"), "{uri}");
+    (p, uri)
+}
+
+#[test]
+fn over_a_pty_each_axis_moves_its_own_way_both_signs() {
+    for volts in ["2", "-2"] {
+        // A fresh rig for each, at rest as the docs ask (not still swinging).
+        let device = Proc::spawn("aero-sim-device", &["--pty", "--seed", "3"]);
+        let pty = device.first_line(Duration::from_secs(20));
+        let out = check(&format!("serial:{pty}"), &["--volts", volts]);
+        drop(device.terminate(Duration::from_secs(20)));
+        assert!(out.stdout.contains("device "), "{}", out.stdout);
+        let sign = if volts.starts_with('-') { "−" } else { "+" };
+        for axis in ["pitch", "yaw"] {
+            let line = verdict(&out, axis);
+            assert!(
+                line.ends_with(&format!("→ OK: {axis} moves the way the volts say")),
+                "{line}"
+            );
+            assert!(line.contains(&format!("{axis} moved {sign}, ")), "{line}");
+        }
+        assert!(
+            out.stdout
+                .contains("mapping and signs as the controller expects"),
+            "{}",
+            out.stdout
+        );
+    }
+}
+
+#[test]
+fn over_spi_swapped_motors_are_named_with_the_fix() {
+    let dir = scratch("rig-check-swapped");
+    let (panel, uri) = spi_panel(&dir);
+    // The panel drives pitch with motor 0 (the first Aero); the host says motor 1.
+    let host = dir.join("host.toml");
+    std::fs::write(&host, "[link.quanser]\npitch_motor = 1\n").unwrap();
+    let out = check(&uri, &["--config", host.to_str().unwrap(), "--volts", "3"]);
+    for axis in ["pitch", "yaw"] {
+        let line = verdict(&out, axis);
+        assert!(
+            line.contains("the motor→axis mapping is swapped")
+                && line.ends_with("set link.quanser.pitch_motor = 0"),
+            "{line}"
+        );
+    }
+    assert!(
+        out.stdout.contains("fix the mapping before arming"),
+        "{}",
+        out.stdout
+    );
+    let p = panel.terminate(Duration::from_secs(20));
+    assert!(p.success, "{}", p.stderr);
+    assert!(
+        p.stdout.contains("\"last_amplifiers_off\":true"),
+        "{}",
+        p.stdout
+    );
+    // As configured, a panel at rest is right.
+    let dir = scratch("rig-check-as-configured");
+    let (panel, uri) = spi_panel(&dir);
+    let out = check(&uri, &["--volts", "3"]);
+    for axis in ["pitch", "yaw"] {
+        let line = verdict(&out, axis);
+        assert!(
+            line.ends_with(&format!("→ OK: {axis} moves the way the volts say")),
+            "{line}"
+        );
+    }
+    let p = panel.terminate(Duration::from_secs(20));
+    assert!(p.success, "{}", p.stderr);
+    assert!(
+        p.stdout.contains("\"last_amplifiers_off\":true"),
+        "{}",
+        p.stdout
+    );
+}
