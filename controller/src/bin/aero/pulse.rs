@@ -110,10 +110,11 @@ fn fit_poly<const N: usize>(pts: &[(f64, f64)]) -> ([f64; N], f64) {
         if a[col][col].abs() < 1e-300 {
             return ([0.0; N], 0.0);
         }
+        let pivot = a[col];
         for row in col + 1..N {
-            let f = a[row][col] / a[col][col];
-            for k in col..N {
-                a[row][k] -= f * a[col][k];
+            let f = a[row][col] / pivot[col];
+            for (x, p) in a[row].iter_mut().zip(pivot).skip(col) {
+                *x -= f * p;
             }
             r[row] -= f * r[col];
         }
