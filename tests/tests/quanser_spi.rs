@@ -14,7 +14,7 @@
 use std::path::Path;
 use std::time::Duration;
 
-use aero_tests::procs::{Exited, Proc, scratch};
+use aero_tests::procs::{Csv, Exited, Proc, scratch};
 
 /// The daemon's design model is Table 1 (0.01144 N m/V); the panel's truth is 20 % above.
 const MODEL_K: f64 = 0.01144;
@@ -84,10 +84,43 @@ fn assert_amplifiers_off(panel: &serde_json::Value) {
 fn identifies_the_gains_and_leaves_the_amplifiers_off() {
     let dir = scratch("spi-identify");
     let (panel, uri) = panel(&dir, &[]);
-    let run = daemon(&dir, &uri, SLACK, &["--duration", "30"]).wait(Duration::from_secs(120));
+    let record = dir.join("run.csv");
+    let run = daemon(
+        &dir,
+        &uri,
+        SLACK,
+        &["--duration", "30", "--record", record.to_str().unwrap()],
+    )
+    .wait(Duration::from_secs(120));
     assert!(run.success, "aero run failed\n{}", run.stderr);
     let summary = run.json();
     assert_eq!(summary["state"], "ARMED", "{summary}\n{}", run.stderr);
+    // The port's own counters, in the summary: every tick a transaction, the currents'
+    // maxima those the panel reported (its duty in counts, so non-zero when driven).
+    let spi = &summary["spi"];
+    let c = &spi["counters"];
+    assert!(json_f64(c, "transactions") >= 30.0 * 500.0 * 0.9, "{spi}");
+    assert_eq!(c["wrong_ids"], 0, "{spi}");
+    assert_eq!(c["encoder_jumps"], 0, "{spi}");
+    let max_current = [
+        json_f64(c, "max_pitch_current_raw"),
+        json_f64(c, "max_yaw_current_raw"),
+    ];
+    assert!(max_current.iter().all(|&m| m > 0.0), "{spi}");
+    // Root in the tests: SCHED_FIFO and mlockall both took on the port thread.
+    assert_eq!(spi["realtime"]["applied"], true, "{spi}");
+    assert_eq!(spi["realtime"]["memory_locked"], true, "{spi}");
+    assert!(run.stderr.contains("SPI: "), "text summary: {}", run.stderr);
+    // The currents are in the record, sample by sample, up to the maxima.
+    let csv = Csv::read(&record);
+    let col = [csv.col("pitch_current_raw"), csv.col("yaw_current_raw")];
+    for (axis, &i) in col.iter().enumerate() {
+        let seen = csv.rows.iter().map(|r| r[i]).fold(f64::NAN, f64::max);
+        assert!(
+            seen > 0.0 && seen <= max_current[axis],
+            "{axis}: {seen} vs {max_current:?}"
+        );
+    }
     for key in ["kpp_hat", "kyy_hat"] {
         let k = json_f64(&summary, key);
         assert!(

@@ -109,9 +109,10 @@ fn parse_link(link: &str) -> anyhow::Result<LinkUri> {
 
 /// A rig that `check` reads and `--pulse` drives, whatever the link: each step holds
 /// `volts` (`[pitch, yaw]`; `None`: amplifiers off, motors disabled) until the next
-/// and returns the angles `[pitch, yaw]` in encoder counts.
+/// and returns when the angles were read (s, on the rig's clock where it has one)
+/// and the angles `[pitch, yaw]` in encoder counts.
 trait Bench {
-    fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<[f64; 2]>;
+    fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<pulse::Reading>;
     fn counts_per_rev(&self) -> [u32; 2];
     /// The last reading, for the live print.
     fn line(&self) -> String;
@@ -125,6 +126,8 @@ struct Panel {
     bus: Box<dyn SpiBus>,
     cfg: QuanserConfig,
     last: Miso,
+    /// The panel has no clock: readings are timed by the host, at the transaction.
+    opened: Instant,
 }
 
 const TIMEOUT: Duration = Duration::from_millis(100);
@@ -142,6 +145,7 @@ impl Panel {
             bus,
             cfg,
             last: Miso::default(),
+            opened: Instant::now(),
         })
     }
 
@@ -156,18 +160,22 @@ impl Panel {
 }
 
 impl Bench for Panel {
-    fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<[f64; 2]> {
+    fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<pulse::Reading> {
         let mosi = match volts {
             Some(v) => Mosi::normal(Leds::GREEN, self.cfg.motor_words(v)),
             None => Mosi::off(Leds::BLUE),
         };
         let m = self.exchange(&mosi)?;
+        let t = self.opened.elapsed().as_secs_f64();
         std::thread::sleep(SPI_STEP);
         let q = &self.cfg;
-        Ok([
-            f64::from(m.pitch) * f64::from(q.pitch_sign),
-            f64::from(m.yaw) * f64::from(q.yaw_sign),
-        ])
+        Ok((
+            t,
+            [
+                f64::from(m.pitch) * f64::from(q.pitch_sign),
+                f64::from(m.yaw) * f64::from(q.yaw_sign),
+            ],
+        ))
     }
 
     fn counts_per_rev(&self) -> [u32; 2] {
@@ -227,6 +235,8 @@ struct Device {
     link: Link,
     info: DeviceInfo,
     last: Option<SensorSample>,
+    /// Device time (s), unwrapped from the samples' 32-bit µs stamps.
+    time_s: f64,
 }
 
 /// How long `check` waits for a device's first answer or next sample.
@@ -264,6 +274,7 @@ impl Device {
             link,
             info,
             last: None,
+            time_s: 0.0,
         })
     }
 
@@ -275,7 +286,7 @@ impl Device {
 }
 
 impl Bench for Device {
-    fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<[f64; 2]> {
+    fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<pulse::Reading> {
         let link = &mut self.link;
         let s = self.rt.block_on(async {
             loop {
@@ -290,6 +301,9 @@ impl Bench for Device {
                 }
             }
         })?;
+        if let Some(prev) = self.last {
+            self.time_s += f64::from(s.timestamp_us.wrapping_sub(prev.timestamp_us)) * 1e-6;
+        }
         self.last = Some(s);
         let [p, y] = volts.unwrap_or_default();
         // Answering every sample keeps the device's watchdog quiet.
@@ -300,7 +314,10 @@ impl Bench for Device {
             y,
             volts.is_some(),
         ))?;
-        Ok([f64::from(s.pitch_counts), f64::from(s.yaw_counts)])
+        Ok((
+            self.time_s,
+            [f64::from(s.pitch_counts), f64::from(s.yaw_counts)],
+        ))
     }
 
     fn counts_per_rev(&self) -> [u32; 2] {
@@ -446,21 +463,22 @@ fn confirm(question: &str) -> anyhow::Result<bool> {
 const STILL_S: f64 = 0.5;
 const COAST_S: f64 = 0.3;
 
-/// Steps `bench` for `seconds` holding `volts`, recording the angles from `t0`.
+/// Steps `bench` for `seconds` holding `volts`, recording the readings; the time of
+/// the first and the last.
 fn hold(
     bench: &mut dyn Bench,
     volts: Option<[f64; 2]>,
     seconds: f64,
-    t0: Instant,
     out: &mut Vec<pulse::Reading>,
     stop: &AtomicBool,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<[f64; 2]> {
     let start = Instant::now();
+    let first = out.len();
     while start.elapsed().as_secs_f64() < seconds && !stop.load(Ordering::Acquire) {
-        let q = bench.step(volts)?;
-        out.push((t0.elapsed().as_secs_f64(), q));
+        out.push(bench.step(volts)?);
     }
-    Ok(())
+    let t = |r: Option<&pulse::Reading>| r.map_or(f64::NAN, |r| r.0);
+    Ok([t(out.get(first)), t(out.last())])
 }
 
 fn pulse(bench: &mut dyn Bench, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Result<()> {
@@ -475,26 +493,18 @@ fn pulse(bench: &mut dyn Bench, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Res
     }
     let mut all_ok = true;
     for axis in 0..2 {
-        let t0 = Instant::now();
         let mut readings = Vec::new();
-        hold(bench, None, STILL_S, t0, &mut readings, stop)?;
-        let t_on = t0.elapsed().as_secs_f64();
+        hold(bench, None, STILL_S, &mut readings, stop)?;
         let mut volts = [0.0; 2];
         volts[axis] = a.volts;
-        hold(bench, Some(volts), a.seconds, t0, &mut readings, stop)?;
-        let t_off = t0.elapsed().as_secs_f64();
+        // The first pulse reading is the rig's state as the volts go out: from rest.
+        let window = hold(bench, Some(volts), a.seconds, &mut readings, stop)?;
         // Off again; the coast lets the next still window see where this one went.
-        hold(bench, None, COAST_S, t0, &mut readings, stop)?;
+        hold(bench, None, COAST_S, &mut readings, stop)?;
         if stop.load(Ordering::Acquire) {
             break;
         }
-        let Some(r) = pulse::judge(
-            &readings,
-            [t_on, t_off],
-            axis,
-            a.volts,
-            bench.counts_per_rev(),
-        ) else {
+        let Some(r) = pulse::judge(&readings, window, axis, a.volts, bench.counts_per_rev()) else {
             bail!("too few readings around the {} pulse", pulse::AXES[axis]);
         };
         all_ok &= r.verdict == Verdict::Ok;
