@@ -28,11 +28,16 @@ fn check(link: &str, extra: &[&str]) -> Exited {
     out
 }
 
-/// The verdict line of the pulse on `axis`.
+/// The verdict line of the pulse on `axis` (`pitch`, `yaw`), or the `mapping:` line.
 fn verdict<'a>(out: &'a Exited, axis: &str) -> &'a str {
+    let prefix = if axis.ends_with(':') {
+        axis.to_string()
+    } else {
+        format!("{axis} at ")
+    };
     out.stdout
         .lines()
-        .find(|l| l.starts_with(&format!("{axis} at ")))
+        .find(|l| l.starts_with(&prefix))
         .unwrap_or_else(|| panic!("no {axis} verdict\n{}", out.stdout))
 }
 
@@ -40,7 +45,14 @@ fn spi_panel(dir: &Path) -> (Proc, String) {
     let sock = dir.join("spi");
     let p = Proc::spawn(
         "aero-sim-device",
-        &["--spi-sim", sock.to_str().unwrap(), "--seed", "3"],
+        &[
+            "--spi-sim",
+            sock.to_str().unwrap(),
+            "--seed",
+            "3",
+            "--spi-realtime",
+            "30",
+        ],
     );
     let uri = p.first_line(Duration::from_secs(20));
     assert!(uri.starts_with("spi-sim:"), "{uri}");
@@ -66,6 +78,11 @@ fn over_a_pty_each_axis_moves_its_own_way_both_signs() {
             assert!(line.contains(&format!("{axis} moved {sign}, ")), "{line}");
         }
         assert!(
+            verdict(&out, "mapping:").starts_with("mapping: as configured"),
+            "{}",
+            out.stdout
+        );
+        assert!(
             out.stdout
                 .contains("mapping and signs as the controller expects"),
             "{}",
@@ -82,14 +99,15 @@ fn over_spi_swapped_motors_are_named_with_the_fix() {
     let host = dir.join("host.toml");
     std::fs::write(&host, "[link.quanser]\npitch_motor = 1\n").unwrap();
     let out = check(&uri, &["--config", host.to_str().unwrap(), "--volts", "3"]);
-    for axis in ["pitch", "yaw"] {
-        let line = verdict(&out, axis);
-        assert!(
-            line.contains("the motor→axis mapping is swapped")
-                && line.ends_with("set link.quanser.pitch_motor = 0"),
-            "{line}"
-        );
-    }
+    // Each command moves both axes (the Aero's cross-coupling is strong), so the
+    // swap shows in the two pulses together, not in which axis moved most.
+    let mapping = verdict(&out, "mapping:");
+    assert!(
+        mapping.starts_with("mapping: the motor→axis mapping is swapped")
+            && mapping.ends_with("set link.quanser.pitch_motor = 0"),
+        "{}",
+        out.stdout
+    );
     assert!(
         out.stdout.contains("fix the mapping before arming"),
         "{}",
@@ -113,6 +131,11 @@ fn over_spi_swapped_motors_are_named_with_the_fix() {
             "{line}"
         );
     }
+    assert!(
+        verdict(&out, "mapping:").starts_with("mapping: as configured"),
+        "{}",
+        out.stdout
+    );
     let p = panel.terminate(Duration::from_secs(20));
     assert!(p.success, "{}", p.stderr);
     assert!(

@@ -8,9 +8,9 @@
 //! the baseline is fitted as `½ a τ²` (a constant torque from rest): `½ a T²` is what
 //! the pulse moved the axis, in counts. An axis moved when that clears the noise floor
 //! ([`NOISE_SIGMAS`] standard deviations, at least [`MIN_COUNTS`]), the way its sign
-//! says. The axis that moved most (in radians) is taken to be the one the pulse
-//! drives: true while each motor turns its own axis harder than the other (the
-//! model's `k_pp/I_p` against `k_yp/I_y`), unverified on a real Aero.
+//! says. Whether the motors are swapped is judged from both pulses together
+//! ([`mapping`]): on the Aero a motor turns the other axis nearly as hard as its own,
+//! so which axis moved most says little.
 
 use std::fmt;
 
@@ -63,17 +63,61 @@ impl Motion {
     }
 }
 
-/// The outcome of a pulse on one axis.
+/// The outcome of a pulse on one axis, by itself.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Verdict {
-    /// The driven axis moved most, the expected way.
+    /// The driven axis moved, the way the volts say.
     Ok,
-    /// The driven axis moved most, the wrong way.
+    /// The driven axis moved against the volts.
     Reversed,
-    /// The other axis moved most: the pulse drives the wrong motor.
-    Swapped,
+    /// The driven axis did not move, the other did.
+    OtherAxis,
     /// Nothing moved above the noise.
     NoMotion,
+}
+
+/// The motor→axis mapping, judged from both pulses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Mapping {
+    /// Direct responses stronger than the cross ones, as the model says.
+    AsConfigured,
+    /// The other way round: each command drives the other motor.
+    Swapped,
+    /// Too alike to tell, or an axis did not move.
+    Unknown,
+}
+
+/// Below this relative difference between the direct and the cross products the
+/// mapping is [`Mapping::Unknown`].
+pub const MAPPING_MARGIN: f64 = 0.1;
+
+/// Judges the mapping from the pulse on pitch and the pulse on yaw.
+///
+/// With `M` the measured response (column j: the pulse on axis j, per volt), the
+/// model's `B = [[k_pp, k_py], [k_yp, k_yy]]` (rows scaled by positive inertias)
+/// predicts `M ∝ B` as configured, and `B` with its columns swapped otherwise, which
+/// flips the sign of the determinant. So the sign of `m_pp·m_yy − m_py·m_yp` against
+/// that of `det B` decides. Scaling a row (an encoder's resolution, an inertia) or a
+/// column (a motor's gain) changes neither sign: this holds however far the true
+/// gains are from the model's, as long as `det B` keeps its sign. On a strongly
+/// coupled rig (the simulated truth's cross gains are 83 % of the direct ones) it is
+/// far more telling than which axis moved most.
+pub fn mapping(pulses: [&PulseResult; 2], model_det: f64) -> Mapping {
+    let m = |pulse: usize, axis: usize| match pulses[pulse].motion[axis] {
+        Motion::Moved { counts, .. } => counts / pulses[pulse].volts,
+        Motion::Still { .. } => 0.0,
+    };
+    let direct = m(0, 0) * m(1, 1);
+    let cross = m(0, 1) * m(1, 0);
+    let det = direct - cross;
+    let scale = direct.abs().max(cross.abs());
+    if scale == 0.0 || det.abs() < MAPPING_MARGIN * scale || model_det == 0.0 {
+        Mapping::Unknown
+    } else if det.signum() == model_det.signum() {
+        Mapping::AsConfigured
+    } else {
+        Mapping::Swapped
+    }
 }
 
 /// Both axes' motion during a pulse on `driven` at `volts`, and the verdict.
@@ -183,15 +227,11 @@ pub fn judge(
         }
         Motion::Still { .. } => 0.0,
     };
-    let verdict = if rad(0) == 0.0 && rad(1) == 0.0 {
-        Verdict::NoMotion
-    } else if rad(1 - driven) > rad(driven) {
-        Verdict::Swapped
-    } else {
-        match motion[driven] {
-            Motion::Moved { sign, .. } if sign * volts > 0.0 => Verdict::Ok,
-            _ => Verdict::Reversed,
-        }
+    let verdict = match motion[driven] {
+        Motion::Moved { sign, .. } if sign * volts > 0.0 => Verdict::Ok,
+        Motion::Moved { .. } => Verdict::Reversed,
+        Motion::Still { .. } if rad(1 - driven) > 0.0 => Verdict::OtherAxis,
+        Motion::Still { .. } => Verdict::NoMotion,
     };
     Some(PulseResult {
         driven,
@@ -244,18 +284,54 @@ mod tests {
         assert_eq!(r.verdict, Verdict::Reversed);
     }
 
+    /// The pulses on pitch and yaw for a response matrix (counts per volt).
+    fn pair(m: [[f64; 2]; 2], volts: f64) -> [PulseResult; 2] {
+        std::array::from_fn(|driven| PulseResult {
+            driven,
+            volts,
+            motion: std::array::from_fn(|axis| {
+                let counts = m[axis][driven] * volts;
+                if counts == 0.0 {
+                    Motion::Still { floor: 2.0 }
+                } else {
+                    Motion::Moved {
+                        sign: counts.signum(),
+                        counts,
+                    }
+                }
+            }),
+            verdict: Verdict::Ok,
+        })
+    }
+
     #[test]
-    fn the_other_axis_moving_most_is_a_swap() {
-        // Pitch driven; yaw moves 300 counts (0.46 rad), pitch 30 (0.09 rad).
-        let r = judge(
-            &readings([-120.0, 1200.0], 0.0, [0.0; 2]),
-            WINDOW,
-            0,
-            2.0,
-            CPR,
-        )
-        .unwrap();
-        assert_eq!(r.verdict, Verdict::Swapped, "{r:?}");
+    fn the_mapping_is_the_determinant_sign_not_the_largest_motion() {
+        // The simulated truth: cross gains 83 % of the direct ones, as counts per volt
+        // at 2048/4096 counts per revolution (yaw doubles).
+        let b = [[11.4, 9.8], [2.0 * 9.5, 2.0 * 11.4]];
+        let model_det = 0.01144 * 0.01144 - 0.0098 * 0.0095;
+        let [p, y] = pair(b, 3.0);
+        assert_eq!(mapping([&p, &y], model_det), Mapping::AsConfigured);
+        // Yaw moves more counts than pitch in the pitch pulse, yet nothing is swapped.
+        assert!(b[1][0] > b[0][0]);
+        let swapped = [[b[0][1], b[0][0]], [b[1][1], b[1][0]]];
+        let [p, y] = pair(swapped, 3.0);
+        assert_eq!(mapping([&p, &y], model_det), Mapping::Swapped);
+        // Negative volts, a scaled row: the same answer.
+        let [p, y] = pair([[b[0][0] * 3.0, b[0][1] * 3.0], b[1]], -2.0);
+        assert_eq!(mapping([&p, &y], model_det), Mapping::AsConfigured);
+        // An axis that never moved: cannot tell.
+        let [p, y] = pair([[11.4, 0.0], [0.0, 0.0]], 2.0);
+        assert_eq!(mapping([&p, &y], model_det), Mapping::Unknown);
+        // Direct and cross alike: cannot tell.
+        let [p, y] = pair([[10.0, 10.0], [10.0, 10.2]], 2.0);
+        assert_eq!(mapping([&p, &y], model_det), Mapping::Unknown);
+    }
+
+    #[test]
+    fn only_the_other_axis_moving_is_said() {
+        let r = judge(&readings([0.0, 1200.0], 0.0, [0.0; 2]), WINDOW, 0, 2.0, CPR).unwrap();
+        assert_eq!(r.verdict, Verdict::OtherAxis, "{r:?}");
     }
 
     #[test]

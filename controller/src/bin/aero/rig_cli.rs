@@ -24,7 +24,7 @@ use clap::{Args, Subcommand};
 
 use aero_controller::daemon::config::DaemonConfig;
 
-use crate::pulse::{self, PulseResult, Verdict};
+use crate::pulse::{self, Mapping, PulseResult, Verdict};
 
 #[derive(Args, Debug)]
 pub struct RigArgs {
@@ -90,16 +90,19 @@ pub fn rig(args: RigArgs) -> anyhow::Result<()> {
     }
 }
 
-fn quanser_config(path: Option<&PathBuf>) -> anyhow::Result<QuanserConfig> {
+fn daemon_config(path: Option<&PathBuf>) -> anyhow::Result<DaemonConfig> {
     let Some(p) = path else {
-        return Ok(QuanserConfig::default());
+        return Ok(DaemonConfig::default());
     };
     let text =
         std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
-    let cfg = DaemonConfig::default()
+    DaemonConfig::default()
         .overlay_toml(&text)
-        .with_context(|| format!("in config file {}", p.display()))?;
-    Ok(cfg.link.quanser)
+        .with_context(|| format!("in config file {}", p.display()))
+}
+
+fn quanser_config(path: Option<&PathBuf>) -> anyhow::Result<QuanserConfig> {
+    Ok(daemon_config(path)?.link.quanser)
 }
 
 fn parse_link(link: &str) -> anyhow::Result<LinkUri> {
@@ -118,6 +121,8 @@ trait Bench {
     fn line(&self) -> String;
     /// What to change when a pulse's verdict is not [`Verdict::Ok`].
     fn fix(&self, r: &PulseResult) -> String;
+    /// What to change when the motors are swapped.
+    fn swap_fix(&self) -> String;
 }
 
 /// The panel's bus with a guard: whatever ends the command, its last transaction
@@ -130,7 +135,9 @@ struct Panel {
     opened: Instant,
 }
 
-const TIMEOUT: Duration = Duration::from_millis(100);
+/// An answer's wait (a simulated panel only: spidev always answers at once); generous,
+/// for a loaded machine.
+const TIMEOUT: Duration = Duration::from_secs(1);
 /// Between two SPI transactions (the panel has no clock of its own).
 const SPI_STEP: Duration = Duration::from_millis(5);
 
@@ -204,21 +211,30 @@ impl Bench for Panel {
         let axis = pulse::AXES[r.driven];
         match r.verdict {
             Verdict::Ok => String::new(),
-            Verdict::Swapped => format!(
-                "the motor→axis mapping is swapped: motor {} drives {}, not {axis}; set \
-                 link.quanser.pitch_motor = {}",
-                self.cfg.motor_of_axis()[r.driven],
+            Verdict::OtherAxis => format!(
+                "{axis} did not move, {} did: motor {} drives {}",
                 pulse::AXES[1 - r.driven],
-                1 - self.cfg.pitch_motor
+                self.cfg.motor_of_axis()[r.driven],
+                pulse::AXES[1 - r.driven]
             ),
+            // `{axis}_sign` flips the motor and the encoder together, so it cannot
+            // fix a direct response of the wrong sign.
             Verdict::Reversed => format!(
-                "{axis} moves against the voltage: set link.quanser.{axis}_sign = {}",
-                -[self.cfg.pitch_sign, self.cfg.yaw_sign][r.driven]
+                "{axis} moves against the voltage: its motor's polarity or its encoder's \
+                 direction is reversed (link.quanser.{axis}_sign flips both together, so \
+                 it cannot fix this): check the motor leads"
             ),
             Verdict::NoMotion => "nothing moved: check the amplifier supply, the motor \
                                   cables and --volts"
                 .to_string(),
         }
+    }
+
+    fn swap_fix(&self) -> String {
+        format!(
+            "set link.quanser.pitch_motor = {}",
+            1 - self.cfg.pitch_motor
+        )
     }
 }
 
@@ -289,10 +305,21 @@ impl Bench for Device {
     fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<pulse::Reading> {
         let link = &mut self.link;
         let s = self.rt.block_on(async {
+            // The newest sample: a check slower than the device must not work through
+            // a backlog (its readings would lag its commands by the queue).
+            let mut newest = None;
             loop {
-                match tokio::time::timeout(PROTOCOL_WAIT, link.recv()).await {
-                    Err(_) => anyhow::bail!("the rig stopped sending samples"),
-                    Ok(Ok(Message::Sample(s))) => break Ok(s),
+                let wait = if newest.is_some() {
+                    Duration::ZERO
+                } else {
+                    PROTOCOL_WAIT
+                };
+                match tokio::time::timeout(wait, link.recv()).await {
+                    Err(_) => match newest {
+                        Some(s) => break Ok(s),
+                        None => anyhow::bail!("the rig stopped sending samples"),
+                    },
+                    Ok(Ok(Message::Sample(s))) => newest = Some(s),
                     Ok(Ok(Message::Fault(f))) => {
                         println!("fault: code 0x{:04x}, detail {}", f.code.0, f.detail)
                     }
@@ -344,11 +371,7 @@ impl Bench for Device {
         let axis = pulse::AXES[r.driven];
         match r.verdict {
             Verdict::Ok => String::new(),
-            Verdict::Swapped => format!(
-                "the motor→axis mapping is swapped: a {axis} command moves {}; the device \
-                 must put the {axis} voltage on the other motor",
-                pulse::AXES[1 - r.driven]
-            ),
+            Verdict::OtherAxis => format!("{axis} did not move, {} did", pulse::AXES[1 - r.driven]),
             Verdict::Reversed => format!(
                 "{axis} moves against the voltage: the device must flip its {axis} motor or \
                  encoder sign"
@@ -357,6 +380,10 @@ impl Bench for Device {
                 "nothing moved: check the device's amplifiers and --volts".to_string()
             }
         }
+    }
+
+    fn swap_fix(&self) -> String {
+        "the device must put each axis's voltage on the other motor".to_string()
     }
 }
 
@@ -422,7 +449,8 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
         }
     }
     if a.pulse {
-        pulse(bench.as_mut(), &a, &stop)?;
+        let model = daemon_config(a.config.as_ref())?.model;
+        pulse(bench.as_mut(), &a, model, &stop)?;
     }
     Ok(())
 }
@@ -459,7 +487,8 @@ fn confirm(question: &str) -> anyhow::Result<bool> {
     Ok(matches!(line.trim(), "y" | "Y" | "yes"))
 }
 
-/// Still before each pulse (the noise floor and any drift), and the coast after it.
+/// Still before each pulse (the noise floor and any drift), and off after its
+/// stopping half.
 const STILL_S: f64 = 0.5;
 const COAST_S: f64 = 0.3;
 
@@ -481,10 +510,17 @@ fn hold(
     Ok([t(out.get(first)), t(out.last())])
 }
 
-fn pulse(bench: &mut dyn Bench, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Result<()> {
+/// Pulses pitch, then yaw, and judges each and the mapping against `model`'s gains.
+fn pulse(
+    bench: &mut dyn Bench,
+    a: &CheckArgs,
+    model: aero_controller::model::Params,
+    stop: &AtomicBool,
+) -> anyhow::Result<()> {
     if !a.yes
         && !confirm(&format!(
-            "drive pitch, then yaw, at {:+} V for {} s each (keep clear of the rotors)?",
+            "drive pitch, then yaw, at {:+} V for {} s each, then as long the other way to \
+             stop them (keep clear of the rotors)?",
             a.volts, a.seconds
         ))?
     {
@@ -492,6 +528,7 @@ fn pulse(bench: &mut dyn Bench, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Res
         return Ok(());
     }
     let mut all_ok = true;
+    let mut results = Vec::new();
     for axis in 0..2 {
         let mut readings = Vec::new();
         hold(bench, None, STILL_S, &mut readings, stop)?;
@@ -499,7 +536,10 @@ fn pulse(bench: &mut dyn Bench, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Res
         volts[axis] = a.volts;
         // The first pulse reading is the rig's state as the volts go out: from rest.
         let window = hold(bench, Some(volts), a.seconds, &mut readings, stop)?;
-        // Off again; the coast lets the next still window see where this one went.
+        // The opposite volts as long stop the beam again (a doublet), so the next pulse
+        // starts from rest rather than from this one's motion; then off.
+        volts[axis] = -a.volts;
+        hold(bench, Some(volts), a.seconds, &mut readings, stop)?;
         hold(bench, None, COAST_S, &mut readings, stop)?;
         if stop.load(Ordering::Acquire) {
             break;
@@ -508,6 +548,7 @@ fn pulse(bench: &mut dyn Bench, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Res
             bail!("too few readings around the {} pulse", pulse::AXES[axis]);
         };
         all_ok &= r.verdict == Verdict::Ok;
+        results.push(r);
         let verdict = match r.verdict {
             Verdict::Ok => format!("OK: {} moves the way the volts say", pulse::AXES[axis]),
             _ => bench.fix(&r),
@@ -520,6 +561,29 @@ fn pulse(bench: &mut dyn Bench, a: &CheckArgs, stop: &AtomicBool) -> anyhow::Res
             r.motion[0].describe(cpr[0]),
             r.motion[1].describe(cpr[1])
         );
+    }
+    if let [p, y] = &results[..] {
+        let m = &model;
+        let verdict = match pulse::mapping([p, y], m.k_pp * m.k_yy - m.k_py * m.k_yp) {
+            Mapping::AsConfigured => {
+                "as configured (the direct responses are the stronger, as the model says)"
+                    .to_string()
+            }
+            Mapping::Swapped => {
+                all_ok = false;
+                format!(
+                    "the motor→axis mapping is swapped (the cross responses are the \
+                     stronger): {}",
+                    bench.swap_fix()
+                )
+            }
+            Mapping::Unknown => {
+                all_ok = false;
+                "cannot tell (direct and cross responses alike, or an axis did not move)"
+                    .to_string()
+            }
+        };
+        println!("mapping: {verdict}");
     }
     println!(
         "amplifiers off; {}",
