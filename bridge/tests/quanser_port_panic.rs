@@ -6,14 +6,14 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use aero_bridge::rig::link::spi::port::{PortConfig, QuanserPort};
-use aero_bridge::rig::link::spi::{BusError, Frame, SpiBus};
+use aero_bridge::rig::link::spi::{BusResult, Frame, SpiBus};
 use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
 use aero_bridge::rig::quanser::{Miso, Mosi};
 
 struct Panel(Arc<Mutex<Vec<Mosi>>>);
 
 impl SpiBus for Panel {
-    fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, _: Duration) -> Result<(), BusError> {
+    fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, _: Duration) -> BusResult {
         self.0.lock().unwrap().push(Mosi::decode(mosi));
         *miso = Miso {
             base_id: 772,

@@ -1,108 +1,162 @@
 //! Our messages over CAN: the identifiers and multi-frame layout of `docs/protocol.md`.
 
-use std::net::SocketAddr;
-
 use crate::rig::proto::can::ID_SPAN;
-use crate::rig::proto::{CanConfig, CanFrame, CanReassembler, Message};
+use crate::rig::proto::{CanConfig, CanFrame, CanReassembler, EncodeError, Message};
 
-use super::LinkError;
 use super::counters::{Counter, LinkStats};
-use super::faults::{Fate, FaultPlan, Faulty};
-use super::port::{Accounting, PortFuture, Received, RigPort};
-use super::transport::{Transport, TransportKind};
+use super::port::{FramedPort, Framing};
 
 /// Our messages over any transport of CAN frames.
-#[derive(Debug)]
-pub(crate) struct CanPort<T: Transport<Unit = CanFrame>> {
-    transport: Faulty<T>,
-    reassembler: CanReassembler,
-    frame: CanFrame,
-    acct: Accounting,
-}
+pub(crate) type CanPort<T> = FramedPort<T, CanFraming>;
 
-impl<T: Transport<Unit = CanFrame> + std::fmt::Debug> CanPort<T> {
-    pub(crate) fn new(transport: T, config: CanConfig) -> Self {
-        let acct = Accounting::default();
-        CanPort {
-            transport: Faulty::new(transport, acct.stats.clone()),
+/// A port over `transport` with the identifiers of `config`.
+pub(crate) fn can_port<T>(transport: T, config: CanConfig) -> CanPort<T>
+where
+    T: super::Transport<Unit = CanFrame> + std::fmt::Debug,
+{
+    FramedPort::new(
+        transport,
+        CanFraming {
             reassembler: CanReassembler::new(config),
             frame: CanFrame::default(),
-            acct,
-        }
-    }
+            pending: false,
+        },
+    )
+}
 
-    async fn send_msg(&mut self, msg: Message) -> Result<(), LinkError> {
-        let frames = self.reassembler.config().encode(&msg)?;
-        for frame in &frames {
-            let mut unit = *frame;
-            self.transport.send(&mut unit).await?;
-            self.acct.stats.bump(Counter::frames_out);
-            self.acct
-                .stats
-                .add(Counter::bytes_out, frame.data().len() as u64);
-        }
-        self.acct.stats.bump(Counter::messages_out);
+/// Frames to messages and back: the reassembler, and the frame last received.
+#[derive(Debug)]
+pub(crate) struct CanFraming {
+    reassembler: CanReassembler,
+    frame: CanFrame,
+    /// `frame` was received and not yet fed to the reassembler.
+    pending: bool,
+}
+
+impl Framing<CanFrame> for CanFraming {
+    fn encode(&mut self, msg: &Message, out: &mut Vec<CanFrame>) -> Result<(), EncodeError> {
+        let frames = self.reassembler.config().encode(msg)?;
+        out.clear();
+        out.extend_from_slice(frames.as_slice());
         Ok(())
     }
 
-    async fn recv_msg(&mut self) -> Result<Message, LinkError> {
+    fn unit_len(unit: &CanFrame) -> usize {
+        unit.data().len()
+    }
+
+    fn rx_unit(&mut self) -> &mut CanFrame {
+        &mut self.frame
+    }
+
+    fn received(&mut self, _: &LinkStats) {
+        self.pending = true;
+    }
+
+    fn next_message(&mut self, stats: &LinkStats) -> Option<Message> {
+        if !std::mem::replace(&mut self.pending, false) {
+            return None;
+        }
         let base = self.reassembler.config().base_id();
-        loop {
-            // The only await; the frame lands in `self.frame` whole or not at all.
-            self.transport.recv(&mut self.frame).await?;
-            let id = self.frame.id();
-            if !(base..base + ID_SPAN).contains(&id) {
-                continue;
-            }
-            let stats = &self.acct.stats;
-            stats.bump(Counter::frames_in);
-            stats.add(Counter::bytes_in, self.frame.data().len() as u64);
-            let before = self.reassembler.incomplete_groups();
-            let outcome = self.reassembler.push(id, self.frame.data());
-            let dropped = self.reassembler.incomplete_groups().wrapping_sub(before);
-            stats.add(Counter::can_incomplete, u64::from(dropped));
-            match outcome {
-                Ok(Some(msg)) => {
-                    self.acct.delivered(&msg);
-                    return Ok(msg);
-                }
-                Ok(None) => {}
-                Err(_) => self.acct.stats.bump(Counter::malformed),
+        let id = self.frame.id();
+        if !(base..base + ID_SPAN).contains(&id) {
+            // Not ours: other traffic on the bus.
+            return None;
+        }
+        stats.bump(Counter::frames_in);
+        stats.add(Counter::bytes_in, self.frame.data().len() as u64);
+        let before = self.reassembler.incomplete_groups();
+        let outcome = self.reassembler.push(id, self.frame.data());
+        let dropped = self.reassembler.incomplete_groups().wrapping_sub(before);
+        stats.add(Counter::can_incomplete, u64::from(dropped));
+        match outcome {
+            Ok(msg) => msg,
+            Err(_) => {
+                stats.bump(Counter::malformed);
+                None
             }
         }
     }
 }
 
-impl<T: Transport<Unit = CanFrame> + std::fmt::Debug> RigPort for CanPort<T> {
-    fn send(&mut self, msg: Message) -> PortFuture<'_, ()> {
-        Box::pin(self.send_msg(msg))
+#[cfg(test)]
+mod tests {
+    use tokio::sync::mpsc;
+
+    use super::*;
+    use crate::rig::link::port::RigPort;
+    use crate::rig::link::{LinkError, Transport, TransportKind};
+    use crate::rig::proto::{DeviceInfo, Gyro, SensorSample, Status};
+
+    /// CAN frames over channels: a bus in memory (no vcan needed).
+    #[derive(Debug)]
+    struct Bus {
+        tx: mpsc::UnboundedSender<CanFrame>,
+        rx: mpsc::UnboundedReceiver<CanFrame>,
     }
 
-    fn recv(&mut self) -> PortFuture<'_, Received> {
-        Box::pin(async { self.recv_msg().await.map(Received::from) })
+    impl Transport for Bus {
+        type Unit = CanFrame;
+
+        async fn recv(&mut self, unit: &mut CanFrame) -> Result<(), LinkError> {
+            *unit = self.rx.recv().await.ok_or(LinkError::Closed)?;
+            Ok(())
+        }
+
+        async fn send(&mut self, unit: &mut CanFrame) -> Result<(), LinkError> {
+            self.tx.send(*unit).map_err(|_| LinkError::Closed)
+        }
+
+        fn kind(&self) -> TransportKind {
+            TransportKind::Can
+        }
     }
 
-    fn stats(&self) -> &LinkStats {
-        &self.acct.stats
-    }
-
-    fn transport(&self) -> TransportKind {
-        self.transport.kind()
-    }
-
-    fn local_addr(&self) -> Option<SocketAddr> {
-        None
-    }
-
-    fn peer_addr(&self) -> Option<SocketAddr> {
-        None
-    }
-
-    fn set_faults(&mut self, plan: Option<Box<dyn FaultPlan>>) {
-        self.transport.set_plan(plan);
-    }
-
-    fn set_next_send(&mut self, fate: Fate) {
-        self.transport.set_next_send(fate);
+    #[tokio::test]
+    async fn messages_of_several_frames_cross_and_foreign_frames_are_skipped() {
+        let (a_tx, b_rx) = mpsc::unbounded_channel();
+        let (b_tx, a_rx) = mpsc::unbounded_channel();
+        let config = CanConfig::default();
+        let mut host = can_port(Bus { tx: a_tx, rx: a_rx }, config);
+        let mut device = can_port(
+            Bus {
+                tx: b_tx.clone(),
+                rx: b_rx,
+            },
+            config,
+        );
+        // Other traffic on the bus, outside our identifiers.
+        let foreign = config.base_id().wrapping_add(ID_SPAN + 5) & 0x7ff;
+        b_tx.send(CanFrame::new(foreign, &[1, 2, 3]).unwrap())
+            .unwrap();
+        let sent = [
+            Message::Info(DeviceInfo {
+                device_id: 42,
+                ..DeviceInfo::default()
+            }),
+            Message::Sample(SensorSample {
+                seq: 7,
+                timestamp_us: 14_000,
+                pitch_counts: -360,
+                yaw_counts: 1 << 20,
+                gyro: Some(Gyro { x: 0, y: -77, z: 3 }),
+                status: Status::MOTORS_ENABLED,
+            }),
+        ];
+        for m in sent {
+            RigPort::send(&mut device, m).await.unwrap();
+        }
+        for m in sent {
+            assert_eq!(RigPort::recv(&mut host).await.unwrap().msg, m);
+        }
+        let (h, d) = (host.stats().snapshot(), device.stats().snapshot());
+        assert_eq!((d.messages_out, h.messages_in), (2, 2));
+        assert_eq!(d.frames_out, h.frames_in, "the foreign frame is not ours");
+        assert!(
+            d.frames_out > 2,
+            "a sample with gyro takes more than one frame"
+        );
+        assert_eq!(d.bytes_out, h.bytes_in);
+        assert_eq!(h.malformed + h.can_incomplete, 0);
     }
 }

@@ -43,8 +43,8 @@ pub use transport::{Damage, Transport, TransportKind};
 pub use uri::{DEFAULT_BAUD, LinkUri, UriError};
 
 use crate::rig::proto::{EncodeError, Message};
-use can_port::CanPort;
-use stream_port::StreamPort;
+use can_port::can_port;
+use stream_port::stream_port;
 
 /// Why a link could not be opened or used.
 #[derive(Debug, thiserror::Error)]
@@ -96,8 +96,8 @@ pub struct Link {
 pub fn mem_pair() -> (Link, Link) {
     let (host, device) = mem::Mem::pair();
     (
-        Link::from_port(StreamPort::new(host)),
-        Link::from_port(StreamPort::new(device)),
+        Link::from_port(stream_port(host)),
+        Link::from_port(stream_port(device)),
     )
 }
 
@@ -141,13 +141,13 @@ impl Link {
     /// The one place where a URI picks a transport and a protocol.
     async fn open(uri: &LinkUri, side: Side) -> Result<Link, LinkError> {
         Ok(match uri {
-            LinkUri::Udp { host, port } => Link::from_port(StreamPort::new(match side {
+            LinkUri::Udp { host, port } => Link::from_port(stream_port(match side {
                 Side::Host => udp::Udp::connect(host, *port).await?,
                 Side::Device => udp::Udp::bind(host, *port).await?,
             })),
             LinkUri::Serial { path, baud } => Link::open_serial(path, *baud)?,
             LinkUri::Can { interface, config } => {
-                Link::from_port(CanPort::new(can::Can::open(interface, *config)?, *config))
+                Link::from_port(can_port(can::Can::open(interface, *config)?, *config))
             }
             LinkUri::Sim => return Err(LinkError::SimIsInProcess),
             LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => return Err(LinkError::SpiIsHostOnly),
@@ -156,7 +156,7 @@ impl Link {
 
     /// Opens the serial port at `path`, raw 8N1 (the same from both ends).
     pub fn open_serial(path: &str, baud: u32) -> Result<Link, LinkError> {
-        Ok(Link::from_port(StreamPort::new(serial::Serial::open(
+        Ok(Link::from_port(stream_port(serial::Serial::open(
             path, baud,
         )?)))
     }
@@ -164,14 +164,14 @@ impl Link {
     /// A link over an already open serial port, e.g. one end of
     /// `tokio_serial::SerialStream::pair()`.
     pub fn from_serial(port: tokio_serial::SerialStream) -> Link {
-        Link::from_port(StreamPort::new(serial::Serial::new(port)))
+        Link::from_port(stream_port(serial::Serial::new(port)))
     }
 
     /// Device side: a link on a new pseudo-terminal, and the path the host opens
     /// (as `serial:PATH`). The other end is held open, so the host may come and go.
     pub fn pty() -> Result<(Link, String), LinkError> {
         let (port, path) = serial::Serial::pty()?;
-        Ok((Link::from_port(StreamPort::new(port)), path))
+        Ok((Link::from_port(stream_port(port)), path))
     }
 
     /// Sends one message. Not cancel-safe (see the module docs).

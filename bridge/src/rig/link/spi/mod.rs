@@ -59,45 +59,18 @@ pub enum BusError {
     Io(#[from] io::Error),
 }
 
+/// What a transaction gives.
+pub type BusResult = Result<(), BusError>;
+
 /// A synchronous SPI bus with the panel on it: the host clocks, the panel answers.
 pub trait SpiBus: Send {
     /// One full-duplex transaction: `mosi` out while `miso` comes in, chip select held
     /// throughout. Waits at most `timeout` for an answer.
-    fn transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        timeout: Duration,
-    ) -> Result<(), BusError>;
+    fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, timeout: Duration) -> BusResult;
 
     /// The last transaction before the host lets go (amplifiers off): sent even when
     /// an earlier one is still unanswered, since nothing may come after it.
-    fn final_transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        timeout: Duration,
-    ) -> Result<(), BusError> {
+    fn final_transfer(&mut self, mosi: &Frame, miso: &mut Frame, timeout: Duration) -> BusResult {
         self.transfer(mosi, miso, timeout)
-    }
-}
-
-impl<B: SpiBus + ?Sized> SpiBus for Box<B> {
-    fn transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        timeout: Duration,
-    ) -> Result<(), BusError> {
-        (**self).transfer(mosi, miso, timeout)
-    }
-
-    fn final_transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        timeout: Duration,
-    ) -> Result<(), BusError> {
-        (**self).final_transfer(mosi, miso, timeout)
     }
 }

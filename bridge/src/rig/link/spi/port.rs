@@ -837,7 +837,7 @@ mod tests {
             mosi: &Frame,
             miso: &mut Frame,
             _: Duration,
-        ) -> Result<(), BusError> {
+        ) -> super::super::BusResult {
             lock(&self.log).push(Mosi::decode(mosi));
             *miso = lock(&self.answer).encode();
             Ok(())

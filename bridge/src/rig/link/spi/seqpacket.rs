@@ -16,7 +16,7 @@ use nix::sys::socket::{
     recv, send, socket,
 };
 
-use super::{BusError, Frame, SpiBus, TRANSACTION_LEN};
+use super::{BusError, BusResult, Frame, SpiBus, TRANSACTION_LEN};
 
 fn seqpacket_socket() -> io::Result<OwnedFd> {
     Ok(socket(
@@ -111,12 +111,7 @@ fn closed_or(e: io::Error) -> BusError {
 }
 
 impl SpiBus for SeqpacketBus {
-    fn transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        timeout: Duration,
-    ) -> Result<(), BusError> {
+    fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, timeout: Duration) -> BusResult {
         if self.outstanding {
             // The last answer is late: take it if it has come, else stay silent.
             if !wait_readable(&self.fd, Duration::ZERO)? {
@@ -139,12 +134,7 @@ impl SpiBus for SeqpacketBus {
 
     /// Queued behind an unanswered transaction if need be: a silent peer that wakes
     /// up works through the stale one and then this one, so this one has the last word.
-    fn final_transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        timeout: Duration,
-    ) -> Result<(), BusError> {
+    fn final_transfer(&mut self, mosi: &Frame, miso: &mut Frame, timeout: Duration) -> BusResult {
         let owed = std::mem::replace(&mut self.outstanding, false);
         send_packet(&self.fd, mosi).map_err(closed_or)?;
         for _ in 0..=u8::from(owed) {

@@ -5,7 +5,7 @@ use std::io;
 use std::path::Path;
 use std::time::Duration;
 
-use super::{BusError, Frame, SpiBus};
+use super::{BusResult, Frame, SpiBus};
 
 /// Why a spidev node cannot be opened, said for a user at the board.
 fn open_error(path: &Path, e: io::Error) -> io::Error {
@@ -55,12 +55,7 @@ impl SpidevBus {
 impl SpiBus for SpidevBus {
     /// The kernel clocks the whole transaction in one ioctl; there is no answer to wait
     /// for, so `timeout` does not apply.
-    fn transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        _timeout: Duration,
-    ) -> Result<(), BusError> {
+    fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, _timeout: Duration) -> BusResult {
         let mut t = spidev::SpidevTransfer::read_write(mosi, miso);
         self.dev.transfer(&mut t)?;
         Ok(())
@@ -88,8 +83,8 @@ impl SpidevBus {
 
 #[cfg(not(target_os = "linux"))]
 impl SpiBus for SpidevBus {
-    fn transfer(&mut self, _: &Frame, _: &mut Frame, _: Duration) -> Result<(), BusError> {
-        Err(BusError::Io(io::ErrorKind::Unsupported.into()))
+    fn transfer(&mut self, _: &Frame, _: &mut Frame, _: Duration) -> BusResult {
+        Err(super::BusError::Io(io::ErrorKind::Unsupported.into()))
     }
 }
 
