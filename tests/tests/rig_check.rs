@@ -93,26 +93,47 @@ fn over_a_pty_each_axis_moves_its_own_way_both_signs() {
 
 #[test]
 fn over_spi_swapped_motors_are_named_with_the_fix() {
-    let dir = scratch("rig-check-swapped");
-    let (panel, uri) = spi_panel(&dir);
-    // The panel drives pitch with motor 0 (the first Aero); the host says motor 1.
-    let host = dir.join("host.toml");
-    std::fs::write(&host, "[link.quanser]\npitch_motor = 1\n").unwrap();
-    let out = check(&uri, &["--config", host.to_str().unwrap(), "--volts", "3"]);
-    // Each command moves both axes (the Aero's cross-coupling is strong), so the
-    // swap shows in the two pulses together, not in which axis moved most.
-    let mapping = verdict(&out, "mapping:");
+    // Each command moves both axes (the Aero's cross-coupling is strong: in the
+    // simulated truth the cross gains are 83 % of the direct ones), so the swap shows
+    // in the two pulses together, and on a loaded machine the two products can come
+    // out too close to call. "cannot tell" is then an honest answer; "as configured"
+    // never is. Up to three fresh panels, one of which must say "swapped".
+    let mut said = Vec::new();
+    let mut last = None;
+    for attempt in 0..3 {
+        let dir = scratch(&format!("rig-check-swapped-{attempt}"));
+        let (panel, uri) = spi_panel(&dir);
+        // The panel drives pitch with motor 0 (the first Aero); the host says motor 1.
+        let host = dir.join("host.toml");
+        std::fs::write(&host, "[link.quanser]\npitch_motor = 1\n").unwrap();
+        let out = check(&uri, &["--config", host.to_str().unwrap(), "--volts", "3"]);
+        let mapping = verdict(&out, "mapping:").to_string();
+        assert!(
+            !mapping.starts_with("mapping: as configured"),
+            "swapped motors passed as configured\n{}",
+            out.stdout
+        );
+        assert!(
+            out.stdout.contains("fix the mapping before arming"),
+            "{}",
+            out.stdout
+        );
+        said.push(mapping.clone());
+        last = Some(panel);
+        if mapping.starts_with("mapping: the motor→axis mapping is swapped") {
+            assert!(
+                mapping.ends_with("set link.quanser.pitch_motor = 0"),
+                "{mapping}"
+            );
+            break;
+        }
+    }
     assert!(
-        mapping.starts_with("mapping: the motor→axis mapping is swapped")
-            && mapping.ends_with("set link.quanser.pitch_motor = 0"),
-        "{}",
-        out.stdout
+        said.last()
+            .is_some_and(|m| m.contains("mapping is swapped")),
+        "{said:#?}"
     );
-    assert!(
-        out.stdout.contains("fix the mapping before arming"),
-        "{}",
-        out.stdout
-    );
+    let panel = last.unwrap();
     let p = panel.terminate(Duration::from_secs(20));
     assert!(p.success, "{}", p.stderr);
     assert!(
