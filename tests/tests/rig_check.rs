@@ -41,6 +41,33 @@ fn verdict<'a>(out: &'a Exited, axis: &str) -> &'a str {
         .unwrap_or_else(|| panic!("no {axis} verdict\n{}", out.stdout))
 }
 
+/// Both pulses OK and the mapping as configured.
+fn assert_as_configured(out: &Exited) {
+    for axis in ["pitch", "yaw"] {
+        let line = verdict(out, axis);
+        assert!(
+            line.ends_with(&format!("→ OK: {axis} moves the way the volts say")),
+            "{line}"
+        );
+    }
+    assert!(
+        verdict(out, "mapping:").starts_with("mapping: as configured"),
+        "{}",
+        out.stdout
+    );
+}
+
+/// The panel stops cleanly, its last transaction amplifiers off.
+fn assert_left_off(panel: Proc) {
+    let p = panel.terminate(Duration::from_secs(20));
+    assert!(p.success, "{}", p.stderr);
+    assert!(
+        p.stdout.contains("\"last_amplifiers_off\":true"),
+        "{}",
+        p.stdout
+    );
+}
+
 fn spi_panel(dir: &Path) -> (Proc, String) {
     let sock = dir.join("spi");
     let p = Proc::spawn(
@@ -69,19 +96,11 @@ fn over_a_pty_each_axis_moves_its_own_way_both_signs() {
         drop(device.terminate(Duration::from_secs(20)));
         assert!(out.stdout.contains("device "), "{}", out.stdout);
         let sign = if volts.starts_with('-') { "−" } else { "+" };
+        assert_as_configured(&out);
         for axis in ["pitch", "yaw"] {
             let line = verdict(&out, axis);
-            assert!(
-                line.ends_with(&format!("→ OK: {axis} moves the way the volts say")),
-                "{line}"
-            );
             assert!(line.contains(&format!("{axis} moved {sign}, ")), "{line}");
         }
-        assert!(
-            verdict(&out, "mapping:").starts_with("mapping: as configured"),
-            "{}",
-            out.stdout
-        );
         assert!(
             out.stdout
                 .contains("mapping and signs as the controller expects"),
@@ -134,34 +153,11 @@ fn over_spi_swapped_motors_are_named_with_the_fix() {
         "{said:#?}"
     );
     let panel = last.unwrap();
-    let p = panel.terminate(Duration::from_secs(20));
-    assert!(p.success, "{}", p.stderr);
-    assert!(
-        p.stdout.contains("\"last_amplifiers_off\":true"),
-        "{}",
-        p.stdout
-    );
+    assert_left_off(panel);
     // As configured, a panel at rest is right.
     let dir = scratch("rig-check-as-configured");
     let (panel, uri) = spi_panel(&dir);
     let out = check(&uri, &["--volts", "3"]);
-    for axis in ["pitch", "yaw"] {
-        let line = verdict(&out, axis);
-        assert!(
-            line.ends_with(&format!("→ OK: {axis} moves the way the volts say")),
-            "{line}"
-        );
-    }
-    assert!(
-        verdict(&out, "mapping:").starts_with("mapping: as configured"),
-        "{}",
-        out.stdout
-    );
-    let p = panel.terminate(Duration::from_secs(20));
-    assert!(p.success, "{}", p.stderr);
-    assert!(
-        p.stdout.contains("\"last_amplifiers_off\":true"),
-        "{}",
-        p.stdout
-    );
+    assert_as_configured(&out);
+    assert_left_off(panel);
 }

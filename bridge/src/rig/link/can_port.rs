@@ -86,7 +86,7 @@ mod tests {
     use super::*;
     use crate::rig::link::port::RigPort;
     use crate::rig::link::{LinkError, Transport, TransportKind};
-    use crate::rig::proto::{DeviceInfo, Gyro, SensorSample, Status};
+    use crate::rig::proto::{DeviceInfo, VoltageCommand};
 
     /// CAN frames over channels: a bus in memory (no vcan needed).
     #[derive(Debug)]
@@ -134,14 +134,7 @@ mod tests {
                 device_id: 42,
                 ..DeviceInfo::default()
             }),
-            Message::Sample(SensorSample {
-                seq: 7,
-                timestamp_us: 14_000,
-                pitch_counts: -360,
-                yaw_counts: 1 << 20,
-                gyro: Some(Gyro { x: 0, y: -77, z: 3 }),
-                status: Status::MOTORS_ENABLED,
-            }),
+            Message::Command(VoltageCommand::from_volts(3, 2, -4.5, 0.75, true)),
         ];
         for m in sent {
             RigPort::send(&mut device, m).await.unwrap();

@@ -1019,6 +1019,11 @@ mod tests {
             report.realtime.as_ref().is_some_and(|rt| rt.requested),
             "{report}"
         );
+        let text = report.to_string();
+        assert!(
+            text.contains(" missed deadlines, ") && text.contains("pitch 700 yaw 30"),
+            "{text}"
+        );
         let twice = report.clone() + report.clone();
         assert_eq!(
             twice.counters.transactions,
