@@ -5,16 +5,15 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use aero_bridge::rig::link::LinkStats;
 use aero_bridge::rig::link::spi::port::{PortConfig, QuanserPort};
-use aero_bridge::rig::link::spi::{BusError, Frame, SpiBus};
+use aero_bridge::rig::link::spi::{BusResult, Frame, SpiBus};
 use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
 use aero_bridge::rig::quanser::{Miso, Mosi};
 
 struct Panel(Arc<Mutex<Vec<Mosi>>>);
 
 impl SpiBus for Panel {
-    fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, _: Duration) -> Result<(), BusError> {
+    fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, _: Duration) -> BusResult {
         self.0.lock().unwrap().push(Mosi::decode(mosi));
         *miso = Miso {
             base_id: 772,
@@ -34,7 +33,7 @@ fn a_panic_elsewhere_switches_the_amplifiers_off() {
         max_missed_deadlines: 1000,
         ..PortConfig::default()
     };
-    let port = QuanserPort::start(Box::new(Panel(log.clone())), cfg, LinkStats::default()).unwrap();
+    let port = QuanserPort::start(Box::new(Panel(log.clone())), cfg).unwrap();
     port.send(&Message::Hello(Hello::default())).unwrap();
     let driving = || {
         log.lock()

@@ -20,7 +20,7 @@ use tokio::time::Instant;
 
 use super::counters::{Counter, LinkStats};
 use super::faults::{Fate, FaultPlan};
-use super::port::{Accounting, PortFuture, RigPort};
+use super::port::{Accounting, PortFuture, Received, RigPort};
 use super::transport::TransportKind;
 use crate::rig::proto::Message;
 
@@ -119,7 +119,7 @@ impl<D: LockstepDevice> RigPort for PacedPort<D> {
         })
     }
 
-    fn recv(&mut self) -> PortFuture<'_, Message> {
+    fn recv(&mut self) -> PortFuture<'_, Received> {
         Box::pin(async move {
             loop {
                 if let Some(&(due, _)) = self.inbox.front() {
@@ -128,7 +128,7 @@ impl<D: LockstepDevice> RigPort for PacedPort<D> {
                         continue;
                     };
                     self.acct.delivered(&msg);
-                    return Ok(msg);
+                    return Ok(msg.into());
                 }
                 match self.device.resend_deadline() {
                     Some(at) => {

@@ -36,28 +36,6 @@ pub fn open_bus(
     }))
 }
 
-/// Puts the calling thread in `SCHED_FIFO` at `priority` (1–99), so a loaded machine
-/// cannot make it miss its deadlines. Needs root, `CAP_SYS_NICE` or an `rtprio` limit.
-#[cfg(target_os = "linux")]
-pub fn set_realtime(priority: u8) -> io::Result<()> {
-    let param = libc::sched_param {
-        sched_priority: i32::from(priority),
-    };
-    // SAFETY: reads `param` only; pid 0 is the calling thread.
-    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-    if r == 0 {
-        Ok(())
-    } else {
-        Err(io::Error::last_os_error())
-    }
-}
-
-/// Not Linux: no `SCHED_FIFO` here.
-#[cfg(not(target_os = "linux"))]
-pub fn set_realtime(_priority: u8) -> io::Result<()> {
-    Err(io::ErrorKind::Unsupported.into())
-}
-
 /// One transaction's bytes.
 pub type Frame = [u8; TRANSACTION_LEN];
 
@@ -81,45 +59,18 @@ pub enum BusError {
     Io(#[from] io::Error),
 }
 
+/// What a transaction gives.
+pub type BusResult = Result<(), BusError>;
+
 /// A synchronous SPI bus with the panel on it: the host clocks, the panel answers.
 pub trait SpiBus: Send {
     /// One full-duplex transaction: `mosi` out while `miso` comes in, chip select held
     /// throughout. Waits at most `timeout` for an answer.
-    fn transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        timeout: Duration,
-    ) -> Result<(), BusError>;
+    fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, timeout: Duration) -> BusResult;
 
     /// The last transaction before the host lets go (amplifiers off): sent even when
     /// an earlier one is still unanswered, since nothing may come after it.
-    fn final_transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        timeout: Duration,
-    ) -> Result<(), BusError> {
+    fn final_transfer(&mut self, mosi: &Frame, miso: &mut Frame, timeout: Duration) -> BusResult {
         self.transfer(mosi, miso, timeout)
-    }
-}
-
-impl<B: SpiBus + ?Sized> SpiBus for Box<B> {
-    fn transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        timeout: Duration,
-    ) -> Result<(), BusError> {
-        (**self).transfer(mosi, miso, timeout)
-    }
-
-    fn final_transfer(
-        &mut self,
-        mosi: &Frame,
-        miso: &mut Frame,
-        timeout: Duration,
-    ) -> Result<(), BusError> {
-        (**self).final_transfer(mosi, miso, timeout)
     }
 }
