@@ -24,7 +24,7 @@
 use nalgebra::Vector2;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::model::{Input, Params, State};
+use crate::model::{Input, Linearized, Params, State};
 
 /// The rate at which the configured `Q` and `R` are per-sample values (Hz).
 pub const PAPER_RATE_HZ: f64 = 1000.0;
@@ -335,6 +335,10 @@ pub struct Ekf {
     n: usize,
     /// What `x[4..n]` are.
     kinds: [ParamKind; MAX_STATES - 4],
+    /// Per parameter slot, its state index, or 0 when it is not a state.
+    index: [u8; 6],
+    /// `1/J_p` of the model (the gains, which change, do not enter it).
+    inv_jp: f64,
     /// Every parameter's current value (`k_pp, k_yy, k_py, k_yp, f_p, f_y`): the
     /// estimate for those that are states, the held value for the others.
     values: [f64; 6],
@@ -342,6 +346,9 @@ pub struct Ekf {
     q_c: Vect,
     /// Continuous measurement noise intensity `R_c` (θ, ψ) (times seconds).
     r_c: [f64; 2],
+    /// `R_k` for an update after `r_k_dt` of prediction (NaN: none yet).
+    r_k: [f64; 2],
+    r_k_dt: f64,
     /// Nominal sample period: the longest prediction step, and `R_k`'s period
     /// before the first prediction.
     nominal_dt: f64,
@@ -362,9 +369,13 @@ impl Ekf {
             p: [[0.0; MAX_STATES]; MAX_STATES],
             n: 4,
             kinds: [ParamKind::KPp; MAX_STATES - 4],
+            index: [0; 6],
+            inv_jp: 1.0 / model.pitch_inertia(),
             values: [model.k_pp, model.k_yy, model.k_py, model.k_yp, 0.0, 0.0],
             q_c: [0.0; MAX_STATES],
             r_c: [0.0; 2],
+            r_k: [0.0; 2],
+            r_k_dt: f64::NAN,
             nominal_dt: 1.0 / PAPER_RATE_HZ,
             since_update: 0.0,
             cfg,
@@ -492,6 +503,7 @@ impl Ekf {
             self.q_c[i] = q * per_s;
         }
         self.r_c = [cfg.r_diag[0] / per_s, cfg.r_diag[1] / per_s];
+        self.r_k_dt = f64::NAN;
         self.constrain();
         self.store_values();
     }
@@ -534,16 +546,21 @@ impl Ekf {
         self.x = x;
         self.p = p;
         self.n = n;
-        for (slot, k) in self.kinds.iter_mut().zip(kinds) {
-            *slot = k;
+        self.index = [0; 6];
+        for (i, k) in kinds.iter().enumerate() {
+            self.kinds[i] = *k;
+            self.index[k.slot()] = (i + 4) as u8;
+            // The covariance kernels rely on it: pitch parameters sit at even
+            // indices, yaw ones at odd (`ParamKind::ALL` alternates, two at a time).
+            debug_assert_eq!(k.is_pitch(), (i + 4) % 2 == 0);
         }
     }
 
     fn index_of(&self, kind: ParamKind) -> Option<usize> {
-        self.kinds[..self.n - 4]
-            .iter()
-            .position(|k| *k == kind)
-            .map(|i| i + 4)
+        match self.index[kind.slot()] {
+            0 => None,
+            i => Some(usize::from(i)),
+        }
     }
 
     /// Pauses (`false`) or resumes parameter identification. With the motors off the
@@ -585,12 +602,17 @@ impl Ekf {
         if !(dt.is_finite() && dt > 0.0) {
             return;
         }
-        // A sample a hair late must not cost a second step.
-        let steps = ((dt / self.nominal_dt) * (1.0 - 1e-9)).ceil().max(1.0);
-        let steps = (steps as usize).min(MAX_SPLIT_STEPS);
-        let h = dt / steps as f64;
-        for _ in 0..steps {
-            self.predict_step(u, h);
+        if dt <= self.nominal_dt {
+            // One step (what the split below gives too, without its divisions).
+            self.predict_step(u, dt);
+        } else {
+            // A sample a hair late must not cost a second step.
+            let steps = ((dt / self.nominal_dt) * (1.0 - 1e-9)).ceil().max(1.0);
+            let steps = (steps as usize).min(MAX_SPLIT_STEPS);
+            let h = dt / steps as f64;
+            for _ in 0..steps {
+                self.predict_step(u, h);
+            }
         }
         self.since_update += dt;
     }
@@ -606,12 +628,22 @@ impl Ekf {
 
     fn predict_n<const N: usize>(&mut self, u: &Input, h: f64) {
         let params = self.params();
-        let friction = self.friction_model();
         let x = self.state();
-        let sc = x[0].sin_cos();
-        let (a1, a3) = self.jacobian_rows::<N>(&params, friction.as_ref(), &x, u, sc);
-        let x_next = rk4_step(&params, friction.as_ref(), &x, u, h, sc);
-        self.x[..4].copy_from_slice(x_next.as_slice());
+        let (s, c) = x[0].sin_cos();
+        let (lin, friction) = match self.friction_model() {
+            None => (
+                params.rk4_linearized(&x, u, h, s, c, self.inv_jp, [0.0; 2], |_| [0.0; 2]),
+                None,
+            ),
+            Some(f) => {
+                let at_x = f.at(&x);
+                let lin = params
+                    .rk4_linearized(&x, u, h, s, c, self.inv_jp, at_x.torque, |xs| f.torques(xs));
+                (lin, Some(at_x))
+            }
+        };
+        let (a1, a3) = self.augmented_rows::<N>(&lin, friction.as_ref(), u);
+        self.x[..4].copy_from_slice(lin.x_next.as_slice());
         predict_cov::<N>(&mut self.p, &a1, &a3, h);
         let q_rows = if self.learning { N } else { 4 };
         for i in 0..q_rows {
@@ -622,6 +654,7 @@ impl Ekf {
     /// Rows 1 and 3 of the continuous Jacobian `A = ∂ẋ_e/∂x_e` (rows 0 and 2 are
     /// the unit rows `θ̇`, `ψ̇`; the parameter rows are zero). Every parameter
     /// column has one entry: in row 1 for a pitch parameter, in row 3 for yaw.
+    #[cfg(test)]
     fn jacobian_rows<const N: usize>(
         &self,
         params: &Params,
@@ -630,28 +663,37 @@ impl Ekf {
         u: &Input,
         (s, c): (f64, f64),
     ) -> (Vect, Vect) {
-        let a = params.state_jacobian_at(x, u, s, c);
+        let at_x = friction.map(|f| f.at(x));
+        let extra = at_x.map_or([0.0; 2], |f| f.torque);
+        let lin = params.rk4_linearized(x, u, 1e-3, s, c, self.inv_jp, extra, |_| extra);
+        self.augmented_rows::<N>(&lin, at_x.as_ref(), u)
+    }
+
+    /// [`Ekf::jacobian_rows`] from the model's rows at `x` (which include the
+    /// friction torque's θ-dependence through `J_y(θ)`) and the friction there.
+    fn augmented_rows<const N: usize>(
+        &self,
+        lin: &Linearized,
+        friction: Option<&FrictionAt>,
+        u: &Input,
+    ) -> (Vect, Vect) {
         let (mut a1, mut a3) = ([0.0; MAX_STATES], [0.0; MAX_STATES]);
-        for j in 0..4 {
-            a1[j] = a[(1, j)];
-            a3[j] = a[(3, j)];
-        }
-        let inv_jp = 1.0 / params.pitch_inertia();
-        let jy = params.i_y + params.m * params.l_cm * params.l_cm * s * s;
-        let inv_jy = 1.0 / jy;
+        a1[..4].copy_from_slice(&lin.a1);
+        a3[..4].copy_from_slice(&lin.a3);
+        let (inv_jp, inv_jy) = (self.inv_jp, lin.inv_jy);
         if let Some(fr) = friction {
-            let (dp, dy) = fr.rate_derivatives(x);
-            a1[1] += dp * inv_jp;
-            a3[3] += dy * inv_jy;
-            // The friction torque divides by J_y(θ) too.
-            let [_, ty] = fr.torques(x);
-            let djy = 2.0 * params.m * params.l_cm * params.l_cm * s * c;
-            a3[0] -= ty * djy / (jy * jy);
+            a1[1] += fr.d_rate[0] * inv_jp;
+            a3[3] += fr.d_rate[1] * inv_jy;
         }
         for i in 4..N {
-            let kind = self.kinds[i - 4];
-            let g = param_sensitivity(kind, x, u, self.cfg.friction_epsilon);
-            if kind.is_pitch() {
+            let g = match self.kinds[i - 4] {
+                ParamKind::KPp | ParamKind::KYp => u[0],
+                ParamKind::KYy | ParamKind::KPy => u[1],
+                ParamKind::FrictionP => friction.map_or(0.0, |f| -f.sign[0]),
+                ParamKind::FrictionY => friction.map_or(0.0, |f| -f.sign[1]),
+            };
+            // Pitch parameters sit at even indices (see `relayout`).
+            if i % 2 == 0 {
                 a1[i] = g * inv_jp;
             } else {
                 a3[i] = g * inv_jy;
@@ -669,8 +711,13 @@ impl Ekf {
             self.nominal_dt
         };
         self.since_update = 0.0;
-        let inv_dt = 1.0 / dt;
-        let r = [self.r_c[0] * inv_dt, self.r_c[1] * inv_dt];
+        if dt != self.r_k_dt {
+            // Almost always the nominal period: the division is cached.
+            let inv_dt = 1.0 / dt;
+            self.r_k = [self.r_c[0] * inv_dt, self.r_c[1] * inv_dt];
+            self.r_k_dt = dt;
+        }
+        let r = self.r_k;
         let residual = [y[0] - self.x[0], y[1] - self.x[2]];
         let (nis, ok) = match self.n {
             4 => self.update_n::<4>(residual, r),
@@ -813,17 +860,6 @@ fn p0_of(cfg: &EkfConfig, kind: ParamKind) -> f64 {
     }
 }
 
-/// `∂(torque)/∂(parameter)`: divided by the axis inertia it is the parameter's
-/// column of the Jacobian (in row 1 for pitch parameters, row 3 for yaw).
-fn param_sensitivity(kind: ParamKind, x: &State, u: &Input, eps: f64) -> f64 {
-    match kind {
-        ParamKind::KPp | ParamKind::KYp => u[0],
-        ParamKind::KYy | ParamKind::KPy => u[1],
-        ParamKind::FrictionP => -(x[1] / eps).tanh(),
-        ParamKind::FrictionY => -(x[3] / eps).tanh(),
-    }
-}
-
 /// Coulomb friction with a smooth sign: torque `−f tanh(ω/ε)` on each axis.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Friction {
@@ -842,17 +878,36 @@ impl Friction {
         ]
     }
 
-    /// `∂τ_p/∂θ̇`, `∂τ_y/∂ψ̇`.
-    fn rate_derivatives(&self, x: &State) -> (f64, f64) {
-        let d = |f: f64, w: f64| {
-            let t = (w / self.epsilon).tanh();
-            -f * (1.0 - t * t) / self.epsilon
-        };
-        (d(self.torque[0], x[1]), d(self.torque[1], x[3]))
+    /// The torques at `x` with their smooth signs and rate derivatives, from
+    /// one `tanh` per axis.
+    fn at(&self, x: &State) -> FrictionAt {
+        let inv_eps = 1.0 / self.epsilon;
+        let sign = [(x[1] * inv_eps).tanh(), (x[3] * inv_eps).tanh()];
+        FrictionAt {
+            torque: [-self.torque[0] * sign[0], -self.torque[1] * sign[1]],
+            sign,
+            d_rate: [
+                -self.torque[0] * (1.0 - sign[0] * sign[0]) * inv_eps,
+                -self.torque[1] * (1.0 - sign[1] * sign[1]) * inv_eps,
+            ],
+        }
     }
 }
 
-/// The model's `ẋ`, plus friction when the filter has it.
+/// Friction at one state.
+#[derive(Clone, Copy, Debug)]
+struct FrictionAt {
+    /// `[τ_p, τ_y]`.
+    torque: [f64; 2],
+    /// `tanh(θ̇/ε)`, `tanh(ψ̇/ε)`.
+    sign: [f64; 2],
+    /// `∂τ_p/∂θ̇`, `∂τ_y/∂ψ̇`.
+    d_rate: [f64; 2],
+}
+
+/// The model's `ẋ`, plus friction when the filter has it (the reference the
+/// tests hold the fused kernels to).
+#[cfg(test)]
 fn dynamics(params: &Params, friction: Option<&Friction>, x: &State, u: &Input) -> State {
     let mut dx = params.dynamics(x, u);
     if let Some(f) = friction {
@@ -863,75 +918,81 @@ fn dynamics(params: &Params, friction: Option<&Friction>, x: &State, u: &Input) 
     dx
 }
 
-fn rk4_step(
-    params: &Params,
-    friction: Option<&Friction>,
-    x: &State,
-    u: &Input,
-    h: f64,
-    (s, c): (f64, f64),
-) -> State {
-    if friction.is_none() {
-        return params.rk4_step_at(x, u, h, s, c);
+/// `a · P[j]` over the entries `a` can have: `a`'s column 2 is zero (ψ does not
+/// enter the dynamics) and a row has parameter entries at every other index
+/// from `first` on (pitch parameters at even indices, yaw at odd).
+#[inline(always)]
+fn row_dot<const N: usize>(a: &Vect, row: &Vect, first: usize) -> f64 {
+    let mut s = a[0] * row[0] + a[1] * row[1] + a[3] * row[3];
+    let mut k = first;
+    while k < N {
+        s += a[k] * row[k];
+        k += 2;
     }
-    let f = |x: &State| dynamics(params, friction, x, u);
-    let k1 = f(x);
-    let k2 = f(&(x + k1 * (0.5 * h)));
-    let k3 = f(&(x + k2 * (0.5 * h)));
-    let k4 = f(&(x + k3 * h));
-    x + (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0)
+    s
 }
 
 /// `P ← F P Fᵀ` with `F = I + A h`, where `A`'s rows 0 and 2 are the unit rows
 /// `θ̇`, `ψ̇`, rows 1 and 3 are `a1`, `a3`, and the parameter rows are zero.
-/// `F P` changes rows 0–3 only, `(F P) Fᵀ` columns 0–3 only: O(N) work per
-/// changed row instead of two dense N×N products.
+/// `F P` changes rows 0–3 only, `(F P) Fᵀ` columns 0–3 only, and the result is
+/// symmetric: rows 0–3 of `F P` are computed (from a few scaled rows of `P`), then
+/// the 4×4 block of `(F P) Fᵀ` on and above the diagonal, and the rest mirrored.
 fn predict_cov<const N: usize>(p: &mut Mat, a1: &Vect, a3: &Vect, h: f64) {
-    // M = F P: rows 1 and 3 first (they read the old rows 0..3), then 0 and 2.
-    let mut r1 = [0.0; MAX_STATES];
-    let mut r3 = [0.0; MAX_STATES];
-    for j in 0..N {
-        let mut s1 = 0.0;
-        let mut s3 = 0.0;
-        for k in 0..N {
-            s1 += a1[k] * p[k][j];
-            s3 += a3[k] * p[k][j];
+    debug_assert!(a1[2] == 0.0 && a3[2] == 0.0);
+    debug_assert!((4..N).all(|k| if k % 2 == 0 {
+        a3[k] == 0.0
+    } else {
+        a1[k] == 0.0
+    }));
+    // M = F P, rows 0–3. (A P)[1] = Σ_k a1[k]·P[k] over a1's entries: whole
+    // rows scaled and added (contiguous, so it vectorises), the same for row 3.
+    let (mut ap1, mut ap3) = ([0.0; MAX_STATES], [0.0; MAX_STATES]);
+    for k in [0, 1, 3] {
+        for j in 0..N {
+            ap1[j] += a1[k] * p[k][j];
+            ap3[j] += a3[k] * p[k][j];
         }
-        r1[j] = p[1][j] + h * s1;
-        r3[j] = p[3][j] + h * s3;
     }
-    for j in 0..N {
-        p[0][j] += h * p[1][j];
-        p[2][j] += h * p[3][j];
-        p[1][j] = r1[j];
-        p[3][j] = r3[j];
-    }
-    // N = M Fᵀ: the same on columns.
-    for i in 0..N {
-        let mut s1 = 0.0;
-        let mut s3 = 0.0;
-        for k in 0..N {
-            s1 += a1[k] * p[i][k];
-            s3 += a3[k] * p[i][k];
+    for k in (4..N).step_by(2) {
+        for j in 0..N {
+            ap1[j] += a1[k] * p[k][j];
+            ap3[j] += a3[k + 1] * p[k + 1][j];
         }
-        let c1 = p[i][1] + h * s1;
-        let c3 = p[i][3] + h * s3;
-        p[i][0] += h * p[i][1];
-        p[i][2] += h * p[i][3];
-        p[i][1] = c1;
-        p[i][3] = c3;
     }
-    for i in 0..N {
-        for j in (i + 1)..N {
-            let m = 0.5 * (p[i][j] + p[j][i]);
-            p[i][j] = m;
-            p[j][i] = m;
+    let mut m = [[0.0; MAX_STATES]; 4];
+    for j in 0..N {
+        m[0][j] = p[0][j] + h * p[1][j];
+        m[1][j] = p[1][j] + h * ap1[j];
+        m[2][j] = p[2][j] + h * p[3][j];
+        m[3][j] = p[3][j] + h * ap3[j];
+    }
+    // Columns 4.. of M Fᵀ are M's: final for rows 0–3, mirrored into the rest.
+    for i in 0..4 {
+        for j in 4..N {
+            p[i][j] = m[i][j];
+            p[j][i] = m[i][j];
+        }
+    }
+    // The 4×4 block of M Fᵀ: column 0 adds h·column 1, column 2 adds h·column 3,
+    // columns 1 and 3 add h·(M a1), h·(M a3).
+    for i in 0..4 {
+        let mi = &m[i];
+        for j in i..4 {
+            let v = match j {
+                0 => mi[0] + h * mi[1],
+                1 => mi[1] + h * row_dot::<N>(a1, mi, 4),
+                2 => mi[2] + h * mi[3],
+                _ => mi[3] + h * row_dot::<N>(a3, mi, 5),
+            };
+            p[i][j] = v;
+            p[j][i] = v;
         }
     }
 }
 
 /// Joseph form `(I−KH) P (I−KH)ᵀ + K R Kᵀ`, expanded with `H`'s structure:
-/// `P + K S Kᵀ − K (PHᵀ)ᵀ − PHᵀ Kᵀ`. It keeps `P` symmetric positive
+/// `P + K S Kᵀ − K (PHᵀ)ᵀ − PHᵀ Kᵀ`, grouped per entry as
+/// `P_ij + (K S − PHᵀ)_i · K_j − K_i · (PHᵀ)_j`. It keeps `P` symmetric positive
 /// semi-definite for any `K` (the parameter rows of `K` are zero while learning
 /// is paused). Computed on the upper triangle and mirrored.
 fn update_cov<const N: usize>(
@@ -942,12 +1003,13 @@ fn update_cov<const N: usize>(
 ) {
     let [s00, s01, s11] = s;
     for i in 0..N {
-        // (K S)_i
-        let ks = [k[i][0] * s00 + k[i][1] * s01, k[i][0] * s01 + k[i][1] * s11];
+        let w = [
+            k[i][0] * s00 + k[i][1] * s01 - pht[i][0],
+            k[i][0] * s01 + k[i][1] * s11 - pht[i][1],
+        ];
         for j in i..N {
-            let v = p[i][j] + ks[0] * k[j][0] + ks[1] * k[j][1]
-                - (k[i][0] * pht[j][0] + k[i][1] * pht[j][1])
-                - (pht[i][0] * k[j][0] + pht[i][1] * k[j][1]);
+            let v = p[i][j] + (w[0] * k[j][0] + w[1] * k[j][1])
+                - (k[i][0] * pht[j][0] + k[i][1] * pht[j][1]);
             p[i][j] = v;
             p[j][i] = v;
         }

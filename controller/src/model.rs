@@ -166,41 +166,86 @@ impl Params {
     /// [`Params::dynamics`] with `sin θ`, `cos θ` given: eqs. 7–10 written out
     /// so that one evaluation costs no transcendental function.
     fn dynamics_at(&self, x: &State, u: &Input, s: f64, c: f64) -> State {
-        self.dynamics_inv(x, u, s, c, 1.0 / self.pitch_inertia())
+        self.derivative(x, u, s, c, 1.0 / self.pitch_inertia(), [0.0; 2])
+            .x_dot
     }
 
-    /// [`Params::dynamics_at`] with `1/J_p` given (RK4 reuses it over its stages).
-    fn dynamics_inv(&self, x: &State, u: &Input, s: f64, c: f64, inv_jp: f64) -> State {
-        let ml2 = self.ml2();
+    /// `1/J_y(θ)` from `sin θ`.
+    fn inv_yaw_inertia_at(&self, s: f64) -> f64 {
+        1.0 / (self.i_y + self.ml2() * s * s)
+    }
+
+    /// `ẋ` with `sin θ`, `cos θ` and `1/J_p` given (RK4 reuses them over its
+    /// stages) and `extra = [τ_p, τ_y]` added to the model's torques (the EKF's
+    /// friction estimate; zeros otherwise). Also returns what the Jacobian at the
+    /// same point reuses.
+    #[inline]
+    fn derivative(
+        &self,
+        x: &State,
+        u: &Input,
+        s: f64,
+        c: f64,
+        inv_jp: f64,
+        extra: [f64; 2],
+    ) -> Derivative {
         let (theta_dot, psi_dot) = (x[1], x[3]);
-        let pitch = -self.d_vp * theta_dot + ml2 * psi_dot * psi_dot * s * c
-            - self.m * self.g * self.l_cm * s
-            + self.k_pp * u[0]
-            + self.k_py * u[1];
-        let yaw = -self.d_vy * psi_dot - 2.0 * ml2 * psi_dot * theta_dot * s * c
-            + self.k_yp * u[0]
-            + self.k_yy * u[1];
-        State::new(
-            theta_dot,
-            pitch * inv_jp,
-            psi_dot,
-            yaw / (self.i_y + ml2 * s * s),
-        )
+        let msc = self.ml2() * s * c;
+        // The rates arrive last (they come from the previous RK4 stage): the
+        // terms without them are summed first to keep them off the critical path.
+        let pitch = (self.k_pp * u[0] + self.k_py * u[1] + extra[0]
+            - self.m * self.g * self.l_cm * s)
+            - self.d_vp * theta_dot
+            + msc * (psi_dot * psi_dot);
+        let yaw = (self.k_yp * u[0] + self.k_yy * u[1] + extra[1])
+            - self.d_vy * psi_dot
+            - (2.0 * msc) * (theta_dot * psi_dot);
+        let inv_jy = self.inv_yaw_inertia_at(s);
+        Derivative {
+            x_dot: State::new(theta_dot, pitch * inv_jp, psi_dot, yaw * inv_jy),
+            inv_jy,
+            yaw_torque: yaw,
+        }
     }
 
     /// `∂ẋ/∂x` at `(x, u)`.
     pub fn state_jacobian(&self, x: &State, u: &Input) -> StateJacobian {
         let (s, c) = x[0].sin_cos();
-        self.state_jacobian_at(x, u, s, c)
+        let n = self.k_yy * u[1] + self.k_yp * u[0]
+            - self.d_vy * x[3]
+            - 2.0 * self.ml2() * x[3] * x[1] * s * c;
+        let [a1, a3] = self.accel_rows(
+            x,
+            s,
+            c,
+            1.0 / self.pitch_inertia(),
+            self.inv_yaw_inertia_at(s),
+            n,
+        );
+        #[rustfmt::skip]
+        let j = StateJacobian::new(
+            0.0,   1.0,   0.0,   0.0,
+            a1[0], a1[1], a1[2], a1[3],
+            0.0,   0.0,   0.0,   1.0,
+            a3[0], a3[1], a3[2], a3[3],
+        );
+        j
     }
 
-    /// [`Params::state_jacobian`] with `sin θ`, `cos θ` given.
-    pub(crate) fn state_jacobian_at(&self, x: &State, u: &Input, s: f64, c: f64) -> StateJacobian {
+    /// Rows 1 (θ̈) and 3 (ψ̈) of `∂ẋ/∂x` (rows 0 and 2 are the unit rows θ̇, ψ̇;
+    /// column 2 is zero: ψ does not enter the dynamics), given `1/J_p`,
+    /// `1/J_y(θ)` and the yaw torque `N` (ψ̈ = N / J_y(θ)).
+    pub(crate) fn accel_rows(
+        &self,
+        x: &State,
+        s: f64,
+        c: f64,
+        inv_jp: f64,
+        inv_jy: f64,
+        n: f64,
+    ) -> [[f64; 4]; 2] {
         let (theta_dot, psi_dot) = (x[1], x[3]);
         let ml2 = self.ml2();
-        // Reciprocals once: divisions are the slow part of this hot path.
-        let inv_jp = 1.0 / self.pitch_inertia();
-        let inv_jy = 1.0 / (self.i_y + ml2 * s * s);
         let cos2 = c * c - s * s;
         let sc = s * c;
 
@@ -209,24 +254,16 @@ impl Params {
         let dth_dthetadot = -self.d_vp * inv_jp;
         let dth_dpsidot = 2.0 * ml2 * psi_dot * sc * inv_jp;
 
-        // ψ̈ = N / J_y(θ): the quotient rule brings in dJ_y/dθ = 2 m l² sinθ cosθ.
-        let n = self.k_yy * u[1] + self.k_yp * u[0]
-            - self.d_vy * psi_dot
-            - 2.0 * ml2 * psi_dot * theta_dot * sc;
+        // The quotient rule brings in dJ_y/dθ = 2 m l² sinθ cosθ.
         let dn_dtheta = -2.0 * ml2 * psi_dot * theta_dot * cos2;
         let djy_dtheta = 2.0 * ml2 * sc;
         let dps_dtheta = (dn_dtheta - n * djy_dtheta * inv_jy) * inv_jy;
         let dps_dthetadot = -2.0 * ml2 * psi_dot * sc * inv_jy;
         let dps_dpsidot = (-self.d_vy - 2.0 * ml2 * theta_dot * sc) * inv_jy;
-
-        #[rustfmt::skip]
-        let j = StateJacobian::new(
-            0.0,        1.0,           0.0, 0.0,
-            dth_dtheta, dth_dthetadot, 0.0, dth_dpsidot,
-            0.0,        0.0,           0.0, 1.0,
-            dps_dtheta, dps_dthetadot, 0.0, dps_dpsidot,
-        );
-        j
+        [
+            [dth_dtheta, dth_dthetadot, 0.0, dth_dpsidot],
+            [dps_dtheta, dps_dthetadot, 0.0, dps_dpsidot],
+        ]
     }
 
     /// `∂ẋ/∂[k_pp, k_yy]` at `(x, u)`.
@@ -251,22 +288,74 @@ impl Params {
     /// [`Params::rk4_step`] with `sin θ`, `cos θ` of the initial state given.
     pub(crate) fn rk4_step_at(&self, x: &State, u: &Input, dt: f64, s: f64, c: f64) -> State {
         let inv_jp = 1.0 / self.pitch_inertia();
+        self.rk4_linearized(x, u, dt, s, c, inv_jp, [0.0; 2], |_| [0.0; 2])
+            .x_next
+    }
+
+    /// One RK4 step with extra torques (`extra0` at `x`, `extra(x)` at the later
+    /// stages), and rows 1 and 3 of `∂ẋ/∂x` at `x` (without the extra torques'
+    /// rate derivatives), sharing `sin θ`, `1/J_y(θ)` and the torques with the
+    /// first stage: what one EKF prediction needs.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub(crate) fn rk4_linearized(
+        &self,
+        x: &State,
+        u: &Input,
+        dt: f64,
+        s: f64,
+        c: f64,
+        inv_jp: f64,
+        extra0: [f64; 2],
+        extra: impl Fn(&State) -> [f64; 2],
+    ) -> Linearized {
         let at = |xs: &State| {
             let d = xs[0] - x[0];
             let (sd, cd) = if d.abs() <= 1e-3 {
                 let d2 = d * d;
-                (d * (1.0 - d2 / 6.0), 1.0 - d2 * (0.5 - d2 / 24.0))
+                (
+                    d * (1.0 - d2 * (1.0 / 6.0)),
+                    1.0 - d2 * (0.5 - d2 * (1.0 / 24.0)),
+                )
             } else {
                 d.sin_cos()
             };
-            self.dynamics_inv(xs, u, s * cd + c * sd, c * cd - s * sd, inv_jp)
+            self.derivative(xs, u, s * cd + c * sd, c * cd - s * sd, inv_jp, extra(xs))
+                .x_dot
         };
-        let k1 = self.dynamics_inv(x, u, s, c, inv_jp);
+        let first = self.derivative(x, u, s, c, inv_jp, extra0);
+        let k1 = first.x_dot;
         let k2 = at(&(x + k1 * (0.5 * dt)));
         let k3 = at(&(x + k2 * (0.5 * dt)));
         let k4 = at(&(x + k3 * dt));
-        x + (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0)
+        let x_next = x + (k1 + (k2 + k3) * 2.0 + k4) * (dt * (1.0 / 6.0));
+        let [a1, a3] = self.accel_rows(x, s, c, inv_jp, first.inv_jy, first.yaw_torque);
+        Linearized {
+            x_next,
+            a1,
+            a3,
+            inv_jy: first.inv_jy,
+        }
     }
+}
+
+/// `ẋ` at one point and what the Jacobian there reuses.
+struct Derivative {
+    x_dot: State,
+    inv_jy: f64,
+    /// The yaw torque `N`, `ψ̈ = N / J_y(θ)`.
+    yaw_torque: f64,
+}
+
+/// One RK4 step and the linearisation at its start.
+pub(crate) struct Linearized {
+    pub x_next: State,
+    /// Row 1 (θ̈) of `∂ẋ/∂x`.
+    pub a1: [f64; 4],
+    /// Row 3 (ψ̈) of `∂ẋ/∂x`.
+    pub a3: [f64; 4],
+    /// `1/J_y(θ)` at the start.
+    pub inv_jy: f64,
 }
 
 #[cfg(test)]

@@ -450,3 +450,208 @@ fn switching_identification_keeps_what_was_learnt() {
     assert_eq!(ekf.dim(), 4);
     assert_eq!(ekf.gains(), (k_pp, k_yy), "none holds the learnt gains");
 }
+
+// --- The structured kernels against a dense reference. ---
+
+/// One prediction step written densely: `x` by classical RK4 on [`dynamics`]
+/// (four `sin_cos`, no shortcuts), `P ← F P Fᵀ + Q_k` with `F = I + A h` and
+/// `A` filled entry by entry.
+fn dense_predict(ekf: &Ekf, u: &Input, h: f64) -> (Vec<f64>, DMatrix<f64>) {
+    let n = ekf.dim();
+    let params = ekf.params();
+    let friction = ekf.friction_model();
+    let x = ekf.state();
+    let f = |x: &State| dynamics(&params, friction.as_ref(), x, u);
+    let k1 = f(&x);
+    let k2 = f(&(x + k1 * (0.5 * h)));
+    let k3 = f(&(x + k2 * (0.5 * h)));
+    let k4 = f(&(x + k3 * h));
+    let x_next = x + (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
+
+    let mut a = DMatrix::<f64>::zeros(n, n);
+    let js = params.state_jacobian(&x, u);
+    for r in 0..4 {
+        for c in 0..4 {
+            a[(r, c)] = js[(r, c)];
+        }
+    }
+    let jp = params.pitch_inertia();
+    let jy = params.yaw_inertia(x[0]);
+    let (mut sign_p, mut sign_y) = (0.0, 0.0);
+    if let Some(fr) = friction {
+        let eps = fr.epsilon;
+        sign_p = (x[1] / eps).tanh();
+        sign_y = (x[3] / eps).tanh();
+        a[(1, 1)] += -fr.torque[0] * (1.0 - sign_p * sign_p) / eps / jp;
+        a[(3, 3)] += -fr.torque[1] * (1.0 - sign_y * sign_y) / eps / jy;
+        // τ_y / J_y(θ): the quotient rule.
+        let djy = 2.0 * params.m * params.l_cm * params.l_cm * x[0].sin() * x[0].cos();
+        a[(3, 0)] -= -fr.torque[1] * sign_y * djy / (jy * jy);
+    }
+    for (i, kind) in ekf.param_kinds().iter().enumerate() {
+        let col = i + 4;
+        match kind {
+            ParamKind::KPp => a[(1, col)] = u[0] / jp,
+            ParamKind::KPy => a[(1, col)] = u[1] / jp,
+            ParamKind::KYy => a[(3, col)] = u[1] / jy,
+            ParamKind::KYp => a[(3, col)] = u[0] / jy,
+            ParamKind::FrictionP => a[(1, col)] = -sign_p / jp,
+            ParamKind::FrictionY => a[(3, col)] = -sign_y / jy,
+        }
+    }
+    let f = DMatrix::<f64>::identity(n, n) + a * h;
+    let mut p = &f * cov(ekf) * f.transpose();
+    let q_rows = if ekf.learning() { n } else { 4 };
+    for i in 0..q_rows {
+        p[(i, i)] += ekf.q_c[i] * h;
+    }
+    let mut xe = ekf.augmented_state().to_vec();
+    xe[..4].copy_from_slice(x_next.as_slice());
+    (xe, p)
+}
+
+/// One measurement update written densely: `K = P Hᵀ S⁻¹` (parameter rows zero
+/// while learning is paused) and the Joseph form as matrix products.
+fn dense_update(ekf: &Ekf, y: &Vector2<f64>) -> (Vec<f64>, DMatrix<f64>) {
+    let n = ekf.dim();
+    let p = cov(ekf);
+    let mut hm = DMatrix::<f64>::zeros(2, n);
+    hm[(0, 0)] = 1.0;
+    hm[(1, 2)] = 1.0;
+    let dt = if ekf.since_update > 0.0 {
+        ekf.since_update
+    } else {
+        ekf.nominal_dt
+    };
+    let r = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+        ekf.r_c[0] / dt,
+        ekf.r_c[1] / dt,
+    ]));
+    let s = &hm * &p * hm.transpose() + &r;
+    let mut k = &p * hm.transpose() * s.try_inverse().unwrap();
+    if !ekf.learning() {
+        for i in 4..n {
+            k[(i, 0)] = 0.0;
+            k[(i, 1)] = 0.0;
+        }
+    }
+    let xe = nalgebra::DVector::from_column_slice(ekf.augmented_state());
+    let e = nalgebra::DVector::from_vec(vec![y[0] - xe[0], y[1] - xe[2]]);
+    let x_new = &xe + &k * e;
+    let ikh = DMatrix::<f64>::identity(n, n) - &k * &hm;
+    let p_new = &ikh * p * ikh.transpose() + &k * r * k.transpose();
+    (x_new.as_slice().to_vec(), p_new)
+}
+
+/// `|a − b| ≤ tol` in the covariance's own scale `√(P_ii P_jj)` (before or after).
+fn assert_close(what: &str, got: &DMatrix<f64>, want: &DMatrix<f64>, before: &DMatrix<f64>) {
+    let n = want.nrows();
+    for i in 0..n {
+        for j in 0..n {
+            let scale = (want[(i, i)] * want[(j, j)])
+                .sqrt()
+                .max((before[(i, i)] * before[(j, j)]).sqrt());
+            let err = (got[(i, j)] - want[(i, j)]).abs();
+            assert!(
+                err <= 1e-12 * scale,
+                "{what}: P[{i}][{j}] = {} vs dense {} (error {:.2e} of scale {scale:.2e})",
+                got[(i, j)],
+                want[(i, j)],
+                err / scale
+            );
+        }
+    }
+}
+
+fn assert_state_close(what: &str, got: &[f64], want: &[f64]) {
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        assert!(
+            (g - w).abs() <= 1e-12 * w.abs().max(1e-9),
+            "{what}: x[{i}] = {g} vs dense {w}"
+        );
+    }
+}
+
+#[test]
+fn structured_predict_and_update_equal_the_dense_reference() {
+    use rand::{Rng, SeedableRng, rngs::StdRng};
+    let mut rng = StdRng::seed_from_u64(13);
+    // Exaggerated l_cm so the θ-dependence of J_y and the Coriolis terms count.
+    let model = Params {
+        l_cm: 0.05,
+        ..Params::default()
+    };
+    let layouts = [
+        (Identify::None, false),
+        (Identify::Direct, false),
+        (Identify::All, false),
+        (Identify::Direct, true),
+        (Identify::All, true),
+    ];
+    for (mode, friction) in layouts {
+        for learning in [true, false] {
+            for trial in 0..40 {
+                let cfg = EkfConfig {
+                    friction,
+                    r_diag: [
+                        10f64.powf(rng.random_range(-2.0..7.0)),
+                        10f64.powf(rng.random_range(-2.0..7.0)),
+                    ],
+                    ..identify(mode)
+                };
+                let mut ekf = Ekf::new(model, cfg);
+                ekf.set_learning(learning);
+                let n = ekf.dim();
+                let what = format!("{mode:?} friction {friction} learning {learning} #{trial}");
+                for i in 0..4 {
+                    let span = if i % 2 == 0 { 1.0 } else { 3.0 };
+                    ekf.x[i] = rng.random_range(-span..span);
+                }
+                for (i, kind) in ekf.param_kinds().to_vec().iter().enumerate() {
+                    let [lo, hi] = match kind {
+                        ParamKind::FrictionP | ParamKind::FrictionY => [0.0, 0.01],
+                        _ => [0.005, 0.05],
+                    };
+                    ekf.x[i + 4] = rng.random_range(lo..hi);
+                }
+                ekf.store_values();
+                // A random symmetric positive definite P with scales 1e-4 … 10.
+                let d: Vec<f64> = (0..n)
+                    .map(|_| 10f64.powf(rng.random_range(-2.0..0.5)))
+                    .collect();
+                let l = DMatrix::<f64>::from_fn(n, n, |_, _| rng.random_range(-1.0..1.0));
+                let core = &l * l.transpose() + DMatrix::<f64>::identity(n, n) * 0.1;
+                for i in 0..n {
+                    for j in 0..n {
+                        ekf.p[i][j] = d[i] * core[(i, j)] * d[j];
+                    }
+                }
+                let u = Input::new(rng.random_range(-24.0..24.0), rng.random_range(-24.0..24.0));
+
+                let before = cov(&ekf);
+                let (x_dense, p_dense) = dense_predict(&ekf, &u, 1e-3);
+                ekf.predict(&u, 1e-3);
+                assert_state_close(&format!("predict {what}"), ekf.augmented_state(), &x_dense);
+                assert_close(&format!("predict {what}"), &cov(&ekf), &p_dense, &before);
+
+                let y = Vector2::new(
+                    ekf.x[0] + rng.random_range(-0.05..0.05),
+                    ekf.x[2] + rng.random_range(-0.05..0.05),
+                );
+                let before = cov(&ekf);
+                let (x_dense, p_dense) = dense_update(&ekf, &y);
+                // The bounds and the det-B guard act after both alike.
+                let mut reference = ekf.clone();
+                reference.x[..n].copy_from_slice(&x_dense);
+                reference.constrain();
+                ekf.update(&y);
+                assert_state_close(
+                    &format!("update {what}"),
+                    ekf.augmented_state(),
+                    reference.augmented_state(),
+                );
+                assert_close(&format!("update {what}"), &cov(&ekf), &p_dense, &before);
+            }
+        }
+    }
+}
