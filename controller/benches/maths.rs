@@ -1,8 +1,10 @@
 //! The per-sample maths and a whole offline run.
 //!
 //! `cargo bench -p aero-controller`. Targets on a 2-core machine: one EKF step
-//! (update + predict) of the default 6-state filter under 100 ns; a 60 s Case 2
-//! run under 60 ms. The 8-state ("all") and friction filters report their own.
+//! (update + predict) of the default 6-state filter ≤ 100 ns; a 60 s Case 2
+//! run (the daemon's `Core` against the simulated device, lockstep) under 40 ms.
+//! The 8-state ("all") and friction filters report their own. The Case 2 run's
+//! throughput is per sample: device + `Core` + filter + law.
 
 use std::hint::black_box;
 
@@ -11,7 +13,7 @@ use aero_controller::ekf::{Ekf, EkfConfig, Identify};
 use aero_controller::model::{Input, Params, State};
 use aero_controller::reference::ReferencePair;
 use aero_controller::scenario::{self, Case};
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::Vector2;
 
 fn ekf_step(c: &mut Criterion) {
@@ -63,6 +65,7 @@ fn case2_run(c: &mut Criterion) {
     let cfg = Case::Identified.preset();
     let mut group = c.benchmark_group("scenario");
     group.sample_size(20);
+    group.throughput(Throughput::Elements(cfg.samples() as u64));
     group.bench_function("case2_60s_1kHz", |b| {
         b.iter(|| scenario::run(black_box(&cfg), None, |_| {}, |_| {}).unwrap())
     });

@@ -745,20 +745,17 @@ impl Ekf {
         }
         let inv_det = 1.0 / det;
         let (i00, i01, i11) = (s11 * inv_det, -s01 * inv_det, s00 * inv_det);
-        let mut pht = [[0.0; 2]; MAX_STATES];
-        let mut k = [[0.0; 2]; MAX_STATES];
+        // The two columns of P Hᵀ are rows 0 and 2 of P (P is symmetric); kept
+        // as separate arrays (not pairs) so that the loops below vectorise.
+        let pht = [p[0], p[2]];
+        let mut k = [[0.0; MAX_STATES]; 2];
         let gain_rows = if self.learning { N } else { 4 };
-        for i in 0..N {
-            pht[i] = [p[i][0], p[i][2]];
-            if i < gain_rows {
-                k[i] = [
-                    pht[i][0] * i00 + pht[i][1] * i01,
-                    pht[i][0] * i01 + pht[i][1] * i11,
-                ];
-            }
+        for i in 0..gain_rows {
+            k[0][i] = pht[0][i] * i00 + pht[1][i] * i01;
+            k[1][i] = pht[0][i] * i01 + pht[1][i] * i11;
         }
         for i in 0..N {
-            self.x[i] += k[i][0] * e[0] + k[i][1] * e[1];
+            self.x[i] += k[0][i] * e[0] + k[1][i] * e[1];
         }
         update_cov::<N>(p, &pht, &k, [s00, s01, s11]);
         let nis = e[0] * (i00 * e[0] + i01 * e[1]) + e[1] * (i01 * e[0] + i11 * e[1]);
@@ -995,23 +992,17 @@ fn predict_cov<const N: usize>(p: &mut Mat, a1: &Vect, a3: &Vect, h: f64) {
 /// `P_ij + (K S − PHᵀ)_i · K_j − K_i · (PHᵀ)_j`. It keeps `P` symmetric positive
 /// semi-definite for any `K` (the parameter rows of `K` are zero while learning
 /// is paused). Computed on the upper triangle and mirrored.
-fn update_cov<const N: usize>(
-    p: &mut Mat,
-    pht: &[[f64; 2]; MAX_STATES],
-    k: &[[f64; 2]; MAX_STATES],
-    s: [f64; 3],
-) {
+fn update_cov<const N: usize>(p: &mut Mat, pht: &[Vect; 2], k: &[Vect; 2], s: [f64; 3]) {
     let [s00, s01, s11] = s;
     for i in 0..N {
-        let w = [
-            k[i][0] * s00 + k[i][1] * s01 - pht[i][0],
-            k[i][0] * s01 + k[i][1] * s11 - pht[i][1],
-        ];
+        let (ki0, ki1) = (k[0][i], k[1][i]);
+        let w0 = ki0 * s00 + ki1 * s01 - pht[0][i];
+        let w1 = ki0 * s01 + ki1 * s11 - pht[1][i];
         for j in i..N {
-            let v = p[i][j] + (w[0] * k[j][0] + w[1] * k[j][1])
-                - (k[i][0] * pht[j][0] + k[i][1] * pht[j][1]);
-            p[i][j] = v;
-            p[j][i] = v;
+            p[i][j] += (w0 * k[0][j] + w1 * k[1][j]) - (ki0 * pht[0][j] + ki1 * pht[1][j]);
+        }
+        for j in (i + 1)..N {
+            p[j][i] = p[i][j];
         }
     }
 }
