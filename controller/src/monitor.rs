@@ -100,6 +100,10 @@ pub struct IdMonitor {
     t: f64,
     /// Gain snapshots, every [`SNAPSHOT_S`]; `filled` of them valid.
     ring: [[f64; 4]; RING],
+    /// Per gain, the smallest and largest value in `ring` (kept when a snapshot is
+    /// taken, so a sample does not scan the ring).
+    ring_lo: [f64; 4],
+    ring_hi: [f64; 4],
     next: usize,
     filled: usize,
     since_snapshot: f64,
@@ -169,6 +173,8 @@ impl Default for IdMonitor {
             state: IdState::Learning,
             t: 0.0,
             ring: [[0.0; 4]; RING],
+            ring_lo: [0.0; 4],
+            ring_hi: [0.0; 4],
             next: 0,
             filled: 0,
             since_snapshot: 0.0,
@@ -243,6 +249,15 @@ impl IdMonitor {
             self.ring[self.next] = gains;
             self.next = (self.next + 1) % RING;
             self.filled = (self.filled + 1).min(RING);
+            for i in 0..4 {
+                let (lo, hi) = self.ring[..self.filled]
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
+                        (lo.min(s[i]), hi.max(s[i]))
+                    });
+                self.ring_lo[i] = lo;
+                self.ring_hi[i] = hi;
+            }
         }
         let change = self.change(&gains[..identified]);
         self.converged_for = if excited && consistent && change <= CONVERGED_CHANGE {
@@ -272,10 +287,7 @@ impl IdMonitor {
         }
         let mut worst: f64 = 0.0;
         for (i, g) in gains.iter().enumerate() {
-            let (lo, hi) = self
-                .ring
-                .iter()
-                .fold((*g, *g), |(lo, hi), s| (lo.min(s[i]), hi.max(s[i])));
+            let (lo, hi) = (self.ring_lo[i].min(*g), self.ring_hi[i].max(*g));
             worst = worst.max((hi - lo) / g.abs().max(f64::MIN_POSITIVE));
         }
         worst
