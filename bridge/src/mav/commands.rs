@@ -73,7 +73,7 @@ impl Vehicle {
             }
             MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let id = param1 as u32;
-                match self.sched.set_interval(id, param2, Instant::now()) {
+                match self.sched_of(from).set_interval(id, param2, Instant::now()) {
                     IntervalChange::Done => self.ack(from, cmd, MAV_RESULT_ACCEPTED),
                     IntervalChange::Unknown => self.ack(from, cmd, MAV_RESULT_UNSUPPORTED),
                     IntervalChange::Refused(why) => {
@@ -89,7 +89,7 @@ impl Vehicle {
             #[allow(deprecated)]
             MAV_CMD_GET_MESSAGE_INTERVAL => {
                 self.ack(from, cmd, MAV_RESULT_ACCEPTED);
-                self.send_message_interval(param1 as u32);
+                self.send_message_interval(from, param1 as u32);
             }
             MAV_CMD_REQUEST_MESSAGE => self.on_request_message(from, cmd, param1, param2),
             #[allow(deprecated)]
@@ -127,8 +127,8 @@ impl Vehicle {
         }
     }
 
-    fn send_message_interval(&mut self, id: u32) {
-        let interval_us = self.sched.interval_us(id);
+    fn send_message_interval(&mut self, from: Requester, id: u32) {
+        let interval_us = self.sched_of(from).interval_us(id);
         self.send(&MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
             interval_us,
             message_id: id.min(u32::from(u16::MAX)) as u16,
@@ -152,7 +152,7 @@ impl Vehicle {
             streams::MESSAGE_INTERVAL_ID => {
                 // param2 is the message whose interval is asked.
                 self.ack(from, cmd, MAV_RESULT_ACCEPTED);
-                self.send_message_interval(param2 as u32);
+                self.send_message_interval(from, param2 as u32);
             }
             streams::PARAM_VALUE_ID => {
                 let i = param2;
@@ -187,7 +187,7 @@ impl Vehicle {
             _ => match Stream::from_msg_id(id) {
                 Some(s) => {
                     self.ack(from, cmd, MAV_RESULT_ACCEPTED);
-                    self.send_stream(s, &t);
+                    self.send_stream(s, &t, None);
                 }
                 None => {
                     super::counters::inc(&self.counters.commands_unsupported);

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use super::MavError;
+use super::profile::Profile;
 
 /// Where telemetry goes and commands come from, and how often each stream is sent.
 ///
@@ -19,8 +20,9 @@ pub struct VehicleConfig {
     pub compid: u8,
     /// AUTOPILOT_VERSION `uid`: 0 (unknown) or a real device id, never made up.
     pub uid: u64,
-    /// Connection strings, all served at once; see [`Endpoint::parse`].
-    pub endpoints: Vec<String>,
+    /// Where to serve, all at once: a connection string ([`Endpoint::parse`]) and
+    /// its stream profile.
+    pub endpoints: Vec<EndpointConfig>,
     /// MAVLink 2 signing key. With a key, every frame sent is signed and unsigned or
     /// badly signed state-changing requests are rejected (see `docs/mavlink.md`).
     pub signing_key: Option<[u8; 32]>,
@@ -51,7 +53,7 @@ impl Default for VehicleConfig {
             sysid: 1,
             compid: COMPID,
             uid: 0,
-            endpoints: vec!["udpout:127.0.0.1:14550".to_owned()],
+            endpoints: vec!["udpout:127.0.0.1:14550".into()],
             signing_key: None,
             signing_store: None,
             tlog: None,
@@ -75,6 +77,9 @@ pub struct StreamRates {
     pub sys_status_hz: f32,
     /// SYSTEM_TIME (clients align logs with it).
     pub system_time_hz: f32,
+    /// CURRENT_MODE (the common dialect's "low rate (nominally 0.5 Hz)"); it is
+    /// also sent at once when the mode changes.
+    pub current_mode_hz: f32,
 }
 
 impl Default for StreamRates {
@@ -85,7 +90,40 @@ impl Default for StreamRates {
             named_values_hz: 10.0,
             sys_status_hz: 2.0,
             system_time_hz: 1.0,
+            current_mode_hz: 0.5,
         }
+    }
+}
+
+/// One endpoint: a connection string and, optionally, its stream profile
+/// (`None`: [`Profile::auto`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EndpointConfig {
+    pub uri: String,
+    pub profile: Option<Profile>,
+}
+
+impl From<&str> for EndpointConfig {
+    fn from(uri: &str) -> Self {
+        Self {
+            uri: uri.to_owned(),
+            profile: None,
+        }
+    }
+}
+
+impl From<String> for EndpointConfig {
+    fn from(uri: String) -> Self {
+        Self { uri, profile: None }
+    }
+}
+
+impl EndpointConfig {
+    /// The parsed endpoint and the profile it gets.
+    pub fn resolve(&self) -> Result<(Endpoint, Profile), MavError> {
+        let ep = Endpoint::parse(&self.uri)?;
+        let profile = self.profile.unwrap_or_else(|| Profile::auto(&ep));
+        Ok((ep, profile))
     }
 }
 
@@ -192,8 +230,8 @@ pub fn parse_signing_key(bytes: &[u8]) -> Result<[u8; 32], MavError> {
 
 impl VehicleConfig {
     /// What [`super::MavVehicle::bind`] checks before binding anything: ids, rates,
-    /// endpoints (parsed, not bound).
-    pub fn validate(&self) -> Result<Vec<Endpoint>, MavError> {
+    /// endpoints (parsed, not bound) with their profiles.
+    pub fn validate(&self) -> Result<Vec<(Endpoint, Profile)>, MavError> {
         check_ids(self.sysid, self.compid).map_err(MavError::BadConfig)?;
         let hb = self.rates.heartbeat_hz;
         if hb < 1.0 / super::streams::MAX_HEARTBEAT_INTERVAL_S {
@@ -210,6 +248,7 @@ impl VehicleConfig {
             ("named values", self.rates.named_values_hz),
             ("sys_status", self.rates.sys_status_hz),
             ("system_time", self.rates.system_time_hz),
+            ("current_mode", self.rates.current_mode_hz),
         ] {
             if !(0.0..=super::streams::MAX_RATE_HZ).contains(&hz) {
                 return Err(MavError::BadConfig(format!(
@@ -218,7 +257,7 @@ impl VehicleConfig {
                 )));
             }
         }
-        self.endpoints.iter().map(|e| Endpoint::parse(e)).collect()
+        self.endpoints.iter().map(EndpointConfig::resolve).collect()
     }
 }
 

@@ -65,6 +65,7 @@ mod tests {
         let to = Requester {
             sysid: 255,
             compid: 190,
+            endpoint: 0,
         };
         let Some(MavMessage::FILE_TRANSFER_PROTOCOL(r)) = nak(&req, to) else {
             panic!("no NAK")

@@ -60,6 +60,7 @@ mod tests {
     const GCS: Requester = Requester {
         sysid: 255,
         compid: 190,
+        endpoint: 0,
     };
 
     #[test]

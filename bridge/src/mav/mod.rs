@@ -55,6 +55,7 @@ mod ftp;
 mod lanes;
 mod mission;
 mod params;
+mod profile;
 mod refusals;
 mod requests;
 pub mod signing;
@@ -74,14 +75,17 @@ use tokio::task::JoinHandle;
 pub use mavlink;
 
 pub use config::{
-    COMPID, Endpoint, SYSID_RANGE, StreamRates, VehicleConfig, check_ids, load_signing_key,
-    parse_signing_key,
+    COMPID, Endpoint, EndpointConfig, SYSID_RANGE, StreamRates, VehicleConfig, check_ids,
+    load_signing_key, parse_signing_key,
 };
 pub use counters::{CountersSnapshot, VehicleCounters};
 pub use params::ParamDef;
+pub use profile::{PROFILE_NAMES, Profile, RADIO_RATES};
 pub use requests::Request;
 pub use streams::NAMED_VALUES;
-pub use telemetry::{RigLinkHealth, Severity, StatusText, Telemetry, VehicleState};
+pub use telemetry::{
+    Identification, RigLinkHealth, Severity, StatusText, Telemetry, VehicleState,
+};
 
 /// Errors that stop the vehicle side from starting. Once running, bad input is
 /// counted and answered, never an error.
@@ -169,6 +173,8 @@ pub struct MavVehicle {
     counters: Arc<VehicleCounters>,
     inbound: mpsc::Receiver<transport::Inbound>,
     outs: Vec<lanes::LaneTx>,
+    admits: Vec<Option<mpsc::Sender<SocketAddr>>>,
+    profiles: Vec<Profile>,
     tasks: Vec<JoinHandle<()>>,
     local: Vec<Option<SocketAddr>>,
     tlog: Option<tlog::TlogSink>,
@@ -189,7 +195,12 @@ impl Injector {
     pub fn datagram(&self, datagram: &[u8]) -> usize {
         let mut n = 0;
         frame::split_datagram(datagram, |frame| {
-            n += usize::from(self.0.try_send(transport::Inbound { frame }).is_ok());
+            let f = transport::Inbound {
+                frame,
+                endpoint: 0,
+                from: None,
+            };
+            n += usize::from(self.0.try_send(f).is_ok());
         });
         n
     }
@@ -210,12 +221,17 @@ impl MavVehicle {
         let mut outs = Vec::new();
         let mut tasks = Vec::new();
         let mut local = Vec::new();
-        for ep in endpoints {
-            match transport::open(ep, in_tx.clone(), counters.clone(), cfg.signing_key).await {
+        let mut admits = Vec::new();
+        let mut profiles = Vec::new();
+        let signed_only = cfg.signing_key.is_some();
+        for (i, (ep, profile)) in endpoints.into_iter().enumerate() {
+            match transport::open(i, ep, in_tx.clone(), counters.clone(), signed_only).await {
                 Ok(o) => {
                     outs.push(o.tx);
                     tasks.push(o.task);
                     local.push(o.local);
+                    admits.push(o.admit);
+                    profiles.push(profile);
                 }
                 Err(e) => {
                     tasks.iter().for_each(JoinHandle::abort);
@@ -239,12 +255,19 @@ impl MavVehicle {
             counters,
             inbound,
             outs,
+            admits,
+            profiles,
             tasks,
             local,
             tlog,
             inject: in_tx.downgrade(),
             signer,
         })
+    }
+
+    /// The stream profile of each endpoint, in config order.
+    pub fn profiles(&self) -> &[Profile] {
+        &self.profiles
     }
 
     /// The local address of each endpoint, in config order (`None` for tcpout/serial).
@@ -269,6 +292,28 @@ impl MavVehicle {
         shutdown: impl std::future::Future<Output = ()>,
     ) -> Result<(), MavError> {
         let (done_tx, done_rx) = mpsc::channel(REQUEST_QUEUE * 2);
+        // One schedule per profile in use, shared by the endpoints that have it.
+        let now = tokio::time::Instant::now();
+        let mut groups: Vec<(Profile, vehicle::Group)> = Vec::new();
+        let mut group_of = Vec::with_capacity(self.profiles.len());
+        for (i, p) in self.profiles.iter().enumerate() {
+            let g = match groups.iter().position(|(q, _)| q == p) {
+                Some(g) => g,
+                None => {
+                    let sched = streams::Scheduler::new(&p.rates(&self.cfg.rates), now);
+                    groups.push((
+                        *p,
+                        vehicle::Group {
+                            sched,
+                            members: Vec::new(),
+                        },
+                    ));
+                    groups.len() - 1
+                }
+            };
+            groups[g].1.members.push(i);
+            group_of.push(g);
+        }
         let v = vehicle::Vehicle {
             sysid: self.cfg.sysid,
             compid: self.cfg.compid,
@@ -276,11 +321,15 @@ impl MavVehicle {
             refusals: refusals::Refusals::new(self.cfg.refusal_quiet),
             enc: frame::Encoder::new(self.cfg.sysid, self.cfg.compid),
             outs: self.outs,
+            admits: self.admits,
             tlog: self.tlog,
             counters: self.counters,
             signer: self.signer,
             params: self.params,
-            sched: streams::Scheduler::new(&self.cfg.rates, tokio::time::Instant::now()),
+            groups: groups.into_iter().map(|(_, g)| g).collect(),
+            group_of,
+            last_mode: None,
+            last_identification: None,
             link_rate: streams::LinkRate::default(),
             telemetry: links.telemetry,
             last_seq: None,

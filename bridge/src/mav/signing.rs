@@ -128,9 +128,31 @@ impl Signer {
         Ok(())
     }
 
-    /// Writes the store now (temporary file renamed over the old one).
+    /// Writes the store now (temporary file renamed over the old one), merged
+    /// with what is stored: a vehicle and a ground station on one host may share
+    /// a passphrase file, and neither may forget the other's timestamps.
     pub(crate) fn save(&mut self) -> std::io::Result<()> {
-        let Some(p) = &self.store else { return Ok(()) };
+        let Some(p) = self.store.clone() else {
+            return Ok(());
+        };
+        if let Ok(text) = std::fs::read_to_string(&p) {
+            let mut stored = Self {
+                key: self.key,
+                link_id: self.link_id,
+                timestamp: 0,
+                streams: HashMap::new(),
+                store: None,
+                stored_at: None,
+            };
+            // A store that does not parse is replaced (it was checked at start).
+            if stored.load(&text).is_ok() {
+                self.timestamp = self.timestamp.max(stored.timestamp);
+                for (k, t) in stored.streams {
+                    let e = self.streams.entry(k).or_insert(t);
+                    *e = (*e).max(t);
+                }
+            }
+        }
         let mut text = format!("timestamp {}\n", self.timestamp.max(clock()));
         for ((l, s, c), t) in &self.streams {
             text.push_str(&format!("stream {l} {s} {c} {t}\n"));
@@ -139,7 +161,7 @@ impl Signer {
         tmp.push(".saving");
         let tmp = PathBuf::from(tmp);
         std::fs::write(&tmp, text)?;
-        std::fs::rename(&tmp, p)?;
+        std::fs::rename(&tmp, &p)?;
         self.stored_at = Some(Instant::now());
         Ok(())
     }
@@ -169,9 +191,8 @@ impl Signer {
         self.timestamp += 1;
     }
 
-    /// Whether a signed frame carries our key's signature, ignoring timestamps
-    /// (for the endpoints, to admit UDP peers: see `transport`).
-    pub(crate) fn signature_matches(key: &[u8; 32], raw: &MAVLinkV2MessageRaw) -> bool {
+    /// Whether a signed frame carries our key's signature, ignoring timestamps.
+    fn signature_matches(key: &[u8; 32], raw: &MAVLinkV2MessageRaw) -> bool {
         if raw.incompatibility_flags() & IFLAG_SIGNED == 0 {
             return false;
         }

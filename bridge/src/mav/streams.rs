@@ -38,15 +38,17 @@ pub(crate) enum Stream {
     NamedValues,
     SysStatus,
     SystemTime,
+    CurrentMode,
 }
 
-const N: usize = 5;
+const N: usize = 6;
 const ALL: [Stream; N] = [
     Stream::Heartbeat,
     Stream::Attitude,
     Stream::NamedValues,
     Stream::SysStatus,
     Stream::SystemTime,
+    Stream::CurrentMode,
 ];
 
 impl Stream {
@@ -57,6 +59,7 @@ impl Stream {
             NAMED_VALUE_FLOAT_ID | NAV_CONTROLLER_OUTPUT_ID => Some(Self::NamedValues),
             SYS_STATUS_ID => Some(Self::SysStatus),
             SYSTEM_TIME_ID => Some(Self::SystemTime),
+            CURRENT_MODE_ID => Some(Self::CurrentMode),
             _ => None,
         }
     }
@@ -90,6 +93,7 @@ impl Scheduler {
             period(rates.named_values_hz),
             period(rates.sys_status_hz),
             period(rates.system_time_hz),
+            period(rates.current_mode_hz),
         ];
         Self {
             defaults,
@@ -242,6 +246,11 @@ pub(crate) fn available_mode(index: u8) -> Option<MavMessage> {
     })
 }
 
+/// The mode `t` is in (there is one; armed and failsafe are not modes).
+pub(crate) fn custom_mode(_t: &Telemetry) -> u32 {
+    TRACK_MODE
+}
+
 pub(crate) fn current_mode() -> MavMessage {
     MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
         custom_mode: TRACK_MODE,
@@ -273,9 +282,9 @@ pub(crate) fn system_time(t: &Telemetry) -> MavMessage {
     })
 }
 
-/// References, gains and voltages in one message, so that QGC's MAVLink Inspector
-/// (which keys by message id) can chart them together; the mapping is in
-/// `docs/mavlink.md`.
+/// References, gains, voltages and the identification verdict in one message, so
+/// that QGC's MAVLink Inspector (which keys by message id) can chart them
+/// together; the mapping is in `docs/mavlink.md`.
 pub(crate) fn tracking(t: &Telemetry) -> MavMessage {
     let centivolts = |v: f32| (v * 100.0).round().clamp(-32768.0, 32767.0) as i16;
     MavMessage::NAV_CONTROLLER_OUTPUT(NAV_CONTROLLER_OUTPUT_DATA {
@@ -286,7 +295,8 @@ pub(crate) fn tracking(t: &Telemetry) -> MavMessage {
         xtrack_error: t.ekf_trace_p,
         nav_bearing: centivolts(t.vp),
         target_bearing: centivolts(t.vy),
-        wp_dist: 0,
+        // The verdict's code; 0 (learning) when the daemon reports none.
+        wp_dist: t.identification.map_or(0, |i| u16::from(i.code)),
     })
 }
 

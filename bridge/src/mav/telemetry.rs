@@ -71,6 +71,19 @@ pub struct Telemetry {
     /// (their ratio is SYS_STATUS `load`).
     pub loop_p99_us: f32,
     pub loop_period_us: f32,
+    /// The identification monitor's verdict, when the daemon has one: sent in
+    /// NAV_CONTROLLER_OUTPUT and as an INFO text when it changes.
+    pub identification: Option<Identification>,
+}
+
+/// A verdict on the gain estimates, as the daemon names and numbers it (the
+/// names and codes are the daemon's; this side only carries them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Identification {
+    /// Charted in NAV_CONTROLLER_OUTPUT `wp_dist` (see `docs/mavlink.md`).
+    pub code: u8,
+    /// Shown in the STATUSTEXT on a change.
+    pub name: &'static str,
 }
 
 /// MAVLink severities, most severe first.

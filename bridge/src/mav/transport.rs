@@ -19,12 +19,14 @@ use tokio::task::JoinHandle;
 use super::config::Endpoint;
 use super::counters::{VehicleCounters, add, inc};
 use super::lanes::{Budget, LaneRx, LaneTx, RADIO_MAX_BAUD, lanes};
-use super::signing::Signer;
 use super::{MavError, frame};
 
-/// A frame received on endpoint `endpoint`.
+/// A frame received on endpoint `endpoint` (its index in the config), from `from`
+/// where the transport knows the sender (UDP).
 pub(crate) struct Inbound {
     pub(crate) frame: MAVLinkMessageRaw,
+    pub(crate) endpoint: usize,
+    pub(crate) from: Option<SocketAddr>,
 }
 
 /// Frames queued per endpoint (or per TCP client) before new ones are dropped.
@@ -33,37 +35,39 @@ const OUT_QUEUE: usize = 512;
 const PEER_EXPIRY: Duration = Duration::from_secs(30);
 /// At most this many `udpin` peers, so a spoofing flood cannot grow the list.
 const MAX_PEERS: usize = 8;
+/// Admissions queued from the vehicle task to a `udpin` endpoint.
+const ADMIT_QUEUE: usize = 16;
 const RECONNECT: Duration = Duration::from_secs(1);
 
 pub(crate) struct Opened {
     pub(crate) tx: LaneTx,
     pub(crate) task: JoinHandle<()>,
     pub(crate) local: Option<SocketAddr>,
+    /// `udpin` with signing on: the vehicle task names the senders to serve here,
+    /// once their frame has passed the signature *and* replay checks.
+    pub(crate) admit: Option<mpsc::Sender<SocketAddr>>,
 }
 
 #[derive(Clone)]
 struct Ctx {
+    endpoint: usize,
     inbound: mpsc::Sender<Inbound>,
     counters: Arc<VehicleCounters>,
-    /// With signing on, only frames signed with this key make a `udpin` sender a
-    /// peer: a spoofed unsigned datagram cannot point telemetry elsewhere.
-    key: Option<[u8; 32]>,
+    /// With signing on, a `udpin` sender becomes a peer only when the vehicle task
+    /// admits it (a validly signed, fresh frame): neither a spoofed unsigned
+    /// datagram nor a replayed signed one can point telemetry elsewhere.
+    signed_only: bool,
 }
 
 impl Ctx {
-    fn admits_peer(&self, f: &MAVLinkMessageRaw) -> bool {
-        match (&self.key, f) {
-            (None, _) => true,
-            (Some(k), MAVLinkMessageRaw::V2(v2)) => Signer::signature_matches(k, v2),
-            (Some(_), MAVLinkMessageRaw::V1(_)) => false,
-        }
-    }
-}
-
-impl Ctx {
-    fn forward(&self, frame: MAVLinkMessageRaw) {
+    fn forward(&self, frame: MAVLinkMessageRaw, from: Option<SocketAddr>) {
         inc(&self.counters.rx_frames);
-        if self.inbound.try_send(Inbound { frame }).is_err() {
+        let f = Inbound {
+            frame,
+            endpoint: self.endpoint,
+            from,
+        };
+        if self.inbound.try_send(f).is_err() {
             inc(&self.counters.rx_overflow);
         }
     }
@@ -72,16 +76,19 @@ impl Ctx {
 /// Binds what can be bound now (so a port in use is an error at start) and spawns the
 /// endpoint's task. Links that come and go (tcpout, serial) reconnect inside the task.
 pub(crate) async fn open(
+    endpoint: usize,
     ep: Endpoint,
     inbound: mpsc::Sender<Inbound>,
     counters: Arc<VehicleCounters>,
-    key: Option<[u8; 32]>,
+    signed_only: bool,
 ) -> Result<Opened, MavError> {
     let ctx = Ctx {
+        endpoint,
         inbound,
         counters,
-        key,
+        signed_only,
     };
+    let mut admit = None;
     let (tx, rx) = lanes(OUT_QUEUE);
     let io = |e: std::io::Error| MavError::Io {
         endpoint: format!("{ep:?}"),
@@ -91,7 +98,9 @@ pub(crate) async fn open(
         Endpoint::UdpIn(addr) => {
             let sock = UdpSocket::bind(addr).await.map_err(io)?;
             let local = sock.local_addr().ok();
-            (tokio::spawn(udp_task(sock, None, rx, ctx)), local)
+            let (atx, arx) = mpsc::channel(ADMIT_QUEUE);
+            admit = Some(atx);
+            (tokio::spawn(udp_task(sock, None, rx, arx, ctx)), local)
         }
         Endpoint::UdpOut(dest) | Endpoint::UdpBcast(dest) => {
             let any: SocketAddr = if dest.is_ipv4() {
@@ -104,7 +113,9 @@ pub(crate) async fn open(
                 sock.set_broadcast(true).map_err(io)?;
             }
             let local = sock.local_addr().ok();
-            (tokio::spawn(udp_task(sock, Some(*dest), rx, ctx)), local)
+            // A fixed destination: nothing to admit (the sender is dropped at once).
+            let (_, arx) = mpsc::channel(1);
+            (tokio::spawn(udp_task(sock, Some(*dest), rx, arx, ctx)), local)
         }
         Endpoint::TcpIn(addr) => {
             let listener = TcpListener::bind(addr).await.map_err(io)?;
@@ -140,11 +151,41 @@ pub(crate) async fn open(
             (task, None)
         }
     };
-    Ok(Opened { tx, task, local })
+    Ok(Opened {
+        tx,
+        task,
+        local,
+        admit,
+    })
 }
 
-async fn udp_task(sock: UdpSocket, dest: Option<SocketAddr>, mut out: LaneRx, ctx: Ctx) {
-    let mut peers: Vec<(SocketAddr, Instant)> = Vec::new();
+/// `udpin` peers: who gets telemetry, each until [`PEER_EXPIRY`] after its last
+/// admitted frame.
+#[derive(Default)]
+struct Peers(Vec<(SocketAddr, Instant)>);
+
+impl Peers {
+    fn admit(&mut self, from: SocketAddr) {
+        let now = Instant::now();
+        self.0
+            .retain(|(_, seen)| now.duration_since(*seen) < PEER_EXPIRY);
+        if let Some(p) = self.0.iter_mut().find(|(a, _)| *a == from) {
+            p.1 = now;
+        } else if self.0.len() < MAX_PEERS {
+            self.0.push((from, now));
+        }
+    }
+}
+
+async fn udp_task(
+    sock: UdpSocket,
+    dest: Option<SocketAddr>,
+    mut out: LaneRx,
+    mut admit: mpsc::Receiver<SocketAddr>,
+    ctx: Ctx,
+) {
+    let mut peers = Peers::default();
+    let mut admit_open = dest.is_none();
     let mut buf = vec![0u8; 65536];
     loop {
         tokio::select! {
@@ -155,28 +196,25 @@ async fn udp_task(sock: UdpSocket, dest: Option<SocketAddr>, mut out: LaneRx, ct
                     tokio::time::sleep(Duration::from_millis(10)).await;
                     continue;
                 };
-                let (mut valid, mut admitted) = (false, false);
+                let mut valid = false;
                 let garbage = frame::split_datagram(&buf[..n], |f| {
                     valid = true;
-                    admitted |= ctx.admits_peer(&f);
-                    ctx.forward(f);
+                    ctx.forward(f, Some(from));
                 });
                 add(&ctx.counters.rx_garbage_bytes, garbage as u64);
                 if !valid {
                     inc(&ctx.counters.rx_garbage_datagrams);
-                } else if dest.is_none() && admitted {
-                    let now = Instant::now();
-                    peers.retain(|(_, seen)| now.duration_since(*seen) < PEER_EXPIRY);
-                    if let Some(p) = peers.iter_mut().find(|(a, _)| *a == from) {
-                        p.1 = now;
-                    } else if peers.len() < MAX_PEERS {
-                        peers.push((from, now));
-                    }
+                } else if dest.is_none() && !ctx.signed_only {
+                    peers.admit(from);
                 }
             }
+            a = admit.recv(), if admit_open => match a {
+                Some(from) => peers.admit(from),
+                None => admit_open = false,
+            },
             f = out.recv() => {
                 let Some((_, f)) = f else { return };
-                let targets = dest.into_iter().chain(peers.iter().map(|(a, _)| *a));
+                let targets = dest.into_iter().chain(peers.0.iter().map(|(a, _)| *a));
                 for to in targets {
                     // Never wait on the network: a full socket buffer drops the frame.
                     if sock.try_send_to(&f, to).is_err() {
@@ -257,7 +295,7 @@ where
         tokio::select! {
             // Cancel-safe: a partly read frame stays buffered in the reader.
             r = reader.read_any_raw_message::<MavMessage>() => match r {
-                Ok(f) => ctx.forward(f),
+                Ok(f) => ctx.forward(f, None),
                 Err(_) => return,
             },
             f = out.recv() => match f {

@@ -1,6 +1,7 @@
 //! The vehicle task: one event loop that owns the parameter table, the stream
 //! schedule and the encoder, and never waits on the daemon or the network.
 
+use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -16,7 +17,7 @@ use super::params::{ParamTable, SetCheck, param_name};
 use super::refusals::Refusals;
 use super::signing::Signer;
 use super::streams::{self, LinkRate, Scheduler, Stream};
-use super::telemetry::{Severity, StatusText, Telemetry};
+use super::telemetry::{Identification, Severity, StatusText, Telemetry};
 use super::tlog::TlogSink;
 use super::transport::Inbound;
 use super::{MavError, Request};
@@ -27,6 +28,14 @@ use super::{ftp, mission};
 pub(super) struct Requester {
     pub(super) sysid: u8,
     pub(super) compid: u8,
+    /// The endpoint it came in on (stream intervals are per endpoint profile).
+    pub(super) endpoint: usize,
+}
+
+/// The endpoints that share one stream profile, and its schedule.
+pub(super) struct Group {
+    pub(super) sched: Scheduler,
+    pub(super) members: Vec<usize>,
 }
 
 #[derive(Debug)]
@@ -54,11 +63,19 @@ pub(super) struct Vehicle {
     pub(super) refusals: Refusals,
     pub(super) enc: Encoder,
     pub(super) outs: Vec<LaneTx>,
+    /// Per endpoint: where to admit a `udpin` peer whose signed frame verified.
+    pub(super) admits: Vec<Option<mpsc::Sender<SocketAddr>>>,
     pub(super) tlog: Option<TlogSink>,
     pub(super) counters: Arc<VehicleCounters>,
     pub(super) signer: Option<Signer>,
     pub(super) params: ParamTable,
-    pub(super) sched: Scheduler,
+    pub(super) groups: Vec<Group>,
+    /// Per endpoint: its index in `groups`.
+    pub(super) group_of: Vec<usize>,
+    /// What was last announced: CURRENT_MODE on a mode change, a STATUSTEXT on a
+    /// change of the identification verdict.
+    pub(super) last_mode: Option<u32>,
+    pub(super) last_identification: Option<Identification>,
     pub(super) link_rate: LinkRate,
     pub(super) telemetry: watch::Receiver<Telemetry>,
     pub(super) last_seq: Option<u64>,
@@ -88,8 +105,10 @@ impl Vehicle {
         let mut status_open = true;
         let r = loop {
             let due = self
-                .sched
-                .next_due()
+                .groups
+                .iter()
+                .filter_map(|g| g.sched.next_due())
+                .min()
                 .unwrap_or_else(|| Instant::now() + Duration::from_secs(1));
             tokio::select! {
                 biased;
@@ -131,18 +150,38 @@ impl Vehicle {
         }
     }
 
+    /// Sends `msg` to every endpoint.
     pub(super) fn send(&mut self, msg: &MavMessage) {
+        self.send_to(msg, None);
+    }
+
+    /// Sends `msg` to the endpoints of group `only`, or to all.
+    fn send_to(&mut self, msg: &MavMessage, only: Option<usize>) {
         let bytes = self.enc.encode(msg, self.signer.as_mut());
         inc(&self.counters.tx_frames);
         if let Some(t) = &self.tlog {
             t.record(bytes.clone());
         }
         let lane = Lane::of(msg);
-        for out in &self.outs {
-            if out.try_send(lane, bytes.clone()).is_err() {
+        let all: Vec<usize>;
+        let targets = match only {
+            Some(g) => &self.groups[g].members,
+            None => {
+                all = (0..self.outs.len()).collect();
+                &all
+            }
+        };
+        for &i in targets {
+            if self.outs[i].try_send(lane, bytes.clone()).is_err() {
                 inc(&self.counters.tx_dropped);
             }
         }
+    }
+
+    /// The schedule of the endpoint a request came in on.
+    pub(super) fn sched_of(&mut self, from: Requester) -> &mut Scheduler {
+        let g = self.group_of.get(from.endpoint).copied().unwrap_or(0);
+        &mut self.groups[g].sched
     }
 
     /// Sends `text`, split into 50-byte STATUSTEXT chunks sharing an id when longer.
@@ -218,36 +257,62 @@ impl Vehicle {
             add(&self.counters.snapshots_superseded, t.seq - last - 1);
         }
         self.last_seq = Some(t.seq);
-        for s in self.sched.take_due(Instant::now()) {
-            self.send_stream(s, &t);
+        self.announce_changes(&t);
+        let now = Instant::now();
+        for g in 0..self.groups.len() {
+            for s in self.groups[g].sched.take_due(now) {
+                self.send_stream(s, &t, Some(g));
+            }
         }
         true
     }
 
-    pub(super) fn send_stream(&mut self, s: Stream, t: &Telemetry) {
+    /// CURRENT_MODE as soon as the mode changes (the dialect asks for it), and
+    /// an INFO text (shown, not spoken) when the identification verdict changes.
+    fn announce_changes(&mut self, t: &Telemetry) {
+        let mode = streams::custom_mode(t);
+        if self.last_mode != Some(mode) {
+            self.last_mode = Some(mode);
+            self.send(&streams::current_mode());
+        }
+        if let Some(id) = t.identification
+            && self.last_identification.replace(id) != Some(id)
+        {
+            self.statustext(Severity::Info, &format!("Identification: {}", id.name));
+        }
+    }
+
+    /// Sends stream `s` to group `only` (its schedule said so) or to everyone
+    /// (a REQUEST_MESSAGE).
+    pub(super) fn send_stream(&mut self, s: Stream, t: &Telemetry, only: Option<usize>) {
         match s {
-            Stream::Heartbeat => self.send(&streams::heartbeat(t)),
-            Stream::Attitude => self.send(&streams::attitude(t)),
+            Stream::Heartbeat => self.send_to(&streams::heartbeat(t), only),
+            Stream::Attitude => self.send_to(&streams::attitude(t), only),
             Stream::NamedValues => {
-                self.send(&streams::tracking(t));
+                self.send_to(&streams::tracking(t), only);
                 for m in streams::named_values(t) {
-                    self.send(&m);
+                    self.send_to(&m, only);
                 }
             }
-            Stream::SystemTime => self.send(&streams::system_time(t)),
+            Stream::SystemTime => self.send_to(&streams::system_time(t), only),
+            Stream::CurrentMode => self.send_to(&streams::current_mode(), only),
             Stream::SysStatus => {
                 let garbage = self
                     .counters
                     .rx_garbage_datagrams
                     .load(std::sync::atomic::Ordering::Relaxed);
                 let m = self.link_rate.sys_status(t, garbage);
-                self.send(&m);
+                self.send_to(&m, only);
             }
         }
     }
 
     fn on_frame(&mut self, inbound: Inbound) {
-        let raw = inbound.frame;
+        let Inbound {
+            frame: raw,
+            endpoint,
+            from: sender,
+        } = inbound;
         if let Some(t) = &self.tlog {
             t.record(Arc::from(frame::raw_bytes(&raw)));
         }
@@ -258,6 +323,14 @@ impl Vehicle {
             inc(&self.counters.rx_bad_signature);
             return;
         }
+        // With a key, a `udpin` sender is served only once one of its frames has
+        // passed both the signature and the replay check (`verify`, just now).
+        if sig == Signature::Valid
+            && let Some(addr) = sender
+            && let Some(Some(admit)) = self.admits.get(endpoint)
+        {
+            let _ = admit.try_send(addr);
+        }
         let Some((header, msg)) = frame::decode(&raw) else {
             inc(&self.counters.rx_unparsed);
             return;
@@ -265,6 +338,7 @@ impl Vehicle {
         let from = Requester {
             sysid: header.system_id.min(255) as u8,
             compid: header.component_id,
+            endpoint,
         };
         let must_be_signed = self.signer.is_some() && sig == Signature::Unsigned;
         match msg {
