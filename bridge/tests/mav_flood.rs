@@ -30,8 +30,8 @@ async fn flood_and_silent_daemon_cost_the_loop_nothing() {
     let gcs_port = free_udp_port();
     let cfg = VehicleConfig {
         endpoints: vec![
-            format!("udpout:127.0.0.1:{gcs_port}"),
-            "udpin:127.0.0.1:0".to_owned(),
+            format!("udpout:127.0.0.1:{gcs_port}").into(),
+            "udpin:127.0.0.1:0".into(),
         ],
         request_timeout: Duration::from_millis(300),
         ..Default::default()

@@ -65,6 +65,26 @@ impl IdState {
     }
 }
 
+impl IdState {
+    /// The number ground stations chart for the verdict (NAV_CONTROLLER_OUTPUT
+    /// `wp_dist`, see docs/mavlink.md): 0 learning, 1 identified, 2 lost.
+    pub fn code(self) -> u8 {
+        match self {
+            IdState::Learning => 0,
+            IdState::Identified => 1,
+            IdState::Lost => 2,
+        }
+    }
+
+    /// The verdict as the MAVLink side carries it.
+    pub fn identification(self) -> aero_bridge::mav::Identification {
+        aero_bridge::mav::Identification {
+            code: self.code(),
+            name: self.name(),
+        }
+    }
+}
+
 impl std::fmt::Display for IdState {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())

@@ -83,9 +83,7 @@ pub use params::ParamDef;
 pub use profile::{PROFILE_NAMES, Profile, RADIO_RATES};
 pub use requests::Request;
 pub use streams::NAMED_VALUES;
-pub use telemetry::{
-    Identification, RigLinkHealth, Severity, StatusText, Telemetry, VehicleState,
-};
+pub use telemetry::{Identification, RigLinkHealth, Severity, StatusText, Telemetry, VehicleState};
 
 /// Errors that stop the vehicle side from starting. Once running, bad input is
 /// counted and answered, never an error.

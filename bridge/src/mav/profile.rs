@@ -148,10 +148,7 @@ mod tests {
             enc.encode(m, Some(&mut signer)).len() as f64
         };
         let named: f64 = len(&streams::tracking(&t))
-            + streams::named_values(&t)
-                .iter()
-                .map(&mut len)
-                .sum::<f64>();
+            + streams::named_values(&t).iter().map(&mut len).sum::<f64>();
         let sys = len(&LinkRate::default().sys_status(&t, 5));
         f64::from(rates.heartbeat_hz) * len(&streams::heartbeat(&t))
             + f64::from(rates.attitude_hz) * len(&streams::attitude(&t))
@@ -169,7 +166,10 @@ mod tests {
         assert!(radio <= link / 3.0, "radio profile takes {radio} B/s");
         assert!(radio > 1_000.0, "{radio} B/s: the table above is stale");
         let full = signed_bytes_per_s(&StreamRates::default());
-        assert!(full > link, "full needs {full} B/s: a radio is no place for it");
+        assert!(
+            full > link,
+            "full needs {full} B/s: a radio is no place for it"
+        );
     }
 
     #[test]

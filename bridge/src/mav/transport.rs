@@ -115,7 +115,10 @@ pub(crate) async fn open(
             let local = sock.local_addr().ok();
             // A fixed destination: nothing to admit (the sender is dropped at once).
             let (_, arx) = mpsc::channel(1);
-            (tokio::spawn(udp_task(sock, Some(*dest), rx, arx, ctx)), local)
+            (
+                tokio::spawn(udp_task(sock, Some(*dest), rx, arx, ctx)),
+                local,
+            )
         }
         Endpoint::TcpIn(addr) => {
             let listener = TcpListener::bind(addr).await.map_err(io)?;

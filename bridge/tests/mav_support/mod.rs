@@ -49,7 +49,7 @@ impl TestVehicle {
     pub async fn start(tweak: impl FnOnce(&mut VehicleConfig)) -> Self {
         let port = free_udp_port();
         let mut cfg = VehicleConfig {
-            endpoints: vec![format!("udpout:127.0.0.1:{port}")],
+            endpoints: vec![format!("udpout:127.0.0.1:{port}").into()],
             ..Default::default()
         };
         tweak(&mut cfg);

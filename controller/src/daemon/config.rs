@@ -175,8 +175,9 @@ impl Default for SafetyConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MavlinkConfig {
-    /// Ground-station endpoints; empty turns MAVLink off.
-    pub endpoints: Vec<String>,
+    /// Ground-station endpoints, each a connection string or `{ uri, profile }`;
+    /// empty turns MAVLink off.
+    pub endpoints: Vec<super::endpoint::MavEndpoint>,
     pub sysid: u8,
     pub compid: u8,
     /// A file holding the 32-byte signing key (raw, or 64 hex digits).
@@ -221,15 +222,22 @@ impl MavlinkConfig {
                 return Err(format!("{key} = {hz} is out of range [0, {max}] Hz"));
             }
         }
-        for e in &self.endpoints {
-            mav::Endpoint::parse(e).map_err(|err| format!("mavlink.endpoints: {err}"))?;
-        }
+        self.endpoint_configs()?;
         if self.signing_key_file.is_some() && self.signing_passphrase_file.is_some() {
             return Err(
                 "mavlink.signing_key_file and mavlink.signing_passphrase_file: give one".into(),
             );
         }
         Ok(())
+    }
+
+    /// The endpoints as the vehicle side takes them; errors name the entry's key.
+    pub fn endpoint_configs(&self) -> Result<Vec<mav::EndpointConfig>, String> {
+        self.endpoints
+            .iter()
+            .enumerate()
+            .map(|(i, e)| e.resolve(i))
+            .collect()
     }
 
     /// The signing key, read from its file, and where its timestamps are stored
@@ -262,7 +270,8 @@ impl MavlinkConfig {
         mav::VehicleConfig {
             sysid: self.sysid,
             compid: self.compid,
-            endpoints: self.endpoints.clone(),
+            // Checked by `validate`; a config that did not pass has no endpoints here.
+            endpoints: self.endpoint_configs().unwrap_or_default(),
             signing_key,
             signing_store,
             tlog: self.tlog.as_ref().map(std::path::PathBuf::from),

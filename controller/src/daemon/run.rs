@@ -741,6 +741,7 @@ fn publish(
         // The histogram walk is a few thousand adds, at most 200 times a second.
         loop_p99_us: compute.percentiles().p99_us as f32,
         loop_period_us: period_us as f32,
+        identification: Some(row.id_state.identification()),
     };
     tx.send_replace(*snap);
 }

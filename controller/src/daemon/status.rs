@@ -15,8 +15,10 @@ pub fn format_status(t: &Telemetry, realtime: &str) -> String {
         VehicleState::Failsafe => "FAILSAFE",
     };
     let sep = if realtime.is_empty() { "" } else { " " };
+    // The identification verdict, padded to its longest name so the line holds still.
+    let id = t.identification.map_or("", |i| i.name);
     format!(
-        "{state}{sep}{realtime} t {:7.1}s  θ {:+7.4} (ref {:+7.4})  ψ {:+7.4} (ref {:+7.4}) rad  k̂pp {:.5} k̂yy {:.5}  V {:+6.2} {:+6.2}  p99 {:.1} µs",
+        "{state}{sep}{realtime} t {:7.1}s  θ {:+7.4} (ref {:+7.4})  ψ {:+7.4} (ref {:+7.4}) rad  k̂pp {:.5} k̂yy {:.5} {id:<10}  V {:+6.2} {:+6.2}  p99 {:.1} µs",
         t.t_s,
         t.theta,
         t.theta_ref,
@@ -39,5 +41,21 @@ pub async fn status_line(mut rx: watch::Receiver<Telemetry>, realtime: String) {
         let mut err = std::io::stderr().lock();
         let _ = write!(err, "\r\x1b[2K{}", format_status(&t, &realtime));
         let _ = err.flush();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::monitor::IdState;
+
+    #[test]
+    fn the_line_shows_the_identification_verdict() {
+        let mut t = Telemetry::default();
+        assert!(!format_status(&t, "").contains("lost"));
+        t.identification = Some(IdState::Lost.identification());
+        assert!(format_status(&t, "RT 50").contains(" lost "));
+        t.identification = Some(IdState::Identified.identification());
+        assert!(format_status(&t, "").contains(" identified "));
     }
 }
