@@ -40,16 +40,16 @@ impl Default for ControlConfig {
 impl ControlConfig {
     /// Checks the ranges that keep the loop meaningful; names the offending key.
     pub fn validate(&self) -> Result<(), String> {
+        // k1–k4 are MAVLink parameters: their ranges live in the parameter table
+        // (daemon::params), which checks them first; here only what the maths needs.
         for (name, v) in [
             ("k1", self.k1),
             ("k2", self.k2),
             ("k3", self.k3),
             ("k4", self.k4),
         ] {
-            if !(v.is_finite() && (0.0..=1e4).contains(&v)) {
-                return Err(format!(
-                    "controller.{name} = {v} is out of range [0, 10000]"
-                ));
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("controller.{name} = {v} must be finite and >= 0"));
             }
         }
         if !(self.v_max.is_finite() && self.v_max > 0.0 && self.v_max <= 24.0) {
