@@ -206,3 +206,62 @@ async fn record_writes_a_tlog_pymavlink_reads() {
     v.stop().await;
     let _ = std::fs::remove_file(&path);
 }
+
+/// Signing time as MAVLink counts it: 10 µs units since 2015-01-01.
+fn signing_now() -> u64 {
+    let us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_micros();
+    ((us - 1_420_070_400_000_000) / 10) as u64
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ground_signs_from_its_stored_timestamp() {
+    use aero_bridge::mav::signing;
+    let dir = std::env::temp_dir().join(format!("aero-ground-ts-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let pass = dir.join("passphrase");
+    std::fs::write(&pass, "aero\n").unwrap();
+    let key = signing::load_passphrase(&pass).unwrap();
+    let store = signing::store_path(&pass);
+    // An earlier ground run (link 1, 255/190) signed an hour ahead of this clock:
+    // the vehicle, sharing the file, remembers that stream's last timestamp.
+    let ahead = signing_now() + 3_600 * 100_000;
+    std::fs::write(
+        &store,
+        format!("timestamp {ahead}\nstream 1 255 190 {ahead}\n"),
+    )
+    .unwrap();
+    let v = TestVehicle::start(|c| {
+        c.signing_key = Some(key);
+        c.signing_store = Some(store.clone());
+    })
+    .await;
+    let forgetful = GroundConfig {
+        signing_key: Some(key),
+        timeout: Duration::from_secs(3),
+        ..cfg(&v)
+    };
+    // Signing from the clock, every frame is a replay: dropped, no answer.
+    assert!(
+        matches!(ground::arm(&forgetful).await, Err(GroundError::Timeout(_))),
+        "a ground station that forgets its timestamp must not be heard"
+    );
+    let stored = GroundConfig {
+        signing_key: Some(key),
+        signing_store: Some(store.clone()),
+        ..cfg(&v)
+    };
+    ground::arm(&stored).await.unwrap();
+    v.stop().await;
+    // Stored at exit, past what it started from.
+    let text = std::fs::read_to_string(&store).unwrap();
+    let ts: u64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("timestamp "))
+        .and_then(|t| t.parse().ok())
+        .unwrap();
+    assert!(ts > ahead, "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

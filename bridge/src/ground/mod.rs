@@ -34,6 +34,10 @@ pub struct GroundConfig {
     pub target_system: Option<u8>,
     /// Sign outgoing frames (and accept only correctly signed ones) with this key.
     pub signing_key: Option<[u8; 32]>,
+    /// Where the signing timestamps are kept across runs (`KEYFILE.timestamp`, the
+    /// vehicle's format and code: [`crate::mav::signing`]); `None` keeps them in
+    /// memory, so a later run on a host whose clock is behind replays.
+    pub signing_store: Option<std::path::PathBuf>,
 }
 
 impl Default for GroundConfig {
@@ -45,6 +49,7 @@ impl Default for GroundConfig {
             compid: 190,
             target_system: None,
             signing_key: None,
+            signing_store: None,
         }
     }
 }

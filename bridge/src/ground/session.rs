@@ -11,6 +11,37 @@ use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
 use super::{GroundConfig, GroundError};
+use crate::mav::frame::Encoder;
+use crate::mav::signing::Signer;
+
+/// What we send goes through the vehicle's encoder and signer: one signing
+/// implementation, with its stored timestamp (the `mavlink` crate's signer starts
+/// from the clock every run and keeps nothing).
+struct Outgoing {
+    enc: Encoder,
+    signer: Option<Signer>,
+}
+
+impl Outgoing {
+    fn encode(&mut self, msg: &MavMessage) -> MAVLinkMessageRaw {
+        let raw = self.enc.encode_raw(msg, self.signer.as_mut());
+        if let Some(s) = self.signer.as_mut()
+            && let Err(e) = s.save_if_due(Instant::now())
+        {
+            tracing::warn!("cannot store the MAVLink signing timestamp: {e}");
+        }
+        MAVLinkMessageRaw::V2(raw)
+    }
+}
+
+async fn send_with(
+    conn: &AsyncConnection<MavMessage>,
+    out: &Mutex<Outgoing>,
+    msg: &MavMessage,
+) -> Result<usize, mavlink::error::MessageWriteError> {
+    let raw = out.lock().unwrap_or_else(|e| e.into_inner()).encode(msg);
+    conn.send_raw(&raw).await
+}
 
 /// How often the ground station says it is there. A vehicle on `udpin:` learns
 /// where to send only from frames it receives, so a silent ground station on
@@ -32,8 +63,8 @@ fn gcs_heartbeat() -> MavMessage {
 
 pub(super) struct Session {
     conn: Arc<AsyncConnection<MavMessage>>,
+    out: Arc<Mutex<Outgoing>>,
     heartbeat: JoinHandle<()>,
-    me: MavHeader,
     target: (u8, u8),
     deadline: Instant,
     timeout: Duration,
@@ -52,38 +83,42 @@ impl Session {
                 source: e,
             })?;
         conn.set_allow_recv_any_version(true);
-        if let Some(key) = cfg.signing_key {
-            conn.setup_signing(Some(SigningConfig::new(key, 1, true, false)));
-        }
-        let conn = Arc::new(conn);
-        let me = MavHeader {
-            system_id: u32::from(cfg.sysid),
-            component_id: cfg.compid,
-            sequence: 0,
+        let signer = match cfg.signing_key {
+            Some(key) => {
+                // The crate checks what comes in (signature, replay); we sign.
+                conn.setup_signing(Some(SigningConfig::new(key, 1, false, false)));
+                let mut s = Signer::new(key, cfg.signing_store.clone())
+                    .map_err(|e| GroundError::Link(e.to_string()))?;
+                s.set_link_id(1);
+                Some(s)
+            }
+            None => None,
         };
+        let out = Arc::new(Mutex::new(Outgoing {
+            enc: Encoder::new(cfg.sysid, cfg.compid),
+            signer,
+        }));
+        let conn = Arc::new(conn);
         // The first tick is immediate: the vehicle hears us as the session opens.
         // Weak: closing the session must close its socket at once (the next
         // session may bind the same port), not when the aborted task is reaped.
         let heartbeat = tokio::spawn({
             let conn = Arc::downgrade(&conn);
+            let out = out.clone();
             async move {
                 let mut tick = tokio::time::interval(GCS_HEARTBEAT);
                 loop {
                     tick.tick().await;
                     let Some(conn) = conn.upgrade() else { return };
                     // A link error here shows up on the receive side as well.
-                    let _ = conn.send(&me, &gcs_heartbeat()).await;
+                    let _ = send_with(&conn, &out, &gcs_heartbeat()).await;
                 }
             }
         });
         let mut s = Self {
             conn,
+            out,
             heartbeat,
-            me: MavHeader {
-                system_id: u32::from(cfg.sysid),
-                component_id: cfg.compid,
-                sequence: 0,
-            },
             target: (0, 0),
             deadline,
             timeout: cfg.timeout,
@@ -126,8 +161,7 @@ impl Session {
     }
 
     pub(super) async fn send(&self, msg: &MavMessage) -> Result<(), GroundError> {
-        self.conn
-            .send(&self.me, msg)
+        send_with(&self.conn, &self.out, msg)
             .await
             .map(|_| ())
             .map_err(|e| GroundError::Link(e.to_string()))
@@ -205,5 +239,12 @@ impl Session {
 impl Drop for Session {
     fn drop(&mut self) {
         self.heartbeat.abort();
+        // At exit: the next run starts after every timestamp this one used.
+        let mut out = self.out.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(s) = out.signer.as_mut()
+            && let Err(e) = s.save()
+        {
+            tracing::warn!("cannot store the MAVLink signing timestamp: {e}");
+        }
     }
 }

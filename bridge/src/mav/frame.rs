@@ -27,6 +27,15 @@ impl Encoder {
 
     /// One frame, signed by `signer` when there is one.
     pub(crate) fn encode(&mut self, msg: &MavMessage, signer: Option<&mut Signer>) -> Arc<[u8]> {
+        Arc::from(self.encode_raw(msg, signer).raw_bytes())
+    }
+
+    /// [`Self::encode`], as the `mavlink` crate's connections take it.
+    pub(crate) fn encode_raw(
+        &mut self,
+        msg: &MavMessage,
+        signer: Option<&mut Signer>,
+    ) -> MAVLinkV2MessageRaw {
         let header = MavHeader {
             system_id: u32::from(self.sysid),
             component_id: self.compid,
@@ -41,7 +50,7 @@ impl Encoder {
             }
             None => raw.serialize_message(header, msg),
         }
-        Arc::from(raw.raw_bytes())
+        raw
     }
 }
 

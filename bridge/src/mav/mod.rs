@@ -50,7 +50,7 @@
 mod commands;
 mod config;
 mod counters;
-mod frame;
+pub(crate) mod frame;
 mod ftp;
 mod lanes;
 mod mission;

@@ -128,6 +128,12 @@ impl Signer {
         Ok(())
     }
 
+    /// The link id put in every signature (0 for the vehicle; a ground station
+    /// uses its own, so the two are separate streams even with one sysid).
+    pub(crate) fn set_link_id(&mut self, id: u8) {
+        self.link_id = id;
+    }
+
     /// Writes the store now (temporary file renamed over the old one), merged
     /// with what is stored: a vehicle and a ground station on one host may share
     /// a passphrase file, and neither may forget the other's timestamps.

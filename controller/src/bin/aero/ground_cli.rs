@@ -36,11 +36,13 @@ pub struct GroundArgs {
     /// Give up after this many seconds without the answer (first heartbeat included).
     #[arg(long, global = true, value_name = "S", default_value_t = 10.0)]
     pub timeout: f64,
-    /// Sign with this 32-byte key (raw or 64 hex digits), as the vehicle's `--signing-key`.
+    /// Sign with this 32-byte key (raw or 64 hex digits), as the vehicle's `--signing-key`;
+    /// the signing timestamp is kept in FILE.timestamp.
     #[arg(long, global = true, value_name = "FILE")]
     pub signing_key: Option<PathBuf>,
     /// Sign with the key of this passphrase file (SHA-256 of its text, one trailing
-    /// newline stripped), as the vehicle's `--signing-passphrase-file` and QGC.
+    /// newline stripped), as the vehicle's `--signing-passphrase-file` and QGC; the
+    /// signing timestamp is kept in FILE.timestamp (each minute and at exit).
     #[arg(
         long,
         global = true,
@@ -109,20 +111,24 @@ fn seconds(what: &str, s: f64) -> anyhow::Result<Duration> {
 }
 
 fn config(args: &GroundArgs) -> anyhow::Result<GroundConfig> {
-    let signing_key = match &args.signing_key {
-        Some(p) => {
-            Some(mav::load_signing_key(p).with_context(|| format!("signing key {}", p.display()))?)
-        }
-        None => match &args.signing_passphrase_file {
-            Some(p) => Some(mav::signing::load_passphrase(p)?),
-            None => None,
-        },
+    // The timestamps go beside the key or passphrase file, as the vehicle keeps them.
+    let (signing_key, signing_store) = match (&args.signing_key, &args.signing_passphrase_file) {
+        (Some(p), _) => (
+            Some(mav::load_signing_key(p).with_context(|| format!("signing key {}", p.display()))?),
+            Some(mav::signing::store_path(p)),
+        ),
+        (None, Some(p)) => (
+            Some(mav::signing::load_passphrase(p)?),
+            Some(mav::signing::store_path(p)),
+        ),
+        (None, None) => (None, None),
     };
     Ok(GroundConfig {
         connect: args.connect.clone(),
         timeout: seconds("--timeout", args.timeout)?,
         target_system: args.target,
         signing_key,
+        signing_store,
         ..GroundConfig::default()
     })
 }
