@@ -183,7 +183,7 @@ pub fn rate(v: &serde_json::Value, msg: &str) -> f64 {
 /// `aero ground ARGS…` to completion.
 pub fn ground(args: &[&str]) -> Output {
     run_with_timeout(
-        Command::new(aero_bin()).arg("ground").args(args),
+        crate::procs::command("aero").arg("ground").args(args),
         Duration::from_secs(40),
     )
 }
@@ -220,7 +220,7 @@ impl Daemon {
         let config = temp_path("daemon-config").with_extension("toml");
         std::fs::write(&config, format!("{RELAXED_CONFIG}{more_config}"))
             .expect("write the daemon's config");
-        let mut cmd = Command::new(aero_bin());
+        let mut cmd = crate::procs::command("aero");
         cmd.arg("run")
             .arg("--quiet")
             .arg("--json")

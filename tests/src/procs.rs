@@ -33,6 +33,24 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// A fresh `XDG_CONFIG_HOME` for one spawned binary (not created: whatever the
+/// binary writes there stays in the temp dir). `aero run` without `--config`
+/// saves accepted parameters under it, and no test may write the user's
+/// `~/.config`.
+pub fn config_home() -> PathBuf {
+    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    std::env::temp_dir().join(format!("aero-tests-{}-xdg-{n}", std::process::id()))
+}
+
+/// `Command::new(bin(name))` with its own [`config_home`]: how every test starts
+/// `aero` and the other binaries.
+pub fn command(name: &str) -> Command {
+    let mut c = Command::new(bin(name));
+    c.env("XDG_CONFIG_HOME", config_home());
+    c
+}
+
 fn warn_if_stale(built: SystemTime) {
     let workspace = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .parent()
@@ -100,7 +118,7 @@ fn collect(r: impl Read + Send + 'static, into: Arc<Mutex<String>>) -> std::thre
 
 impl Proc {
     pub fn spawn(name: &str, args: &[&str]) -> Proc {
-        let mut child = Command::new(bin(name))
+        let mut child = command(name)
             .args(args)
             .env("RUST_LOG", "info")
             .env("NO_COLOR", "1")

@@ -132,6 +132,8 @@ fn run(job: &Job, dir: &Path, n: usize) -> Outcome {
     let mut child = Command::new(&job.binary)
         .args(&job.args)
         .current_dir(dir)
+        // Never the user's ~/.config (an `aero run` may save parameters there).
+        .env("XDG_CONFIG_HOME", dir.join("config"))
         .env_remove("RUST_BACKTRACE")
         .env("NO_COLOR", "1")
         .stdin(Stdio::null())

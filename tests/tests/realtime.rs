@@ -5,7 +5,7 @@
 
 use std::process::{Command, Output};
 
-use aero_tests::procs::bin;
+use aero_tests::procs::{bin, command, config_home};
 
 /// `bin args…` with CAP_SYS_NICE and CAP_IPC_LOCK dropped and no rtprio allowance.
 fn unprivileged(name: &str, args: &[&str]) -> Option<Output> {
@@ -20,6 +20,7 @@ fn unprivileged(name: &str, args: &[&str]) -> Option<Output> {
         .arg(caps)
         .arg(bin(name))
         .args(args)
+        .env("XDG_CONFIG_HOME", config_home())
         .env("NO_COLOR", "1")
         .output()
         .expect("bash");
@@ -97,7 +98,7 @@ fn require_is_an_error_on_both_binaries() {
 
 #[test]
 fn a_bad_priority_is_refused_by_name() {
-    let out = Command::new(bin("aero"))
+    let out = command("aero")
         .args([
             "run",
             "--realtime",
