@@ -132,6 +132,8 @@ def cmd_observe(c, a):
     named = {}
     last = {}
     garbage_sent = 0
+    severities = []
+    until_seen = False
     start = time.time()
     next_garbage = start
     while time.time() - start < a.seconds:
@@ -154,10 +156,16 @@ def cmd_observe(c, a):
             if isinstance(n, bytes):
                 n = n.decode("ascii", "replace")
             named[n.rstrip("\x00")] = m.value
-        elif t in ("ATTITUDE", "SYS_STATUS", "HEARTBEAT"):
+        elif t in ("ATTITUDE", "SYS_STATUS", "HEARTBEAT", "NAV_CONTROLLER_OUTPUT"):
             last[t] = m.to_dict()
         elif t == "STATUSTEXT":
             c.statustexts.append(text_of(m))
+            severities.append([m.severity, text_of(m)])
+            if a.until and a.until in text_of(m):
+                until_seen = True
+        if until_seen and "NAV_CONTROLLER_OUTPUT" in last and t == "NAV_CONTROLLER_OUTPUT":
+            # The chartable message after the text, to compare with it.
+            break
     elapsed = time.time() - start
     return {
         "heartbeat": hb_json(hb),
@@ -167,6 +175,8 @@ def cmd_observe(c, a):
         "last": last,
         "garbage_sent": garbage_sent,
         "statustexts": c.statustexts,
+        "statustext_severities": severities,
+        "until_seen": until_seen,
     }
 
 
@@ -305,6 +315,7 @@ def main():
     o = sub.add_parser("observe")
     o.add_argument("--seconds", type=float, default=2.0)
     o.add_argument("--garbage", type=int, default=0, help="random datagrams to send")
+    o.add_argument("--until", help="stop early once a STATUSTEXT containing this came")
     sub.add_parser("params")
     g = sub.add_parser("get")
     g.add_argument("--name")

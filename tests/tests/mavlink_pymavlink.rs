@@ -268,3 +268,41 @@ fn garbage_datagrams_are_ignored_while_the_loop_keeps_its_rate() {
     assert_loop_kept_its_rate(&s, 3.0);
     assert_eq!(s["transitions"], 1, "garbage caused a transition: {s}");
 }
+
+/// The identification monitor over MAVLink: a constant reference excites nothing,
+/// so the verdict goes from learning to lost within seconds; the change arrives as
+/// an INFO text (shown, not spoken) and in NAV_CONTROLLER_OUTPUT.wp_dist.
+#[test]
+fn identification_changes_arrive_as_info_text_and_in_the_chartable_message() {
+    const INFO: u64 = 6;
+    let d = Daemon::start_with(
+        &["--arm"],
+        "[reference]\n\
+         pitch = { shape = \"constant\", value = 0.0 }\n\
+         yaw = { shape = \"constant\", value = 0.0 }\n",
+    );
+    let r = client(
+        &d.gcs(),
+        &[
+            "observe",
+            "--seconds",
+            "30",
+            "--until",
+            "Identification: lost",
+        ],
+    );
+    assert_eq!(r["until_seen"], true, "no 'lost' text: {r}");
+    let lost = r["statustext_severities"]
+        .as_array()
+        .and_then(|a| {
+            a.iter()
+                .find(|t| t[1].as_str() == Some("Identification: lost"))
+        })
+        .cloned()
+        .unwrap_or_default();
+    assert_eq!(lost[0], INFO, "INFO: shown, not read aloud: {r}");
+    // 2 = lost (docs/mavlink.md), charted beside the references and gains.
+    assert_eq!(r["last"]["NAV_CONTROLLER_OUTPUT"]["wp_dist"], 2, "{r}");
+    let summary = d.stop();
+    assert_eq!(summary["id_state"], "lost", "{summary}");
+}
