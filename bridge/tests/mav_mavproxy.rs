@@ -17,8 +17,8 @@ async fn mavproxy_fetches_every_parameter() {
         .arg(format!("--master={}", v.gcs()))
         .arg("--non-interactive")
         .arg(format!("--state-basedir={}", dir.display()))
-        .arg("--default-modules=param")
-        .arg("--cmd=param fetch")
+        // Its default modules, as a user runs it: the param module fetches the
+        // list on connect (after its FTP attempt, NAKed at once).
         .stdin(std::process::Stdio::null())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
