@@ -8,7 +8,6 @@ results. A missing pymavlink exits 3 with a clear message.
 """
 
 import argparse
-import json
 import os
 import random
 import sys
@@ -18,32 +17,7 @@ import time
 if "--key" in sys.argv:
     os.environ["MAVLINK20"] = "1"
 
-try:
-    from pymavlink import mavutil
-except ImportError:  # pragma: no cover - exercised only on a broken install
-    sys.stderr.write(
-        "pymavlink is not installed: python3 -m pip install -r tests/requirements.txt\n"
-    )
-    sys.exit(3)
-
-
-def out(obj):
-    sys.stdout.write(json.dumps(obj, sort_keys=True) + "\n")
-    sys.stdout.flush()
-
-
-def text_of(m):
-    t = m.text
-    if isinstance(t, bytes):
-        t = t.decode("utf-8", "replace")
-    return t.rstrip("\x00")
-
-
-def name_of(m):
-    n = m.param_id
-    if isinstance(n, bytes):
-        n = n.decode("ascii", "replace")
-    return n.rstrip("\x00")
+from mav_common import mavutil, name_of, out, text_of  # noqa: E402
 
 
 class Client:

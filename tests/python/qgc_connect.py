@@ -15,21 +15,13 @@ above). Exit status 0 whenever the JSON was printed.
 """
 
 import argparse
-import json
 import os
-import sys
 import time
 
 # QGC speaks MAVLink 2 once PROTOCOL_VERSION says it may; signing needs it too.
 os.environ["MAVLINK20"] = "1"
 
-try:
-    from pymavlink import mavutil
-except ImportError:  # pragma: no cover - exercised only on a broken install
-    sys.stderr.write(
-        "pymavlink is not installed: python3 -m pip install -r tests/requirements.txt\n"
-    )
-    sys.exit(3)
+from mav_common import mavutil, name_of, out, text_of  # noqa: E402
 
 M = mavutil.mavlink
 
@@ -41,20 +33,6 @@ MISSION_TIMEOUT = 1.5
 PARAM_SET_TIMEOUT = 1.0
 PARAM_LIST_TIMEOUT = 3.0
 ARM_TIMEOUT = 3.0
-
-
-def text_of(m):
-    t = m.text
-    if isinstance(t, bytes):
-        t = t.decode("utf-8", "replace")
-    return t.rstrip("\x00")
-
-
-def name_of(m):
-    n = m.param_id
-    if isinstance(n, bytes):
-        n = n.decode("ascii", "replace")
-    return n.rstrip("\x00")
 
 
 def protocol_version(d):
@@ -166,15 +144,15 @@ def main():
     ap.add_argument("--no-arm", action="store_true")
     a = ap.parse_args()
     g = Gcs(a)
-    out = {}
+    res = {}
     t0 = time.time()
 
     hb = g.recv(lambda m: m.get_type() == "HEARTBEAT" and m.type != M.MAV_TYPE_GCS, 10.0)
     if hb is None:
-        print(json.dumps({"ok": False, "stalls": ["no heartbeat"]}))
+        out({"ok": False, "stalls": ["no heartbeat"]})
         return
     g.sysid = hb.get_srcSystem()
-    out["heartbeat_compid"] = hb.get_srcComponent()
+    res["heartbeat_compid"] = hb.get_srcComponent()
 
     # pymavlink's definitions no longer carry the (deprecated) PROTOCOL_VERSION:
     # it arrives as UNKNOWN_300, whose frame is decoded here (QGC knows it).
@@ -182,20 +160,20 @@ def main():
         "protocol_version", M.MAV_CMD_REQUEST_MESSAGE, [300],
         want_extra=lambda m: m.get_type() in ("PROTOCOL_VERSION", "UNKNOWN_300"),
     )
-    out["protocol_version"] = protocol_version(pv.get("extra"))
+    res["protocol_version"] = protocol_version(pv.get("extra"))
     av = g.command(
         "autopilot_version", M.MAV_CMD_REQUEST_MESSAGE, [148],
         want_extra=lambda m: m.get_type() == "AUTOPILOT_VERSION",
     )
-    out["uid"] = av.get("extra", {}).get("uid")
+    res["uid"] = av.get("extra", {}).get("uid")
     ci = g.command("component_information", M.MAV_CMD_REQUEST_MESSAGE, [397])
-    out["component_information_result"] = ci.get("ack")
+    res["component_information_result"] = ci.get("ack")
     modes = g.command(
         "available_modes", M.MAV_CMD_REQUEST_MESSAGE, [435, 0],
         want_extra=lambda m: m.get_type() == "AVAILABLE_MODES",
     )
     mode = modes.get("extra", {}).get("mode_name")
-    out["mode_name"] = mode.rstrip("\x00") if isinstance(mode, str) else mode
+    res["mode_name"] = mode.rstrip("\x00") if isinstance(mode, str) else mode
 
     params = {}
     count = {}
@@ -211,8 +189,8 @@ def main():
         "param_list", PARAM_LIST_TIMEOUT,
         lambda: g.m.mav.param_request_list_send(g.sysid, 1), want_param,
     )
-    out["param_count"] = count.get("n")
-    out["params_received"] = len(params)
+    res["param_count"] = count.get("n")
+    res["params_received"] = len(params)
 
     for kind, name in [
         (M.MAV_MISSION_TYPE_MISSION, "mission_list"),
@@ -225,8 +203,8 @@ def main():
             lambda m, k=kind: m.get_type() == "MISSION_COUNT" and m.mission_type == k,
             tries=2,
         )
-        out[name] = None if m is None else m.count
-    out["connected_s"] = round(time.time() - t0, 3)
+        res[name] = None if m is None else m.count
+    res["connected_s"] = round(time.time() - t0, 3)
 
     # A refused PARAM_SET, resent as QGC does: the unchanged value each time.
     name = a.refused_param
@@ -242,14 +220,14 @@ def main():
         )
         echoes.append(None if m is None else m.param_value)
     g.recv(lambda m: False, 0.3)
-    out["refused_echoes"] = echoes
-    out["refusal_texts"] = [t for (_, t) in g.texts[texts_before:] if name in t]
+    res["refused_echoes"] = echoes
+    res["refusal_texts"] = [t for (_, t) in g.texts[texts_before:] if name in t]
 
     mi = g.command(
         "message_interval", M.MAV_CMD_REQUEST_MESSAGE, [244, 30], as_int=True,
         want_extra=lambda m: m.get_type() == "MESSAGE_INTERVAL" and m.message_id == 30,
     )
-    out["attitude_interval_us"] = mi.get("extra", {}).get("interval_us")
+    res["attitude_interval_us"] = mi.get("extra", {}).get("interval_us")
 
     if not a.no_arm:
         start = time.time()
@@ -261,17 +239,17 @@ def main():
             and m.command == M.MAV_CMD_COMPONENT_ARM_DISARM,
             ARM_TIMEOUT,
         )
-        out["arm_result"] = None if ack is None else ack.result
+        res["arm_result"] = None if ack is None else ack.result
         if ack is None:
             g.stalls.append("arm (%.1f s)" % ARM_TIMEOUT)
         g.steps["arm"] = round(time.time() - start, 3) if ack else None
 
-    out["stalls"] = g.stalls
-    out["spoken"] = g.spoken
-    out["texts"] = g.texts
-    out["steps"] = g.steps
-    out["ok"] = not g.stalls
-    print(json.dumps(out, sort_keys=True))
+    res["stalls"] = g.stalls
+    res["spoken"] = g.spoken
+    res["texts"] = g.texts
+    res["steps"] = g.steps
+    res["ok"] = not g.stalls
+    out(res)
 
 
 if __name__ == "__main__":

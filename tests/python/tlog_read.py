@@ -6,13 +6,7 @@ never go backwards, and a few decoded values."""
 import json
 import sys
 
-try:
-    from pymavlink import mavutil
-except ImportError:
-    sys.stderr.write(
-        "pymavlink is not installed: python3 -m pip install -r tests/requirements.txt\n"
-    )
-    sys.exit(3)
+from mav_common import mavutil
 
 
 def main():

@@ -3,3 +3,4 @@
 
 pub mod mav;
 pub mod procs;
+pub mod py;

@@ -16,15 +16,7 @@ pub fn aero_bin() -> PathBuf {
 }
 
 pub use crate::procs::free_udp_port;
-
-/// A fresh path in the temp dir (not created).
-pub fn temp_path(tag: &str) -> PathBuf {
-    let nanos = SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .unwrap_or_default()
-        .as_nanos();
-    std::env::temp_dir().join(format!("aero-{tag}-{}-{nanos}", std::process::id()))
-}
+pub use crate::py::{require_pymavlink, script, temp_path, texts};
 
 /// A config for test daemons: the defaults are tuned for a quiet real-time host
 /// (20 ms without a sample = failsafe); a loaded 2-core CI machine that compiles in
@@ -58,8 +50,7 @@ pub struct Output {
 impl Output {
     /// The last line of stdout as JSON, with the whole output in the panic message.
     pub fn json(&self) -> serde_json::Value {
-        let line = self.stdout.lines().last().unwrap_or("");
-        serde_json::from_str(line).unwrap_or_else(|e| panic!("no JSON on stdout ({e}): {self}"))
+        crate::py::json_line(&self.status.to_string(), &self.stdout, &self.stderr)
     }
 }
 
@@ -121,29 +112,6 @@ fn wait_or_kill(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
     }
 }
 
-/// Fails loudly when pymavlink is missing: CI installs it, and a silent skip would
-/// hide that the real-client tests did not run.
-pub fn require_pymavlink() {
-    let ok = Command::new("python3")
-        .args(["-c", "import pymavlink"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(
-        ok,
-        "pymavlink is not importable by python3: run \
-         `python3 -m pip install -r tests/requirements.txt`"
-    );
-}
-
-/// `tests/python/<name>`.
-pub fn script(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("python")
-        .join(name)
-}
-
 /// Runs a script of `tests/python` and parses the one JSON object it prints.
 pub fn run_py(name: &str, args: &[&str], timeout: Duration) -> serde_json::Value {
     require_pymavlink();
@@ -160,18 +128,6 @@ pub fn client(conn: &str, args: &[&str]) -> serde_json::Value {
     let mut a = vec!["--connect", conn];
     a.extend_from_slice(args);
     run_py("mav_client.py", &a, Duration::from_secs(40))
-}
-
-/// The STATUSTEXTs a client saw.
-pub fn texts(v: &serde_json::Value) -> Vec<String> {
-    v["statustexts"]
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .filter_map(|t| t.as_str().map(str::to_owned))
-                .collect()
-        })
-        .unwrap_or_default()
 }
 
 /// Messages of type `msg` a second in an `observe` result.

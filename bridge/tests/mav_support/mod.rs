@@ -2,13 +2,17 @@
 //! `run_vehicle`, and a runner for the pymavlink client script.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use aero_bridge::mav::*;
 use tokio::sync::oneshot;
+
+// The pymavlink helpers aero-tests uses too (std and serde_json only).
+#[path = "../../../tests/src/py.rs"]
+mod py;
+pub use py::*;
 
 pub const KP_DEFAULT: f32 = 2.0;
 pub const KPP_HAT: f32 = 0.0125;
@@ -185,28 +189,6 @@ impl Drop for TestVehicle {
     }
 }
 
-pub fn script(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .join("tests")
-        .join("python")
-        .join(name)
-}
-
-/// Fails the test loudly when pymavlink is missing: CI installs it, and a silent skip
-/// would hide that the real-client tests did not run.
-pub fn require_pymavlink() {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", "import pymavlink"])
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    assert!(
-        ok,
-        "pymavlink is not importable by python3: run `python3 -m pip install -r tests/requirements.txt`"
-    );
-}
-
 /// Runs `python3 tests/python/<script> ARGS…` with a timeout and parses its one JSON line.
 pub async fn run_py(script_name: &str, args: &[String], timeout: Duration) -> serde_json::Value {
     require_pymavlink();
@@ -223,9 +205,7 @@ pub async fn run_py(script_name: &str, args: &[String], timeout: Duration) -> se
         "{script_name} {args:?} failed ({}):\n{stdout}\n{stderr}",
         out.status
     );
-    let line = stdout.lines().last().unwrap_or("");
-    serde_json::from_str(line)
-        .unwrap_or_else(|e| panic!("bad JSON from {script_name} ({e}): {stdout}\n{stderr}"))
+    json_line(script_name, &stdout, &stderr)
 }
 
 /// Runs the pymavlink client against `conn`.
@@ -233,23 +213,4 @@ pub async fn client(conn: &str, args: &[&str]) -> serde_json::Value {
     let mut a = vec!["--connect".to_owned(), conn.to_owned()];
     a.extend(args.iter().map(|s| s.to_string()));
     run_py("mav_client.py", &a, Duration::from_secs(40)).await
-}
-
-pub fn texts(v: &serde_json::Value) -> Vec<String> {
-    v["statustexts"]
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .filter_map(|t| t.as_str().map(str::to_owned))
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-pub fn temp_path(tag: &str) -> PathBuf {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos();
-    std::env::temp_dir().join(format!("aero-{tag}-{}-{nanos}", std::process::id()))
 }
