@@ -357,3 +357,29 @@ async fn garbage_datagrams_are_ignored_while_telemetry_flows() {
     assert!((r["value"].as_f64().unwrap() - 0.6).abs() < 1e-6, "{r}");
     v.stop().await;
 }
+
+/// An endpoint given the `radio` profile streams at its rates, and says so when
+/// asked (MESSAGE_INTERVAL through REQUEST_MESSAGE, as QGC's inspector asks).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_radio_profile_endpoint_reports_the_radio_rates() {
+    const MAV_CMD_REQUEST_MESSAGE: &str = "512";
+    let interval = |r: &serde_json::Value| r["expected"]["interval_us"].as_i64();
+    let ask = ["command", MAV_CMD_REQUEST_MESSAGE, "244", "30"];
+    let ask: Vec<&str> = ask
+        .into_iter()
+        .chain(["--expect", "MESSAGE_INTERVAL"])
+        .collect();
+
+    let full = TestVehicle::start(|_| {}).await;
+    let r = client(&full.gcs(), &ask).await;
+    assert_eq!(interval(&r), Some(20_000), "ATTITUDE at 50 Hz: {r}");
+    full.stop().await;
+
+    let radio =
+        TestVehicle::start(|c| c.endpoints[0].profile = Some(aero_bridge::mav::Profile::Radio))
+            .await;
+    let r = client(&radio.gcs(), &ask).await;
+    let want = (1e6 / aero_bridge::mav::RADIO_RATES.attitude_hz) as i64;
+    assert_eq!(interval(&r), Some(want), "ATTITUDE at the radio rate: {r}");
+    radio.stop().await;
+}

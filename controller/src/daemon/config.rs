@@ -436,6 +436,33 @@ mod tests {
     use super::*;
 
     #[test]
+    fn endpoint_tables_carry_a_profile_and_bad_ones_are_named() {
+        let cfg = DaemonConfig::default()
+            .overlay_toml(
+                "[[mavlink.endpoints]]\nuri = \"udpout:127.0.0.1:14550\"\n\
+                 [[mavlink.endpoints]]\nuri = \"udpin:0.0.0.0:14551\"\nprofile = \"radio\"\n",
+            )
+            .unwrap();
+        let eps = cfg.mavlink.vehicle_config(None).endpoints;
+        assert_eq!(eps.len(), 2);
+        assert_eq!(eps[0].profile, None, "picked from the link");
+        assert_eq!(eps[1].profile, Some(mav::Profile::Radio));
+        let e = DaemonConfig::default()
+            .overlay_toml(
+                "[[mavlink.endpoints]]\nuri = \"udpout:127.0.0.1:14550\"\n\
+                 [[mavlink.endpoints]]\nuri = \"udpin:0.0.0.0:14551\"\nprofile = \"slow\"\n",
+            )
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("mavlink.endpoints[1].profile"), "{e}");
+        // The old form, a list of strings, still reads.
+        let cfg = DaemonConfig::default()
+            .overlay_toml("[mavlink]\nendpoints = [\"udpin:0.0.0.0:14550\"]\n")
+            .unwrap();
+        assert_eq!(cfg.mavlink.endpoints[0].uri, "udpin:0.0.0.0:14550");
+    }
+
+    #[test]
     fn defaults_are_valid_and_overlay_names_bad_keys() {
         let cfg = DaemonConfig::default();
         cfg.validate().unwrap();
