@@ -12,14 +12,15 @@ use aero_bridge::mav::{
     self, DaemonEnd, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry,
     VehicleState,
 };
-use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, mem_pair};
-use aero_bridge::rig::proto::{DeviceInfo, Fault, Hello, Message, SensorSample};
+use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, PacedPort};
+use aero_bridge::rig::proto::{DeviceInfo, Hello, Message};
+use aero_sim_device::DeviceModel;
 use anyhow::Context;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
 
 use super::config::DaemonConfig;
-use super::core::{AUTO_ARM_AFTER_SAMPLES, Core, LoopRow, Skip};
+use super::core::{Core, Handled, LoopRow, SampleOutput};
 use super::latency::{LatencyStats, Percentiles};
 use super::params;
 use super::recorder::{Record, Recorder};
@@ -47,6 +48,9 @@ pub struct RunOptions {
     pub aux: tokio::runtime::Handle,
     /// What real-time scheduling the caller got for this thread (shown and summarised).
     pub realtime: super::realtime::RealtimeReport,
+    /// Also print each transition as a JSON line on stdout (`--json`), so that a
+    /// script can follow the run without reading its log.
+    pub json_events: bool,
 }
 
 /// What the run did, printed on exit.
@@ -72,6 +76,9 @@ pub struct RunSummary {
     pub link_framing_errors: u64,
     pub link_seq_gaps: u64,
     pub link_out_of_order: u64,
+    /// The built-in rig: how far, in all, the simulation fell behind the wall clock
+    /// when the machine could not keep its pace (ms; see `rig::link::paced`).
+    pub sim_behind_ms: f64,
     pub records_written: u64,
     pub records_dropped: u64,
     pub last_fault: Option<String>,
@@ -110,6 +117,13 @@ impl std::fmt::Display for RunSummary {
             self.link_seq_gaps,
             self.link_out_of_order
         )?;
+        if self.sim_behind_ms > 0.0 {
+            write!(
+                f,
+                "\n  built-in rig: {:.1} ms behind the wall clock (the machine was busy)",
+                self.sim_behind_ms
+            )?;
+        }
         if self.records_written + self.records_dropped > 0 {
             write!(
                 f,
@@ -145,6 +159,30 @@ fn vehicle_state(s: SafetyState) -> VehicleState {
 enum Event {
     Info(String),
     Warn(String),
+    /// A change of safety state, at this device time (s).
+    Transition(Transition, f64),
+    /// A handshake: the device described itself.
+    Device(DeviceInfo),
+}
+
+/// `aero run --json`: a handshake as one line on stdout.
+#[derive(serde::Serialize)]
+struct DeviceEvent {
+    event: &'static str,
+    device_id: u32,
+    protocol: u8,
+    counts_per_rev: [u32; 2],
+    rate_hz: u32,
+}
+
+/// `aero run --json`: a transition as one line on stdout, before the exit summary.
+#[derive(serde::Serialize)]
+struct TransitionEvent<'a> {
+    event: &'static str,
+    from: String,
+    to: String,
+    reason: &'a str,
+    device_time_s: f64,
 }
 
 /// Where the daemon's links come from.
@@ -169,27 +207,18 @@ pub async fn run(
     if !matches!(uri, LinkUri::Sim) {
         return run_on(opts, RigSource::Uri(uri), shutdown).await;
     }
-    // The built-in simulated rig runs on the aux runtime, on the device end of a
-    // channel pair.
-    let (host, device) = mem_pair();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let sim = opts.aux.spawn(aero_sim_device::device::serve(
-        opts.config.rig,
-        device,
-        async {
-            let _ = stop_rx.await;
-        },
-    ));
+    // The built-in simulated rig: the device model in lockstep in the loop's own
+    // thread, paced to the wall clock (see `aero_bridge::rig::link::paced`).
+    let mut rig = opts.config.rig;
+    rig.device.lockstep = true;
+    let device = DeviceModel::new(rig).context("the built-in rig ([rig])")?;
     let (tx, links) = mpsc::unbounded_channel();
-    let _ = tx.send(host);
+    let _ = tx.send(Link::from_port(PacedPort::new(device)));
     let source = RigSource::Links {
         links,
         fatal_on_loss: true,
     };
-    let summary = run_on(opts, source, shutdown).await;
-    let _ = stop_tx.send(());
-    let _ = tokio::time::timeout(Duration::from_secs(2), sim).await;
-    summary
+    run_on(opts, source, shutdown).await
 }
 
 /// Runs the daemon on links from `source` (see [`run`]).
@@ -228,11 +257,53 @@ pub async fn run_on(
 
     // Transitions are logged by their own task: the loop never writes to a terminal.
     let (events, mut events_rx) = mpsc::channel::<Event>(64);
+    let json_events = opts.json_events;
     let logger = opts.aux.spawn(async move {
         while let Some(e) = events_rx.recv().await {
             match e {
                 Event::Info(line) => tracing::info!("{line}"),
                 Event::Warn(line) => tracing::warn!("{line}"),
+                Event::Device(info) => {
+                    tracing::info!(
+                        "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
+                        info.device_id,
+                        info.version,
+                        info.pitch_counts_per_rev,
+                        info.yaw_counts_per_rev,
+                        info.sample_rate_hz
+                    );
+                    if json_events {
+                        let e = DeviceEvent {
+                            event: "device",
+                            device_id: info.device_id,
+                            protocol: info.version,
+                            counts_per_rev: [info.pitch_counts_per_rev, info.yaw_counts_per_rev],
+                            rate_hz: info.sample_rate_hz.into(),
+                        };
+                        if let Ok(line) = serde_json::to_string(&e) {
+                            println!("{line}");
+                        }
+                    }
+                }
+                Event::Transition(t, device_time_s) => {
+                    if t.to == SafetyState::Failsafe {
+                        tracing::warn!("{t}");
+                    } else {
+                        tracing::info!("{t}");
+                    }
+                    if json_events {
+                        let e = TransitionEvent {
+                            event: "transition",
+                            from: t.from.to_string(),
+                            to: t.to.to_string(),
+                            reason: &t.reason,
+                            device_time_s,
+                        };
+                        if let Ok(line) = serde_json::to_string(&e) {
+                            println!("{line}");
+                        }
+                    }
+                }
             }
         }
     });
@@ -297,9 +368,6 @@ struct Daemon {
     turnaround: LatencyStats,
     transitions: u32,
     reconnects: u32,
-    /// Samples since the last device info.
-    session_samples: u64,
-    auto_arm: bool,
     snapshot: Telemetry,
     started: Instant,
     recorder: Option<Recorder>,
@@ -336,11 +404,13 @@ impl Daemon {
             cfg.safety.pitch_envelope_deg,
         );
         core.set_link_timing(cfg.link.timing());
+        if opts.arm {
+            core.arm_when_streaming();
+        }
         Ok(Daemon {
             supervisor: LinkSupervisor::new(&cfg.link),
             saver,
             duration_s: opts.duration_s,
-            auto_arm: opts.arm,
             core,
             source,
             link: None,
@@ -349,7 +419,6 @@ impl Daemon {
             turnaround: LatencyStats::default(),
             transitions: 0,
             reconnects: 0,
-            session_samples: 0,
             snapshot: Telemetry::default(),
             started: Instant::now(),
             recorder,
@@ -398,34 +467,27 @@ impl Daemon {
 
     async fn on_message(&mut self, msg: Message) -> Flow {
         let now = Instant::now();
-        match msg {
-            Message::Sample(s) => return self.on_sample(&s, now).await,
-            Message::Info(info) => self.on_info(info, now),
-            Message::Fault(f) => self.on_fault(f),
-            Message::Hello(_) | Message::Command(_) | Message::Heartbeat(_) => {}
+        match self.core.on_message(&msg) {
+            Handled::Sample(out) => return self.on_sample(out, now).await,
+            Handled::Resend(c) => {
+                // Our answer was lost and the device asks again.
+                if let Some(link) = self.link.as_mut() {
+                    let _ = link.send(&Message::Command(c)).await;
+                }
+                self.supervisor.on_sample(now);
+            }
+            Handled::Info { info, transition } => self.on_info(info, transition, now),
+            Handled::Fault(Ok(t)) => self.note(t),
+            Handled::Fault(Err(benign)) => self.event(Event::Info(benign)),
+            Handled::Skipped(_) | Handled::Ignored => {}
         }
         Flow::Go
     }
 
-    /// The per-sample path: estimate, control, answer — then the hand-offs.
-    async fn on_sample(&mut self, s: &SensorSample, now: Instant) -> Flow {
-        if self.supervisor.in_handshake() && self.core.device_info().is_none() {
-            return Flow::Go;
-        }
+    /// The per-sample path: answer, then the hand-offs.
+    async fn on_sample(&mut self, out: SampleOutput, now: Instant) -> Flow {
         let Some(link) = self.link.as_mut() else {
             return Flow::Go;
-        };
-        let out = match self.core.on_sample(s) {
-            Ok(out) => out,
-            Err(Skip::Duplicate) => {
-                // Our answer was lost and the device asks again.
-                if let Some(c) = self.core.last_command() {
-                    let _ = link.send(&Message::Command(c)).await;
-                }
-                self.supervisor.on_sample(now);
-                return Flow::Go;
-            }
-            Err(_) => return Flow::Go,
         };
         let computed = Instant::now();
         let sent = link.send(&Message::Command(out.command)).await;
@@ -434,18 +496,15 @@ impl Daemon {
         self.compute.record(computed - now);
         self.turnaround.record(done - now);
         self.supervisor.on_sample(now);
-        self.session_samples += 1;
         self.note(out.transition);
         if let Err(e) = sent {
             let t = self.core.on_link_lost(e.to_string());
             self.note(t);
         }
-        if self.auto_arm && self.session_samples >= AUTO_ARM_AFTER_SAMPLES {
-            self.auto_arm = false;
-            match self.core.arm(true, "--arm") {
-                Ok(t) => self.note(t),
-                Err(why) => self.event(Event::Warn(why)),
-            }
+        match self.core.auto_arm(true, "--arm") {
+            Some(Ok(t)) => self.note(t),
+            Some(Err(why)) => self.event(Event::Warn(why)),
+            None => {}
         }
         if let Some(r) = self.recorder.as_mut() {
             r.push(Record {
@@ -464,26 +523,10 @@ impl Daemon {
         Flow::Go
     }
 
-    fn on_info(&mut self, info: DeviceInfo, now: Instant) {
-        self.event(Event::Info(format!(
-            "rig: device {} speaks protocol v{}, {}/{} counts/rev, {} Hz",
-            info.device_id,
-            info.version,
-            info.pitch_counts_per_rev,
-            info.yaw_counts_per_rev,
-            info.sample_rate_hz
-        )));
-        let t = self.core.on_device_info(info);
-        self.note(t);
+    fn on_info(&mut self, info: DeviceInfo, transition: Option<Transition>, now: Instant) {
+        self.event(Event::Device(info));
+        self.note(transition);
         self.supervisor.on_info(now);
-        self.session_samples = 0;
-    }
-
-    fn on_fault(&mut self, f: Fault) {
-        match self.core.on_fault_message(&f) {
-            Ok(t) => self.note(t),
-            Err(benign) => self.event(Event::Info(benign)),
-        }
     }
 
     /// The open link failed: fail safe (if there was a rig to fail safe from), close
@@ -622,16 +665,11 @@ impl Daemon {
             SafetyState::Failsafe => Severity::Critical,
             SafetyState::Armed | SafetyState::Disarmed => Severity::Info,
         };
-        let line = t.to_string();
         let _ = self
             .mav
             .status
-            .try_send(StatusText::new(severity, line.clone()));
-        self.event(if t.to == SafetyState::Failsafe {
-            Event::Warn(line)
-        } else {
-            Event::Info(line)
-        });
+            .try_send(StatusText::new(severity, t.to_string()));
+        self.event(Event::Transition(t, self.core.device_time_s()));
     }
 
     fn event(&self, e: Event) {
@@ -695,6 +733,7 @@ impl Daemon {
             link_framing_errors: totals.framing_errors,
             link_seq_gaps: totals.seq_gaps,
             link_out_of_order: totals.out_of_order,
+            sim_behind_ms: totals.paced_behind_us as f64 / 1000.0,
             records_written,
             records_dropped,
             last_fault: core.safety().last_fault().map(|f| f.to_string()),

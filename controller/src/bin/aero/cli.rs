@@ -81,7 +81,6 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
             File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?,
         );
         scenario::write_csv(&rows, &mut w)
-            .and_then(|_| w.flush())
             .with_context(|| format!("cannot write {}", csv.display()))?;
         let png = dir.join(format!("case{n}.png"));
         figure::draw_case(
@@ -367,6 +366,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         duration_s: args.duration,
         record: args.record.clone(),
         status_line: !args.quiet && std::io::stderr().is_terminal(),
+        json_events: args.json,
     };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
