@@ -124,6 +124,7 @@ async fn one(data: &[u8]) {
             named_values_hz: 0.0,
             sys_status_hz: 0.0,
             system_time_hz: 0.0,
+            current_mode_hz: 0.0,
         },
         request_timeout: std::time::Duration::from_millis(5),
         ..VehicleConfig::default()
