@@ -163,18 +163,17 @@ impl Vehicle {
             t.record(bytes.clone());
         }
         let lane = Lane::of(msg);
-        let all: Vec<usize>;
-        let targets = match only {
-            Some(g) => &self.groups[g].members,
-            None => {
-                all = (0..self.outs.len()).collect();
-                &all
-            }
-        };
-        for &i in targets {
-            if self.outs[i].try_send(lane, bytes.clone()).is_err() {
+        let push = |out: &LaneTx| {
+            if out.try_send(lane, bytes.clone()).is_err() {
                 inc(&self.counters.tx_dropped);
             }
+        };
+        match only {
+            Some(g) => self.groups[g]
+                .members
+                .iter()
+                .for_each(|&i| push(&self.outs[i])),
+            None => self.outs.iter().for_each(push),
         }
     }
 
