@@ -292,6 +292,9 @@ impl Vehicle {
                 for m in streams::named_values(t) {
                     self.send_to(&m, only);
                 }
+                for m in streams::motor_currents(t).into_iter().flatten() {
+                    self.send(&m);
+                }
             }
             Stream::SystemTime => self.send_to(&streams::system_time(t), only),
             Stream::CurrentMode => self.send_to(&streams::current_mode(), only),
