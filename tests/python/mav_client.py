@@ -8,7 +8,6 @@ results. A missing pymavlink exits 3 with a clear message.
 """
 
 import argparse
-import json
 import os
 import random
 import sys
@@ -18,32 +17,7 @@ import time
 if "--key" in sys.argv:
     os.environ["MAVLINK20"] = "1"
 
-try:
-    from pymavlink import mavutil
-except ImportError:  # pragma: no cover - exercised only on a broken install
-    sys.stderr.write(
-        "pymavlink is not installed: python3 -m pip install -r tests/requirements.txt\n"
-    )
-    sys.exit(3)
-
-
-def out(obj):
-    sys.stdout.write(json.dumps(obj, sort_keys=True) + "\n")
-    sys.stdout.flush()
-
-
-def text_of(m):
-    t = m.text
-    if isinstance(t, bytes):
-        t = t.decode("utf-8", "replace")
-    return t.rstrip("\x00")
-
-
-def name_of(m):
-    n = m.param_id
-    if isinstance(n, bytes):
-        n = n.decode("ascii", "replace")
-    return n.rstrip("\x00")
+from mav_common import mavutil, name_of, out, text_of  # noqa: E402
 
 
 class Client:
@@ -132,6 +106,8 @@ def cmd_observe(c, a):
     named = {}
     last = {}
     garbage_sent = 0
+    severities = []
+    until_seen = False
     start = time.time()
     next_garbage = start
     while time.time() - start < a.seconds:
@@ -154,10 +130,16 @@ def cmd_observe(c, a):
             if isinstance(n, bytes):
                 n = n.decode("ascii", "replace")
             named[n.rstrip("\x00")] = m.value
-        elif t in ("ATTITUDE", "SYS_STATUS", "HEARTBEAT"):
+        elif t in ("ATTITUDE", "SYS_STATUS", "HEARTBEAT", "NAV_CONTROLLER_OUTPUT"):
             last[t] = m.to_dict()
         elif t == "STATUSTEXT":
             c.statustexts.append(text_of(m))
+            severities.append([m.severity, text_of(m)])
+            if a.until and a.until in text_of(m):
+                until_seen = True
+        if until_seen and "NAV_CONTROLLER_OUTPUT" in last and t == "NAV_CONTROLLER_OUTPUT":
+            # The chartable message after the text, to compare with it.
+            break
     elapsed = time.time() - start
     return {
         "heartbeat": hb_json(hb),
@@ -167,6 +149,8 @@ def cmd_observe(c, a):
         "last": last,
         "garbage_sent": garbage_sent,
         "statustexts": c.statustexts,
+        "statustext_severities": severities,
+        "until_seen": until_seen,
     }
 
 
@@ -305,6 +289,7 @@ def main():
     o = sub.add_parser("observe")
     o.add_argument("--seconds", type=float, default=2.0)
     o.add_argument("--garbage", type=int, default=0, help="random datagrams to send")
+    o.add_argument("--until", help="stop early once a STATUSTEXT containing this came")
     sub.add_parser("params")
     g = sub.add_parser("get")
     g.add_argument("--name")

@@ -15,8 +15,13 @@ pub fn format_status(t: &Telemetry, realtime: &str) -> String {
         VehicleState::Failsafe => "FAILSAFE",
     };
     let sep = if realtime.is_empty() { "" } else { " " };
+    // The identification verdict ("id lost" apart from "lost N" samples), padded
+    // to its longest form so the line holds still.
+    let id = t
+        .identification
+        .map_or(String::new(), |i| format!("id {}", i.name));
     let mut line = format!(
-        "{state}{sep}{realtime} t {:7.1}s  θ {:+7.4} (ref {:+7.4})  ψ {:+7.4} (ref {:+7.4}) rad  k̂pp {:.5} k̂yy {:.5}  V {:+6.2} {:+6.2}  p99 {:.1} µs",
+        "{state}{sep}{realtime} t {:7.1}s  θ {:+7.4} (ref {:+7.4})  ψ {:+7.4} (ref {:+7.4}) rad  k̂pp {:.5} k̂yy {:.5} {id:<13}  V {:+6.2} {:+6.2}  p99 {:.1} µs",
         t.t_s,
         t.theta,
         t.theta_ref,
@@ -54,7 +59,18 @@ pub async fn status_line(mut rx: watch::Receiver<Telemetry>, realtime: String) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::monitor::IdState;
     use aero_bridge::mav::RigLinkHealth;
+
+    #[test]
+    fn the_line_shows_the_identification_verdict() {
+        let mut t = Telemetry::default();
+        assert!(!format_status(&t, "").contains("lost"));
+        t.identification = Some(IdState::Lost.identification());
+        assert!(format_status(&t, "RT 50").contains(" lost "));
+        t.identification = Some(IdState::Identified.identification());
+        assert!(format_status(&t, "").contains(" identified "));
+    }
 
     #[test]
     fn lost_samples_and_currents_show_only_where_there_are_some() {
