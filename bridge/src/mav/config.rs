@@ -250,9 +250,10 @@ impl VehicleConfig {
             ("system_time", self.rates.system_time_hz),
             ("current_mode", self.rates.current_mode_hz),
         ] {
-            if !(0.0..=super::streams::MAX_RATE_HZ).contains(&hz) {
+            if !super::streams::rate_ok(hz) {
                 return Err(MavError::BadConfig(format!(
-                    "{name} rate {hz} Hz outside 0..={} Hz",
+                    "{name} rate {hz} Hz must be 0 (off) or in [{}, {}] Hz",
+                    super::streams::MIN_RATE_HZ,
                     super::streams::MAX_RATE_HZ
                 )));
             }

@@ -12,6 +12,16 @@ use super::telemetry::{Telemetry, VehicleState};
 /// Fastest stream rate accepted (config or `MAV_CMD_SET_MESSAGE_INTERVAL`).
 pub const MAX_RATE_HZ: f32 = 200.0;
 
+/// Slowest stream rate accepted; 0 turns a stream off. Below it a period no longer
+/// fits a `Duration` sensibly (1e-30 Hz would overflow it).
+pub const MIN_RATE_HZ: f32 = 0.01;
+
+/// Whether `hz` is a stream rate the vehicle takes: 0 (off) or in
+/// [[`MIN_RATE_HZ`], [`MAX_RATE_HZ`]].
+pub fn rate_ok(hz: f32) -> bool {
+    hz == 0.0 || (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&hz)
+}
+
 /// MAVLink message ids of the streams, in [`Stream`] order.
 pub(crate) const HEARTBEAT_ID: u32 = 0;
 pub(crate) const SYS_STATUS_ID: u32 = 1;
@@ -65,8 +75,10 @@ impl Stream {
     }
 }
 
+/// A stream's period; `None` when it is off (or its rate is not one [`rate_ok`] takes:
+/// never a panic, whatever reached here).
 fn period(hz: f32) -> Option<Duration> {
-    (hz > 0.0).then(|| Duration::from_secs_f32(1.0 / hz))
+    (hz > 0.0 && rate_ok(hz)).then(|| Duration::from_secs_f32(1.0 / hz))
 }
 
 /// When each stream is next due. Deadlines advance by whole periods so the mean rate
@@ -422,6 +434,28 @@ pub(crate) fn autopilot_version(uid: u64) -> MavMessage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_period_never_panics_whatever_the_rate() {
+        for hz in [
+            1e-30,
+            0.005,
+            -1.0,
+            f32::NAN,
+            f32::INFINITY,
+            f32::MIN_POSITIVE,
+            0.0,
+            500.0,
+        ] {
+            assert_eq!(period(hz), None, "{hz}");
+        }
+        let near = |p: Option<Duration>, s: f64| {
+            p.is_some_and(|p| (p.as_secs_f64() / s - 1.0).abs() < 1e-6)
+        };
+        assert!(near(period(MIN_RATE_HZ), 100.0) && near(period(MAX_RATE_HZ), 0.005));
+        assert!(rate_ok(0.0) && rate_ok(MIN_RATE_HZ) && rate_ok(MAX_RATE_HZ));
+        assert!(!rate_ok(f32::NAN) && !rate_ok(0.005) && !rate_ok(201.0));
+    }
 
     #[test]
     fn heartbeat_reflects_state() {

@@ -226,13 +226,17 @@ impl MavlinkConfig {
     /// that validates also starts MAVLink.
     pub fn validate(&self) -> Result<(), String> {
         mav::check_ids(self.sysid, self.compid).map_err(|e| format!("mavlink.{e}"))?;
-        let max = f64::from(mav::streams::MAX_RATE_HZ);
+        let (min, max) = (mav::streams::MIN_RATE_HZ, mav::streams::MAX_RATE_HZ);
         for (key, hz) in [
             ("mavlink.attitude_hz", self.attitude_hz),
             ("mavlink.named_values_hz", self.named_values_hz),
         ] {
-            if !(hz.is_finite() && (0.0..=max).contains(&hz)) {
-                return Err(format!("{key} = {hz} is out of range [0, {max}] Hz"));
+            // The vehicle's own rule (`streams::rate_ok`), on the f64 as written.
+            let in_range = hz == 0.0 || (f64::from(min)..=f64::from(max)).contains(&hz);
+            if !in_range {
+                return Err(format!(
+                    "{key} = {hz} must be 0 (off) or in [{min}, {max}] Hz"
+                ));
             }
         }
         self.endpoint_configs()?;
@@ -329,20 +333,6 @@ fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Daemo
 /// The longest `link.connect_timeout_s` (a day); 0 means no limit.
 pub const MAX_CONNECT_TIMEOUT_S: f64 = 86_400.0;
 
-/// The slowest stream rate accepted (Hz); below it a period no longer fits a
-/// `Duration` sensibly (1e-30 Hz would overflow it). 0 turns the stream off.
-pub const MIN_STREAM_HZ: f64 = 0.01;
-
-fn rate_or_off(key: &str, v: f64, hi: f64) -> Result<(), DaemonConfigError> {
-    if v == 0.0 || (v.is_finite() && (MIN_STREAM_HZ..=hi).contains(&v)) {
-        Ok(())
-    } else {
-        Err(DaemonConfigError::Range(format!(
-            "{key} = {v} must be 0 (off) or in [{MIN_STREAM_HZ}, {hi}] Hz"
-        )))
-    }
-}
-
 impl DaemonConfig {
     /// Applies a TOML document over `self` (tables merge key by key).
     pub fn overlay_toml(&self, text: &str) -> Result<DaemonConfig, DaemonConfigError> {
@@ -434,12 +424,6 @@ impl DaemonConfig {
         self.safety.validate()?;
         self.rig.validate().map_err(|e| range(e.to_string()))?;
         self.mavlink.validate().map_err(range)?;
-        rate_or_off("mavlink.attitude_hz", self.mavlink.attitude_hz, 500.0)?;
-        rate_or_off(
-            "mavlink.named_values_hz",
-            self.mavlink.named_values_hz,
-            100.0,
-        )?;
         Ok(())
     }
 }
