@@ -14,7 +14,7 @@
 use std::path::Path;
 use std::time::Duration;
 
-use aero_tests::procs::{Csv, Exited, Proc, scratch};
+use aero_tests::procs::{Csv, Exited, Proc, json_f64, scratch};
 
 /// The daemon's design model is Table 1 (0.01144 N m/V); the panel's truth is 20 % above.
 const MODEL_K: f64 = 0.01144;
@@ -22,12 +22,6 @@ const TRUE_K: f64 = MODEL_K * 1.2;
 
 const SLACK: &str =
     "[link]\nrate_hz = 500\nmax_missed_deadlines = 500\nsample_timeout_ms = 1000.0\n";
-
-fn json_f64(v: &serde_json::Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("no number {key} in {v}"))
-}
 
 /// The panel at `dir/spi`, with `extra` flags; returns it and its `spi-sim:` URI.
 fn panel(dir: &Path, extra: &[&str]) -> (Proc, String) {

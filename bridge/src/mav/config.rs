@@ -212,19 +212,13 @@ pub fn parse_signing_key(bytes: &[u8]) -> Result<[u8; 32], MavError> {
                 bytes.len()
             ),
         })?;
-    if text.len() != 64 || !text.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(MavError::BadSigningKey {
-            reason: format!(
-                "expected 32 raw bytes or 64 hex digits, got {} characters",
-                text.len()
-            ),
-        });
-    }
     let mut key = [0u8; 32];
-    for (i, k) in key.iter_mut().enumerate() {
-        // Checked above: every byte is an ASCII hex digit.
-        *k = u8::from_str_radix(&text[2 * i..2 * i + 2], 16).unwrap_or(0);
-    }
+    hex::decode_to_slice(text, &mut key).map_err(|e| MavError::BadSigningKey {
+        reason: format!(
+            "expected 32 raw bytes or 64 hex digits, got {} characters: {e}",
+            text.len()
+        ),
+    })?;
     Ok(key)
 }
 
