@@ -123,7 +123,11 @@ impl<D: LockstepDevice> RigPort for PacedPort<D> {
         Box::pin(async move {
             loop {
                 if let Some(&(due, _)) = self.inbox.front() {
-                    tokio::time::sleep_until(due).await;
+                    // A sample already due is handed up on this very poll, without a
+                    // timer: after a stall it must win against the sample timeout.
+                    if due > Instant::now() {
+                        tokio::time::sleep_until(due).await;
+                    }
                     let Some((_, msg)) = self.inbox.pop_front() else {
                         continue;
                     };
