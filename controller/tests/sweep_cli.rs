@@ -28,7 +28,8 @@ fn tmp(name: &str) -> PathBuf {
     dir
 }
 
-fn sweep_to(dir: &Path, jobs: &str) -> Vec<u8> {
+/// Six 4 s runs with `seed` on `jobs` threads into `dir`; returns its runs.csv.
+fn sweep_to(dir: &Path, seed: &str, jobs: &str) -> Vec<u8> {
     let d = dir.to_str().unwrap();
     ok(&aero(&[
         "sweep",
@@ -37,7 +38,7 @@ fn sweep_to(dir: &Path, jobs: &str) -> Vec<u8> {
         "--duration",
         "4",
         "--seed",
-        "5",
+        seed,
         "--jobs",
         jobs,
         "--json",
@@ -50,9 +51,9 @@ fn sweep_to(dir: &Path, jobs: &str) -> Vec<u8> {
 #[test]
 fn the_same_seed_gives_the_same_runs_whatever_the_jobs() {
     let base = tmp("det");
-    let one = sweep_to(&base.join("a"), "1");
-    let two = sweep_to(&base.join("b"), "2");
-    let again = sweep_to(&base.join("c"), "2");
+    let one = sweep_to(&base.join("a"), "5", "1");
+    let two = sweep_to(&base.join("b"), "5", "2");
+    let again = sweep_to(&base.join("c"), "5", "2");
     assert_eq!(String::from_utf8_lossy(&one).lines().count(), 7);
     assert_eq!(one, two, "--jobs 1 and --jobs 2 differ");
     assert_eq!(two, again, "two sweeps with one seed differ");
@@ -78,20 +79,7 @@ fn the_same_seed_gives_the_same_runs_whatever_the_jobs() {
     }
     assert_eq!(summary["runs"], 6);
     // Another seed is another sweep.
-    let d = base.join("d");
-    ok(&aero(&[
-        "sweep",
-        "--runs",
-        "6",
-        "--duration",
-        "4",
-        "--seed",
-        "6",
-        "--json",
-        "--out",
-        d.to_str().unwrap(),
-    ]));
-    assert_ne!(one, std::fs::read(d.join("runs.csv")).unwrap());
+    assert_ne!(one, sweep_to(&base.join("d"), "6", "2"));
 }
 
 #[test]
