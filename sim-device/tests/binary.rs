@@ -253,6 +253,9 @@ async fn corruption_is_counted_and_survived(link: &[&str]) {
     }
     host.drain(std::time::Duration::from_millis(500)).await;
     let summary = dev.stop();
+    // A loaded machine can run the device later than the drain: over UDP what it sent
+    // before it exited still waits in the socket.
+    host.drain(std::time::Duration::from_millis(200)).await;
     let c = host.link.counters();
     let corrupted = summary.get("corrupted_tx");
     assert!(corrupted > 10, "5 % of ~1500 frames");
