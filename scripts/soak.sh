@@ -4,19 +4,22 @@
 # the end the script checks that it stayed flat (growth after the first minute
 # ≤ 1 MB) and that the recorder dropped nothing. Not CI: it takes an hour.
 #
-#   scripts/soak.sh [SECONDS] [OUT_DIR]
+#   scripts/soak.sh [SECONDS] [OUT_DIR] [AERO_RUN_ARGS...]
+# e.g. `scripts/soak.sh 3600 soak-out --mavlink udpout:127.0.0.1:24550` keeps the run's
+# MAVLink away from other ground stations on a shared machine.
 # Environment: AERO=path/to/aero (default: builds and uses target/release/aero).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-3600}
 out=${2:-soak-out}
+extra=("${@:3}")
 mkdir -p "$out"
 if [[ -z "${AERO:-}" ]]; then
   cargo build --release -p aero-controller --bin aero
   AERO=target/release/aero
 fi
 
-"$AERO" run --quiet --json --duration "$secs" --record "$out/record.csv" \
+"$AERO" run --quiet --json --duration "$secs" --record "$out/record.csv" "${extra[@]}" \
   >"$out/summary.json" 2>"$out/stderr.log" &
 pid=$!
 trap 'kill $pid 2>/dev/null || true' EXIT
