@@ -4,6 +4,7 @@
 #
 #   fuzz/run.sh [SECONDS] [TARGET...]      (default 30 s, all targets)
 #   FUZZ_RUNS=10000000 fuzz/run.sh 3600    (stop at 10 million executions, or the time)
+#   FUZZ_ARGS=-max_len=1024 fuzz/run.sh …   (more libFuzzer flags)
 #
 # Needs cargo-fuzz (`cargo install cargo-fuzz --locked`; .ci/run installs a pinned
 # one). Builds with `-s none` (no sanitizer), which works on the stable toolchain;
@@ -26,7 +27,7 @@ for t in "${targets[@]}"; do
   log="logs/$t.log"
   # shellcheck disable=SC2086
   if cargo ${FUZZ_TOOLCHAIN:-} fuzz run "${sanitizer[@]}" "$t" "corpus/$t" -- \
-      -max_total_time="$secs" ${FUZZ_RUNS:+-runs=$FUZZ_RUNS} -print_final_stats=1 >"$log" 2>&1; then
+      -max_total_time="$secs" ${FUZZ_RUNS:+-runs=$FUZZ_RUNS} ${FUZZ_ARGS:-} -print_final_stats=1 >"$log" 2>&1; then
     verdict="no crash"
   else
     verdict="CRASH (see $log and artifacts/$t/)"
