@@ -223,51 +223,61 @@ pub struct Row {
     pub id_state: IdState,
 }
 
-/// A line of `caseN.csv`; its field names are the header (the paper's signals, then
-/// the monitor's verdict).
+/// The paper's signals, the first columns of every per-sample CSV (`aero sim`'s
+/// `caseN.csv` and `aero run --record`): its field names are the header. A
+/// writer serializes it in a tuple with its own further columns (the csv crate
+/// writes a tuple of structs as one row, headers in order).
 #[derive(Serialize)]
-struct CsvLine {
-    t: f64,
-    theta: f64,
-    theta_dot: f64,
-    psi: f64,
-    psi_dot: f64,
-    theta_hat: f64,
-    theta_dot_hat: f64,
-    psi_hat: f64,
-    psi_dot_hat: f64,
-    kpp_hat: f64,
-    kyy_hat: f64,
-    vp: f64,
-    vy: f64,
-    theta_ref: f64,
-    psi_ref: f64,
+pub(crate) struct SignalColumns {
+    pub t: f64,
+    pub theta: f64,
+    /// Empty where the rate is not measured (a real rig's log).
+    pub theta_dot: Option<f64>,
+    pub psi: f64,
+    pub psi_dot: Option<f64>,
+    pub theta_hat: f64,
+    pub theta_dot_hat: f64,
+    pub psi_hat: f64,
+    pub psi_dot_hat: f64,
+    pub kpp_hat: f64,
+    pub kyy_hat: f64,
+    pub vp: f64,
+    pub vy: f64,
+    pub theta_ref: f64,
+    pub psi_ref: f64,
+}
+
+/// The rest of a line of `caseN.csv`: the monitor's verdict.
+#[derive(Serialize)]
+struct CaseColumns {
     id_state: &'static str,
 }
 
-impl From<&Row> for CsvLine {
-    fn from(r: &Row) -> Self {
-        let [theta, theta_dot, psi, psi_dot] = r.x;
-        let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = r.x_hat;
-        CsvLine {
-            t: r.t,
-            theta,
-            theta_dot,
-            psi,
-            psi_dot,
-            theta_hat,
-            theta_dot_hat,
-            psi_hat,
-            psi_dot_hat,
-            kpp_hat: r.kpp_hat,
-            kyy_hat: r.kyy_hat,
-            vp: r.vp,
-            vy: r.vy,
-            theta_ref: r.theta_ref,
-            psi_ref: r.psi_ref,
-            id_state: r.id_state.name(),
-        }
-    }
+/// A line of `caseN.csv`.
+fn csv_line(r: &Row) -> (SignalColumns, CaseColumns) {
+    let [theta, theta_dot, psi, psi_dot] = r.x;
+    let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = r.x_hat;
+    let signals = SignalColumns {
+        t: r.t,
+        theta,
+        theta_dot: Some(theta_dot),
+        psi,
+        psi_dot: Some(psi_dot),
+        theta_hat,
+        theta_dot_hat,
+        psi_hat,
+        psi_dot_hat,
+        kpp_hat: r.kpp_hat,
+        kyy_hat: r.kyy_hat,
+        vp: r.vp,
+        vy: r.vy,
+        theta_ref: r.theta_ref,
+        psi_ref: r.psi_ref,
+    };
+    let rest = CaseColumns {
+        id_state: r.id_state.name(),
+    };
+    (signals, rest)
 }
 
 impl Row {
@@ -526,7 +536,7 @@ pub fn run_recorded(
 pub fn write_csv(rows: &[Row], out: impl Write) -> csv::Result<()> {
     let mut w = csv::Writer::from_writer(out);
     for row in rows {
-        w.serialize(CsvLine::from(row))?;
+        w.serialize(csv_line(row))?;
     }
     w.flush()?;
     Ok(())

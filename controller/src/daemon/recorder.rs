@@ -8,6 +8,7 @@ use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 
 use super::core::LoopRow;
+use crate::scenario::SignalColumns;
 
 /// Rows buffered between the loop and the writer: 4 s at 1 kHz.
 const QUEUE: usize = 4096;
@@ -25,25 +26,10 @@ pub struct Record {
     pub motor_current_raw: Option<[u16; 2]>,
 }
 
-/// A line of the file; its field names are the header: `aero sim`'s columns (θ, ψ
-/// measured; their rates are not measured and left empty), then state and timing.
+/// The columns of a line after [`SignalColumns`] (`aero sim`'s; θ, ψ measured,
+/// their rates not measured and left empty): state and timing.
 #[derive(serde::Serialize)]
-struct CsvRow {
-    t: f64,
-    theta: f64,
-    theta_dot: Option<f64>,
-    psi: f64,
-    psi_dot: Option<f64>,
-    theta_hat: f64,
-    theta_dot_hat: f64,
-    psi_hat: f64,
-    psi_dot_hat: f64,
-    kpp_hat: f64,
-    kyy_hat: f64,
-    vp: f64,
-    vy: f64,
-    theta_ref: f64,
-    psi_ref: f64,
+struct LoopColumns {
     state: String,
     seq: u32,
     status: u8,
@@ -57,38 +43,40 @@ struct CsvRow {
     yaw_current_raw: Option<u16>,
 }
 
-impl From<&Record> for CsvRow {
-    fn from(r: &Record) -> Self {
-        let row = &r.row;
-        let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = row.x_hat;
-        CsvRow {
-            t: row.t,
-            theta: row.y[0],
-            theta_dot: None,
-            psi: row.y[1],
-            psi_dot: None,
-            theta_hat,
-            theta_dot_hat,
-            psi_hat,
-            psi_dot_hat,
-            kpp_hat: row.kpp_hat,
-            kyy_hat: row.kyy_hat,
-            vp: row.vp,
-            vy: row.vy,
-            theta_ref: row.theta_ref,
-            psi_ref: row.psi_ref,
-            state: row.state.map_or("-".to_string(), |s| s.to_string()),
-            seq: row.seq,
-            status: row.status_bits,
-            trace_p: row.trace_p,
-            compute_us: r.compute_ns as f64 / 1000.0,
-            turnaround_us: r.turnaround_ns as f64 / 1000.0,
-            id_state: row.id_state.name(),
-            received_us: r.received_ns as f64 / 1000.0,
-            pitch_current_raw: r.motor_current_raw.map(|c| c[0]),
-            yaw_current_raw: r.motor_current_raw.map(|c| c[1]),
-        }
-    }
+/// A line of the file.
+fn csv_line(r: &Record) -> (SignalColumns, LoopColumns) {
+    let row = &r.row;
+    let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = row.x_hat;
+    let signals = SignalColumns {
+        t: row.t,
+        theta: row.y[0],
+        theta_dot: None,
+        psi: row.y[1],
+        psi_dot: None,
+        theta_hat,
+        theta_dot_hat,
+        psi_hat,
+        psi_dot_hat,
+        kpp_hat: row.kpp_hat,
+        kyy_hat: row.kyy_hat,
+        vp: row.vp,
+        vy: row.vy,
+        theta_ref: row.theta_ref,
+        psi_ref: row.psi_ref,
+    };
+    let rest = LoopColumns {
+        state: row.state.map_or("-".to_string(), |s| s.to_string()),
+        seq: row.seq,
+        status: row.status_bits,
+        trace_p: row.trace_p,
+        compute_us: r.compute_ns as f64 / 1000.0,
+        turnaround_us: r.turnaround_ns as f64 / 1000.0,
+        id_state: row.id_state.name(),
+        received_us: r.received_ns as f64 / 1000.0,
+        pitch_current_raw: r.motor_current_raw.map(|c| c[0]),
+        yaw_current_raw: r.motor_current_raw.map(|c| c[1]),
+    };
+    (signals, rest)
 }
 
 pub struct Recorder {
@@ -108,7 +96,7 @@ impl Recorder {
                 let mut w = csv::Writer::from_writer(BufWriter::with_capacity(1 << 16, file));
                 let mut n = 0u64;
                 for r in rx {
-                    w.serialize(CsvRow::from(&r))?;
+                    w.serialize(csv_line(&r))?;
                     n += 1;
                 }
                 w.flush()?;
