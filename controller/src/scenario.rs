@@ -422,13 +422,7 @@ pub fn run(
     let mut dev = DeviceModel::new(rig).map_err(|e| ConfigError::Range(e.to_string()))?;
     let [t0, td0, p0, pd0] = cfg.initial_state;
     dev.set_initial_state([t0, p0], [td0, pd0]);
-    let mut core = Core::new(
-        cfg.model,
-        cfg.controller,
-        cfg.ekf,
-        cfg.reference.clone(),
-        cfg.safety.pitch_envelope_deg,
-    );
+    let mut core = Core::from_config(cfg);
     let dt = rig.period_s();
     let n = cfg.samples();
     let mut acc = MetricsAccumulator::new(cfg);

@@ -15,6 +15,7 @@ use aero_bridge::rig::proto::{
 };
 use nalgebra::Vector2;
 
+use super::config::SafetyConfig;
 use super::safety::{ArmCheck, Fault, Safety, SafetyState, Transition};
 use crate::control::ControlConfig;
 use crate::ekf::EkfConfig;
@@ -166,7 +167,46 @@ pub struct Core {
     auto_arm: bool,
 }
 
+/// The parts of a config the loop is built from: the design model, the law, the
+/// EKF, the reference and the safety limits.
+pub type LoopParts<'a> = (
+    &'a Params,
+    &'a ControlConfig,
+    &'a EkfConfig,
+    &'a ReferencePair,
+    &'a SafetyConfig,
+);
+
+/// A config the loop is built from ([`Core::from_config`]).
+pub trait LoopConfig {
+    fn loop_parts(&self) -> LoopParts<'_>;
+}
+
+/// `aero run`'s and `aero sim`'s configs name those tables alike.
+macro_rules! loop_config {
+    ($($config:ty),+) => {$(
+        impl LoopConfig for $config {
+            fn loop_parts(&self) -> LoopParts<'_> {
+                (&self.model, &self.controller, &self.ekf, &self.reference, &self.safety)
+            }
+        }
+    )+};
+}
+loop_config!(super::config::DaemonConfig, crate::scenario::ScenarioConfig);
+
 impl Core {
+    /// The loop `cfg` describes: the one way `aero run` and `aero sim` start it.
+    pub fn from_config(cfg: &impl LoopConfig) -> Self {
+        let (model, controller, ekf, reference, safety) = cfg.loop_parts();
+        Self::new(
+            *model,
+            *controller,
+            *ekf,
+            reference.clone(),
+            safety.pitch_envelope_deg,
+        )
+    }
+
     pub fn new(
         model: Params,
         control: ControlConfig,

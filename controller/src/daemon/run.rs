@@ -409,13 +409,7 @@ impl Daemon {
             ),
             None => None,
         };
-        let mut core = Core::new(
-            cfg.model,
-            cfg.controller,
-            cfg.ekf,
-            cfg.reference.clone(),
-            cfg.safety.pitch_envelope_deg,
-        );
+        let mut core = Core::from_config(&cfg);
         core.set_link_timing(cfg.link.timing());
         if opts.arm {
             core.arm_when_streaming();
