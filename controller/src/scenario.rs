@@ -132,7 +132,7 @@ const MOVED: &[(&str, &str)] = &[
 ];
 
 /// An error naming where a key of an older version moved, if `doc` has one.
-pub(crate) fn moved_keys(doc: &toml::Table, moved: &[(&str, &str)]) -> Result<(), String> {
+fn moved_keys(doc: &toml::Table, moved: &[(&str, &str)]) -> Result<(), String> {
     match moved.iter().find(|(key, _)| doc.contains_key(*key)) {
         Some((_, why)) => Err(why.to_string()),
         None => Ok(()),
@@ -144,11 +144,7 @@ impl ScenarioConfig {
     /// this config's, tables merge key by key (a reference table that names a
     /// `shape` replaces the old shape whole). Unknown keys are errors naming them.
     pub fn overlay_toml(&self, text: &str) -> Result<ScenarioConfig, ConfigError> {
-        let overlay: toml::Table = toml::from_str(text)?;
-        moved_keys(&overlay, MOVED).map_err(ConfigError::Range)?;
-        let mut base = toml::Table::try_from(self).expect("a config always serialises");
-        merge_tables(&mut base, overlay);
-        let cfg: ScenarioConfig = toml::Value::Table(base).try_into()?;
+        let cfg = overlay(self, text, MOVED, ConfigError::Range)?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -186,7 +182,27 @@ impl ScenarioConfig {
     }
 }
 
-pub(crate) fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
+/// `text` (a TOML document) merged over `base` by [`merge_tables`], as a config
+/// again; a key of an older version (`moved`) is an error made by `moved_error`.
+/// Validating the result is the caller's.
+pub(crate) fn overlay<T, E>(
+    base: &T,
+    text: &str,
+    moved: &[(&str, &str)],
+    moved_error: fn(String) -> E,
+) -> Result<T, E>
+where
+    T: Serialize + serde::de::DeserializeOwned,
+    E: From<toml::de::Error>,
+{
+    let overlay: toml::Table = toml::from_str(text)?;
+    moved_keys(&overlay, moved).map_err(moved_error)?;
+    let mut merged = toml::Table::try_from(base).expect("a config always serialises");
+    merge_tables(&mut merged, overlay);
+    Ok(toml::Value::Table(merged).try_into()?)
+}
+
+fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
     for (key, value) in overlay {
         match (base.get_mut(&key), value) {
             (Some(toml::Value::Table(b)), toml::Value::Table(o)) if !o.contains_key("shape") => {

@@ -13,7 +13,7 @@ use crate::control::ControlConfig;
 use crate::ekf::EkfConfig;
 use crate::model::Params;
 use crate::reference::ReferencePair;
-use crate::scenario::{merge_tables, moved_keys};
+use crate::scenario::overlay;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -336,11 +336,7 @@ pub const MAX_CONNECT_TIMEOUT_S: f64 = 86_400.0;
 impl DaemonConfig {
     /// Applies a TOML document over `self` (tables merge key by key).
     pub fn overlay_toml(&self, text: &str) -> Result<DaemonConfig, DaemonConfigError> {
-        let overlay: toml::Table = toml::from_str(text)?;
-        moved_keys(&overlay, MOVED).map_err(DaemonConfigError::Range)?;
-        let mut base = toml::Table::try_from(self).expect("a config always serialises");
-        merge_tables(&mut base, overlay);
-        let cfg: DaemonConfig = toml::Value::Table(base).try_into()?;
+        let cfg = overlay(self, text, MOVED, DaemonConfigError::Range)?;
         cfg.validate()?;
         Ok(cfg)
     }
