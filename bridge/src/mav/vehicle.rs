@@ -402,20 +402,12 @@ impl Vehicle {
                 self.on_param_set(from, name, d.param_value);
             }
             MavMessage::COMMAND_LONG(d) if self.for_me(d.target_system, d.target_component) => {
-                if must_be_signed {
-                    self.unsigned_refused("COMMAND_LONG");
-                    self.ack(from, d.command, MavResult::MAV_RESULT_DENIED);
-                    return;
-                }
-                self.on_command(from, &super::commands::Command::from(&d));
+                let cmd = super::commands::Command::from(&d);
+                self.on_command_message(from, "COMMAND_LONG", &cmd, must_be_signed);
             }
             MavMessage::COMMAND_INT(d) if self.for_me(d.target_system, d.target_component) => {
-                if must_be_signed {
-                    self.unsigned_refused("COMMAND_INT");
-                    self.ack(from, d.command, MavResult::MAV_RESULT_DENIED);
-                    return;
-                }
-                self.on_command(from, &super::commands::Command::from(&d));
+                let cmd = super::commands::Command::from(&d);
+                self.on_command_message(from, "COMMAND_INT", &cmd, must_be_signed);
             }
             MavMessage::FILE_TRANSFER_PROTOCOL(d)
                 if (d.target_network == 0) && self.for_me(d.target_system, d.target_component) =>
@@ -437,6 +429,23 @@ impl Vehicle {
 
     /// Refused unsigned traffic: counted always, explained once per quiet period
     /// (WARNING: a person has to set up signing on the ground station).
+    /// A COMMAND_LONG or COMMAND_INT (`what`) for us: denied unsigned where signing
+    /// is required, else obeyed.
+    fn on_command_message(
+        &mut self,
+        from: Requester,
+        what: &str,
+        cmd: &super::commands::Command,
+        must_be_signed: bool,
+    ) {
+        if must_be_signed {
+            self.unsigned_refused(what);
+            self.ack(from, cmd.command, MavResult::MAV_RESULT_DENIED);
+        } else {
+            self.on_command(from, cmd);
+        }
+    }
+
     fn unsigned_refused(&mut self, what: &str) {
         inc(&self.counters.rx_unsigned_rejected);
         self.reject_at(
