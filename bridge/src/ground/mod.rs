@@ -202,22 +202,18 @@ pub async fn get_param(cfg: &GroundConfig, name: &str) -> Result<f32, GroundErro
         target_component: tc,
         param_id: CharArray::from(name),
     });
-    let mut next_try = Instant::now();
-    loop {
-        if Instant::now() >= next_try {
-            s.send(&ask).await?;
-            next_try = Instant::now() + Duration::from_secs(1);
-        }
-        match s.recv_until(next_try).await? {
-            Some(MavMessage::PARAM_VALUE(p)) if name_of(&p.param_id) == name => {
-                return Ok(p.param_value);
+    s.ask_until(
+        Duration::from_secs(1),
+        || ask.clone(),
+        |m| match m {
+            MavMessage::PARAM_VALUE(p) if name_of(&p.param_id) == name => Some(Ok(p.param_value)),
+            MavMessage::PARAM_ERROR(e) if does_not_exist(&e, name) => {
+                Some(Err(GroundError::UnknownParam(name.to_owned())))
             }
-            Some(MavMessage::PARAM_ERROR(e)) if does_not_exist(&e, name) => {
-                return Err(GroundError::UnknownParam(name.to_owned()));
-            }
-            _ => {}
-        }
-    }
+            _ => None,
+        },
+    )
+    .await
 }
 
 /// Sets a parameter; `Ok` is the value the vehicle applied. `Err(Rejected)` when the
@@ -234,39 +230,38 @@ pub async fn set_param(cfg: &GroundConfig, name: &str, value: f32) -> Result<f32
         param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
     });
     let mut reason: Option<String> = None;
-    let mut next_try = Instant::now();
     let mut texts = TextJoiner::default();
-    loop {
-        if Instant::now() >= next_try {
-            // Repeating a set is harmless, and it is how QGC copes with a lost frame.
-            s.send(&set).await?;
-            next_try = Instant::now() + Duration::from_secs(1);
-        }
-        match s.recv_until(next_try).await? {
-            Some(MavMessage::PARAM_VALUE(p)) if name_of(&p.param_id) == name => {
+    // Repeating a set is harmless, and it is how QGC copes with a lost frame.
+    s.ask_until(
+        Duration::from_secs(1),
+        || set.clone(),
+        |m| match m {
+            MavMessage::PARAM_VALUE(p) if name_of(&p.param_id) == name => {
                 let v = p.param_value;
                 if v == value || (v - value).abs() <= 1e-6 * value.abs().max(1.0) {
-                    return Ok(v);
+                    return Some(Ok(v));
                 }
-                return Err(GroundError::Rejected(reason.unwrap_or_else(|| {
-                    format!("{name}: vehicle kept {v} instead of {value}")
-                })));
+                Some(Err(GroundError::Rejected(reason.take().unwrap_or_else(
+                    || format!("{name}: vehicle kept {v} instead of {value}"),
+                ))))
             }
-            Some(MavMessage::PARAM_ERROR(e)) if does_not_exist(&e, name) => {
-                return Err(GroundError::UnknownParam(name.to_owned()));
+            MavMessage::PARAM_ERROR(e) if does_not_exist(&e, name) => {
+                Some(Err(GroundError::UnknownParam(name.to_owned())))
             }
             // The outcome is the echoed value; a text naming the parameter only
             // explains it to the person.
-            Some(MavMessage::STATUSTEXT(t)) => {
+            MavMessage::STATUSTEXT(t) => {
                 if let Some(t) = texts.push(&t)
                     && t.contains(name)
                 {
                     reason = Some(t);
                 }
+                None
             }
-            _ => {}
-        }
-    }
+            _ => None,
+        },
+    )
+    .await
 }
 
 async fn command(cfg: &GroundConfig, cmd: MavCmd, params: [f32; 7]) -> Result<(), GroundError> {
@@ -274,11 +269,11 @@ async fn command(cfg: &GroundConfig, cmd: MavCmd, params: [f32; 7]) -> Result<()
     let (ts, tc) = s.target();
     let mut reason: Option<String> = None;
     let mut confirmation = 0u8;
-    let mut next_try = Instant::now();
     let mut texts = TextJoiner::default();
-    loop {
-        if Instant::now() >= next_try {
-            s.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+    s.ask_until(
+        Duration::from_millis(1500),
+        || {
+            let ask = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
                 param1: params[0],
                 param2: params[1],
                 param3: params[2],
@@ -290,29 +285,28 @@ async fn command(cfg: &GroundConfig, cmd: MavCmd, params: [f32; 7]) -> Result<()
                 target_system: ts,
                 target_component: tc,
                 confirmation,
-            }))
-            .await?;
+            });
             confirmation = confirmation.saturating_add(1);
-            next_try = Instant::now() + Duration::from_millis(1500);
-        }
-        match s.recv_until(next_try).await? {
-            Some(MavMessage::COMMAND_ACK(a)) if a.command == cmd => {
-                return match a.result {
-                    MavResult::MAV_RESULT_ACCEPTED => Ok(()),
-                    other => Err(GroundError::Rejected(match reason {
-                        Some(r) => format!("{other:?}: {r}"),
-                        None => format!("{other:?}"),
-                    })),
-                };
-            }
-            Some(MavMessage::STATUSTEXT(t)) => {
+            ask
+        },
+        |m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == cmd => Some(match a.result {
+                MavResult::MAV_RESULT_ACCEPTED => Ok(()),
+                other => Err(GroundError::Rejected(match reason.take() {
+                    Some(r) => format!("{other:?}: {r}"),
+                    None => format!("{other:?}"),
+                })),
+            }),
+            MavMessage::STATUSTEXT(t) => {
                 if let Some(t) = texts.push(&t) {
                     reason = Some(t);
                 }
+                None
             }
-            _ => {}
-        }
-    }
+            _ => None,
+        },
+    )
+    .await
 }
 
 /// Arms; `Err(Rejected)` carries the vehicle's reason when it says no.

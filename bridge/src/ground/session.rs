@@ -187,18 +187,29 @@ impl Session {
         if Instant::now() >= self.deadline {
             return Err(GroundError::Timeout(self.timeout));
         }
-        let until = until.min(self.deadline);
+        match self.recv_any_until(until.min(self.deadline)).await? {
+            None if Instant::now() >= self.deadline => Err(GroundError::Timeout(self.timeout)),
+            got => Ok(got),
+        }
+    }
+
+    /// Sends `ask()` now and again every `every` (a lost frame is asked again, as
+    /// QGC does) until `answer` makes an outcome of a message from the vehicle;
+    /// `Err(Timeout)` once the operation's deadline has passed.
+    pub(super) async fn ask_until<T>(
+        &self,
+        every: Duration,
+        mut ask: impl FnMut() -> MavMessage,
+        mut answer: impl FnMut(MavMessage) -> Option<Result<T, GroundError>>,
+    ) -> Result<T, GroundError> {
+        let mut next_try = Instant::now();
         loop {
-            match self.recv_raw_deadline(until).await? {
-                None if Instant::now() >= self.deadline => {
-                    return Err(GroundError::Timeout(self.timeout));
-                }
-                None => return Ok(None),
-                Some((h, m)) if h.system_id == u32::from(self.target.0) => {
-                    *self.last_heard.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
-                    return Ok(Some(m));
-                }
-                Some(_) => {}
+            if Instant::now() >= next_try {
+                self.send(&ask()).await?;
+                next_try = Instant::now() + every;
+            }
+            if let Some(outcome) = self.recv_until(next_try).await?.and_then(&mut answer) {
+                return outcome;
             }
         }
     }
