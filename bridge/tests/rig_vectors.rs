@@ -104,21 +104,31 @@ fn parse_hex(s: &str) -> Vec<u8> {
         .collect()
 }
 
-#[test]
-fn serial_frames_match_the_spec_byte_for_byte() {
-    let spec = spec_vectors("serial");
+/// Each of our messages with the spec's `transport` vector of it; fails unless the
+/// spec has exactly one such vector per message.
+fn spec_pairs(transport: &str) -> Vec<(&'static str, Message, String)> {
+    let spec = spec_vectors(transport);
     let ours = vectors();
     assert_eq!(
         spec.len(),
         ours.len(),
-        "one serial vector per message in the spec"
+        "one {transport} vector per message in the spec"
     );
-    for (name, msg) in ours {
-        let (_, text) = spec
-            .iter()
-            .find(|(n, _)| n == name)
-            .unwrap_or_else(|| panic!("docs/protocol.md has no serial vector `{name}`"));
-        let expected = parse_hex(text);
+    ours.into_iter()
+        .map(|(name, msg)| {
+            let (_, text) = spec
+                .iter()
+                .find(|(n, _)| n == name)
+                .unwrap_or_else(|| panic!("docs/protocol.md has no {transport} vector `{name}`"));
+            (name, msg, text.clone())
+        })
+        .collect()
+}
+
+#[test]
+fn serial_frames_match_the_spec_byte_for_byte() {
+    for (name, msg, text) in spec_pairs("serial") {
+        let expected = parse_hex(&text);
         let frame = encode_frame(&msg).unwrap();
         assert_eq!(hex(frame.as_bytes()), hex(&expected), "vector {name}");
         // And the documented bytes decode back to the message.
@@ -130,21 +140,10 @@ fn serial_frames_match_the_spec_byte_for_byte() {
 #[test]
 fn can_frames_match_the_spec_byte_for_byte() {
     let can = CanConfig::default();
-    let spec = spec_vectors("can");
-    let ours = vectors();
-    assert_eq!(
-        spec.len(),
-        ours.len(),
-        "one CAN vector per message in the spec"
-    );
-    for (name, msg) in ours {
-        let (_, text) = spec
-            .iter()
-            .find(|(n, _)| n == name)
-            .unwrap_or_else(|| panic!("docs/protocol.md has no CAN vector `{name}`"));
+    for (name, msg, text) in spec_pairs("can") {
         let frames = can.encode(&msg).unwrap();
         let dump: Vec<_> = frames.as_slice().iter().map(candump).collect();
-        assert_eq!(dump.join(" "), *text, "vector {name}");
+        assert_eq!(dump.join(" "), text, "vector {name}");
         let mut reassembler = CanReassembler::new(can);
         let mut out = Vec::new();
         for f in text.split_whitespace() {
