@@ -193,12 +193,7 @@ async fn record_writes_a_tlog_pymavlink_reads() {
         .count();
     assert!(att > 20, "{att} ATTITUDE in 1.5 s");
 
-    let py = run_py(
-        "tlog_read.py",
-        &[path.display().to_string()],
-        Duration::from_secs(30),
-    )
-    .await;
+    let py = tlog_read(&path).await;
     assert_eq!(py["bad"], 0, "{py}");
     assert_eq!(py["counts"]["ATTITUDE"].as_u64().unwrap(), att as u64);
     let first = py["first"].as_f64().unwrap();

@@ -20,12 +20,7 @@ async fn vehicle_tlog_has_both_directions_and_real_timestamps() {
     v.stop().await;
     let t1 = now_us();
 
-    let py = run_py(
-        "tlog_read.py",
-        &[path.display().to_string()],
-        Duration::from_secs(30),
-    )
-    .await;
+    let py = tlog_read(&path).await;
     assert_eq!(py["bad"], 0, "pymavlink found bad data: {py}");
     assert_eq!(py["monotonic"], true);
     let first = py["first"].as_f64().unwrap();

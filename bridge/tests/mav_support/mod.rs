@@ -210,6 +210,16 @@ pub async fn run_py(script_name: &str, args: &[String], timeout: Duration) -> se
 }
 
 /// Runs the pymavlink client against `conn`.
+/// What pymavlink reads in the tlog at `path` (`tlog_read.py`).
+pub async fn tlog_read(path: &std::path::Path) -> serde_json::Value {
+    run_py(
+        "tlog_read.py",
+        &[path.display().to_string()],
+        Duration::from_secs(30),
+    )
+    .await
+}
+
 pub async fn client(conn: &str, args: &[&str]) -> serde_json::Value {
     let mut a = vec!["--connect".to_owned(), conn.to_owned()];
     a.extend(args.iter().map(|s| s.to_string()));
