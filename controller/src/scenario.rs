@@ -245,22 +245,56 @@ pub struct Row {
 /// writes a tuple of structs as one row, headers in order).
 #[derive(Serialize)]
 pub(crate) struct SignalColumns {
-    pub t: f64,
-    pub theta: f64,
+    t: f64,
+    theta: f64,
     /// Empty where the rate is not measured (a real rig's log).
-    pub theta_dot: Option<f64>,
-    pub psi: f64,
-    pub psi_dot: Option<f64>,
-    pub theta_hat: f64,
-    pub theta_dot_hat: f64,
-    pub psi_hat: f64,
-    pub psi_dot_hat: f64,
-    pub kpp_hat: f64,
-    pub kyy_hat: f64,
-    pub vp: f64,
-    pub vy: f64,
-    pub theta_ref: f64,
-    pub psi_ref: f64,
+    theta_dot: Option<f64>,
+    psi: f64,
+    psi_dot: Option<f64>,
+    theta_hat: f64,
+    theta_dot_hat: f64,
+    psi_hat: f64,
+    psi_dot_hat: f64,
+    kpp_hat: f64,
+    kyy_hat: f64,
+    vp: f64,
+    vy: f64,
+    theta_ref: f64,
+    psi_ref: f64,
+}
+
+impl SignalColumns {
+    /// A simulated run's: the plant's true state.
+    fn simulated(r: &Row) -> Self {
+        let [theta, theta_dot, psi, psi_dot] = r.x;
+        Self::new(r, [theta, psi], Some([theta_dot, psi_dot]))
+    }
+
+    /// The loop's own: the measured angles, their rates unknown.
+    pub(crate) fn measured(r: &LoopRow) -> Self {
+        Self::new(&Row::new(r, [0.0; 4]), r.y, None)
+    }
+
+    fn new(r: &Row, [theta, psi]: [f64; 2], rates: Option<[f64; 2]>) -> Self {
+        let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = r.x_hat;
+        SignalColumns {
+            t: r.t,
+            theta,
+            theta_dot: rates.map(|d| d[0]),
+            psi,
+            psi_dot: rates.map(|d| d[1]),
+            theta_hat,
+            theta_dot_hat,
+            psi_hat,
+            psi_dot_hat,
+            kpp_hat: r.kpp_hat,
+            kyy_hat: r.kyy_hat,
+            vp: r.vp,
+            vy: r.vy,
+            theta_ref: r.theta_ref,
+            psi_ref: r.psi_ref,
+        }
+    }
 }
 
 /// The rest of a line of `caseN.csv`: the monitor's verdict.
@@ -271,29 +305,10 @@ struct CaseColumns {
 
 /// A line of `caseN.csv`.
 fn csv_line(r: &Row) -> (SignalColumns, CaseColumns) {
-    let [theta, theta_dot, psi, psi_dot] = r.x;
-    let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = r.x_hat;
-    let signals = SignalColumns {
-        t: r.t,
-        theta,
-        theta_dot: Some(theta_dot),
-        psi,
-        psi_dot: Some(psi_dot),
-        theta_hat,
-        theta_dot_hat,
-        psi_hat,
-        psi_dot_hat,
-        kpp_hat: r.kpp_hat,
-        kyy_hat: r.kyy_hat,
-        vp: r.vp,
-        vy: r.vy,
-        theta_ref: r.theta_ref,
-        psi_ref: r.psi_ref,
-    };
     let rest = CaseColumns {
         id_state: r.id_state.name(),
     };
-    (signals, rest)
+    (SignalColumns::simulated(r), rest)
 }
 
 impl Row {

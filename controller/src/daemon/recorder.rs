@@ -46,24 +46,6 @@ struct LoopColumns {
 /// A line of the file.
 fn csv_line(r: &Record) -> (SignalColumns, LoopColumns) {
     let row = &r.row;
-    let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = row.x_hat;
-    let signals = SignalColumns {
-        t: row.t,
-        theta: row.y[0],
-        theta_dot: None,
-        psi: row.y[1],
-        psi_dot: None,
-        theta_hat,
-        theta_dot_hat,
-        psi_hat,
-        psi_dot_hat,
-        kpp_hat: row.kpp_hat,
-        kyy_hat: row.kyy_hat,
-        vp: row.vp,
-        vy: row.vy,
-        theta_ref: row.theta_ref,
-        psi_ref: row.psi_ref,
-    };
     let rest = LoopColumns {
         state: row.state.map_or("-".to_string(), |s| s.to_string()),
         seq: row.seq,
@@ -76,7 +58,7 @@ fn csv_line(r: &Record) -> (SignalColumns, LoopColumns) {
         pitch_current_raw: r.motor_current_raw.map(|c| c[0]),
         yaw_current_raw: r.motor_current_raw.map(|c| c[1]),
     };
-    (signals, rest)
+    (SignalColumns::measured(row), rest)
 }
 
 pub struct Recorder {
