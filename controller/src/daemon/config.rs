@@ -333,6 +333,17 @@ fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Daemo
 /// The longest `link.connect_timeout_s` (a day); 0 means no limit.
 pub const MAX_CONNECT_TIMEOUT_S: f64 = 86_400.0;
 
+#[cfg(test)]
+impl DaemonConfig {
+    /// The error, as text, of overlaying `text`, which the test expects refused.
+    pub(crate) fn overlay_error(&self, text: &str) -> String {
+        match self.overlay_toml(text) {
+            Ok(_) => panic!("accepted:\n{text}"),
+            Err(e) => e.to_string(),
+        }
+    }
+}
+
 impl DaemonConfig {
     /// Applies a TOML document over `self` (tables merge key by key).
     pub fn overlay_toml(&self, text: &str) -> Result<DaemonConfig, DaemonConfigError> {
@@ -440,13 +451,10 @@ mod tests {
         assert_eq!(eps.len(), 2);
         assert_eq!(eps[0].profile, None, "picked from the link");
         assert_eq!(eps[1].profile, Some(mav::Profile::Radio));
-        let e = DaemonConfig::default()
-            .overlay_toml(
-                "[[mavlink.endpoints]]\nuri = \"udpout:127.0.0.1:14550\"\n\
+        let e = DaemonConfig::default().overlay_error(
+            "[[mavlink.endpoints]]\nuri = \"udpout:127.0.0.1:14550\"\n\
                  [[mavlink.endpoints]]\nuri = \"udpin:0.0.0.0:14551\"\nprofile = \"slow\"\n",
-            )
-            .unwrap_err()
-            .to_string();
+        );
         assert!(e.contains("mavlink.endpoints[1].profile"), "{e}");
         // The old form, a list of strings, still reads.
         let cfg = DaemonConfig::default()
@@ -459,23 +467,14 @@ mod tests {
     fn defaults_are_valid_and_overlay_names_bad_keys() {
         let cfg = DaemonConfig::default();
         cfg.validate().unwrap();
-        let err = cfg
-            .overlay_toml("[safety]\nenvelope = 3\n")
-            .unwrap_err()
-            .to_string();
+        let err = cfg.overlay_error("[safety]\nenvelope = 3\n");
         assert!(err.contains("envelope"), "{err}");
-        let err = cfg
-            .overlay_toml("[safety]\npitch_envelope_deg = 120\n")
-            .unwrap_err()
-            .to_string();
+        let err = cfg.overlay_error("[safety]\npitch_envelope_deg = 120\n");
         assert!(
             err.contains("safety.pitch_envelope_deg") && err.contains("[1, 90]"),
             "{err}"
         );
-        let err = cfg
-            .overlay_toml("[link]\nuri = \"tcp:1\"\n")
-            .unwrap_err()
-            .to_string();
+        let err = cfg.overlay_error("[link]\nuri = \"tcp:1\"\n");
         assert!(err.contains("link.uri"), "{err}");
         let cfg = cfg
             .overlay_toml("[link]\nuri = \"udp:127.0.0.1:9000\"\n[controller]\nk2 = 9.0\n")
@@ -484,10 +483,7 @@ mod tests {
         assert_eq!(cfg.controller.k2, 9.0);
         assert_eq!(cfg.controller.k1, 1.7);
         // A rate whose period overflows a Duration is refused, not passed on.
-        let err = cfg
-            .overlay_toml("[mavlink]\nattitude_hz = 1e-30\n")
-            .unwrap_err()
-            .to_string();
+        let err = cfg.overlay_error("[mavlink]\nattitude_hz = 1e-30\n");
         assert!(err.contains("mavlink.attitude_hz"), "{err}");
         assert!(cfg.overlay_toml("[mavlink]\nattitude_hz = 0\n").is_ok());
     }
@@ -508,7 +504,7 @@ mod tests {
             ("[link.quanser]\nlayout = \"aero9\"\n", "aero9"),
             ("[link.quanser]\nbase = 1\n", "base"),
         ] {
-            let err = cfg.overlay_toml(toml).unwrap_err().to_string();
+            let err = cfg.overlay_error(toml);
             assert!(err.contains(key), "{toml}: {err}");
         }
         let cfg = cfg

@@ -849,10 +849,7 @@ mod tests {
             .overlay_toml("[link]\nuri = \"udp:127.0.0.1:9000\"\ncommand_delay_samples = 0\n")
             .unwrap();
         assert_eq!(cfg.link.timing().command_delay_samples, 0);
-        let err = cfg
-            .overlay_toml("[link]\ncommand_delay_samples = 9\n")
-            .unwrap_err()
-            .to_string();
+        let err = cfg.overlay_error("[link]\ncommand_delay_samples = 9\n");
         assert!(
             err.contains("link.command_delay_samples") && err.contains("[0, 4]"),
             "{err}"

@@ -544,19 +544,13 @@ mod tests {
         cfg.controller.k2 = 2000.0;
         let e = cfg.validate().unwrap_err().to_string();
         assert!(e.contains("controller.k2") && e.contains("CTL_K2"), "{e}");
-        let e = DaemonConfig::default()
-            .overlay_toml("[mavlink]\nattitude_hz = 300.0\n")
-            .unwrap_err()
-            .to_string();
+        let e = DaemonConfig::default().overlay_error("[mavlink]\nattitude_hz = 300.0\n");
         assert!(e.contains("mavlink.attitude_hz"), "{e}");
         for (toml, key) in [
             ("[mavlink]\ncompid = 0\n", "mavlink.compid"),
             ("[mavlink]\nsysid = 255\n", "mavlink.sysid"),
         ] {
-            let e = DaemonConfig::default()
-                .overlay_toml(toml)
-                .unwrap_err()
-                .to_string();
+            let e = DaemonConfig::default().overlay_error(toml);
             assert!(e.contains(key), "{toml}: {e}");
         }
     }
