@@ -2,7 +2,7 @@
 
 use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use aero_bridge::rig::link::LinkUri;
 use anyhow::Context;
@@ -38,17 +38,28 @@ pub struct SimArgs {
     pub json: bool,
 }
 
+/// The config file at `path` applied by `overlay` (errors name the file), and
+/// the file's text.
+fn overlay_file<T, E>(
+    path: &Path,
+    overlay: impl FnOnce(&str) -> Result<T, E>,
+) -> anyhow::Result<(T, String)>
+where
+    E: std::error::Error + Send + Sync + 'static,
+{
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read config file {}", path.display()))?;
+    let cfg = overlay(&text).with_context(|| format!("in config file {}", path.display()))?;
+    Ok((cfg, text))
+}
+
 /// `aero sim`: runs a case, prints its metrics, optionally writes CSV and PNG.
 pub fn sim(args: SimArgs) -> anyhow::Result<()> {
     let case = Case::from_number(args.case)
         .ok_or_else(|| anyhow::anyhow!("--case {} is not 1, 2 or 3", args.case))?;
     let mut cfg = case.preset();
     if let Some(path) = &args.config {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read config file {}", path.display()))?;
-        cfg = cfg
-            .overlay_toml(&text)
-            .with_context(|| format!("in config file {}", path.display()))?;
+        (cfg, _) = overlay_file(path, |text| cfg.overlay_toml(text))?;
     }
     if let Some(d) = args.duration {
         cfg.duration_s = d;
@@ -231,11 +242,8 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
     // Whether the user chose a reference (else an SPI rig gets one it can identify from).
     let mut reference_given = args.reference.is_some();
     if let Some(p) = &args.config {
-        let text = std::fs::read_to_string(p)
-            .with_context(|| format!("cannot read config file {}", p.display()))?;
-        cfg = cfg
-            .overlay_toml(&text)
-            .with_context(|| format!("in config file {}", p.display()))?;
+        let text;
+        (cfg, text) = overlay_file(p, |text| cfg.overlay_toml(text))?;
         reference_given |=
             toml::from_str::<toml::Table>(&text).is_ok_and(|t| t.contains_key("reference"));
     } else if let Some(p) = saver::default_params_file() {
