@@ -193,6 +193,14 @@ impl LinkSupervisor {
 mod tests {
     use super::*;
 
+    /// A supervisor whose link opened and did its handshake at `t0`.
+    fn greeted(t0: Instant) -> LinkSupervisor {
+        let mut s = LinkSupervisor::new(&cfg());
+        s.opened(t0);
+        s.on_info(t0);
+        s
+    }
+
     fn cfg() -> LinkConfig {
         LinkConfig {
             sample_timeout_ms: 20.0,
@@ -253,9 +261,7 @@ mod tests {
     #[test]
     fn silence_times_out_then_redoes_the_handshake() {
         let t0 = Instant::now();
-        let mut s = LinkSupervisor::new(&cfg());
-        s.opened(t0);
-        s.on_info(t0);
+        let mut s = greeted(t0);
         s.on_sample(t0 + MS);
         assert_eq!(s.deadline(t0), t0 + 21 * MS);
         assert_eq!(
@@ -278,9 +284,7 @@ mod tests {
     #[test]
     fn a_lost_link_waits_then_reopens_as_a_reconnection() {
         let t0 = Instant::now();
-        let mut s = LinkSupervisor::new(&cfg());
-        s.opened(t0);
-        s.on_info(t0);
+        let mut s = greeted(t0);
         s.lost(t0 + MS);
         assert_eq!(s.state(), LinkState::BackOff);
         let at = s.deadline(t0);
