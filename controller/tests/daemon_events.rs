@@ -61,6 +61,16 @@ impl Daemon {
         device
     }
 
+    /// A new link on which the device has answered the daemon's Hello.
+    async fn plug_and_greet(&self) -> Link {
+        let mut dev = self.plug();
+        next(&mut dev, is_hello).await;
+        dev.send(&Message::Info(DeviceInfo::default()))
+            .await
+            .unwrap();
+        dev
+    }
+
     async fn stop(self) -> RunSummary {
         let _ = self.stop.send(());
         self.task.await.expect("daemon task").expect("daemon run")
@@ -112,11 +122,7 @@ async fn an_unanswered_hello_is_repeated_with_a_doubling_capped_back_off() {
 #[tokio::test(start_paused = true)]
 async fn a_lost_link_is_replaced_and_the_handshake_redone() {
     let daemon = start(false);
-    let mut dev = daemon.plug();
-    next(&mut dev, is_hello).await;
-    dev.send(&Message::Info(DeviceInfo::default()))
-        .await
-        .unwrap();
+    let mut dev = daemon.plug_and_greet().await;
     for seq in 0..5 {
         dev.send(&sample(seq)).await.unwrap();
         next(&mut dev, |m| matches!(m, Message::Command(_))).await;
@@ -135,11 +141,7 @@ async fn a_lost_link_is_replaced_and_the_handshake_redone() {
 #[tokio::test(start_paused = true)]
 async fn a_silent_armed_rig_means_failsafe_after_the_sample_timeout() {
     let daemon = start(true);
-    let mut dev = daemon.plug();
-    next(&mut dev, is_hello).await;
-    dev.send(&Message::Info(DeviceInfo::default()))
-        .await
-        .unwrap();
+    let mut dev = daemon.plug_and_greet().await;
     let mut armed = false;
     for seq in 0..40 {
         dev.send(&sample(seq)).await.unwrap();
