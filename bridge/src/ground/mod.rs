@@ -264,7 +264,9 @@ pub async fn set_param(cfg: &GroundConfig, name: &str, value: f32) -> Result<f32
     .await
 }
 
-async fn command(cfg: &GroundConfig, cmd: MavCmd, params: [f32; 7]) -> Result<(), GroundError> {
+/// Sends `cmd` with `param1` (every command we send uses only that one) until
+/// the vehicle acknowledges it.
+async fn command(cfg: &GroundConfig, cmd: MavCmd, param1: f32) -> Result<(), GroundError> {
     let s = Session::open(cfg).await?;
     let (ts, tc) = s.target();
     let mut reason: Option<String> = None;
@@ -274,13 +276,13 @@ async fn command(cfg: &GroundConfig, cmd: MavCmd, params: [f32; 7]) -> Result<()
         Duration::from_millis(1500),
         || {
             let ask = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                param1: params[0],
-                param2: params[1],
-                param3: params[2],
-                param4: params[3],
-                param5: params[4],
-                param6: params[5],
-                param7: params[6],
+                param1,
+                param2: 0.0,
+                param3: 0.0,
+                param4: 0.0,
+                param5: 0.0,
+                param6: 0.0,
+                param7: 0.0,
                 command: cmd,
                 target_system: ts,
                 target_component: tc,
@@ -311,26 +313,16 @@ async fn command(cfg: &GroundConfig, cmd: MavCmd, params: [f32; 7]) -> Result<()
 
 /// Arms; `Err(Rejected)` carries the vehicle's reason when it says no.
 pub async fn arm(cfg: &GroundConfig) -> Result<(), GroundError> {
-    command(
-        cfg,
-        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    )
-    .await
+    command(cfg, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0).await
 }
 
 pub async fn disarm(cfg: &GroundConfig) -> Result<(), GroundError> {
-    command(cfg, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0; 7]).await
+    command(cfg, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0).await
 }
 
 /// Asks the vehicle to save its parameters to its config file.
 pub async fn save_params(cfg: &GroundConfig) -> Result<(), GroundError> {
-    command(
-        cfg,
-        MavCmd::MAV_CMD_PREFLIGHT_STORAGE,
-        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    )
-    .await
+    command(cfg, MavCmd::MAV_CMD_PREFLIGHT_STORAGE, 1.0).await
 }
 
 /// What [`record`] wrote.
