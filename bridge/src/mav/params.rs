@@ -117,6 +117,11 @@ impl ParamTable {
         self.defs.get(index)
     }
 
+    /// The name of parameter `index` ("" past the end).
+    pub(crate) fn name(&self, index: usize) -> String {
+        self.get(index).map(|p| p.name.clone()).unwrap_or_default()
+    }
+
     pub(crate) fn check_set(&self, name: &str, value: f32) -> Result<usize, SetCheck> {
         let i = self.index_of(name).ok_or(SetCheck::Unknown)?;
         let d = &self.defs[i];

@@ -547,11 +547,7 @@ impl Vehicle {
                 let applied = applied.unwrap_or(requested);
                 self.params.set(index, applied);
                 if applied != requested {
-                    let name = self
-                        .params
-                        .get(index)
-                        .map(|p| p.name.clone())
-                        .unwrap_or_default();
+                    let name = self.params.name(index);
                     self.statustext(
                         Severity::Info,
                         &format!("{name} set to {applied} (requested {requested})"),
@@ -560,11 +556,7 @@ impl Vehicle {
                 self.send_param(index);
             }
             (Pending::Param { index, requested }, Err(why)) => {
-                let name = self
-                    .params
-                    .get(index)
-                    .map(|p| p.name.clone())
-                    .unwrap_or_default();
+                let name = self.params.name(index);
                 self.reject(
                     &name,
                     &format!("PARAM_SET {name}={requested} rejected: {why}"),
