@@ -47,15 +47,7 @@ fn live_vehicle_heartbeat_attitude_parameters_and_version() {
         (0.5..=2.0).contains(&hb_rate),
         "HEARTBEAT at {hb_rate:.2} Hz: {r}"
     );
-    for name in [
-        "THETA_REF",
-        "PSI_REF",
-        "KPP_HAT",
-        "KYY_HAT",
-        "V_PITCH",
-        "V_YAW",
-        "EKF_TRP",
-    ] {
+    for name in aero_bridge::mav::NAMED_VALUES {
         let v = &r["named"][name];
         assert!(v.as_f64().is_some_and(f64::is_finite), "{name} = {v}: {r}");
     }
