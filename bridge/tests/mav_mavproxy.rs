@@ -59,15 +59,7 @@ async fn mavproxy_fetches_every_parameter() {
     }
     let _ = child.kill().await;
     for p in test_params() {
-        let line = text
-            .lines()
-            .find(|l| l.split_whitespace().next() == Some(p.name.as_str()))
-            .unwrap_or_else(|| panic!("{} missing from mav.parm:\n{text}", p.name));
-        let value: f32 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
-        assert!(
-            (value - p.value).abs() <= 1e-6 * p.value.abs().max(1.0),
-            "{line}"
-        );
+        assert_parm(&text, &p.name, p.value);
     }
     v.stop().await;
     let _ = std::fs::remove_dir_all(&dir);

@@ -88,7 +88,7 @@ async fn set_message_interval_changes_the_attitude_rate() {
     // Disabling HEARTBEAT is refused.
     let r = client(&v.gcs(), &["command", "511", "0", "-1"]).await;
     assert_eq!(r["result"], 2, "DENIED: {r}");
-    assert!(texts(&r).iter().any(|t| t.contains("HEARTBEAT")), "{r}");
+    assert!(said(&r, &["HEARTBEAT"]), "{r}");
     v.stop().await;
 }
 
@@ -157,12 +157,7 @@ async fn param_set_out_of_range_or_unsafe_is_rejected_unchanged() {
         f64::from(KP_DEFAULT),
         "unchanged: {r}"
     );
-    assert!(
-        texts(&r)
-            .iter()
-            .any(|t| t.contains("KP_THETA") && t.contains("outside")),
-        "{r}"
-    );
+    assert!(said(&r, &["KP_THETA", "outside"]), "{r}");
     assert!(
         v.sets_seen.lock().unwrap().is_empty(),
         "range is checked before the daemon"
@@ -172,10 +167,7 @@ async fn param_set_out_of_range_or_unsafe_is_rejected_unchanged() {
     *v.state.lock().unwrap() = VehicleState::Armed;
     let r = client(&v.gcs(), &["set", "VMAX", "20"]).await;
     assert_eq!(r["value"].as_f64().unwrap(), 12.0, "{r}");
-    assert!(
-        texts(&r).iter().any(|t| t.contains("unsafe while armed")),
-        "{r}"
-    );
+    assert!(said(&r, &["unsafe while armed"]), "{r}");
 
     let r = client(&v.gcs(), &["set", "NO_SUCH", "1"]).await;
     assert!(r["value"].is_null());
@@ -196,10 +188,7 @@ async fn arm_disarm_acked_and_shown_in_heartbeat() {
     let hb = &r["heartbeat_after"];
     assert_eq!(hb["base_mode"].as_u64().unwrap() & 128, 128, "{r}");
     assert_eq!(hb["system_status"], 4, "MAV_STATE_ACTIVE");
-    assert!(
-        texts(&r).iter().any(|t| t.contains("ARMED")),
-        "transition text: {r}"
-    );
+    assert!(said(&r, &["ARMED"]), "transition text: {r}");
 
     let r = client(&v.gcs(), &["command", "400", "0", "--heartbeat-after"]).await;
     assert_eq!(r["result"], 0);
@@ -208,10 +197,7 @@ async fn arm_disarm_acked_and_shown_in_heartbeat() {
     v.arm_allowed.store(false, Ordering::SeqCst);
     let r = client(&v.gcs(), &["command", "400", "1", "--heartbeat-after"]).await;
     assert_eq!(r["result"], 2, "DENIED: {r}");
-    assert!(
-        texts(&r).iter().any(|t| t.contains("rig link not healthy")),
-        "{r}"
-    );
+    assert!(said(&r, &["rig link not healthy"]), "{r}");
     assert_eq!(r["heartbeat_after"]["base_mode"].as_u64().unwrap() & 128, 0);
 
     let r = client(&v.gcs(), &["command", "400", "7"]).await;
@@ -292,20 +278,7 @@ async fn signing_right_key_accepted_wrong_key_and_unsigned_rejected() {
 
     // A wrong key cannot even read us; its requests are dropped and counted.
     let before = v.counters.snapshot();
-    let r = client(
-        &v.gcs(),
-        &[
-            "--key",
-            &wrong,
-            "--no-wait-heartbeat",
-            "--reply-timeout",
-            "2",
-            "command",
-            "400",
-            "0",
-        ],
-    )
-    .await;
+    let r = client(&v.gcs(), &wrong_key_args(&wrong, &["command", "400", "0"])).await;
     assert!(r["result"].is_null(), "wrong key got an answer: {r}");
     let after = v.counters.snapshot();
     assert!(
@@ -321,7 +294,7 @@ async fn signing_right_key_accepted_wrong_key_and_unsigned_rejected() {
     // Unsigned: told no, counted, nothing reaches the daemon.
     let r = client(&v.gcs(), &["command", "400", "0"]).await;
     assert_eq!(r["result"], 2, "unsigned DENIED: {r}");
-    assert!(texts(&r).iter().any(|t| t.contains("unsigned")), "{r}");
+    assert!(said(&r, &["unsigned"]), "{r}");
     let r = client(&v.gcs(), &["set", "KP_THETA", "9"]).await;
     assert_eq!(
         r["value"].as_f64().unwrap(),

@@ -16,7 +16,9 @@ pub fn aero_bin() -> PathBuf {
 }
 
 pub use crate::procs::free_udp_port;
-pub use crate::py::{require_pymavlink, script, temp_path, texts};
+pub use crate::py::{
+    assert_parm, require_pymavlink, said, script, temp_path, texts, wrong_key_args,
+};
 
 /// A config for test daemons: the defaults are tuned for a quiet real-time host
 /// (20 ms without a sample = failsafe); a loaded 2-core CI machine that compiles in

@@ -57,3 +57,35 @@ pub fn temp_path(tag: &str) -> PathBuf {
         .as_nanos();
     std::env::temp_dir().join(format!("aero-{tag}-{}-{nanos}", std::process::id()))
 }
+
+/// `mav_client.py` arguments for a client that signs with `key`, one the vehicle
+/// does not hold: it cannot verify the vehicle, so it waits for no heartbeat and
+/// gives up on a reply after 2 s; then it does `then`.
+pub fn wrong_key_args<'a>(key: &'a str, then: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec!["--key", key, "--no-wait-heartbeat", "--reply-timeout", "2"];
+    args.extend_from_slice(then);
+    args
+}
+
+/// Asserts that a MAVProxy `mav.parm` file (`NAME VALUE` lines) holds `name` with
+/// `want` (to REAL32 precision).
+pub fn assert_parm(text: &str, name: &str, want: f32) {
+    let line = text
+        .lines()
+        .find(|l| l.split_whitespace().next() == Some(name))
+        .unwrap_or_else(|| panic!("{name} missing from mav.parm:\n{text}"));
+    let value: f32 = line
+        .split_whitespace()
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no number after {name}: {line}"));
+    assert!(
+        (value - want).abs() <= 1e-6 * want.abs().max(1.0),
+        "{line}: want {want}"
+    );
+}
+
+/// Whether one of the STATUSTEXTs a client saw contains every one of `words`.
+pub fn said(v: &serde_json::Value, words: &[&str]) -> bool {
+    texts(v).iter().any(|t| words.iter().all(|w| t.contains(w)))
+}

@@ -87,15 +87,7 @@ fn mavproxy_with_default_modules_fetches_the_whole_parameter_list() {
     let _ = child.kill();
     let _ = child.wait();
     for p in &want {
-        let line = text
-            .lines()
-            .find(|l| l.split_whitespace().next() == Some(p.name.as_str()))
-            .unwrap_or_else(|| panic!("{} missing from mav.parm:\n{text}", p.name));
-        let v: f32 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
-        assert!(
-            (v - p.value).abs() <= 1e-6 * p.value.abs().max(1.0),
-            "{line}"
-        );
+        assert_parm(&text, &p.name, p.value);
     }
     let s = d.stop();
     assert_eq!(s["state"], "ARMED", "{s}");

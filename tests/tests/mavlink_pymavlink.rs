@@ -126,12 +126,7 @@ fn a_set_changes_behaviour_bad_and_unsafe_sets_are_refused_arm_disarm_acked() {
     // Out of range: unchanged value and a reason.
     let r = client(&g, &["set", "CTL_K1", "1000"]);
     assert!((num(&r["value"]) - 1.7).abs() < 1e-6, "{r}");
-    assert!(
-        texts(&r)
-            .iter()
-            .any(|t| t.contains("CTL_K1") && t.contains("outside")),
-        "{r}"
-    );
+    assert!(said(&r, &["CTL_K1", "outside"]), "{r}");
 
     // A limit that guards the rig cannot be widened or narrowed while armed.
     let r = client(&g, &["set", "SAFE_PITCH_DEG", "45"]);
@@ -139,12 +134,7 @@ fn a_set_changes_behaviour_bad_and_unsafe_sets_are_refused_arm_disarm_acked() {
         (num(&r["value"]) - 60.0).abs() < 1e-6,
         "changed while armed: {r}"
     );
-    assert!(
-        texts(&r)
-            .iter()
-            .any(|t| t.contains("SAFE_PITCH_DEG") && t.contains("rejected")),
-        "{r}"
-    );
+    assert!(said(&r, &["SAFE_PITCH_DEG", "rejected"]), "{r}");
 
     let r = client(&g, &["command", "400", "0", "--heartbeat-after"]);
     assert_eq!(r["result"], MAV_RESULT_ACCEPTED, "disarm: {r}");
@@ -196,33 +186,9 @@ fn signing_right_key_accepted_wrong_key_and_unsigned_rejected() {
     assert!((num(&r["value"]) - 2.5).abs() < 1e-6, "right key: {r}");
 
     // A wrong key cannot verify the vehicle (sees nothing) and is not obeyed.
-    let r = client(
-        &g,
-        &[
-            "--key",
-            &wrong,
-            "--no-wait-heartbeat",
-            "--reply-timeout",
-            "2",
-            "set",
-            "CTL_K1",
-            "9",
-        ],
-    );
+    let r = client(&g, &wrong_key_args(&wrong, &["set", "CTL_K1", "9"]));
     assert!(r["value"].is_null(), "wrong key got an answer: {r}");
-    let r = client(
-        &g,
-        &[
-            "--key",
-            &wrong,
-            "--no-wait-heartbeat",
-            "--reply-timeout",
-            "2",
-            "command",
-            "400",
-            "0",
-        ],
-    );
+    let r = client(&g, &wrong_key_args(&wrong, &["command", "400", "0"]));
     assert!(r["result"].is_null(), "wrong key got an ack: {r}");
 
     // Unsigned: read-only traffic is served, a set is refused with a reason.
@@ -231,7 +197,7 @@ fn signing_right_key_accepted_wrong_key_and_unsigned_rejected() {
         (num(&r["value"]) - 2.5).abs() < 1e-6,
         "unsigned set applied: {r}"
     );
-    assert!(texts(&r).iter().any(|t| t.contains("unsigned")), "{r}");
+    assert!(said(&r, &["unsigned"]), "{r}");
 
     let r = client(&g, &["--key", &hex, "get", "--name", "CTL_K1"]);
     assert!((num(&r["value"]) - 2.5).abs() < 1e-6, "{r}");
