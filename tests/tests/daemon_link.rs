@@ -112,6 +112,16 @@ fn identify_and_compare(test: &str, link_args: &[&str], link_uri: impl Fn(&str) 
     );
 }
 
+/// `aero run` on the device at `uri`, armed, its sample timeout 250 ms so that only
+/// the device's own fault trips it; its config goes in the scratch dir `test`.
+fn armed_with_a_patient_timeout(uri: &str, test: &str) -> Proc {
+    let cfg = scratch(test).join("run.toml");
+    std::fs::write(&cfg, "[link]\nsample_timeout_ms = 250.0\n").unwrap();
+    let daemon = Proc::aero_run(uri, &["--config", cfg.to_str().unwrap()]);
+    wait_armed(&daemon);
+    daemon
+}
+
 #[test]
 fn lockstep_over_a_pty_identifies_the_device_gains() {
     identify_and_compare("pty", &["--pty"], |path| format!("serial:{path}"));
@@ -199,11 +209,7 @@ fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
     );
     let uri = device.first_line(Duration::from_secs(20));
     // Only the 500 ms stall may trip the daemon, not a loaded machine's hiccup.
-    let dir = scratch("stall");
-    let cfg = dir.join("run.toml");
-    std::fs::write(&cfg, "[link]\nsample_timeout_ms = 250.0\n").unwrap();
-    let daemon = Proc::aero_run(&uri, &["--config", cfg.to_str().unwrap()]);
-    wait_armed(&daemon);
+    let daemon = armed_with_a_patient_timeout(&uri, "stall");
     let failsafe = daemon.wait_transition("FAILSAFE", Duration::from_secs(20));
     // Let the stall end and samples (with the watchdog bit) flow again.
     std::thread::sleep(Duration::from_millis(1000));
@@ -336,11 +342,7 @@ fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
     );
     let uri = device.first_line(Duration::from_secs(20));
     // Only the reboot may trip the daemon, not a loaded machine's hiccup.
-    let dir = scratch("reboot");
-    let cfg = dir.join("run.toml");
-    std::fs::write(&cfg, "[link]\nsample_timeout_ms = 250.0\n").unwrap();
-    let daemon = Proc::aero_run(&uri, &["--config", cfg.to_str().unwrap()]);
-    wait_armed(&daemon);
+    let daemon = armed_with_a_patient_timeout(&uri, "reboot");
     let failsafe = daemon.wait_transition("FAILSAFE", Duration::from_secs(20));
     // Not long before the reboot at 2 s of the device's time.
     assert!(json_f64(&failsafe, "device_time_s") >= 1.5, "{failsafe}");
