@@ -168,6 +168,19 @@ fn assert_png(path: &std::path::Path) {
     assert!(png.len() > 40_000, "{} bytes: nothing drawn?", png.len());
 }
 
+/// `aero ground plot TLOG -o PNG --json`, which must succeed; its summary.
+fn plot_ok(tlog: &std::path::Path, png: &std::path::Path) -> serde_json::Value {
+    let out = ground(&[
+        "plot",
+        tlog.to_str().unwrap(),
+        "-o",
+        png.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{out}");
+    out.json()
+}
+
 #[test]
 fn record_then_plot_and_plot_the_daemons_own_tlog() {
     let own = temp_path("daemon").with_extension("tlog");
@@ -180,28 +193,13 @@ fn record_then_plot_and_plot_the_daemons_own_tlog() {
     let s = d.stop();
     assert_eq!(s["state"], "ARMED", "{s}");
 
-    let out = ground(&[
-        "plot",
-        tlog.to_str().unwrap(),
-        "-o",
-        png.to_str().unwrap(),
-        "--json",
-    ]);
-    assert!(out.status.success(), "{out}");
-    let p = out.json();
+    let p = plot_ok(&tlog, &png);
     assert!(p["attitude_samples"].as_u64().unwrap() > 60, "{p}");
     assert!((2.0..=4.0).contains(&p["seconds"].as_f64().unwrap()), "{p}");
     assert_png(&png);
 
     let png2 = temp_path("daemon-plot").with_extension("png");
-    let out = ground(&[
-        "plot",
-        own.to_str().unwrap(),
-        "-o",
-        png2.to_str().unwrap(),
-        "--json",
-    ]);
-    assert!(out.status.success(), "{out}");
+    plot_ok(&own, &png2);
     assert_png(&png2);
 
     // Not a tlog: an error, not a blank figure.
