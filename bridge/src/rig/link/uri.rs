@@ -152,34 +152,67 @@ fn params(query: Option<&str>) -> impl Iterator<Item = Result<(&str, &str), UriE
         })
 }
 
-fn parse_serial(rest: &str) -> Result<LinkUri, UriError> {
-    let (path, query) = split_query(rest);
-    if path.is_empty() {
-        return Err(UriError::Missing {
-            scheme: "serial",
-            what: "a device path",
-            example: "serial:/dev/ttyUSB0?baud=921600",
-        });
-    }
-    let mut baud = DEFAULT_BAUD;
-    for param in params(query) {
-        match param? {
-            ("baud", v) => {
-                baud = v
-                    .parse()
-                    .ok()
-                    .filter(|&b: &u32| b > 0)
-                    .ok_or_else(|| UriError::BadBaud(v.to_owned()))?;
-            }
-            (other, _) => {
-                return Err(UriError::UnknownParam {
-                    scheme: "serial",
-                    param: other.to_owned(),
-                    expected: "baud",
-                });
-            }
+/// What a scheme's URI looks like, for its errors.
+struct Form {
+    scheme: &'static str,
+    /// What follows the scheme.
+    what: &'static str,
+    example: &'static str,
+}
+
+impl Form {
+    fn missing(&self) -> UriError {
+        UriError::Missing {
+            scheme: self.scheme,
+            what: self.what,
+            example: self.example,
         }
     }
+
+    /// `rest` as `TARGET?KEY=VALUE&...`: the target, which must be there, each
+    /// value of `key` (the one parameter the scheme takes) handed to `value` in
+    /// order; any other parameter is an error.
+    fn target<'a>(
+        &self,
+        rest: &'a str,
+        key: &'static str,
+        mut value: impl FnMut(&'a str) -> Result<(), UriError>,
+    ) -> Result<&'a str, UriError> {
+        let (target, query) = split_query(rest);
+        if target.is_empty() {
+            return Err(self.missing());
+        }
+        for param in params(query) {
+            match param? {
+                (k, v) if k == key => value(v)?,
+                (other, _) => {
+                    return Err(UriError::UnknownParam {
+                        scheme: self.scheme,
+                        param: other.to_owned(),
+                        expected: key,
+                    });
+                }
+            }
+        }
+        Ok(target)
+    }
+}
+
+fn parse_serial(rest: &str) -> Result<LinkUri, UriError> {
+    const FORM: Form = Form {
+        scheme: "serial",
+        what: "a device path",
+        example: "serial:/dev/ttyUSB0?baud=921600",
+    };
+    let mut baud = DEFAULT_BAUD;
+    let path = FORM.target(rest, "baud", |v| {
+        baud = v
+            .parse()
+            .ok()
+            .filter(|&b: &u32| b > 0)
+            .ok_or_else(|| UriError::BadBaud(v.to_owned()))?;
+        Ok(())
+    })?;
     Ok(LinkUri::Serial {
         path: path.to_owned(),
         baud,
@@ -187,34 +220,21 @@ fn parse_serial(rest: &str) -> Result<LinkUri, UriError> {
 }
 
 fn parse_can(rest: &str) -> Result<LinkUri, UriError> {
-    let (interface, query) = split_query(rest);
-    if interface.is_empty() {
-        return Err(UriError::Missing {
-            scheme: "can",
-            what: "an interface name",
-            example: "can:can0?id=0x100",
-        });
-    }
+    const FORM: Form = Form {
+        scheme: "can",
+        what: "an interface name",
+        example: "can:can0?id=0x100",
+    };
     let mut config = CanConfig::new(u32::from(DEFAULT_BASE_ID))?;
-    for param in params(query) {
-        match param? {
-            ("id", v) => {
-                let n = match v.strip_prefix("0x").or_else(|| v.strip_prefix("0X")) {
-                    Some(hex) => u32::from_str_radix(hex, 16),
-                    None => v.parse(),
-                }
-                .map_err(|_| UriError::BadCanId(v.to_owned()))?;
-                config = CanConfig::new(n)?;
-            }
-            (other, _) => {
-                return Err(UriError::UnknownParam {
-                    scheme: "can",
-                    param: other.to_owned(),
-                    expected: "id",
-                });
-            }
+    let interface = FORM.target(rest, "id", |v| {
+        let n = match v.strip_prefix("0x").or_else(|| v.strip_prefix("0X")) {
+            Some(hex) => u32::from_str_radix(hex, 16),
+            None => v.parse(),
         }
-    }
+        .map_err(|_| UriError::BadCanId(v.to_owned()))?;
+        config = CanConfig::new(n)?;
+        Ok(())
+    })?;
     Ok(LinkUri::Can {
         interface: interface.to_owned(),
         config,
@@ -222,12 +242,13 @@ fn parse_can(rest: &str) -> Result<LinkUri, UriError> {
 }
 
 fn parse_udp(rest: &str) -> Result<LinkUri, UriError> {
+    const FORM: Form = Form {
+        scheme: "udp",
+        what: "HOST:PORT",
+        example: "udp:127.0.0.1:9000",
+    };
     if rest.is_empty() {
-        return Err(UriError::Missing {
-            scheme: "udp",
-            what: "HOST:PORT",
-            example: "udp:127.0.0.1:9000",
-        });
+        return Err(FORM.missing());
     }
     let (host, port) = rest
         .rsplit_once(':')
@@ -248,34 +269,21 @@ fn parse_udp(rest: &str) -> Result<LinkUri, UriError> {
 }
 
 fn parse_spi(rest: &str) -> Result<LinkUri, UriError> {
-    let (path, query) = split_query(rest);
-    if path.is_empty() {
-        return Err(UriError::Missing {
-            scheme: "spi",
-            what: "a spidev node",
-            example: "spi:/dev/spidev0.0?hz=1000000",
-        });
-    }
+    const FORM: Form = Form {
+        scheme: "spi",
+        what: "a spidev node",
+        example: "spi:/dev/spidev0.0?hz=1000000",
+    };
     let mut hz = None;
-    for param in params(query) {
-        match param? {
-            ("hz", v) => {
-                hz = Some(
-                    v.parse()
-                        .ok()
-                        .filter(|&h: &u32| h > 0)
-                        .ok_or_else(|| UriError::BadHz(v.to_owned()))?,
-                );
-            }
-            (other, _) => {
-                return Err(UriError::UnknownParam {
-                    scheme: "spi",
-                    param: other.to_owned(),
-                    expected: "hz",
-                });
-            }
-        }
-    }
+    let path = FORM.target(rest, "hz", |v| {
+        hz = Some(
+            v.parse()
+                .ok()
+                .filter(|&h: &u32| h > 0)
+                .ok_or_else(|| UriError::BadHz(v.to_owned()))?,
+        );
+        Ok(())
+    })?;
     Ok(LinkUri::Spi {
         path: path.to_owned(),
         hz,
@@ -283,19 +291,20 @@ fn parse_spi(rest: &str) -> Result<LinkUri, UriError> {
 }
 
 fn parse_spi_sim(rest: &str) -> Result<LinkUri, UriError> {
+    const FORM: Form = Form {
+        scheme: "spi-sim",
+        what: "a socket path",
+        example: "spi-sim:/tmp/aero-spi.sock",
+    };
     let (path, query) = split_query(rest);
     if path.is_empty() {
-        return Err(UriError::Missing {
-            scheme: "spi-sim",
-            what: "a socket path",
-            example: "spi-sim:/tmp/aero-spi.sock",
-        });
+        return Err(FORM.missing());
     }
     if let Some(q) = query.filter(|q| !q.is_empty()) {
         let first = q.split('&').next().unwrap_or(q);
         let name = first.split_once('=').map_or(first, |(k, _)| k);
         return Err(UriError::UnknownParam {
-            scheme: "spi-sim",
+            scheme: FORM.scheme,
             param: name.to_owned(),
             expected: "none",
         });
