@@ -1,7 +1,10 @@
 //! The Quanser Aero transactions of `docs/quanser.md`, checked byte for byte (the bytes
 //! live only in the document), plus round trips over every field and the 24-bit edges.
 
+mod doc_vectors;
+
 use aero_bridge::rig::quanser::{Leds, Miso, Mosi, TRANSACTION_LEN, i24, motor_volts, motor_word};
+use doc_vectors::doc_vectors;
 use proptest::prelude::*;
 
 const DOC: &str = include_str!("../../docs/quanser.md");
@@ -38,18 +41,15 @@ fn mosi_vectors() -> Vec<(&'static str, Mosi)> {
 }
 
 /// `quanser NAME DIRECTION: BYTES` lines of the document.
-fn doc_vectors(direction: &str) -> Vec<(String, Vec<u8>)> {
-    DOC.lines()
-        .filter_map(|l| l.trim().strip_prefix("quanser "))
-        .filter_map(|l| {
-            let (head, bytes) = l.split_once(':')?;
-            let mut head = head.split_whitespace();
-            let (name, dir) = (head.next()?, head.next()?);
+fn quanser_vectors(direction: &str) -> Vec<(String, Vec<u8>)> {
+    doc_vectors(DOC, "quanser", direction)
+        .into_iter()
+        .map(|(name, bytes)| {
             let bytes = bytes
                 .split_whitespace()
                 .map(|b| u8::from_str_radix(b, 16).unwrap_or_else(|_| panic!("bad byte {b:?}")))
                 .collect();
-            (dir == direction).then(|| (name.to_owned(), bytes))
+            (name, bytes)
         })
         .collect()
 }
@@ -63,7 +63,7 @@ fn hex(b: &[u8]) -> String {
 
 #[test]
 fn mosi_vectors_match_the_doc() {
-    let doc = doc_vectors("mosi");
+    let doc = quanser_vectors("mosi");
     assert_eq!(doc.len(), mosi_vectors().len(), "one MOSI vector each");
     for (name, mosi) in mosi_vectors() {
         let (_, bytes) = doc.iter().find(|(n, _)| n == name).expect(name);
@@ -81,7 +81,7 @@ fn mosi_vectors_match_the_doc() {
 
 #[test]
 fn miso_vector_matches_the_doc() {
-    let doc = doc_vectors("miso");
+    let doc = quanser_vectors("miso");
     assert_eq!(doc.len(), 1);
     let (name, bytes) = &doc[0];
     assert_eq!(name, "panel");

@@ -1,10 +1,14 @@
 //! The hex test vectors of `docs/protocol.md`, checked byte for byte: the messages are
 //! here, the bytes only in the document (so the spec and the code cannot drift apart).
 
+mod doc_vectors;
+
 use aero_bridge::rig::proto::{
     CanConfig, CanFrame, CanReassembler, DeviceInfo, Fault, FaultCode, FrameDecoder, Gyro,
     Heartbeat, Hello, Message, SensorSample, Status, VoltageCommand, encode_frame,
 };
+
+use doc_vectors::doc_vectors;
 
 const SPEC: &str = include_str!("../../docs/protocol.md");
 
@@ -85,19 +89,6 @@ fn candump(frame: &CanFrame) -> String {
     format!("{:03X}#{data}", frame.id())
 }
 
-/// `vector NAME TRANSPORT: VALUE` lines of the document.
-fn spec_vectors(transport: &str) -> Vec<(String, String)> {
-    SPEC.lines()
-        .filter_map(|l| l.trim().strip_prefix("vector "))
-        .filter_map(|l| {
-            let (head, value) = l.split_once(':')?;
-            let mut head = head.split_whitespace();
-            let (name, t) = (head.next()?, head.next()?);
-            (t == transport).then(|| (name.to_owned(), value.trim().to_owned()))
-        })
-        .collect()
-}
-
 fn parse_hex(s: &str) -> Vec<u8> {
     s.split_whitespace()
         .map(|b| u8::from_str_radix(b, 16).unwrap_or_else(|_| panic!("bad hex byte {b:?}")))
@@ -107,7 +98,8 @@ fn parse_hex(s: &str) -> Vec<u8> {
 /// Each of our messages with the spec's `transport` vector of it; fails unless the
 /// spec has exactly one such vector per message.
 fn spec_pairs(transport: &str) -> Vec<(&'static str, Message, String)> {
-    let spec = spec_vectors(transport);
+    // `vector NAME TRANSPORT: VALUE` lines of the document.
+    let spec = doc_vectors(SPEC, "vector", transport);
     let ours = vectors();
     assert_eq!(
         spec.len(),
