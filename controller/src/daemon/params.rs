@@ -62,6 +62,21 @@ macro_rules! spec {
     (integer $($rest:tt)*) => {
         Spec { integer: true, ..spec!($($rest)*) }
     };
+    // A number of the config, read and written as it is.
+    ($name:literal, $key:literal, $min:expr, $max:expr, $armed:ident, field($($path:tt)+), $doc:literal) => {
+        spec!($name, $key, $min, $max, $armed, $doc, |c| c.$($path)+, |c, v| {
+            c.$($path)+ = v;
+            Ok(())
+        })
+    };
+    // One field of an axis' sine reference (0 amplitude, 1 frequency, 2 offset).
+    ($name:literal, $key:literal, $min:expr, $max:expr, $armed:ident, sine($axis:ident, $field:literal), $doc:literal) => {
+        spec!(
+            $name, $key, $min, $max, $armed, $doc,
+            |c| sine_field(&c.reference.$axis, $field),
+            |c, v| set_sine_field(&mut c.reference.$axis, stringify!($axis), $field, v)
+        )
+    };
     ($name:literal, $key:literal, $min:expr, $max:expr, $armed:ident, $doc:literal, |$c:ident| $get:expr, |$m:ident, $v:ident| $set:expr) => {
         Spec {
             name: $name,
@@ -77,73 +92,20 @@ macro_rules! spec {
     };
 }
 
-/// Order is the parameter index: append only, never reorder.
+/// Order is the parameter index: append only, never reorder. Each: name, config
+/// key, range, whether it may change armed, what it is, and its doc.
+#[rustfmt::skip]
 const SPECS: &[Spec] = &[
-    spec!(
-        "CTL_K1",
-        "controller.k1",
-        0.0,
-        100.0,
-        Allowed,
-        "pitch rate-error gain k1 (eq. 19)",
-        |c| c.controller.k1,
-        |c, v| {
-            c.controller.k1 = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "CTL_K2",
-        "controller.k2",
-        0.0,
-        1000.0,
-        Allowed,
-        "pitch position-error gain k2 (eq. 19)",
-        |c| c.controller.k2,
-        |c, v| {
-            c.controller.k2 = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "CTL_K3",
-        "controller.k3",
-        0.0,
-        100.0,
-        Allowed,
-        "yaw rate-error gain k3 (eq. 20)",
-        |c| c.controller.k3,
-        |c, v| {
-            c.controller.k3 = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "CTL_K4",
-        "controller.k4",
-        0.0,
-        1000.0,
-        Allowed,
-        "yaw position-error gain k4 (eq. 20)",
-        |c| c.controller.k4,
-        |c, v| {
-            c.controller.k4 = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "CTL_VMAX",
-        "controller.v_max",
-        0.1,
-        24.0,
-        Refused,
-        "voltage saturation (V)",
-        |c| c.controller.v_max,
-        |c, v| {
-            c.controller.v_max = v;
-            Ok(())
-        }
-    ),
+    spec!("CTL_K1", "controller.k1", 0.0, 100.0, Allowed, field(controller.k1),
+        "pitch rate-error gain k1 (eq. 19)"),
+    spec!("CTL_K2", "controller.k2", 0.0, 1000.0, Allowed, field(controller.k2),
+        "pitch position-error gain k2 (eq. 19)"),
+    spec!("CTL_K3", "controller.k3", 0.0, 100.0, Allowed, field(controller.k3),
+        "yaw rate-error gain k3 (eq. 20)"),
+    spec!("CTL_K4", "controller.k4", 0.0, 1000.0, Allowed, field(controller.k4),
+        "yaw position-error gain k4 (eq. 20)"),
+    spec!("CTL_VMAX", "controller.v_max", 0.1, 24.0, Refused, field(controller.v_max),
+        "voltage saturation (V)"),
     spec!(integer
         "EKF_IDENT",
         "ekf.identify",
@@ -159,196 +121,38 @@ const SPECS: &[Spec] = &[
             Ok(())
         }
     ),
-    spec!(
-        "EKF_Q_TH",
-        "ekf.q_diag[0]",
-        0.0,
-        1e9,
-        Allowed,
-        "process noise on theta, per sample",
-        |c| c.ekf.q_diag[0],
-        |c, v| {
-            c.ekf.q_diag[0] = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "EKF_Q_THD",
-        "ekf.q_diag[1]",
-        0.0,
-        1e9,
-        Allowed,
-        "process noise on theta rate, per sample",
-        |c| c.ekf.q_diag[1],
-        |c, v| {
-            c.ekf.q_diag[1] = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "EKF_Q_PSI",
-        "ekf.q_diag[2]",
-        0.0,
-        1e9,
-        Allowed,
-        "process noise on psi, per sample",
-        |c| c.ekf.q_diag[2],
-        |c, v| {
-            c.ekf.q_diag[2] = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "EKF_Q_PSID",
-        "ekf.q_diag[3]",
-        0.0,
-        1e9,
-        Allowed,
-        "process noise on psi rate, per sample",
-        |c| c.ekf.q_diag[3],
-        |c, v| {
-            c.ekf.q_diag[3] = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "EKF_Q_KPP",
-        "ekf.q_diag[4]",
-        0.0,
-        1e9,
-        Allowed,
-        "process noise on k_pp, per sample",
-        |c| c.ekf.q_diag[4],
-        |c, v| {
-            c.ekf.q_diag[4] = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "EKF_Q_KYY",
-        "ekf.q_diag[5]",
-        0.0,
-        1e9,
-        Allowed,
-        "process noise on k_yy, per sample",
-        |c| c.ekf.q_diag[5],
-        |c, v| {
-            c.ekf.q_diag[5] = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "EKF_R_TH",
-        "ekf.r_diag[0]",
-        1e-9,
-        1e12,
-        Allowed,
-        "measurement noise on theta, per sample",
-        |c| c.ekf.r_diag[0],
-        |c, v| {
-            c.ekf.r_diag[0] = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "EKF_R_PSI",
-        "ekf.r_diag[1]",
-        1e-9,
-        1e12,
-        Allowed,
-        "measurement noise on psi, per sample",
-        |c| c.ekf.r_diag[1],
-        |c, v| {
-            c.ekf.r_diag[1] = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "SAFE_PITCH_DEG",
-        "safety.pitch_envelope_deg",
-        1.0,
-        90.0,
-        Refused,
-        "pitch envelope (deg)",
-        |c| c.safety.pitch_envelope_deg,
-        |c, v| {
-            c.safety.pitch_envelope_deg = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "SAFE_TMO_MS",
-        "link.sample_timeout_ms",
-        1.0,
-        10000.0,
-        Refused,
-        "sensor-sample timeout (ms)",
-        |c| c.link.sample_timeout_ms,
-        |c, v| {
-            c.link.sample_timeout_ms = v;
-            Ok(())
-        }
-    ),
-    spec!(
-        "REF_P_AMP",
-        "reference.pitch.amplitude",
-        -1.6,
-        1.6,
-        Allowed,
-        "pitch sine amplitude (rad)",
-        |c| sine_field(&c.reference.pitch, 0),
-        |c, v| set_sine_field(&mut c.reference.pitch, "pitch", 0, v)
-    ),
-    spec!(
-        "REF_P_FREQ",
-        "reference.pitch.frequency_hz",
-        0.0,
-        50.0,
-        Allowed,
-        "pitch sine frequency (Hz)",
-        |c| sine_field(&c.reference.pitch, 1),
-        |c, v| set_sine_field(&mut c.reference.pitch, "pitch", 1, v)
-    ),
-    spec!(
-        "REF_P_OFS",
-        "reference.pitch.offset",
-        -1.6,
-        1.6,
-        Allowed,
-        "pitch sine offset (rad)",
-        |c| sine_field(&c.reference.pitch, 2),
-        |c, v| set_sine_field(&mut c.reference.pitch, "pitch", 2, v)
-    ),
-    spec!(
-        "REF_Y_AMP",
-        "reference.yaw.amplitude",
-        -100.0,
-        100.0,
-        Allowed,
-        "yaw sine amplitude (rad)",
-        |c| sine_field(&c.reference.yaw, 0),
-        |c, v| set_sine_field(&mut c.reference.yaw, "yaw", 0, v)
-    ),
-    spec!(
-        "REF_Y_FREQ",
-        "reference.yaw.frequency_hz",
-        0.0,
-        50.0,
-        Allowed,
-        "yaw sine frequency (Hz)",
-        |c| sine_field(&c.reference.yaw, 1),
-        |c, v| set_sine_field(&mut c.reference.yaw, "yaw", 1, v)
-    ),
-    spec!(
-        "REF_Y_OFS",
-        "reference.yaw.offset",
-        -100.0,
-        100.0,
-        Allowed,
-        "yaw sine offset (rad)",
-        |c| sine_field(&c.reference.yaw, 2),
-        |c, v| set_sine_field(&mut c.reference.yaw, "yaw", 2, v)
-    ),
+    spec!("EKF_Q_TH", "ekf.q_diag[0]", 0.0, 1e9, Allowed, field(ekf.q_diag[0]),
+        "process noise on theta, per sample"),
+    spec!("EKF_Q_THD", "ekf.q_diag[1]", 0.0, 1e9, Allowed, field(ekf.q_diag[1]),
+        "process noise on theta rate, per sample"),
+    spec!("EKF_Q_PSI", "ekf.q_diag[2]", 0.0, 1e9, Allowed, field(ekf.q_diag[2]),
+        "process noise on psi, per sample"),
+    spec!("EKF_Q_PSID", "ekf.q_diag[3]", 0.0, 1e9, Allowed, field(ekf.q_diag[3]),
+        "process noise on psi rate, per sample"),
+    spec!("EKF_Q_KPP", "ekf.q_diag[4]", 0.0, 1e9, Allowed, field(ekf.q_diag[4]),
+        "process noise on k_pp, per sample"),
+    spec!("EKF_Q_KYY", "ekf.q_diag[5]", 0.0, 1e9, Allowed, field(ekf.q_diag[5]),
+        "process noise on k_yy, per sample"),
+    spec!("EKF_R_TH", "ekf.r_diag[0]", 1e-9, 1e12, Allowed, field(ekf.r_diag[0]),
+        "measurement noise on theta, per sample"),
+    spec!("EKF_R_PSI", "ekf.r_diag[1]", 1e-9, 1e12, Allowed, field(ekf.r_diag[1]),
+        "measurement noise on psi, per sample"),
+    spec!("SAFE_PITCH_DEG", "safety.pitch_envelope_deg", 1.0, 90.0, Refused, field(safety.pitch_envelope_deg),
+        "pitch envelope (deg)"),
+    spec!("SAFE_TMO_MS", "link.sample_timeout_ms", 1.0, 10000.0, Refused, field(link.sample_timeout_ms),
+        "sensor-sample timeout (ms)"),
+    spec!("REF_P_AMP", "reference.pitch.amplitude", -1.6, 1.6, Allowed, sine(pitch, 0),
+        "pitch sine amplitude (rad)"),
+    spec!("REF_P_FREQ", "reference.pitch.frequency_hz", 0.0, 50.0, Allowed, sine(pitch, 1),
+        "pitch sine frequency (Hz)"),
+    spec!("REF_P_OFS", "reference.pitch.offset", -1.6, 1.6, Allowed, sine(pitch, 2),
+        "pitch sine offset (rad)"),
+    spec!("REF_Y_AMP", "reference.yaw.amplitude", -100.0, 100.0, Allowed, sine(yaw, 0),
+        "yaw sine amplitude (rad)"),
+    spec!("REF_Y_FREQ", "reference.yaw.frequency_hz", 0.0, 50.0, Allowed, sine(yaw, 1),
+        "yaw sine frequency (Hz)"),
+    spec!("REF_Y_OFS", "reference.yaw.offset", -100.0, 100.0, Allowed, sine(yaw, 2),
+        "yaw sine offset (rad)"),
 ];
 
 /// The parameter list the vehicle side serves, with the config's current values.
