@@ -7,7 +7,7 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use aero_bridge::rig::link::{FaultPlan, LockstepDevice};
+use aero_bridge::rig::link::{Fate, FaultPlan, LockstepDevice};
 use aero_bridge::rig::proto::{
     DeviceInfo, Fault, FaultCode, Heartbeat, Hello, Message, PROTOCOL_VERSION, SensorSample,
     Status, VoltageCommand,
@@ -18,7 +18,7 @@ use tracing::{debug, info, warn};
 
 use crate::config::{RigConfig, RigConfigError};
 use crate::effects::{DEFAULT_PITCH_CPR, DEFAULT_YAW_CPR, Plant};
-use crate::faults::{FaultInjector, RxFate, TxFate};
+use crate::faults::FaultInjector;
 use crate::sensors::Sensors;
 
 /// [`DeviceModel::exchange`]: how often a lost sample is sent again before the host
@@ -509,13 +509,13 @@ impl DeviceModel {
             self.last_sent_at = now;
         }
         let corrupt = match self.faults.tx() {
-            TxFate::Send => None,
-            TxFate::Drop => {
+            Fate::Pass => None,
+            Fate::Drop => {
                 self.summary.dropped_tx += 1;
                 return;
             }
             // Counted once on the wire (see the flush in `serve_wire`).
-            TxFate::Corrupt { pick } => Some(pick),
+            Fate::Damage(pick) => Some(pick),
         };
         self.out.push_back(Outgoing {
             due: now + self.cfg.faults.delay(),
@@ -562,12 +562,12 @@ impl DeviceModel {
         self.wire_rx_errors = rx_errors;
         if !self.rx_faults_on_link {
             match self.faults.rx() {
-                RxFate::Keep => {}
-                RxFate::Drop => {
+                Fate::Pass => {}
+                Fate::Drop => {
                     self.summary.dropped_rx += 1;
                     return;
                 }
-                RxFate::Corrupt { .. } => {
+                Fate::Damage(_) => {
                     // In process there are no bytes to flip. On a wire one flipped bit
                     // never passes the frame's CRC-16 (it detects every single-bit
                     // error), so the frame would be lost: it is.

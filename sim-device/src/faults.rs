@@ -84,28 +84,6 @@ impl FaultConfig {
     }
 }
 
-/// What happens to one frame on its way out.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TxFate {
-    /// Sent as encoded.
-    Send,
-    /// Not sent.
-    Drop,
-    /// Sent with a bit flipped: `pick` chooses the byte and the bit.
-    Corrupt { pick: u32 },
-}
-
-/// What happens to one received frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RxFate {
-    /// Decoded as received.
-    Keep,
-    /// Thrown away.
-    Drop,
-    /// Bit-flipped before decoding.
-    Corrupt { pick: u32 },
-}
-
 /// The seeded decisions.
 #[derive(Debug, Clone)]
 pub struct FaultInjector {
@@ -129,29 +107,25 @@ impl FaultInjector {
         p > 0.0 && self.rng.random_bool(p)
     }
 
-    /// Decides the fate of the next frame to send.
-    pub fn tx(&mut self) -> TxFate {
-        if self.chance(self.cfg.drop_tx) {
-            TxFate::Drop
-        } else if self.chance(self.cfg.corrupt) {
-            TxFate::Corrupt {
-                pick: self.rng.random(),
-            }
-        } else {
-            TxFate::Send
-        }
+    /// Decides the fate of the next frame to send (`Damage`: sent with a bit flipped).
+    pub fn tx(&mut self) -> Fate {
+        self.fate(self.cfg.drop_tx)
     }
 
-    /// Decides the fate of the next received frame.
-    pub fn rx(&mut self) -> RxFate {
-        if self.chance(self.cfg.drop_rx) {
-            RxFate::Drop
+    /// Decides the fate of the next received frame (`Damage`: bit-flipped before
+    /// decoding).
+    pub fn rx(&mut self) -> Fate {
+        self.fate(self.cfg.drop_rx)
+    }
+
+    /// Dropped with probability `drop`, else corrupted with `corrupt`'s, else passed.
+    fn fate(&mut self, drop: f64) -> Fate {
+        if self.chance(drop) {
+            Fate::Drop
         } else if self.chance(self.cfg.corrupt) {
-            RxFate::Corrupt {
-                pick: self.rng.random(),
-            }
+            Fate::Damage(self.rng.random())
         } else {
-            RxFate::Keep
+            Fate::Pass
         }
     }
 }
@@ -165,10 +139,6 @@ impl FaultPlan for FaultInjector {
     }
 
     fn on_recv(&mut self) -> Fate {
-        match self.rx() {
-            RxFate::Keep => Fate::Pass,
-            RxFate::Drop => Fate::Drop,
-            RxFate::Corrupt { pick } => Fate::Damage(pick),
-        }
+        self.rx()
     }
 }
