@@ -1,16 +1,22 @@
 //! pymavlink against the real daemon: `aero run` on its built-in simulated rig.
 
+use aero_bridge::mav::mavlink::dialects::common::{
+    MavAutopilot, MavModeFlag, MavParamType, MavProtocolCapability, MavResult, MavState, MavType,
+};
 use aero_controller::daemon::params::param_defs;
 use aero_tests::mav::*;
 
-const MAV_TYPE_GENERIC: u64 = 0;
-const MAV_AUTOPILOT_GENERIC: u64 = 0;
-const MAV_STATE_STANDBY: u64 = 3;
-const MAV_STATE_ACTIVE: u64 = 4;
-const ARMED: u64 = 128;
-const MAV_RESULT_ACCEPTED: u64 = 0;
-const MAV_PARAM_TYPE_REAL32: u64 = 9;
-const MAV_PROTOCOL_CAPABILITY_MAVLINK2: u64 = 8192;
+// The common dialect's numbers (the mavlink crate's, not ours), as pymavlink's
+// JSON carries them.
+const MAV_TYPE_GENERIC: u64 = MavType::MAV_TYPE_GENERIC as u64;
+const MAV_AUTOPILOT_GENERIC: u64 = MavAutopilot::MAV_AUTOPILOT_GENERIC as u64;
+const MAV_STATE_STANDBY: u64 = MavState::MAV_STATE_STANDBY as u64;
+const MAV_STATE_ACTIVE: u64 = MavState::MAV_STATE_ACTIVE as u64;
+const ARMED: u64 = MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED.bits() as u64;
+const MAV_RESULT_ACCEPTED: u64 = MavResult::MAV_RESULT_ACCEPTED as u64;
+const MAV_PARAM_TYPE_REAL32: u64 = MavParamType::MAV_PARAM_TYPE_REAL32 as u64;
+const MAV_PROTOCOL_CAPABILITY_MAVLINK2: u64 =
+    MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2.bits();
 
 fn num(v: &serde_json::Value) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
