@@ -254,6 +254,18 @@ impl Proc {
         }
     }
 
+    /// Waits for an exit that must be a success (the panic shows what it said).
+    pub fn wait_ok(self, timeout: Duration) -> Exited {
+        let name = self.name.clone();
+        let exited = self.wait(timeout);
+        assert!(
+            exited.success,
+            "{name} failed ({:?})\n--- stdout\n{}\n--- stderr\n{}",
+            exited.code, exited.stdout, exited.stderr
+        );
+        exited
+    }
+
     /// SIGTERM, then wait.
     pub fn terminate(self, timeout: Duration) -> Exited {
         self.signal("-TERM");

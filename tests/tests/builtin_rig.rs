@@ -18,8 +18,7 @@ fn the_built_in_rig_runs_aero_sims_loop_on_the_wall_clock() {
     std::fs::write(&case, CASE).unwrap();
     let case = case.to_str().unwrap();
     let run = Proc::aero_run("sim", &["--config", case, "--duration", "4"])
-        .wait(Duration::from_secs(120));
-    assert!(run.success, "{}", run.stderr);
+        .wait_ok(Duration::from_secs(120));
     let run = run.json();
     let sim = Proc::spawn(
         "aero",
@@ -34,8 +33,7 @@ fn the_built_in_rig_runs_aero_sims_loop_on_the_wall_clock() {
             "--json",
         ],
     )
-    .wait(Duration::from_secs(120));
-    assert!(sim.success, "{}", sim.stderr);
+    .wait_ok(Duration::from_secs(120));
     let sim = sim.json();
     for (daemon, offline) in [("kpp_hat", "kpp_final"), ("kyy_hat", "kyy_final")] {
         let (a, b) = (json_f64(&run, daemon), json_f64(&sim, offline));
@@ -58,8 +56,7 @@ fn a_stalled_machine_slows_the_built_in_rig_without_failing_it_safe() {
     daemon.signal("-STOP");
     std::thread::sleep(Duration::from_millis(400));
     daemon.signal("-CONT");
-    let run = daemon.wait(Duration::from_secs(60));
-    assert!(run.success, "{}", run.stderr);
+    let run = daemon.wait_ok(Duration::from_secs(60));
     let summary = run.json();
     assert_eq!(summary["state"], "ARMED", "{summary}\n{}", run.stderr);
     assert_eq!(summary["transitions"], 1, "{summary}");

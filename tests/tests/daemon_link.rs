@@ -58,8 +58,7 @@ fn identify_and_compare(test: &str, link_args: &[&str], link_uri: impl Fn(&str) 
             record.to_str().unwrap(),
         ],
     );
-    let run = daemon.wait(Duration::from_secs(300));
-    assert!(run.success, "aero run failed\n{}", run.stderr);
+    let run = daemon.wait_ok(Duration::from_secs(300));
     let summary = run.json();
     assert_eq!(summary["state"], "ARMED", "{summary}");
     let (kpp, kyy) = (json_f64(&summary, "kpp_hat"), json_f64(&summary, "kyy_hat"));
@@ -91,8 +90,7 @@ fn identify_and_compare(test: &str, link_args: &[&str], link_uri: impl Fn(&str) 
                 "--json",
             ],
         )
-        .wait(Duration::from_secs(120));
-        assert!(out.success, "aero sim failed\n{}", out.stderr);
+        .wait_ok(Duration::from_secs(120));
         out.json()
     };
     let same = sim(&case_settings(0.019));
@@ -258,8 +256,7 @@ fn a_reference_beyond_the_pitch_envelope_goes_failsafe() {
             "pitch = { shape = \"smooth_step\", from = 0.0, to = 1.2, start_s = 0.2, rise_s = 0.8 }",
         ],
     )
-    .wait(Duration::from_secs(60));
-    assert!(run.success, "{}", run.stderr);
+    .wait_ok(Duration::from_secs(60));
     let summary = run.json();
     assert_eq!(summary["state"], "FAILSAFE", "{summary}");
     let fault = summary["last_fault"].as_str().unwrap_or_default();
@@ -305,8 +302,7 @@ fn dropped_and_corrupted_frames_are_counted_and_survived() {
             record.to_str().unwrap(),
         ],
     )
-    .wait(Duration::from_secs(120));
-    assert!(run.success, "{}", run.stderr);
+    .wait_ok(Duration::from_secs(120));
     let s = run.json();
     assert_eq!(s["state"], "ARMED", "{s}");
     assert!(

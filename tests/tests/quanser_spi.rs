@@ -85,8 +85,7 @@ fn identifies_the_gains_and_leaves_the_amplifiers_off() {
         SLACK,
         &["--duration", "30", "--record", record.to_str().unwrap()],
     )
-    .wait(Duration::from_secs(120));
-    assert!(run.success, "aero run failed\n{}", run.stderr);
+    .wait_ok(Duration::from_secs(120));
     let summary = run.json();
     assert_eq!(summary["state"], "ARMED", "{summary}\n{}", run.stderr);
     // The port's own counters, in the summary: a transaction a tick (but those a
@@ -246,8 +245,7 @@ fn rig_check_reads_the_panel_pulses_each_motor_and_rig_stop_answers() {
             "--yes",
         ],
     )
-    .wait(Duration::from_secs(30));
-    assert!(check.success, "{}", check.stderr);
+    .wait_ok(Duration::from_secs(30));
     assert!(
         check
             .stdout
@@ -264,8 +262,8 @@ fn rig_check_reads_the_panel_pulses_each_motor_and_rig_stop_answers() {
             check.stdout
         );
     }
-    let stop = Proc::spawn("aero", &["rig", "stop", "--link", &uri]).wait(Duration::from_secs(30));
-    assert!(stop.success, "{}", stop.stderr);
+    let stop =
+        Proc::spawn("aero", &["rig", "stop", "--link", &uri]).wait_ok(Duration::from_secs(30));
     assert!(
         stop.stdout
             .contains("amplifiers off (module IDs read 772 and 775)"),

@@ -23,9 +23,7 @@ fn check(link: &str, extra: &[&str]) -> Exited {
         "--yes",
     ];
     args.extend_from_slice(extra);
-    let out = Proc::spawn("aero", &args).wait(Duration::from_secs(60));
-    assert!(out.success, "{}\n{}", out.stdout, out.stderr);
-    out
+    Proc::spawn("aero", &args).wait_ok(Duration::from_secs(60))
 }
 
 /// The verdict line of the pulse on `axis` (`pitch`, `yaw`), or the `mapping:` line.
