@@ -40,6 +40,7 @@ TRUTH_K = TABLE1_K * 1.2
 MIN_ARMED_S = 10.0
 RT = []  # ["--realtime"] with --realtime
 GAIN_TOL = 0.02
+DEVICE_ID = 0xAE50_0100
 # HEARTBEAT custom_mode: the daemon's safety state (docs/mavlink.md).
 DISARMED, ARMED, FAILSAFE = 0, 1, 2
 
@@ -65,11 +66,17 @@ def binary(env, name):
 
 
 class Device:
-    """One aero-sim-device process; for the pty, a stable symlink to its path."""
+    """One aero-sim-device process; for the pty, a stable symlink to its path.
 
-    def __init__(self, kind, link_arg, extra, log):
+    Each process is a new simulated rig whose beam starts at rest at 0, so it gets a
+    device id of its own: the daemon must not take it for the last one rebooted (a
+    rebooted rig keeps its beam where it was, and the daemon keeps its angle frame).
+    """
+
+    def __init__(self, kind, link_arg, extra, log, device_id):
         args = [binary("AERO_SIM_DEVICE", "aero-sim-device"), *RT,
-                "--k-pp", str(TRUTH_K), "--k-yy", str(TRUTH_K), "--seed", str(random.randrange(1 << 30))]
+                "--k-pp", str(TRUTH_K), "--k-yy", str(TRUTH_K), "--seed", str(random.randrange(1 << 30)),
+                "--device-id", str(device_id)]
         args += ["--pty"] if kind == "pty" else ["--link", link_arg]
         self.proc = subprocess.Popen(args + extra, stdout=subprocess.PIPE, stderr=log, text=True)
         first = self.proc.stdout.readline().strip()
@@ -102,7 +109,7 @@ def run_kind(kind, phase_s, out):
         daemon_link = link_arg
     dev_log = open(out / "device.log", "w")
     record = out / "record.csv"
-    device = Device(kind, link_arg, PHASES[0][1], dev_log)
+    device = Device(kind, link_arg, PHASES[0][1], dev_log, DEVICE_ID)
     aero_err = open(out / "aero.stderr", "w")
     aero = subprocess.Popen(
         [binary("AERO", "aero"), "run", *RT, "--link", daemon_link, "--arm", "--quiet", "--json",
@@ -117,7 +124,7 @@ def run_kind(kind, phase_s, out):
         for i, (name, extra) in enumerate(PHASES):
             if i > 0:
                 device.stop()
-                device = Device(kind, link_arg, extra, dev_log)
+                device = Device(kind, link_arg, extra, dev_log, DEVICE_ID + i)
             events.append((time.time(), name))
             end = time.time() + phase_s
             next_arm = 0.0

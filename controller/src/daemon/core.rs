@@ -152,6 +152,12 @@ pub struct Core {
     timing: LinkTiming,
     /// The next sample restarts the state estimate at its measurement.
     restart_state: bool,
+    /// Added to the measured `[θ, ψ]`: where this session's encoder zero stands in
+    /// the frame of the first session (see [`Core::carry_frame`]).
+    zero_rad: [f64; 2],
+    /// The last sequence number of the previous session of the same rig: a new
+    /// session whose numbers start below it is a device that booted again.
+    prev_session_seq: Option<u32>,
     cmd_seq: u32,
     last_command: Option<VoltageCommand>,
     device_time_s: f64,
@@ -188,6 +194,8 @@ impl Core {
             applied: [Input::zeros(); MAX_COMMAND_DELAY_SAMPLES + 1],
             timing: LinkTiming::default(),
             restart_state: false,
+            zero_rad: [0.0; 2],
+            prev_session_seq: None,
             cmd_seq: 0,
             last_command: None,
             device_time_s: 0.0,
@@ -266,10 +274,16 @@ impl Core {
     /// flowing means the device rebooted.
     pub fn on_device_info(&mut self, info: DeviceInfo) -> Option<Transition> {
         let rebooted = self.info.is_some() && self.seq.last().is_some();
+        let same_rig = self.info.is_some_and(|old| old.device_id == info.device_id);
         self.info = Some(info);
         self.period_s = info.sample_period_s();
         self.fl.ekf.set_nominal_period(self.period_s);
         self.restart_session();
+        if !same_rig {
+            // Another rig (or the first): its zero is where it was powered.
+            self.zero_rad = [0.0; 2];
+            self.prev_session_seq = None;
+        }
         if rebooted {
             self.safety.fault(Fault::DeviceReboot)
         } else {
@@ -277,7 +291,28 @@ impl Core {
         }
     }
 
+    /// A device that reboots zeroes its encoders where the beam stands, and the
+    /// model's gravity term (and the reference) would then act on a shifted angle:
+    /// learning on it biases `k̂_pp` by tens of per cent. The filter's state,
+    /// predicted one period past the last sample, is where the beam was when the
+    /// device went down, so the new zero is put there. Only right when the reboot
+    /// is quick next to the beam's motion; a rig power-cycled for seconds while the
+    /// beam falls lands off by what it fell (docs/daemon.md, "Known limits").
+    fn carry_frame(&mut self) {
+        let x = self.fl.ekf.state();
+        let zero = [x[0], x[2]];
+        if zero.iter().all(|v| v.is_finite()) {
+            self.zero_rad = zero;
+        }
+    }
+
+    /// Where this session's encoder zero stands in the first session's frame (rad).
+    pub fn encoder_zero_rad(&self) -> [f64; 2] {
+        self.zero_rad
+    }
+
     fn restart_session(&mut self) {
+        self.prev_session_seq = self.seq.last().or(self.prev_session_seq);
         self.seq.reset();
         self.session_samples = 0;
         self.last_ts_us = None;
@@ -294,14 +329,25 @@ impl Core {
         let info = self.info.ok_or(Skip::NoDeviceInfo)?;
         let mut transition = None;
         let ahead = match self.seq.next(s.seq) {
-            SeqVerdict::First => None,
+            SeqVerdict::First => {
+                // Sequence numbers restart at 0 when a device boots (docs/protocol.md); a
+                // host that only reconnected sees them go on.
+                if let Some(prev) = self.prev_session_seq.take()
+                    && (s.seq.wrapping_sub(prev) as i32) <= 0
+                {
+                    self.carry_frame();
+                }
+                None
+            }
             SeqVerdict::Next => Some(1),
             SeqVerdict::Gap(missing) => Some(missing.saturating_add(1)),
             SeqVerdict::Repeat if self.last_command.is_some() => return Err(Skip::Duplicate),
             SeqVerdict::Repeat | SeqVerdict::Late => return Err(Skip::Stale),
             SeqVerdict::Restart => {
                 transition = self.safety.fault(Fault::DeviceReboot);
+                self.carry_frame();
                 self.restart_session();
+                self.prev_session_seq = None;
                 self.seq.next(s.seq);
                 None
             }
@@ -335,7 +381,10 @@ impl Core {
         self.samples += 1;
         self.session_samples += 1;
 
-        let y = Vector2::new(info.pitch_rad(s.pitch_counts), info.yaw_rad(s.yaw_counts));
+        let y = Vector2::new(
+            info.pitch_rad(s.pitch_counts) + self.zero_rad[0],
+            info.yaw_rad(s.yaw_counts) + self.zero_rad[1],
+        );
         self.last_theta = y[0];
         if std::mem::take(&mut self.restart_state) {
             self.fl.ekf.restart_state([y[0], 0.0, y[1], 0.0]);
@@ -649,6 +698,55 @@ mod tests {
         let t = out.transition.unwrap();
         assert!(t.reason.contains("rebooted"), "{}", t.reason);
         assert!((c.device_time_s() - 0.199).abs() < 1e-9);
+    }
+
+    /// 200 samples at 100 counts of pitch, then `then`: the frame it leaves and the
+    /// filter's `[θ̂, ψ̂]` before it.
+    fn zero_after(then: impl FnOnce(&mut Core)) -> (Core, [f64; 2], [f64; 2]) {
+        let mut c = core();
+        c.on_device_info(info());
+        for seq in 0..200 {
+            c.on_sample(&sample(seq, 100, Status::empty())).unwrap();
+            c.after_send();
+        }
+        let x = c.fl().ekf.state();
+        then(&mut c);
+        let zero = c.encoder_zero_rad();
+        (c, zero, [x[0], x[2]])
+    }
+
+    #[test]
+    fn a_reboot_keeps_the_angle_frame_and_a_reconnect_or_another_rig_does_not_move_it() {
+        // A new handshake, then sequence numbers from 0: the device booted again, with
+        // its zero where the filter had the beam.
+        let (mut c, zero, before) = zero_after(|c| {
+            c.on_device_info(info());
+            c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        });
+        assert!(before[0] > 0.1);
+        assert_eq!(zero, before);
+        let out = c.on_sample(&sample(1, 3, Status::empty())).unwrap();
+        assert_eq!(out.row.y[0], zero[0] + info().pitch_rad(3));
+        // The same without a handshake (a restart seen in the stream).
+        let (_, zero, before) = zero_after(|c| {
+            c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        });
+        assert_eq!(zero, before);
+        // A host that only reconnected: the numbers go on, the encoders too.
+        let (_, zero, _) = zero_after(|c| {
+            c.on_device_info(info());
+            c.on_sample(&sample(210, 100, Status::empty())).unwrap();
+        });
+        assert_eq!(zero, [0.0; 2]);
+        // Another rig: its own zero.
+        let (_, zero, _) = zero_after(|c| {
+            c.on_device_info(DeviceInfo {
+                device_id: info().device_id + 1,
+                ..info()
+            });
+            c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        });
+        assert_eq!(zero, [0.0; 2]);
     }
 
     #[test]
