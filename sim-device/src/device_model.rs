@@ -66,6 +66,9 @@ pub struct DeviceSummary {
     pub resends: u64,
     /// Sends that failed (logged; the device keeps running).
     pub send_errors: u64,
+    /// Free-running: periods run late while catching up after the process was
+    /// descheduled; the watchdog does not count them against the host.
+    pub catch_up_ticks: u64,
     /// Device time at the end (s).
     pub device_time_s: f64,
 }
@@ -77,7 +80,8 @@ impl std::fmt::Display for DeviceSummary {
             f,
             "frames_in={} frames_out={} errors={} watchdog_trips={} samples={} commands={} \
              stale_commands={} ignored={} dropped_rx={} dropped_tx={} corrupted_rx={} \
-             corrupted_tx={} tx_overflows={} reboots={} resends={} send_errors={} device_time_s={:.3}",
+             corrupted_tx={} tx_overflows={} reboots={} resends={} send_errors={} catch_up_ticks={} \
+             device_time_s={:.3}",
             self.frames_in,
             self.frames_out,
             self.errors,
@@ -94,6 +98,7 @@ impl std::fmt::Display for DeviceSummary {
             self.reboots,
             self.resends,
             self.send_errors,
+            self.catch_up_ticks,
             self.device_time_s,
         )
     }
@@ -333,6 +338,9 @@ impl DeviceModel {
         // answer, so they must not count against the host (hardware is never
         // descheduled). Shorter lateness keeps the watchdog exact in device time.
         let catching_up = late.as_secs_f64() > 0.5e-3 * self.cfg.device.watchdog_ms as f64;
+        if catching_up {
+            self.summary.catch_up_ticks += 1;
+        }
         if catching_up && self.armed && !self.tripped {
             self.last_command_tick = (self.last_command_tick + 1).min(self.tick);
         }

@@ -146,10 +146,6 @@ async fn udp_watchdog_trips_after_50_ms_and_recovers() {
     };
     let off = off.expect("the disabling command took effect before the trip");
     let after_us = trip.timestamp_us.wrapping_sub(off.timestamp_us);
-    assert!(
-        (49_000..=51_000).contains(&after_us),
-        "tripped {after_us} µs after the last command took effect"
-    );
     assert!(!trip.status.contains(Status::MOTORS_ENABLED));
     // Still tripped while the host stays silent.
     for _ in 0..20 {
@@ -176,6 +172,13 @@ async fn udp_watchdog_trips_after_50_ms_and_recovers() {
     assert!(recovered.status.contains(Status::MOTORS_ENABLED));
     let summary = dev.stop();
     assert!(summary.get("watchdog_trips") >= 1);
+    // Exact in device time, except that periods the device ran late catching up after
+    // being descheduled (a loaded machine) do not count against the host.
+    let late_us = 1000 * u32::try_from(summary.get("catch_up_ticks")).unwrap();
+    assert!(
+        (49_000..=51_000 + late_us).contains(&after_us),
+        "tripped {after_us} µs after the last command took effect ({late_us} µs caught up)"
+    );
 }
 
 /// A closed loop over a lockstep device with every effect and noise on.
