@@ -222,6 +222,8 @@ fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
     // Not long before the stall began at 2 s of the device's time (the daemon's
     // clock starts at its first sample, a little later).
     assert!(json_f64(&failsafe, "device_time_s") >= 1.5, "{failsafe}");
+    // (A rebooted device is silent until it is greeted again: the daemon sees the
+    // silence first, then the reboot in the new handshake.)
     let trips = json_f64(&dev.json(), "watchdog_trips");
     assert!(trips >= 1.0, "device watchdog did not trip: {}", dev.stdout);
     assert_eq!(run.json()["state"], "FAILSAFE");
@@ -332,10 +334,19 @@ fn dropped_and_corrupted_frames_are_counted_and_survived() {
 fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
     let device = Proc::spawn(
         "aero-sim-device",
-        &["--link", "udp:127.0.0.1:0", "--reboot-at", "2.0", "--json"],
+        &[
+            "--link",
+            "udp:127.0.0.1:0",
+            "--reboot-at",
+            "2.0",
+            "--watchdog-ms",
+            "1000",
+            "--json",
+        ],
     );
     let uri = device.first_line(Duration::from_secs(20));
-    // Only the reboot may trip the daemon, not a loaded machine's hiccup.
+    // Only the reboot may trip the daemon, not a loaded machine's hiccup (on either
+    // side: the device's watchdog is long too).
     let dir = scratch("reboot");
     let cfg = dir.join("run.toml");
     std::fs::write(&cfg, "[link]\nsample_timeout_ms = 250.0\n").unwrap();
@@ -344,6 +355,8 @@ fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
     let failsafe = daemon.wait_transition("FAILSAFE", Duration::from_secs(20));
     // Not long before the reboot at 2 s of the device's time.
     assert!(json_f64(&failsafe, "device_time_s") >= 1.5, "{failsafe}");
+    // (A rebooted device is silent until it is greeted again: the daemon sees the
+    // silence first, then the reboot in the new handshake.)
     // The rebooted device streams again only after a new Hello: the daemon's.
     daemon.wait_for("second handshake", Duration::from_secs(20), |out, _| {
         events(out, "device").len() >= 2
