@@ -407,9 +407,8 @@ pub fn run(
     mut progress: impl FnMut(f64),
 ) -> Result<Metrics, ConfigError> {
     cfg.validate()?;
-    let mut rig = cfg.rig;
-    rig.device.lockstep = true;
-    let mut dev = DeviceModel::new(rig).map_err(|e| ConfigError::Range(e.to_string()))?;
+    let mut dev =
+        DeviceModel::in_process(cfg.rig).map_err(|e| ConfigError::Range(e.to_string()))?;
     let [t0, td0, p0, pd0] = cfg.initial_state;
     dev.set_initial_state([t0, p0], [td0, pd0]);
     let mut core = Core::new(
@@ -419,7 +418,7 @@ pub fn run(
         cfg.reference.clone(),
         cfg.safety.pitch_envelope_deg,
     );
-    let dt = rig.period_s();
+    let dt = cfg.rig.period_s();
     let n = cfg.samples();
     let mut acc = MetricsAccumulator::new(cfg);
     let progress_every = (n / 100).max(1);
@@ -483,8 +482,8 @@ pub fn run(
     Ok(Metrics {
         case: case.map(Case::number),
         duration_s: cfg.duration_s,
-        rate_hz: rig.device.rate_hz,
-        seed: rig.device.seed,
+        rate_hz: cfg.rig.device.rate_hz,
+        seed: cfg.rig.device.seed,
         rms_pitch_rad: rms(acc.sq_pitch),
         rms_yaw_rad: rms(acc.sq_yaw),
         kpp_final,
@@ -586,6 +585,19 @@ mod tests {
             Reference::SmoothStep { to: 0.2, .. }
         ));
         assert!(matches!(cfg.reference.pitch, Reference::Sine { .. }));
+    }
+
+    #[test]
+    fn a_transmit_delay_is_refused_in_process() {
+        let cfg = Case::Identified
+            .preset()
+            .overlay_toml("duration_s = 0.1\n[rig.faults]\ndelay_ms = 2.0\n")
+            .unwrap();
+        let err = run(&cfg, None, |_| {}, |_| {}).unwrap_err().to_string();
+        assert!(
+            err.contains("rig.faults.delay_ms = 2") && err.contains("means nothing"),
+            "{err}"
+        );
     }
 
     #[test]

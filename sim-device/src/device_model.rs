@@ -168,6 +168,22 @@ impl DeviceModel {
         Ok(Self::new_unchecked(cfg))
     }
 
+    /// The device in lockstep in the host's own thread (`aero sim`, `aero run`'s
+    /// built-in rig): no wire and no clock, so a transmit delay would mean nothing
+    /// and is refused rather than silently ignored.
+    pub fn in_process(mut cfg: RigConfig) -> Result<Self, RigConfigError> {
+        cfg.device.lockstep = true;
+        if cfg.faults.delay_ms != 0.0 {
+            return Err(RigConfigError::new(
+                "faults.delay_ms",
+                cfg.faults.delay_ms,
+                "means nothing in process (aero sim, aero run's built-in rig): the device \
+                 answers each command at once; serve it with aero-sim-device to delay frames",
+            ));
+        }
+        Self::new(cfg)
+    }
+
     fn new_unchecked(cfg: RigConfig) -> Self {
         let dt = cfg.period_s();
         let sensors = Sensors::new(

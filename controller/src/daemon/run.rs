@@ -218,9 +218,7 @@ pub async fn run(
     }
     // The built-in simulated rig: the device model in lockstep in the loop's own
     // thread, paced to the wall clock (see `aero_bridge::rig::link::paced`).
-    let mut rig = opts.config.rig;
-    rig.device.lockstep = true;
-    let device = DeviceModel::new(rig).context("the built-in rig ([rig])")?;
+    let device = DeviceModel::in_process(opts.config.rig).context("the built-in rig ([rig])")?;
     let (tx, links) = mpsc::unbounded_channel();
     let _ = tx.send(Link::from_port(PacedPort::new(device)));
     let source = RigSource::Links {
