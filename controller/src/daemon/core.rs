@@ -381,11 +381,18 @@ impl Core {
         self.samples += 1;
         self.session_samples += 1;
 
+        let raw_pitch = info.pitch_rad(s.pitch_counts);
         let y = Vector2::new(
-            info.pitch_rad(s.pitch_counts) + self.zero_rad[0],
+            raw_pitch + self.zero_rad[0],
             info.yaw_rad(s.yaw_counts) + self.zero_rad[1],
         );
-        self.last_theta = y[0];
+        // The envelope holds in both frames, the carried one and the device's own:
+        // a frame carried wrongly (a long power cycle) must not hide a breach.
+        self.last_theta = if raw_pitch.abs() > y[0].abs() {
+            raw_pitch
+        } else {
+            y[0]
+        };
         if std::mem::take(&mut self.restart_state) {
             self.fl.ekf.restart_state([y[0], 0.0, y[1], 0.0]);
         }
@@ -404,7 +411,7 @@ impl Core {
         if armed {
             self.armed_samples = self.armed_samples.saturating_add(1);
         }
-        if let Some(fault) = self.check(s.status, y[0]) {
+        if let Some(fault) = self.check(s.status, self.last_theta) {
             transition = transition.or(self.safety.fault(fault));
         }
         let u = if self.safety.motors_enabled() {
@@ -727,6 +734,12 @@ mod tests {
         assert_eq!(zero, before);
         let out = c.on_sample(&sample(1, 3, Status::empty())).unwrap();
         assert_eq!(out.row.y[0], zero[0] + info().pitch_rad(3));
+        c.after_send();
+        // The envelope (60°) holds in the carried frame: 50° read is 62° there.
+        c.arm(true, "test").unwrap();
+        let out = c.on_sample(&sample(2, 400, Status::empty())).unwrap();
+        let t = out.transition.expect("a breach");
+        assert!(t.reason.contains("envelope"), "{}", t.reason);
         // The same without a handshake (a restart seen in the stream).
         let (_, zero, before) = zero_after(|c| {
             c.on_sample(&sample(0, 0, Status::empty())).unwrap();
