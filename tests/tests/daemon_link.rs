@@ -110,14 +110,20 @@ fn identify_and_compare(test: &str, link_args: &[&str], link_uri: impl Fn(&str) 
     );
 }
 
-/// `aero run` on the device at `uri`, armed, its sample timeout 250 ms so that only
-/// the device's own fault trips it; its config goes in the scratch dir `test`.
-fn armed_with_a_patient_timeout(uri: &str, test: &str) -> Proc {
+/// A simulated rig on UDP with the faults `device_faults`, and `aero run` armed on
+/// it with a 250 ms sample timeout (its config in the scratch dir `test`), so that
+/// only the device's fault trips it: both, and the daemon's FAILSAFE event.
+fn tripped_by(test: &str, device_faults: &[&str]) -> (Proc, Proc, serde_json::Value) {
+    let mut args = vec!["--link", "udp:127.0.0.1:0", "--json"];
+    args.extend_from_slice(device_faults);
+    let device = Proc::spawn("aero-sim-device", &args);
+    let uri = device.first_line(Duration::from_secs(20));
     let cfg = scratch(test).join("run.toml");
     std::fs::write(&cfg, "[link]\nsample_timeout_ms = 250.0\n").unwrap();
-    let daemon = Proc::aero_run(uri, &["--config", cfg.to_str().unwrap()]);
+    let daemon = Proc::aero_run(&uri, &["--config", cfg.to_str().unwrap()]);
     wait_armed(&daemon);
-    daemon
+    let failsafe = daemon.wait_transition("FAILSAFE", Duration::from_secs(20));
+    (device, daemon, failsafe)
 }
 
 #[test]
@@ -193,22 +199,9 @@ fn a_killed_device_means_failsafe_and_a_restarted_one_is_rejoined_disarmed() {
 
 #[test]
 fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
-    let device = Proc::spawn(
-        "aero-sim-device",
-        &[
-            "--link",
-            "udp:127.0.0.1:0",
-            "--stall-at",
-            "2.0",
-            "--stall-for",
-            "0.5",
-            "--json",
-        ],
-    );
-    let uri = device.first_line(Duration::from_secs(20));
     // Only the 500 ms stall may trip the daemon, not a loaded machine's hiccup.
-    let daemon = armed_with_a_patient_timeout(&uri, "stall");
-    let failsafe = daemon.wait_transition("FAILSAFE", Duration::from_secs(20));
+    let (device, daemon, failsafe) =
+        tripped_by("stall", &["--stall-at", "2.0", "--stall-for", "0.5"]);
     // Let the stall end and samples (with the watchdog bit) flow again.
     std::thread::sleep(Duration::from_millis(1000));
     let run = daemon.terminate(Duration::from_secs(20));
@@ -334,23 +327,10 @@ fn dropped_and_corrupted_frames_are_counted_and_survived() {
 
 #[test]
 fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
-    let device = Proc::spawn(
-        "aero-sim-device",
-        &[
-            "--link",
-            "udp:127.0.0.1:0",
-            "--reboot-at",
-            "2.0",
-            "--watchdog-ms",
-            "1000",
-            "--json",
-        ],
-    );
-    let uri = device.first_line(Duration::from_secs(20));
     // Only the reboot may trip the daemon, not a loaded machine's hiccup (on either
     // side: the device's watchdog is long too).
-    let daemon = armed_with_a_patient_timeout(&uri, "reboot");
-    let failsafe = daemon.wait_transition("FAILSAFE", Duration::from_secs(20));
+    let (device, daemon, failsafe) =
+        tripped_by("reboot", &["--reboot-at", "2.0", "--watchdog-ms", "1000"]);
     // Not long before the reboot at 2 s of the device's time.
     assert!(json_f64(&failsafe, "device_time_s") >= 1.5, "{failsafe}");
     // (A rebooted device is silent until it is greeted again: the daemon sees the
