@@ -14,8 +14,13 @@ them. At the end it checks, from the daemon's exit status, stderr and --record C
   within 2 % of the truth.
 
     scripts/chaos.py [--minutes 10] [--out DIR] [--realtime]
+                     [--sample-timeout-ms MS] [--watchdog-ms MS]
 
 --realtime passes --realtime to both processes (as a loaded machine needs).
+--sample-timeout-ms sets the daemon's link.sample_timeout_ms (default 20) and
+--watchdog-ms the device's command watchdog (default 50), for a machine whose
+scheduling jitter exceeds them (a VM whose vCPUs the host stops for tens of ms:
+docs/testing.md measures it); the faults are the same.
 
 AERO and AERO_SIM_DEVICE name the binaries (default target/release/...). Not CI.
 """
@@ -39,6 +44,8 @@ TABLE1_K = 0.01144
 TRUTH_K = TABLE1_K * 1.2
 MIN_ARMED_S = 10.0
 RT = []  # ["--realtime"] with --realtime
+DEV_EXTRA = []  # ["--watchdog-ms", MS] with --watchdog-ms
+SAMPLE_TIMEOUT_MS = None
 GAIN_TOL = 0.02
 DEVICE_ID = 0xAE50_0100
 # HEARTBEAT custom_mode: the daemon's safety state (docs/mavlink.md).
@@ -74,7 +81,7 @@ class Device:
     """
 
     def __init__(self, kind, link_arg, extra, log, device_id):
-        args = [binary("AERO_SIM_DEVICE", "aero-sim-device"), *RT,
+        args = [binary("AERO_SIM_DEVICE", "aero-sim-device"), *RT, *DEV_EXTRA,
                 "--k-pp", str(TRUTH_K), "--k-yy", str(TRUTH_K), "--seed", str(random.randrange(1 << 30)),
                 "--device-id", str(device_id)]
         args += ["--pty"] if kind == "pty" else ["--link", link_arg]
@@ -108,11 +115,14 @@ def run_kind(kind, phase_s, out):
         link_arg = f"udp:127.0.0.1:{free_udp_port()}"
         daemon_link = link_arg
     dev_log = open(out / "device.log", "w")
+    cfg = out / "chaos.toml"
+    cfg.write_text(f"[link]\nsample_timeout_ms = {SAMPLE_TIMEOUT_MS}\n" if SAMPLE_TIMEOUT_MS else "")
     record = out / "record.csv"
     device = Device(kind, link_arg, PHASES[0][1], dev_log, DEVICE_ID)
     aero_err = open(out / "aero.stderr", "w")
     aero = subprocess.Popen(
-        [binary("AERO", "aero"), "run", *RT, "--link", daemon_link, "--arm", "--quiet", "--json",
+        [binary("AERO", "aero"), "run", *RT, "--config", str(cfg), "--no-save",
+         "--link", daemon_link, "--arm", "--quiet", "--json",
          "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--record", str(record)],
         stdout=subprocess.PIPE, stderr=aero_err, text=True, env={**os.environ, "NO_COLOR": "1"})
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{mav_port}", source_system=255, source_component=190)
@@ -205,9 +215,15 @@ def main():
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--out", default="chaos-out")
     ap.add_argument("--realtime", action="store_true")
+    ap.add_argument("--sample-timeout-ms", type=float)
+    ap.add_argument("--watchdog-ms", type=int)
     args = ap.parse_args()
     if args.realtime:
         RT.append("--realtime")
+    if args.watchdog_ms:
+        DEV_EXTRA.extend(["--watchdog-ms", str(args.watchdog_ms)])
+    global SAMPLE_TIMEOUT_MS
+    SAMPLE_TIMEOUT_MS = args.sample_timeout_ms
     phase_s = args.minutes * 60 / (2 * len(PHASES))
     random.seed(1)
     out = Path(args.out)
