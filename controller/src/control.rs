@@ -22,6 +22,10 @@ pub struct ControlConfig {
     /// Below this conditioning of `B` (|det B| over the product of its row norms,
     /// i.e. the sine of the angle between the rows) the inverse is regularised.
     pub min_conditioning: f64,
+    /// The motors' first-order time constant from commanded voltage to thrust as
+    /// the loop assumes it (s; 0 = none, the paper's): the filter predicts with the
+    /// voltage the motors deliver through this lag, not with the command.
+    pub motor_lag_s: f64,
 }
 
 impl Default for ControlConfig {
@@ -33,6 +37,7 @@ impl Default for ControlConfig {
             k4: 7.0,
             v_max: 24.0,
             min_conditioning: 0.02,
+            motor_lag_s: 0.0,
         }
     }
 }
@@ -64,9 +69,18 @@ impl ControlConfig {
                 self.min_conditioning
             ));
         }
+        if !(self.motor_lag_s.is_finite() && (0.0..=MAX_MOTOR_LAG_S).contains(&self.motor_lag_s)) {
+            return Err(format!(
+                "controller.motor_lag_s = {} is out of range [0, {MAX_MOTOR_LAG_S}] s",
+                self.motor_lag_s
+            ));
+        }
         Ok(())
     }
 }
+
+/// The longest motor time constant `controller.motor_lag_s` accepts (s).
+pub const MAX_MOTOR_LAG_S: f64 = 1.0;
 
 /// What the law produced for one sample.
 #[derive(Clone, Copy, Debug, PartialEq)]

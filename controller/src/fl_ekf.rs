@@ -19,6 +19,11 @@ pub struct FlEkf {
     pub control: ControlConfig,
     /// Whether the gain estimates can be trusted yet.
     pub monitor: IdMonitor,
+    /// The voltage the motors deliver, through `control.motor_lag_s` (the lag's
+    /// state; the command itself when there is no lag).
+    delivered: [f64; 2],
+    /// The previous sample's reference acceleration while armed (for its jerk).
+    prev_acc: Option<Vector2<f64>>,
 }
 
 /// The outcome of [`FlEkf::correct_and_control`].
@@ -36,6 +41,8 @@ impl FlEkf {
             ekf: Ekf::new(model, ekf),
             control,
             monitor: IdMonitor::default(),
+            delivered: [0.0; 2],
+            prev_acc: None,
         }
     }
 
@@ -53,17 +60,58 @@ impl FlEkf {
             }
             None => Vector2::zeros(),
         };
-        let control = feedback_linearization_with(&params, &extra, &self.control, &x, r);
+        let led = self.lead(r);
+        let control = feedback_linearization_with(&params, &extra, &self.control, &x, &led);
         StepOutput {
             control,
             innovation,
         }
     }
 
+    /// The reference the law aims at: with a motor lag τ the torque arrives about τ
+    /// late, so the feedforward acceleration is the reference's τ ahead (first order,
+    /// the jerk from the reference's own samples while armed). Position and rate stay:
+    /// the feedback compares them with the estimate of now, and advancing one but
+    /// not the other would inject `k τ ẋ` of error. Without lag, `r` itself.
+    fn lead(&mut self, r: &Setpoint) -> Setpoint {
+        let tau = self.control.motor_lag_s;
+        if tau <= 0.0 {
+            return *r;
+        }
+        let prev = if self.ekf.learning() {
+            self.prev_acc.replace(r.acc)
+        } else {
+            self.prev_acc = None;
+            None
+        };
+        let dt = self.ekf.nominal_period();
+        let jerk = prev.map_or(Vector2::zeros(), |p| (r.acc - p) / dt);
+        Setpoint {
+            acc: r.acc + jerk * tau,
+            ..*r
+        }
+    }
+
     /// Propagates the estimate over `dt` with the voltage that was really applied
     /// (which is 0 V when the safety layer overrides the law).
+    /// With `control.motor_lag_s` the filter is given the mean of the voltage the
+    /// motors deliver over the step (the lag's exact solution for a held command).
     pub fn predict(&mut self, applied: &Input, dt: f64) {
-        self.ekf.predict(applied, dt);
+        let tau = self.control.motor_lag_s;
+        if tau > 0.0 && dt.is_finite() && dt > 0.0 {
+            let decay = (-dt / tau).exp();
+            let mean_weight = tau / dt * (1.0 - decay);
+            let start = self.delivered;
+            let mean = Input::new(
+                applied[0] + (start[0] - applied[0]) * mean_weight,
+                applied[1] + (start[1] - applied[1]) * mean_weight,
+            );
+            self.delivered = std::array::from_fn(|i| applied[i] + (start[i] - applied[i]) * decay);
+            self.ekf.predict(&mean, dt);
+        } else {
+            self.delivered = [applied[0], applied[1]];
+            self.ekf.predict(applied, dt);
+        }
         if self.ekf.learning() {
             let g = self.ekf.all_gains();
             self.monitor.step(

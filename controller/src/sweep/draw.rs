@@ -7,7 +7,9 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use super::spread::{Range, Spread, SpreadError};
+use crate::ekf::Identify;
 use crate::model::Params;
+use crate::reference::Reference;
 use crate::scenario::{Case, ScenarioConfig};
 
 /// A plant whose true `k_pp k_yy − k_py k_yp` is under this fraction of
@@ -20,16 +22,51 @@ pub const MAX_DRAWS: u32 = 10_000;
 /// Simulated time of a sweep run unless `--duration` says otherwise (s).
 pub const DEFAULT_DURATION_S: f64 = 30.0;
 
-/// The base run of a sweep without `--config`: Case 2's loop (filter, law,
-/// reference) with the design model's Table 1 gains as the initial guess — a lab
-/// starts from its model, not from the paper's deliberately wrong 0.099, which
-/// takes longer to identify than a 30 s run.
+/// Amplitude (rad) and frequency (Hz) of the sweep's default pitch and yaw sines.
+/// The paper's 0.0316 rad at 0.2 / 0.1 Hz asks for about 0.3 V, the default spread's
+/// Coulomb friction's worth: the beam sticks. And 0.2 Hz is pitch's own gravity
+/// resonance (√(m g l / J) ≈ 0.18 Hz), where the voltage is a small difference of
+/// inertia and gravity torques, so that the model's wrong inertia (±20 %) becomes a
+/// large gain error; at yaw's 0.1 Hz the viscous damping (×[0.5, 2]) is as large as
+/// the inertia torque. At 1 and 0.8 Hz the inertia torque is ~15× the friction
+/// and dominates gravity and damping (docs/tuning.md has the measurements); two
+/// different frequencies keep the cross gains identifiable.
+pub const DEFAULT_PITCH_SINE: (f64, f64) = (0.05, 1.0);
+pub const DEFAULT_YAW_SINE: (f64, f64) = (0.05, 0.8);
+
+/// The motor time constant the sweep's default base assumes (s): the middle of the
+/// default spread's `motor_lag_s` range [0, 30] ms, so that the lag the model does
+/// not know is within ±15 ms.
+pub const DEFAULT_MOTOR_LAG_S: f64 = 0.015;
+
+/// The base run of a sweep without `--config`: Case 2's loop with the design
+/// model's Table 1 gains as the initial guess (a lab starts from its model, not
+/// from the paper's deliberately wrong 0.099, which takes longer to identify than
+/// a 30 s run), set up as a lab would for an identification run: all four gains and
+/// the friction identified (`ekf.identify = "all"`, `ekf.friction`), the friction
+/// torques free to go negative so that they also take the velocity-correlated torque
+/// the model misses (damping off the model, a motor lag not quite known), a
+/// modelled motor lag ([`DEFAULT_MOTOR_LAG_S`]), and a reference that excites above
+/// the friction ([`DEFAULT_PITCH_SINE`]). `aero sim`'s paper cases keep the paper's.
 pub fn default_base() -> ScenarioConfig {
     let mut cfg = Case::Identified.preset();
     let table1 = Params::default();
     cfg.model.k_pp = table1.k_pp;
     cfg.model.k_yy = table1.k_yy;
     cfg.duration_s = DEFAULT_DURATION_S;
+    cfg.ekf.identify = Identify::All;
+    cfg.ekf.friction = true;
+    let [_, hi] = cfg.ekf.friction_range;
+    cfg.ekf.friction_range = [-hi, hi];
+    cfg.controller.motor_lag_s = DEFAULT_MOTOR_LAG_S;
+    let sine = |(amplitude, frequency_hz): (f64, f64)| Reference::Sine {
+        amplitude,
+        frequency_hz,
+        offset: 0.0,
+        phase_rad: 0.0,
+    };
+    cfg.reference.pitch = sine(DEFAULT_PITCH_SINE);
+    cfg.reference.yaw = sine(DEFAULT_YAW_SINE);
     cfg
 }
 
