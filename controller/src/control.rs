@@ -291,5 +291,14 @@ mod tests {
         .validate()
         .unwrap_err();
         assert!(err.contains("v_max") && err.contains("(0, 24]"), "{err}");
+        for lag in [-0.01, f64::NAN, 2.0] {
+            let err = ControlConfig {
+                motor_lag_s: lag,
+                ..ControlConfig::default()
+            }
+            .validate()
+            .unwrap_err();
+            assert!(err.contains("controller.motor_lag_s"), "{err}");
+        }
     }
 }

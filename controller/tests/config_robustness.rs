@@ -27,6 +27,7 @@ const SCENARIO_KEYS: &[&str] = &[
     "controller.k1",
     "controller.v_max",
     "controller.min_conditioning",
+    "controller.motor_lag_s",
     "ekf.identify",
     "ekf.q_diag",
     "ekf.r_diag",

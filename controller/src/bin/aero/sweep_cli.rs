@@ -23,7 +23,8 @@ pub struct SweepArgs {
     #[arg(long, allow_negative_numbers = true)]
     pub duration: Option<f64>,
     /// The base run: any `aero sim` config (TOML), applied on top of the sweep's
-    /// default (Case 2 from the design model's gains, 30 s).
+    /// default base (a lab identification run from the design model's gains, 30 s;
+    /// docs/tuning.md).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// The randomisation: a `[spread.truth]` / `[spread.effects]` TOML file (keys it
