@@ -2,6 +2,7 @@
 # Wall time of `aero sweep` (default: 1000 runs of 30 s at 1 kHz, every core),
 # median of REPEAT runs. A measurement, not a test: quote it with the machine's load.
 #   scripts/sweep_speed.sh [RUNS] [DURATION_S] [REPEAT]
+# SWEEP_ARGS passes more flags to aero sweep, e.g. SWEEP_ARGS="--jobs 2 --config FILE".
 set -euo pipefail
 runs=${1:-1000}
 duration=${2:-30}
@@ -11,7 +12,8 @@ cargo build --release -q -p aero-controller --bin aero
 aero=target/release/aero
 walls=()
 for _ in $(seq "$repeat"); do
-    wall=$("$aero" sweep --runs "$runs" --duration "$duration" --json |
+    # shellcheck disable=SC2086 # SWEEP_ARGS is split into flags on purpose
+    wall=$("$aero" sweep --runs "$runs" --duration "$duration" --json ${SWEEP_ARGS:-} |
         python3 -c 'import json,sys; print(json.load(sys.stdin)["wall_s"])')
     echo "wall_s $wall"
     walls+=("$wall")
