@@ -66,6 +66,9 @@ pub struct DeviceSummary {
     pub resends: u64,
     /// Sends that failed (logged; the device keeps running).
     pub send_errors: u64,
+    /// Free-running: periods run late while catching up after the process was
+    /// descheduled; the watchdog does not count them against the host.
+    pub catch_up_ticks: u64,
     /// Device time at the end (s).
     pub device_time_s: f64,
 }
@@ -77,7 +80,8 @@ impl std::fmt::Display for DeviceSummary {
             f,
             "frames_in={} frames_out={} errors={} watchdog_trips={} samples={} commands={} \
              stale_commands={} ignored={} dropped_rx={} dropped_tx={} corrupted_rx={} \
-             corrupted_tx={} tx_overflows={} reboots={} resends={} send_errors={} device_time_s={:.3}",
+             corrupted_tx={} tx_overflows={} reboots={} resends={} send_errors={} catch_up_ticks={} \
+             device_time_s={:.3}",
             self.frames_in,
             self.frames_out,
             self.errors,
@@ -94,6 +98,7 @@ impl std::fmt::Display for DeviceSummary {
             self.reboots,
             self.resends,
             self.send_errors,
+            self.catch_up_ticks,
             self.device_time_s,
         )
     }
@@ -161,6 +166,22 @@ impl DeviceModel {
     pub fn new(cfg: RigConfig) -> Result<Self, RigConfigError> {
         cfg.validate()?;
         Ok(Self::new_unchecked(cfg))
+    }
+
+    /// The device in lockstep in the host's own thread (`aero sim`, `aero run`'s
+    /// built-in rig): no wire and no clock, so a transmit delay would mean nothing
+    /// and is refused rather than silently ignored.
+    pub fn in_process(mut cfg: RigConfig) -> Result<Self, RigConfigError> {
+        cfg.device.lockstep = true;
+        if cfg.faults.delay_ms != 0.0 {
+            return Err(RigConfigError::new(
+                "faults.delay_ms",
+                cfg.faults.delay_ms,
+                "means nothing in process (aero sim, aero run's built-in rig): the device \
+                 answers each command at once; serve it with aero-sim-device to delay frames",
+            ));
+        }
+        Self::new(cfg)
     }
 
     fn new_unchecked(cfg: RigConfig) -> Self {
@@ -333,6 +354,9 @@ impl DeviceModel {
         // answer, so they must not count against the host (hardware is never
         // descheduled). Shorter lateness keeps the watchdog exact in device time.
         let catching_up = late.as_secs_f64() > 0.5e-3 * self.cfg.device.watchdog_ms as f64;
+        if catching_up {
+            self.summary.catch_up_ticks += 1;
+        }
         if catching_up && self.armed && !self.tripped {
             self.last_command_tick = (self.last_command_tick + 1).min(self.tick);
         }
