@@ -34,10 +34,12 @@ pub const DEFAULT_DURATION_S: f64 = 30.0;
 pub const DEFAULT_PITCH_SINE: (f64, f64) = (0.05, 1.0);
 pub const DEFAULT_YAW_SINE: (f64, f64) = (0.05, 0.8);
 
-/// The motor time constant the sweep's default base assumes (s): the middle of the
-/// default spread's `motor_lag_s` range [0, 30] ms, so that the lag the model does
-/// not know is within ±15 ms.
-pub const DEFAULT_MOTOR_LAG_S: f64 = 0.015;
+/// The motor time constant the sweep's default base assumes (s), for the default
+/// spread's `motor_lag_s` range [0, 30] ms: a little above its middle, because a
+/// plant slower than the model hides its lag in the gains and friction states while
+/// one faster than the model shows as tracking error, which the monitor sees
+/// (docs/tuning.md has the measurements for 15, 16 and 17 ms).
+pub const DEFAULT_MOTOR_LAG_S: f64 = 0.017;
 
 /// The base run of a sweep without `--config`: Case 2's loop with the design
 /// model's Table 1 gains as the initial guess (a lab starts from its model, not
