@@ -1,10 +1,14 @@
 //! The hex test vectors of `docs/protocol.md`, checked byte for byte: the messages are
 //! here, the bytes only in the document (so the spec and the code cannot drift apart).
 
+mod doc_vectors;
+
 use aero_bridge::rig::proto::{
     CanConfig, CanFrame, CanReassembler, DeviceInfo, Fault, FaultCode, FrameDecoder, Gyro,
     Heartbeat, Hello, Message, SensorSample, Status, VoltageCommand, encode_frame,
 };
+
+use doc_vectors::doc_vectors;
 
 const SPEC: &str = include_str!("../../docs/protocol.md");
 
@@ -85,40 +89,38 @@ fn candump(frame: &CanFrame) -> String {
     format!("{:03X}#{data}", frame.id())
 }
 
-/// `vector NAME TRANSPORT: VALUE` lines of the document.
-fn spec_vectors(transport: &str) -> Vec<(String, String)> {
-    SPEC.lines()
-        .filter_map(|l| l.trim().strip_prefix("vector "))
-        .filter_map(|l| {
-            let (head, value) = l.split_once(':')?;
-            let mut head = head.split_whitespace();
-            let (name, t) = (head.next()?, head.next()?);
-            (t == transport).then(|| (name.to_owned(), value.trim().to_owned()))
-        })
-        .collect()
-}
-
 fn parse_hex(s: &str) -> Vec<u8> {
     s.split_whitespace()
         .map(|b| u8::from_str_radix(b, 16).unwrap_or_else(|_| panic!("bad hex byte {b:?}")))
         .collect()
 }
 
-#[test]
-fn serial_frames_match_the_spec_byte_for_byte() {
-    let spec = spec_vectors("serial");
+/// Each of our messages with the spec's `transport` vector of it; fails unless the
+/// spec has exactly one such vector per message.
+fn spec_pairs(transport: &str) -> Vec<(&'static str, Message, String)> {
+    // `vector NAME TRANSPORT: VALUE` lines of the document.
+    let spec = doc_vectors(SPEC, "vector", transport);
     let ours = vectors();
     assert_eq!(
         spec.len(),
         ours.len(),
-        "one serial vector per message in the spec"
+        "one {transport} vector per message in the spec"
     );
-    for (name, msg) in ours {
-        let (_, text) = spec
-            .iter()
-            .find(|(n, _)| n == name)
-            .unwrap_or_else(|| panic!("docs/protocol.md has no serial vector `{name}`"));
-        let expected = parse_hex(text);
+    ours.into_iter()
+        .map(|(name, msg)| {
+            let (_, text) = spec
+                .iter()
+                .find(|(n, _)| n == name)
+                .unwrap_or_else(|| panic!("docs/protocol.md has no {transport} vector `{name}`"));
+            (name, msg, text.clone())
+        })
+        .collect()
+}
+
+#[test]
+fn serial_frames_match_the_spec_byte_for_byte() {
+    for (name, msg, text) in spec_pairs("serial") {
+        let expected = parse_hex(&text);
         let frame = encode_frame(&msg).unwrap();
         assert_eq!(hex(frame.as_bytes()), hex(&expected), "vector {name}");
         // And the documented bytes decode back to the message.
@@ -130,21 +132,10 @@ fn serial_frames_match_the_spec_byte_for_byte() {
 #[test]
 fn can_frames_match_the_spec_byte_for_byte() {
     let can = CanConfig::default();
-    let spec = spec_vectors("can");
-    let ours = vectors();
-    assert_eq!(
-        spec.len(),
-        ours.len(),
-        "one CAN vector per message in the spec"
-    );
-    for (name, msg) in ours {
-        let (_, text) = spec
-            .iter()
-            .find(|(n, _)| n == name)
-            .unwrap_or_else(|| panic!("docs/protocol.md has no CAN vector `{name}`"));
+    for (name, msg, text) in spec_pairs("can") {
         let frames = can.encode(&msg).unwrap();
         let dump: Vec<_> = frames.as_slice().iter().map(candump).collect();
-        assert_eq!(dump.join(" "), *text, "vector {name}");
+        assert_eq!(dump.join(" "), text, "vector {name}");
         let mut reassembler = CanReassembler::new(can);
         let mut out = Vec::new();
         for f in text.split_whitespace() {

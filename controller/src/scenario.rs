@@ -132,7 +132,7 @@ const MOVED: &[(&str, &str)] = &[
 ];
 
 /// An error naming where a key of an older version moved, if `doc` has one.
-pub(crate) fn moved_keys(doc: &toml::Table, moved: &[(&str, &str)]) -> Result<(), String> {
+fn moved_keys(doc: &toml::Table, moved: &[(&str, &str)]) -> Result<(), String> {
     match moved.iter().find(|(key, _)| doc.contains_key(*key)) {
         Some((_, why)) => Err(why.to_string()),
         None => Ok(()),
@@ -144,11 +144,7 @@ impl ScenarioConfig {
     /// this config's, tables merge key by key (a reference table that names a
     /// `shape` replaces the old shape whole). Unknown keys are errors naming them.
     pub fn overlay_toml(&self, text: &str) -> Result<ScenarioConfig, ConfigError> {
-        let overlay: toml::Table = toml::from_str(text)?;
-        moved_keys(&overlay, MOVED).map_err(ConfigError::Range)?;
-        let mut base = toml::Table::try_from(self).expect("a config always serialises");
-        merge_tables(&mut base, overlay);
-        let cfg: ScenarioConfig = toml::Value::Table(base).try_into()?;
+        let cfg = overlay(self, text, MOVED, ConfigError::Range)?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -186,7 +182,27 @@ impl ScenarioConfig {
     }
 }
 
-pub(crate) fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
+/// `text` (a TOML document) merged over `base` by [`merge_tables`], as a config
+/// again; a key of an older version (`moved`) is an error made by `moved_error`.
+/// Validating the result is the caller's.
+pub(crate) fn overlay<T, E>(
+    base: &T,
+    text: &str,
+    moved: &[(&str, &str)],
+    moved_error: fn(String) -> E,
+) -> Result<T, E>
+where
+    T: Serialize + serde::de::DeserializeOwned,
+    E: From<toml::de::Error>,
+{
+    let overlay: toml::Table = toml::from_str(text)?;
+    moved_keys(&overlay, moved).map_err(moved_error)?;
+    let mut merged = toml::Table::try_from(base).expect("a config always serialises");
+    merge_tables(&mut merged, overlay);
+    Ok(toml::Value::Table(merged).try_into()?)
+}
+
+fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
     for (key, value) in overlay {
         match (base.get_mut(&key), value) {
             (Some(toml::Value::Table(b)), toml::Value::Table(o)) if !o.contains_key("shape") => {
@@ -223,15 +239,18 @@ pub struct Row {
     pub id_state: IdState,
 }
 
-/// A line of `caseN.csv`; its field names are the header (the paper's signals, then
-/// the monitor's verdict).
+/// The paper's signals, the first columns of every per-sample CSV (`aero sim`'s
+/// `caseN.csv` and `aero run --record`): its field names are the header. A
+/// writer serializes it in a tuple with its own further columns (the csv crate
+/// writes a tuple of structs as one row, headers in order).
 #[derive(Serialize)]
-struct CsvLine {
+pub(crate) struct SignalColumns {
     t: f64,
     theta: f64,
-    theta_dot: f64,
+    /// Empty where the rate is not measured (a real rig's log).
+    theta_dot: Option<f64>,
     psi: f64,
-    psi_dot: f64,
+    psi_dot: Option<f64>,
     theta_hat: f64,
     theta_dot_hat: f64,
     psi_hat: f64,
@@ -242,19 +261,28 @@ struct CsvLine {
     vy: f64,
     theta_ref: f64,
     psi_ref: f64,
-    id_state: &'static str,
 }
 
-impl From<&Row> for CsvLine {
-    fn from(r: &Row) -> Self {
+impl SignalColumns {
+    /// A simulated run's: the plant's true state.
+    fn simulated(r: &Row) -> Self {
         let [theta, theta_dot, psi, psi_dot] = r.x;
+        Self::new(r, [theta, psi], Some([theta_dot, psi_dot]))
+    }
+
+    /// The loop's own: the measured angles, their rates unknown.
+    pub(crate) fn measured(r: &LoopRow) -> Self {
+        Self::new(&Row::new(r, [0.0; 4]), r.y, None)
+    }
+
+    fn new(r: &Row, [theta, psi]: [f64; 2], rates: Option<[f64; 2]>) -> Self {
         let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = r.x_hat;
-        CsvLine {
+        SignalColumns {
             t: r.t,
             theta,
-            theta_dot,
+            theta_dot: rates.map(|d| d[0]),
             psi,
-            psi_dot,
+            psi_dot: rates.map(|d| d[1]),
             theta_hat,
             theta_dot_hat,
             psi_hat,
@@ -265,9 +293,22 @@ impl From<&Row> for CsvLine {
             vy: r.vy,
             theta_ref: r.theta_ref,
             psi_ref: r.psi_ref,
-            id_state: r.id_state.name(),
         }
     }
+}
+
+/// The rest of a line of `caseN.csv`: the monitor's verdict.
+#[derive(Serialize)]
+struct CaseColumns {
+    id_state: &'static str,
+}
+
+/// A line of `caseN.csv`.
+fn csv_line(r: &Row) -> (SignalColumns, CaseColumns) {
+    let rest = CaseColumns {
+        id_state: r.id_state.name(),
+    };
+    (SignalColumns::simulated(r), rest)
 }
 
 impl Row {
@@ -411,13 +452,7 @@ pub fn run(
         DeviceModel::in_process(cfg.rig).map_err(|e| ConfigError::Range(e.to_string()))?;
     let [t0, td0, p0, pd0] = cfg.initial_state;
     dev.set_initial_state([t0, p0], [td0, pd0]);
-    let mut core = Core::new(
-        cfg.model,
-        cfg.controller,
-        cfg.ekf,
-        cfg.reference.clone(),
-        cfg.safety.pitch_envelope_deg,
-    );
+    let mut core = Core::from_config(cfg);
     let dt = cfg.rig.period_s();
     let n = cfg.samples();
     let mut acc = MetricsAccumulator::new(cfg);
@@ -525,7 +560,7 @@ pub fn run_recorded(
 pub fn write_csv(rows: &[Row], out: impl Write) -> csv::Result<()> {
     let mut w = csv::Writer::from_writer(out);
     for row in rows {
-        w.serialize(CsvLine::from(row))?;
+        w.serialize(csv_line(row))?;
     }
     w.flush()?;
     Ok(())

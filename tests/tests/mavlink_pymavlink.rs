@@ -1,16 +1,22 @@
 //! pymavlink against the real daemon: `aero run` on its built-in simulated rig.
 
+use aero_bridge::mav::mavlink::dialects::common::{
+    MavAutopilot, MavModeFlag, MavParamType, MavProtocolCapability, MavResult, MavState, MavType,
+};
 use aero_controller::daemon::params::param_defs;
 use aero_tests::mav::*;
 
-const MAV_TYPE_GENERIC: u64 = 0;
-const MAV_AUTOPILOT_GENERIC: u64 = 0;
-const MAV_STATE_STANDBY: u64 = 3;
-const MAV_STATE_ACTIVE: u64 = 4;
-const ARMED: u64 = 128;
-const MAV_RESULT_ACCEPTED: u64 = 0;
-const MAV_PARAM_TYPE_REAL32: u64 = 9;
-const MAV_PROTOCOL_CAPABILITY_MAVLINK2: u64 = 8192;
+// The common dialect's numbers (the mavlink crate's, not ours), as pymavlink's
+// JSON carries them.
+const MAV_TYPE_GENERIC: u64 = MavType::MAV_TYPE_GENERIC as u64;
+const MAV_AUTOPILOT_GENERIC: u64 = MavAutopilot::MAV_AUTOPILOT_GENERIC as u64;
+const MAV_STATE_STANDBY: u64 = MavState::MAV_STATE_STANDBY as u64;
+const MAV_STATE_ACTIVE: u64 = MavState::MAV_STATE_ACTIVE as u64;
+const ARMED: u64 = MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED.bits() as u64;
+const MAV_RESULT_ACCEPTED: u64 = MavResult::MAV_RESULT_ACCEPTED as u64;
+const MAV_PARAM_TYPE_REAL32: u64 = MavParamType::MAV_PARAM_TYPE_REAL32 as u64;
+const MAV_PROTOCOL_CAPABILITY_MAVLINK2: u64 =
+    MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2.bits();
 
 fn num(v: &serde_json::Value) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
@@ -47,15 +53,7 @@ fn live_vehicle_heartbeat_attitude_parameters_and_version() {
         (0.5..=2.0).contains(&hb_rate),
         "HEARTBEAT at {hb_rate:.2} Hz: {r}"
     );
-    for name in [
-        "THETA_REF",
-        "PSI_REF",
-        "KPP_HAT",
-        "KYY_HAT",
-        "V_PITCH",
-        "V_YAW",
-        "EKF_TRP",
-    ] {
+    for name in aero_bridge::mav::NAMED_VALUES {
         let v = &r["named"][name];
         assert!(v.as_f64().is_some_and(f64::is_finite), "{name} = {v}: {r}");
     }
@@ -134,12 +132,7 @@ fn a_set_changes_behaviour_bad_and_unsafe_sets_are_refused_arm_disarm_acked() {
     // Out of range: unchanged value and a reason.
     let r = client(&g, &["set", "CTL_K1", "1000"]);
     assert!((num(&r["value"]) - 1.7).abs() < 1e-6, "{r}");
-    assert!(
-        texts(&r)
-            .iter()
-            .any(|t| t.contains("CTL_K1") && t.contains("outside")),
-        "{r}"
-    );
+    assert!(said(&r, &["CTL_K1", "outside"]), "{r}");
 
     // A limit that guards the rig cannot be widened or narrowed while armed.
     let r = client(&g, &["set", "SAFE_PITCH_DEG", "45"]);
@@ -147,12 +140,7 @@ fn a_set_changes_behaviour_bad_and_unsafe_sets_are_refused_arm_disarm_acked() {
         (num(&r["value"]) - 60.0).abs() < 1e-6,
         "changed while armed: {r}"
     );
-    assert!(
-        texts(&r)
-            .iter()
-            .any(|t| t.contains("SAFE_PITCH_DEG") && t.contains("rejected")),
-        "{r}"
-    );
+    assert!(said(&r, &["SAFE_PITCH_DEG", "rejected"]), "{r}");
 
     let r = client(&g, &["command", "400", "0", "--heartbeat-after"]);
     assert_eq!(r["result"], MAV_RESULT_ACCEPTED, "disarm: {r}");
@@ -204,33 +192,9 @@ fn signing_right_key_accepted_wrong_key_and_unsigned_rejected() {
     assert!((num(&r["value"]) - 2.5).abs() < 1e-6, "right key: {r}");
 
     // A wrong key cannot verify the vehicle (sees nothing) and is not obeyed.
-    let r = client(
-        &g,
-        &[
-            "--key",
-            &wrong,
-            "--no-wait-heartbeat",
-            "--reply-timeout",
-            "2",
-            "set",
-            "CTL_K1",
-            "9",
-        ],
-    );
+    let r = client(&g, &wrong_key_args(&wrong, &["set", "CTL_K1", "9"]));
     assert!(r["value"].is_null(), "wrong key got an answer: {r}");
-    let r = client(
-        &g,
-        &[
-            "--key",
-            &wrong,
-            "--no-wait-heartbeat",
-            "--reply-timeout",
-            "2",
-            "command",
-            "400",
-            "0",
-        ],
-    );
+    let r = client(&g, &wrong_key_args(&wrong, &["command", "400", "0"]));
     assert!(r["result"].is_null(), "wrong key got an ack: {r}");
 
     // Unsigned: read-only traffic is served, a set is refused with a reason.
@@ -239,7 +203,7 @@ fn signing_right_key_accepted_wrong_key_and_unsigned_rejected() {
         (num(&r["value"]) - 2.5).abs() < 1e-6,
         "unsigned set applied: {r}"
     );
-    assert!(texts(&r).iter().any(|t| t.contains("unsigned")), "{r}");
+    assert!(said(&r, &["unsigned"]), "{r}");
 
     let r = client(&g, &["--key", &hex, "get", "--name", "CTL_K1"]);
     assert!((num(&r["value"]) - 2.5).abs() < 1e-6, "{r}");
