@@ -48,8 +48,17 @@ DEV_EXTRA = []  # ["--watchdog-ms", MS] with --watchdog-ms
 SAMPLE_TIMEOUT_MS = None
 GAIN_TOL = 0.02
 DEVICE_ID = 0xAE50_0100
-# HEARTBEAT custom_mode: the daemon's safety state (docs/mavlink.md).
 DISARMED, ARMED, FAILSAFE = 0, 1, 2
+
+
+def safety_state(hb):
+    """The daemon's safety state from its HEARTBEAT (docs/mavlink.md): SAFETY_ARMED in
+    base_mode when armed, system_status CRITICAL in Failsafe."""
+    if hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+        return ARMED
+    if hb.system_status == mavutil.mavlink.MAV_STATE_CRITICAL:
+        return FAILSAFE
+    return DISARMED
 
 PHASES = [
     ("clean", []),
@@ -148,7 +157,7 @@ def run_kind(kind, phase_s, out):
                 msg = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
                 if msg is None or msg.get_srcSystem() != 1:
                     continue
-                mode = msg.custom_mode
+                mode = safety_state(msg)
                 if mode == FAILSAFE and last_mode != FAILSAFE:
                     failsafes_seen += 1
                 last_mode = mode
