@@ -76,8 +76,11 @@ impl Params {
     /// inertia or mass, negative damping). Gains may be of either sign: a rotor
     /// wired backwards is a real rig.
     pub fn validate(&self) -> Result<(), ParamError> {
-        let positive = [("i_p", self.i_p), ("i_y", self.i_y), ("m", self.m)];
+        // The same rule as the simulated truth's (`RigParams::validate`; the two are
+        // held together by `controller/tests/model_vs_rig.rs`).
+        let positive = [("i_p", self.i_p), ("i_y", self.i_y)];
         let non_negative = [
+            ("m", self.m),
             ("l_cm", self.l_cm),
             ("g", self.g),
             ("d_vp", self.d_vp),

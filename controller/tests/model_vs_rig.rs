@@ -37,3 +37,54 @@ fn open_loop_trajectories_agree_to_1e_9() {
         assert!(x.amax() > 1.0, "{x}");
     }
 }
+
+/// One rule for physical sense on both sides: every field of the design model and of
+/// the simulated truth accepts and refuses the same values.
+#[test]
+fn model_and_truth_accept_the_same_values() {
+    type Field = (
+        &'static str,
+        fn(&mut Params) -> &mut f64,
+        fn(&mut RigParams) -> &mut f64,
+    );
+    let fields: [Field; 11] = [
+        ("i_p", |p| &mut p.i_p, |p| &mut p.i_p),
+        ("i_y", |p| &mut p.i_y, |p| &mut p.i_y),
+        ("l_cm", |p| &mut p.l_cm, |p| &mut p.l_cm),
+        ("m", |p| &mut p.m, |p| &mut p.m),
+        ("g", |p| &mut p.g, |p| &mut p.g),
+        ("k_pp", |p| &mut p.k_pp, |p| &mut p.k_pp),
+        ("k_yy", |p| &mut p.k_yy, |p| &mut p.k_yy),
+        ("k_yp", |p| &mut p.k_yp, |p| &mut p.k_yp),
+        ("k_py", |p| &mut p.k_py, |p| &mut p.k_py),
+        ("d_vp", |p| &mut p.d_vp, |p| &mut p.d_vp),
+        ("d_vy", |p| &mut p.d_vy, |p| &mut p.d_vy),
+    ];
+    let mut refused = 0;
+    for (name, model_field, truth_field) in fields {
+        for v in [
+            -1.0,
+            -1e-12,
+            0.0,
+            1e-12,
+            1.0,
+            1e300,
+            f64::NAN,
+            f64::INFINITY,
+        ] {
+            let mut model = Params::default();
+            *model_field(&mut model) = v;
+            let mut truth = RigParams::default();
+            *truth_field(&mut truth) = v;
+            let (m, t) = (model.validate().is_ok(), truth.validate().is_ok());
+            assert_eq!(m, t, "{name} = {v}: model accepts {m}, truth accepts {t}");
+            refused += usize::from(!m);
+        }
+    }
+    // NaN and ∞ for every field, negatives for seven, zero for the inertias.
+    assert_eq!(
+        refused,
+        11 * 2 + 7 * 2 + 2,
+        "the rule changed: update this count"
+    );
+}

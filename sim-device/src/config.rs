@@ -157,8 +157,8 @@ pub enum RigDocumentError {
 }
 
 impl RigParams {
-    /// Physical sense: finite everywhere, positive inertias, no negative mass, arm or
-    /// damping.
+    /// Physical sense: finite everywhere, positive inertias, no negative mass, arm,
+    /// gravity or damping (the design model's rule too, `model::Params::validate`).
     pub fn validate(&self) -> Result<(), RigConfigError> {
         let p = self;
         for (key, v) in [
@@ -186,6 +186,7 @@ impl RigParams {
         for (key, v) in [
             ("truth.m", p.m),
             ("truth.l_cm", p.l_cm),
+            ("truth.g", p.g),
             ("truth.d_vp", p.d_vp),
             ("truth.d_vy", p.d_vy),
         ] {
