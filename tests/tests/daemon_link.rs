@@ -199,9 +199,19 @@ fn a_killed_device_means_failsafe_and_a_restarted_one_is_rejoined_disarmed() {
 
 #[test]
 fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
-    // Only the 500 ms stall may trip the daemon, not a loaded machine's hiccup.
-    let (device, daemon, failsafe) =
-        tripped_by("stall", &["--stall-at", "2.0", "--stall-for", "0.5"]);
+    // Only the 500 ms stall may trip the daemon, not a loaded machine's hiccup (on
+    // either side: the device's watchdog is 250 ms, still inside the stall).
+    let (device, daemon, failsafe) = tripped_by(
+        "stall",
+        &[
+            "--stall-at",
+            "2.0",
+            "--stall-for",
+            "0.5",
+            "--watchdog-ms",
+            "250",
+        ],
+    );
     // Let the stall end and samples (with the watchdog bit) flow again.
     std::thread::sleep(Duration::from_millis(1000));
     let run = daemon.terminate(Duration::from_secs(20));
@@ -219,8 +229,6 @@ fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
     // Not long before the stall began at 2 s of the device's time (the daemon's
     // clock starts at its first sample, a little later).
     assert!(json_f64(&failsafe, "device_time_s") >= 1.5, "{failsafe}");
-    // (A rebooted device is silent until it is greeted again: the daemon sees the
-    // silence first, then the reboot in the new handshake.)
     let trips = json_f64(&dev.json(), "watchdog_trips");
     assert!(trips >= 1.0, "device watchdog did not trip: {}", dev.stdout);
     assert_eq!(run.json()["state"], "FAILSAFE");
@@ -355,10 +363,17 @@ fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
 fn a_device_that_comes_up_after_the_daemon_is_found_and_armed() {
     let port = free_udp_port();
     let uri = format!("udp:127.0.0.1:{port}");
-    let daemon = Proc::aero_run(&uri, &[]);
+    // Patient timeouts on both sides: a virtual machine's stop must not be what
+    // fails this run safe (docs/daemon.md, "Known limits").
+    let cfg = scratch("late-device").join("run.toml");
+    std::fs::write(&cfg, "[link]\nsample_timeout_ms = 250.0\n").unwrap();
+    let daemon = Proc::aero_run(&uri, &["--config", cfg.to_str().unwrap()]);
     // Nobody there yet: the daemon keeps asking, and has nothing to fail safe from.
     std::thread::sleep(Duration::from_millis(700));
-    let device = Proc::spawn("aero-sim-device", &["--link", &uri]);
+    let device = Proc::spawn(
+        "aero-sim-device",
+        &["--link", &uri, "--watchdog-ms", "1000"],
+    );
     device.first_line(Duration::from_secs(20));
     wait_armed(&daemon);
     let run = daemon.terminate(Duration::from_secs(20));
