@@ -994,7 +994,7 @@ fn predict_cov<const N: usize>(p: &mut Mat, a1: &Vect, a3: &Vect, h: f64) {
 /// there keep their value. What is left is `P_ij − K_i · (PHᵀ)_j` on the rows
 /// below `gain_rows`, upper triangle, mirrored. Dropping the vanishing term costs
 /// the Joseph form's robustness to rounding in `K` (`health()` checks the
-/// diagonal and the trace) and saves about a third of the update.
+/// diagonal and the trace) for fewer products per entry.
 fn update_cov<const N: usize>(p: &mut Mat, pht: &[Vect; 2], k: &[Vect; 2], gain_rows: usize) {
     for i in 0..gain_rows {
         let (ki0, ki1) = (k[0][i], k[1][i]);
