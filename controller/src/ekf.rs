@@ -757,7 +757,7 @@ impl Ekf {
         for i in 0..N {
             self.x[i] += k[0][i] * e[0] + k[1][i] * e[1];
         }
-        update_cov::<N>(p, &pht, &k, gain_rows);
+        update_cov::<N>(p, &pht, &k, [s00, s01, s11]);
         let nis = e[0] * (i00 * e[0] + i01 * e[1]) + e[1] * (i01 * e[0] + i11 * e[1]);
         (nis, true)
     }
@@ -987,19 +987,19 @@ fn predict_cov<const N: usize>(p: &mut Mat, a1: &Vect, a3: &Vect, h: f64) {
     }
 }
 
-/// `P ← (I−KH) P (I−KH)ᵀ + K R Kᵀ` (the Joseph form), expanded with `H`'s
-/// structure: `P + (K S − PHᵀ) Kᵀ − K (PHᵀ)ᵀ`. Rows of `K` below `gain_rows` are
-/// the optimal gain, `K S = PHᵀ`, so the first term's rows vanish there; the rows
-/// from `gain_rows` on are zero (learning paused), so entries with both indices
-/// there keep their value. What is left is `P_ij − K_i · (PHᵀ)_j` on the rows
-/// below `gain_rows`, upper triangle, mirrored. Dropping the vanishing term costs
-/// the Joseph form's robustness to rounding in `K` (`health()` checks the
-/// diagonal and the trace) for fewer products per entry.
-fn update_cov<const N: usize>(p: &mut Mat, pht: &[Vect; 2], k: &[Vect; 2], gain_rows: usize) {
-    for i in 0..gain_rows {
+/// Joseph form `(I−KH) P (I−KH)ᵀ + K R Kᵀ`, expanded with `H`'s structure:
+/// `P + K S Kᵀ − K (PHᵀ)ᵀ − PHᵀ Kᵀ`, grouped per entry as
+/// `P_ij + (K S − PHᵀ)_i · K_j − K_i · (PHᵀ)_j`. It keeps `P` symmetric positive
+/// semi-definite for any `K` (the parameter rows of `K` are zero while learning
+/// is paused). Computed on the upper triangle and mirrored.
+fn update_cov<const N: usize>(p: &mut Mat, pht: &[Vect; 2], k: &[Vect; 2], s: [f64; 3]) {
+    let [s00, s01, s11] = s;
+    for i in 0..N {
         let (ki0, ki1) = (k[0][i], k[1][i]);
+        let w0 = ki0 * s00 + ki1 * s01 - pht[0][i];
+        let w1 = ki0 * s01 + ki1 * s11 - pht[1][i];
         for j in i..N {
-            p[i][j] -= ki0 * pht[0][j] + ki1 * pht[1][j];
+            p[i][j] += (w0 * k[0][j] + w1 * k[1][j]) - (ki0 * pht[0][j] + ki1 * pht[1][j]);
         }
         for j in (i + 1)..N {
             p[j][i] = p[i][j];
