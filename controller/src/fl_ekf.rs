@@ -24,6 +24,9 @@ pub struct FlEkf {
     delivered: [f64; 2],
     /// The previous sample's reference acceleration while armed (for its jerk).
     prev_acc: Option<Vector2<f64>>,
+    /// `[τ, dt, e^(−dt/τ), τ/dt·(1 − e^(−dt/τ))]` of the last step: almost always the
+    /// nominal period, so the exponential is not taken per sample.
+    lag_step: [f64; 4],
 }
 
 /// The outcome of [`FlEkf::correct_and_control`].
@@ -43,6 +46,7 @@ impl FlEkf {
             monitor: IdMonitor::default(),
             delivered: [0.0; 2],
             prev_acc: None,
+            lag_step: [0.0; 4],
         }
     }
 
@@ -99,8 +103,11 @@ impl FlEkf {
     pub fn predict(&mut self, applied: &Input, dt: f64) {
         let tau = self.control.motor_lag_s;
         if tau > 0.0 && dt.is_finite() && dt > 0.0 {
-            let decay = (-dt / tau).exp();
-            let mean_weight = tau / dt * (1.0 - decay);
+            if self.lag_step[..2] != [tau, dt] {
+                let decay = (-dt / tau).exp();
+                self.lag_step = [tau, dt, decay, tau / dt * (1.0 - decay)];
+            }
+            let [_, _, decay, mean_weight] = self.lag_step;
             let start = self.delivered;
             let mean = Input::new(
                 applied[0] + (start[0] - applied[0]) * mean_weight,
