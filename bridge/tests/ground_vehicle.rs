@@ -248,6 +248,14 @@ async fn ground_signs_from_its_stored_timestamp() {
         signing_store: Some(store.clone()),
         ..cfg(&v)
     };
+    // The same ground port again: wait until the first session has let it go (its
+    // socket is closed by a task that may still be finishing).
+    for _ in 0..200 {
+        if std::net::UdpSocket::bind(("127.0.0.1", v.port)).is_ok() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     ground::arm(&stored).await.unwrap();
     v.stop().await;
     // Stored at exit, past what it started from.
