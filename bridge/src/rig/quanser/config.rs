@@ -181,7 +181,7 @@ impl QuanserConfig {
         words
     }
 
-    /// The largest encoder step `[pitch, yaw]` one period of `period_s` allows, counts.
+    /// The largest encoder step `[pitch, yaw]` the rig can make in `period_s`, counts.
     pub fn max_step_counts(&self, period_s: f64) -> [i32; 2] {
         [self.pitch_cpr, self.yaw_cpr].map(|cpr| {
             let per_rad = f64::from(cpr) / core::f64::consts::TAU;

@@ -393,6 +393,13 @@ fn install_panic_hook() {
     });
 }
 
+/// When a transaction began and when its answer was in, host clock (ns).
+#[derive(Clone, Copy)]
+struct Span {
+    started: i64,
+    ended: i64,
+}
+
 fn now_ns() -> i64 {
     let t = clock_gettime(ClockId::CLOCK_MONOTONIC).unwrap_or(TimeSpec::new(0, 0));
     t.tv_sec() * 1_000_000_000 + t.tv_nsec()
@@ -430,7 +437,6 @@ struct Driver {
     tx: mpsc::Sender<Result<Received, LinkError>>,
     stats: LinkStats,
     period_ns: i64,
-    max_step: [i32; 2],
     /// Reset done: the encoders count from where the rig rested.
     reset_done: bool,
     streaming: bool,
@@ -438,6 +444,8 @@ struct Driver {
     /// Last raw 24-bit counts `[pitch, yaw]` and the unwrapped counts.
     raw: [i32; 2],
     unwrapped: [i64; 2],
+    /// When the transaction that read `raw` began (host clock, ns).
+    raw_at_ns: Option<i64>,
     active: [bool; 5],
     /// Amplifiers held off since a fault, until a disabled command newer than this
     /// generation arrives.
@@ -456,7 +464,6 @@ impl Driver {
     ) -> Driver {
         let period_ns = (1e9 / cfg.rate_hz).round() as i64;
         Driver {
-            max_step: cfg.quanser.max_step_counts(period_ns as f64 * 1e-9),
             bus,
             cfg,
             shared,
@@ -468,6 +475,7 @@ impl Driver {
             tick: 0,
             raw: [0; 2],
             unwrapped: [0; 2],
+            raw_at_ns: None,
             active: [false; 5],
             latched_at: None,
             red: false,
@@ -598,8 +606,15 @@ impl Driver {
                 self.next_mosi()
             };
             let mut answered = true;
+            let started = now_ns();
             match self.exchange(&mosi) {
-                Ok(miso) => self.on_answer(&miso, hello, reset, enabled),
+                Ok(miso) => {
+                    let span = Span {
+                        started,
+                        ended: now_ns(),
+                    };
+                    self.on_answer(&miso, span, hello, reset, enabled)
+                }
                 Err(BusError::Timeout(_)) => {
                     answered = false;
                     self.counters().no_answer.fetch_add(1, Ordering::Relaxed);
@@ -658,7 +673,7 @@ impl Driver {
         true
     }
 
-    fn on_answer(&mut self, bytes: &Frame, hello: bool, reset: bool, enabled: bool) {
+    fn on_answer(&mut self, bytes: &Frame, at: Span, hello: bool, reset: bool, enabled: bool) {
         let q = self.cfg.quanser;
         let miso = Miso::decode(bytes);
         if let Err(e) = miso.check_ids(q.base_id, q.core_id) {
@@ -695,6 +710,7 @@ impl Driver {
                 // transaction on, the encoders count from 0 where the rig rests.
                 self.raw = [0; 2];
                 self.unwrapped = [0; 2];
+                self.raw_at_ns = Some(at.started);
             }
             self.streaming = true;
             self.tick = 0;
@@ -713,25 +729,32 @@ impl Driver {
         if !self.streaming {
             return;
         }
-        // Counts: unwrapped across 24-bit wrap-around, steps checked.
+        // Counts: unwrapped across 24-bit wrap-around, steps checked against what the
+        // rig can turn in the time since the last counts were read. That time is the
+        // host's, late ticks and a stopped host included: the encoders keep counting
+        // while nobody asks. From the start of that transaction to the end of this one
+        // bounds the interval between the two latches, wherever in each they fell.
+        let since_ns = at.ended - self.raw_at_ns.unwrap_or(at.started);
+        let max_step = q.max_step_counts(since_ns.max(self.period_ns) as f64 * 1e-9);
+        self.raw_at_ns = Some(at.started);
         let mut jump = None;
         for (axis, now) in [miso.pitch, miso.yaw].into_iter().enumerate() {
             let step = i24::delta(self.raw[axis], now);
             self.raw[axis] = now;
             self.unwrapped[axis] += i64::from(step);
-            if step.abs() > self.max_step[axis] {
-                jump = Some((axis, step));
+            if step.abs() > max_step[axis] {
+                jump = Some((axis, step, max_step[axis]));
             }
         }
         match jump {
-            Some((axis, step)) => {
+            Some((axis, step, max)) => {
                 self.counters()
                     .encoder_jumps
                     .fetch_add(1, Ordering::Relaxed);
                 let name = ["pitch", "yaw"][axis];
                 let why = format!(
-                    "{name} encoder stepped {step} counts in one period (at most {} possible)",
-                    self.max_step[axis]
+                    "{name} encoder stepped {step} counts in {:.1} ms (at most {max} possible)",
+                    since_ns as f64 * 1e-6
                 );
                 self.raise(Kind::Encoder, FaultCode::ENCODER, axis as u32, &why);
             }
@@ -821,6 +844,7 @@ mod tests {
     use super::*;
     use crate::rig::proto::{Hello, VoltageCommand};
     use crate::rig::quanser::motor_volts;
+    use std::time::Instant;
 
     /// Every MOSI the fake panel saw.
     type Log = Arc<Mutex<Vec<Mosi>>>;
@@ -1059,5 +1083,84 @@ mod tests {
         assert!(port.counters().wrong_ids >= 1);
         drop(port);
         assert!(lock(&log).iter().all(Mosi::amplifiers_off));
+    }
+
+    /// A rig whose yaw turns at a steady speed on the real clock, counts latched when
+    /// a transaction arrives; one transaction, after `stall_after` of them, is held for
+    /// `stall` first (a host the VM stopped). The reset zeroes the count.
+    struct TurningBus {
+        counts_per_s: f64,
+        zero: Instant,
+        seen: u32,
+        stall_after: u32,
+        stall: Duration,
+    }
+
+    impl SpiBus for TurningBus {
+        fn transfer(
+            &mut self,
+            mosi: &Frame,
+            miso: &mut Frame,
+            _: Duration,
+        ) -> super::super::BusResult {
+            self.seen += 1;
+            if self.seen == self.stall_after {
+                std::thread::sleep(self.stall);
+            }
+            if Mosi::decode(mosi) == Mosi::reset() {
+                self.zero = Instant::now();
+            }
+            let yaw = (self.zero.elapsed().as_secs_f64() * self.counts_per_s) as i32;
+            *miso = Miso { yaw, ..panel() }.encode();
+            Ok(())
+        }
+    }
+
+    #[tokio::test]
+    async fn a_stopped_host_is_not_an_encoder_jump() {
+        let cfg = cfg();
+        let q = cfg.quanser;
+        let period_s = 1.0 / cfg.rate_hz;
+        // 10 rad/s: a fifth of the 50 rad/s bound, and a 200 ms stop turns it five
+        // times further than one period allows.
+        let counts_per_s = 10.0 * f64::from(q.yaw_cpr) / std::f64::consts::TAU;
+        let stall = Duration::from_millis(200);
+        assert!(
+            counts_per_s * stall.as_secs_f64() > 2.0 * f64::from(q.max_step_counts(period_s)[1])
+        );
+        let bus = TurningBus {
+            counts_per_s,
+            zero: Instant::now(),
+            seen: 0,
+            stall_after: 40,
+            stall,
+        };
+        let mut port = QuanserPort::start(Box::new(bus), cfg).unwrap();
+        port.send(&Message::Hello(Hello::default())).unwrap();
+        let mut biggest = 0;
+        let mut last = None;
+        let mut samples = 0;
+        while samples < 60 {
+            match next(&mut port).await {
+                Message::Sample(s) => {
+                    if let Some(l) = last {
+                        biggest = biggest.max(s.yaw_counts - l);
+                    }
+                    last = Some(s.yaw_counts);
+                    samples += 1;
+                    assert!(
+                        !s.status.contains(Status::FAULT),
+                        "sample {samples} faulted"
+                    );
+                }
+                Message::Fault(f) => panic!("fault {f:?} on a rig within its speed"),
+                _ => {}
+            }
+        }
+        assert!(
+            biggest > q.max_step_counts(period_s)[1],
+            "the stop made a step of {biggest}"
+        );
+        assert_eq!(port.counters().encoder_jumps, 0);
     }
 }
