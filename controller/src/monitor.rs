@@ -78,31 +78,18 @@ pub enum IdState {
 }
 
 impl IdState {
+    /// The name in the CSV, the JSON and the status lines (MAVLink's table).
     pub fn name(self) -> &'static str {
-        match self {
-            IdState::Learning => "learning",
-            IdState::Identified => "identified",
-            IdState::Lost => "lost",
-        }
-    }
-}
-
-impl IdState {
-    /// The number ground stations chart for the verdict (NAV_CONTROLLER_OUTPUT
-    /// `wp_dist`, see docs/mavlink.md): 0 learning, 1 identified, 2 lost.
-    pub fn code(self) -> u8 {
-        match self {
-            IdState::Learning => 0,
-            IdState::Identified => 1,
-            IdState::Lost => 2,
-        }
+        self.identification().name()
     }
 
-    /// The verdict as the MAVLink side carries it.
+    /// The verdict as the MAVLink side carries it (its number and name).
     pub fn identification(self) -> aero_bridge::mav::Identification {
-        aero_bridge::mav::Identification {
-            code: self.code(),
-            name: self.name(),
+        use aero_bridge::mav::Identification;
+        match self {
+            IdState::Learning => Identification::Learning,
+            IdState::Identified => Identification::Identified,
+            IdState::Lost => Identification::Lost,
         }
     }
 }
@@ -333,6 +320,18 @@ mod tests {
             m.observe(r, r);
             m.step(dt, u(t), g(t), 2);
         }
+    }
+
+    #[test]
+    fn the_serde_names_are_the_wire_names() {
+        for state in [IdState::Learning, IdState::Identified, IdState::Lost] {
+            let json = serde_json::to_string(&state).unwrap();
+            assert_eq!(json, format!("\"{}\"", state.name()));
+            let code = u16::from(state.identification().code());
+            let back = aero_bridge::mav::Identification::from_code(code);
+            assert_eq!(back, Some(state.identification()));
+        }
+        assert_eq!(aero_bridge::mav::Identification::from_code(3), None);
     }
 
     fn sine(t: f64) -> [f64; 2] {

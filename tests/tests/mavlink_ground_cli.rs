@@ -134,6 +134,11 @@ fn params_get_set_arm_disarm_and_refusals() {
     assert_eq!(w["armed"], true, "{w}");
     assert!(w["heartbeats"].as_u64().unwrap() >= 1, "{w}");
     assert!(w["named"]["KPP_HAT"].as_f64().is_some(), "{w}");
+    // The verdict from NAV_CONTROLLER_OUTPUT, named by the one table.
+    assert!(
+        ["learning", "identified", "lost"].contains(&w["id_state"].as_str().unwrap_or("")),
+        "{w}"
+    );
 
     let s = d.stop();
     assert_eq!(s["state"], "ARMED", "{s}");

@@ -5,6 +5,8 @@ use std::time::Duration;
 
 use mavlink::dialects::common::*;
 
+use crate::mav::Identification;
+
 /// The latest of everything the vehicle streams.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct VehicleView {
@@ -21,6 +23,8 @@ pub struct VehicleView {
     /// From SYS_STATUS: rig-link drop rate (%) and error count.
     pub drop_rate_pct: f32,
     pub link_errors: u16,
+    /// The identification verdict, from NAV_CONTROLLER_OUTPUT `wp_dist`.
+    pub identification: Option<Identification>,
     pub last_text: Option<String>,
     pub heartbeats: u64,
 }
@@ -46,6 +50,9 @@ impl VehicleView {
                 let end = b.iter().position(|&c| c == 0).unwrap_or(10);
                 self.named
                     .insert(String::from_utf8_lossy(&b[..end]).into_owned(), n.value);
+            }
+            MavMessage::NAV_CONTROLLER_OUTPUT(n) => {
+                self.identification = Identification::from_code(n.wp_dist);
             }
             MavMessage::SYS_STATUS(s) => {
                 self.drop_rate_pct = f32::from(s.drop_rate_comm) / 100.0;
@@ -78,9 +85,10 @@ impl VehicleView {
         } else {
             String::new()
         };
+        let id = self.identification.map_or("-", Identification::name);
         format!(
             "{:<8} theta {:+7.2}° (ref {:+7.2}°) psi {:+7.2}° (ref {:+7.2}°) \
-             kpp {:.4} kyy {:.4} Vp {:+5.2} Vy {:+5.2} trP {:.2e} link drop {:.2}% err {}{}",
+             kpp {:.4} kyy {:.4} id {id:<10} Vp {:+5.2} Vy {:+5.2} trP {:.2e} link drop {:.2}% err {}{}",
             self.state(),
             deg(self.pitch),
             deg(n("THETA_REF")),
@@ -95,5 +103,35 @@ impl VehicleView {
             self.link_errors,
             lost
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_line_names_the_verdict_from_nav_controller_output() {
+        let mut v = VehicleView::default();
+        assert!(v.line(Duration::ZERO).contains("id -"));
+        for (code, name) in [(1, "identified"), (2, "lost"), (0, "learning")] {
+            v.apply(&MavMessage::NAV_CONTROLLER_OUTPUT(
+                NAV_CONTROLLER_OUTPUT_DATA {
+                    wp_dist: code,
+                    ..Default::default()
+                },
+            ));
+            assert!(
+                v.line(Duration::ZERO).contains(&format!("id {name}")),
+                "{code}"
+            );
+        }
+        v.apply(&MavMessage::NAV_CONTROLLER_OUTPUT(
+            NAV_CONTROLLER_OUTPUT_DATA {
+                wp_dist: 9,
+                ..Default::default()
+            },
+        ));
+        assert_eq!(v.identification, None);
     }
 }

@@ -132,10 +132,7 @@ mod tests {
         t.link.crc_errors = 3;
         t.link.framing_errors = 2;
         t.link.drops = 1;
-        t.identification = Some(crate::mav::Identification {
-            code: 2,
-            name: "lost",
-        });
+        t.identification = Some(crate::mav::Identification::Lost);
         t
     }
 

@@ -308,7 +308,7 @@ pub(crate) fn tracking(t: &Telemetry) -> MavMessage {
         nav_bearing: centivolts(t.vp),
         target_bearing: centivolts(t.vy),
         // The verdict's code; 0 (learning) when the daemon reports none.
-        wp_dist: t.identification.map_or(0, |i| u16::from(i.code)),
+        wp_dist: t.identification.map_or(0, |i| u16::from(i.code())),
     })
 }
 

@@ -79,14 +79,46 @@ pub struct Telemetry {
     pub identification: Option<Identification>,
 }
 
-/// A verdict on the gain estimates, as the daemon names and numbers it (the
-/// names and codes are the daemon's; this side only carries them).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Identification {
+/// The identification monitor's verdict on the gain estimates (docs/tuning.md), as
+/// MAVLink carries it: its number in NAV_CONTROLLER_OUTPUT `wp_dist` and its name in
+/// the INFO text on a change. The one table of both, for the daemon and the ground.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Identification {
+    #[default]
+    Learning,
+    Identified,
+    Lost,
+}
+
+impl Identification {
+    const ALL: [Identification; 3] = [
+        Identification::Learning,
+        Identification::Identified,
+        Identification::Lost,
+    ];
+
     /// Charted in NAV_CONTROLLER_OUTPUT `wp_dist` (see `docs/mavlink.md`).
-    pub code: u8,
-    /// Shown in the STATUSTEXT on a change.
-    pub name: &'static str,
+    pub const fn code(self) -> u8 {
+        match self {
+            Identification::Learning => 0,
+            Identification::Identified => 1,
+            Identification::Lost => 2,
+        }
+    }
+
+    /// Shown in the STATUSTEXT on a change, the CSV and the status lines.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Identification::Learning => "learning",
+            Identification::Identified => "identified",
+            Identification::Lost => "lost",
+        }
+    }
+
+    /// The verdict a `wp_dist` carries, if it is one.
+    pub fn from_code(code: u16) -> Option<Identification> {
+        Self::ALL.into_iter().find(|i| u16::from(i.code()) == code)
+    }
 }
 
 /// MAVLink severities, most severe first.

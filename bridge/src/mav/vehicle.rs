@@ -277,7 +277,7 @@ impl Vehicle {
         if let Some(id) = t.identification
             && self.last_identification.replace(id) != Some(id)
         {
-            self.statustext(Severity::Info, &format!("Identification: {}", id.name));
+            self.statustext(Severity::Info, &format!("Identification: {}", id.name()));
         }
     }
 

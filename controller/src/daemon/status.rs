@@ -19,7 +19,7 @@ pub fn format_status(t: &Telemetry, realtime: &str) -> String {
     // to its longest form so the line holds still.
     let id = t
         .identification
-        .map_or(String::new(), |i| format!("id {}", i.name));
+        .map_or(String::new(), |i| format!("id {}", i.name()));
     let mut line = format!(
         "{state}{sep}{realtime} t {:7.1}s  θ {:+7.4} (ref {:+7.4})  ψ {:+7.4} (ref {:+7.4}) rad  k̂pp {:.5} k̂yy {:.5} {id:<13}  V {:+6.2} {:+6.2}  p99 {:.1} µs",
         t.t_s,

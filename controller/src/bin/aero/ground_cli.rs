@@ -258,6 +258,7 @@ async fn online(args: &GroundArgs, cfg: &GroundConfig) -> anyhow::Result<()> {
                     "yaw": v.yaw,
                     "named": v.named,
                     "heartbeats": v.heartbeats,
+                    "id_state": v.identification.map(|i| i.name()),
                     "last_text": v.last_text,
                 }));
             }
