@@ -88,7 +88,12 @@ fn spi_panel(dir: &Path) -> (Proc, String) {
 fn over_a_pty_each_axis_moves_its_own_way_both_signs() {
     for volts in ["2", "-2"] {
         // A fresh rig for each, at rest as the docs ask (not still swinging).
-        let device = Proc::spawn("aero-sim-device", &["--pty", "--seed", "3"]);
+        // A watchdog longer than this machine's stalls: a pulse it cut is not judged
+        // (the next test), and this one is about the verdicts.
+        let device = Proc::spawn(
+            "aero-sim-device",
+            &["--pty", "--seed", "3", "--watchdog-ms", "2000"],
+        );
         let pty = device.first_line(Duration::from_secs(20));
         let out = check(&format!("serial:{pty}"), &["--volts", volts]);
         drop(device.terminate(Duration::from_secs(20)));
@@ -106,6 +111,50 @@ fn over_a_pty_each_axis_moves_its_own_way_both_signs() {
             out.stdout
         );
     }
+}
+
+#[test]
+fn a_pulse_the_device_cut_is_not_judged() {
+    // A device that loses 98 % of the commands it is sent: 20 lost in a row trip
+    // its 20 ms watchdog many times a second.
+    let device = Proc::spawn(
+        "aero-sim-device",
+        &[
+            "--pty",
+            "--seed",
+            "3",
+            "--watchdog-ms",
+            "20",
+            "--drop-rx",
+            "0.98",
+        ],
+    );
+    let pty = device.first_line(Duration::from_secs(20));
+    let out = Proc::spawn(
+        "aero",
+        &[
+            "rig",
+            "check",
+            "--link",
+            &format!("serial:{pty}"),
+            "--duration",
+            "0.3",
+            "--pulse",
+            "--yes",
+            "--seconds",
+            "1",
+        ],
+    )
+    .wait(Duration::from_secs(60));
+    drop(device.terminate(Duration::from_secs(20)));
+    assert!(!out.success, "{}", out.stdout);
+    assert!(
+        out.stderr.contains("the device stopped the pulse")
+            && out.stderr.contains("watchdog tripped"),
+        "{}",
+        out.stderr
+    );
+    assert!(!out.stdout.contains("mapping:"), "{}", out.stdout);
 }
 
 #[test]

@@ -17,7 +17,9 @@ use std::time::{Duration, Instant};
 
 use aero_bridge::rig::link::spi::{self, Frame, SpiBus};
 use aero_bridge::rig::link::{Link, LinkUri};
-use aero_bridge::rig::proto::{DeviceInfo, Hello, Message, SensorSample, VoltageCommand};
+use aero_bridge::rig::proto::{
+    DeviceInfo, FaultCode, Hello, Message, SensorSample, VoltageCommand,
+};
 use aero_bridge::rig::quanser::{Leds, Miso, Mosi, QuanserConfig};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
@@ -308,6 +310,7 @@ impl Bench for Device {
             // The newest sample: a check slower than the device must not work through
             // a backlog (its readings would lag its commands by the queue).
             let mut newest = None;
+            let mut fault = None;
             loop {
                 let wait = if newest.is_some() {
                     Duration::ZERO
@@ -316,18 +319,37 @@ impl Bench for Device {
                 };
                 match tokio::time::timeout(wait, link.recv()).await {
                     Err(_) => match newest {
-                        Some(s) => break Ok(s),
+                        Some(s) => break Ok((s, fault)),
                         None => anyhow::bail!("the rig stopped sending samples"),
                     },
                     Ok(Ok(Message::Sample(s))) => newest = Some(s),
                     Ok(Ok(Message::Fault(f))) => {
-                        println!("fault: code 0x{:04x}, detail {}", f.code.0, f.detail)
+                        println!("fault: code 0x{:04x}, detail {}", f.code.0, f.detail);
+                        fault = Some(f);
                     }
                     Ok(Ok(_)) => {}
                     Ok(Err(e)) => break Err(e.into()),
                 }
             }
         })?;
+        let (s, fault) = s;
+        // A pulse the device cut short moves the beam by less, and by another shape,
+        // than the volts say: judging it could name a wrong mapping.
+        if let (Some(_), Some(f)) = (volts, fault) {
+            let why = if f.code == FaultCode::WATCHDOG {
+                format!(
+                    "its watchdog tripped (no command for {} ms): this check fell behind \
+                     the device",
+                    f.detail
+                )
+            } else {
+                format!("fault code 0x{:04x}, detail {}", f.code.0, f.detail)
+            };
+            anyhow::bail!(
+                "the device stopped the pulse ({why}), so it is not judged; amplifiers off. \
+                 Run the check again (on a busy machine, give the device a longer watchdog)"
+            );
+        }
         if let Some(prev) = self.last {
             self.time_s += f64::from(s.timestamp_us.wrapping_sub(prev.timestamp_us)) * 1e-6;
         }
