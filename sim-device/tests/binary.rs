@@ -266,9 +266,16 @@ async fn corruption_is_counted_and_survived(link: &[&str]) {
     assert_eq!(c.framing_errors + c.malformed, 0, "{c:?}");
     assert!(summary.get("corrupted_rx") > 10);
     assert_eq!(summary.get("errors"), summary.get("corrupted_rx"));
-    // Survived: samples kept coming and commands kept being taken.
+    // Survived: samples kept coming and commands kept being taken — all that were
+    // sent (one per sample) but the 5 % damaged. How many samples get through depends
+    // on the machine (a loaded one overflows a UDP socket: 1 033 of ~1 425 seen), so
+    // the commands are judged against the samples, not a fixed count.
     assert!(received > 1000, "{received}");
-    assert!(summary.get("commands") > 1000);
+    let commands = summary.get("commands");
+    assert!(
+        commands as f64 > 0.85 * f64::from(received),
+        "{commands} commands for {received} samples"
+    );
     // The device reports the damage it saw in its heartbeats.
     assert!(host.heartbeats.iter().any(|h| h.rx_errors > 0));
 }
