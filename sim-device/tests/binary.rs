@@ -270,7 +270,8 @@ async fn corruption_is_counted_and_survived(link: &[&str]) {
     // sent (one per sample) but the 5 % damaged. How many samples get through depends
     // on the machine (a loaded one overflows a UDP socket: 1 033 of ~1 425 seen), so
     // the commands are judged against the samples, not a fixed count.
-    assert!(received > 1000, "{received}");
+    // (A link that did not survive its first damaged frame would see about 20.)
+    assert!(received > 500, "{received}");
     let commands = summary.get("commands");
     assert!(
         commands as f64 > 0.85 * f64::from(received),
