@@ -267,9 +267,10 @@ async fn corruption_is_counted_and_survived(link: &[&str]) {
     assert!(summary.get("corrupted_rx") > 10);
     assert_eq!(summary.get("errors"), summary.get("corrupted_rx"));
     // Survived: samples kept coming and commands kept being taken — all that were
-    // sent (one per sample) but the 5 % damaged. How many samples get through depends
-    // on the machine (a loaded one overflows a UDP socket: 1 033 of ~1 425 seen), so
-    // the commands are judged against the samples, not a fixed count.
+    // sent (one per sample) but the 5 % damaged. How many samples come before the
+    // stall depends on the machine: the device's clock starts with its process and
+    // streams from the host's hello, which a loaded machine makes late (1 033 of
+    // ~1 425 seen), so the commands are judged against the samples, not a count.
     // (A link that did not survive its first damaged frame would see about 20.)
     assert!(received > 500, "{received}");
     let commands = summary.get("commands");
