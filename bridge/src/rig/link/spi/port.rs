@@ -607,14 +607,13 @@ impl Driver {
             };
             let mut answered = true;
             let started = now_ns();
-            match self.exchange(&mosi) {
-                Ok(miso) => {
-                    let span = Span {
-                        started,
-                        ended: now_ns(),
-                    };
-                    self.on_answer(&miso, span, hello, reset, enabled)
-                }
+            let result = self.exchange(&mosi);
+            let at = Span {
+                started,
+                ended: now_ns(),
+            };
+            match result {
+                Ok(miso) => self.on_answer(&miso, at, hello, reset, enabled),
                 Err(BusError::Timeout(_)) => {
                     answered = false;
                     self.counters().no_answer.fetch_add(1, Ordering::Relaxed);
@@ -631,8 +630,9 @@ impl Driver {
             }
             next += self.period_ns;
             self.tick += 1;
-            let end = now_ns();
-            // A transaction without an answer did not make its deadline either.
+            // Judged where the transaction ended; one without an answer did not make
+            // its deadline either.
+            let end = at.ended;
             if end > next || !answered {
                 let late = if end > next {
                     (end - next) / self.period_ns + 1
