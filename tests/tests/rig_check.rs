@@ -11,7 +11,8 @@ use std::time::Duration;
 
 use aero_tests::procs::{Exited, Proc, scratch};
 
-fn check(link: &str, extra: &[&str]) -> Exited {
+/// `aero rig check --pulse --yes` on `link`, with `extra` flags, started.
+fn start_check(link: &str, extra: &[&str]) -> Proc {
     let mut args = vec![
         "rig",
         "check",
@@ -23,7 +24,12 @@ fn check(link: &str, extra: &[&str]) -> Exited {
         "--yes",
     ];
     args.extend_from_slice(extra);
-    Proc::spawn("aero", &args).wait_ok(Duration::from_secs(60))
+    Proc::spawn("aero", &args)
+}
+
+/// [`start_check`], run to an exit that must be a success.
+fn check(link: &str, extra: &[&str]) -> Exited {
+    start_check(link, extra).wait_ok(Duration::from_secs(60))
 }
 
 /// The verdict line of the pulse on `axis` (`pitch`, `yaw`), or the `mapping:` line.
@@ -130,22 +136,8 @@ fn a_pulse_the_device_cut_is_not_judged() {
         ],
     );
     let pty = device.first_line(Duration::from_secs(20));
-    let out = Proc::spawn(
-        "aero",
-        &[
-            "rig",
-            "check",
-            "--link",
-            &format!("serial:{pty}"),
-            "--duration",
-            "0.3",
-            "--pulse",
-            "--yes",
-            "--seconds",
-            "1",
-        ],
-    )
-    .wait(Duration::from_secs(60));
+    let out =
+        start_check(&format!("serial:{pty}"), &["--seconds", "1"]).wait(Duration::from_secs(60));
     drop(device.terminate(Duration::from_secs(20)));
     assert!(!out.success, "{}", out.stdout);
     assert!(
