@@ -107,13 +107,16 @@ async fn flood_and_silent_daemon_cost_the_loop_nothing() {
         "busy/timeout answers for the silent daemon: {c:?}"
     );
     // The silent daemon's queue holds exactly its capacity: the flood reached it
-    // (more sets than that were sent) and it did not grow past it.
+    // (more sets than that were sent) and it did not grow past it. Counted before
+    // draining: the vehicle may still be reading the flood's last datagrams, and
+    // each slot a drain frees it fills again (19 drained once, in a CI run).
     let mut requests = daemon.requests;
-    let mut queued = 0;
-    while requests.try_recv().is_ok() {
-        queued += 1;
-    }
-    assert_eq!(queued, REQUEST_QUEUE, "request queue bounded and full");
+    assert_eq!(
+        requests.len(),
+        REQUEST_QUEUE,
+        "request queue bounded and full"
+    );
+    while requests.try_recv().is_ok() {}
     assert!(c.snapshots_superseded > 0, "{c:?}");
 
     // Still a working vehicle once the flood is over.
