@@ -15,7 +15,7 @@ out=${2:-soak-out}
 extra=("${@:3}")
 mkdir -p "$out"
 if [[ -z "${AERO:-}" ]]; then
-  cargo build --release -p aero-controller --bin aero
+  cargo build --release -p aero-cli --bin aero
   AERO=target/release/aero
 fi
 

@@ -8,7 +8,7 @@ runs=${1:-1000}
 duration=${2:-30}
 repeat=${3:-3}
 cd "$(dirname "$0")/.."
-cargo build --release -q -p aero-controller --bin aero
+cargo build --release -q -p aero-cli --bin aero
 aero=target/release/aero
 walls=()
 for _ in $(seq "$repeat"); do

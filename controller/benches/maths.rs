@@ -8,11 +8,11 @@
 
 use std::hint::black_box;
 
-use aero_controller::control::{ControlConfig, feedback_linearization};
-use aero_controller::ekf::{Ekf, EkfConfig, Identify};
-use aero_controller::model::{Input, Params, State};
-use aero_controller::reference::ReferencePair;
 use aero_controller::scenario::{self, Case};
+use aero_model::control::{ControlConfig, feedback_linearization};
+use aero_model::ekf::{Ekf, EkfConfig, Identify};
+use aero_model::model::{Input, Params, State};
+use aero_model::reference::ReferencePair;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::Vector2;
 

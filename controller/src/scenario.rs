@@ -10,13 +10,13 @@ use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
 use aero_sim_device::{DeviceModel, RigConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::control::ControlConfig;
-use crate::daemon::config::SafetyConfig;
-use crate::daemon::core::{Core, Handled, LoopRow};
-use crate::ekf::{EkfConfig, Identify};
-use crate::model::Params;
-use crate::monitor::IdState;
-use crate::reference::ReferencePair;
+use crate::pipeline::core::{Core, Handled, LoopRow};
+use crate::pipeline::safety::SafetyConfig;
+use aero_model::control::ControlConfig;
+use aero_model::ekf::{EkfConfig, Identify};
+use aero_model::model::Params;
+use aero_model::monitor::IdState;
+use aero_model::reference::ReferencePair;
 
 /// Everything a closed-loop run depends on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -36,6 +36,18 @@ pub struct ScenarioConfig {
     pub safety: SafetyConfig,
     /// The plant's initial `[θ, θ̇, ψ, ψ̇]`.
     pub initial_state: [f64; 4],
+}
+
+impl crate::pipeline::spec::LoopConfig for ScenarioConfig {
+    fn loop_spec(&self) -> crate::pipeline::spec::LoopSpec<'_> {
+        crate::pipeline::spec::LoopSpec {
+            model: &self.model,
+            control: &self.controller,
+            ekf: &self.ekf,
+            reference: &self.reference,
+            safety: &self.safety,
+        }
+    }
 }
 
 impl Default for ScenarioConfig {
@@ -131,20 +143,12 @@ const MOVED: &[(&str, &str)] = &[
     ("seed", "seed moved to rig.device.seed"),
 ];
 
-/// An error naming where a key of an older version moved, if `doc` has one.
-fn moved_keys(doc: &toml::Table, moved: &[(&str, &str)]) -> Result<(), String> {
-    match moved.iter().find(|(key, _)| doc.contains_key(*key)) {
-        Some((_, why)) => Err(why.to_string()),
-        None => Ok(()),
-    }
-}
-
 impl ScenarioConfig {
     /// Applies the TOML document `text` on top of `self`: keys it names replace
     /// this config's, tables merge key by key (a reference table that names a
     /// `shape` replaces the old shape whole). Unknown keys are errors naming them.
     pub fn overlay_toml(&self, text: &str) -> Result<ScenarioConfig, ConfigError> {
-        let cfg = overlay(self, text, MOVED, ConfigError::Range)?;
+        let cfg = crate::overlay::overlay(self, text, MOVED, ConfigError::Range)?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -179,39 +183,6 @@ impl ScenarioConfig {
     /// `duration_s`, as `aero run --duration` does.
     pub fn samples(&self) -> usize {
         (self.duration_s * self.rig.device.rate_hz).round() as usize
-    }
-}
-
-/// `text` (a TOML document) merged over `base` by [`merge_tables`], as a config
-/// again; a key of an older version (`moved`) is an error made by `moved_error`.
-/// Validating the result is the caller's.
-pub(crate) fn overlay<T, E>(
-    base: &T,
-    text: &str,
-    moved: &[(&str, &str)],
-    moved_error: fn(String) -> E,
-) -> Result<T, E>
-where
-    T: Serialize + serde::de::DeserializeOwned,
-    E: From<toml::de::Error>,
-{
-    let overlay: toml::Table = toml::from_str(text)?;
-    moved_keys(&overlay, moved).map_err(moved_error)?;
-    let mut merged = toml::Table::try_from(base).expect("a config always serialises");
-    merge_tables(&mut merged, overlay);
-    Ok(toml::Value::Table(merged).try_into()?)
-}
-
-fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
-    for (key, value) in overlay {
-        match (base.get_mut(&key), value) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) if !o.contains_key("shape") => {
-                merge_tables(b, o)
-            }
-            (_, v) => {
-                base.insert(key, v);
-            }
-        }
     }
 }
 
@@ -460,12 +431,12 @@ pub fn run(
     let mut inbox = Vec::with_capacity(8);
     dev.exchange(Message::Hello(Hello::default()), &mut inbox);
     // Armed from the first sample, exactly when `aero run --arm` arms.
-    core.arm_when_streaming();
+    core.arm_when_streaming("aero sim");
+    core.stop_after(Some(cfg.duration_s));
     let mut rows = 0usize;
     let mut silent = 0;
     loop {
         let mut answer: Option<(VoltageCommand, bool)> = None;
-        let mut done = false;
         for msg in inbox.drain(..) {
             match core.on_message(&msg) {
                 Handled::Sample(out) => {
@@ -478,7 +449,6 @@ pub fn run(
                         progress(rows as f64 / n.max(1) as f64);
                     }
                     rows += 1;
-                    done = core.ran_for(cfg.duration_s);
                 }
                 Handled::Resend(c) => answer = Some((c, false)),
                 Handled::Skipped(_)
@@ -503,11 +473,9 @@ pub fn run(
         if !fresh {
             continue;
         }
-        core.after_send();
-        if done {
+        if core.on_sent(true).done {
             break;
         }
-        let _ = core.auto_arm(true, "aero sim");
     }
     progress(1.0);
 
@@ -569,7 +537,7 @@ pub fn write_csv(rows: &[Row], out: impl Write) -> csv::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reference::Reference;
+    use aero_model::reference::Reference;
 
     #[test]
     fn presets_differ_only_where_the_paper_says() {

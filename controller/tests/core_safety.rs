@@ -10,9 +10,9 @@
 
 use aero_bridge::rig::proto::{DeviceInfo, PROTOCOL_VERSION, SensorSample, Status, VoltageCommand};
 use aero_controller::daemon::config::DaemonConfig;
-use aero_controller::daemon::core::Core;
 use aero_controller::daemon::params;
-use aero_controller::daemon::safety::SafetyState;
+use aero_controller::pipeline::core::Core;
+use aero_controller::pipeline::safety::SafetyState;
 use proptest::prelude::*;
 
 #[derive(Clone, Debug)]

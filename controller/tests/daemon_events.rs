@@ -35,7 +35,7 @@ fn start(arm: bool) -> Daemon {
     let opts = RunOptions {
         config: config(),
         params_file: None,
-        arm,
+        arm: arm.then_some("--arm"),
         duration_s: None,
         record: None,
         status_line: false,

@@ -1,7 +1,7 @@
 //! `ekf.identify = "all"` in closed loop: the cross gains too.
 
-use aero_controller::ekf::Identify;
 use aero_controller::scenario::{self, Case, Metrics};
+use aero_model::ekf::Identify;
 
 fn cross_off_plant(identify: Identify) -> Metrics {
     let mut cfg = Case::Identified.preset();

@@ -1,22 +1,18 @@
 //! The controller's design model and the simulated rig's physics are written
 //! apart; with the rig's extra effects off they must agree to round-off.
 
-use aero_controller::model::{Input, Params, State};
-use aero_sim_device::{Rig, RigParams};
+use aero_model::model::{Input, Params, State};
+use aero_sim_device::Rig;
 
 #[test]
 fn open_loop_trajectories_agree_to_1e_9() {
     // Exaggerated l_cm makes the centripetal and Coriolis terms matter.
     for l_cm in [0.00242, 0.05] {
-        let truth = RigParams {
-            l_cm,
-            ..RigParams::default()
-        };
         let model = Params {
             l_cm,
             ..Params::default()
         };
-        let mut rig = Rig::new(truth);
+        let mut rig = Rig::new(model);
         rig.state.q = [0.2, -0.5];
         rig.state.q_dot = [0.3, 1.5];
         let mut x = State::new(0.2, 0.3, -0.5, 1.5);
@@ -38,53 +34,25 @@ fn open_loop_trajectories_agree_to_1e_9() {
     }
 }
 
-/// One rule for physical sense on both sides: every field of the design model and of
-/// the simulated truth accepts and refuses the same values.
+/// One struct for the design model and the simulated truth, and one rule for physical
+/// sense; an error still names the table the value came from.
 #[test]
-fn model_and_truth_accept_the_same_values() {
-    type Field = (
-        &'static str,
-        fn(&mut Params) -> &mut f64,
-        fn(&mut RigParams) -> &mut f64,
-    );
-    let fields: [Field; 11] = [
-        ("i_p", |p| &mut p.i_p, |p| &mut p.i_p),
-        ("i_y", |p| &mut p.i_y, |p| &mut p.i_y),
-        ("l_cm", |p| &mut p.l_cm, |p| &mut p.l_cm),
-        ("m", |p| &mut p.m, |p| &mut p.m),
-        ("g", |p| &mut p.g, |p| &mut p.g),
-        ("k_pp", |p| &mut p.k_pp, |p| &mut p.k_pp),
-        ("k_yy", |p| &mut p.k_yy, |p| &mut p.k_yy),
-        ("k_yp", |p| &mut p.k_yp, |p| &mut p.k_yp),
-        ("k_py", |p| &mut p.k_py, |p| &mut p.k_py),
-        ("d_vp", |p| &mut p.d_vp, |p| &mut p.d_vp),
-        ("d_vy", |p| &mut p.d_vy, |p| &mut p.d_vy),
-    ];
-    let mut refused = 0;
-    for (name, model_field, truth_field) in fields {
-        for v in [
-            -1.0,
-            -1e-12,
-            0.0,
-            1e-12,
-            1.0,
-            1e300,
-            f64::NAN,
-            f64::INFINITY,
-        ] {
-            let mut model = Params::default();
-            *model_field(&mut model) = v;
-            let mut truth = RigParams::default();
-            *truth_field(&mut truth) = v;
-            let (m, t) = (model.validate().is_ok(), truth.validate().is_ok());
-            assert_eq!(m, t, "{name} = {v}: model accepts {m}, truth accepts {t}");
-            refused += usize::from(!m);
-        }
-    }
-    // NaN and ∞ for every field, negatives for seven, zero for the inertias.
-    assert_eq!(
-        refused,
-        11 * 2 + 7 * 2 + 2,
-        "the rule changed: update this count"
-    );
+fn errors_name_the_table() {
+    use aero_controller::scenario::ScenarioConfig;
+    let base = ScenarioConfig::default();
+    let err = base
+        .overlay_toml("[model]\ni_y = -1.0\n")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("model.i_y = -1 must be > 0"), "{err}");
+    let err = base
+        .overlay_toml("[rig.truth]\ni_y = -1.0\n")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("rig.truth.i_y = -1 must be > 0"), "{err}");
+    let err = base
+        .overlay_toml("[rig.truth]\nk_pp = nan\n")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("rig.truth.k_pp = NaN must be finite"), "{err}");
 }

@@ -1,8 +1,8 @@
 //! The identification monitor on the paper's Case 2, in closed loop.
 
-use aero_controller::monitor::IdState;
-use aero_controller::reference::{Reference, ReferencePair};
 use aero_controller::scenario::{self, Case, GAIN_SETTLE_TOLERANCE};
+use aero_model::monitor::IdState;
+use aero_model::reference::{Reference, ReferencePair};
 
 #[test]
 fn case2_says_identified_late_enough_and_soon_enough() {

@@ -1,9 +1,9 @@
 //! `controller.motor_lag_s`: a motor lag the loop knows is no longer folded into
 //! the gains, and the law that leads it tracks as if there were none.
 
-use aero_controller::monitor::IdState;
 use aero_controller::scenario::{self, Metrics};
 use aero_controller::sweep;
+use aero_model::monitor::IdState;
 
 /// The sweep's default base on a plant with direct gains off the model and a
 /// 25 ms motor lag; the loop assumes `model_lag_s`.

@@ -7,8 +7,8 @@
 //! who re-arms whenever the daemon is not armed.
 
 use aero_bridge::rig::proto::{Hello, Message};
-use aero_controller::daemon::core::{Core, Handled};
-use aero_controller::daemon::safety::SafetyState;
+use aero_controller::pipeline::core::{Core, Handled};
+use aero_controller::pipeline::safety::SafetyState;
 use aero_controller::scenario::ScenarioConfig;
 use aero_sim_device::device_model::DeviceModel;
 

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::effects::Effects;
 use crate::faults::FaultConfig;
-use crate::physics::RigParams;
+use crate::physics::Params;
 
 /// Highest sample rate accepted (Hz). The device's timer has 1 ms resolution; above
 /// 1 kHz it keeps its rate on average, in bursts.
@@ -24,7 +24,7 @@ pub const MAX_WATCHDOG_MS: u64 = 60_000;
 #[serde(default, deny_unknown_fields)]
 pub struct RigConfig {
     /// The true physical parameters.
-    pub truth: RigParams,
+    pub truth: Params,
     /// What a real rig adds to the rigid body (all off by default).
     pub effects: Effects,
     /// What goes wrong on the wire (nothing by default).
@@ -66,16 +66,21 @@ impl Default for DeviceSettings {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("rig.{key} = {value} {reason}")]
 pub struct RigConfigError {
-    pub key: &'static str,
+    /// The key under `[rig]`, e.g. `truth.k_pp`.
+    pub key: String,
     /// The offending value as written.
     pub value: String,
     pub reason: String,
 }
 
 impl RigConfigError {
-    pub(crate) fn new(key: &'static str, value: impl ToString, reason: impl Into<String>) -> Self {
+    pub(crate) fn new(
+        key: impl Into<String>,
+        value: impl ToString,
+        reason: impl Into<String>,
+    ) -> Self {
         RigConfigError {
-            key,
+            key: key.into(),
             value: value.to_string(),
             reason: reason.into(),
         }
@@ -104,7 +109,9 @@ pub(crate) fn check_range(
 impl RigConfig {
     /// Checks every setting; the device refuses to start on a bad one.
     pub fn validate(&self) -> Result<(), RigConfigError> {
-        self.truth.validate()?;
+        self.truth
+            .validate()
+            .map_err(|e| RigConfigError::new(format!("truth.{}", e.name), e.value, e.why))?;
         self.effects.validate()?;
         self.faults.validate()?;
         let d = &self.device;
@@ -156,48 +163,6 @@ pub enum RigDocumentError {
     Range(#[from] RigConfigError),
 }
 
-impl RigParams {
-    /// Physical sense: finite everywhere, positive inertias, no negative mass, arm,
-    /// gravity or damping (the design model's rule too, `model::Params::validate`).
-    pub fn validate(&self) -> Result<(), RigConfigError> {
-        let p = self;
-        for (key, v) in [
-            ("truth.i_p", p.i_p),
-            ("truth.i_y", p.i_y),
-            ("truth.l_cm", p.l_cm),
-            ("truth.m", p.m),
-            ("truth.g", p.g),
-            ("truth.k_pp", p.k_pp),
-            ("truth.k_yy", p.k_yy),
-            ("truth.k_yp", p.k_yp),
-            ("truth.k_py", p.k_py),
-            ("truth.d_vp", p.d_vp),
-            ("truth.d_vy", p.d_vy),
-        ] {
-            if !v.is_finite() {
-                return Err(RigConfigError::new(key, v, "is not a number"));
-            }
-        }
-        for (key, v) in [("truth.i_p", p.i_p), ("truth.i_y", p.i_y)] {
-            if v <= 0.0 {
-                return Err(RigConfigError::new(key, v, "must be positive"));
-            }
-        }
-        for (key, v) in [
-            ("truth.m", p.m),
-            ("truth.l_cm", p.l_cm),
-            ("truth.g", p.g),
-            ("truth.d_vp", p.d_vp),
-            ("truth.d_vy", p.d_vy),
-        ] {
-            if v < 0.0 {
-                return Err(RigConfigError::new(key, v, "must not be negative"));
-            }
-        }
-        Ok(())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -211,7 +176,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(cfg.truth.k_pp, 0.02);
-        assert_eq!(cfg.truth.k_yy, RigParams::default().k_yy);
+        assert_eq!(cfg.truth.k_yy, Params::default().k_yy);
         assert_eq!(cfg.effects.motor_lag_s, 0.019);
         assert!(cfg.device.lockstep);
         assert_eq!(cfg.device.seed, 4);

@@ -8,7 +8,7 @@ use std::f64::consts::PI;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{RigConfigError, check_range};
-use crate::physics::{Rig, RigParams};
+use crate::physics::{self, Params, Rig};
 
 /// Motor time constant from the AERO 2 manual's motor data: `J·Rm/(kt·km)` with
 /// J = 4e-6 kg m², Rm = 8.4 Ω, kt = km = 0.042 (≈ 19 ms).
@@ -144,7 +144,7 @@ pub struct Plant {
 
 impl Plant {
     /// A plant at rest, motors off.
-    pub fn new(params: RigParams, effects: Effects) -> Self {
+    pub fn new(params: Params, effects: Effects) -> Self {
         Plant {
             rig: Rig::new(params),
             effects,
@@ -186,7 +186,7 @@ impl Plant {
                 held
             };
             let params = self.rig.params;
-            self.rig.state = params.integrate_with(&self.rig.state, applied, dt, |s| {
+            self.rig.state = physics::integrate_with(&params, &self.rig.state, applied, dt, |s| {
                 std::array::from_fn(|i| {
                     -friction * (s.q_dot[i] / FRICTION_SMOOTHING_RAD_S).clamp(-1.0, 1.0)
                 })
@@ -217,7 +217,7 @@ mod tests {
     use super::*;
 
     fn run(effects: Effects, v: [f64; 2], steps: usize) -> Plant {
-        let mut p = Plant::new(RigParams::default(), effects);
+        let mut p = Plant::new(Params::default(), effects);
         p.set_voltage(v);
         for _ in 0..steps {
             p.step(1e-3);
@@ -227,7 +227,7 @@ mod tests {
 
     #[test]
     fn no_effects_is_exactly_the_rig() {
-        let mut rig = Rig::new(RigParams::default());
+        let mut rig = Rig::new(Params::default());
         rig.set_voltage([3.0, -2.0]);
         for _ in 0..500 {
             rig.step(1e-3);
@@ -291,7 +291,7 @@ mod tests {
             restitution: 0.5,
             ..Effects::default()
         };
-        let mut p = Plant::new(RigParams::default(), effects);
+        let mut p = Plant::new(Params::default(), effects);
         p.rig.state.q = [1.046, 0.0];
         p.rig.state.q_dot = [2.0, 0.0];
         p.step(1e-3);

@@ -25,4 +25,4 @@ pub use device::{DeviceError, serve};
 pub use device_model::{DeviceModel, DeviceSummary};
 pub use effects::{Effects, Plant};
 pub use faults::FaultConfig;
-pub use physics::{MAX_VOLTAGE, Rig, RigParams, RigState};
+pub use physics::{MAX_VOLTAGE, Params, Rig, RigState};

@@ -261,7 +261,7 @@ impl Cli {
         set(&mut d.watchdog_ms, self.watchdog_ms);
         set(&mut d.seed, self.seed);
         set(&mut d.device_id, self.device_id);
-        cfg.validate().map_err(|e| match flag_of(e.key) {
+        cfg.validate().map_err(|e| match flag_of(&e.key) {
             Some(flag) => anyhow::anyhow!("{e} (--{flag})"),
             None => e.into(),
         })?;

@@ -3,59 +3,14 @@
 //! Written from the Lagrangian of the paper's eqs. 5–6 in mass-matrix form,
 //! `M(θ) q̈ = τ(V) − c(q, q̇) − G(θ) − D q̇` with `q = [θ, ψ]`, and deliberately
 //! apart from the controller's `model` (different code, same physics), so that
-//! each checks the other. Plain arrays: this crate does not share the
-//! controller's linear-algebra types.
+//! each checks the other. The parameters are the one [`Params`] struct of
+//! `aero-model` (the simulated truth, `[rig.truth]`); the physics is written here,
+//! on plain arrays, not with the design model's linear-algebra types.
 
-use serde::{Deserialize, Serialize};
+pub use aero_model::Params;
 
 /// The amplifier's output limit (V).
 pub const MAX_VOLTAGE: f64 = 24.0;
-
-/// The rig's true physical parameters. Defaults are the paper's Table 1.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct RigParams {
-    /// Pitch inertia `I_p` (kg m²).
-    pub i_p: f64,
-    /// Yaw inertia `I_y` (kg m²).
-    pub i_y: f64,
-    /// Pivot to centre of mass (m).
-    pub l_cm: f64,
-    /// Body mass (kg).
-    pub m: f64,
-    /// Gravity (m/s²).
-    pub g: f64,
-    /// Actuator torque per volt: pitch from pitch voltage (N m/V).
-    pub k_pp: f64,
-    /// Yaw from yaw voltage (N m/V).
-    pub k_yy: f64,
-    /// Yaw from pitch voltage (N m/V).
-    pub k_yp: f64,
-    /// Pitch from yaw voltage (N m/V).
-    pub k_py: f64,
-    /// Pitch viscous friction (N m s/rad).
-    pub d_vp: f64,
-    /// Yaw viscous friction (N m s/rad).
-    pub d_vy: f64,
-}
-
-impl Default for RigParams {
-    fn default() -> Self {
-        Self {
-            i_p: 0.0219,
-            i_y: 0.0219,
-            l_cm: 0.00242,
-            m: 1.15,
-            g: 9.81,
-            k_pp: 0.01144,
-            k_yy: 0.01144,
-            k_yp: 0.00950,
-            k_py: 0.00980,
-            d_vp: 0.0072,
-            d_vy: 0.0085,
-        }
-    }
-}
 
 /// Generalised coordinates and velocities.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -83,93 +38,87 @@ struct Deriv {
     q_ddot: [f64; 2],
 }
 
-impl RigParams {
-    /// Torques from the two rotor voltages: the 2×2 actuator matrix.
-    fn torque(&self, v: [f64; 2]) -> [f64; 2] {
-        [
-            self.k_pp * v[0] + self.k_py * v[1],
-            self.k_yp * v[0] + self.k_yy * v[1],
-        ]
-    }
+/// Torques from the two rotor voltages: the 2×2 actuator matrix.
+fn torque(p: &Params, v: [f64; 2]) -> [f64; 2] {
+    [p.k_pp * v[0] + p.k_py * v[1], p.k_yp * v[0] + p.k_yy * v[1]]
+}
 
-    fn accelerations(&self, s: &RigState, tau: [f64; 2]) -> [f64; 2] {
-        let theta = s.q[0];
-        let [theta_dot, psi_dot] = s.q_dot;
-        let body = self.m * self.l_cm * self.l_cm;
-        let sin2 = (2.0 * theta).sin();
-        // Diagonal mass matrix of K = ½ I_p θ̇² + ½ I_y ψ̇² + ½ m l² (θ̇² + ψ̇² sin²θ).
-        let m_pitch = self.i_p + body;
-        let m_yaw = self.i_y + body * theta.sin().powi(2);
-        // Velocity-product terms: ∂K/∂θ in pitch, d/dt of the θ-dependent yaw inertia in yaw.
-        let c_pitch = -0.5 * body * sin2 * psi_dot * psi_dot;
-        let c_yaw = body * sin2 * theta_dot * psi_dot;
-        let gravity = self.m * self.g * self.l_cm * theta.sin();
-        [
-            (tau[0] - c_pitch - gravity - self.d_vp * theta_dot) / m_pitch,
-            (tau[1] - c_yaw - self.d_vy * psi_dot) / m_yaw,
-        ]
-    }
+fn accelerations(p: &Params, s: &RigState, tau: [f64; 2]) -> [f64; 2] {
+    let theta = s.q[0];
+    let [theta_dot, psi_dot] = s.q_dot;
+    let body = p.m * p.l_cm * p.l_cm;
+    let sin2 = (2.0 * theta).sin();
+    // Diagonal mass matrix of K = ½ I_p θ̇² + ½ I_y ψ̇² + ½ m l² (θ̇² + ψ̇² sin²θ).
+    let m_pitch = p.i_p + body;
+    let m_yaw = p.i_y + body * theta.sin().powi(2);
+    // Velocity-product terms: ∂K/∂θ in pitch, d/dt of the θ-dependent yaw inertia in yaw.
+    let c_pitch = -0.5 * body * sin2 * psi_dot * psi_dot;
+    let c_yaw = body * sin2 * theta_dot * psi_dot;
+    let gravity = p.m * p.g * p.l_cm * theta.sin();
+    [
+        (tau[0] - c_pitch - gravity - p.d_vp * theta_dot) / m_pitch,
+        (tau[1] - c_yaw - p.d_vy * psi_dot) / m_yaw,
+    ]
+}
 
-    fn deriv(&self, s: &RigState, tau: [f64; 2]) -> Deriv {
-        Deriv {
-            q_dot: s.q_dot,
-            q_ddot: self.accelerations(s, tau),
-        }
+fn deriv(p: &Params, s: &RigState, tau: [f64; 2]) -> Deriv {
+    Deriv {
+        q_dot: s.q_dot,
+        q_ddot: accelerations(p, s, tau),
     }
+}
 
-    /// Advances `s` by `dt` with the voltages held, by classical Runge–Kutta.
-    pub fn integrate(&self, s: &RigState, v: [f64; 2], dt: f64) -> RigState {
-        let tau = self.torque(v);
-        self.rk4(s, dt, |_| tau)
-    }
+/// Advances `s` by `dt` with the voltages held, by classical Runge–Kutta.
+pub fn integrate(p: &Params, s: &RigState, v: [f64; 2], dt: f64) -> RigState {
+    let tau = torque(p, v);
+    rk4(p, s, dt, |_| tau)
+}
 
-    /// As [`RigParams::integrate`], plus a state-dependent torque `extra(state)` (N m,
-    /// `[pitch, yaw]`) such as Coulomb friction, evaluated at every Runge–Kutta stage.
-    pub fn integrate_with(
-        &self,
-        s: &RigState,
-        v: [f64; 2],
-        dt: f64,
-        extra: impl Fn(&RigState) -> [f64; 2],
-    ) -> RigState {
-        let tau = self.torque(v);
-        self.rk4(s, dt, |x| {
-            let e = extra(x);
-            [tau[0] + e[0], tau[1] + e[1]]
-        })
-    }
+/// As [`Params::integrate`], plus a state-dependent torque `extra(state)` (N m,
+/// `[pitch, yaw]`) such as Coulomb friction, evaluated at every Runge–Kutta stage.
+pub fn integrate_with(
+    p: &Params,
+    s: &RigState,
+    v: [f64; 2],
+    dt: f64,
+    extra: impl Fn(&RigState) -> [f64; 2],
+) -> RigState {
+    let tau = torque(p, v);
+    rk4(p, s, dt, |x| {
+        let e = extra(x);
+        [tau[0] + e[0], tau[1] + e[1]]
+    })
+}
 
-    fn rk4(&self, s: &RigState, dt: f64, tau: impl Fn(&RigState) -> [f64; 2]) -> RigState {
-        let d1 = self.deriv(s, tau(s));
-        let s2 = s.axpy(0.5 * dt, &d1);
-        let d2 = self.deriv(&s2, tau(&s2));
-        let s3 = s.axpy(0.5 * dt, &d2);
-        let d3 = self.deriv(&s3, tau(&s3));
-        let s4 = s.axpy(dt, &d3);
-        let d4 = self.deriv(&s4, tau(&s4));
-        let w = dt / 6.0;
-        RigState {
-            q: std::array::from_fn(|i| {
-                s.q[i] + w * (d1.q_dot[i] + 2.0 * d2.q_dot[i] + 2.0 * d3.q_dot[i] + d4.q_dot[i])
-            }),
-            q_dot: std::array::from_fn(|i| {
-                s.q_dot[i]
-                    + w * (d1.q_ddot[i] + 2.0 * d2.q_ddot[i] + 2.0 * d3.q_ddot[i] + d4.q_ddot[i])
-            }),
-        }
+fn rk4(p: &Params, s: &RigState, dt: f64, tau: impl Fn(&RigState) -> [f64; 2]) -> RigState {
+    let d1 = deriv(p, s, tau(s));
+    let s2 = s.axpy(0.5 * dt, &d1);
+    let d2 = deriv(p, &s2, tau(&s2));
+    let s3 = s.axpy(0.5 * dt, &d2);
+    let d3 = deriv(p, &s3, tau(&s3));
+    let s4 = s.axpy(dt, &d3);
+    let d4 = deriv(p, &s4, tau(&s4));
+    let w = dt / 6.0;
+    RigState {
+        q: std::array::from_fn(|i| {
+            s.q[i] + w * (d1.q_dot[i] + 2.0 * d2.q_dot[i] + 2.0 * d3.q_dot[i] + d4.q_dot[i])
+        }),
+        q_dot: std::array::from_fn(|i| {
+            s.q_dot[i] + w * (d1.q_ddot[i] + 2.0 * d2.q_ddot[i] + 2.0 * d3.q_ddot[i] + d4.q_ddot[i])
+        }),
     }
 }
 
 /// The rig: its parameters, its state and the voltages currently held.
 #[derive(Clone, Debug)]
 pub struct Rig {
-    pub params: RigParams,
+    pub params: Params,
     pub state: RigState,
     voltage: [f64; 2],
 }
 
 impl Rig {
-    pub fn new(params: RigParams) -> Self {
+    pub fn new(params: Params) -> Self {
         Self {
             params,
             state: RigState::default(),
@@ -195,7 +144,7 @@ impl Rig {
 
     /// Advances the physics by `dt` (s).
     pub fn step(&mut self, dt: f64) {
-        self.state = self.params.integrate(&self.state, self.voltage, dt);
+        self.state = integrate(&self.params, &self.state, self.voltage, dt);
     }
 }
 
@@ -205,7 +154,7 @@ mod tests {
 
     #[test]
     fn hangs_still_at_rest() {
-        let mut rig = Rig::new(RigParams::default());
+        let mut rig = Rig::new(Params::default());
         for _ in 0..1000 {
             rig.step(1e-3);
         }
@@ -214,14 +163,14 @@ mod tests {
 
     #[test]
     fn voltage_is_clamped_and_sanitised() {
-        let mut rig = Rig::new(RigParams::default());
+        let mut rig = Rig::new(Params::default());
         rig.set_voltage([30.0, f64::NAN]);
         assert_eq!(rig.voltage(), [24.0, 0.0]);
     }
 
     #[test]
     fn pitch_swings_back_under_gravity_and_decays() {
-        let mut rig = Rig::new(RigParams::default());
+        let mut rig = Rig::new(Params::default());
         rig.state.q[0] = 0.3;
         let mut min = f64::MAX;
         for _ in 0..5000 {
@@ -234,11 +183,11 @@ mod tests {
 
     #[test]
     fn energy_is_conserved_without_damping_or_input() {
-        let p = RigParams {
+        let p = Params {
             d_vp: 0.0,
             d_vy: 0.0,
             l_cm: 0.05,
-            ..RigParams::default()
+            ..Params::default()
         };
         let energy = |s: &RigState| {
             let body = p.m * p.l_cm * p.l_cm;
@@ -252,7 +201,7 @@ mod tests {
         };
         let e0 = energy(&s);
         for _ in 0..10_000 {
-            s = p.integrate(&s, [0.0, 0.0], 1e-3);
+            s = integrate(&p, &s, [0.0, 0.0], 1e-3);
         }
         assert!(
             (energy(&s) - e0).abs() < 1e-9 * e0.abs().max(1.0),

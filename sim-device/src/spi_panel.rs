@@ -22,7 +22,7 @@ use rand::rngs::StdRng;
 use serde::Serialize;
 
 use crate::effects::{Effects, Plant};
-use crate::physics::RigParams;
+use crate::physics::Params;
 use crate::sensors::Sensors;
 
 /// The simulated panel's settings.
@@ -32,7 +32,7 @@ pub struct PanelConfig {
     /// same as the host's.
     pub quanser: QuanserConfig,
     /// The true rig.
-    pub truth: RigParams,
+    pub truth: Params,
     /// Motor lag, friction, stops, noise (quantization is always on, at the panel's
     /// resolution).
     pub effects: Effects,
@@ -60,7 +60,7 @@ impl Default for PanelConfig {
     fn default() -> Self {
         PanelConfig {
             quanser: QuanserConfig::default(),
-            truth: RigParams::default(),
+            truth: Params::default(),
             effects: Effects::default(),
             lockstep: false,
             rate_hz: 1000.0,

@@ -6,7 +6,7 @@ mod common;
 
 use aero_bridge::rig::proto::{FaultCode, SensorSample, Status};
 use aero_sim_device::sensors::{FINE_COUNTS_PER_REV, angle_to_counts};
-use aero_sim_device::{Rig, RigParams};
+use aero_sim_device::{Params, Rig};
 use common::{Device, Host};
 
 const UDP: &str = "udp:127.0.0.1:0";
@@ -82,7 +82,7 @@ async fn lockstep_voltage_step_matches_the_rig_in_process() {
         let mut s = host.sample_after(None).await;
         assert_eq!((s.seq, s.timestamp_us, s.pitch_counts), (0, 0, 0));
         let volts = [4.0, -3.0];
-        let mut rig = Rig::new(RigParams::default());
+        let mut rig = Rig::new(Params::default());
         for k in 1..=600u32 {
             host.command(s.seq, volts, true).await;
             s = host.sample_after(Some(s.seq)).await;

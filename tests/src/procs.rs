@@ -56,7 +56,13 @@ fn warn_if_stale(built: SystemTime) {
         .parent()
         .expect("tests/ has a parent")
         .to_path_buf();
-    for src in ["controller/src", "bridge/src", "sim-device/src"] {
+    for src in [
+        "controller/src",
+        "controller/model/src",
+        "controller/cli/src",
+        "bridge/src",
+        "sim-device/src",
+    ] {
         if let Some((path, t)) = newest(&workspace.join(src))
             && t > built
         {

@@ -50,7 +50,10 @@ fn compare(name: &str, actual: &[u8]) {
 }
 
 fn aero(args: &[&str]) -> Output {
-    let out = procs::command("aero").args(args).output().expect("aero runs");
+    let out = procs::command("aero")
+        .args(args)
+        .output()
+        .expect("aero runs");
     assert!(
         out.status.success(),
         "aero {args:?}: {}",

@@ -5,15 +5,16 @@ use aero_bridge::mav;
 use aero_bridge::rig::link::LinkUri;
 use aero_bridge::rig::link::spi::port::PortConfig;
 use aero_bridge::rig::quanser::QuanserConfig;
-use aero_sim_device::{RigConfig, RigParams};
+use aero_sim_device::RigConfig;
 use serde::{Deserialize, Serialize};
 
-use super::core::{LinkTiming, MAX_COMMAND_DELAY_SAMPLES};
-use crate::control::ControlConfig;
-use crate::ekf::EkfConfig;
-use crate::model::Params;
-use crate::reference::ReferencePair;
-use crate::scenario::overlay;
+use crate::overlay::overlay;
+use crate::pipeline::core::{LinkTiming, MAX_COMMAND_DELAY_SAMPLES};
+pub use crate::pipeline::safety::SafetyConfig;
+use aero_model::control::ControlConfig;
+use aero_model::ekf::EkfConfig;
+use aero_model::model::Params;
+use aero_model::reference::ReferencePair;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -31,11 +32,23 @@ pub struct DaemonConfig {
     pub mavlink: MavlinkConfig,
 }
 
+impl crate::pipeline::spec::LoopConfig for DaemonConfig {
+    fn loop_spec(&self) -> crate::pipeline::spec::LoopSpec<'_> {
+        crate::pipeline::spec::LoopSpec {
+            model: &self.model,
+            control: &self.controller,
+            ekf: &self.ekf,
+            reference: &self.reference,
+            safety: &self.safety,
+        }
+    }
+}
+
 impl Default for DaemonConfig {
     /// The built-in rig's true direct gains are 20 % above Table 1 (the design
     /// model's guess), so a new user sees the EKF identify them.
     fn default() -> Self {
-        let table1 = RigParams::default();
+        let table1 = Params::default();
         let mut rig = RigConfig::default();
         rig.truth.k_pp = table1.k_pp * 1.2;
         rig.truth.k_yy = table1.k_yy * 1.2;
@@ -100,7 +113,7 @@ impl LinkConfig {
 /// about 10 counts of the first Aero's pitch encoder: the EKF would identify the gains
 /// from quantization noise. These move pitch by ~50 counts and yaw by ~400.
 pub fn spi_default_reference() -> ReferencePair {
-    use crate::reference::Reference;
+    use aero_model::reference::Reference;
     let sine = |amplitude, frequency_hz| Reference::Sine {
         amplitude,
         frequency_hz,
@@ -154,33 +167,6 @@ impl Default for LinkConfig {
             quanser: QuanserConfig::default(),
             command_delay_samples: None,
             connect_timeout_s: 0.0,
-        }
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SafetyConfig {
-    /// |θ| beyond this → Failsafe (deg). The AERO's stops are at ±60°.
-    pub pitch_envelope_deg: f64,
-}
-
-impl SafetyConfig {
-    pub fn validate(&self) -> Result<(), DaemonConfigError> {
-        in_range(
-            "safety.pitch_envelope_deg",
-            self.pitch_envelope_deg,
-            1.0,
-            90.0,
-            " deg",
-        )
-    }
-}
-
-impl Default for SafetyConfig {
-    fn default() -> Self {
-        Self {
-            pitch_envelope_deg: 60.0,
         }
     }
 }
@@ -428,7 +414,7 @@ impl DaemonConfig {
         self.controller.validate().map_err(range)?;
         self.ekf.validate().map_err(range)?;
         self.reference.validate().map_err(range)?;
-        self.safety.validate()?;
+        self.safety.validate().map_err(range)?;
         self.rig.validate().map_err(|e| range(e.to_string()))?;
         self.mavlink.validate().map_err(range)?;
         Ok(())

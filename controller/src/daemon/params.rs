@@ -4,7 +4,7 @@
 use aero_bridge::mav::ParamDef;
 
 use super::config::DaemonConfig;
-use crate::reference::Reference;
+use aero_model::reference::Reference;
 
 /// Whether a parameter may change while the motors are driven.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -115,7 +115,7 @@ const SPECS: &[Spec] = &[
         "what the EKF identifies online: 0 none (gains frozen), 1 direct gains, 2 all four",
         |c| f64::from(c.ekf.identify.index()),
         |c, v| {
-            c.ekf.identify = crate::ekf::Identify::from_index(v as u8)
+            c.ekf.identify = aero_model::ekf::Identify::from_index(v as u8)
                 .filter(|_| v.fract() == 0.0)
                 .ok_or_else(|| format!("EKF_IDENT = {v}: 0 none, 1 direct, 2 all"))?;
             Ok(())
@@ -361,7 +361,7 @@ mod tests {
 
     #[test]
     fn ekf_ident_is_a_whole_number_of_the_set() {
-        use crate::ekf::Identify;
+        use aero_model::ekf::Identify;
         let base = DaemonConfig::default();
         assert!(apply(&base, "EKF_IDENT", 0.3, false).is_err());
         for (v, want) in [

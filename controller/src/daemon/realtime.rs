@@ -3,9 +3,7 @@
 //! allows it. The mechanism lives in [`aero_bridge::realtime`], shared with
 //! `aero-sim-device`; this adds the daemon's logging.
 
-pub use aero_bridge::realtime::{
-    DEFAULT_PRIORITY, RealtimeArgs, RealtimeConfig, RealtimeError, RealtimeReport,
-};
+pub use aero_bridge::realtime::{DEFAULT_PRIORITY, RealtimeConfig, RealtimeError, RealtimeReport};
 
 /// Makes the calling thread real-time as far as `cfg` asks and the OS allows, and
 /// logs the outcome once: a warning naming the fix when something did not take.

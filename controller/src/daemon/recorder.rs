@@ -7,7 +7,7 @@ use std::path::Path;
 use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 
-use super::core::LoopRow;
+use crate::pipeline::core::LoopRow;
 use crate::scenario::SignalColumns;
 
 /// Rows buffered between the loop and the writer: 4 s at 1 kHz.

@@ -13,23 +13,20 @@ use aero_bridge::mav::{
     VehicleState,
 };
 use aero_bridge::rig::link::spi::port::SpiReport;
-use aero_bridge::rig::link::{
-    Link, LinkCounters, LinkError, LinkUri, PacedPort, Received, SampleExtras,
-};
+use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, Received, SampleExtras};
 use aero_bridge::rig::proto::{DeviceInfo, Hello, Message};
-use aero_sim_device::DeviceModel;
 use anyhow::Context;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
 
 use super::config::DaemonConfig;
-use super::core::{Core, Handled, LoopRow, SampleOutput};
 use super::latency::{LatencyStats, Percentiles};
 use super::params;
 use super::recorder::{Record, Recorder};
-use super::safety::{SafetyState, Transition};
 use super::saver::{self, Saver};
 use super::supervisor::{Due, LinkSupervisor};
+use crate::pipeline::core::{Core, Handled, LoopRow, SampleOutput};
+use crate::pipeline::safety::{SafetyState, Transition};
 
 /// What `aero run` was asked to do.
 pub struct RunOptions {
@@ -37,8 +34,9 @@ pub struct RunOptions {
     /// Where accepted parameter changes (and `MAV_CMD_PREFLIGHT_STORAGE`) are
     /// saved: the config file, or the default parameter file; `None` with `--no-save`.
     pub params_file: Option<PathBuf>,
-    /// Arm once the link is up (always true for the built-in simulated rig).
-    pub arm: bool,
+    /// Arm once the link is up, giving this as the reason (`--arm`; the built-in
+    /// simulated rig always arms); `None` waits for the ground.
+    pub arm: Option<&'static str>,
     /// Stop after this much device time (s).
     pub duration_s: Option<f64>,
     pub record: Option<PathBuf>,
@@ -67,7 +65,7 @@ pub struct RunSummary {
     pub kpy_hat: f64,
     pub kyp_hat: f64,
     /// The identification monitor's last verdict, and when it said identified.
-    pub id_state: crate::monitor::IdState,
+    pub id_state: aero_model::monitor::IdState,
     pub identified_at_s: Option<f64>,
     pub transitions: u32,
     pub reconnects: u32,
@@ -206,26 +204,32 @@ pub enum RigSource {
     },
 }
 
-/// Runs the daemon until `shutdown`, the duration, or a fatal error.
+/// Runs the daemon until `shutdown`, the duration, or a fatal error, on the link
+/// `link.uri` names. The built-in simulated rig (`sim`) is not opened here: its
+/// port is the caller's to make ([`RigSource::Links`] with a
+/// [`PacedPort`](aero_bridge::rig::link::PacedPort) around the device model), so the
+/// daemon carries no simulated rig.
 pub async fn run(
     opts: RunOptions,
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<RunSummary> {
     opts.config.validate()?;
     let uri: LinkUri = opts.config.link.uri.parse().context("link.uri")?;
-    if !matches!(uri, LinkUri::Sim) {
-        return run_on(opts, RigSource::Uri(uri), shutdown).await;
-    }
-    // The built-in simulated rig: the device model in lockstep in the loop's own
-    // thread, paced to the wall clock (see `aero_bridge::rig::link::paced`).
-    let device = DeviceModel::in_process(opts.config.rig).context("the built-in rig ([rig])")?;
+    anyhow::ensure!(
+        !matches!(uri, LinkUri::Sim),
+        "link.uri = \"sim\": the built-in rig is handed over as a port (RigSource::Links)"
+    );
+    run_on(opts, RigSource::Uri(uri), shutdown).await
+}
+
+/// The one link a source of a single port hands over: lost, the run ends.
+pub fn single_link(link: Link) -> RigSource {
     let (tx, links) = mpsc::unbounded_channel();
-    let _ = tx.send(Link::from_port(PacedPort::new(device)));
-    let source = RigSource::Links {
+    let _ = tx.send(link);
+    RigSource::Links {
         links,
         fatal_on_loss: true,
-    };
-    run_on(opts, source, shutdown).await
+    }
 }
 
 /// Runs the daemon on links from `source` (see [`run`]).
@@ -364,7 +368,6 @@ struct Daemon {
     /// Writes accepted parameter changes off the loop; dropped (pending writes
     /// flushed) with the daemon.
     saver: Option<Saver>,
-    duration_s: Option<f64>,
     core: Core,
     source: RigSource,
     link: Option<Link>,
@@ -409,13 +412,13 @@ impl Daemon {
         };
         let mut core = Core::from_config(&cfg);
         core.set_link_timing(cfg.link.timing());
-        if opts.arm {
-            core.arm_when_streaming();
+        if let Some(source) = opts.arm {
+            core.arm_when_streaming(source);
         }
+        core.stop_after(opts.duration_s);
         Ok(Daemon {
             supervisor: LinkSupervisor::new(&cfg.link),
             saver,
-            duration_s: opts.duration_s,
             core,
             source,
             link: None,
@@ -502,7 +505,7 @@ impl Daemon {
         let computed = Instant::now();
         let sent = link.send(&Message::Command(out.command)).await;
         let done = Instant::now();
-        self.core.after_send();
+        let after = self.core.on_sent(true);
         self.compute.record(computed - now);
         self.turnaround.record(done - now);
         self.supervisor.on_sample(now);
@@ -511,10 +514,9 @@ impl Daemon {
             let t = self.core.on_link_lost(e.to_string());
             self.note(t);
         }
-        match self.core.auto_arm(true, "--arm") {
-            Some(Ok(t)) => self.note(t),
-            Some(Err(why)) => self.event(Event::Warn(why)),
-            None => {}
+        self.note(after.armed);
+        if let Some(why) = after.refused {
+            self.event(Event::Warn(why));
         }
         if let Some(r) = self.recorder.as_mut() {
             r.push(Record {
@@ -528,7 +530,7 @@ impl Daemon {
         if self.core.samples().is_multiple_of(SNAPSHOT_EVERY) {
             self.publish(&out.row);
         }
-        if self.duration_s.is_some_and(|d| self.core.ran_for(d)) {
+        if after.done {
             return Flow::Stop;
         }
         Flow::Go
@@ -803,7 +805,7 @@ fn publish(
         // The histogram walk is a few thousand adds, at most 200 times a second.
         loop_p99_us: compute.percentiles().p99_us as f32,
         loop_period_us: period_us as f32,
-        identification: Some(row.id_state.identification()),
+        identification: Some(super::telemetry::identification(row.id_state)),
         motor_current_raw: extras.motor_current_raw,
     };
     tx.send_replace(*snap);

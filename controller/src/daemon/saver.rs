@@ -319,7 +319,7 @@ pitch_envelope_deg = 50.0 # stops at 55
         std::fs::write(&path, USER_FILE).unwrap();
         let mut cfg = DaemonConfig::default().overlay_toml(USER_FILE).unwrap();
         cfg.controller.k2 = 12.5;
-        cfg.ekf.identify = crate::ekf::Identify::None;
+        cfg.ekf.identify = aero_model::ekf::Identify::None;
         let mut entries = params::save_entries(&cfg, Some(&["CTL_K2", "EKF_IDENT"]));
         entries.extend(params::save_entries(&cfg, Some(&["REF_P_AMP"])));
         write(&path, &entries).unwrap();

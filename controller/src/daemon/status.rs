@@ -59,16 +59,15 @@ pub async fn status_line(mut rx: watch::Receiver<Telemetry>, realtime: String) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::monitor::IdState;
-    use aero_bridge::mav::RigLinkHealth;
+    use aero_bridge::mav::{Identification, RigLinkHealth};
 
     #[test]
     fn the_line_shows_the_identification_verdict() {
         let mut t = Telemetry::default();
         assert!(!format_status(&t, "").contains("lost"));
-        t.identification = Some(IdState::Lost.identification());
+        t.identification = Some(Identification::Lost);
         assert!(format_status(&t, "RT 50").contains(" lost "));
-        t.identification = Some(IdState::Identified.identification());
+        t.identification = Some(Identification::Identified);
         assert!(format_status(&t, "").contains(" identified "));
     }
 

@@ -2,15 +2,14 @@
 //! spread, by a generator seeded from the sweep's seed and the run's index alone
 //! (so the thread count can't change it).
 
-use aero_sim_device::RigParams;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use super::spread::{Range, Spread, SpreadError};
-use crate::ekf::Identify;
-use crate::model::Params;
-use crate::reference::Reference;
 use crate::scenario::{Case, ScenarioConfig};
+use aero_model::ekf::Identify;
+use aero_model::model::Params;
+use aero_model::reference::Reference;
 
 /// A plant whose true `k_pp k_yy − k_py k_yp` is under this fraction of
 /// `k_pp k_yy` can't be run by the FL law (nearly singular `B`): drawn again.
@@ -102,7 +101,7 @@ fn uniform(rng: &mut StdRng, [lo, hi]: Range) -> f64 {
 }
 
 /// `true` when the FL law can run this plant (see [`MIN_TRUE_DET_FRACTION`]).
-pub fn runnable(t: &RigParams) -> bool {
+pub fn runnable(t: &Params) -> bool {
     let direct = t.k_pp * t.k_yy;
     direct - t.k_py * t.k_yp >= MIN_TRUE_DET_FRACTION * direct.abs()
 }
@@ -167,28 +166,16 @@ pub fn draw(
             *field = rng.random_bool(p);
         }
     }
-    let t = cfg.rig.truth;
-    let m = &mut cfg.model;
+    let mut truth = cfg.rig.truth;
     for name in &spread.model.known {
-        let (model, truth) = match name.as_str() {
-            "i_p" => (&mut m.i_p, t.i_p),
-            "i_y" => (&mut m.i_y, t.i_y),
-            "l_cm" => (&mut m.l_cm, t.l_cm),
-            "m" => (&mut m.m, t.m),
-            "g" => (&mut m.g, t.g),
-            "k_pp" => (&mut m.k_pp, t.k_pp),
-            "k_yy" => (&mut m.k_yy, t.k_yy),
-            "k_yp" => (&mut m.k_yp, t.k_yp),
-            "k_py" => (&mut m.k_py, t.k_py),
-            "d_vp" => (&mut m.d_vp, t.d_vp),
-            "d_vy" => (&mut m.d_vy, t.d_vy),
-            other => {
-                return Err(SpreadError(format!(
-                    "spread.model.known has `{other}`, which is not a [rig.truth] field"
-                )));
-            }
-        };
-        *model = truth;
+        let value = *truth.field_mut(name).ok_or_else(|| {
+            SpreadError(format!(
+                "spread.model.known has `{name}`, which is not a [rig.truth] field"
+            ))
+        })?;
+        *cfg.model
+            .field_mut(name)
+            .expect("the model has the truth's fields") = value;
     }
     cfg.rig.device.seed = run_seed;
     Ok(Draw { cfg, rejected })

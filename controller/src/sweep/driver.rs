@@ -8,9 +8,9 @@ use rayon::prelude::*;
 use super::draw::{self, Draw};
 use super::spread::{Spread, SpreadError};
 use super::stats::{PRECISION_TOLERANCE, RunResult};
-use crate::ekf::Identify;
-use crate::monitor::Tracking;
 use crate::scenario::{self, ScenarioConfig};
+use aero_model::ekf::Identify;
+use aero_model::monitor::Tracking;
 
 /// What a sweep runs.
 #[derive(Clone, Debug)]

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::monitor::IdState;
+use aero_model::monitor::IdState;
 
 /// The tolerance of `monitor_precision` and of the settle time: every identified
 /// gain within 2 %.

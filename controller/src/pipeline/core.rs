@@ -15,14 +15,14 @@ use aero_bridge::rig::proto::{
 };
 use nalgebra::Vector2;
 
-use super::config::SafetyConfig;
 use super::safety::{ArmCheck, Fault, Safety, SafetyState, Transition};
-use crate::control::ControlConfig;
-use crate::ekf::EkfConfig;
-use crate::fl_ekf::FlEkf;
-use crate::model::{Input, Params};
-use crate::monitor::IdState;
-use crate::reference::{ReferencePair, Setpoint};
+use super::spec::LoopConfig;
+use aero_model::control::ControlConfig;
+use aero_model::ekf::EkfConfig;
+use aero_model::fl_ekf::FlEkf;
+use aero_model::model::{Input, Params};
+use aero_model::monitor::IdState;
+use aero_model::reference::{ReferencePair, Setpoint};
 
 /// Samples after arming during which a watchdog bit still set from before is
 /// forgiven: the device clears it only once our first enabling command arrives.
@@ -169,47 +169,34 @@ pub struct Core {
     samples: u64,
     /// Samples of the current session (since the last handshake or reboot).
     session_samples: u64,
-    /// Arm once, on the [`AUTO_ARM_AFTER_SAMPLES`]th sample of a session.
-    auto_arm: bool,
+    /// Arm once, on the [`AUTO_ARM_AFTER_SAMPLES`]th sample of a session, saying
+    /// this as the reason.
+    auto_arm: Option<&'static str>,
+    /// Stop once this much device time is covered (s).
+    duration_s: Option<f64>,
 }
 
-/// The parts of a config the loop is built from: the design model, the law, the
-/// EKF, the reference and the safety limits.
-pub type LoopParts<'a> = (
-    &'a Params,
-    &'a ControlConfig,
-    &'a EkfConfig,
-    &'a ReferencePair,
-    &'a SafetyConfig,
-);
-
-/// A config the loop is built from ([`Core::from_config`]).
-pub trait LoopConfig {
-    fn loop_parts(&self) -> LoopParts<'_>;
+/// What happened once a sample's command was on the wire ([`Core::on_sent`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Sent {
+    /// Arming by itself ([`Core::arm_when_streaming`]) took this transition.
+    pub armed: Option<Transition>,
+    /// Arming by itself was refused, and why.
+    pub refused: Option<String>,
+    /// The run has covered the duration of [`Core::stop_after`]: stop.
+    pub done: bool,
 }
-
-/// `aero run`'s and `aero sim`'s configs name those tables alike.
-macro_rules! loop_config {
-    ($($config:ty),+) => {$(
-        impl LoopConfig for $config {
-            fn loop_parts(&self) -> LoopParts<'_> {
-                (&self.model, &self.controller, &self.ekf, &self.reference, &self.safety)
-            }
-        }
-    )+};
-}
-loop_config!(super::config::DaemonConfig, crate::scenario::ScenarioConfig);
 
 impl Core {
     /// The loop `cfg` describes: the one way `aero run` and `aero sim` start it.
     pub fn from_config(cfg: &impl LoopConfig) -> Self {
-        let (model, controller, ekf, reference, safety) = cfg.loop_parts();
+        let spec = cfg.loop_spec();
         Self::new(
-            *model,
-            *controller,
-            *ekf,
-            reference.clone(),
-            safety.pitch_envelope_deg,
+            *spec.model,
+            *spec.control,
+            *spec.ekf,
+            spec.reference.clone(),
+            spec.safety.pitch_envelope_deg,
         )
     }
 
@@ -244,14 +231,20 @@ impl Core {
             last_theta: 0.0,
             samples: 0,
             session_samples: 0,
-            auto_arm: false,
+            auto_arm: None,
+            duration_s: None,
         }
     }
 
-    /// Arms once, after the first [`AUTO_ARM_AFTER_SAMPLES`] samples of a session (see
-    /// [`Core::auto_arm`]).
-    pub fn arm_when_streaming(&mut self) {
-        self.auto_arm = true;
+    /// Arms once, after the first [`AUTO_ARM_AFTER_SAMPLES`] samples of a session
+    /// (in [`Core::on_sent`]), giving `source` as the reason.
+    pub fn arm_when_streaming(&mut self, source: &'static str) {
+        self.auto_arm = Some(source);
+    }
+
+    /// Ends the run once `duration_s` of device time is covered ([`Sent::done`]).
+    pub fn stop_after(&mut self, duration_s: Option<f64>) {
+        self.duration_s = duration_s;
     }
 
     pub fn state(&self) -> SafetyState {
@@ -541,9 +534,32 @@ impl Core {
         self.last_command
     }
 
-    /// Call once the command is on the wire: propagates the estimate over the last
-    /// measured period with the voltage the rig applies in it (the command sent
-    /// `command_delay_samples` ago), off the turnaround path.
+    /// Call once a sample's command is on the wire (not after a resend): propagates
+    /// the estimate, off the turnaround path, then arms if it was asked to
+    /// ([`Core::arm_when_streaming`]) and says whether the run is done
+    /// ([`Core::stop_after`]). `link_healthy` is the shell's knowledge that samples
+    /// arrive in time. The one rule both loops follow after sending.
+    pub fn on_sent(&mut self, link_healthy: bool) -> Sent {
+        self.after_send();
+        let mut sent = Sent {
+            done: self.duration_s.is_some_and(|d| self.ran_for(d)),
+            ..Sent::default()
+        };
+        if let Some(source) = self.auto_arm
+            && !sent.done
+            && self.session_samples >= AUTO_ARM_AFTER_SAMPLES
+        {
+            self.auto_arm = None;
+            match self.arm(link_healthy, source) {
+                Ok(t) => sent.armed = t,
+                Err(why) => sent.refused = Some(why),
+            }
+        }
+        sent
+    }
+
+    /// Propagates the estimate over the last measured period with the voltage the
+    /// rig applies in it (the command sent `command_delay_samples` ago).
     pub fn after_send(&mut self) {
         let u = self.applied[self.timing.command_delay_samples];
         self.fl.predict(&u, self.period_s);
@@ -569,21 +585,6 @@ impl Core {
             Message::Fault(f) => Handled::Fault(self.on_fault_message(f)),
             Message::Hello(_) | Message::Command(_) | Message::Heartbeat(_) => Handled::Ignored,
         }
-    }
-
-    /// After a sample's command went out: arms, once, if [`Core::arm_when_streaming`]
-    /// asked for it and the session has had [`AUTO_ARM_AFTER_SAMPLES`] samples. `None`
-    /// when it is not time; else what arming did.
-    pub fn auto_arm(
-        &mut self,
-        link_healthy: bool,
-        source: &str,
-    ) -> Option<Result<Option<Transition>, String>> {
-        if !self.auto_arm || self.session_samples < AUTO_ARM_AFTER_SAMPLES {
-            return None;
-        }
-        self.auto_arm = false;
-        Some(self.arm(link_healthy, source))
     }
 
     /// No sample for `ms`.
@@ -615,7 +616,7 @@ impl Core {
     /// Whether the run has covered `duration_s` of device time (to within half a
     /// period, so that summed timestamps' round-off cannot add a sample): the one rule
     /// `aero run --duration` and `aero sim` stop by.
-    pub fn ran_for(&self, duration_s: f64) -> bool {
+    fn ran_for(&self, duration_s: f64) -> bool {
         self.device_time_s + 0.5 * self.period_s >= duration_s
     }
 

@@ -4,13 +4,15 @@ use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
-use aero_bridge::rig::link::LinkUri;
+use aero_bridge::rig::link::{Link, LinkUri, PacedPort};
+use aero_sim_device::DeviceModel;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::figure;
+use aero_bridge::realtime::RealtimeArgs;
 use aero_controller::daemon::config::DaemonConfig;
-use aero_controller::daemon::realtime::{self, RealtimeArgs};
+use aero_controller::daemon::realtime;
 use aero_controller::daemon::run::{self, RunOptions};
 use aero_controller::daemon::saver;
 use aero_controller::scenario::{self, Case, Metrics};
@@ -351,6 +353,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let cfg = run_config(&args)?;
     check_resolves(&cfg.link.uri)?;
     let on_sim = cfg.link.uri == "sim";
+    let builtin = if on_sim {
+        Some(DeviceModel::in_process(cfg.rig).context("the built-in rig ([rig])")?)
+    } else {
+        None
+    };
     // The control loop gets the main thread's current-thread runtime to itself;
     // MAVLink, the built-in rig and logging run on one auxiliary worker.
     let aux = tokio::runtime::Builder::new_multi_thread()
@@ -370,7 +377,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         } else {
             args.config.clone().or_else(saver::default_params_file)
         },
-        arm: args.arm || on_sim,
+        arm: if on_sim {
+            Some("the built-in rig")
+        } else if args.arm {
+            Some("--arm")
+        } else {
+            None
+        },
         duration_s: args.duration,
         record: args.record.clone(),
         status_line: !args.quiet && std::io::stderr().is_terminal(),
@@ -389,7 +402,15 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
                 _ = term.recv() => {}
             }
         };
-        run::run(opts, shutdown).await
+        match builtin {
+            // The built-in simulated rig: the device model in lockstep in the loop's
+            // own thread, paced to the wall clock (`aero_bridge::rig::link::paced`).
+            Some(device) => {
+                let link = Link::from_port(PacedPort::new(device));
+                run::run_on(opts, run::single_link(link), shutdown).await
+            }
+            None => run::run(opts, shutdown).await,
+        }
     });
     aux.shutdown_timeout(std::time::Duration::from_secs(1));
     let summary = summary?;

@@ -78,18 +78,13 @@ pub enum IdState {
 }
 
 impl IdState {
-    /// The name in the CSV, the JSON and the status lines (MAVLink's table).
+    /// The name in the CSV, the JSON and the status lines (the serde name; the
+    /// MAVLink side's table carries the same names, `daemon::telemetry` binds them).
     pub fn name(self) -> &'static str {
-        self.identification().name()
-    }
-
-    /// The verdict as the MAVLink side carries it (its number and name).
-    pub fn identification(self) -> aero_bridge::mav::Identification {
-        use aero_bridge::mav::Identification;
         match self {
-            IdState::Learning => Identification::Learning,
-            IdState::Identified => Identification::Identified,
-            IdState::Lost => Identification::Lost,
+            IdState::Learning => "learning",
+            IdState::Identified => "identified",
+            IdState::Lost => "lost",
         }
     }
 }
@@ -320,18 +315,6 @@ mod tests {
             m.observe(r, r);
             m.step(dt, u(t), g(t), 2);
         }
-    }
-
-    #[test]
-    fn the_serde_names_are_the_wire_names() {
-        for state in [IdState::Learning, IdState::Identified, IdState::Lost] {
-            let json = serde_json::to_string(&state).unwrap();
-            assert_eq!(json, format!("\"{}\"", state.name()));
-            let code = u16::from(state.identification().code());
-            let back = aero_bridge::mav::Identification::from_code(code);
-            assert_eq!(back, Some(state.identification()));
-        }
-        assert_eq!(aero_bridge::mav::Identification::from_code(3), None);
     }
 
     fn sine(t: f64) -> [f64; 2] {

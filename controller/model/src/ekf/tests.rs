@@ -1,5 +1,7 @@
 use super::*;
+use crate::ekf::Identify;
 use nalgebra::DMatrix;
+use serde::Deserialize;
 
 fn cov(ekf: &Ekf) -> DMatrix<f64> {
     let n = ekf.dim();

@@ -536,7 +536,7 @@ fn hold(
 fn pulse(
     bench: &mut dyn Bench,
     a: &CheckArgs,
-    model: aero_controller::model::Params,
+    model: aero_model::model::Params,
     stop: &AtomicBool,
 ) -> anyhow::Result<()> {
     if !a.yes

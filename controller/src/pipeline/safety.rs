@@ -5,6 +5,42 @@
 
 use std::fmt;
 
+use serde::{Deserialize, Serialize};
+
+/// `[safety]`: the limits the state machine enforces.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// |θ| beyond this → Failsafe (deg). The AERO's stops are at ±60°.
+    pub pitch_envelope_deg: f64,
+}
+
+impl SafetyConfig {
+    /// The envelope's range (deg): beyond the AERO's ±60° stops is allowed for other
+    /// rigs, but not past vertical.
+    pub const ENVELOPE_RANGE_DEG: [f64; 2] = [1.0, 90.0];
+
+    pub fn validate(&self) -> Result<(), String> {
+        let [lo, hi] = Self::ENVELOPE_RANGE_DEG;
+        let v = self.pitch_envelope_deg;
+        if v.is_finite() && (lo..=hi).contains(&v) {
+            Ok(())
+        } else {
+            Err(format!(
+                "safety.pitch_envelope_deg = {v} is out of range [{lo}, {hi}] deg"
+            ))
+        }
+    }
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            pitch_envelope_deg: 60.0,
+        }
+    }
+}
+
 /// The daemon's safety state.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SafetyState {

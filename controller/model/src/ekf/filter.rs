@@ -1,263 +1,15 @@
-//! The augmented Extended Kalman Filter of Section 3.4: it estimates
-//! `X_e = [θ, θ̇, ψ, ψ̇, k_pp, k_yy]` from the measured angles (eq. 22), or, with
-//! `identify = "all"`, the eight states `[θ, θ̇, ψ, ψ̇, k_pp, k_yy, k_py, k_yp]`
-//! (the paper's "X_e ∈ ℝ⁸" read literally), optionally followed by the per-axis
-//! Coulomb friction torques `[f_p, f_y]` (`friction = true`).
-//!
-//! The paper writes the continuous Riccati equation (eq. 24) with `Q = I₆`,
-//! `R = 4·10⁶ I₂`. Taken as continuous intensities these leave the gains frozen
-//! for a minute; taken as per-sample covariances of a discrete EKF at 1 kHz they
-//! reproduce Section 4. So the configured values are read as per-sample values
-//! *at 1 kHz* and turned into the intensities `Q_c = Q·1000 /s`, `R_c = R/1000 s`;
-//! a step of `dt` uses `Q_k = Q_c·dt`, `R_k = R_c/dt` — exactly the paper's values
-//! at 1 kHz, and the same filter at any other rate or after a late sample (see
-//! docs/tuning.md).
-//!
-//! Every parameter state enters the dynamics through one row only (pitch or yaw
-//! acceleration), and `H` picks two states: the covariance steps below use that
-//! structure instead of dense products (see `predict_cov` and `update_cov`).
+//! The filter itself: state, covariance, the update and the prediction.
 
 // The covariance kernels index rows and columns of fixed arrays by design: the
 // indices are the structure (which rows of F change), iterators would hide it.
-#![allow(clippy::needless_range_loop, clippy::manual_memcpy)]
 
 use nalgebra::Vector2;
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde::Serialize;
 
+use super::config::{EkfConfig, MAX_SPLIT_STEPS, MAX_STATES, PAPER_RATE_HZ};
+use super::friction::{Friction, FrictionAt};
+use super::kernels::{predict_cov, update_cov};
 use crate::model::{Input, Linearized, Params, State};
-
-/// The rate at which the configured `Q` and `R` are per-sample values (Hz).
-pub const PAPER_RATE_HZ: f64 = 1000.0;
-
-/// A prediction over a longer interval is split into steps of at most the
-/// nominal period; this caps the number of steps (a gap that long is a failsafe
-/// anyway, see `daemon::core`).
-const MAX_SPLIT_STEPS: usize = 10_000;
-
-/// The most states the filter can have: 4 + 4 gains + 2 friction torques.
-pub const MAX_STATES: usize = 10;
-
-/// Which thrust gains the filter identifies online.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum Identify {
-    /// None: the model's gains are used as they are (the paper's Case 1).
-    None,
-    /// The direct gains `k_pp`, `k_yy` (the paper's Cases 2–3).
-    #[default]
-    Direct,
-    /// All four: `k_pp`, `k_yy`, `k_py`, `k_yp`.
-    All,
-}
-
-impl Identify {
-    pub const NAMES: [&'static str; 3] = ["none", "direct", "all"];
-
-    pub fn name(self) -> &'static str {
-        Self::NAMES[self.index() as usize]
-    }
-
-    /// 0, 1, 2 for none, direct, all (the MAVLink parameter's values).
-    pub fn index(self) -> u8 {
-        match self {
-            Identify::None => 0,
-            Identify::Direct => 1,
-            Identify::All => 2,
-        }
-    }
-
-    pub fn from_index(i: u8) -> Option<Identify> {
-        match i {
-            0 => Some(Identify::None),
-            1 => Some(Identify::Direct),
-            2 => Some(Identify::All),
-            _ => None,
-        }
-    }
-
-    /// How many gains are states of the filter.
-    pub fn gain_count(self) -> usize {
-        match self {
-            Identify::None => 0,
-            Identify::Direct => 2,
-            Identify::All => 4,
-        }
-    }
-}
-
-impl std::str::FromStr for Identify {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "none" => Ok(Identify::None),
-            "direct" => Ok(Identify::Direct),
-            "all" => Ok(Identify::All),
-            other => Err(format!(
-                "ekf.identify = {other:?} is not one of \"none\", \"direct\", \"all\""
-            )),
-        }
-    }
-}
-
-impl Serialize for Identify {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_str(self.name())
-    }
-}
-
-impl<'de> Deserialize<'de> for Identify {
-    /// `"none" | "direct" | "all"`; the old booleans still read as none/direct.
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Repr {
-            Bool(bool),
-            Name(String),
-        }
-        match Repr::deserialize(d)? {
-            Repr::Bool(false) => Ok(Identify::None),
-            Repr::Bool(true) => Ok(Identify::Direct),
-            Repr::Name(s) => s.parse().map_err(serde::de::Error::custom),
-        }
-    }
-}
-
-/// Filter settings; every field can come from TOML.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct EkfConfig {
-    /// Which gains to identify online: `"none"` (Case 1), `"direct"` (k_pp, k_yy;
-    /// Cases 2–3) or `"all"` (also the cross gains k_py, k_yp).
-    pub identify: Identify,
-    /// Per-axis Coulomb friction torques `[f_p, f_y]` as identified parameters.
-    pub friction: bool,
-    /// Diagonal of the process noise covariance `Q` for `[θ, θ̇, ψ, ψ̇, k_pp, k_yy]`,
-    /// per sample at 1 kHz.
-    pub q_diag: [f64; 6],
-    /// `Q` for the cross gains `[k_py, k_yp]` (identify = "all"), per sample at 1 kHz.
-    pub q_cross: [f64; 2],
-    /// `Q` for the friction torques `[f_p, f_y]`, per sample at 1 kHz.
-    pub q_friction: [f64; 2],
-    /// Diagonal of the measurement noise covariance `R` (θ, ψ), per sample at 1 kHz.
-    pub r_diag: [f64; 2],
-    /// Diagonal of the initial covariance `P₀` (not given by the paper).
-    pub p0_diag: [f64; 6],
-    /// `P₀` for the cross gains.
-    pub p0_cross: [f64; 2],
-    /// `P₀` for the friction torques.
-    pub p0_friction: [f64; 2],
-    /// Initial state estimate `[θ, θ̇, ψ, ψ̇]`; the initial gains are the model's.
-    pub x0: [f64; 4],
-    /// Physical range the `k_pp` estimate is kept in (N m/V).
-    pub k_pp_range: [f64; 2],
-    /// Physical range the `k_yy` estimate is kept in (N m/V).
-    pub k_yy_range: [f64; 2],
-    /// Range of the `k_py` estimate (N m/V).
-    pub k_py_range: [f64; 2],
-    /// Range of the `k_yp` estimate (N m/V).
-    pub k_yp_range: [f64; 2],
-    /// Range of each friction torque estimate (N m).
-    pub friction_range: [f64; 2],
-    /// Width of the smooth sign `tanh(ω/ε)` of the friction model (rad/s).
-    pub friction_epsilon: f64,
-    /// The estimates keep `k_pp k_yy − k_py k_yp ≥ min_det_fraction · k_pp k_yy`,
-    /// so that `det B` can never change sign.
-    pub min_det_fraction: f64,
-    /// Above this trace of `P` the filter is declared diverged.
-    pub max_trace: f64,
-}
-
-impl Default for EkfConfig {
-    fn default() -> Self {
-        Self {
-            identify: Identify::Direct,
-            friction: false,
-            q_diag: [1.0; 6],
-            q_cross: [1.0; 2],
-            q_friction: [1.0; 2],
-            r_diag: [4.0e6; 2],
-            p0_diag: [1.0; 6],
-            p0_cross: [1.0; 2],
-            p0_friction: [1.0; 2],
-            x0: [0.0; 4],
-            k_pp_range: [0.001, 0.5],
-            k_yy_range: [0.001, 0.5],
-            k_py_range: [0.001, 0.5],
-            k_yp_range: [0.001, 0.5],
-            friction_range: [0.0, 0.05],
-            friction_epsilon: 0.01,
-            min_det_fraction: 0.1,
-            max_trace: 1.0e9,
-        }
-    }
-}
-
-impl EkfConfig {
-    /// Checks every field's range; the message names the key and the range.
-    pub fn validate(&self) -> Result<(), String> {
-        let non_negative = [
-            ("q_diag", &self.q_diag[..]),
-            ("q_cross", &self.q_cross[..]),
-            ("q_friction", &self.q_friction[..]),
-            ("p0_diag", &self.p0_diag[..]),
-            ("p0_cross", &self.p0_cross[..]),
-            ("p0_friction", &self.p0_friction[..]),
-        ];
-        for (name, values) in non_negative {
-            for (i, q) in values.iter().enumerate() {
-                if !(q.is_finite() && *q >= 0.0) {
-                    return Err(format!("ekf.{name}[{i}] = {q} is out of range [0, inf)"));
-                }
-            }
-        }
-        for (i, r) in self.r_diag.iter().enumerate() {
-            if !(r.is_finite() && *r > 0.0) {
-                return Err(format!("ekf.r_diag[{i}] = {r} is out of range (0, inf)"));
-            }
-        }
-        if let Some(v) = self.x0.iter().find(|v| !v.is_finite()) {
-            return Err(format!("ekf.x0 has {v}: every entry must be finite"));
-        }
-        for (name, [lo, hi]) in [
-            ("k_pp_range", self.k_pp_range),
-            ("k_yy_range", self.k_yy_range),
-            ("k_py_range", self.k_py_range),
-            ("k_yp_range", self.k_yp_range),
-            ("friction_range", self.friction_range),
-        ] {
-            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                return Err(format!(
-                    "ekf.{name} = [{lo}, {hi}] must be finite with min < max"
-                ));
-            }
-        }
-        if !(self.k_pp_range[0] > 0.0 && self.k_yy_range[0] > 0.0) {
-            return Err(format!(
-                "ekf.k_pp_range = {:?}, ekf.k_yy_range = {:?}: the direct gains must stay > 0 \
-                 (a rotor wired backwards is fixed in the wiring or the model's sign, not here)",
-                self.k_pp_range, self.k_yy_range
-            ));
-        }
-        if !(self.friction_epsilon.is_finite() && self.friction_epsilon > 0.0) {
-            return Err(format!(
-                "ekf.friction_epsilon = {} is out of range (0, inf) rad/s",
-                self.friction_epsilon
-            ));
-        }
-        if !(self.min_det_fraction.is_finite() && (0.0..1.0).contains(&self.min_det_fraction)) {
-            return Err(format!(
-                "ekf.min_det_fraction = {} is out of range [0, 1)",
-                self.min_det_fraction
-            ));
-        }
-        if !(self.max_trace.is_finite() && self.max_trace > 0.0) {
-            return Err(format!(
-                "ekf.max_trace = {} is out of range (0, inf)",
-                self.max_trace
-            ));
-        }
-        Ok(())
-    }
-}
 
 /// Why the filter can no longer be trusted.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
@@ -322,8 +74,8 @@ pub struct Gains {
     pub k_yp: f64,
 }
 
-type Mat = [[f64; MAX_STATES]; MAX_STATES];
-type Vect = [f64; MAX_STATES];
+pub(super) type Mat = [[f64; MAX_STATES]; MAX_STATES];
+pub(super) type Vect = [f64; MAX_STATES];
 
 #[derive(Clone, Debug)]
 pub struct Ekf {
@@ -857,55 +609,15 @@ fn p0_of(cfg: &EkfConfig, kind: ParamKind) -> f64 {
     }
 }
 
-/// Coulomb friction with a smooth sign: torque `−f tanh(ω/ε)` on each axis.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Friction {
-    /// `[f_p, f_y]` (N m).
-    pub torque: [f64; 2],
-    /// ε (rad/s).
-    pub epsilon: f64,
-}
-
-impl Friction {
-    /// `[pitch, yaw]` friction torques at `x`.
-    pub fn torques(&self, x: &State) -> [f64; 2] {
-        [
-            -self.torque[0] * (x[1] / self.epsilon).tanh(),
-            -self.torque[1] * (x[3] / self.epsilon).tanh(),
-        ]
-    }
-
-    /// The torques at `x` with their smooth signs and rate derivatives, from
-    /// one `tanh` per axis.
-    fn at(&self, x: &State) -> FrictionAt {
-        let inv_eps = 1.0 / self.epsilon;
-        let sign = [(x[1] * inv_eps).tanh(), (x[3] * inv_eps).tanh()];
-        FrictionAt {
-            torque: [-self.torque[0] * sign[0], -self.torque[1] * sign[1]],
-            sign,
-            d_rate: [
-                -self.torque[0] * (1.0 - sign[0] * sign[0]) * inv_eps,
-                -self.torque[1] * (1.0 - sign[1] * sign[1]) * inv_eps,
-            ],
-        }
-    }
-}
-
-/// Friction at one state.
-#[derive(Clone, Copy, Debug)]
-struct FrictionAt {
-    /// `[τ_p, τ_y]`.
-    torque: [f64; 2],
-    /// `tanh(θ̇/ε)`, `tanh(ψ̇/ε)`.
-    sign: [f64; 2],
-    /// `∂τ_p/∂θ̇`, `∂τ_y/∂ψ̇`.
-    d_rate: [f64; 2],
-}
-
 /// The model's `ẋ`, plus friction when the filter has it (the reference the
 /// tests hold the fused kernels to).
 #[cfg(test)]
-fn dynamics(params: &Params, friction: Option<&Friction>, x: &State, u: &Input) -> State {
+pub(super) fn dynamics(
+    params: &Params,
+    friction: Option<&Friction>,
+    x: &State,
+    u: &Input,
+) -> State {
     let mut dx = params.dynamics(x, u);
     if let Some(f) = friction {
         let [tp, ty] = f.torques(x);
@@ -915,97 +627,7 @@ fn dynamics(params: &Params, friction: Option<&Friction>, x: &State, u: &Input) 
     dx
 }
 
-/// `a · P[j]` over the entries `a` can have: `a`'s column 2 is zero (ψ does not
-/// enter the dynamics) and a row has parameter entries at every other index
-/// from `first` on (pitch parameters at even indices, yaw at odd).
-#[inline(always)]
-fn row_dot<const N: usize>(a: &Vect, row: &Vect, first: usize) -> f64 {
-    let mut s = a[0] * row[0] + a[1] * row[1] + a[3] * row[3];
-    let mut k = first;
-    while k < N {
-        s += a[k] * row[k];
-        k += 2;
-    }
-    s
-}
-
-/// `P ← F P Fᵀ` with `F = I + A h`, where `A`'s rows 0 and 2 are the unit rows
-/// `θ̇`, `ψ̇`, rows 1 and 3 are `a1`, `a3`, and the parameter rows are zero.
-/// `F P` changes rows 0–3 only, `(F P) Fᵀ` columns 0–3 only, and the result is
-/// symmetric: rows 0–3 of `F P` are computed (from a few scaled rows of `P`), then
-/// the 4×4 block of `(F P) Fᵀ` on and above the diagonal, and the rest mirrored.
-fn predict_cov<const N: usize>(p: &mut Mat, a1: &Vect, a3: &Vect, h: f64) {
-    debug_assert!(a1[2] == 0.0 && a3[2] == 0.0);
-    debug_assert!((4..N).all(|k| if k % 2 == 0 {
-        a3[k] == 0.0
-    } else {
-        a1[k] == 0.0
-    }));
-    // M = F P, rows 0–3. (A P)[1] = Σ_k a1[k]·P[k] over a1's entries: whole
-    // rows scaled and added (contiguous, so it vectorises), the same for row 3.
-    let (mut ap1, mut ap3) = ([0.0; MAX_STATES], [0.0; MAX_STATES]);
-    for k in [0, 1, 3] {
-        for j in 0..N {
-            ap1[j] += a1[k] * p[k][j];
-            ap3[j] += a3[k] * p[k][j];
-        }
-    }
-    for k in (4..N).step_by(2) {
-        for j in 0..N {
-            ap1[j] += a1[k] * p[k][j];
-            ap3[j] += a3[k + 1] * p[k + 1][j];
-        }
-    }
-    let mut m = [[0.0; MAX_STATES]; 4];
-    for j in 0..N {
-        m[0][j] = p[0][j] + h * p[1][j];
-        m[1][j] = p[1][j] + h * ap1[j];
-        m[2][j] = p[2][j] + h * p[3][j];
-        m[3][j] = p[3][j] + h * ap3[j];
-    }
-    // Columns 4.. of M Fᵀ are M's: final for rows 0–3, mirrored into the rest.
-    for i in 0..4 {
-        for j in 4..N {
-            p[i][j] = m[i][j];
-            p[j][i] = m[i][j];
-        }
-    }
-    // The 4×4 block of M Fᵀ: column 0 adds h·column 1, column 2 adds h·column 3,
-    // columns 1 and 3 add h·(M a1), h·(M a3).
-    for i in 0..4 {
-        let mi = &m[i];
-        for j in i..4 {
-            let v = match j {
-                0 => mi[0] + h * mi[1],
-                1 => mi[1] + h * row_dot::<N>(a1, mi, 4),
-                2 => mi[2] + h * mi[3],
-                _ => mi[3] + h * row_dot::<N>(a3, mi, 5),
-            };
-            p[i][j] = v;
-            p[j][i] = v;
-        }
-    }
-}
-
-/// Joseph form `(I−KH) P (I−KH)ᵀ + K R Kᵀ`, expanded with `H`'s structure:
-/// `P + K S Kᵀ − K (PHᵀ)ᵀ − PHᵀ Kᵀ`, grouped per entry as
-/// `P_ij + (K S − PHᵀ)_i · K_j − K_i · (PHᵀ)_j`. It keeps `P` symmetric positive
-/// semi-definite for any `K` (the parameter rows of `K` are zero while learning
-/// is paused). Computed on the upper triangle and mirrored.
-fn update_cov<const N: usize>(p: &mut Mat, pht: &[Vect; 2], k: &[Vect; 2], s: [f64; 3]) {
-    let [s00, s01, s11] = s;
-    for i in 0..N {
-        let (ki0, ki1) = (k[0][i], k[1][i]);
-        let w0 = ki0 * s00 + ki1 * s01 - pht[0][i];
-        let w1 = ki0 * s01 + ki1 * s11 - pht[1][i];
-        for j in i..N {
-            p[i][j] += (w0 * k[0][j] + w1 * k[1][j]) - (ki0 * pht[0][j] + ki1 * pht[1][j]);
-        }
-        for j in (i + 1)..N {
-            p[j][i] = p[i][j];
-        }
-    }
-}
-
+// The filter's tests reach into its state (a state set by hand, the values stored).
 #[cfg(test)]
+#[path = "tests.rs"]
 mod tests;

@@ -1,0 +1,45 @@
+//! A TOML document merged over a config, key by key: how every command applies
+//! `--config` files and flags over its defaults.
+
+use serde::Serialize;
+
+/// An error naming where a key of an older version moved, if `doc` has one.
+fn moved_keys(doc: &toml::Table, moved: &[(&str, &str)]) -> Result<(), String> {
+    match moved.iter().find(|(key, _)| doc.contains_key(*key)) {
+        Some((_, why)) => Err(why.to_string()),
+        None => Ok(()),
+    }
+}
+
+/// `text` (a TOML document) merged over `base` by [`merge_tables`], as a config
+/// again; a key of an older version (`moved`) is an error made by `moved_error`.
+/// Validating the result is the caller's.
+pub fn overlay<T, E>(
+    base: &T,
+    text: &str,
+    moved: &[(&str, &str)],
+    moved_error: fn(String) -> E,
+) -> Result<T, E>
+where
+    T: Serialize + serde::de::DeserializeOwned,
+    E: From<toml::de::Error>,
+{
+    let overlay: toml::Table = toml::from_str(text)?;
+    moved_keys(&overlay, moved).map_err(moved_error)?;
+    let mut merged = toml::Table::try_from(base).expect("a config always serialises");
+    merge_tables(&mut merged, overlay);
+    Ok(toml::Value::Table(merged).try_into()?)
+}
+
+fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
+    for (key, value) in overlay {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) if !o.contains_key("shape") => {
+                merge_tables(b, o)
+            }
+            (_, v) => {
+                base.insert(key, v);
+            }
+        }
+    }
+}
