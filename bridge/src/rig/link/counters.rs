@@ -1,60 +1,108 @@
 //! Per-link counters, shared with other tasks through an `Arc` of atomics.
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
-
 use crate::rig::proto::FrameError;
 
+/// A set of counters shared through an `Arc` of atomics: a snapshot struct (`Copy`,
+/// `Add` over two links: counts add up, maxima are the larger), the handle that owns the
+/// atomics (`snapshot`, `add`, and `raise` for maxima) and an enum naming each cell.
+/// The rig links' [`LinkCounters`] and the SPI port's counters are both made by it.
 macro_rules! counters {
-    ($($(#[doc = $doc:literal])* $name:ident),* $(,)?) => {
-        /// A snapshot of a link's counters, from [`LinkStats::snapshot`] or
-        /// [`Link::counters`](super::Link::counters). Every counter only grows.
+    (@maxima $handle:ident $maximum:ident;) => {};
+    (@maxima $handle:ident $maximum:ident; $($max:ident)+) => {
+        impl $handle {
+            /// Keeps the larger of the maximum and `v`.
+            pub(crate) fn raise(&self, maximum: $maximum, v: u64) {
+                let cell = match maximum {
+                    $($maximum::$max => &self.0.$max,)*
+                };
+                cell.fetch_max(v, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+
+        /// Which maximum to raise.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        #[allow(non_camel_case_types)]
+        pub(crate) enum $maximum {
+            $($max,)*
+        }
+    };
+    (
+        $(#[$meta:meta])*
+        snapshot $snap:ident, handle $handle:ident, atomics $atomics:ident,
+        counter $counter:ident, maximum $maximum:ident;
+        counts { $($(#[doc = $doc:literal])* $name:ident),* $(,)? }
+        maxima { $($(#[doc = $mdoc:literal])* $max:ident),* $(,)? }
+    ) => {
+        $(#[$meta])*
         #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-        pub struct LinkCounters {
+        pub struct $snap {
             $($(#[doc = $doc])* pub $name: u64,)*
+            $($(#[doc = $mdoc])* pub $max: u64,)*
         }
 
         #[derive(Debug, Default)]
-        struct Atomics {
-            $($name: AtomicU64,)*
+        struct $atomics {
+            $($name: std::sync::atomic::AtomicU64,)*
+            $($max: std::sync::atomic::AtomicU64,)*
         }
 
-        impl std::ops::Add for LinkCounters {
-            type Output = LinkCounters;
-            /// Totals over two links (e.g. before and after a reconnection).
-            fn add(self, other: LinkCounters) -> LinkCounters {
-                LinkCounters {
+        impl std::ops::Add for $snap {
+            type Output = $snap;
+            /// Over two links (e.g. before and after a reconnection): counts add up,
+            /// maxima are the larger.
+            fn add(self, other: $snap) -> $snap {
+                $snap {
                     $($name: self.$name + other.$name,)*
+                    $($max: self.$max.max(other.$max),)*
                 }
             }
         }
 
-        impl LinkStats {
+        /// A handle on the counters that another task can keep and read (cheap to
+        /// clone).
+        #[derive(Debug, Clone, Default)]
+        pub struct $handle(std::sync::Arc<$atomics>);
+
+        impl $handle {
             /// The counters now. Each is read atomically; the set is not one instant.
-            pub fn snapshot(&self) -> LinkCounters {
-                LinkCounters {
-                    $($name: self.0.$name.load(Ordering::Relaxed),)*
+            pub fn snapshot(&self) -> $snap {
+                $snap {
+                    $($name: self.0.$name.load(std::sync::atomic::Ordering::Relaxed),)*
+                    $($max: self.0.$max.load(std::sync::atomic::Ordering::Relaxed),)*
                 }
             }
 
-            pub(crate) fn add(&self, counter: Counter, n: u64) {
+            pub(crate) fn add(&self, counter: $counter, n: u64) {
                 let cell = match counter {
-                    $(Counter::$name => &self.0.$name,)*
+                    $($counter::$name => &self.0.$name,)*
                 };
-                cell.fetch_add(n, Ordering::Relaxed);
+                cell.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
+            }
+
+            pub(crate) fn bump(&self, counter: $counter) {
+                self.add(counter, 1);
             }
         }
 
-        /// Which counter to bump.
+        /// Which count to bump.
         #[derive(Debug, Clone, Copy, PartialEq, Eq)]
         #[allow(non_camel_case_types)]
-        pub(crate) enum Counter {
+        pub(crate) enum $counter {
             $($name,)*
         }
+
+        counters!(@maxima $handle $maximum; $($max)*);
     };
 }
 
+pub(crate) use counters;
+
 counters! {
+    /// A snapshot of a link's counters, from [`LinkStats::snapshot`] or
+    /// [`Link::counters`](super::Link::counters). Every counter only grows.
+    snapshot LinkCounters, handle LinkStats, atomics Atomics, counter Counter,
+    maximum Maximum;
+    counts {
     /// Wire frames received that were ours: serial/UDP/in-memory frames, good or bad,
     /// and CAN frames in the device's identifier range.
     frames_in,
@@ -95,17 +143,11 @@ counters! {
     /// The built-in rig ([`PacedPort`](super::paced::PacedPort)): microseconds its
     /// schedule was given up by, in all, when the loop fell too far behind it.
     paced_behind_us,
+    }
+    maxima {}
 }
 
-/// A handle on a link's counters that another task can keep and read (cheap to clone).
-#[derive(Debug, Clone, Default)]
-pub struct LinkStats(Arc<Atomics>);
-
 impl LinkStats {
-    pub(crate) fn bump(&self, counter: Counter) {
-        self.add(counter, 1);
-    }
-
     pub(crate) fn frame_error(&self, e: &FrameError) {
         self.bump(match e {
             FrameError::Crc { .. } => Counter::crc_errors,

@@ -21,6 +21,7 @@
 
 mod can;
 mod can_port;
+pub mod clock;
 mod counters;
 mod faults;
 mod mem;

@@ -2,12 +2,25 @@
 //! full-duplex transaction of [`TRANSACTION_LEN`] bytes) and the host-clocked port that
 //! drives it ([`port`]) and speaks our rig messages to the daemon.
 //!
+//! - [`session`]: the panel logic, sans I/O (what to send, what an answer gives);
+//! - [`schedule`]: the tick deadlines; [`driver`]: a session on a bus and a clock;
+//! - [`port`]: the real-time thread around a driver, the daemon's side of it;
+//! - [`config`], [`counters`]: the `[link]` keys and what the port counts;
+//! - [`script`]: a scripted bus and clock that tests drive the driver with.
+//!
 //! Two buses: `spi:/dev/spidevB.C` (Linux spidev, [`spidev_bus`]) and `spi-sim:PATH`
 //! (a Unix-domain `SOCK_SEQPACKET` peer, [`seqpacket`]), used by the tests and
 //! `aero-sim-device --spi-sim`.
 
+pub mod config;
+pub mod counters;
+pub mod driver;
+mod panic_stop;
 pub mod port;
+pub mod schedule;
+pub mod script;
 pub mod seqpacket;
+pub mod session;
 pub mod spidev_bus;
 
 use std::io;
@@ -18,7 +31,7 @@ pub use crate::rig::quanser::TRANSACTION_LEN;
 /// The bus an `spi:` or `spi-sim:` URI names, opened; `None` for other URIs.
 pub fn open_bus(
     uri: &super::LinkUri,
-    cfg: &port::PortConfig,
+    cfg: &config::PortConfig,
 ) -> Result<Option<Box<dyn SpiBus>>, super::LinkError> {
     let open_err = |uri: &super::LinkUri, source| super::LinkError::Open {
         uri: uri.to_string(),
