@@ -1,14 +1,18 @@
 //! A panic anywhere in the process ends with both amplifiers off: the SPI port's panic
 //! hook stops its thread, whose last transaction switches them off. Its own test binary,
-//! because the hook stops every port in the process.
+//! because the hook stops every port in the process. Real threads on real time: the
+//! hook waits for another thread, which a script cannot stand in for. The one wait has
+//! a patient limit (10 s) that only turns a hang into a failure.
 
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use aero_bridge::rig::link::spi::port::{PortConfig, QuanserPort};
 use aero_bridge::rig::link::spi::{BusResult, Frame, SpiBus};
 use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
 use aero_bridge::rig::quanser::{Miso, Mosi};
+
+const PATIENCE: Duration = Duration::from_secs(10);
 
 struct Panel(Arc<Mutex<Vec<Mosi>>>);
 
@@ -30,7 +34,7 @@ fn a_panic_elsewhere_switches_the_amplifiers_off() {
     let log = Arc::new(Mutex::new(Vec::new()));
     let cfg = PortConfig {
         rate_hz: 200.0,
-        max_missed_deadlines: 1000,
+        max_missed_deadlines: u32::MAX,
         ..PortConfig::default()
     };
     let port = QuanserPort::start(Box::new(Panel(log.clone())), cfg).unwrap();
@@ -41,7 +45,12 @@ fn a_panic_elsewhere_switches_the_amplifiers_off() {
             .last()
             .is_some_and(|m| !m.amplifiers_off())
     };
+    let start = Instant::now();
     while !driving() {
+        assert!(
+            start.elapsed() < PATIENCE,
+            "the port did not drive the motors within {PATIENCE:?}"
+        );
         port.send(&Message::Command(VoltageCommand::from_volts(
             1, 0, 3.0, 3.0, true,
         )))

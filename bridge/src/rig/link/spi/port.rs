@@ -281,3 +281,144 @@ fn fatal(e: super::BusError, tx: &Sender) {
     };
     let _ = tx.try_send(Err(err));
 }
+
+/// The thread around the driver, on real time: what the scripted session tests
+/// (`bridge/tests/quanser_session.rs`) cannot show — messages in and out of the thread,
+/// its real-time request, its last transaction on drop. Each wait has a patient limit
+/// (10 s) that only turns a hang into a failure.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rig::link::spi::{BusResult, Frame};
+    use crate::rig::proto::{Fault, Hello, VoltageCommand};
+    use crate::rig::quanser::{Miso, Mosi};
+    use std::time::{Duration, Instant};
+
+    const PATIENCE: Duration = Duration::from_secs(10);
+
+    /// A panel in memory: answers every transaction with `answer`, records the MOSI.
+    struct FakeBus {
+        log: Arc<Mutex<Vec<Mosi>>>,
+        answer: Miso,
+    }
+
+    impl SpiBus for FakeBus {
+        fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, _: Duration) -> BusResult {
+            lock(&self.log).push(Mosi::decode(mosi));
+            *miso = self.answer.encode();
+            Ok(())
+        }
+    }
+
+    fn panel() -> Miso {
+        Miso {
+            base_id: 772,
+            core_id: 775,
+            ..Miso::default()
+        }
+    }
+
+    fn start(answer: Miso) -> (QuanserPort, Arc<Mutex<Vec<Mosi>>>) {
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let bus = FakeBus {
+            log: log.clone(),
+            answer,
+        };
+        // Slow, with a limit no loaded machine reaches: deadlines are the scripted
+        // tests' business.
+        let cfg = PortConfig {
+            rate_hz: 200.0,
+            max_missed_deadlines: u32::MAX,
+            ..PortConfig::default()
+        };
+        (QuanserPort::start(Box::new(bus), cfg).unwrap(), log)
+    }
+
+    async fn next(port: &mut QuanserPort) -> Received {
+        tokio::time::timeout(PATIENCE, port.recv_message())
+            .await
+            .expect("a message within the patient limit")
+            .unwrap()
+    }
+
+    /// Waits (at most [`PATIENCE`]) until `done`.
+    fn until(what: &str, mut done: impl FnMut() -> bool) {
+        let start = Instant::now();
+        while !done() {
+            assert!(
+                start.elapsed() < PATIENCE,
+                "{what}: not within {PATIENCE:?}"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    #[tokio::test]
+    async fn the_thread_carries_hello_samples_and_commands_and_ends_off() {
+        let (mut port, log) = start(Miso {
+            currents: [30, 700],
+            ..panel()
+        });
+        port.send(&Message::Hello(Hello::default())).unwrap();
+        let first = next(&mut port).await;
+        let Message::Info(info) = first.msg else {
+            panic!("no DeviceInfo: {first:?}")
+        };
+        assert_eq!(info.sample_rate_hz, 200);
+        assert_eq!(first.extras, SampleExtras::default());
+        let r = next(&mut port).await;
+        assert!(matches!(r.msg, Message::Sample(_)), "{r:?}");
+        assert_eq!(r.extras.motor_current_raw, Some([30, 700]));
+        port.send(&Message::Command(VoltageCommand::from_volts(
+            1, 0, 2.4, 1.2, true,
+        )))
+        .unwrap();
+        until("the command on the bus", || {
+            lock(&log).last().is_some_and(|m| !m.amplifiers_off())
+        });
+        // The default priority asks for real time; the outcome (granted or not) is kept.
+        let report = port.report();
+        assert!(
+            report.realtime.as_ref().is_some_and(|rt| rt.requested),
+            "{report}"
+        );
+        drop(port);
+        let log = lock(&log);
+        assert!(
+            log.first().unwrap().amplifiers_off(),
+            "first transaction off"
+        );
+        assert!(log.last().unwrap().amplifiers_off(), "last transaction off");
+        assert_eq!(log.iter().filter(|m| **m == Mosi::reset()).count(), 1);
+    }
+
+    #[tokio::test]
+    async fn a_wrong_panel_gets_no_device_info_and_nothing_after_the_fault() {
+        let (mut port, log) = start(Miso {
+            core_id: 1234,
+            ..panel()
+        });
+        port.send(&Message::Hello(Hello::default())).unwrap();
+        assert_eq!(
+            next(&mut port).await.msg,
+            Message::Fault(Fault {
+                code: FAULT_MODULE_ID,
+                detail: (1 << 16) | 1234
+            })
+        );
+        port.send(&Message::Command(VoltageCommand::from_volts(
+            1, 0, 5.0, 5.0, true,
+        )))
+        .unwrap();
+        // Proof that the thread ran on, not that it was starved: twenty more
+        // transactions clocked, and none of them gave a message.
+        let after = port.counters().transactions;
+        until("twenty more transactions", || {
+            port.counters().transactions >= after + 20
+        });
+        assert!(port.rx.try_recv().is_err(), "nothing after the fault");
+        assert!(port.counters().wrong_ids >= 20);
+        drop(port);
+        assert!(lock(&log).iter().all(Mosi::amplifiers_off));
+    }
+}
