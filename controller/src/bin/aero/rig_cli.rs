@@ -1,9 +1,10 @@
 //! `aero rig check` and `aero rig stop`: bring-up and shutdown helpers for a real rig,
 //! without the controller.
 //!
-//! On SPI they speak the panel's transaction directly (no port thread, no session):
-//! `check` resets the encoders and prints module IDs, angles, tachometers, currents and
-//! status live; `stop` is one amplifiers-off transaction. On our protocol `check`
+//! On SPI they drive the panel with the port's own session ([`PanelDriver`], in this
+//! thread: no port thread): `check` resets the encoders, checks the module IDs and
+//! prints angles (unwrapped from 24 bits, signed, as `aero run` sees them), tachometers,
+//! currents and status live; `stop` is one amplifiers-off transaction. On our protocol `check`
 //! prints the device info, angles, status and gyro, and `stop` sends 0 V with the
 //! motors disabled. On every link `check --pulse` drives pitch, then yaw, through the
 //! same axis→motor mapping as `aero run`, and [`crate::pulse`] judges from the angles
@@ -15,12 +16,14 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use aero_bridge::rig::link::spi::{self, Frame, SpiBus};
+use aero_bridge::rig::link::clock::{Clock, Monotonic};
+use aero_bridge::rig::link::spi::session::{Event, HeldCommand};
+use aero_bridge::rig::link::spi::{self, config::PortConfig, driver::PanelDriver};
 use aero_bridge::rig::link::{Link, LinkUri};
 use aero_bridge::rig::proto::{
     DeviceInfo, FaultCode, Hello, Message, SensorSample, VoltageCommand,
 };
-use aero_bridge::rig::quanser::{Leds, Miso, Mosi, QuanserConfig};
+use aero_bridge::rig::quanser::QuanserConfig;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 
@@ -127,80 +130,118 @@ trait Bench {
     fn swap_fix(&self) -> String;
 }
 
-/// The panel's bus with a guard: whatever ends the command, its last transaction
-/// switches both amplifiers off.
+/// The panel driven by the port's session, one transaction a tick; the driver's guard
+/// makes the last transaction switch both amplifiers off, whatever ends the command.
 struct Panel {
-    bus: Box<dyn SpiBus>,
-    cfg: QuanserConfig,
-    last: Miso,
+    driver: PanelDriver<Monotonic>,
+    held: HeldCommand,
+    last: Option<SensorSample>,
     /// The panel has no clock: readings are timed by the host, at the transaction.
-    opened: Instant,
+    opened_ns: i64,
 }
 
 /// An answer's wait (a simulated panel only: spidev always answers at once); generous,
 /// for a loaded machine.
 const TIMEOUT: Duration = Duration::from_secs(1);
-/// Between two SPI transactions (the panel has no clock of its own).
-const SPI_STEP: Duration = Duration::from_millis(5);
+/// Transactions per second (the panel has no clock of its own). Deadlines do not
+/// matter to a check that closes no loop: its readings carry the host's time.
+const SPI_RATE_HZ: f64 = 200.0;
 
 impl Panel {
     fn open(uri: &LinkUri, cfg: QuanserConfig) -> anyhow::Result<Panel> {
-        let port_cfg = spi::port::PortConfig {
+        let port_cfg = PortConfig {
             quanser: cfg,
-            ..Default::default()
+            rate_hz: SPI_RATE_HZ,
+            max_missed_deadlines: u32::MAX,
+            realtime_priority: 0,
         };
         let bus = spi::open_bus(uri, &port_cfg)?.context("not an SPI link")?;
+        let mut clock = Monotonic;
+        let opened_ns = clock.now_ns();
+        let driver = PanelDriver::new(bus, port_cfg, clock).with_answer_timeout(TIMEOUT);
         Ok(Panel {
-            bus,
-            cfg,
-            last: Miso::default(),
-            opened: Instant::now(),
+            driver,
+            held: HeldCommand::default(),
+            last: None,
+            opened_ns,
         })
     }
 
-    fn exchange(&mut self, mosi: &Mosi) -> anyhow::Result<Miso> {
-        let mut miso: Frame = [0; spi::TRANSACTION_LEN];
-        self.bus
-            .transfer(&mosi.encode(), &mut miso, TIMEOUT)
-            .context("SPI transaction")?;
-        self.last = Miso::decode(&miso);
-        Ok(self.last)
+    /// Ticks until the session has a sample (the pulse's volts, if any, held);
+    /// a fault during a pulse ends it unjudged.
+    fn next_sample(&mut self, pulse: bool) -> anyhow::Result<SensorSample> {
+        let give_up = Instant::now() + TIMEOUT * 2;
+        loop {
+            anyhow::ensure!(
+                Instant::now() < give_up,
+                "the panel stopped answering (no sample for {:?})",
+                TIMEOUT * 2
+            );
+            let held = self.held;
+            self.driver.tick(|| held).context("SPI transaction")?;
+            let mut sample = None;
+            while let Some(event) = self.driver.poll_event() {
+                match event {
+                    Event::Sample(s, _) => sample = Some(s),
+                    Event::Fault(f, why) => {
+                        let why = why.unwrap_or_else(|| {
+                            format!("fault code 0x{:04x}, detail {}", f.code.0, f.detail)
+                        });
+                        if pulse {
+                            bail!(
+                                "the panel session stopped the pulse ({why}), so it is not \
+                                 judged; amplifiers off"
+                            );
+                        }
+                        println!("fault: {why}");
+                    }
+                    Event::Info(_) | Event::HandshakeRefused(_) => {}
+                }
+            }
+            if let Some(s) = sample {
+                return Ok(s);
+            }
+        }
     }
 }
 
 impl Bench for Panel {
     fn step(&mut self, volts: Option<[f64; 2]>) -> anyhow::Result<pulse::Reading> {
-        let mosi = match volts {
-            Some(v) => Mosi::normal(Leds::GREEN, self.cfg.motor_words(v)),
-            None => Mosi::off(Leds::BLUE),
+        let [p, y] = volts.unwrap_or_default();
+        // The daemon's own conversion to the command the port holds.
+        let cmd = VoltageCommand::from_volts(0, 0, p, y, volts.is_some());
+        self.held = HeldCommand {
+            count: self.held.count + 1,
+            pitch_mv: cmd.pitch_mv,
+            yaw_mv: cmd.yaw_mv,
+            enable: cmd.enable,
         };
-        let m = self.exchange(&mosi)?;
-        let t = self.opened.elapsed().as_secs_f64();
-        std::thread::sleep(SPI_STEP);
-        let q = &self.cfg;
-        Ok((
-            t,
-            [
-                f64::from(m.pitch) * f64::from(q.pitch_sign),
-                f64::from(m.yaw) * f64::from(q.yaw_sign),
-            ],
-        ))
+        let s = self.next_sample(volts.is_some())?;
+        self.last = Some(s);
+        let started = self
+            .driver
+            .last_times()
+            .map_or(self.opened_ns, |t| t.started_ns);
+        let t = (started - self.opened_ns) as f64 * 1e-9;
+        Ok((t, [f64::from(s.pitch_counts), f64::from(s.yaw_counts)]))
     }
 
     fn counts_per_rev(&self) -> [u32; 2] {
-        [self.cfg.pitch_cpr, self.cfg.yaw_cpr]
+        let q = &self.driver.session_config().quanser;
+        [q.pitch_cpr, q.yaw_cpr]
     }
 
     fn line(&self) -> String {
-        let (m, q) = (&self.last, &self.cfg);
-        let deg =
-            |c: i32, sign: i8, cpr: u32| f64::from(c) * f64::from(sign) * 360.0 / f64::from(cpr);
+        let q = &self.driver.session_config().quanser;
+        let m = self.driver.last_answer();
+        let (pitch, yaw) = self.last.map_or((0, 0), |s| (s.pitch_counts, s.yaw_counts));
+        let deg = |c: i32, cpr: u32| f64::from(c) * 360.0 / f64::from(cpr);
         format!(
             "ids {}/{}  pitch {:+8.2}°  yaw {:+8.2}°  tach {}/{}  current {}/{}  status 0x{:02x}",
             m.base_id,
             m.core_id,
-            deg(m.pitch, q.pitch_sign, q.pitch_cpr),
-            deg(m.yaw, q.yaw_sign, q.yaw_cpr),
+            deg(pitch, q.pitch_cpr),
+            deg(yaw, q.yaw_cpr),
             m.tach_pitch,
             m.tach_yaw,
             m.currents[0],
@@ -216,7 +257,7 @@ impl Bench for Panel {
             Verdict::OtherAxis => format!(
                 "{axis} did not move, {} did: motor {} drives {}",
                 pulse::AXES[1 - r.driven],
-                self.cfg.motor_of_axis()[r.driven],
+                self.driver.session_config().quanser.motor_of_axis()[r.driven],
                 pulse::AXES[1 - r.driven]
             ),
             // `{axis}_sign` flips the motor and the encoder together, so it cannot
@@ -235,14 +276,8 @@ impl Bench for Panel {
     fn swap_fix(&self) -> String {
         format!(
             "set link.quanser.pitch_motor = {}",
-            1 - self.cfg.pitch_motor
+            1 - self.driver.session_config().quanser.pitch_motor
         )
-    }
-}
-
-impl Drop for Panel {
-    fn drop(&mut self) {
-        let _ = self.exchange(&Mosi::off(Leds::BLUE));
     }
 }
 
@@ -477,25 +512,39 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The panel, reset (the encoders read 0 where the rig rests now), its IDs checked.
+/// The panel's session started as the daemon starts it: amplifiers off, then the
+/// handshake's reset (the encoders read 0 where the rig rests now), its IDs checked.
 fn open_panel(uri: &LinkUri, cfg: QuanserConfig) -> anyhow::Result<Panel> {
     let mut panel = Panel::open(uri, cfg)?;
-    panel.exchange(&Mosi::reset())?;
-    let first = panel.exchange(&Mosi::off(Leds::BLUE))?;
-    match first.check_ids(cfg.base_id, cfg.core_id) {
-        Ok(()) => println!(
-            "module IDs {} (Base Node) and {} (Core Node): a Quanser Aero as configured",
-            first.base_id, first.core_id
-        ),
-        Err(e) => bail!(
-            "expected module IDs {} (Base Node) and {} (Core Node), read {} and {}: {e}",
-            cfg.base_id,
-            cfg.core_id,
-            first.base_id,
-            first.core_id
-        ),
+    panel.driver.start().context("SPI transaction")?;
+    panel.driver.session().hello();
+    let give_up = Instant::now() + TIMEOUT * 2;
+    loop {
+        anyhow::ensure!(
+            Instant::now() < give_up,
+            "no answer from the panel on {uri} within {:?}",
+            TIMEOUT * 2
+        );
+        panel
+            .driver
+            .tick(HeldCommand::default)
+            .context("SPI transaction")?;
+        while let Some(event) = panel.driver.poll_event() {
+            match event {
+                Event::Info(_) => {
+                    let m = panel.driver.last_answer();
+                    println!(
+                        "module IDs {} (Base Node) and {} (Core Node): a Quanser Aero as \
+                         configured",
+                        m.base_id, m.core_id
+                    );
+                    return Ok(panel);
+                }
+                Event::HandshakeRefused(why) => bail!("{why}"),
+                Event::Fault(..) | Event::Sample(..) => {}
+            }
+        }
     }
-    Ok(panel)
 }
 
 fn confirm(question: &str) -> anyhow::Result<bool> {
@@ -623,8 +672,13 @@ fn stop(a: StopArgs) -> anyhow::Result<()> {
     match uri {
         LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => {
             let mut panel = Panel::open(&uri, quanser_config(a.config.as_ref())?)?;
-            let m = panel.exchange(&Mosi::off(Leds::BLUE))?;
-            // The guard sends a second one; the first's answer says who heard it.
+            // The driver's first transaction is amplifiers off; its guard sends a
+            // second. The first's answer says who heard it.
+            let m = panel
+                .driver
+                .start()
+                .context("SPI transaction")?
+                .context("the panel did not answer the amplifiers-off transaction")?;
             println!(
                 "amplifiers off (module IDs read {} and {})",
                 m.base_id, m.core_id

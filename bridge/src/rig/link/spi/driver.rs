@@ -22,6 +22,7 @@ pub struct PanelDriver<C: Clock> {
     counters: PortStats,
     link: LinkStats,
     last_times: Option<TransactionTimes>,
+    answer_timeout: std::time::Duration,
 }
 
 impl<C: Clock> std::fmt::Debug for PanelDriver<C> {
@@ -49,6 +50,7 @@ impl<C: Clock> PanelDriver<C> {
         PanelDriver {
             bus,
             clock,
+            answer_timeout: cfg.answer_timeout(),
             session: Session::new(cfg, counters.clone(), link.clone()),
             schedule: None,
             counters,
@@ -57,9 +59,27 @@ impl<C: Clock> PanelDriver<C> {
         }
     }
 
+    /// The same, waiting `timeout` for each answer instead of
+    /// [`ANSWER_TIMEOUT_PERIODS`](super::config::ANSWER_TIMEOUT_PERIODS) periods (a
+    /// bring-up tool that is not closing a loop can afford to wait).
+    pub fn with_answer_timeout(mut self, timeout: std::time::Duration) -> Self {
+        self.answer_timeout = timeout;
+        self
+    }
+
     /// The session (to say hello, to hold a command, to take its events).
     pub fn session(&mut self) -> &mut Session {
         &mut self.session
+    }
+
+    /// The session's configuration.
+    pub fn session_config(&self) -> &PortConfig {
+        self.session.config()
+    }
+
+    /// The last answer with both module IDs right, raw.
+    pub fn last_answer(&self) -> &Miso {
+        self.session.last_answer()
     }
 
     /// The port's counters.
@@ -88,7 +108,7 @@ impl<C: Clock> PanelDriver<C> {
         self.counters.bump(Count::transactions);
         self.link.bump(Counter::frames_out);
         self.link.add(Counter::bytes_out, out.len() as u64);
-        let timeout = self.session.config().answer_timeout();
+        let timeout = self.answer_timeout;
         self.bus.transfer(&out, &mut miso, timeout)?;
         self.link.bump(Counter::frames_in);
         self.link.add(Counter::bytes_in, miso.len() as u64);
@@ -177,7 +197,7 @@ impl<C: Clock> Drop for PanelDriver<C> {
         let mut miso = [0u8; TRANSACTION_LEN];
         self.counters.bump(Count::transactions);
         self.link.bump(Counter::frames_out);
-        let timeout = self.session.config().answer_timeout();
+        let timeout = self.answer_timeout;
         let _ = self.bus.final_transfer(&out, &mut miso, timeout);
     }
 }
