@@ -13,11 +13,15 @@ use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
 use aero_bridge::rig::quanser::{Miso, Mosi};
 
 const PATIENCE: Duration = Duration::from_secs(10);
+const PLANTED: &str = "a bug in the controller";
 
+/// A slow panel: a transaction takes 20 ms, and is logged as it ends. Without the
+/// hook's wait, the panic would be over before the last transaction is.
 struct Panel(Arc<Mutex<Vec<Mosi>>>);
 
 impl SpiBus for Panel {
     fn transfer(&mut self, mosi: &Frame, miso: &mut Frame, _: Duration) -> BusResult {
+        std::thread::sleep(Duration::from_millis(20));
         self.0.lock().unwrap().push(Mosi::decode(mosi));
         *miso = Miso {
             base_id: 772,
@@ -31,6 +35,14 @@ impl SpiBus for Panel {
 
 #[test]
 fn a_panic_elsewhere_switches_the_amplifiers_off() {
+    // The planted panic is not printed: printing it (and a backtrace) takes long
+    // enough to hide a hook that does not wait for the port. Others still are.
+    let print = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if info.payload().downcast_ref::<&str>() != Some(&PLANTED) {
+            print(info);
+        }
+    }));
     let log = Arc::new(Mutex::new(Vec::new()));
     let cfg = PortConfig {
         rate_hz: 200.0,
@@ -57,7 +69,7 @@ fn a_panic_elsewhere_switches_the_amplifiers_off() {
         .unwrap();
         std::thread::sleep(Duration::from_millis(5));
     }
-    let r = std::thread::spawn(|| panic!("a bug in the controller")).join();
+    let r = std::thread::spawn(|| std::panic::panic_any(PLANTED)).join();
     assert!(r.is_err());
     // The hook has waited for the port's last transaction.
     assert!(!driving(), "the motors are still driven after a panic");

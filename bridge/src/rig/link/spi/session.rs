@@ -270,7 +270,10 @@ impl Session {
             let n = self.missed_in_row;
             let why = format!(
                 "{n} deadlines missed in a row at {} Hz, late or unanswered \
-                 (link.max_missed_deadlines = {max})",
+                 (link.max_missed_deadlines = {max}): the host did not keep the panel's \
+                 clock; on a busy or virtual machine raise link.max_missed_deadlines or \
+                 lower link.rate_hz, and give both ends real time (docs/quanser.md, \
+                 \"Deadlines\")",
                 self.cfg.rate_hz
             );
             self.raise(FaultKind::Deadlines, FAULT_DEADLINES, n, why);
