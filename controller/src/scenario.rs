@@ -558,12 +558,31 @@ pub fn run_recorded(
 
 /// Writes the rows as CSV, a header line first.
 pub fn write_csv(rows: &[Row], out: impl Write) -> csv::Result<()> {
-    let mut w = csv::Writer::from_writer(out);
+    let mut w = CsvRows::new(out);
     for row in rows {
-        w.serialize(csv_line(row))?;
+        w.write(row)?;
     }
-    w.flush()?;
-    Ok(())
+    w.finish()
+}
+
+/// The CSV of a run written one row at a time (as [`write_csv`] writes them all),
+/// so that a long run streams to disk instead of being held.
+pub struct CsvRows<W: Write>(csv::Writer<W>);
+
+impl<W: Write> CsvRows<W> {
+    pub fn new(out: W) -> Self {
+        CsvRows(csv::Writer::from_writer(out))
+    }
+
+    /// Writes `row` (the header line before the first).
+    pub fn write(&mut self, row: &Row) -> csv::Result<()> {
+        self.0.serialize(csv_line(row))
+    }
+
+    pub fn finish(mut self) -> csv::Result<()> {
+        self.0.flush()?;
+        Ok(())
+    }
 }
 
 #[cfg(test)]

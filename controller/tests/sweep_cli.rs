@@ -5,11 +5,19 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
+/// A scheduler's task variables would make a sweep a shard: cleared.
+const SCHEDULER_VARS: [&str; 3] = ["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX", "HQ_TASK_ID"];
+
+fn aero_command() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_aero"));
+    for v in SCHEDULER_VARS {
+        c.env_remove(v);
+    }
+    c
+}
+
 fn aero(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aero"))
-        .args(args)
-        .output()
-        .expect("aero runs")
+    aero_command().args(args).output().expect("aero runs")
 }
 
 fn ok(out: &Output) -> &Output {
@@ -173,7 +181,7 @@ fn spread_file_errors_name_the_key_and_the_file() {
 
 #[test]
 fn ctrl_c_stops_between_runs_and_reports_what_finished() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_aero"))
+    let mut child = aero_command()
         .args([
             "sweep",
             "--runs",

@@ -1,9 +1,11 @@
 //! The parallel driver: every run is the one loop ([`scenario::run`]) on a drawn
-//! plant, spread over a rayon pool; a flag checked between runs stops it early.
+//! plant, on a pool of workers that take the next index in turn and hand results
+//! on in index order; a flag checked between runs stops it early.
 
-use std::sync::atomic::{AtomicBool, Ordering};
-
-use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::ops::Range;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Condvar, Mutex};
 
 use super::draw::{self, Draw};
 use super::spread::{Spread, SpreadError};
@@ -17,7 +19,7 @@ use crate::scenario::{self, ScenarioConfig};
 pub struct Plan {
     pub base: ScenarioConfig,
     pub spread: Spread,
-    pub runs: usize,
+    pub runs: u64,
     pub seed: u64,
 }
 
@@ -28,11 +30,12 @@ impl Plan {
     }
 }
 
-/// The runs that finished (in index order) and how many were never started.
-#[derive(Clone, Debug)]
+/// How a sweep (or a shard of one) ended: runs finished, and runs never started
+/// (Ctrl-C). The finished runs are always the first ones of the range.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Outcome {
-    pub results: Vec<RunResult>,
-    pub cancelled: usize,
+    pub finished: u64,
+    pub cancelled: u64,
 }
 
 /// Why a sweep could not run.
@@ -42,42 +45,110 @@ pub enum SweepError {
     Spread(#[from] SpreadError),
     #[error("cannot start {0} worker threads: {1}")]
     Pool(usize, String),
+    /// The sink refused a run (e.g. `runs.csv` could not be written).
+    #[error("{0}")]
+    Sink(String),
 }
 
-/// Runs `plan` on `jobs` threads (0 = one per core). `cancel` is checked before
-/// each run; `done` is called after each.
-pub fn run(
+/// Runs a worker may be ahead of the oldest run not yet handed on, per worker:
+/// bounds the runs held back for ordering, so memory does not grow with the count.
+const AHEAD_PER_WORKER: u64 = 8;
+
+struct Order<S> {
+    /// The next index `sink` is to get.
+    next: u64,
+    /// Finished runs waiting for an earlier one.
+    held: BTreeMap<u64, RunResult>,
+    sink: S,
+    error: Option<SweepError>,
+}
+
+/// Runs `range` of `plan` on `jobs` threads (at least one), handing each result to
+/// `sink` in index order as soon as every earlier one is done (so a caller can
+/// stream them to disk). `cancel` is checked before each run; runs in flight
+/// finish, so the runs handed on are always `range.start..range.start + finished`.
+pub fn run<S>(
     plan: &Plan,
+    range: Range<u64>,
     jobs: usize,
     cancel: &AtomicBool,
-    done: impl Fn() + Sync,
-) -> Result<Outcome, SweepError> {
+    sink: S,
+) -> Result<Outcome, SweepError>
+where
+    S: FnMut(RunResult) -> Result<(), String> + Send,
+{
     // A spread that gives no plant is an error before anything runs.
-    plan.draw(0)?;
+    plan.draw(range.start)?;
+    let jobs = jobs.max(1);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs)
         .thread_name(|i| format!("aero-sweep-{i}"))
         .build()
         .map_err(|e| SweepError::Pool(jobs, e.to_string()))?;
-    let results: Vec<Option<Result<RunResult, SpreadError>>> = pool.install(|| {
-        (0..plan.runs as u64)
-            .into_par_iter()
-            .map(|i| {
-                if cancel.load(Ordering::Relaxed) {
-                    return None;
-                }
-                let r = run_one(plan, i);
-                done();
-                Some(r)
-            })
-            .collect()
+    let ahead = AHEAD_PER_WORKER.saturating_mul(jobs as u64);
+    let taken = AtomicU64::new(range.start);
+    let order = Mutex::new(Order {
+        next: range.start,
+        held: BTreeMap::new(),
+        sink,
+        error: None,
     });
-    let cancelled = results.iter().filter(|r| r.is_none()).count();
-    let results = results
-        .into_iter()
-        .flatten()
-        .collect::<Result<Vec<_>, _>>()?;
-    Ok(Outcome { results, cancelled })
+    let moved = Condvar::new();
+    let failed = AtomicBool::new(false);
+    pool.broadcast(|_| {
+        loop {
+            if cancel.load(Ordering::Relaxed) || failed.load(Ordering::Relaxed) {
+                return;
+            }
+            // Taken indices are always run: the finished runs stay a prefix.
+            let Ok(i) = taken.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| {
+                (n < range.end).then_some(n + 1)
+            }) else {
+                return;
+            };
+            {
+                let mut o = order.lock().expect("no worker panics holding it");
+                while i.saturating_sub(o.next) >= ahead && o.error.is_none() {
+                    o = moved.wait(o).expect("no worker panics holding it");
+                }
+                if o.error.is_some() {
+                    return;
+                }
+            }
+            let r = run_one(plan, i);
+            let mut o = order.lock().expect("no worker panics holding it");
+            match r {
+                Ok(r) => {
+                    o.held.insert(i, r);
+                }
+                Err(e) => {
+                    o.error.get_or_insert(e.into());
+                    failed.store(true, Ordering::Relaxed);
+                }
+            }
+            while o.error.is_none() {
+                let next = o.next;
+                let Some(r) = o.held.remove(&next) else {
+                    break;
+                };
+                if let Err(e) = (o.sink)(r) {
+                    o.error = Some(SweepError::Sink(e));
+                    failed.store(true, Ordering::Relaxed);
+                }
+                o.next += 1;
+            }
+            moved.notify_all();
+        }
+    });
+    let o = order.into_inner().expect("no worker panicked holding it");
+    if let Some(e) = o.error {
+        return Err(e);
+    }
+    let finished = o.next - range.start;
+    Ok(Outcome {
+        finished,
+        cancelled: range.end - range.start - finished,
+    })
 }
 
 /// Run `index` of `plan`, alone.

@@ -67,13 +67,13 @@ impl RunResult {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Summary {
     /// Runs finished.
-    pub runs: usize,
+    pub runs: u64,
     /// Runs not started because of Ctrl-C.
-    pub cancelled: usize,
+    pub cancelled: u64,
     /// Failsafe, divergence or non-finite.
-    pub failed: usize,
-    pub failed_failsafe: usize,
-    pub failed_non_finite: usize,
+    pub failed: u64,
+    pub failed_failsafe: u64,
+    pub failed_non_finite: u64,
     pub rejected_plants: u64,
     pub gain_error_p50: Option<f64>,
     pub gain_error_p95: Option<f64>,
@@ -88,7 +88,7 @@ pub struct Summary {
     pub rms_pitch_p95: Option<f64>,
     pub rms_yaw_p95: Option<f64>,
     /// Runs that ended *identified*.
-    pub identified: usize,
+    pub identified: u64,
     /// Of the runs ending *identified*, the fraction whose every identified gain is
     /// within 2 % (of its identifiable value); `null` if none ended identified.
     pub monitor_precision: Option<f64>,
@@ -108,60 +108,101 @@ pub fn quantile(sorted: &[f64], p: f64) -> Option<f64> {
     Some(sorted[rank - 1]).filter(|v| v.is_finite())
 }
 
-fn sorted(v: impl Iterator<Item = f64>) -> Vec<f64> {
-    let mut v: Vec<f64> = v.collect();
-    v.sort_by(f64::total_cmp);
-    v
-}
-
-fn fraction(num: usize, den: usize) -> Option<f64> {
+fn fraction(num: u64, den: u64) -> Option<f64> {
     (den > 0).then(|| num as f64 / den as f64)
 }
 
-/// The summary of `results` (the runs that finished); failed runs count in
-/// `failed` and nowhere else.
-pub fn summarise(results: &[RunResult], cancelled: usize, wall_s: f64) -> Summary {
-    let ok: Vec<&RunResult> = results.iter().filter(|r| !r.failed()).collect();
-    let errors = sorted(ok.iter().map(|r| r.gain_error));
-    let settle = sorted(ok.iter().map(|r| r.settle_s.unwrap_or(f64::INFINITY)));
-    let rms_p = sorted(ok.iter().map(|r| r.rms_pitch_rad));
-    let rms_y = sorted(ok.iter().map(|r| r.rms_yaw_rad));
-    let precise = |r: &RunResult| r.gain_error <= PRECISION_TOLERANCE;
-    let identified: Vec<&&RunResult> = ok
-        .iter()
-        .filter(|r| r.id_state == IdState::Identified)
-        .collect();
-    let within: Vec<&&RunResult> = ok.iter().filter(|r| precise(r)).collect();
-    Summary {
-        runs: results.len(),
-        cancelled,
-        failed: results.len() - ok.len(),
-        failed_failsafe: results.iter().filter(|r| r.failure == "failsafe").count(),
-        failed_non_finite: results.iter().filter(|r| r.failure == "non-finite").count(),
-        rejected_plants: results.iter().map(|r| u64::from(r.rejected)).sum(),
-        gain_error_p50: quantile(&errors, 0.5),
-        gain_error_p95: quantile(&errors, 0.95),
-        gain_error_max: quantile(&errors, 1.0),
-        settle_s_p50: quantile(&settle, 0.5),
-        settle_s_p95: quantile(&settle, 0.95),
-        settle_s_max: quantile(&settle, 1.0),
-        settled_fraction: fraction(ok.iter().filter(|r| r.settle_s.is_some()).count(), ok.len()),
-        rms_pitch_p95: quantile(&rms_p, 0.95),
-        rms_yaw_p95: quantile(&rms_y, 0.95),
-        identified: identified.len(),
-        monitor_precision: fraction(
-            identified.iter().filter(|r| precise(r)).count(),
-            identified.len(),
-        ),
-        monitor_recall: fraction(
-            within
-                .iter()
-                .filter(|r| r.id_state == IdState::Identified)
-                .count(),
-            within.len(),
-        ),
-        wall_s,
+/// The summary's statistics gathered one run at a time, in any order: counts, and
+/// the four numbers per run that did not fail which its exact (nearest-rank)
+/// quantiles need (32 bytes a run); nothing else of a run is kept.
+#[derive(Clone, Debug, Default)]
+pub struct Tally {
+    runs: u64,
+    failed: u64,
+    failed_failsafe: u64,
+    failed_non_finite: u64,
+    rejected: u64,
+    settled: u64,
+    identified: u64,
+    /// Ended *identified* with every gain within 2 %.
+    identified_precise: u64,
+    precise: u64,
+    errors: Vec<f64>,
+    settle: Vec<f64>,
+    rms_p: Vec<f64>,
+    rms_y: Vec<f64>,
+}
+
+impl Tally {
+    /// Counts `r`; failed runs count in `failed` and nowhere else.
+    pub fn add(&mut self, r: &RunResult) {
+        self.runs += 1;
+        self.rejected += u64::from(r.rejected);
+        if r.failed() {
+            self.failed += 1;
+            self.failed_failsafe += u64::from(r.failure == "failsafe");
+            self.failed_non_finite += u64::from(r.failure == "non-finite");
+            return;
+        }
+        self.errors.push(r.gain_error);
+        self.settle.push(r.settle_s.unwrap_or(f64::INFINITY));
+        self.rms_p.push(r.rms_pitch_rad);
+        self.rms_y.push(r.rms_yaw_rad);
+        self.settled += u64::from(r.settle_s.is_some());
+        let precise = r.gain_error <= PRECISION_TOLERANCE;
+        let identified = r.id_state == IdState::Identified;
+        self.identified += u64::from(identified);
+        self.identified_precise += u64::from(identified && precise);
+        self.precise += u64::from(precise);
     }
+
+    /// Runs counted so far.
+    pub fn runs(&self) -> u64 {
+        self.runs
+    }
+
+    /// The summary of the runs counted.
+    pub fn summary(&mut self, cancelled: u64, wall_s: f64) -> Summary {
+        for v in [
+            &mut self.errors,
+            &mut self.settle,
+            &mut self.rms_p,
+            &mut self.rms_y,
+        ] {
+            v.sort_by(f64::total_cmp);
+        }
+        let ok = self.runs - self.failed;
+        Summary {
+            runs: self.runs,
+            cancelled,
+            failed: self.failed,
+            failed_failsafe: self.failed_failsafe,
+            failed_non_finite: self.failed_non_finite,
+            rejected_plants: self.rejected,
+            gain_error_p50: quantile(&self.errors, 0.5),
+            gain_error_p95: quantile(&self.errors, 0.95),
+            gain_error_max: quantile(&self.errors, 1.0),
+            settle_s_p50: quantile(&self.settle, 0.5),
+            settle_s_p95: quantile(&self.settle, 0.95),
+            settle_s_max: quantile(&self.settle, 1.0),
+            settled_fraction: fraction(self.settled, ok),
+            rms_pitch_p95: quantile(&self.rms_p, 0.95),
+            rms_yaw_p95: quantile(&self.rms_y, 0.95),
+            identified: self.identified,
+            monitor_precision: fraction(self.identified_precise, self.identified),
+            monitor_recall: fraction(self.identified_precise, self.precise),
+            wall_s,
+        }
+    }
+}
+
+/// The summary of `results` (the runs that finished).
+pub fn summarise(results: &[RunResult], cancelled: u64, wall_s: f64) -> Summary {
+    let mut tally = Tally::default();
+    for r in results {
+        tally.add(r);
+    }
+    tally.summary(cancelled, wall_s)
 }
 
 #[cfg(test)]

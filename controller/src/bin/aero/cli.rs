@@ -82,16 +82,39 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
     let progress = |f: f64| bar.set_position((f * 1000.0) as u64);
 
     let metrics = if let Some(dir) = &args.out {
-        let (metrics, rows) = scenario::run_recorded(&cfg, Some(case), progress)?;
-        bar.finish_and_clear();
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create output directory {}", dir.display()))?;
         let n = case.number();
         let csv = dir.join(format!("case{n}.csv"));
-        let mut w = BufWriter::new(
+        let mut w = scenario::CsvRows::new(BufWriter::new(
             File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?,
-        );
-        scenario::write_csv(&rows, &mut w)
+        ));
+        // Rows stream to the CSV; the figure keeps every k-th (all of them up to
+        // FIGURE_ROWS, more than a panel has pixels), so a long run is not held.
+        let every = cfg.samples().div_ceil(FIGURE_ROWS).max(1);
+        let mut rows = Vec::with_capacity(cfg.samples().min(FIGURE_ROWS) + 1);
+        let (mut seen, mut failed) = (0usize, None);
+        let metrics = scenario::run(
+            &cfg,
+            Some(case),
+            |r| {
+                if seen.is_multiple_of(every) {
+                    rows.push(*r);
+                }
+                seen += 1;
+                if failed.is_none()
+                    && let Err(e) = w.write(r)
+                {
+                    failed = Some(e);
+                }
+            },
+            progress,
+        )?;
+        bar.finish_and_clear();
+        if let Some(e) = failed {
+            return Err(e).with_context(|| format!("cannot write {}", csv.display()));
+        }
+        w.finish()
             .with_context(|| format!("cannot write {}", csv.display()))?;
         let png = dir.join(format!("case{n}.png"));
         figure::draw_case(
@@ -116,6 +139,9 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// Rows `aero sim --out` keeps for its figure: a 100 s run at 1 kHz whole.
+const FIGURE_ROWS: usize = 100_000;
 
 fn case_title(case: Case) -> String {
     match case {

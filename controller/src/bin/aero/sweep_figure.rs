@@ -1,6 +1,8 @@
 //! `sweep.png`: histograms of the final gain error and of the settle time, and the
-//! final error against the truth/model gain ratio, failed runs marked.
+//! final error against the truth/model gain ratio, failed runs marked. Gathered
+//! one run at a time ([`SweepFigure`]), in memory that does not grow with the runs.
 
+use std::collections::BTreeSet;
 use std::path::Path;
 
 use plotters::prelude::*;
@@ -13,36 +15,112 @@ use aero_controller::sweep::RunResult;
 const ERR_RANGE: (f64, f64) = (1e-5, 2.0);
 const ERR_BINS: usize = 30;
 
-/// A run's point in panel (c): (gain ratio, relative error) of one axis.
-type PointOf = fn(&RunResult) -> (f64, f64);
+/// Panel (c)'s axes: identifiable / model gain, and the relative error.
+const RATIO_RANGE: (f64, f64) = (0.3, 3.0);
+/// Panel (c)'s points are kept on a grid this fine per axis (log), so that the
+/// figure's memory does not grow with the run count; at about 400 pixels a panel,
+/// a cell is under a pixel.
+const GRID: f64 = 2048.0;
 
-pub fn draw_sweep(
-    path: &Path,
-    title: &str,
-    results: &[RunResult],
+/// A grid cell of panel (c): log-scaled position along both axes.
+type Cell = (u16, u16);
+
+fn log_cell(v: f64, (lo, hi): (f64, f64)) -> u16 {
+    let f = (v.clamp(lo, hi).log10() - lo.log10()) / (hi.log10() - lo.log10());
+    (f * (GRID - 1.0)).round() as u16
+}
+
+fn cell_value(c: u16, (lo, hi): (f64, f64)) -> f64 {
+    10f64.powf(lo.log10() + f64::from(c) / (GRID - 1.0) * (hi.log10() - lo.log10()))
+}
+
+/// What `sweep.png` shows, gathered one run at a time: the histograms' counts and
+/// panel (c)'s occupied grid cells, never the runs themselves.
+#[derive(Clone, Debug)]
+pub struct SweepFigure {
     duration_s: f64,
-) -> Result<(), FigureError> {
+    errors: [u64; ERR_BINS],
+    /// One-second (or shorter) bins of the settle time, then "never".
+    settle: Vec<u64>,
+    kpp: BTreeSet<Cell>,
+    kyy: BTreeSet<Cell>,
+    /// Failed runs by their `k_pp` ratio cell.
+    failed: BTreeSet<u16>,
+    failed_runs: u64,
+    runs: u64,
+}
+
+impl SweepFigure {
+    pub fn new(duration_s: f64) -> SweepFigure {
+        let bins = settle_bins(duration_s);
+        SweepFigure {
+            duration_s,
+            errors: [0; ERR_BINS],
+            settle: vec![0; bins + 1],
+            kpp: BTreeSet::new(),
+            kyy: BTreeSet::new(),
+            failed: BTreeSet::new(),
+            failed_runs: 0,
+            runs: 0,
+        }
+    }
+
+    pub fn add(&mut self, r: &RunResult) {
+        self.runs += 1;
+        if r.failed() {
+            self.failed_runs += 1;
+            self.failed.insert(log_cell(r.kpp_ratio, RATIO_RANGE));
+            return;
+        }
+        let (l0, l1) = (ERR_RANGE.0.log10(), ERR_RANGE.1.log10());
+        let width = (l1 - l0) / ERR_BINS as f64;
+        let b = ((clamp_err(r.gain_error).log10() - l0) / width) as usize;
+        self.errors[b.min(ERR_BINS - 1)] += 1;
+        let bins = self.settle.len() - 1;
+        let bin = self.duration_s / bins as f64;
+        match r.settle_s {
+            Some(t) => self.settle[((t / bin) as usize).min(bins - 1)] += 1,
+            None => self.settle[bins] += 1,
+        }
+        let point = |ratio: f64, err: f64| {
+            (
+                log_cell(ratio, RATIO_RANGE),
+                log_cell(clamp_err(err.abs()), ERR_RANGE),
+            )
+        };
+        self.kpp
+            .insert(point(r.kpp_ratio, r.kpp_final / r.kpp_ident - 1.0));
+        self.kyy
+            .insert(point(r.kyy_ratio, r.kyy_final / r.kyy_ident - 1.0));
+    }
+}
+
+fn settle_bins(duration_s: f64) -> usize {
+    (duration_s.ceil().max(1.0) as usize).min(MAX_SETTLE_BINS)
+}
+
+/// Bars of panel (b) at most (a day-long run gets bins longer than a second).
+const MAX_SETTLE_BINS: usize = 600;
+
+fn clamp_err(e: f64) -> f64 {
+    e.clamp(ERR_RANGE.0, ERR_RANGE.1 * 0.999)
+}
+
+pub fn draw_sweep(path: &Path, title: &str, fig: &SweepFigure) -> Result<(), FigureError> {
     ensure_font()?;
-    if results.is_empty() {
+    if fig.runs == 0 {
         return Err(FigureError::Empty);
     }
     let root = BitMapBackend::new(path, (1500, 460)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_err)?;
     let root = root.titled(title, ("sans-serif", 24)).map_err(draw_err)?;
     let areas = root.split_evenly((1, 3));
-    let ok: Vec<&RunResult> = results.iter().filter(|r| !r.failed()).collect();
-    let failed: Vec<&RunResult> = results.iter().filter(|r| r.failed()).collect();
 
     // (a) final gain error, log-spaced bins.
-    let clamp = |e: f64| e.clamp(ERR_RANGE.0, ERR_RANGE.1 * 0.999);
     let (l0, l1) = (ERR_RANGE.0.log10(), ERR_RANGE.1.log10());
     let width = (l1 - l0) / ERR_BINS as f64;
-    let mut counts = [0u32; ERR_BINS];
-    for r in &ok {
-        let b = ((clamp(r.gain_error).log10() - l0) / width) as usize;
-        counts[b.min(ERR_BINS - 1)] += 1;
-    }
-    let top = f64::from(*counts.iter().max().unwrap_or(&1)).max(1.0) * 1.1;
+    let counts = &fig.errors;
+    let top = (*counts.iter().max().unwrap_or(&1)).max(1) as f64 * 1.1;
     let mut chart = ChartBuilder::on(&areas[0])
         .caption("(a) final worst gain error", ("sans-serif", 18))
         .margin(10)
@@ -63,7 +141,7 @@ pub fn draw_sweep(
         .draw_series(counts.iter().enumerate().map(|(i, c)| {
             let x0 = 10f64.powf(l0 + i as f64 * width);
             let x1 = 10f64.powf(l0 + (i + 1) as f64 * width);
-            Rectangle::new([(x0, 0.0), (x1, f64::from(*c))], BLUE_.filled())
+            Rectangle::new([(x0, 0.0), (x1, *c as f64)], BLUE_.filled())
         }))
         .map_err(draw_err)?;
     let band = aero_controller::sweep::stats::PRECISION_TOLERANCE;
@@ -83,17 +161,12 @@ pub fn draw_sweep(
         .draw()
         .map_err(draw_err)?;
 
-    // (b) settle time, 1 s bins, "never" as the last (red) bar.
-    let bins = duration_s.ceil().max(1.0) as usize;
+    // (b) settle time, 1 s bins (longer past 600 s), "never" as the last (red) bar.
+    let duration_s = fig.duration_s;
+    let settle = &fig.settle;
+    let bins = settle.len() - 1;
     let bin = duration_s / bins as f64;
-    let mut settle = vec![0u32; bins + 1];
-    for r in &ok {
-        match r.settle_s {
-            Some(t) => settle[((t / bin) as usize).min(bins - 1)] += 1,
-            None => settle[bins] += 1,
-        }
-    }
-    let top = f64::from(*settle.iter().max().unwrap_or(&1)).max(1.0) * 1.1;
+    let top = (*settle.iter().max().unwrap_or(&1)).max(1) as f64 * 1.1;
     let x_end = duration_s + 2.0 * bin;
     let mut chart = ChartBuilder::on(&areas[1])
         .caption(
@@ -123,7 +196,7 @@ pub fn draw_sweep(
             } else {
                 (duration_s + bin, RED_)
             };
-            Rectangle::new([(x0, 0.0), (x0 + bin, f64::from(*c))], color.filled())
+            Rectangle::new([(x0, 0.0), (x0 + bin, *c as f64)], color.filled())
         }))
         .map_err(draw_err)?;
 
@@ -132,7 +205,7 @@ pub fn draw_sweep(
         .caption(
             format!(
                 "(c) final error vs truth/model ({} failed: red ×)",
-                failed.len()
+                fig.failed_runs
             ),
             ("sans-serif", 18),
         )
@@ -140,7 +213,7 @@ pub fn draw_sweep(
         .x_label_area_size(40)
         .y_label_area_size(60)
         .build_cartesian_2d(
-            (0.3f64..3.0).log_scale(),
+            (RATIO_RANGE.0..RATIO_RANGE.1).log_scale(),
             (ERR_RANGE.0..ERR_RANGE.1).log_scale(),
         )
         .map_err(draw_err)?;
@@ -153,34 +226,25 @@ pub fn draw_sweep(
         .y_label_formatter(&|v| format!("{:.0e}", v))
         .draw()
         .map_err(draw_err)?;
-    let series: [(&str, RGBColor, PointOf); 2] = [
-        ("k_pp", BLUE_, |r| {
-            (r.kpp_ratio, r.kpp_final / r.kpp_ident - 1.0)
-        }),
-        ("k_yy", ORANGE_, |r| {
-            (r.kyy_ratio, r.kyy_final / r.kyy_ident - 1.0)
-        }),
-    ];
-    for (label, color, f) in series {
+    for (label, color, cells) in [("k_pp", BLUE_, &fig.kpp), ("k_yy", ORANGE_, &fig.kyy)] {
         chart
-            .draw_series(ok.iter().map(|r| {
-                let (x, e) = f(r);
-                Circle::new((x, clamp(e.abs())), 2, color.filled())
+            .draw_series(cells.iter().map(|&(x, e)| {
+                let at = (cell_value(x, RATIO_RANGE), cell_value(e, ERR_RANGE));
+                Circle::new(at, 2, color.filled())
             }))
             .map_err(draw_err)?
             .label(label)
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, color.filled()));
     }
     chart
-        .draw_series(
-            failed
-                .iter()
-                .map(|r| Cross::new((r.kpp_ratio, ERR_RANGE.1 * 0.7), 5, RED_.stroke_width(2))),
-        )
+        .draw_series(fig.failed.iter().map(|&x| {
+            let at = (cell_value(x, RATIO_RANGE), ERR_RANGE.1 * 0.7);
+            Cross::new(at, 5, RED_.stroke_width(2))
+        }))
         .map_err(draw_err)?;
     chart
         .draw_series(LineSeries::new(
-            [(0.3, band), (3.0, band)],
+            [(RATIO_RANGE.0, band), (RATIO_RANGE.1, band)],
             GREY_.stroke_width(1),
         ))
         .map_err(draw_err)?;
