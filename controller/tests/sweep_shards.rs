@@ -91,7 +91,7 @@ fn assert_same_sweep(whole: &Path, merged: &Path) {
     );
 }
 
-const SMALL: [&str; 6] = ["--runs", "40", "--duration", "2", "--seed", "3"];
+const SMALL: [&str; 7] = ["sweep", "--runs", "40", "--duration", "2", "--seed", "3"];
 
 /// Shards `which` of 4 of the small sweep (with `seed`), as concurrent processes.
 fn shards(dir: &Path, out: &str, seed: &str, which: &[u64]) {
@@ -100,7 +100,7 @@ fn shards(dir: &Path, out: &str, seed: &str, which: &[u64]) {
         .map(|i| {
             let shard = format!("{i}/4");
             let mut args = SMALL.to_vec();
-            args[5] = seed;
+            args[6] = seed;
             args.extend(["--jobs", "1", "--json", "--shard", &shard, "--out", out]);
             command(env!("CARGO_BIN_EXE_aero"), &[])
                 .args(&args)
@@ -371,9 +371,10 @@ fn path_env() -> (&'static str, String) {
 }
 
 fn merge_as_documented(dir: &Path) {
-    let line = doc_block("sh", "aero sweep merge")
+    // The merge of the `parts` the examples write (not the synopsis).
+    let line = doc_block("sh", "aero sweep merge parts")
         .lines()
-        .find(|l| l.starts_with("aero sweep merge"))
+        .find(|l| l.starts_with("aero sweep merge parts"))
         .unwrap()
         .to_string();
     ok(command("sh", &[path_env()])
