@@ -261,3 +261,78 @@ pub fn evaluate(cfg: &ScenarioConfig, index: u64, rejected: u32) -> RunResult {
     };
     result
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan(runs: u64) -> Plan {
+        let mut base = draw::default_base();
+        base.duration_s = 0.2;
+        Plan {
+            base,
+            spread: Spread::default(),
+            runs,
+            seed: 11,
+        }
+    }
+
+    fn rows(plan: &Plan, range: Range<u64>, jobs: usize) -> Vec<String> {
+        let mut got = Vec::new();
+        let out = run(plan, range.clone(), jobs, &AtomicBool::new(false), |r| {
+            got.push(format!("{r:?}"));
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(out.finished, range.end - range.start);
+        assert_eq!(out.cancelled, 0);
+        got
+    }
+
+    #[test]
+    fn results_come_in_index_order_whatever_the_workers() {
+        let p = plan(30);
+        let one = rows(&p, 0..30, 1);
+        assert_eq!(one, rows(&p, 0..30, 3));
+        for (i, r) in one.iter().enumerate() {
+            assert!(r.starts_with(&format!("RunResult {{ index: {i},")), "{r}");
+        }
+        // A range is the same runs as in the whole sweep.
+        assert_eq!(rows(&p, 10..20, 2), one[10..20]);
+    }
+
+    #[test]
+    fn a_cancel_keeps_a_prefix_of_the_runs() {
+        let p = plan(1000);
+        let cancel = AtomicBool::new(false);
+        let mut got = Vec::new();
+        let out = run(&p, 100..1100, 3, &cancel, |r| {
+            got.push(r.index);
+            if got.len() == 5 {
+                cancel.store(true, Ordering::Relaxed);
+            }
+            Ok(())
+        })
+        .unwrap();
+        assert!(out.finished >= 5 && out.finished < 1000, "{out:?}");
+        assert_eq!(out.finished + out.cancelled, 1000);
+        assert_eq!(got, (100..100 + out.finished).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_sink_error_stops_the_sweep_and_is_returned() {
+        let p = plan(40);
+        let mut n = 0;
+        let err = run(&p, 0..40, 2, &AtomicBool::new(false), |_| {
+            n += 1;
+            if n == 3 {
+                Err("disk full".into())
+            } else {
+                Ok(())
+            }
+        })
+        .unwrap_err();
+        assert_eq!(err.to_string(), "disk full");
+        assert_eq!(n, 3);
+    }
+}
