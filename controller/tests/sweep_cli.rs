@@ -221,3 +221,54 @@ fn ctrl_c_stops_between_runs_and_reports_what_finished() {
     assert!(cancelled > 0, "{v}");
     assert_eq!(runs + cancelled, 100_000, "{v}");
 }
+
+#[test]
+fn a_huge_run_count_and_job_count_start_without_allocating_for_them() {
+    // Nothing is sized by --runs before a run finishes, and --jobs is clamped
+    // (issue 23: a capacity-overflow panic and 100 000 threads).
+    let mut child = aero_command()
+        .args([
+            "sweep",
+            "--runs",
+            "18446744073709551615",
+            "--duration",
+            "1",
+            "--jobs",
+            "100000",
+            "--json",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stderr = BufReader::new(child.stderr.take().unwrap());
+    let mut seen = String::new();
+    let mut line = String::new();
+    while stderr.read_line(&mut line).unwrap() > 0 {
+        seen.push_str(&line);
+        if line.contains("runs on") {
+            break;
+        }
+        line.clear();
+    }
+    assert!(line.contains("runs on"), "no start line: {seen}");
+    assert!(
+        seen.contains("--jobs 100000:") && seen.contains("cores this process may use"),
+        "{seen}"
+    );
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
+    assert!(!rest.contains("panicked"), "{rest}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("the summary");
+    let (runs, cancelled) = (
+        v["runs"].as_u64().unwrap(),
+        v["cancelled"].as_u64().unwrap(),
+    );
+    assert_eq!(runs.checked_add(cancelled), Some(u64::MAX), "{v}");
+}
