@@ -292,13 +292,25 @@ mod tests {
     #[test]
     fn results_come_in_index_order_whatever_the_workers() {
         let p = plan(30);
+        let index = |rows: &[String]| -> Vec<u64> {
+            rows.iter()
+                .map(|r| {
+                    r["RunResult { index: ".len()..]
+                        .split(',')
+                        .next()
+                        .unwrap()
+                        .parse()
+                        .unwrap()
+                })
+                .collect()
+        };
         let one = rows(&p, 0..30, 1);
-        assert_eq!(one, rows(&p, 0..30, 3));
-        for (i, r) in one.iter().enumerate() {
-            assert!(r.starts_with(&format!("RunResult {{ index: {i},")), "{r}");
-        }
+        let three = rows(&p, 0..30, 3);
+        assert_eq!(index(&one), (0..30).collect::<Vec<_>>());
+        assert_eq!(index(&three), (0..30).collect::<Vec<_>>());
+        assert!(one == three, "3 workers ran other runs than 1");
         // A range is the same runs as in the whole sweep.
-        assert_eq!(rows(&p, 10..20, 2), one[10..20]);
+        assert!(rows(&p, 10..20, 2) == one[10..20], "runs 10 to 19 differ");
     }
 
     #[test]
