@@ -4,14 +4,21 @@
 # --out to a temporary directory). A measurement, not a test: the target is a
 # ratio of at most 2. Prints each sweep's peak RSS, wall time and the ratio.
 #   scripts/sweep_memory.sh [SMALL] [BIG] [DURATION_S]
-# SWEEP_ARGS passes more flags to aero sweep, e.g. SWEEP_ARGS="--config FILE".
+# SWEEP_ARGS passes more flags to aero sweep, e.g. SWEEP_ARGS="--config FILE";
+# PROFILE=debug measures the debug build (what the memory holds is the same, the
+# runs are ~8x slower).
 set -euo pipefail
 small=${1:-1000}
 big=${2:-100000}
 duration=${3:-1}
 cd "$(dirname "$0")/.."
-cargo build --release -q -p aero-controller --bin aero
-aero=target/release/aero
+profile=${PROFILE:-release}
+if [ "$profile" = release ]; then
+    cargo build --release -q -p aero-controller --bin aero
+else
+    cargo build -q -p aero-controller --bin aero
+fi
+aero=target/$profile/aero
 [ -x /usr/bin/time ] || { echo "needs /usr/bin/time (Debian: apt-get install time)" >&2; exit 1; }
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
