@@ -38,6 +38,9 @@ pub struct GroundConfig {
     /// vehicle's format and code: [`crate::mav::signing`]); `None` keeps them in
     /// memory, so a later run on a host whose clock is behind replays.
     pub signing_store: Option<std::path::PathBuf>,
+    /// Bring stored stamps more than the signing window ahead of the clock back to
+    /// it (`aero ground --signing-resync`, see [`crate::mav::signing::SignerOptions`]).
+    pub signing_resync: bool,
 }
 
 impl Default for GroundConfig {
@@ -50,6 +53,7 @@ impl Default for GroundConfig {
             target_system: None,
             signing_key: None,
             signing_store: None,
+            signing_resync: false,
         }
     }
 }

@@ -87,9 +87,13 @@ impl Session {
             Some(key) => {
                 // The crate checks what comes in (signature, replay); we sign.
                 conn.setup_signing(Some(SigningConfig::new(key, 1, false, false)));
-                let mut s = Signer::new(key, cfg.signing_store.clone())
+                let opts = crate::mav::signing::SignerOptions {
+                    link_id: 1,
+                    resync: cfg.signing_resync,
+                    ..Default::default()
+                };
+                let s = Signer::open(key, cfg.signing_store.clone(), opts)
                     .map_err(|e| GroundError::Link(e.to_string()))?;
-                s.set_link_id(1);
                 Some(s)
             }
             None => None,
@@ -253,7 +257,7 @@ impl Drop for Session {
         // At exit: the next run starts after every timestamp this one used.
         let mut out = self.out.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(s) = out.signer.as_mut()
-            && let Err(e) = s.save()
+            && let Err(e) = s.save(true)
         {
             tracing::warn!("cannot store the MAVLink signing timestamp: {e}");
         }

@@ -2,6 +2,7 @@
 //! COMMAND_ACK, and one we do not do gets `MAV_RESULT_UNSUPPORTED` and nothing
 //! else (ground stations probe many on connect; a text for each would be noise).
 
+use mavlink::Message;
 use mavlink::dialects::common::*;
 use tokio::time::Instant;
 
@@ -11,6 +12,20 @@ use super::vehicle::{MakeRequest, Pending, Requester, Vehicle};
 
 /// What arm refusals start with: QGroundControl groups and rate-limits these.
 pub(super) const PREARM: &str = "PreArm";
+
+/// A message id carried in a command's float parameter: a whole number in the
+/// 24-bit id space that the common dialect defines. `Err` says why not (the
+/// command is then DENIED: supported, with an invalid parameter).
+pub(super) fn message_id(p: f32) -> Result<u32, String> {
+    if !p.is_finite() || p < 0.0 || p.fract() != 0.0 || p >= 16_777_216.0 {
+        return Err(format!("message id {p} is not a message id"));
+    }
+    let id = p as u32;
+    if MavMessage::default_message_from_id(id).is_none() {
+        return Err(format!("message id {id} is not in the common dialect"));
+    }
+    Ok(id)
+}
 
 /// A command as both COMMAND_LONG and COMMAND_INT carry it. COMMAND_INT's x/y are
 /// integers (scaled positions); none of the commands we do use them.
@@ -72,7 +87,10 @@ impl Vehicle {
                 }
             }
             MAV_CMD_SET_MESSAGE_INTERVAL => {
-                let id = param1 as u32;
+                let id = match message_id(param1) {
+                    Ok(id) => id,
+                    Err(why) => return self.deny(from, cmd, "SET_MESSAGE_INTERVAL", &why),
+                };
                 match self.sched_of(from).set_interval(id, param2, Instant::now()) {
                     IntervalChange::Done => self.ack(from, cmd, MAV_RESULT_ACCEPTED),
                     IntervalChange::Unknown => self.ack(from, cmd, MAV_RESULT_UNSUPPORTED),
@@ -87,10 +105,13 @@ impl Vehicle {
             }
             // Deprecated, but still sent by older ground stations.
             #[allow(deprecated)]
-            MAV_CMD_GET_MESSAGE_INTERVAL => {
-                self.ack(from, cmd, MAV_RESULT_ACCEPTED);
-                self.send_message_interval(from, param1 as u32);
-            }
+            MAV_CMD_GET_MESSAGE_INTERVAL => match message_id(param1) {
+                Ok(id) => {
+                    self.ack(from, cmd, MAV_RESULT_ACCEPTED);
+                    self.send_message_interval(from, id);
+                }
+                Err(why) => self.deny(from, cmd, "GET_MESSAGE_INTERVAL", &why),
+            },
             MAV_CMD_REQUEST_MESSAGE => self.on_request_message(from, cmd, param1, param2),
             #[allow(deprecated)]
             MAV_CMD_REQUEST_PROTOCOL_VERSION => {
@@ -107,6 +128,12 @@ impl Vehicle {
                 self.ack(from, cmd, MAV_RESULT_UNSUPPORTED);
             }
         }
+    }
+
+    /// DENIED, with the reason said once per quiet period.
+    fn deny(&mut self, from: Requester, cmd: MavCmd, what: &str, why: &str) {
+        self.reject(what, &format!("{what} refused: {why}"));
+        self.ack(from, cmd, MavResult::MAV_RESULT_DENIED);
     }
 
     fn forward_command(
@@ -138,7 +165,10 @@ impl Vehicle {
     /// `MAV_CMD_REQUEST_MESSAGE`: param1 the message id, param2 its first argument.
     fn on_request_message(&mut self, from: Requester, cmd: MavCmd, param1: f32, param2: f32) {
         use MavResult::*;
-        let id = param1 as u32;
+        let id = match message_id(param1) {
+            Ok(id) => id,
+            Err(why) => return self.deny(from, cmd, "REQUEST_MESSAGE", &why),
+        };
         let t = *self.telemetry.borrow();
         match id {
             streams::AUTOPILOT_VERSION_ID => {
@@ -151,8 +181,13 @@ impl Vehicle {
             }
             streams::MESSAGE_INTERVAL_ID => {
                 // param2 is the message whose interval is asked.
-                self.ack(from, cmd, MAV_RESULT_ACCEPTED);
-                self.send_message_interval(from, param2 as u32);
+                match message_id(param2) {
+                    Ok(asked) => {
+                        self.ack(from, cmd, MAV_RESULT_ACCEPTED);
+                        self.send_message_interval(from, asked);
+                    }
+                    Err(why) => self.deny(from, cmd, "REQUEST_MESSAGE", &why),
+                }
             }
             streams::PARAM_VALUE_ID => {
                 let i = param2;
@@ -195,5 +230,60 @@ impl Vehicle {
                 }
             },
         }
+    }
+}
+
+/// The value of a PARAM_SET: REAL32 as sent; an integer type cast to a float
+/// (`PARAM_ENCODE_C_CAST`, which AUTOPILOT_VERSION announces) when the float is a
+/// whole number within ±2²⁴, else its bytes read as that integer (bytewise
+/// encoding, which some clients send whatever we announce). The two agree on
+/// every value our integer parameters take.
+pub(super) fn param_value(v: f32, t: MavParamType) -> f32 {
+    use MavParamType::*;
+    let cast = v.is_finite() && v.fract() == 0.0 && v.abs() <= 16_777_216.0;
+    if cast {
+        return v;
+    }
+    let b = v.to_le_bytes();
+    match t {
+        MAV_PARAM_TYPE_UINT8 => f32::from(b[0]),
+        MAV_PARAM_TYPE_INT8 => f32::from(b[0] as i8),
+        MAV_PARAM_TYPE_UINT16 => f32::from(u16::from_le_bytes([b[0], b[1]])),
+        MAV_PARAM_TYPE_INT16 => f32::from(i16::from_le_bytes([b[0], b[1]])),
+        MAV_PARAM_TYPE_UINT32 => u32::from_le_bytes(b) as f32,
+        MAV_PARAM_TYPE_INT32 => i32::from_le_bytes(b) as f32,
+        _ => v,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn message_ids_must_be_whole_and_in_the_dialect() {
+        assert_eq!(message_id(30.0), Ok(30));
+        assert_eq!(message_id(0.0), Ok(0));
+        for bad in [f32::NAN, -1.0, 30.5, f32::INFINITY, 1e9, 60_000.0] {
+            assert!(message_id(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn integer_params_read_cast_or_bytewise() {
+        use MavParamType::*;
+        // Bytewise INT32 2: the bits of a denormal, not 2.8e-45.
+        let bytewise = f32::from_le_bytes(2i32.to_le_bytes());
+        assert_eq!(param_value(bytewise, MAV_PARAM_TYPE_INT32), 2.0);
+        assert_eq!(param_value(2.0, MAV_PARAM_TYPE_INT32), 2.0);
+        let minus_one = f32::from_le_bytes((-1i32).to_le_bytes());
+        assert_eq!(param_value(minus_one, MAV_PARAM_TYPE_INT32), -1.0);
+        assert_eq!(
+            param_value(f32::from_le_bytes([7, 0, 0, 0]), MAV_PARAM_TYPE_UINT8),
+            7.0
+        );
+        // REAL32 is taken as sent, however small.
+        assert_eq!(param_value(bytewise, MAV_PARAM_TYPE_REAL32), bytewise);
+        assert_eq!(param_value(0.25, MAV_PARAM_TYPE_REAL32), 0.25);
     }
 }

@@ -29,6 +29,9 @@ pub struct VehicleConfig {
     /// Where the signing timestamps are kept across restarts (`KEYFILE.timestamp`,
     /// see [`super::signing`]); `None` keeps them in memory only.
     pub signing_store: Option<PathBuf>,
+    /// Bring stored signing stamps more than the window ahead of the clock back
+    /// to it (`aero run --signing-resync`; see [`super::signing::SignerOptions`]).
+    pub signing_resync: bool,
     /// Write every frame sent and received to this file in the standard tlog format.
     pub tlog: Option<PathBuf>,
     /// Initial stream rates; ground stations can change them with
@@ -56,6 +59,7 @@ impl Default for VehicleConfig {
             endpoints: vec!["udpout:127.0.0.1:14550".into()],
             signing_key: None,
             signing_store: None,
+            signing_resync: false,
             tlog: None,
             rates: StreamRates::default(),
             request_timeout: Duration::from_secs(2),

@@ -41,6 +41,16 @@ counters! {
     rx_unsigned_rejected,
     /// With signing on: signed frames whose signature or timestamp did not verify (dropped).
     rx_bad_signature,
+    /// Of those: our key's signature, but stamped more than the signing window
+    /// ahead of the vehicle's clock (a ground station with a wrong clock).
+    rx_signing_ahead,
+    /// Frames carrying the vehicle's own system and component id (our frames
+    /// reflected back): dropped, and their sender never made a peer.
+    rx_own_id,
+    /// `udpin`: senders not made peers because the list was full of live ones.
+    udpin_peers_refused,
+    /// `udpin`: idle peers replaced by a new sender when the list was full.
+    udpin_peers_replaced,
     /// Frames sent (counted once, however many endpoints they go to).
     tx_frames,
     /// Frames not sent to an endpoint whose queue was full (slow link).
@@ -59,8 +69,10 @@ counters! {
     requests_timed_out,
     /// Status texts sent.
     status_texts,
-    /// tlog records lost because the writer thread fell behind, or write errors.
+    /// tlog records lost because the writer thread fell behind, or to write errors.
     tlog_dropped,
+    /// tlog flushes that failed (a full disk, `/dev/full`); the first is logged at once.
+    tlog_write_errors,
 }
 
 pub(crate) fn inc(c: &AtomicU64) {

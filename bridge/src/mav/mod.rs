@@ -211,9 +211,22 @@ impl MavVehicle {
         let endpoints = cfg.validate()?;
         let params = params::ParamTable::new(params)?;
         let signer = match cfg.signing_key {
-            Some(k) => Some(signing::Signer::new(k, cfg.signing_store.clone())?),
+            Some(k) => Some(signing::Signer::open(
+                k,
+                cfg.signing_store.clone(),
+                signing::SignerOptions {
+                    resync: cfg.signing_resync,
+                    ..Default::default()
+                },
+            )?),
             None => None,
         };
+        if signer.as_ref().is_some_and(signing::Signer::was_unclean) {
+            tracing::warn!(
+                "MAVLink signing: the last run did not stop cleanly; signed frames are taken again once their stamp passes the stored one by {} s",
+                (signing::STORE_EVERY + signing::FUTURE_WINDOW).as_secs()
+            );
+        }
         let counters = Arc::new(VehicleCounters::default());
         let (in_tx, inbound) = mpsc::channel(1024);
         let mut outs = Vec::new();
@@ -223,7 +236,8 @@ impl MavVehicle {
         let mut profiles = Vec::new();
         let signed_only = cfg.signing_key.is_some();
         for (i, (ep, profile)) in endpoints.into_iter().enumerate() {
-            match transport::open(i, ep, in_tx.clone(), counters.clone(), signed_only).await {
+            let own = (cfg.sysid, cfg.compid);
+            match transport::open(i, ep, in_tx.clone(), counters.clone(), signed_only, own).await {
                 Ok(o) => {
                     outs.push(o.tx);
                     tasks.push(o.task);

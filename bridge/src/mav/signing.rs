@@ -1,12 +1,20 @@
-//! MAVLink 2 signing that survives a restart.
+//! MAVLink 2 signing that neither a clock nor a crash can break.
 //!
 //! The key is what QGroundControl and MAVProxy make of a passphrase: SHA-256 of
-//! its text. Our timestamp (10 µs units since 2015-01-01) starts from the larger
-//! of the clock and the one stored beside the key file, so a host whose clock
-//! starts in the past does not reuse timestamps; and the last timestamp seen per
-//! signing stream is stored too, so a frame captured before a restart is still a
-//! replay after it. The store (`KEYFILE.timestamp`) is written at least once a
-//! minute and at exit.
+//! its text. Timestamps are 10 µs ticks since 2015-01-01, as the signing spec says.
+//!
+//! The vehicle's *now* is the larger of its wall clock (when plausible: not before
+//! [`CLOCK_FLOOR`]) and the stamp stored beside the key file plus the time since
+//! start — so a host whose clock is unset or behind the stored stamp carries on
+//! from the stored stamp. A signed frame is accepted only with a timestamp at most
+//! [`FUTURE_WINDOW`] ahead of that now, newer than its stream's last, and above
+//! the floor left by an unclean stop. The store (`KEYFILE.timestamp`) holds our
+//! stamp, every stream's last stamp and an `open LINK` line while we run; it is
+//! written every [`STORE_EVERY`] and at a clean exit (without the `open` line). A
+//! store still `open` at start means the last run was killed: every frame must
+//! then be newer than the stored stamp + [`STORE_EVERY`] + [`FUTURE_WINDOW`], the
+//! most any frame accepted before the kill can have carried. `docs/mavlink.md`
+//! ("Signing") gives the numbers and the recovery (`--signing-resync`).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -19,14 +27,29 @@ use tokio::time::Instant;
 
 use super::MavError;
 
-/// How often the timestamps are stored while running.
-pub const STORE_EVERY: Duration = Duration::from_secs(60);
+/// How often the timestamps are stored while running (and the most the floor
+/// after an unclean stop adds for it).
+pub const STORE_EVERY: Duration = Duration::from_secs(10);
+/// How far a signed frame's timestamp may run ahead of the vehicle's now.
+pub const FUTURE_WINDOW: Duration = Duration::from_secs(10);
+/// A wall clock before this (2025-01-01 UTC) is unset, not a time: a board with
+/// no RTC boots in 1970 or at its image's build date.
+pub const CLOCK_FLOOR_UNIX_S: u64 = 1_735_689_600;
+/// [`CLOCK_FLOOR_UNIX_S`] in signing ticks.
+pub const CLOCK_FLOOR: u64 = (CLOCK_FLOOR_UNIX_S - EPOCH_2015_UNIX_S) * TICKS_PER_S;
 /// A new stream's first frame may be this much older than our timestamp (the
-/// MAVLink rule: one minute, in 10 µs units).
-const NEW_STREAM_WINDOW: u64 = 60 * 100_000;
+/// MAVLink rule: one minute).
+const NEW_STREAM_WINDOW: u64 = 60 * TICKS_PER_S;
 /// At most this many streams are remembered (a flood of invented sources cannot
 /// grow the table; the oldest are forgotten).
 const MAX_STREAMS: usize = 256;
+const EPOCH_2015_UNIX_S: u64 = 1_420_070_400;
+/// Signing timestamps count 10 µs.
+pub const TICKS_PER_S: u64 = 100_000;
+
+fn ticks(d: Duration) -> u64 {
+    (d.as_micros() / 10).min(u128::from(u64::MAX)) as u64
+}
 
 /// The key QGroundControl and MAVProxy derive from a passphrase: SHA-256 of the
 /// text, with one trailing newline (as editors leave it) stripped.
@@ -58,54 +81,107 @@ pub fn store_path(key_file: &Path) -> PathBuf {
     PathBuf::from(p)
 }
 
-fn clock() -> u64 {
-    let us = SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map_or(0, |d| d.as_micros());
-    (us.saturating_sub(1_420_070_400_000_000) / 10) as u64
+/// Where a signer's now comes from: the wall clock in ticks (0 before 2015) and
+/// the time since the signer started. Injected so tests and the fuzzer can move
+/// time at will.
+pub trait Clock: Send {
+    fn wall_ticks(&self) -> u64;
+    fn since_start(&self) -> Duration;
+}
+
+/// The system's wall clock and a monotonic clock started with the signer.
+pub struct SystemClock(std::time::Instant);
+
+impl Default for SystemClock {
+    fn default() -> Self {
+        Self(std::time::Instant::now())
+    }
+}
+
+impl Clock for SystemClock {
+    fn wall_ticks(&self) -> u64 {
+        let us = SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .map_or(0, |d| d.as_micros());
+        (us.saturating_sub(u128::from(EPOCH_2015_UNIX_S) * 1_000_000) / 10) as u64
+    }
+    fn since_start(&self) -> Duration {
+        self.0.elapsed()
+    }
+}
+
+/// A clock moved by hand: shared cells of wall ticks and ticks since start.
+#[derive(Clone, Default)]
+pub struct ManualClock {
+    pub wall: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    pub elapsed: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl Clock for ManualClock {
+    fn wall_ticks(&self) -> u64 {
+        self.wall.load(std::sync::atomic::Ordering::Relaxed)
+    }
+    fn since_start(&self) -> Duration {
+        Duration::from_micros(
+            self.elapsed
+                .load(std::sync::atomic::Ordering::Relaxed)
+                .saturating_mul(10),
+        )
+    }
+}
+
+/// How a signer starts.
+pub struct SignerOptions {
+    /// The link id put in every signature (0 for the vehicle; a ground station
+    /// uses its own, so the two are separate streams even with one sysid).
+    pub link_id: u8,
+    /// The recovery: stamps in the store more than [`FUTURE_WINDOW`] ahead of now
+    /// are brought down to it (a store pushed into the future by a ground station
+    /// with a wrong clock, or by a version without the window). With the wall
+    /// clock unset, now is taken from the first validly signed frame.
+    pub resync: bool,
+    pub clock: Box<dyn Clock>,
+}
+
+impl Default for SignerOptions {
+    fn default() -> Self {
+        Self {
+            link_id: 0,
+            resync: false,
+            clock: Box::new(SystemClock::default()),
+        }
+    }
+}
+
+/// Why a signed frame was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// Not our key's signature.
+    Signature,
+    /// Not newer than its stream's last frame, or too old for a new stream.
+    Replay,
+    /// More than [`FUTURE_WINDOW`] ahead of the vehicle's now, by this many ticks.
+    Ahead(u64),
+    /// Not above the floor an unclean stop left.
+    BeforeFloor,
 }
 
 /// (link id, system id, component id): one signing stream.
 type StreamKey = (u8, u8, u8);
 
-pub(crate) struct Signer {
-    key: [u8; 32],
-    link_id: u8,
+/// What a store file says.
+#[derive(Default)]
+struct Stored {
     timestamp: u64,
+    floor: u64,
+    open: Vec<u8>,
     streams: HashMap<StreamKey, u64>,
-    store: Option<PathBuf>,
-    stored_at: Option<Instant>,
 }
 
-impl Signer {
-    /// A signer for `key`; with `store`, loads it (a missing file is a first run).
-    pub(crate) fn new(key: [u8; 32], store: Option<PathBuf>) -> Result<Self, MavError> {
-        let mut s = Self {
-            key,
-            link_id: 0,
-            timestamp: clock(),
-            streams: HashMap::new(),
-            store,
-            stored_at: None,
-        };
-        if let Some(p) = s.store.clone() {
-            match std::fs::read_to_string(&p) {
-                Ok(text) => s.load(&text).map_err(|why| MavError::BadSigningKey {
-                    reason: format!("{}: {why}", p.display()),
-                })?,
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                Err(e) => {
-                    return Err(MavError::BadSigningKey {
-                        reason: format!("{}: {e}", p.display()),
-                    });
-                }
-            }
-        }
-        Ok(s)
-    }
-
-    /// `timestamp T` then one `stream LINK SYSID COMPID T` per line.
-    fn load(&mut self, text: &str) -> Result<(), String> {
+impl Stored {
+    /// `timestamp T`, `floor F`, `open LINK`, `stream LINK SYSID COMPID T`, one a line.
+    fn parse(text: &str) -> Result<Self, String> {
+        let mut s = Self::default();
         for (n, line) in text.lines().enumerate() {
             let f: Vec<&str> = line.split_whitespace().collect();
             let num = |s: &str| {
@@ -118,75 +194,281 @@ impl Signer {
             };
             match f.as_slice() {
                 [] => {}
-                ["timestamp", t] => self.timestamp = self.timestamp.max(num(t)?),
-                ["stream", l, s, c, t] => {
-                    self.streams.insert((id(l)?, id(s)?, id(c)?), num(t)?);
+                ["timestamp", t] => s.timestamp = s.timestamp.max(num(t)?),
+                ["floor", t] => s.floor = s.floor.max(num(t)?),
+                ["open", l] => s.open.push(id(l)?),
+                ["stream", l, sy, c, t] => {
+                    let e = s.streams.entry((id(l)?, id(sy)?, id(c)?)).or_insert(0);
+                    *e = (*e).max(num(t)?);
                 }
                 _ => return Err(format!("line {}: not understood: {line}", n + 1)),
             }
         }
-        Ok(())
+        Ok(s)
+    }
+}
+
+pub struct Signer {
+    key: [u8; 32],
+    link_id: u8,
+    /// Our timestamp: the next frame we sign carries at least this.
+    timestamp: u64,
+    streams: HashMap<StreamKey, u64>,
+    store: Option<PathBuf>,
+    stored_at: Option<Instant>,
+    clock: Box<dyn Clock>,
+    /// Now, from the store: the stamp at start, plus the time since start.
+    base: u64,
+    /// Whether now is known at all (a plausible clock or a stored stamp); if not,
+    /// the first validly signed frame sets it.
+    anchored: bool,
+    /// Every frame must be newer than this (an unclean stop's floor).
+    floor: u64,
+    /// What the last save wrote as our timestamp: no frame is accepted beyond it
+    /// plus [`STORE_EVERY`] plus [`FUTURE_WINDOW`], so the floor after a kill
+    /// holds even if the wall clock jumped since (`None`: no store; 0: not yet).
+    saved: Option<u64>,
+    /// With `resync`: stored stamps are brought down once now is known.
+    resync_pending: bool,
+    /// Set once, when the store said the last run was killed (for the log).
+    unclean: bool,
+    /// Whether a resync brought the stored stamps down.
+    resynced: bool,
+}
+
+impl Signer {
+    /// A vehicle's signer for `key` (link id 0, the system clock); with `store`,
+    /// loads it (a missing file is a first run).
+    pub fn new(key: [u8; 32], store: Option<PathBuf>) -> Result<Self, MavError> {
+        Self::open(key, store, SignerOptions::default())
     }
 
-    /// The link id put in every signature (0 for the vehicle; a ground station
-    /// uses its own, so the two are separate streams even with one sysid).
-    pub(crate) fn set_link_id(&mut self, id: u8) {
+    /// [`Self::new`] with options.
+    pub fn open(
+        key: [u8; 32],
+        store: Option<PathBuf>,
+        opts: SignerOptions,
+    ) -> Result<Self, MavError> {
+        let stored = match &store {
+            Some(p) => match std::fs::read_to_string(p) {
+                Ok(text) => Stored::parse(&text).map_err(|why| MavError::BadSigningKey {
+                    reason: format!("{}: {why}", p.display()),
+                })?,
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => Stored::default(),
+                Err(e) => {
+                    return Err(MavError::BadSigningKey {
+                        reason: format!("{}: {e}", p.display()),
+                    });
+                }
+            },
+            None => Stored::default(),
+        };
+        Ok(Self::from_stored(key, store, opts, stored))
+    }
+
+    /// A signer started from a store's text, with no file behind it (restarts
+    /// without I/O, for the fuzzer).
+    pub fn from_store_text(key: [u8; 32], opts: SignerOptions, text: &str) -> Result<Self, String> {
+        let mut s = Self::from_stored(key, None, opts, Stored::parse(text)?);
+        s.saved = Some(if s.anchored { s.now() } else { 0 });
+        Ok(s)
+    }
+
+    fn from_stored(
+        key: [u8; 32],
+        store: Option<PathBuf>,
+        opts: SignerOptions,
+        stored: Stored,
+    ) -> Self {
+        let unclean = stored.open.contains(&opts.link_id);
+        // Everything accepted or sent before a kill is at most this new.
+        let killed_floor = if unclean {
+            stored.timestamp + ticks(STORE_EVERY) + ticks(FUTURE_WINDOW)
+        } else {
+            0
+        };
+        let base = stored.timestamp.max(killed_floor);
+        let wall = opts.clock.wall_ticks();
+        let mut s = Self {
+            key,
+            link_id: opts.link_id,
+            timestamp: base,
+            streams: stored.streams,
+            saved: store.as_ref().map(|_| 0),
+            store,
+            stored_at: None,
+            anchored: wall >= CLOCK_FLOOR || base > 0,
+            base,
+            floor: stored.floor.max(killed_floor),
+            clock: opts.clock,
+            resync_pending: opts.resync,
+            unclean,
+            resynced: false,
+        };
+        if s.resync_pending && wall >= CLOCK_FLOOR {
+            s.resync_to(wall);
+        } else if s.resync_pending {
+            // No clock: now comes from the first validly signed frame.
+            s.anchored = false;
+        }
+        if s.anchored {
+            s.saved = s.saved.map(|_| s.now());
+        }
+        s
+    }
+
+    /// Brings every stored stamp down to at most `now` + [`FUTURE_WINDOW`]: no
+    /// frame above that is accepted anyway, so nothing that could replay is lost.
+    fn resync_to(&mut self, now: u64) {
+        let cap = now + ticks(FUTURE_WINDOW);
+        self.base = now.saturating_sub(ticks(self.clock.since_start()));
+        self.timestamp = self.timestamp.min(now);
+        self.floor = self.floor.min(cap);
+        for t in self.streams.values_mut() {
+            *t = (*t).min(cap);
+        }
+        self.saved = self.saved.map(|_| now);
+        self.resync_pending = false;
+        self.resynced = true;
+        self.anchored = true;
+    }
+
+    /// Whether the store said the last run did not stop cleanly.
+    pub fn was_unclean(&self) -> bool {
+        self.unclean
+    }
+
+    /// The signer's now, in ticks: the wall clock when plausible, else (or when
+    /// later) the stored stamp plus the time since start.
+    pub fn now(&self) -> u64 {
+        let wall = self.clock.wall_ticks();
+        let wall = if wall >= CLOCK_FLOOR { wall } else { 0 };
+        wall.max(self.base + ticks(self.clock.since_start()))
+    }
+
+    /// The link id put in every signature.
+    pub fn set_link_id(&mut self, id: u8) {
         self.link_id = id;
     }
 
-    /// Writes the store now (temporary file renamed over the old one), merged
-    /// with what is stored: a vehicle and a ground station on one host may share
-    /// a passphrase file, and neither may forget the other's timestamps.
-    pub(crate) fn save(&mut self) -> std::io::Result<()> {
-        let Some(p) = self.store.clone() else {
-            return Ok(());
-        };
-        if let Ok(text) = std::fs::read_to_string(&p) {
-            let mut stored = Self {
-                key: self.key,
-                link_id: self.link_id,
-                timestamp: 0,
-                streams: HashMap::new(),
-                store: None,
-                stored_at: None,
+    /// The store's text as a save writes it; `open` while running.
+    fn store_text(&self, stored: Option<Stored>, open: bool) -> String {
+        let mut floor = self.floor;
+        let mut others = Vec::new();
+        let mut streams = self.streams.clone();
+        let mut timestamp = self.timestamp.max(self.now());
+        if let Some(st) = stored {
+            // Another process on the same key file (a ground station beside the
+            // vehicle): neither may forget the other's stamps or open marker.
+            // After a resync, stamps beyond our window are not taken back: they
+            // are what it brought down (no frame beyond it is accepted anyway).
+            let cap = if self.resynced {
+                self.now() + ticks(FUTURE_WINDOW)
+            } else {
+                u64::MAX
             };
-            // A store that does not parse is replaced (it was checked at start).
-            if stored.load(&text).is_ok() {
-                self.timestamp = self.timestamp.max(stored.timestamp);
-                for (k, t) in stored.streams {
-                    let e = self.streams.entry(k).or_insert(t);
+            if !self.resync_pending {
+                timestamp = timestamp.max(st.timestamp.min(cap));
+                floor = floor.max(st.floor.min(cap));
+            }
+            others = st.open.into_iter().filter(|l| *l != self.link_id).collect();
+            for (k, t) in st.streams {
+                let t = t.min(cap);
+                let e = streams.entry(k).or_insert(t);
+                if !self.resync_pending {
                     *e = (*e).max(t);
                 }
             }
         }
-        let mut text = format!("timestamp {}\n", self.timestamp.max(clock()));
-        for ((l, s, c), t) in &self.streams {
+        let mut text = format!("timestamp {timestamp}\n");
+        if floor > 0 {
+            text.push_str(&format!("floor {floor}\n"));
+        }
+        others.sort_unstable();
+        others.dedup();
+        if open {
+            others.push(self.link_id);
+        }
+        for l in others {
+            text.push_str(&format!("open {l}\n"));
+        }
+        for ((l, s, c), t) in &streams {
             text.push_str(&format!("stream {l} {s} {c} {t}\n"));
         }
+        text
+    }
+
+    /// A save without a file: the text it would write (`closing`: as at a clean
+    /// exit), counted as saved. For restarts without I/O (the fuzzer).
+    pub fn save_text(&mut self, closing: bool) -> String {
+        let text = self.store_text(None, !closing);
+        self.saved = Some(self.timestamp.max(self.now()));
+        text
+    }
+
+    /// Whether our now has run half of [`STORE_EVERY`] past the last save (the
+    /// stamp test of [`Self::save_if_due`]).
+    pub fn save_due(&self) -> bool {
+        self.saved
+            .is_some_and(|s| self.now() > s + ticks(STORE_EVERY) / 2)
+    }
+
+    /// The bound on what [`Self::check`] accepts: the window ahead of now, and
+    /// no further than the last save allows the floor after a kill to cover.
+    fn limit(&self, now: u64) -> u64 {
+        let w = ticks(FUTURE_WINDOW);
+        match self.saved {
+            // 0: time was just taken from a frame; stored at the next save.
+            Some(s) if s > 0 => (now + w).min(s + ticks(STORE_EVERY) + w),
+            _ => now + w,
+        }
+    }
+
+    /// Writes the store now (temporary file renamed over the old one), merged
+    /// with what is stored; `closing` at a clean exit (drops our `open` line).
+    pub fn save(&mut self, closing: bool) -> std::io::Result<()> {
+        let Some(p) = self.store.clone() else {
+            return Ok(());
+        };
+        let stored = std::fs::read_to_string(&p)
+            .ok()
+            // A store that does not parse is replaced (it was checked at start).
+            .and_then(|t| Stored::parse(&t).ok());
+        let text = self.store_text(stored, !closing);
         let mut tmp = p.as_os_str().to_owned();
         tmp.push(".saving");
         let tmp = PathBuf::from(tmp);
-        std::fs::write(&tmp, text)?;
-        std::fs::rename(&tmp, &p)?;
+        // Counted as saved even when the write fails: a vehicle whose store
+        // cannot be written still takes commands (a disarm must get through);
+        // only the floor after a kill is lost, and the caller says so.
+        self.saved = Some(self.timestamp.max(self.now()));
         self.stored_at = Some(Instant::now());
-        Ok(())
+        let r = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, &p));
+        if r.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        r
     }
 
-    /// Saves when the last save is [`STORE_EVERY`] old.
-    pub(crate) fn save_if_due(&mut self, now: Instant) -> std::io::Result<()> {
-        if self.store.is_none()
-            || self
-                .stored_at
-                .is_some_and(|t| now.duration_since(t) < STORE_EVERY)
-        {
+    /// Saves when the last save is [`STORE_EVERY`] old, or our now has run half
+    /// of it past what was saved (a wall clock that jumped).
+    pub fn save_if_due(&mut self, now: Instant) -> std::io::Result<()> {
+        if self.store.is_none() {
             return Ok(());
         }
-        self.save()
+        let by_time = self
+            .stored_at
+            .is_none_or(|t| now.duration_since(t) >= STORE_EVERY);
+        if by_time || self.save_due() {
+            self.save(false)
+        } else {
+            Ok(())
+        }
     }
 
     /// Signs a frame serialized for signing.
-    pub(crate) fn sign(&mut self, raw: &mut MAVLinkV2MessageRaw) {
-        self.timestamp = self.timestamp.max(clock());
+    pub fn sign(&mut self, raw: &mut MAVLinkV2MessageRaw) {
+        self.timestamp = self.timestamp.max(self.now());
         let ts = self.timestamp.to_le_bytes();
         raw.signature_timestamp_bytes_mut()
             .copy_from_slice(&ts[..SIGNATURE_TIMESTAMP_SIZE]);
@@ -207,14 +489,40 @@ impl Signer {
         sig == raw.signature_value()
     }
 
-    /// Verifies a signed frame: our key's signature, and a timestamp newer than
-    /// the stream's last (or, for a stream never seen, not older than a minute).
-    pub(crate) fn verify(&mut self, raw: &MAVLinkV2MessageRaw) -> bool {
+    /// Verifies a signed frame (see [`Self::check`]).
+    pub fn verify(&mut self, raw: &MAVLinkV2MessageRaw) -> bool {
+        self.check(raw).is_ok()
+    }
+
+    /// Verifies a signed frame: our key's signature; a timestamp at most
+    /// [`FUTURE_WINDOW`] ahead of now, above the floor, and newer than the
+    /// stream's last (or, for a stream never seen, not older than a minute).
+    pub fn check(&mut self, raw: &MAVLinkV2MessageRaw) -> Result<(), Refusal> {
         if !Self::signature_matches(&self.key, raw) {
-            return false;
+            return Err(Refusal::Signature);
         }
-        self.timestamp = self.timestamp.max(clock());
         let t = raw.signature_timestamp();
+        if !self.anchored {
+            // No clock and nothing stored: the first frame with our key sets now.
+            let since = ticks(self.clock.since_start());
+            if self.resync_pending {
+                self.resync_to(t);
+            }
+            self.base = t.saturating_sub(since);
+            self.anchored = true;
+            // Stored at once (see `save_due`): a restart must not take the same
+            // first frame again.
+            self.saved = self.saved.map(|_| 0);
+            tracing::info!("MAVLink signing: no clock, time taken from the first signed frame");
+        }
+        let now = self.now();
+        self.timestamp = self.timestamp.max(now);
+        if t > self.limit(now) {
+            return Err(Refusal::Ahead(t - now));
+        }
+        if t <= self.floor {
+            return Err(Refusal::BeforeFloor);
+        }
         let stream = (
             raw.signature_link_id(),
             raw.system_id().min(255) as u8,
@@ -225,7 +533,7 @@ impl Signer {
             None => t + NEW_STREAM_WINDOW >= self.timestamp,
         };
         if !fresh {
-            return false;
+            return Err(Refusal::Replay);
         }
         if self.streams.len() >= MAX_STREAMS
             && !self.streams.contains_key(&stream)
@@ -235,11 +543,13 @@ impl Signer {
                 .min_by_key(|(_, t)| **t)
                 .map(|(k, _)| *k)
         {
-            self.streams.remove(&oldest);
+            // A forgotten stream's frames must still not replay: the floor rises.
+            let t_old = self.streams.remove(&oldest).unwrap_or(0);
+            self.floor = self.floor.max(t_old);
         }
         self.streams.insert(stream, t);
         self.timestamp = self.timestamp.max(t);
-        true
+        Ok(())
     }
 }
 
@@ -248,6 +558,41 @@ mod tests {
     use super::*;
     use mavlink::MavHeader;
     use mavlink::dialects::common::{HEARTBEAT_DATA, MavMessage};
+    use std::sync::atomic::Ordering;
+
+    const KEY: [u8; 32] = [0x42; 32];
+    /// 2026-12-01 in ticks: a plausible wall clock.
+    const T0: u64 = (1_795_996_800 - EPOCH_2015_UNIX_S) * TICKS_PER_S;
+    const S: u64 = TICKS_PER_S;
+
+    fn temp_dir(tag: &str) -> PathBuf {
+        let n = SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .unwrap_or_default()
+            .as_nanos();
+        let d = std::env::temp_dir().join(format!("aero-signing-{tag}-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn clock_at(wall: u64) -> ManualClock {
+        let c = ManualClock::default();
+        c.wall.store(wall, Ordering::Relaxed);
+        c
+    }
+
+    fn vehicle(store: Option<PathBuf>, clock: &ManualClock, resync: bool) -> Signer {
+        Signer::open(
+            KEY,
+            store,
+            SignerOptions {
+                link_id: 0,
+                resync,
+                clock: Box::new(clock.clone()),
+            },
+        )
+        .unwrap()
+    }
 
     fn signed_by(signer: &mut Signer, sysid: u8) -> MAVLinkV2MessageRaw {
         let mut raw = MAVLinkV2MessageRaw::new();
@@ -263,6 +608,23 @@ mod tests {
         raw
     }
 
+    /// A ground station's frame stamped `t` (its own clock), link 1.
+    fn frame_at(t: u64, sysid: u8) -> MAVLinkV2MessageRaw {
+        let mut g = Signer::open(
+            KEY,
+            None,
+            SignerOptions {
+                link_id: 1,
+                resync: false,
+                clock: Box::new(clock_at(t)),
+            },
+        )
+        .unwrap();
+        let f = signed_by(&mut g, sysid);
+        assert_eq!(f.signature_timestamp(), t);
+        f
+    }
+
     #[test]
     fn passphrase_key_is_sha256_of_the_text_without_its_newline() {
         // sha256("aero") — the key QGC and MAVProxy make of the passphrase "aero".
@@ -275,9 +637,7 @@ mod tests {
 
     #[test]
     fn replays_are_refused_across_a_restart() {
-        let dir =
-            std::env::temp_dir().join(format!("aero-signing-{}-{}", std::process::id(), clock()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = temp_dir("replay");
         let store = store_path(&dir.join("key"));
         let key = key_from_passphrase("aero");
         let mut ground = Signer::new(key, None).unwrap();
@@ -288,7 +648,7 @@ mod tests {
         assert!(vehicle.verify(&frame));
         assert!(!vehicle.verify(&frame), "replay in the same run");
         assert!(vehicle.verify(&later));
-        vehicle.save().unwrap();
+        vehicle.save(true).unwrap();
         drop(vehicle);
 
         // Without the store the restarted vehicle would take the recent frame.
@@ -305,20 +665,150 @@ mod tests {
 
     #[test]
     fn our_timestamp_starts_after_the_stored_one() {
-        let dir = std::env::temp_dir().join(format!(
-            "aero-signing-ts-{}-{}",
-            std::process::id(),
-            clock()
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = temp_dir("ts");
         let store = dir.join("k.timestamp");
-        let future = clock() + 3_600 * 100_000;
+        let wall = SystemClock::default().wall_ticks();
+        let future = wall + 3_600 * S;
         std::fs::write(&store, format!("timestamp {future}\n")).unwrap();
         let mut s = Signer::new([1; 32], Some(store.clone())).unwrap();
         let raw = signed_by(&mut s, 1);
         assert!(raw.signature_timestamp() >= future);
         std::fs::write(&store, "timestamp soon\n").unwrap();
         assert!(Signer::new([1; 32], Some(store)).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_frame_stamped_years_ahead_is_refused_and_locks_no_one_out() {
+        let dir = temp_dir("ahead");
+        let store = dir.join("k.timestamp");
+        let clock = clock_at(T0);
+        let mut v = vehicle(Some(store.clone()), &clock, false);
+        v.save(false).unwrap();
+        let ten_years = 10 * 365 * 86_400 * S;
+        assert_eq!(
+            v.check(&frame_at(T0 + ten_years, 255)),
+            Err(Refusal::Ahead(ten_years))
+        );
+        // Just inside and just outside the window.
+        let w = ticks(FUTURE_WINDOW);
+        assert!(v.check(&frame_at(T0 + w, 254)).is_ok());
+        assert!(matches!(
+            v.check(&frame_at(T0 + w + 1, 253)),
+            Err(Refusal::Ahead(_))
+        ));
+        // A true-clock ground station, now and after a restart.
+        assert!(v.check(&frame_at(T0 + 1, 255)).is_ok());
+        v.save(true).unwrap();
+        clock.elapsed.store(0, Ordering::Relaxed);
+        clock.wall.store(T0 + 5 * S, Ordering::Relaxed);
+        let mut v = vehicle(Some(store), &clock, false);
+        assert!(!v.was_unclean());
+        assert!(v.check(&frame_at(T0 + 5 * S, 250)).is_ok(), "a new stream");
+        assert!(v.check(&frame_at(T0 + 5 * S, 255)).is_ok(), "a known one");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_unset_clock_or_one_behind_the_store_carries_on_from_the_stored_stamp() {
+        let dir = temp_dir("behind");
+        let store = dir.join("k.timestamp");
+        std::fs::write(&store, format!("timestamp {T0}\n")).unwrap();
+        let w = ticks(FUTURE_WINDOW);
+        // Unset (1970: 0 ticks) and behind the store (a plausible date a day
+        // earlier, as a board restoring its last shutdown time might have).
+        for wall in [0, T0 - 86_400 * S] {
+            let clock = clock_at(wall);
+            clock.elapsed.store(5 * S, Ordering::Relaxed);
+            let mut v = vehicle(Some(store.clone()), &clock, false);
+            assert_eq!(v.now(), T0 + 5 * S, "wall {wall}");
+            assert!(v.check(&frame_at(T0 + 5 * S + w, 255)).is_ok());
+            assert!(matches!(
+                v.check(&frame_at(T0 + 5 * S + w + 1, 254)),
+                Err(Refusal::Ahead(_))
+            ));
+        }
+        // No clock and nothing stored: the first signed frame sets now.
+        let clock = clock_at(0);
+        let mut v = vehicle(None, &clock, false);
+        assert!(v.check(&frame_at(T0, 255)).is_ok());
+        assert_eq!(v.now(), T0);
+        assert!(matches!(
+            v.check(&frame_at(T0 + 365 * 86_400 * S, 254)),
+            Err(Refusal::Ahead(_))
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn after_a_kill_no_frame_accepted_before_it_is_accepted_again() {
+        let dir = temp_dir("kill");
+        let store = dir.join("k.timestamp");
+        let clock = clock_at(T0);
+        let mut v = vehicle(Some(store.clone()), &clock, false);
+        v.save(false).unwrap();
+        // Frames after the last save, up to the edge of what is accepted: as
+        // late as the save interval allows, and as far ahead as the window.
+        let step = ticks(STORE_EVERY) - 1;
+        clock.wall.store(T0 + step, Ordering::Relaxed);
+        clock.elapsed.store(step, Ordering::Relaxed);
+        let captured = [
+            frame_at(T0 + 1, 255),
+            frame_at(T0 + step, 250),
+            frame_at(T0 + step + ticks(FUTURE_WINDOW), 251),
+        ];
+        for f in &captured {
+            assert!(v.check(f).is_ok());
+        }
+        // kill -9: no save. The restart finds the store still open.
+        drop(v);
+        let restart = clock_at(T0 + step + S);
+        let mut v = vehicle(Some(store.clone()), &restart, false);
+        assert!(v.was_unclean());
+        for f in &captured {
+            assert_eq!(v.check(f), Err(Refusal::BeforeFloor));
+        }
+        // The lockout of a true-clock ground station: until its clock passes the
+        // floor, at most STORE_EVERY + FUTURE_WINDOW after the last save.
+        let floor = T0 + ticks(STORE_EVERY) + ticks(FUTURE_WINDOW);
+        assert_eq!(v.check(&frame_at(floor, 249)), Err(Refusal::BeforeFloor));
+        assert!(v.check(&frame_at(floor + 1, 249)).is_ok());
+        // The floor outlives a clean restart too.
+        v.save(true).unwrap();
+        let mut v = vehicle(Some(store), &clock_at(T0 + 2 * step), false);
+        assert!(!v.was_unclean());
+        for f in &captured {
+            assert!(v.check(f).is_err());
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn resync_brings_a_store_pushed_into_the_future_back() {
+        let dir = temp_dir("resync");
+        let store = dir.join("k.timestamp");
+        let ahead = T0 + 10 * 365 * 86_400 * S;
+        // As a version without the window left it.
+        std::fs::write(
+            &store,
+            format!("timestamp {ahead}\nstream 1 255 190 {ahead}\n"),
+        )
+        .unwrap();
+        let clock = clock_at(T0);
+        let mut stuck = vehicle(Some(store.clone()), &clock, false);
+        assert!(stuck.check(&frame_at(T0, 255)).is_err(), "locked out");
+        drop(stuck);
+        let mut v = vehicle(Some(store.clone()), &clock, true);
+        assert!(v.check(&frame_at(T0, 250)).is_ok(), "a new stream");
+        // The stream stamped ahead: refused for at most the window.
+        let w = ticks(FUTURE_WINDOW);
+        assert_eq!(v.check(&frame_at(T0 + w, 255)), Err(Refusal::Replay));
+        clock.wall.store(T0 + w, Ordering::Relaxed);
+        assert!(v.check(&frame_at(T0 + w + 1, 255)).is_ok());
+        assert!(signed_by(&mut v, 1).signature_timestamp() < T0 + 2 * w);
+        v.save(true).unwrap();
+        let text = std::fs::read_to_string(&store).unwrap();
+        assert!(!text.contains(&ahead.to_string()), "{text}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

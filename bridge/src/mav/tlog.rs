@@ -225,6 +225,10 @@ impl<R: Read> Iterator for TlogReader<R> {
     }
 }
 
+/// How often the vehicle's tlog is flushed to the file, however steady the
+/// traffic: a killed daemon loses at most this much.
+pub const FLUSH_EVERY: Duration = Duration::from_millis(500);
+
 /// The vehicle's tlog: a writer thread fed through a bounded queue, so that file
 /// I/O never stalls the MAVLink task (and so never the control loop behind it).
 pub(crate) struct TlogSink {
@@ -234,12 +238,12 @@ pub(crate) struct TlogSink {
 
 impl TlogSink {
     pub(crate) fn start(path: &Path, counters: Arc<VehicleCounters>) -> io::Result<Self> {
-        let mut writer = TlogWriter::create(path)?;
+        let out = Batch::new(File::create(path)?, path);
         let (tx, rx) = sync_channel::<(u64, Arc<[u8]>)>(4096);
         let c = counters.clone();
         std::thread::Builder::new()
             .name("mav-tlog".into())
-            .spawn(move || drain(&mut writer, &rx, &c))?;
+            .spawn(move || drain(out, &rx, &c, FLUSH_EVERY))?;
         Ok(Self { tx, counters })
     }
 
@@ -253,26 +257,82 @@ impl TlogSink {
     }
 }
 
-fn drain(
-    writer: &mut TlogWriter<BufWriter<File>>,
+/// Records gathered between flushes. A flush that fails drops its records (they
+/// are counted, and the first failure is logged at once); whole records only
+/// reach the file, so a reader never meets half of one from us.
+struct Batch<W: Write> {
+    out: W,
+    path: String,
+    buf: Vec<u8>,
+    records: u64,
+    failed: bool,
+}
+
+impl<W: Write> Batch<W> {
+    fn new(out: W, path: &Path) -> Self {
+        Self {
+            out,
+            path: path.display().to_string(),
+            buf: Vec::with_capacity(1 << 16),
+            records: 0,
+            failed: false,
+        }
+    }
+
+    fn push(&mut self, ts: u64, frame: &[u8], counters: &VehicleCounters) {
+        self.buf.extend_from_slice(&ts.to_be_bytes());
+        self.buf.extend_from_slice(frame);
+        self.records += 1;
+        if self.buf.len() >= 1 << 16 {
+            self.flush(counters);
+        }
+    }
+
+    fn flush(&mut self, counters: &VehicleCounters) {
+        if self.buf.is_empty() {
+            return;
+        }
+        let r = self
+            .out
+            .write_all(&self.buf)
+            .and_then(|()| self.out.flush());
+        if let Err(e) = r {
+            super::counters::add(&counters.tlog_dropped, self.records);
+            inc(&counters.tlog_write_errors);
+            if !std::mem::replace(&mut self.failed, true) {
+                tracing::error!(
+                    "tlog {}: {e}; records are dropped from now on while writing fails (counted in the summary)",
+                    self.path
+                );
+            }
+        }
+        self.buf.clear();
+        self.records = 0;
+    }
+}
+
+fn drain<W: Write>(
+    mut out: Batch<W>,
     rx: &Receiver<(u64, Arc<[u8]>)>,
     counters: &VehicleCounters,
+    every: Duration,
 ) {
+    let mut next = std::time::Instant::now() + every;
     loop {
-        // Flush at least twice a second so a killed daemon leaves a useful file.
-        match rx.recv_timeout(Duration::from_millis(500)) {
-            Ok((ts, frame)) => {
-                if writer.write(ts, &frame).is_err() {
-                    inc(&counters.tlog_dropped);
-                }
-            }
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
-                let _ = writer.flush();
-            }
+        // Flushed every `every` whatever the traffic: steady telemetry never
+        // leaves a quiet gap to flush in.
+        let wait = next.saturating_duration_since(std::time::Instant::now());
+        match rx.recv_timeout(wait) {
+            Ok((ts, frame)) => out.push(ts, &frame, counters),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
-                let _ = writer.flush();
+                out.flush(counters);
                 return;
             }
+        }
+        if std::time::Instant::now() >= next {
+            out.flush(counters);
+            next = std::time::Instant::now() + every;
         }
     }
 }

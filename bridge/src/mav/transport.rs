@@ -32,9 +32,13 @@ pub(crate) struct Inbound {
 /// Frames queued per endpoint (or per TCP client) before new ones are dropped.
 const OUT_QUEUE: usize = 512;
 /// A `udpin` peer that has sent nothing valid for this long is no longer served.
-const PEER_EXPIRY: Duration = Duration::from_secs(30);
+pub const PEER_EXPIRY: Duration = Duration::from_secs(30);
+/// A `udpin` peer that has sent nothing valid for this long is idle: when the list
+/// is full, the one idle longest makes room for a new sender. Ground stations send
+/// a HEARTBEAT every second, so a live one is never idle.
+pub const PEER_IDLE: Duration = Duration::from_secs(5);
 /// At most this many `udpin` peers, so a spoofing flood cannot grow the list.
-const MAX_PEERS: usize = 8;
+pub const MAX_PEERS: usize = 8;
 /// Admissions queued from the vehicle task to a `udpin` endpoint.
 const ADMIT_QUEUE: usize = 16;
 const RECONNECT: Duration = Duration::from_secs(1);
@@ -57,6 +61,9 @@ struct Ctx {
     /// admits it (a validly signed, fresh frame): neither a spoofed unsigned
     /// datagram nor a replayed signed one can point telemetry elsewhere.
     signed_only: bool,
+    /// The vehicle's own (sysid, compid): a frame carrying them is our own,
+    /// reflected, and never makes its sender a peer.
+    own: (u8, u8),
 }
 
 impl Ctx {
@@ -81,12 +88,14 @@ pub(crate) async fn open(
     inbound: mpsc::Sender<Inbound>,
     counters: Arc<VehicleCounters>,
     signed_only: bool,
+    own: (u8, u8),
 ) -> Result<Opened, MavError> {
     let ctx = Ctx {
         endpoint,
         inbound,
         counters,
         signed_only,
+        own,
     };
     let mut admit = None;
     let (tx, rx) = lanes(OUT_QUEUE);
@@ -163,19 +172,55 @@ pub(crate) async fn open(
 }
 
 /// `udpin` peers: who gets telemetry, each until [`PEER_EXPIRY`] after its last
-/// admitted frame.
+/// admitted frame; at most [`MAX_PEERS`], the longest idle (over [`PEER_IDLE`])
+/// replaced by a newcomer when full.
 #[derive(Default)]
 struct Peers(Vec<(SocketAddr, Instant)>);
 
+/// What [`Peers::admit`] did with a sender.
+#[derive(Debug, PartialEq, Eq)]
+enum Admitted {
+    Known,
+    Added,
+    /// Took the place of this idle peer.
+    Replaced(SocketAddr),
+    /// The list is full of peers heard within [`PEER_IDLE`].
+    Refused,
+}
+
 impl Peers {
-    fn admit(&mut self, from: SocketAddr) {
-        let now = Instant::now();
+    fn admit(&mut self, from: SocketAddr, now: Instant) -> Admitted {
         self.0
-            .retain(|(_, seen)| now.duration_since(*seen) < PEER_EXPIRY);
+            .retain(|(_, seen)| now.saturating_duration_since(*seen) < PEER_EXPIRY);
         if let Some(p) = self.0.iter_mut().find(|(a, _)| *a == from) {
             p.1 = now;
-        } else if self.0.len() < MAX_PEERS {
+            return Admitted::Known;
+        }
+        if self.0.len() < MAX_PEERS {
             self.0.push((from, now));
+            return Admitted::Added;
+        }
+        match self
+            .0
+            .iter_mut()
+            .filter(|(_, seen)| now.saturating_duration_since(*seen) >= PEER_IDLE)
+            .min_by_key(|(_, seen)| *seen)
+        {
+            Some(p) => {
+                let old = p.0;
+                *p = (from, now);
+                Admitted::Replaced(old)
+            }
+            None => Admitted::Refused,
+        }
+    }
+
+    /// [`Self::admit`], counted.
+    fn admit_counted(&mut self, from: SocketAddr, counters: &VehicleCounters) {
+        match self.admit(from, Instant::now()) {
+            Admitted::Known | Admitted::Added => {}
+            Admitted::Replaced(_) => inc(&counters.udpin_peers_replaced),
+            Admitted::Refused => inc(&counters.udpin_peers_refused),
         }
     }
 }
@@ -199,20 +244,21 @@ async fn udp_task(
                     tokio::time::sleep(Duration::from_millis(10)).await;
                     continue;
                 };
-                let mut valid = false;
+                let (mut valid, mut foreign) = (false, false);
                 let garbage = frame::split_datagram(&buf[..n], |f| {
                     valid = true;
+                    foreign |= (f.system_id(), f.component_id()) != (u32::from(ctx.own.0), ctx.own.1);
                     ctx.forward(f, Some(from));
                 });
                 add(&ctx.counters.rx_garbage_bytes, garbage as u64);
                 if !valid {
                     inc(&ctx.counters.rx_garbage_datagrams);
-                } else if dest.is_none() && !ctx.signed_only {
-                    peers.admit(from);
+                } else if dest.is_none() && !ctx.signed_only && foreign {
+                    peers.admit_counted(from, &ctx.counters);
                 }
             }
             a = admit.recv(), if admit_open => match a {
-                Some(from) => peers.admit(from),
+                Some(from) => peers.admit_counted(from, &ctx.counters),
                 None => admit_open = false,
             },
             f = out.recv() => {
@@ -306,5 +352,42 @@ where
                 None => return,
             },
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn addr(port: u16) -> SocketAddr {
+        SocketAddr::from(([127, 0, 0, 1], port))
+    }
+
+    #[test]
+    fn a_full_peer_list_gives_the_longest_idle_place_to_a_newcomer() {
+        let t0 = Instant::now();
+        let mut p = Peers::default();
+        for i in 0..MAX_PEERS as u16 {
+            let at = t0 + Duration::from_millis(u64::from(i));
+            assert_eq!(p.admit(addr(1000 + i), at), Admitted::Added);
+        }
+        // All heard within PEER_IDLE: the newcomer waits.
+        let soon = t0 + PEER_IDLE - Duration::from_millis(1);
+        assert_eq!(p.admit(addr(2000), soon), Admitted::Refused);
+        // Peer 1000 keeps talking; the others go quiet.
+        let later = t0 + PEER_IDLE + Duration::from_millis(100);
+        assert_eq!(p.admit(addr(1000), later), Admitted::Known);
+        // 1001 is now the longest idle, and makes room.
+        assert_eq!(p.admit(addr(2000), later), Admitted::Replaced(addr(1001)));
+        assert_eq!(p.admit(addr(2001), later), Admitted::Replaced(addr(1002)));
+        assert!(
+            p.0.iter().any(|(a, _)| *a == addr(1000)),
+            "the live one stays"
+        );
+        assert_eq!(p.0.len(), MAX_PEERS);
+        // Past PEER_EXPIRY everyone silent is gone.
+        let much_later = later + PEER_EXPIRY;
+        assert_eq!(p.admit(addr(3000), much_later), Admitted::Added);
+        assert_eq!(p.0.len(), 1);
     }
 }

@@ -15,7 +15,7 @@ use super::frame::{self, Encoder, Signature};
 use super::lanes::{Lane, LaneTx};
 use super::params::{ParamTable, SetCheck, param_name};
 use super::refusals::Refusals;
-use super::signing::Signer;
+use super::signing::{Refusal, Signer};
 use super::streams::{self, LinkRate, Scheduler, Stream};
 use super::telemetry::{Identification, Severity, StatusText, Telemetry};
 use super::tlog::TlogSink;
@@ -103,6 +103,8 @@ impl Vehicle {
     ) -> Result<(), MavError> {
         tokio::pin!(shutdown);
         let mut status_open = true;
+        // At once: the store says "open" while we run, so a kill is known.
+        self.store_signing(false);
         let r = loop {
             let due = self
                 .groups
@@ -141,7 +143,7 @@ impl Vehicle {
             return;
         };
         let r = if now {
-            s.save()
+            s.save(true)
         } else {
             s.save_if_due(Instant::now())
         };
@@ -158,11 +160,14 @@ impl Vehicle {
     /// Sends `msg` to the endpoints of group `only`, or to all.
     fn send_to(&mut self, msg: &MavMessage, only: Option<usize>) {
         let bytes = self.enc.encode(msg, self.signer.as_mut());
+        self.send_bytes(bytes, Lane::of(msg), only);
+    }
+
+    fn send_bytes(&mut self, bytes: Arc<[u8]>, lane: Lane, only: Option<usize>) {
         inc(&self.counters.tx_frames);
         if let Some(t) = &self.tlog {
             t.record(bytes.clone());
         }
-        let lane = Lane::of(msg);
         let push = |out: &LaneTx| {
             if out.try_send(lane, bytes.clone()).is_err() {
                 inc(&self.counters.tx_dropped);
@@ -318,31 +323,59 @@ impl Vehicle {
         if let Some(t) = &self.tlog {
             t.record(Arc::from(frame::raw_bytes(&raw)));
         }
+        if (raw.system_id(), raw.component_id()) == (u32::from(self.sysid), self.compid) {
+            // Our own frame come back (a loop, or someone reflecting it): it is
+            // not a ground station's, and must not admit its sender or enter the
+            // signing streams.
+            inc(&self.counters.rx_own_id);
+            return;
+        }
         let sig = frame::signature(&raw, self.signer.as_mut());
-        if sig == Signature::Invalid {
-            // Could be a replay or a wrong key: drop silently, answering would only
-            // help an attacker probe.
+        if let Signature::Invalid(why) = sig {
+            // A replay or a wrong key: dropped silently, answering would only help
+            // an attacker probe.
             inc(&self.counters.rx_bad_signature);
+            if let Refusal::Ahead(by) = why {
+                // Our key, so a ground station of ours whose clock is wrong: its
+                // operator needs to know why nothing it sends is taken.
+                inc(&self.counters.rx_signing_ahead);
+                let s = by / super::signing::TICKS_PER_S;
+                self.reject_at(
+                    Severity::Warning,
+                    "signing-ahead",
+                    &format!(
+                        "Signed frame refused: stamped {s} s ahead of the vehicle's clock (window {} s)",
+                        super::signing::FUTURE_WINDOW.as_secs()
+                    ),
+                );
+            }
             return;
         }
         // With a key, a `udpin` sender is served only once one of its frames has
         // passed both the signature and the replay check (`verify`, just now).
-        if sig == Signature::Valid
-            && let Some(addr) = sender
-            && let Some(Some(admit)) = self.admits.get(endpoint)
-        {
-            let _ = admit.try_send(addr);
+        if sig == Signature::Valid {
+            // A frame that moved our now past what is stored: stored before it is
+            // acted on, so a kill cannot make it acceptable again.
+            self.store_signing(false);
+            if let Some(addr) = sender
+                && let Some(Some(admit)) = self.admits.get(endpoint)
+            {
+                let _ = admit.try_send(addr);
+            }
         }
-        let Some((header, msg)) = frame::decode(&raw) else {
-            inc(&self.counters.rx_unparsed);
-            return;
-        };
         let from = Requester {
-            sysid: header.system_id.min(255) as u8,
-            compid: header.component_id,
+            sysid: raw.system_id().min(255) as u8,
+            compid: raw.component_id(),
             endpoint,
         };
         let must_be_signed = self.signer.is_some() && sig == Signature::Unsigned;
+        let Some((_, msg)) = frame::decode(&raw) else {
+            inc(&self.counters.rx_unparsed);
+            if let Some(u) = frame::unparsed(&raw) {
+                self.on_unparsed(from, u, must_be_signed);
+            }
+            return;
+        };
         match msg {
             MavMessage::PARAM_REQUEST_LIST(d)
                 if self.for_me(d.target_system, d.target_component) =>
@@ -399,7 +432,8 @@ impl Vehicle {
                     }
                     return;
                 }
-                self.on_param_set(from, name, d.param_value);
+                let value = super::commands::param_value(d.param_value, d.param_type);
+                self.on_param_set(from, name, value);
             }
             MavMessage::COMMAND_LONG(d) if self.for_me(d.target_system, d.target_component) => {
                 let cmd = super::commands::Command::from(&d);
@@ -443,6 +477,66 @@ impl Vehicle {
             self.ack(from, cmd.command, MavResult::MAV_RESULT_DENIED);
         } else {
             self.on_command(from, cmd);
+        }
+    }
+
+    /// A command or parameter set whose message did not parse (a value outside
+    /// the dialect's enums) still gets its one answer, as the dialect asks.
+    fn on_unparsed(&mut self, from: Requester, u: frame::Unparsed, must_be_signed: bool) {
+        match u {
+            frame::Unparsed::Command {
+                int,
+                command,
+                known,
+                target_system,
+                target_component,
+            } => {
+                if !self.for_me(target_system, target_component) {
+                    return;
+                }
+                let result = if must_be_signed {
+                    self.unsigned_refused(if int { "COMMAND_INT" } else { "COMMAND_LONG" });
+                    MavResult::MAV_RESULT_DENIED
+                } else if known {
+                    // COMMAND_INT with a frame outside MAV_FRAME.
+                    self.reject(
+                        "COMMAND_INT",
+                        &format!("COMMAND_INT {command} refused: frame not in the dialect"),
+                    );
+                    MavResult::MAV_RESULT_DENIED
+                } else {
+                    inc(&self.counters.commands_unsupported);
+                    MavResult::MAV_RESULT_UNSUPPORTED
+                };
+                self.ack_raw(from, command, result);
+            }
+            frame::Unparsed::ParamSet {
+                name,
+                param_type,
+                target_system,
+                target_component,
+            } => {
+                if !self.for_me(target_system, target_component) {
+                    return;
+                }
+                let name = param_name(&CharArray::new(name));
+                if must_be_signed {
+                    self.unsigned_refused("PARAM_SET");
+                    return self.resend_by_name(&name);
+                }
+                let error = if self.params.index_of(&name).is_some() {
+                    MavParamError::MAV_PARAM_ERROR_TYPE_UNSUPPORTED
+                } else {
+                    MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST
+                };
+                self.reject(
+                    &name,
+                    &format!(
+                        "PARAM_SET {name} rejected: param_type {param_type} is not a MAV_PARAM_TYPE"
+                    ),
+                );
+                self.param_error(from, &name, -1, error);
+            }
         }
     }
 
@@ -577,6 +671,26 @@ impl Vehicle {
                 self.ack(to, command, MavResult::MAV_RESULT_DENIED);
             }
         }
+    }
+
+    /// COMMAND_ACK for a command number the dialect's enum lacks.
+    fn ack_raw(&mut self, to: Requester, command: u16, result: MavResult) {
+        let placeholder = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+            result,
+            progress: 0,
+            result_param2: 0,
+            target_system: to.sysid,
+            target_component: to.compid,
+        });
+        // `command` is the payload's first field (u16); `result`, never 0 here,
+        // keeps the payload from being cut before it.
+        let bytes = self.enc.encode_patched(
+            &placeholder,
+            |p| p[..2].copy_from_slice(&command.to_le_bytes()),
+            self.signer.as_mut(),
+        );
+        self.send_bytes(bytes, Lane::of(&placeholder), None);
     }
 
     pub(super) fn ack(&mut self, to: Requester, command: MavCmd, result: MavResult) {

@@ -204,6 +204,9 @@ pub struct MavlinkConfig {
     pub attitude_hz: f64,
     /// NAMED_VALUE_FLOAT rate per name (Hz).
     pub named_values_hz: f64,
+    /// `aero run --signing-resync` (for one start, never from a file).
+    #[serde(skip)]
+    pub signing_resync: bool,
 }
 
 impl Default for MavlinkConfig {
@@ -217,6 +220,7 @@ impl Default for MavlinkConfig {
             tlog: None,
             attitude_hz: 50.0,
             named_values_hz: 10.0,
+            signing_resync: false,
         }
     }
 }
@@ -291,6 +295,7 @@ impl MavlinkConfig {
             endpoints: self.endpoint_configs().unwrap_or_default(),
             signing_key,
             signing_store,
+            signing_resync: self.signing_resync,
             tlog: self.tlog.as_ref().map(std::path::PathBuf::from),
             rates: mav::StreamRates {
                 attitude_hz: self.attitude_hz as f32,

@@ -84,6 +84,13 @@ pub struct RunSummary {
     pub sim_behind_ms: f64,
     pub records_written: u64,
     pub records_dropped: u64,
+    /// Why the record file lacks rows (a full disk…): the run exits non-zero.
+    pub record_error: Option<String>,
+    /// Failed parameter saves (each said to the ground; see `saver`).
+    pub params_save_failures: u64,
+    /// tlog records lost (writer behind, or failed writes), and failed writes.
+    pub tlog_dropped: u64,
+    pub tlog_write_errors: u64,
     pub last_fault: Option<String>,
     pub realtime: super::realtime::RealtimeReport,
     /// On an SPI link: the port's counters (transactions, missed deadlines, ID
@@ -135,6 +142,23 @@ impl std::fmt::Display for RunSummary {
                 f,
                 "\n  recorded {} rows, dropped {}",
                 self.records_written, self.records_dropped
+            )?;
+        }
+        if let Some(e) = &self.record_error {
+            write!(f, "\n  record incomplete: {e}")?;
+        }
+        if self.tlog_dropped > 0 || self.tlog_write_errors > 0 {
+            write!(
+                f,
+                "\n  tlog: {} records dropped, {} failed writes",
+                self.tlog_dropped, self.tlog_write_errors
+            )?;
+        }
+        if self.params_save_failures > 0 {
+            write!(
+                f,
+                "\n  parameter saves failed: {}",
+                self.params_save_failures
             )?;
         }
         if let Some(fault) = &self.last_fault {
@@ -245,10 +269,12 @@ pub async fn run_on(
         ..Telemetry::default()
     });
     let (mav_stop_tx, mav_stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let mut mav_counters = None;
     let mav_task = if cfg.mavlink.endpoints.is_empty() {
         None
     } else {
         let vehicle = start_mavlink(&cfg, &opts.aux).await?;
+        mav_counters = Some(vehicle.counters());
         Some(opts.aux.spawn(vehicle.run(mav_links, async {
             let _ = mav_stop_rx.await;
         })))
@@ -332,7 +358,11 @@ pub async fn run_on(
         t.abort();
     }
     outcome?;
-    let summary = daemon.finish()?;
+    let mut summary = daemon.finish()?;
+    if let Some(c) = mav_counters.map(|c| c.snapshot()) {
+        summary.tlog_dropped = c.tlog_dropped;
+        summary.tlog_write_errors = c.tlog_write_errors;
+    }
     let _ = logger.await;
     Ok(summary)
 }
@@ -402,7 +432,7 @@ impl Daemon {
     ) -> anyhow::Result<Self> {
         let saver = match &opts.params_file {
             Some(p) => Some(
-                Saver::start(p.clone(), saver::DEBOUNCE)
+                Saver::start(p.clone(), saver::DEBOUNCE, Some(mav.status.clone()))
                     .context("cannot start the parameter saver")?,
             ),
             None => None,
@@ -715,14 +745,10 @@ impl Daemon {
         self.close_link();
     }
 
-    fn finish(self) -> anyhow::Result<RunSummary> {
-        let (records_written, records_dropped) = match self.recorder {
-            Some(r) => {
-                let dropped = r.dropped();
-                (r.finish().context("writing the record file")?, dropped)
-            }
-            None => (0, 0),
-        };
+    fn finish(mut self) -> anyhow::Result<RunSummary> {
+        let params_save_failures = self.saver.take().map_or(0, Saver::close);
+        let record = self.recorder.map(Recorder::finish).unwrap_or_default();
+        let (records_written, records_dropped) = (record.written, record.dropped);
         let totals = self.closed_totals;
         let core = &self.core;
         let gains = core.fl().ekf.all_gains();
@@ -749,6 +775,10 @@ impl Daemon {
             sim_behind_ms: totals.paced_behind_us as f64 / 1000.0,
             records_written,
             records_dropped,
+            record_error: record.error,
+            params_save_failures,
+            tlog_dropped: 0,
+            tlog_write_errors: 0,
             last_fault: core.safety().last_fault().map(|f| f.to_string()),
             realtime: self.realtime,
             spi: self.closed_spi,

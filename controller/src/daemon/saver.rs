@@ -2,16 +2,25 @@
 //!
 //! An accepted PARAM_SET is handed to the saver, which writes it to the file a
 //! little later on its own thread (debounced: a slider dragged in QGC is many sets
-//! and one write). The file is edited, not rewritten: `toml_edit` changes the
-//! values of the keys that changed and keeps everything else — the user's
-//! comments, order and layout. The write goes to a temporary file renamed over
-//! the old one, so a crash never leaves half a config.
+//! and one write), and never later than [`MAX_DELAY`] after the first edit not yet
+//! saved, however often edits come. The file is edited, not rewritten:
+//! `toml_edit` changes the values of the keys that changed and keeps everything
+//! else — the user's comments, order and layout. The write goes to a temporary
+//! file beside the real one (a symlinked config: beside its target, which stays
+//! the file written), with the file's permissions, renamed over it, so a crash
+//! never leaves half a config. A save that fails is said to the ground
+//! (STATUSTEXT), counted, kept pending and tried again after [`RETRY_AFTER`]; the
+//! temporary file is removed.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+use aero_bridge::mav::{Severity, StatusText};
 
 use toml_edit::{DocumentMut, Item, Table};
 
@@ -20,6 +29,31 @@ use super::params::{self, SaveEntry};
 
 /// How long the saver waits after the last change before writing.
 pub const DEBOUNCE: Duration = Duration::from_millis(500);
+/// The longest an accepted edit waits to be written, however often edits come.
+pub const MAX_DELAY: Duration = Duration::from_secs(2);
+/// After a failed save, the next try.
+pub const RETRY_AFTER: Duration = Duration::from_secs(5);
+
+/// When the next write is due: [`DEBOUNCE`] after the last edit, but no later
+/// than [`MAX_DELAY`] after the first edit still unsaved.
+#[derive(Debug, Default)]
+struct Schedule {
+    first_unsaved: Option<Instant>,
+    due: Option<Instant>,
+}
+
+impl Schedule {
+    fn edited(&mut self, now: Instant, debounce: Duration) {
+        let first = *self.first_unsaved.get_or_insert(now);
+        self.due = Some((now + debounce).min(first + MAX_DELAY.max(debounce)));
+    }
+    fn saved(&mut self) {
+        *self = Self::default();
+    }
+    fn failed(&mut self, now: Instant) {
+        self.due = Some(now + RETRY_AFTER);
+    }
+}
 
 /// Where parameters are kept without `--config`: `$XDG_CONFIG_HOME/aero/params.toml`
 /// (`~/.config/aero/params.toml`), or `None` when the system has no home.
@@ -43,21 +77,52 @@ pub struct Saver {
     path: PathBuf,
     tx: Option<mpsc::Sender<Job>>,
     thread: Option<JoinHandle<()>>,
+    failures: Arc<AtomicU64>,
 }
 
+/// Where the saver says a failed save: the ground's status-text queue.
+pub type StatusTx = tokio::sync::mpsc::Sender<StatusText>;
+
 impl Saver {
-    /// Starts the saver thread for `path` (created on the first write if missing).
-    pub fn start(path: PathBuf, debounce: Duration) -> std::io::Result<Self> {
+    /// Starts the saver thread for `path` (created on the first write if missing);
+    /// failed saves are said on `status` (when given) as well as in the log.
+    pub fn start(
+        path: PathBuf,
+        debounce: Duration,
+        status: Option<StatusTx>,
+    ) -> std::io::Result<Self> {
         let (tx, rx) = mpsc::channel();
         let p = path.clone();
+        let failures = Arc::new(AtomicU64::new(0));
+        let report = Report {
+            status,
+            failures: failures.clone(),
+            failing: false,
+        };
         let thread = std::thread::Builder::new()
             .name("aero-saver".into())
-            .spawn(move || serve(&p, debounce, &rx))?;
+            .spawn(move || serve(&p, debounce, &rx, report))?;
         Ok(Self {
             path,
             tx: Some(tx),
             thread: Some(thread),
+            failures,
         })
+    }
+
+    /// Saves that failed so far.
+    pub fn failures(&self) -> u64 {
+        self.failures.load(Ordering::Relaxed)
+    }
+
+    /// Writes what is pending, stops the thread, and returns the failed saves
+    /// (the last write included).
+    pub fn close(mut self) -> u64 {
+        self.tx = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        self.failures()
     }
 
     pub fn path(&self) -> &Path {
@@ -97,11 +162,39 @@ impl Drop for Saver {
     }
 }
 
-fn serve(path: &Path, debounce: Duration, rx: &mpsc::Receiver<Job>) {
+/// How a failed save is told.
+struct Report {
+    status: Option<StatusTx>,
+    failures: Arc<AtomicU64>,
+    /// Said once per run of failures; a success ends it.
+    failing: bool,
+}
+
+impl Report {
+    fn outcome(&mut self, r: &Result<(), String>) {
+        match r {
+            Ok(()) => self.failing = false,
+            Err(e) => {
+                self.failures.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!("parameter save failed: {e}");
+                if !std::mem::replace(&mut self.failing, true)
+                    && let Some(s) = &self.status
+                {
+                    let _ = s.try_send(StatusText::new(
+                        Severity::Error,
+                        format!("Parameters not saved: {e}"),
+                    ));
+                }
+            }
+        }
+    }
+}
+
+fn serve(path: &Path, debounce: Duration, rx: &mpsc::Receiver<Job>, mut report: Report) {
     let mut pending: BTreeMap<&'static str, SaveEntry> = BTreeMap::new();
-    let mut due: Option<Instant> = None;
+    let mut sched = Schedule::default();
     loop {
-        let job = match due {
+        let job = match sched.due {
             None => rx.recv().map_err(|_| mpsc::RecvTimeoutError::Disconnected),
             Some(d) => rx.recv_timeout(d.saturating_duration_since(Instant::now())),
         };
@@ -111,35 +204,43 @@ fn serve(path: &Path, debounce: Duration, rx: &mpsc::Receiver<Job>) {
                 for e in params::save_entries(&cfg, names.as_ref().map(|n| &n[..])) {
                     pending.insert(e.key, e);
                 }
-                due = Some(Instant::now() + debounce);
+                sched.edited(Instant::now(), debounce);
             }
             Ok(Job::Now(reply)) => {
                 let r = flush(path, &mut pending);
-                due = None;
+                report.outcome(&r);
+                match r {
+                    Ok(()) => sched.saved(),
+                    Err(_) => sched.failed(Instant::now()),
+                }
                 let _ = reply.send(r);
             }
             Err(mpsc::RecvTimeoutError::Timeout) => {
-                if let Err(e) = flush(path, &mut pending) {
-                    tracing::warn!("{e}");
+                let r = flush(path, &mut pending);
+                report.outcome(&r);
+                match r {
+                    Ok(()) => sched.saved(),
+                    Err(_) => sched.failed(Instant::now()),
                 }
-                due = None;
             }
             Err(mpsc::RecvTimeoutError::Disconnected) => {
-                if let Err(e) = flush(path, &mut pending) {
-                    tracing::warn!("{e}");
-                }
+                let r = flush(path, &mut pending);
+                report.outcome(&r);
                 return;
             }
         }
     }
 }
 
+/// Writes what is pending; on failure it stays pending (a later edit or retry
+/// writes it with the rest).
 fn flush(path: &Path, pending: &mut BTreeMap<&'static str, SaveEntry>) -> Result<(), String> {
     if pending.is_empty() {
         return Ok(());
     }
-    let entries: Vec<SaveEntry> = std::mem::take(pending).into_values().collect();
+    let entries: Vec<SaveEntry> = pending.values().cloned().collect();
     write(path, &entries)?;
+    pending.clear();
     tracing::info!(
         "saved {} parameter setting(s) to {}",
         entries.len(),
@@ -168,12 +269,54 @@ pub fn write(path: &Path, entries: &[SaveEntry]) -> Result<(), String> {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     }
-    let mut tmp = path.as_os_str().to_owned();
+    replace_file(path, doc.to_string().as_bytes(), |p, b| {
+        std::fs::write(p, b)
+    })
+    .map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+/// The file a write to `path` must change: `path`, or where its symlinks lead
+/// (the link itself stays).
+fn real_target(path: &Path) -> PathBuf {
+    let mut p = path.to_path_buf();
+    // A bounded walk: a symlink loop is left to fail at the write.
+    for _ in 0..32 {
+        match std::fs::read_link(&p) {
+            Ok(next) => {
+                p = match p.parent() {
+                    Some(dir) if next.is_relative() => dir.join(next),
+                    _ => next,
+                }
+            }
+            Err(_) => break,
+        }
+    }
+    p
+}
+
+/// Replaces the file at `path` (or its symlink's target) with `bytes`: written to
+/// `TARGET.saving` by `write_tmp`, given the old file's permissions, renamed over
+/// it. On failure the temporary file is removed and the old file is untouched.
+fn replace_file(
+    path: &Path,
+    bytes: &[u8],
+    write_tmp: impl FnOnce(&Path, &[u8]) -> std::io::Result<()>,
+) -> std::io::Result<()> {
+    let target = real_target(path);
+    let mut tmp = target.as_os_str().to_owned();
     tmp.push(".saving");
     let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, doc.to_string())
-        .and_then(|()| std::fs::rename(&tmp, path))
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))
+    let perms = std::fs::metadata(&target).ok().map(|m| m.permissions());
+    let r = write_tmp(&tmp, bytes)
+        .and_then(|()| match perms {
+            Some(p) => std::fs::set_permissions(&tmp, p),
+            None => Ok(()),
+        })
+        .and_then(|()| std::fs::rename(&tmp, &target));
+    if r.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    r
 }
 
 fn to_item(v: &toml::Value) -> Result<Item, String> {
@@ -365,7 +508,7 @@ pitch_envelope_deg = 50.0 # stops at 55
         let path = dir.join("aero").join("params.toml");
         let mut cfg = DaemonConfig::default();
         {
-            let saver = Saver::start(path.clone(), Duration::from_millis(50)).unwrap();
+            let saver = Saver::start(path.clone(), Duration::from_millis(50), None).unwrap();
             for k2 in [10.0, 11.0, 12.0] {
                 cfg.controller.k2 = k2;
                 saver.changed(&cfg, "CTL_K2");
@@ -376,7 +519,7 @@ pitch_envelope_deg = 50.0 # stops at 55
         assert_eq!(loaded.controller.k2, 12.0);
         assert_eq!(changed, vec!["CTL_K2 7 -> 12".to_string()], "{changed:?}");
         // PREFLIGHT_STORAGE: everything, now, with an answer.
-        let saver = Saver::start(path.clone(), Duration::from_secs(3600)).unwrap();
+        let saver = Saver::start(path.clone(), Duration::from_secs(3600), None).unwrap();
         cfg.controller.k1 = 2.5;
         let (tx, mut rx) = tokio::sync::oneshot::channel();
         saver.save_all(&cfg, tx);
@@ -393,6 +536,104 @@ pitch_envelope_deg = 50.0 # stops at 55
         let (loaded, _) = load_saved(&DaemonConfig::default(), &path).unwrap();
         assert_eq!((loaded.controller.k1, loaded.controller.k2), (2.5, 12.0));
         drop(saver);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_save_comes_within_max_delay_of_the_first_edit_however_often_edits_come() {
+        let t0 = Instant::now();
+        let mut s = Schedule::default();
+        // An edit every 100 ms for 10 s: each alone would push the write back.
+        for i in 0..100 {
+            let now = t0 + Duration::from_millis(100 * i);
+            if s.due.is_some_and(|d| d <= now) {
+                break;
+            }
+            s.edited(now, DEBOUNCE);
+        }
+        assert_eq!(s.due, Some(t0 + MAX_DELAY));
+        // A lone edit still waits only the debounce.
+        s.saved();
+        let t1 = t0 + Duration::from_secs(60);
+        s.edited(t1, DEBOUNCE);
+        assert_eq!(s.due, Some(t1 + DEBOUNCE));
+    }
+
+    #[test]
+    fn a_failed_save_is_said_to_the_ground_counted_and_kept_for_later() {
+        let path = temp("fails");
+        std::fs::write(&path, "[controller\nk2 = ").unwrap();
+        let (tx, mut rx) = tokio::sync::mpsc::channel(8);
+        let saver = Saver::start(path.clone(), Duration::from_millis(10), Some(tx)).unwrap();
+        let mut cfg = DaemonConfig::default();
+        cfg.controller.k2 = 12.0;
+        saver.changed(&cfg, "CTL_K2");
+        let t0 = Instant::now();
+        let text = loop {
+            match rx.try_recv() {
+                Ok(t) => break t,
+                Err(_) if t0.elapsed() < Duration::from_secs(15) => {
+                    std::thread::sleep(Duration::from_millis(5))
+                }
+                Err(e) => panic!("no status text: {e}"),
+            }
+        };
+        assert_eq!(text.severity, Severity::Error);
+        assert!(
+            text.text.starts_with("Parameters not saved: cannot save"),
+            "{}",
+            text.text
+        );
+        assert_eq!(saver.failures(), 1);
+        // Once the file can be written again, the edit that failed lands.
+        std::fs::write(&path, "").unwrap();
+        drop(saver);
+        let (loaded, _) = load_saved(&DaemonConfig::default(), &path).unwrap();
+        assert_eq!(loaded.controller.k2, 12.0);
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_write_that_fails_halfway_leaves_the_file_and_no_temporary() {
+        let path = temp("half");
+        std::fs::write(&path, USER_FILE).unwrap();
+        let r = replace_file(&path, b"[controller]\nk2 = 3.0\n", |p, b| {
+            std::fs::write(p, &b[..5])?;
+            Err(std::io::Error::other("No space left on device"))
+        });
+        assert!(r.is_err());
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), USER_FILE);
+        let mut tmp = path.clone().into_os_string();
+        tmp.push(".saving");
+        assert!(!Path::new(&tmp).exists(), "stray .saving left");
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_symlinked_config_stays_a_symlink_and_the_file_keeps_its_mode() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = temp("link");
+        std::fs::create_dir_all(dir.join("real")).unwrap();
+        let target = dir.join("real").join("aero.toml");
+        std::fs::write(&target, USER_FILE).unwrap();
+        std::fs::set_permissions(&target, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let link = dir.join("aero.toml");
+        std::os::unix::fs::symlink("real/aero.toml", &link).unwrap();
+        let mut cfg = DaemonConfig::default().overlay_toml(USER_FILE).unwrap();
+        cfg.controller.k2 = 12.5;
+        write(&link, &params::save_entries(&cfg, Some(&["CTL_K2"]))).unwrap();
+        let meta = std::fs::symlink_metadata(&link).unwrap();
+        assert!(
+            meta.file_type().is_symlink(),
+            "the link was replaced by a file"
+        );
+        assert!(
+            std::fs::read_to_string(&target)
+                .unwrap()
+                .contains("k2 = 12.5")
+        );
+        let mode = std::fs::metadata(&target).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -216,6 +216,11 @@ pub struct RunArgs {
     /// (key = SHA-256 of the text, one trailing newline stripped).
     #[arg(long, value_name = "FILE", conflicts_with = "signing_key")]
     pub signing_passphrase_file: Option<PathBuf>,
+    /// Bring signing stamps stored ahead of this host's clock (by more than the
+    /// signing window) back to it, for this start: the recovery when every ground
+    /// station is locked out (docs/mavlink.md, "Signing"). Set the clock right first.
+    #[arg(long)]
+    pub signing_resync: bool,
     /// Write all MAVLink traffic to this tlog.
     #[arg(long, value_name = "FILE.tlog")]
     pub tlog: Option<PathBuf>,
@@ -348,7 +353,8 @@ fn check_resolves(uri: &str) -> anyhow::Result<()> {
 
 /// `aero run`: the daemon until Ctrl-C, SIGTERM or `--duration`.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    let cfg = run_config(&args)?;
+    let mut cfg = run_config(&args)?;
+    cfg.mavlink.signing_resync = args.signing_resync;
     check_resolves(&cfg.link.uri)?;
     let on_sim = cfg.link.uri == "sim";
     // The control loop gets the main thread's current-thread runtime to itself;
@@ -400,6 +406,17 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
         println!("{summary}");
+    }
+    // After the summary: what was asked for was not all written.
+    if let Some(e) = &summary.record_error {
+        anyhow::bail!("the record file lacks rows: {e}");
+    }
+    if summary.tlog_write_errors > 0 {
+        anyhow::bail!(
+            "the tlog lacks {} records: {} writes failed",
+            summary.tlog_dropped,
+            summary.tlog_write_errors
+        );
     }
     Ok(())
 }

@@ -50,6 +50,11 @@ pub struct GroundArgs {
         conflicts_with = "signing_key"
     )]
     pub signing_passphrase_file: Option<PathBuf>,
+    /// Bring signing stamps stored ahead of this host's clock (by more than the
+    /// signing window) back to it: the recovery when the vehicle refuses our frames
+    /// as stamped ahead (docs/mavlink.md, "Signing"). Set the clock right first.
+    #[arg(long, global = true)]
+    pub signing_resync: bool,
     /// Talk to this system id only (default: the first vehicle heard).
     #[arg(long, global = true, value_name = "SYSID")]
     pub target: Option<u8>,
@@ -129,6 +134,7 @@ fn config(args: &GroundArgs) -> anyhow::Result<GroundConfig> {
         target_system: args.target,
         signing_key,
         signing_store,
+        signing_resync: args.signing_resync,
         ..GroundConfig::default()
     })
 }
