@@ -224,6 +224,13 @@ impl Daemon {
         out.json()
     }
 
+    /// SIGKILL (`kill -9`): no exit code of its own, nothing saved at exit.
+    pub fn kill(mut self) {
+        let mut child = self.child.take().expect("daemon already stopped");
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+
     fn terminate(&mut self) -> Output {
         let mut child = self.child.take().expect("daemon already stopped");
         // `kill` rather than a libc binding: one dependency fewer, same signal.

@@ -1,6 +1,12 @@
 //! Signing as QGroundControl and MAVProxy do it: a passphrase, whose SHA-256 is
 //! the key; and replay protection that survives a restart of `aero run`.
 
+use std::net::UdpSocket;
+use std::time::{Duration, Instant, SystemTime};
+
+use aero_bridge::mav::mavlink::dialects::common::*;
+use aero_bridge::mav::mavlink::types::CharArray;
+use aero_bridge::mav::mavlink::{MAVLinkV2MessageRaw, MavHeader};
 use aero_bridge::mav::signing::{key_from_passphrase, store_path};
 use aero_tests::mav::*;
 
@@ -68,6 +74,146 @@ fn passphrase_signing_accepts_the_key_refuses_unsigned_and_replays_after_restart
     let s = d.stop();
     assert_eq!(s["state"], "ARMED", "the replay disarmed the vehicle: {s}");
 
+    for path in [phrase.clone(), store_path(&phrase), frame] {
+        let _ = std::fs::remove_file(path);
+    }
+}
+
+/// Signing ticks (10 µs since 2015-01-01) of the wall clock, plus `ahead_s`.
+fn stamp(ahead_s: u64) -> u64 {
+    let us = SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .unwrap()
+        .as_micros() as u64;
+    (us - 1_420_070_400_000_000) / 10 + ahead_s * 100_000
+}
+
+/// A PARAM_SET signed with `key` by link 1, stamped `t` (any clock).
+fn signed_set(key: &[u8; 32], name: &str, value: f32, t: u64) -> Vec<u8> {
+    let mut raw = MAVLinkV2MessageRaw::new();
+    let header = MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
+    };
+    let msg = MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: value,
+        target_system: 1,
+        target_component: 1,
+        param_id: CharArray::from(name),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    });
+    raw.serialize_message_for_signing(header, &msg);
+    raw.signature_timestamp_bytes_mut()
+        .copy_from_slice(&t.to_le_bytes()[..6]);
+    *raw.signature_link_id_mut() = 1;
+    let mut sig = [0u8; 6];
+    raw.calculate_signature(key, &mut sig);
+    raw.signature_value_mut().copy_from_slice(&sig);
+    raw.raw_bytes().to_vec()
+}
+
+/// Sends `frame` to the daemon from its `udpout` port (where it sends from).
+fn send_to_daemon(d: &Daemon, frame: &[u8]) {
+    let s = UdpSocket::bind(("127.0.0.1", d.port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let mut buf = [0u8; 2048];
+    let t0 = Instant::now();
+    let vehicle = loop {
+        if let Ok((_, from)) = s.recv_from(&mut buf) {
+            break from;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "daemon silent");
+    };
+    s.send_to(frame, vehicle).unwrap();
+}
+
+#[test]
+fn a_frame_stamped_years_ahead_is_refused_and_locks_no_ground_station_out() {
+    let phrase = temp_path("passphrase-ahead");
+    std::fs::write(&phrase, "ten years ahead\n").unwrap();
+    let key = key_from_passphrase("ten years ahead");
+    let p = phrase.to_str().unwrap();
+    let d = Daemon::start(&["--signing-passphrase-file", p]);
+    // A signed PARAM_SET from a ground station whose clock is ten years fast.
+    let ten_years = 10 * 365 * 86_400;
+    send_to_daemon(&d, &signed_set(&key, "CTL_K1", 3.5, stamp(ten_years)));
+    // A ground station with the true clock is still heard and obeyed.
+    let g = d.gcs();
+    let r = client(&g, &["--key", &hex(&key), "get", "--name", "CTL_K1"]);
+    assert!(
+        (num(&r["value"]) - 3.5).abs() > 1e-3,
+        "the set stamped ten years ahead was applied: {r}"
+    );
+    let r = client(&g, &["--key", &hex(&key), "set", "CTL_K1", "2.5"]);
+    assert!(
+        (num(&r["value"]) - 2.5).abs() < 1e-6,
+        "true clock refused: {r}"
+    );
+    let s = d.stop();
+    assert_eq!(s["state"], "ARMED", "{s}");
+    let stored = std::fs::read_to_string(store_path(&phrase)).unwrap();
+    let newest = stored
+        .split_whitespace()
+        .filter_map(|w| w.parse::<u64>().ok())
+        .max()
+        .unwrap_or(0);
+    assert!(newest < stamp(60), "a future stamp was stored: {stored}");
+
+    // After a restart, a fresh signed ground station is heard and a signed
+    // disarm is obeyed.
+    let d = Daemon::start(&["--signing-passphrase-file", p]);
+    let r = client(&d.gcs(), &["--key", &hex(&key), "command", "400", "0"]);
+    assert_eq!(r["result"], MAV_RESULT_ACCEPTED, "{r}");
+    let s = d.stop();
+    assert_eq!(s["state"], "DISARMED", "{s}");
+    for path in [phrase.clone(), store_path(&phrase)] {
+        let _ = std::fs::remove_file(path);
+    }
+}
+
+#[test]
+fn a_captured_signed_arm_is_refused_after_a_kill() {
+    let phrase = temp_path("passphrase-kill");
+    std::fs::write(&phrase, "kill dash nine\n").unwrap();
+    let key = hex(&key_from_passphrase("kill dash nine"));
+    let p = phrase.to_str().unwrap();
+    let frame = temp_path("signed-arm");
+    let f = frame.to_str().unwrap();
+
+    let d = Daemon::start(&["--signing-passphrase-file", p]);
+    let g = d.gcs();
+    let r = client(&g, &["--key", &key, "command", "400", "0"]);
+    assert_eq!(r["result"], MAV_RESULT_ACCEPTED, "disarm: {r}");
+    // The signed ARM an attacker records off the air.
+    let r = client(
+        &g,
+        &["--key", &key, "command", "400", "1", "--save-frame", f],
+    );
+    assert_eq!(r["result"], MAV_RESULT_ACCEPTED, "arm: {r}");
+    // kill -9: the store is not written at exit.
+    d.kill();
+
+    let d = Daemon::start(&["--signing-passphrase-file", p]);
+    let g = d.gcs();
+    let r = client(
+        &g,
+        &[
+            "--reply-timeout",
+            "2",
+            "command",
+            "400",
+            "1",
+            "--replay-frame",
+            f,
+        ],
+    );
+    assert!(
+        r["result"].is_null(),
+        "the replayed arm was answered after a kill: {r}"
+    );
+    d.stop();
     for path in [phrase.clone(), store_path(&phrase), frame] {
         let _ = std::fs::remove_file(path);
     }

@@ -84,6 +84,7 @@ pub use profile::{PROFILE_NAMES, Profile, RADIO_RATES};
 pub use requests::Request;
 pub use streams::{CURRENT_VALUES, NAMED_VALUES};
 pub use telemetry::{Identification, RigLinkHealth, Severity, StatusText, Telemetry, VehicleState};
+pub use transport::{MAX_PEERS, PEER_EXPIRY, PEER_IDLE};
 
 /// Errors that stop the vehicle side from starting. Once running, bad input is
 /// counted and answered, never an error.
