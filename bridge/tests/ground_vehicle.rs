@@ -156,6 +156,7 @@ async fn watch_prints_state_and_texts() {
         &mut out,
         Duration::from_millis(250),
         Some(Duration::from_millis(1500)),
+        ground::Lines::Plain,
     )
     .await
     .unwrap();

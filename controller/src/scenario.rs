@@ -106,7 +106,7 @@ impl Case {
 pub enum ConfigError {
     // Not `#[from]` (which would make it the source as well): a chain printed
     // with `{:#}` would repeat the TOML error's message.
-    #[error("config is not valid TOML or has a wrong key: {0}")]
+    #[error("{}", toml_error(.0))]
     Toml(toml::de::Error),
     #[error("{0}")]
     Range(String),
@@ -115,6 +115,33 @@ pub enum ConfigError {
 impl From<toml::de::Error> for ConfigError {
     fn from(e: toml::de::Error) -> Self {
         ConfigError::Toml(e)
+    }
+}
+
+/// A TOML or wrong-key error on one line, the same for every command:
+/// `line 2, column 1: …` for bad TOML, `[controller]: unknown field …` for a key
+/// (the `toml` crate puts the table on a line of its own, and ends with a newline).
+pub fn toml_error(e: &toml::de::Error) -> String {
+    let message = e.message().trim();
+    let text = e.to_string();
+    let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
+    let first = lines.next().unwrap_or("");
+    if let Some(at) = first.strip_prefix("TOML parse error at ") {
+        return format!("{at}: {message}");
+    }
+    let table = text
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("in `")?.strip_suffix('`'))
+        .next_back();
+    let message = message
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with("in `"))
+        .collect::<Vec<_>>()
+        .join(" ");
+    match table {
+        Some(t) => format!("[{t}]: {message}"),
+        None => message,
     }
 }
 
@@ -139,6 +166,9 @@ fn moved_keys(doc: &toml::Table, moved: &[(&str, &str)]) -> Result<(), String> {
     }
 }
 
+/// The longest simulated run (s): a day.
+pub const MAX_DURATION_S: f64 = 86_400.0;
+
 impl ScenarioConfig {
     /// Applies the TOML document `text` on top of `self`: keys it names replace
     /// this config's, tables merge key by key (a reference table that names a
@@ -151,9 +181,12 @@ impl ScenarioConfig {
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         let range = |msg: String| Err(ConfigError::Range(msg));
-        if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= 86_400.0) {
+        if !(self.duration_s.is_finite()
+            && self.duration_s > 0.0
+            && self.duration_s <= MAX_DURATION_S)
+        {
             return range(format!(
-                "duration_s = {} is out of range (0, 86400] s",
+                "duration_s = {} is out of range (0, {MAX_DURATION_S}] s",
                 self.duration_s
             ));
         }

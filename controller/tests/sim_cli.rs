@@ -141,7 +141,8 @@ fn bad_flags_are_refused_with_a_reason() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("4"));
     let out = aero(&["sim", "--case", "2", "--duration", "-3"]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("duration_s"));
+    // The flag, not the config key it sets.
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--duration -3"));
     let out = aero(&["sim", "--case", "2", "--config", "/nonexistent/aero.toml"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read config file"));

@@ -3,4 +3,5 @@
 
 pub mod mav;
 pub mod procs;
+pub mod pty;
 pub mod py;

@@ -166,7 +166,7 @@ fn now_us() -> u64 {
 }
 
 impl Daemon {
-    /// `aero run --quiet --json --mavlink udpout:127.0.0.1:<fresh port> EXTRA…`
+    /// `aero run --quiet --json --mavlink udpout:127.0.0.1:<fresh port> --shared off EXTRA…`
     /// with [`RELAXED_CONFIG`].
     pub fn start(extra: &[&str]) -> Self {
         Self::start_with(extra, "")
@@ -186,6 +186,9 @@ impl Daemon {
             .arg(&config)
             .arg("--mavlink")
             .arg(format!("udpout:127.0.0.1:{port}"))
+            // Tests run side by side: none takes the machine's shared endpoint.
+            .arg("--shared")
+            .arg("off")
             .args(extra)
             .env("RUST_LOG", "warn")
             .stdin(Stdio::null())

@@ -3,6 +3,7 @@
 //! and returning the vehicle's answer or a [`GroundError`]. Nothing here prints except
 //! [`watch`], which writes to the `impl Write` it is given.
 
+pub mod fit;
 mod session;
 mod view;
 
@@ -56,13 +57,14 @@ impl Default for GroundConfig {
 
 #[derive(Debug, thiserror::Error)]
 pub enum GroundError {
-    #[error("cannot open {connect}: {source}")]
+    /// The cause is the source (said once, after this, by whoever prints the chain).
+    #[error("cannot open {connect}")]
     Connect {
         connect: String,
         #[source]
         source: std::io::Error,
     },
-    #[error("timed out after {0:?} waiting for the vehicle")]
+    #[error("timed out after {:.1} s waiting for the vehicle", .0.as_secs_f64())]
     Timeout(Duration),
     #[error("{0}")]
     Rejected(String),
@@ -350,6 +352,16 @@ pub async fn record(
     })
 }
 
+/// How [`watch`] writes its status line.
+#[derive(Debug, Clone, Copy)]
+pub enum Lines {
+    /// One line per update, every field (a file, a pipe: nothing wraps there).
+    Plain,
+    /// Redrawn in place on a terminal whose width `columns` reads at each update
+    /// (so a resize is followed); texts go above it.
+    InPlace { columns: fn() -> usize },
+}
+
 /// Live view: a status line every `every` and each STATUSTEXT as it arrives, written
 /// to `out`, for `duration` (or until the link fails if `None`). Returns the last view.
 pub async fn watch<W: Write>(
@@ -357,6 +369,7 @@ pub async fn watch<W: Write>(
     out: &mut W,
     every: Duration,
     duration: Option<Duration>,
+    lines: Lines,
 ) -> Result<VehicleView, GroundError> {
     let s = Session::open(cfg).await?;
     let mut view = VehicleView::default();
@@ -364,25 +377,82 @@ pub async fn watch<W: Write>(
     let mut texts = TextJoiner::default();
     let end = duration.map(|d| Instant::now() + d);
     let mut next_line = Instant::now();
-    loop {
+    let mut resized = resize_signal();
+    let draw = |out: &mut W, view: &mut VehicleView| -> std::io::Result<()> {
+        let silent = s.last_heard().elapsed();
+        view.two_vehicles = s.mixed();
+        match lines {
+            Lines::Plain => writeln!(out, "{}", view.line(silent, usize::MAX)),
+            Lines::InPlace { columns } => {
+                write!(out, "{}{}", fit::CLEAR_LINE, view.line(silent, columns()))?;
+                out.flush()
+            }
+        }
+    };
+    let result = loop {
         let now = Instant::now();
         if end.is_some_and(|e| now >= e) {
-            return Ok(view);
+            break Ok(view);
         }
         if now >= next_line {
-            writeln!(out, "{}", view.line(s.last_heard().elapsed()))?;
+            draw(out, &mut view)?;
             next_line = now + every;
         }
         let until = end.map_or(next_line, |e| e.min(next_line));
-        if let Some(m) = s.recv_any_until(until).await? {
+        let got = tokio::select! {
+            r = s.recv_any_until(until) => r?,
+            _ = recv_resize(&mut resized) => {
+                if matches!(lines, Lines::InPlace { .. }) {
+                    draw(out, &mut view)?;
+                }
+                None
+            }
+        };
+        if let Some(m) = got {
             if let MavMessage::STATUSTEXT(t) = &m
                 && let Some(text) = texts.push(t)
             {
-                writeln!(out, "[{:?}] {}", t.severity, text)?;
+                let clear = if matches!(lines, Lines::InPlace { .. }) {
+                    fit::CLEAR_LINE
+                } else {
+                    ""
+                };
+                writeln!(out, "{clear}[{}] {text}", severity_name(t.severity))?;
+                if matches!(lines, Lines::InPlace { .. }) {
+                    draw(out, &mut view)?;
+                }
             }
             view.apply(&m);
         }
+    };
+    if matches!(lines, Lines::InPlace { .. }) {
+        // The shell's prompt goes below the last status line, not over it.
+        writeln!(out)?;
     }
+    result
+}
+
+/// SIGWINCH, where it can be had (the view is redrawn at once on a resize).
+fn resize_signal() -> Option<tokio::signal::unix::Signal> {
+    tokio::signal::unix::signal(tokio::signal::unix::SignalKind::window_change()).ok()
+}
+
+async fn recv_resize(s: &mut Option<tokio::signal::unix::Signal>) {
+    match s {
+        Some(s) => {
+            s.recv().await;
+        }
+        None => std::future::pending().await,
+    }
+}
+
+/// `MAV_SEVERITY_WARNING` as `WARNING`.
+fn severity_name(s: MavSeverity) -> String {
+    let debug = format!("{s:?}");
+    debug
+        .strip_prefix("MAV_SEVERITY_")
+        .unwrap_or(&debug)
+        .to_owned()
 }
 
 #[cfg(test)]

@@ -70,6 +70,42 @@ pub(super) struct Session {
     timeout: Duration,
     last_heard: Mutex<Instant>,
     first_heartbeat: HEARTBEAT_DATA,
+    sequence: Mutex<SequenceWatch>,
+}
+
+/// Two vehicles on one system id, told from their frames' sequence numbers: one
+/// sender's only go forward (by one, or a few over a lossy link); two senders'
+/// interleave, so they often go back.
+#[derive(Debug, Default)]
+pub(super) struct SequenceWatch {
+    last: Option<u8>,
+    backwards: u32,
+    warned: bool,
+}
+
+/// Steps back before the warning (a reordered datagram now and then is not two vehicles).
+const BACKWARDS_TO_WARN: u32 = 8;
+
+impl SequenceWatch {
+    /// Takes the next frame's sequence number; `true` once, when it is clear that
+    /// two senders share the id.
+    pub(super) fn push(&mut self, seq: u8) -> bool {
+        if let Some(last) = self.last.replace(seq) {
+            let step = seq.wrapping_sub(last);
+            if step == 0 || step >= 128 {
+                self.backwards += 1;
+            }
+        }
+        if self.backwards >= BACKWARDS_TO_WARN && !self.warned {
+            self.warned = true;
+            return true;
+        }
+        false
+    }
+
+    pub(super) fn mixed(&self) -> bool {
+        self.warned
+    }
 }
 
 impl Session {
@@ -124,6 +160,7 @@ impl Session {
             timeout: cfg.timeout,
             last_heard: Mutex::new(Instant::now()),
             first_heartbeat: HEARTBEAT_DATA::default(),
+            sequence: Mutex::new(SequenceWatch::default()),
         };
         loop {
             let (h, m) = s
@@ -173,9 +210,35 @@ impl Session {
     ) -> Result<Option<(MavHeader, MavMessage)>, GroundError> {
         match tokio::time::timeout_at(until, self.conn.recv()).await {
             Err(_) => Ok(None),
-            Ok(Ok(x)) => Ok(Some(x)),
+            Ok(Ok((h, m))) => {
+                if self.target != (0, 0)
+                    && h.system_id == u32::from(self.target.0)
+                    && h.component_id == self.target.1
+                    && self
+                        .sequence
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .push(h.sequence)
+                {
+                    tracing::warn!(
+                        "two vehicles are sending as system {} (their frames' sequence numbers \
+                         interleave): what is shown mixes them; give one another id \
+                         (`aero run --sysid N`)",
+                        self.target.0
+                    );
+                }
+                Ok(Some((h, m)))
+            }
             Ok(Err(e)) => Err(GroundError::Link(e.to_string())),
         }
+    }
+
+    /// Whether two vehicles were heard on the target's system id.
+    pub(super) fn mixed(&self) -> bool {
+        self.sequence
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .mixed()
     }
 
     /// The next message from the vehicle before `until`; `Err(Timeout)` once the
@@ -257,5 +320,27 @@ impl Drop for Session {
         {
             tracing::warn!("cannot store the MAVLink signing timestamp: {e}");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interleaved_sequences_are_two_vehicles_and_loss_is_not() {
+        let mut one = SequenceWatch::default();
+        // One sender over a lossy link, wrapping at 255.
+        for s in (0..2000u32).filter(|i| i % 7 != 3).map(|i| (i % 256) as u8) {
+            assert!(!one.push(s));
+        }
+        assert!(!one.mixed());
+        let mut two = SequenceWatch::default();
+        let said: u32 = (0..40u8)
+            .flat_map(|i| [i, 200u8.wrapping_add(i)])
+            .map(|s| u32::from(two.push(s)))
+            .sum();
+        assert_eq!(said, 1, "said once");
+        assert!(two.mixed());
     }
 }

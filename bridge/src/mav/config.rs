@@ -40,7 +40,21 @@ pub struct VehicleConfig {
     /// A refusal is explained by STATUSTEXT at most once per subject (parameter,
     /// command) in this long; the PARAM_VALUE / COMMAND_ACK outcome is always sent.
     pub refusal_quiet: Duration,
+    /// Clients one `tcpin` endpoint serves at once; more are refused (closed at
+    /// once, counted in `tcp_refused`), so idle connections cannot use up the
+    /// process's descriptors.
+    pub max_tcp_clients: usize,
+    /// The shared TCP server on this machine (`aero ground`, MAVProxy and scripts
+    /// connect to it together; see [`SHARED_PORT`]). Unlike `endpoints`, a port
+    /// already taken (by another vehicle) is said and skipped, not an error.
+    pub shared: Option<SocketAddr>,
 }
+
+/// The shared endpoint's port: ArduPilot SITL's TCP server port, which MAVProxy
+/// users already type (`--master tcp:127.0.0.1:5760`).
+pub const SHARED_PORT: u16 = 5760;
+/// [`VehicleConfig::max_tcp_clients`] unless configured.
+pub const DEFAULT_MAX_TCP_CLIENTS: usize = 16;
 
 /// Vehicle system ids accepted.
 pub const SYSID_RANGE: std::ops::RangeInclusive<u8> = 1..=250;
@@ -60,6 +74,8 @@ impl Default for VehicleConfig {
             rates: StreamRates::default(),
             request_timeout: Duration::from_secs(2),
             refusal_quiet: Duration::from_secs(5),
+            max_tcp_clients: DEFAULT_MAX_TCP_CLIENTS,
+            shared: None,
         }
     }
 }
@@ -164,14 +180,27 @@ impl Endpoint {
         };
         match scheme {
             "udpin" => Ok(Self::UdpIn(addr()?)),
-            "udpout" | "udp" => Ok(Self::UdpOut(addr()?)),
+            "udpout" => Ok(Self::UdpOut(addr()?)),
+            "udp" => Err(bad(&format!(
+                "`udp:` means two things: MAVProxy's `udp:` listens (write `udpin:{rest}`), \
+                 the rig link's `udp:` sends (write `udpout:{rest}`)"
+            ))),
             "udpbcast" => Ok(Self::UdpBcast(addr()?)),
             "tcpin" => Ok(Self::TcpIn(addr()?)),
             "tcpout" | "tcp" => Ok(Self::TcpOut(addr()?)),
             "serial" => {
-                let (port, baud) = rest
-                    .rsplit_once(':')
-                    .ok_or_else(|| bad("expected serial:PORT:BAUD"))?;
+                if let Some((port, query)) = rest.split_once('?') {
+                    let baud = query.strip_prefix("baud=").unwrap_or("BAUD");
+                    return Err(bad(&format!(
+                        "MAVLink serial endpoints are written `serial:{port}:{baud}` \
+                         (`?baud=` is the rig link's form)"
+                    )));
+                }
+                let (port, baud) = rest.rsplit_once(':').ok_or_else(|| {
+                    bad(&format!(
+                        "expected serial:PORT:BAUD, e.g. serial:{rest}:57600"
+                    ))
+                })?;
                 let baud = baud
                     .parse()
                     .map_err(|_| bad(&format!("baud rate '{baud}' is not a number")))?;
@@ -184,8 +213,36 @@ impl Endpoint {
                 })
             }
             other => Err(bad(&format!(
-                "unknown scheme '{other}' (udpin, udpout, udpbcast, tcpin, tcpout, serial)"
+                "unknown scheme '{other}' (udpin, udpout, udpbcast, tcpin, tcpout, tcp, serial)"
             ))),
+        }
+    }
+}
+
+/// The connection string again (`udpin:127.0.0.1:14560`), as a user writes it.
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::UdpIn(a) => write!(f, "udpin:{a}"),
+            Self::UdpOut(a) => write!(f, "udpout:{a}"),
+            Self::UdpBcast(a) => write!(f, "udpbcast:{a}"),
+            Self::TcpIn(a) => write!(f, "tcpin:{a}"),
+            Self::TcpOut(a) => write!(f, "tcpout:{a}"),
+            Self::Serial { port, baud } => write!(f, "serial:{port}:{baud}"),
+        }
+    }
+}
+
+impl Endpoint {
+    /// What the endpoint does, for a person: `sends to 127.0.0.1:14550`.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::UdpIn(a) => format!("listens on UDP {a} (answers who sends to it)"),
+            Self::UdpOut(a) => format!("sends to UDP {a}"),
+            Self::UdpBcast(a) => format!("broadcasts to UDP {a}"),
+            Self::TcpIn(a) => format!("serves TCP clients on {a}"),
+            Self::TcpOut(a) => format!("connects to TCP {a}"),
+            Self::Serial { port, baud } => format!("serial {port} at {baud} baud"),
         }
     }
 }
@@ -193,31 +250,37 @@ impl Endpoint {
 /// Reads a signing key file: either exactly 32 raw bytes, or 64 hex digits
 /// (surrounding whitespace allowed), so a key can be made with `openssl rand -hex 32`.
 pub fn load_signing_key(path: &std::path::Path) -> Result<[u8; 32], MavError> {
+    let what = || format!("signing key file {}", path.display());
     let bytes = std::fs::read(path).map_err(|e| MavError::BadSigningKey {
-        reason: format!("{}: {e}", path.display()),
+        reason: format!("{}: {e}", what()),
     })?;
-    parse_signing_key(&bytes)
+    parse_signing_key(&bytes).map_err(|e| match e {
+        MavError::BadSigningKey { reason } => MavError::BadSigningKey {
+            reason: format!("{}: {reason}", what()),
+        },
+        other => other,
+    })
 }
 
-/// See [`load_signing_key`].
+/// A key from a file's bytes: exactly 32 raw bytes, or 64 hex digits.
 pub fn parse_signing_key(bytes: &[u8]) -> Result<[u8; 32], MavError> {
     if let Ok(key) = <[u8; 32]>::try_from(bytes) {
         return Ok(key);
     }
+    let expected = "expected 32 raw bytes or 64 hex digits (`openssl rand -hex 32`)";
     let text = std::str::from_utf8(bytes)
         .map(str::trim)
         .map_err(|_| MavError::BadSigningKey {
-            reason: format!(
-                "expected 32 raw bytes or 64 hex digits, got {} bytes",
-                bytes.len()
-            ),
+            reason: format!("{expected}, got {} bytes", bytes.len()),
         })?;
     let mut key = [0u8; 32];
-    hex::decode_to_slice(text, &mut key).map_err(|e| MavError::BadSigningKey {
-        reason: format!(
-            "expected 32 raw bytes or 64 hex digits, got {} characters: {e}",
-            text.len()
-        ),
+    if text.len() != 64 {
+        return Err(MavError::BadSigningKey {
+            reason: format!("{expected}, got {} characters", text.len()),
+        });
+    }
+    hex::decode_to_slice(text, &mut key).map_err(|_| MavError::BadSigningKey {
+        reason: format!("{expected}, got 64 characters that are not all hex digits"),
     })?;
     Ok(key)
 }
@@ -233,8 +296,13 @@ impl VehicleConfig {
                 "heartbeat rate {hb} Hz under 1 Hz: ground stations declare the link lost after 3.5 s"
             )));
         }
-        if self.endpoints.is_empty() {
+        if self.endpoints.is_empty() && self.shared.is_none() {
             return Err(MavError::BadConfig("no MAVLink endpoint".into()));
+        }
+        if self.max_tcp_clients == 0 {
+            return Err(MavError::BadConfig(
+                "max_tcp_clients = 0 would refuse every TCP client".into(),
+            ));
         }
         for (name, hz) in [
             ("heartbeat", self.rates.heartbeat_hz),

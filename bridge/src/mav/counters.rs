@@ -61,6 +61,9 @@ counters! {
     status_texts,
     /// tlog records lost because the writer thread fell behind, or write errors.
     tlog_dropped,
+    /// TCP clients refused because `tcpin` already served its cap of clients, or
+    /// accepts that failed (no free descriptor).
+    tcp_refused,
 }
 
 pub(crate) fn inc(c: &AtomicU64) {

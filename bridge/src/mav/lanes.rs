@@ -129,6 +129,11 @@ impl LaneTx {
         q.try_send(f)
             .map_err(|e| matches!(e, mpsc::error::TrySendError::Closed(_)))
     }
+
+    /// The receiving end (a TCP client's task) is gone.
+    pub(crate) fn is_closed(&self) -> bool {
+        self.reply.is_closed()
+    }
 }
 
 impl LaneRx {

@@ -58,6 +58,7 @@ mod params;
 mod profile;
 mod refusals;
 mod requests;
+mod shared;
 pub mod signing;
 pub mod streams;
 mod telemetry;
@@ -75,8 +76,8 @@ use tokio::task::JoinHandle;
 pub use mavlink;
 
 pub use config::{
-    COMPID, Endpoint, EndpointConfig, SYSID_RANGE, StreamRates, VehicleConfig, check_ids,
-    load_signing_key, parse_signing_key,
+    COMPID, DEFAULT_MAX_TCP_CLIENTS, Endpoint, EndpointConfig, SHARED_PORT, SYSID_RANGE,
+    StreamRates, VehicleConfig, check_ids, load_signing_key, parse_signing_key,
 };
 pub use counters::{CountersSnapshot, VehicleCounters};
 pub use params::ParamDef;
@@ -91,7 +92,8 @@ pub use telemetry::{Identification, RigLinkHealth, Severity, StatusText, Telemet
 pub enum MavError {
     #[error("MAVLink endpoint '{endpoint}': {reason}")]
     BadEndpoint { endpoint: String, reason: String },
-    #[error("MAVLink endpoint {endpoint}: {source}")]
+    /// The cause is the source, said once by whoever prints the chain.
+    #[error("MAVLink endpoint {endpoint}")]
     Io {
         endpoint: String,
         #[source]
@@ -101,7 +103,8 @@ pub enum MavError {
     BadConfig(String),
     #[error("MAVLink parameter table: {0}")]
     BadParam(String),
-    #[error("MAVLink signing key: {reason}")]
+    /// `reason` names the key or passphrase file and what is wrong with it.
+    #[error("MAVLink signing: {reason}")]
     BadSigningKey { reason: String },
     #[error("tlog {path}: {source}")]
     Tlog {
@@ -222,8 +225,18 @@ impl MavVehicle {
         let mut admits = Vec::new();
         let mut profiles = Vec::new();
         let signed_only = cfg.signing_key.is_some();
-        for (i, (ep, profile)) in endpoints.into_iter().enumerate() {
-            match transport::open(i, ep, in_tx.clone(), counters.clone(), signed_only).await {
+        let cap = cfg.max_tcp_clients;
+        let shared = cfg.shared.map(|a| (Endpoint::TcpIn(a), Profile::Full));
+        for (i, (ep, profile)) in endpoints.into_iter().chain(shared).enumerate() {
+            let is_shared = matches!(ep, Endpoint::TcpIn(a) if Some(a) == cfg.shared);
+            match transport::open(i, ep, in_tx.clone(), counters.clone(), signed_only, cap).await {
+                Err(MavError::Io { source, .. })
+                    if is_shared && source.kind() == std::io::ErrorKind::AddrInUse =>
+                {
+                    let addr = cfg.shared.expect("the shared endpoint");
+                    // Last in the list: skipping it leaves the others' indices alone.
+                    tasks.push(tokio::spawn(shared::who_holds(addr, cfg.sysid)));
+                }
                 Ok(o) => {
                     outs.push(o.tx);
                     tasks.push(o.task);

@@ -41,11 +41,14 @@ pub fn key_from_passphrase(text: &str) -> [u8; 32] {
 /// Reads a passphrase file (see [`key_from_passphrase`]).
 pub fn load_passphrase(path: &Path) -> Result<[u8; 32], MavError> {
     let text = std::fs::read_to_string(path).map_err(|e| MavError::BadSigningKey {
-        reason: format!("{}: {e}", path.display()),
+        reason: format!("passphrase file {}: {e}", path.display()),
     })?;
     if text.trim().is_empty() {
         return Err(MavError::BadSigningKey {
-            reason: format!("{}: the passphrase is empty", path.display()),
+            reason: format!(
+                "passphrase file {}: the passphrase is empty",
+                path.display()
+            ),
         });
     }
     Ok(key_from_passphrase(&text))

@@ -2,7 +2,7 @@
 //!
 //! Own transports rather than the `mavlink` crate's connections, for three reasons:
 //! a UDP listener answers every recent peer (the crate answers only the last sender,
-//! which any stray datagram can hijack), a TCP server takes any number of clients, and
+//! which any stray datagram can hijack), a TCP server takes many clients (up to a cap), and
 //! every received datagram is seen whole, so garbage can be counted.
 
 use std::net::SocketAddr;
@@ -81,6 +81,7 @@ pub(crate) async fn open(
     inbound: mpsc::Sender<Inbound>,
     counters: Arc<VehicleCounters>,
     signed_only: bool,
+    tcp_cap: usize,
 ) -> Result<Opened, MavError> {
     let ctx = Ctx {
         endpoint,
@@ -91,7 +92,7 @@ pub(crate) async fn open(
     let mut admit = None;
     let (tx, rx) = lanes(OUT_QUEUE);
     let io = |e: std::io::Error| MavError::Io {
-        endpoint: format!("{ep:?}"),
+        endpoint: ep.to_string(),
         source: e,
     };
     let (task, local) = match &ep {
@@ -123,7 +124,7 @@ pub(crate) async fn open(
         Endpoint::TcpIn(addr) => {
             let listener = TcpListener::bind(addr).await.map_err(io)?;
             let local = listener.local_addr().ok();
-            (tokio::spawn(tcpin_task(listener, rx, ctx)), local)
+            (tokio::spawn(tcpin_task(listener, rx, ctx, tcp_cap)), local)
         }
         Endpoint::TcpOut(addr) => {
             let addr = *addr;
@@ -229,12 +230,46 @@ async fn udp_task(
     }
 }
 
-async fn tcpin_task(listener: TcpListener, mut out: LaneRx, ctx: Ctx) {
+/// After a failed accept (no free descriptor: EMFILE, ENFILE), wait this long before
+/// the next: the connection stays queued, so accepting again at once would spin.
+const ACCEPT_BACKOFF: Duration = Duration::from_millis(100);
+
+async fn tcpin_task(listener: TcpListener, mut out: LaneRx, ctx: Ctx, cap: usize) {
     let mut clients: Vec<LaneTx> = Vec::new();
+    let local = listener
+        .local_addr()
+        .map_or_else(|_| "?".to_owned(), |a| a.to_string());
+    // Said once per run of refusals, not once per refused client.
+    let mut refusing = false;
     loop {
         tokio::select! {
             acc = listener.accept() => {
-                let Ok((stream, _)) = acc else { continue };
+                let (stream, from) = match acc {
+                    Ok(a) => a,
+                    Err(e) => {
+                        inc(&ctx.counters.tcp_refused);
+                        if !std::mem::replace(&mut refusing, true) {
+                            tracing::warn!("MAVLink tcpin:{local}: cannot accept a client: {e}");
+                        }
+                        tokio::time::sleep(ACCEPT_BACKOFF).await;
+                        continue;
+                    }
+                };
+                clients.retain(|c| !c.is_closed());
+                if clients.len() >= cap {
+                    // Closed at once: the client sees the connection end before any
+                    // frame, and the clients already served keep their share.
+                    drop(stream);
+                    inc(&ctx.counters.tcp_refused);
+                    if !std::mem::replace(&mut refusing, true) {
+                        tracing::warn!(
+                            "MAVLink tcpin:{local}: refused {from}: {cap} clients already \
+                             connected (mavlink.max_tcp_clients)"
+                        );
+                    }
+                    continue;
+                }
+                refusing = false;
                 let _ = stream.set_nodelay(true);
                 let (tx, mut rx) = lanes(OUT_QUEUE);
                 let ctx = ctx.clone();

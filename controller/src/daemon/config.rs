@@ -204,6 +204,12 @@ pub struct MavlinkConfig {
     pub attitude_hz: f64,
     /// NAMED_VALUE_FLOAT rate per name (Hz).
     pub named_values_hz: f64,
+    /// The TCP server on this machine that `aero ground`, MAVProxy and scripts
+    /// share (`HOST:PORT`; `""` for none). Served besides `endpoints`; a port
+    /// already taken (another vehicle) is said and skipped.
+    pub shared: String,
+    /// Clients each `tcpin` endpoint (the shared one included) serves at once.
+    pub max_tcp_clients: usize,
 }
 
 impl Default for MavlinkConfig {
@@ -217,6 +223,8 @@ impl Default for MavlinkConfig {
             tlog: None,
             attitude_hz: 50.0,
             named_values_hz: 10.0,
+            shared: format!("127.0.0.1:{}", mav::SHARED_PORT),
+            max_tcp_clients: mav::DEFAULT_MAX_TCP_CLIENTS,
         }
     }
 }
@@ -240,12 +248,30 @@ impl MavlinkConfig {
             }
         }
         self.endpoint_configs()?;
+        self.shared_addr()?;
+        if self.max_tcp_clients == 0 {
+            return Err("mavlink.max_tcp_clients = 0 would refuse every TCP client".into());
+        }
         if self.signing_key_file.is_some() && self.signing_passphrase_file.is_some() {
             return Err(
                 "mavlink.signing_key_file and mavlink.signing_passphrase_file: give one".into(),
             );
         }
         Ok(())
+    }
+
+    /// The shared endpoint's address (`None` when `mavlink.shared = ""`).
+    pub fn shared_addr(&self) -> Result<Option<std::net::SocketAddr>, String> {
+        if self.shared.is_empty() {
+            return Ok(None);
+        }
+        self.shared.parse().map(Some).map_err(|_| {
+            format!(
+                "mavlink.shared = {:?} must be IP:PORT (e.g. \"127.0.0.1:{}\") or \"\" for none",
+                self.shared,
+                mav::SHARED_PORT
+            )
+        })
     }
 
     /// The endpoints as the vehicle side takes them; errors name the entry's key.
@@ -289,6 +315,13 @@ impl MavlinkConfig {
             compid: self.compid,
             // Checked by `validate`; a config that did not pass has no endpoints here.
             endpoints: self.endpoint_configs().unwrap_or_default(),
+            // MAVLink off (no endpoints) means off, shared endpoint included.
+            shared: if self.endpoints.is_empty() {
+                None
+            } else {
+                self.shared_addr().ok().flatten()
+            },
+            max_tcp_clients: self.max_tcp_clients,
             signing_key,
             signing_store,
             tlog: self.tlog.as_ref().map(std::path::PathBuf::from),
@@ -312,12 +345,18 @@ const MOVED: &[(&str, &str)] = &[(
 /// A configuration that cannot be used, naming the key.
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonConfigError {
-    // Transparent: with `#[from]` the TOML error is also the source, and a chain
-    // printed with `{:#}` would repeat it.
-    #[error(transparent)]
-    Toml(#[from] toml::de::Error),
+    // Not `#[from]` (which would make it the source as well): a chain printed
+    // with `{:#}` would repeat it. One line, as `aero sim` says it.
+    #[error("{}", crate::scenario::toml_error(.0))]
+    Toml(toml::de::Error),
     #[error("{0}")]
     Range(String),
+}
+
+impl From<toml::de::Error> for DaemonConfigError {
+    fn from(e: toml::de::Error) -> Self {
+        DaemonConfigError::Toml(e)
+    }
 }
 
 fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), DaemonConfigError> {

@@ -29,7 +29,13 @@ impl From<&str> for MavEndpoint {
 impl MavEndpoint {
     /// Checks entry `i`; errors name the key (`mavlink.endpoints[1].profile`).
     pub fn resolve(&self, i: usize) -> Result<mav::EndpointConfig, String> {
-        mav::Endpoint::parse(&self.uri).map_err(|e| format!("mavlink.endpoints[{i}].uri: {e}"))?;
+        mav::Endpoint::parse(&self.uri).map_err(|e| match e {
+            // The key and the value once, then what is wrong.
+            mav::MavError::BadEndpoint { endpoint, reason } => {
+                format!("mavlink.endpoints[{i}].uri = {endpoint:?}: {reason}")
+            }
+            other => format!("mavlink.endpoints[{i}].uri: {other}"),
+        })?;
         let profile = match &self.profile {
             None => None,
             Some(p) => Some(

@@ -174,9 +174,10 @@ pub fn validate_config(cfg: &DaemonConfig) -> Result<(), String> {
         let v = (s.get)(cfg);
         let (lo, hi) = (f64::from(s.min), f64::from(s.max));
         if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            // The bounds as written (f32), not widened (-1.6, not -1.600000023841858).
             return Err(format!(
-                "{} = {v} is out of range [{lo}, {hi}] (MAVLink parameter {})",
-                s.key, s.name
+                "{} = {v} is out of range [{}, {}] (MAVLink parameter {})",
+                s.key, s.min, s.max, s.name
             ));
         }
         if s.integer && v.fract() != 0.0 {

@@ -341,7 +341,8 @@ async fn start_mavlink(
     cfg: &DaemonConfig,
     aux: &tokio::runtime::Handle,
 ) -> anyhow::Result<MavVehicle> {
-    let signing = cfg.mavlink.signing().context("MAVLink signing")?;
+    // The error names the file and says "MAVLink signing" itself.
+    let signing = cfg.mavlink.signing()?;
     let vcfg = cfg.mavlink.vehicle_config(signing);
     // Bound on the aux runtime so that its sockets and endpoint tasks live there.
     let defs = params::param_defs(cfg);
@@ -389,6 +390,8 @@ struct Daemon {
     gave_up: Option<String>,
     /// When the last "cannot open" line was logged.
     open_warned: Option<Instant>,
+    /// Why the rig link last failed to open (the give-up message repeats it).
+    open_error: Option<String>,
 }
 
 impl Daemon {
@@ -434,6 +437,7 @@ impl Daemon {
             realtime: opts.realtime.clone(),
             gave_up: None,
             open_warned: None,
+            open_error: None,
             cfg,
         })
     }
@@ -570,8 +574,12 @@ impl Daemon {
             .ok()
             .filter(|t| !t.is_zero());
         if self.core.device_info().is_none() && limit.is_some_and(|t| now - self.started >= t) {
+            let last = self
+                .open_error
+                .as_ref()
+                .map_or(String::new(), |e| format!(": {e}"));
             self.gave_up = Some(format!(
-                "no rig answered on {} within {} s (link.connect_timeout_s, --link-timeout)",
+                "no rig answered on {} within {} s (link.connect_timeout_s, --link-timeout){last}",
                 self.cfg.link.uri, self.cfg.link.connect_timeout_s
             ));
             return Flow::Stop;
@@ -623,8 +631,14 @@ impl Daemon {
                     .is_none_or(|t: Instant| now - t >= OPEN_WARN_EVERY)
                 {
                     self.open_warned = Some(now);
-                    self.event(Event::Warn(format!("{e}; retrying")));
+                    let until = if self.cfg.link.connect_timeout_s > 0.0 {
+                        format!("for {} s (--link-timeout)", self.cfg.link.connect_timeout_s)
+                    } else {
+                        "until it appears (--link-timeout S gives up after S seconds)".to_owned()
+                    };
+                    self.event(Event::Warn(format!("{e}; retrying {until}")));
                 }
+                self.open_error = Some(e);
                 self.supervisor.open_failed(now);
             }
         }

@@ -4,56 +4,178 @@
 use std::io::Write;
 use std::time::Duration;
 
+use aero_bridge::ground::fit::{CLEAR_LINE, DEFAULT_COLUMNS, Field, columns, fit};
 use aero_bridge::mav::{Telemetry, VehicleState};
 use tokio::sync::watch;
 
-/// `realtime` is the scheduling tag (`RT 50`, `no RT`, or empty when not asked for).
-pub fn format_status(t: &Telemetry, realtime: &str) -> String {
+/// The status line for a terminal `columns` wide ([`fit`]: what matters most is
+/// kept when it is narrow). `realtime` is the scheduling tag (`RT 50`, `no RT`,
+/// or empty when not asked for). Angles in degrees, as `aero ground watch` shows.
+pub fn format_status(t: &Telemetry, realtime: &str, columns: usize) -> String {
+    fit(&fields(t, realtime), columns)
+}
+
+fn fields(t: &Telemetry, realtime: &str) -> Vec<Field> {
     let state = match t.state {
         VehicleState::Disarmed => "DISARMED",
         VehicleState::Armed => "ARMED   ",
         VehicleState::Failsafe => "FAILSAFE",
     };
-    let sep = if realtime.is_empty() { "" } else { " " };
+    let deg = |r: f32| r.to_degrees();
+    let mut f = vec![Field::same(0, state)];
+    if !realtime.is_empty() {
+        f.push(Field::same(10, realtime));
+    }
+    f.push(Field::new(
+        4,
+        format!("t {:7.1}s", t.t_s),
+        format!("{:.0}s", t.t_s),
+    ));
+    f.push(Field::new(
+        1,
+        format!("θ {:+7.2}° (ref {:+7.2}°)", deg(t.theta), deg(t.theta_ref)),
+        format!("θ{:+6.1}/{:+6.1}", deg(t.theta), deg(t.theta_ref)),
+    ));
+    f.push(Field::new(
+        2,
+        format!("ψ {:+7.2}° (ref {:+7.2}°)", deg(t.psi), deg(t.psi_ref)),
+        format!("ψ{:+6.1}/{:+6.1}", deg(t.psi), deg(t.psi_ref)),
+    ));
     // The identification verdict ("id lost" apart from "lost N" samples), padded
     // to its longest form so the line holds still.
-    let id = t
-        .identification
-        .map_or(String::new(), |i| format!("id {}", i.name()));
-    let mut line = format!(
-        "{state}{sep}{realtime} t {:7.1}s  θ {:+7.4} (ref {:+7.4})  ψ {:+7.4} (ref {:+7.4}) rad  k̂pp {:.5} k̂yy {:.5} {id:<13}  V {:+6.2} {:+6.2}  p99 {:.1} µs",
-        t.t_s,
-        t.theta,
-        t.theta_ref,
-        t.psi,
-        t.psi_ref,
-        t.kpp_hat,
-        t.kyy_hat,
-        t.vp,
-        t.vy,
-        t.loop_p99_us
-    );
+    if let Some(i) = t.identification {
+        f.push(Field::new(
+            3,
+            format!("id {:<10}", i.name()),
+            format!("{:<10}", i.name()),
+        ));
+    }
+    f.push(Field::new(
+        5,
+        format!("V {:+6.2} {:+6.2}", t.vp, t.vy),
+        format!("V{:+.1}/{:+.1}", t.vp, t.vy),
+    ));
     // Only where there is something to show: lost samples (on SPI, missed deadlines
     // and unanswered transactions) and the currents of links that carry them.
     if t.link.drops > 0 {
-        line.push_str(&format!("  lost {}", t.link.drops));
+        f.push(Field::same(6, format!("lost {}", t.link.drops)));
     }
+    f.push(Field::new(
+        7,
+        format!("k̂pp {:.5} k̂yy {:.5}", t.kpp_hat, t.kyy_hat),
+        format!("k {:.4}/{:.4}", t.kpp_hat, t.kyy_hat),
+    ));
     if let Some([p, y]) = t.motor_current_raw {
-        line.push_str(&format!("  I {p}/{y}"));
+        f.push(Field::same(8, format!("I {p}/{y}")));
     }
-    line
+    f.push(Field::new(
+        9,
+        format!("p99 {:.1} µs", t.loop_p99_us),
+        format!("p99 {:.0}µs", t.loop_p99_us),
+    ));
+    f
 }
 
-/// Redraws the status line five times a second until aborted.
+/// The width of the terminal on stderr, read at every redraw (a resize is followed).
+fn stderr_columns() -> usize {
+    use std::os::fd::AsRawFd;
+    columns(std::io::stderr().as_raw_fd()).unwrap_or(DEFAULT_COLUMNS)
+}
+
+/// Redraws the status line in place five times a second, and at once on a resize,
+/// until aborted.
 pub async fn status_line(mut rx: watch::Receiver<Telemetry>, realtime: String) {
+    use tokio::signal::unix::{SignalKind, signal};
     let mut tick = tokio::time::interval(Duration::from_millis(200));
+    let mut resized = signal(SignalKind::window_change()).ok();
     loop {
-        tick.tick().await;
+        match resized.as_mut() {
+            Some(r) => {
+                tokio::select! {
+                    _ = tick.tick() => {}
+                    _ = r.recv() => {}
+                }
+            }
+            None => {
+                tick.tick().await;
+            }
+        }
         let t = *rx.borrow_and_update();
+        let line = format_status(&t, &realtime, stderr_columns());
         let mut err = std::io::stderr().lock();
-        let _ = write!(err, "\r\x1b[2K{}", format_status(&t, &realtime));
+        let _ = write!(err, "{CLEAR_LINE}{line}");
         let _ = err.flush();
     }
+}
+
+/// Where this run's parameters come from and go, for the start banner.
+pub enum ParamSource {
+    /// `--config FILE`: read from it, accepted changes saved back to it unless
+    /// `--no-save` (`saved` false).
+    Config {
+        file: std::path::PathBuf,
+        saved: bool,
+    },
+    /// No `--config`: the parameter file of earlier runs (whether it existed).
+    Saved {
+        file: std::path::PathBuf,
+        existed: bool,
+    },
+    /// `--no-save` without `--config`: the defaults, nothing written.
+    Defaults,
+}
+
+/// The lines `aero run` starts with on a terminal: the rig link, where MAVLink
+/// goes, where parameters come from (and how to start from the defaults), Ctrl-C.
+pub fn banner(cfg: &super::config::DaemonConfig, params: &ParamSource) -> Vec<String> {
+    let link = if cfg.link.uri == "sim" {
+        "sim (the built-in simulated rig)".to_owned()
+    } else {
+        cfg.link.uri.clone()
+    };
+    let mut lines = vec![format!("rig link   {link}")];
+    let endpoints = cfg.mavlink.endpoint_configs().unwrap_or_default();
+    if endpoints.is_empty() {
+        lines.push("MAVLink    off".to_owned());
+    }
+    for (i, e) in endpoints.iter().enumerate() {
+        let what = aero_bridge::mav::Endpoint::parse(&e.uri)
+            .map_or_else(|_| e.uri.clone(), |ep| format!("{ep}: {}", ep.describe()));
+        let head = if i == 0 { "MAVLink   " } else { "          " };
+        lines.push(format!("{head} {what}"));
+    }
+    if !endpoints.is_empty()
+        && let Ok(Some(a)) = cfg.mavlink.shared_addr()
+    {
+        lines.push(format!(
+            "           tcpin:{a}: shared by `aero ground`, MAVProxy (--master tcp:{a}) and scripts"
+        ));
+    }
+    lines.push(match params {
+        ParamSource::Config { file, saved } => format!(
+            "parameters {}{}",
+            file.display(),
+            if *saved {
+                " (accepted changes are saved to it)"
+            } else {
+                " (--no-save: changes are not saved)"
+            }
+        ),
+        ParamSource::Saved {
+            file,
+            existed: true,
+        } => format!(
+            "parameters saved by earlier runs, {} (--reset-params starts from the defaults)",
+            file.display()
+        ),
+        ParamSource::Saved { file, .. } => format!(
+            "parameters the defaults; accepted changes are saved to {}",
+            file.display()
+        ),
+        ParamSource::Defaults => "parameters the defaults (--no-save: nothing is written)".into(),
+    });
+    lines.push("Ctrl-C stops (0 V to the motors, then the summary)".to_owned());
+    lines
 }
 
 #[cfg(test)]
@@ -65,16 +187,35 @@ mod tests {
     #[test]
     fn the_line_shows_the_identification_verdict() {
         let mut t = Telemetry::default();
-        assert!(!format_status(&t, "").contains("lost"));
+        assert!(!format_status(&t, "", 200).contains("lost"));
         t.identification = Some(IdState::Lost.identification());
-        assert!(format_status(&t, "RT 50").contains(" lost "));
+        assert!(format_status(&t, "RT 50", 200).contains(" lost "));
         t.identification = Some(IdState::Identified.identification());
-        assert!(format_status(&t, "").contains(" identified "));
+        assert!(format_status(&t, "", 200).contains(" identified "));
+    }
+
+    #[test]
+    fn every_width_from_60_fits_and_keeps_the_state_and_angles() {
+        let t = Telemetry {
+            identification: Some(IdState::Identified.identification()),
+            motor_current_raw: Some([120, 45]),
+            ..Telemetry::default()
+        };
+        for cols in 60..=200 {
+            let line = format_status(&t, "RT 50", cols);
+            assert!(
+                aero_bridge::ground::fit::width(&line) < cols,
+                "{cols}: {line}"
+            );
+            assert!(line.starts_with("ARMED") || line.starts_with("DISARMED"));
+            assert!(line.contains('θ') && line.contains('ψ'), "{cols}: {line}");
+        }
+        assert!(format_status(&t, "RT 50", 80).contains("identified"));
     }
 
     #[test]
     fn lost_samples_and_currents_show_only_where_there_are_some() {
-        let plain = format_status(&Telemetry::default(), "");
+        let plain = format_status(&Telemetry::default(), "", 200);
         assert!(!plain.contains("lost") && !plain.contains(" I "), "{plain}");
         let spi = Telemetry {
             link: RigLinkHealth {
@@ -84,7 +225,8 @@ mod tests {
             motor_current_raw: Some([120, 45]),
             ..Telemetry::default()
         };
-        let line = format_status(&spi, "RT 40");
-        assert!(line.ends_with("  lost 3  I 120/45"), "{line}");
+        let line = format_status(&spi, "RT 40", 200);
+        assert!(line.contains("  lost 3  k̂pp"), "{line}");
+        assert!(line.contains("  I 120/45  p99"), "{line}");
     }
 }

@@ -116,6 +116,17 @@ pub enum UriError {
     /// Something after `sim`.
     #[error("`sim` takes no address or parameters, got `{0}`")]
     SimWithArgs(String),
+    /// MAVLink's `serial:PORT:BAUD` given for the rig link.
+    #[error(
+        "the rig link writes the baud rate as a parameter: `serial:{path}?baud={baud}` \
+         (`serial:PORT:BAUD` is the MAVLink endpoints' form)"
+    )]
+    SerialColonBaud {
+        /// The device path.
+        path: String,
+        /// The baud rate as given.
+        baud: String,
+    },
 }
 
 impl FromStr for LinkUri {
@@ -204,6 +215,18 @@ fn parse_serial(rest: &str) -> Result<LinkUri, UriError> {
         what: "a device path",
         example: "serial:/dev/ttyUSB0?baud=921600",
     };
+    // `/dev/ttyUSB0:921600`: MAVLink's form. (Device names of their own, such as
+    // /dev/serial/by-path/…-usb-0:1.4:1.0-port0, do not end in `:DIGITS`.)
+    if let Some((path, baud)) = rest.rsplit_once(':')
+        && !path.is_empty()
+        && !baud.is_empty()
+        && baud.bytes().all(|b| b.is_ascii_digit())
+    {
+        return Err(UriError::SerialColonBaud {
+            path: path.to_owned(),
+            baud: baud.to_owned(),
+        });
+    }
     let mut baud = DEFAULT_BAUD;
     let path = FORM.target(rest, "baud", |v| {
         baud = v

@@ -12,7 +12,7 @@ use crate::figure;
 use aero_controller::daemon::config::DaemonConfig;
 use aero_controller::daemon::realtime::{self, RealtimeArgs};
 use aero_controller::daemon::run::{self, RunOptions};
-use aero_controller::daemon::saver;
+use aero_controller::daemon::{saver, status};
 use aero_controller::scenario::{self, Case, Metrics};
 
 /// `aero sim`'s flags.
@@ -62,6 +62,12 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
         (cfg, _) = overlay_file(path, |text| cfg.overlay_toml(text))?;
     }
     if let Some(d) = args.duration {
+        // The flag's own name in the error, not the config key it sets.
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0 && d <= scenario::MAX_DURATION_S,
+            "--duration {d} is out of range (0, {}] s",
+            scenario::MAX_DURATION_S
+        );
         cfg.duration_s = d;
     }
     if let Some(s) = args.seed {
@@ -185,9 +191,17 @@ pub struct RunArgs {
     /// `serial:PORT:BAUD`. Default `udpout:127.0.0.1:14550`.
     #[arg(long = "mavlink", value_name = "CONN")]
     pub mavlink: Vec<String>,
-    /// Turn MAVLink off.
+    /// Turn MAVLink off (the shared endpoint too).
     #[arg(long, conflicts_with = "mavlink")]
     pub no_mavlink: bool,
+    /// The shared TCP server `aero ground`, MAVProxy and scripts use together
+    /// (mavlink.shared, default 127.0.0.1:5760); `off` for none. Served besides --mavlink.
+    #[arg(long, value_name = "IP:PORT")]
+    pub shared: Option<String>,
+    /// Forget the parameters saved by earlier runs without --config (removes
+    /// $XDG_CONFIG_HOME/aero/params.toml) and start from the defaults.
+    #[arg(long, conflicts_with = "config")]
+    pub reset_params: bool,
     /// TOML file with any tunable (see docs/daemon.md); parameter saves go back to it.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -247,11 +261,18 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
         reference_given |=
             toml::from_str::<toml::Table>(&text).is_ok_and(|t| t.contains_key("reference"));
     } else if let Some(p) = saver::default_params_file() {
+        if args.reset_params {
+            match std::fs::remove_file(&p) {
+                Ok(()) => tracing::info!("--reset-params: removed {}", p.display()),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => anyhow::bail!("--reset-params: cannot remove {}: {e}", p.display()),
+            }
+        }
         // Parameters saved by an earlier run without --config.
         let (next, changed) = saver::load_saved(&cfg, &p).map_err(anyhow::Error::msg)?;
         if !changed.is_empty() {
             tracing::info!(
-                "loaded saved parameters from {}: {}",
+                "loaded saved parameters from {} (--reset-params starts from the defaults): {}",
                 p.display(),
                 changed.join(", ")
             );
@@ -302,6 +323,10 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
     }
     if let Some(t) = &args.tlog {
         mav.insert("tlog".into(), toml::Value::String(t.display().to_string()));
+    }
+    if let Some(a) = &args.shared {
+        let a = if a == "off" { "" } else { a.as_str() };
+        mav.insert("shared".into(), toml::Value::String(a.to_owned()));
     }
     if let Some(id) = args.sysid {
         mav.insert("sysid".into(), toml::Value::Integer(i64::from(id)));
@@ -376,6 +401,22 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         status_line: !args.quiet && std::io::stderr().is_terminal(),
         json_events: args.json,
     };
+    if opts.status_line {
+        let source = match (&args.config, &opts.params_file) {
+            (Some(p), saved) => status::ParamSource::Config {
+                file: p.clone(),
+                saved: saved.is_some(),
+            },
+            (None, Some(p)) => status::ParamSource::Saved {
+                file: p.clone(),
+                existed: p.exists(),
+            },
+            (None, None) => status::ParamSource::Defaults,
+        };
+        for line in status::banner(&opts.config, &source) {
+            eprintln!("{line}");
+        }
+    }
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;

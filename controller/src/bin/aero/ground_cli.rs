@@ -5,6 +5,7 @@
 
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -23,16 +24,14 @@ use crate::figure::{self, Panel, Series};
 pub struct GroundArgs {
     #[command(subcommand)]
     pub command: GroundCommand,
-    /// Where to hear the vehicle: `udpin:ADDR:PORT` (the vehicle sends to us, as
-    /// `aero run` does to QGC's port by default), `udpout:HOST:PORT` (the vehicle
-    /// listens with `--mavlink udpin:…`), `tcpout:HOST:PORT`, `serial:PORT:BAUD`.
-    #[arg(
-        long,
-        global = true,
-        value_name = "CONN",
-        default_value = "udpin:0.0.0.0:14550"
-    )]
-    pub connect: String,
+    /// Where to hear the vehicle. Default: the shared endpoint of an `aero run` on
+    /// this machine (`tcpout:127.0.0.1:5760`, which any number of `aero ground`
+    /// commands, MAVProxy and scripts use at once) when it answers, else
+    /// `udpin:0.0.0.0:14550` (hear a vehicle that sends to QGC's port; one listener
+    /// at a time). Also `udpout:HOST:PORT` (the vehicle listens with
+    /// `--mavlink udpin:…`), `tcpout:HOST:PORT`, `serial:PORT:BAUD`.
+    #[arg(long, global = true, value_name = "CONN")]
+    pub connect: Option<String>,
     /// Give up after this many seconds without the answer (first heartbeat included).
     #[arg(long, global = true, value_name = "S", default_value_t = 10.0)]
     pub timeout: f64,
@@ -114,7 +113,7 @@ fn config(args: &GroundArgs) -> anyhow::Result<GroundConfig> {
     // The timestamps go beside the key or passphrase file, as the vehicle keeps them.
     let (signing_key, signing_store) = match (&args.signing_key, &args.signing_passphrase_file) {
         (Some(p), _) => (
-            Some(mav::load_signing_key(p).with_context(|| format!("signing key {}", p.display()))?),
+            Some(mav::load_signing_key(p)?),
             Some(mav::signing::store_path(p)),
         ),
         (None, Some(p)) => (
@@ -123,14 +122,36 @@ fn config(args: &GroundArgs) -> anyhow::Result<GroundConfig> {
         ),
         (None, None) => (None, None),
     };
+    let connect = args.connect.clone().unwrap_or_else(default_connect);
+    // The vehicle's grammar (and its hints for `udp:` and the rig link's serial
+    // form) before the `mavlink` crate's, whose errors say only "unsupported".
+    if let Err(e) = mav::Endpoint::parse(&connect) {
+        match e {
+            mav::MavError::BadEndpoint { endpoint, reason } => {
+                bail!("--connect {endpoint}: {reason}")
+            }
+            other => return Err(other.into()),
+        }
+    }
     Ok(GroundConfig {
-        connect: args.connect.clone(),
+        connect,
         timeout: seconds("--timeout", args.timeout)?,
         target_system: args.target,
         signing_key,
         signing_store,
         ..GroundConfig::default()
     })
+}
+
+/// The shared endpoint when a local `aero run` serves it, else QGC's UDP port.
+fn default_connect() -> String {
+    let shared = std::net::SocketAddr::from(([127, 0, 0, 1], mav::SHARED_PORT));
+    // A refused connect answers at once on loopback; the timeout is for a
+    // firewall that drops instead.
+    match std::net::TcpStream::connect_timeout(&shared, Duration::from_millis(300)) {
+        Ok(_) => format!("tcpout:{shared}"),
+        Err(_) => GroundConfig::default().connect,
+    }
 }
 
 /// Adds what a user needs to act on a failure: which link, and for silence, the
@@ -144,6 +165,19 @@ fn explain(e: GroundError, cfg: &GroundConfig) -> anyhow::Error {
             d.as_secs_f64()
         ),
         GroundError::Rejected(why) => anyhow::anyhow!("the vehicle refused: {why}"),
+        GroundError::Connect { connect, source }
+            if source.kind() == std::io::ErrorKind::AddrInUse =>
+        {
+            anyhow::anyhow!(
+                "cannot listen on {connect}: the port is in use (another program, perhaps \
+                 another `aero ground`, listens there). Ground stations share an `aero run` on this machine through \
+                 its shared endpoint (--connect tcpout:127.0.0.1:{}, the default when it \
+                 answers), or take another port (--connect udpin:0.0.0.0:14551 with \
+                 `aero run --mavlink udpout:127.0.0.1:14551`)",
+                mav::SHARED_PORT
+            )
+        }
+        e @ GroundError::Connect { .. } => anyhow::Error::new(e),
         other => anyhow::Error::new(other).context(format!("on {}", cfg.connect)),
     }
 }
@@ -246,10 +280,22 @@ async fn online(args: &GroundArgs, cfg: &GroundConfig) -> anyhow::Result<()> {
             let every = seconds("--every", *every)?;
             let duration = duration.map(|s| seconds("--duration", s)).transpose()?;
             let mut out = std::io::stdout();
+            // Redrawn in place on a terminal; with --json the lines are a log.
+            let in_place = out.is_terminal() && !json;
+            let lines = if in_place {
+                ground::Lines::InPlace {
+                    columns: stdout_columns,
+                }
+            } else {
+                ground::Lines::Plain
+            };
             let view = tokio::select! {
-                r = ground::watch(cfg, &mut out, every, duration) => Some(r.map_err(|e| explain(e, cfg))?),
+                r = ground::watch(cfg, &mut out, every, duration, lines) => Some(r.map_err(|e| explain(e, cfg))?),
                 _ = tokio::signal::ctrl_c() => None,
             };
+            if in_place && view.is_none() {
+                println!();
+            }
             if json && let Some(v) = view {
                 print_json(serde_json::json!({
                     "armed": v.armed,
@@ -266,6 +312,12 @@ async fn online(args: &GroundArgs, cfg: &GroundConfig) -> anyhow::Result<()> {
         GroundCommand::Plot { .. } => unreachable!("plot runs offline"),
     }
     Ok(())
+}
+
+/// The width of the terminal on stdout (read at every update: a resize is followed).
+fn stdout_columns() -> usize {
+    use std::os::fd::AsRawFd;
+    ground::fit::columns(std::io::stdout().as_raw_fd()).unwrap_or(ground::fit::DEFAULT_COLUMNS)
 }
 
 fn params_table(list: &[ParamEntry]) -> String {

@@ -1,0 +1,178 @@
+//! Every failing invocation the newcomer's report lists (a port in use, the two
+//! serial grammars, `udp:` for MAVLink, signing files, config errors, `--duration
+//! 0`, a range, a missing serial device) fails with one error line: what failed,
+//! its cause once, the key or flag to change, and no Rust debug form or colour.
+
+use std::net::UdpSocket;
+use std::path::Path;
+use std::time::Duration;
+
+use aero_tests::mav::{Output, run_with_timeout};
+use aero_tests::procs::{command, scratch};
+
+/// Text a user must never see in an error: Rust's debug forms and colours.
+const DEBUG_FORMS: &[&str] = &[
+    "Os {",
+    "Custom {",
+    "kind:",
+    "UdpIn(",
+    "UdpOut(",
+    "TcpIn(",
+    "Some(",
+    "None",
+    "\x1b[",
+    "panicked",
+    "1.600000023841858",
+];
+
+fn aero(args: &[&str]) -> Output {
+    run_with_timeout(
+        command("aero")
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stdin(std::process::Stdio::null()),
+        Duration::from_secs(60),
+    )
+}
+
+/// The error line (`aero: …`), checked against the house style; `wants` are
+/// what it must say (the cause, the key or flag, the right form).
+fn check(what: &str, out: &Output, wants: &[&str]) {
+    assert!(!out.status.success(), "{what}: should have failed: {out}");
+    let err = out.stderr.trim_end();
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("aero: "))
+        .unwrap_or_else(|| panic!("{what}: no `aero: ` error line:\n{err}"));
+    for bad in DEBUG_FORMS {
+        assert!(!err.contains(bad), "{what}: {bad:?} in:\n{err}");
+    }
+    assert!(
+        !out.stderr.contains("\n\n"),
+        "{what}: a blank line in:\n{err}"
+    );
+    // The cause once: no part of the `a: b: c` chain is said twice.
+    let parts: Vec<&str> = line.split(": ").map(str::trim).collect();
+    for (i, p) in parts.iter().enumerate() {
+        assert!(
+            p.len() < 8 || !parts[i + 1..].contains(p),
+            "{what}: `{p}` said twice in:\n{line}"
+        );
+    }
+    assert!(
+        line.matches("(os error").count() <= 1,
+        "{what}: the OS error twice:\n{line}"
+    );
+    for w in wants {
+        assert!(line.contains(w), "{what}: {w:?} not in:\n{line}");
+    }
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> String {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p.display().to_string()
+}
+
+#[test]
+fn every_listed_failure_says_its_cause_once_without_debug_forms() {
+    let dir = scratch("error-messages");
+    let taken = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let busy = format!("udpin:127.0.0.1:{port}");
+
+    // Item 2: a second listener on a ground station's port.
+    check(
+        "ground on a port in use",
+        &aero(&["ground", "params", "--connect", &busy, "--timeout", "2"]),
+        &["port is in use", "tcpout:127.0.0.1:5760"],
+    );
+    // Item 6: the two serial grammars, and MAVLink's `udp:`.
+    check(
+        "MAVLink's serial form for the rig link",
+        &aero(&["run", "--link", "serial:/dev/pts/3:921600"]),
+        &["serial:/dev/pts/3?baud=921600", "link.uri"],
+    );
+    check(
+        "the rig link's serial form for MAVLink",
+        &aero(&["run", "--mavlink", "serial:/dev/ttyUSB0?baud=57600"]),
+        &["serial:/dev/ttyUSB0:57600"],
+    );
+    check(
+        "udp: for MAVLink",
+        &aero(&["run", "--mavlink", "udp:127.0.0.1:14550"]),
+        &[
+            "udpin:127.0.0.1:14550",
+            "udpout:127.0.0.1:14550",
+            "listens",
+            "sends",
+        ],
+    );
+    check(
+        "udp: for the ground",
+        &aero(&["ground", "params", "--connect", "udp:127.0.0.1:14550"]),
+        &["udpin:127.0.0.1:14550", "udpout:127.0.0.1:14550"],
+    );
+    // Item 8: the port in use, signing files, config errors, flags, ranges.
+    check(
+        "MAVLink endpoint in use",
+        &aero(&["run", "--mavlink", &busy, "--shared", "off"]),
+        &[&busy, "Address already in use"],
+    );
+    let short_key = write(&dir, "short.key", "abcde");
+    check(
+        "a short signing key",
+        &aero(&["run", "--signing-key", &short_key]),
+        &["signing key file", "64 hex digits", "5 characters"],
+    );
+    let missing = dir.join("missing.pass").display().to_string();
+    check(
+        "a missing passphrase file",
+        &aero(&["run", "--signing-passphrase-file", &missing]),
+        &["passphrase file", "No such file"],
+    );
+    let bad = write(&dir, "bad.toml", "[controller]\nk9 = 1.0\n");
+    check(
+        "aero run, unknown key",
+        &aero(&["run", "--config", &bad]),
+        &["k9", "controller"],
+    );
+    check(
+        "aero sim, unknown key",
+        &aero(&["sim", "--case", "1", "--config", &bad]),
+        &["k9", "controller"],
+    );
+    check(
+        "aero sim --duration 0",
+        &aero(&["sim", "--case", "1", "--duration", "0"]),
+        &["--duration"],
+    );
+    check(
+        "aero run --duration 0",
+        &aero(&["run", "--duration", "0"]),
+        &["--duration"],
+    );
+    check(
+        "a range",
+        &aero(&[
+            "run",
+            "--reference",
+            "pitch = { shape = \"sine\", amplitude = 0.1, offset = 5.0, frequency_hz = 0.2 }",
+        ]),
+        &["[-1.6, 1.6]"],
+    );
+    check(
+        "a serial device that is not there",
+        &aero(&[
+            "run",
+            "--link",
+            &format!("serial:{}?baud=921600", dir.join("ttyNONE").display()),
+            "--link-timeout",
+            "1",
+            "--no-mavlink",
+        ]),
+        &["No such file or directory", "--link-timeout"],
+    );
+    drop(taken);
+    let _ = std::fs::remove_dir_all(&dir);
+}
