@@ -104,8 +104,12 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
             &png,
             &case_title(case),
             &rows,
-            cfg.rig.truth.k_pp,
-            cfg.rig.truth.k_yy,
+            &figure::CaseTruth {
+                kpp: cfg.rig.truth.k_pp,
+                kyy: cfg.rig.truth.k_yy,
+                angle_noise_std: cfg.rig.effects.angle_noise_std,
+                settle_s: metrics.gain_settle_s,
+            },
         )
         .with_context(|| format!("cannot draw {}", png.display()))?;
         metrics
@@ -187,8 +191,9 @@ pub struct RunArgs {
     /// `spi:/dev/spidev0.0` (a Quanser Aero's panel), `spi-sim:PATH`.
     #[arg(long)]
     pub link: Option<String>,
-    /// A MAVLink endpoint (repeatable): `udpout:HOST:PORT`, `udpin:HOST:PORT`, `tcpin:HOST:PORT`,
-    /// `serial:PORT:BAUD`. Default `udpout:127.0.0.1:14550`.
+    /// A MAVLink endpoint (repeatable): `udpout:HOST:PORT`, `udpin:HOST:PORT`,
+    /// `udpbcast:HOST:PORT`, `tcpin:HOST:PORT`, `tcpout:HOST:PORT`, `serial:PORT:BAUD`.
+    /// Default `udpout:127.0.0.1:14550` (QGC's port); the shared endpoint is extra (--shared).
     #[arg(long = "mavlink", value_name = "CONN")]
     pub mavlink: Vec<String>,
     /// Turn MAVLink off (the shared endpoint too).
@@ -233,10 +238,12 @@ pub struct RunArgs {
     /// Write all MAVLink traffic to this tlog.
     #[arg(long, value_name = "FILE.tlog")]
     pub tlog: Option<PathBuf>,
-    /// MAVLink system id.
+    /// MAVLink system id (1-250, default 1): give each vehicle ground stations can
+    /// hear its own.
     #[arg(long)]
     pub sysid: Option<u8>,
-    /// Print the exit summary as one JSON object on stdout.
+    /// JSON on stdout: one line per event as it happens (`{"event":"device",…}`,
+    /// `{"event":"transition",…}`), then the exit summary as one JSON object.
     #[arg(long)]
     pub json: bool,
     /// No live status line, even on a terminal.

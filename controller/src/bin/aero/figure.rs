@@ -91,11 +91,22 @@ pub struct Series<'a> {
     pub points: Vec<(f64, f64)>,
 }
 
-/// One panel: a title, a y-axis label with its unit, and its lines.
+/// One panel: a title, a y-axis label with its unit, and its lines, drawn in
+/// order (so what is listed last is on top: references and truth first).
 pub struct Panel<'a> {
     pub title: String,
     pub y_label: &'a str,
     pub series: Vec<Series<'a>>,
+    /// A log-scale y axis with a tolerance band and a marked time (relative errors).
+    pub log: Option<LogAxis>,
+}
+
+/// A log-scale y axis: the tolerance drawn as a line, and when it was met for good.
+pub struct LogAxis {
+    pub band: f64,
+    pub band_label: String,
+    /// `(t, label)` of a vertical mark (the settle time).
+    pub mark: Option<(f64, String)>,
 }
 
 pub(crate) const BLUE_: RGBColor = RGBColor(31, 119, 180);
@@ -103,6 +114,7 @@ pub(crate) const ORANGE_: RGBColor = RGBColor(255, 127, 14);
 pub(crate) const GREEN_: RGBColor = RGBColor(44, 160, 44);
 pub(crate) const RED_: RGBColor = RGBColor(214, 39, 40);
 pub(crate) const GREY_: RGBColor = RGBColor(150, 150, 150);
+pub(crate) const BLACK_: RGBColor = RGBColor(60, 60, 60);
 
 /// Draws `panels` in a grid of `cols` columns into a PNG at `path`.
 pub fn draw_panels(
@@ -146,7 +158,13 @@ fn bounds(panel: &Panel) -> ((f64, f64), (f64, f64)) {
     }
     let span = (y.1 - y.0).max(1e-9 * y.1.abs().max(1.0)).max(1e-12);
     let pad = 0.06 * span;
-    ((x.0, x.1.max(x.0 + 1e-9)), (y.0 - pad, y.1 + pad))
+    // A run of 60 s ends at 59.999 s: end the axis at 60 so its last tick shows.
+    let end = if x.1.ceil() - x.1 < 0.01 * (x.1 - x.0) {
+        x.1.ceil()
+    } else {
+        x.1
+    };
+    ((x.0, end.max(x.0 + 1e-9)), (y.0 - pad, y.1 + pad))
 }
 
 fn draw_panel<DB: DrawingBackend>(
@@ -156,6 +174,9 @@ fn draw_panel<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
+    if let Some(log) = &panel.log {
+        return draw_log_panel(area, panel, log);
+    }
     let ((x0, x1), (y0, y1)) = bounds(panel);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, ("sans-serif", 22))
@@ -164,13 +185,18 @@ where
         .y_label_area_size(80)
         .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(draw_err)?;
+    // Ticks with as many decimals as their spacing needs (0.0125, 0.0130, …
+    // rather than 0.0137 on every tick; 12.5 rather than 12.5000).
+    let y_decimals = decimals_for((y1 - y0) / 10.0);
+    let x_decimals = decimals_for((x1 - x0) / 10.0);
     chart
         .configure_mesh()
         .x_desc("t (s)")
         .y_desc(panel.y_label)
         .label_style(("sans-serif", 15))
         .axis_desc_style(("sans-serif", 17))
-        .y_label_formatter(&|v| format_tick(*v))
+        .y_label_formatter(&|v| format_tick(*v, y_decimals))
+        .x_label_formatter(&|v| format_tick(*v, x_decimals))
         .draw()
         .map_err(draw_err)?;
     for s in &panel.series {
@@ -186,6 +212,15 @@ where
                 PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3))
             });
     }
+    legend(&mut chart)
+}
+
+fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+) -> Result<(), FigureError>
+where
+    DB::ErrorType: 'static,
+{
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
@@ -193,19 +228,115 @@ where
         .label_font(("sans-serif", 15))
         .position(SeriesLabelPosition::UpperRight)
         .draw()
-        .map_err(draw_err)?;
-    Ok(())
+        .map_err(draw_err)
 }
 
-fn format_tick(v: f64) -> String {
+/// Relative errors on a log axis: the band as a dashed line, the settle time as a
+/// vertical line, values below the axis floor drawn at it.
+fn draw_log_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    panel: &Panel,
+    log: &LogAxis,
+) -> Result<(), FigureError>
+where
+    DB::ErrorType: 'static,
+{
+    let ((x0, x1), _) = bounds(panel);
+    let positive = panel
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p.1))
+        .filter(|v| v.is_finite() && *v > 0.0);
+    let hi = positive
+        .clone()
+        .fold(log.band, f64::max)
+        .max(log.band * 10.0);
+    let lo = positive
+        .fold(log.band, f64::min)
+        .max(hi * 1e-6)
+        .min(log.band / 10.0);
+    let (lo, hi) = (
+        10f64.powf(lo.log10().floor()),
+        10f64.powf(hi.log10().ceil()),
+    );
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(80)
+        .build_cartesian_2d(x0..x1, (lo..hi).log_scale())
+        .map_err(draw_err)?;
+    let x_decimals = decimals_for((x1 - x0) / 10.0);
+    chart
+        .configure_mesh()
+        .x_desc("t (s)")
+        .y_desc(panel.y_label)
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 17))
+        .y_label_formatter(&|v| format_percent(*v))
+        .x_label_formatter(&|v| format_tick(*v, x_decimals))
+        .draw()
+        .map_err(draw_err)?;
+    let band = log.band;
+    chart
+        .draw_series(DashedLineSeries::new(
+            [(x0, band), (x1, band)],
+            8,
+            6,
+            RED_.stroke_width(2),
+        ))
+        .map_err(draw_err)?
+        .label(log.band_label.as_str())
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED_.stroke_width(2)));
+    for s in &panel.series {
+        let color = s.color;
+        chart
+            .draw_series(LineSeries::new(
+                s.points.iter().map(|&(t, v)| (t, v.clamp(lo, hi))),
+                color.stroke_width(2),
+            ))
+            .map_err(draw_err)?
+            .label(s.label)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3))
+            });
+    }
+    // Over the lines: the settle time must not hide under them.
+    if let Some((t, label)) = &log.mark {
+        let t = *t;
+        chart
+            .draw_series(LineSeries::new([(t, lo), (t, hi)], BLACK.stroke_width(3)))
+            .map_err(draw_err)?
+            .label(label.as_str())
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(3)));
+    }
+    legend(&mut chart)
+}
+
+/// Decimals that tell ticks `step` apart (0 for steps of 1 or more).
+fn decimals_for(step: f64) -> usize {
+    if !(step.is_finite() && step > 0.0) {
+        return 2;
+    }
+    (-step.log10().floor()).clamp(0.0, 8.0) as usize
+}
+
+fn format_tick(v: f64, decimals: usize) -> String {
     let a = v.abs();
     if a < 1e-12 {
         "0".into()
-    } else if !(1e-3..1e4).contains(&a) {
+    } else if a >= 1e5 {
         format!("{v:.2e}")
     } else {
-        format!("{v:.4}")
+        format!("{v:.decimals$}")
     }
+}
+
+/// A log-axis tick as a percentage: 100 %, 10 %, 1 %, 0.1 %, 0.01 %.
+fn format_percent(v: f64) -> String {
+    let p = 100.0 * v;
+    let d = decimals_for(p);
+    format!("{p:.d$} %")
 }
 
 /// At most this many points a line: a 60 s run at 1 kHz has 60 000 samples, more
@@ -217,40 +348,57 @@ fn decimated(rows: &[Row], f: impl Fn(&Row) -> f64) -> Vec<(f64, f64)> {
     rows.iter().step_by(step).map(|r| (r.t, f(r))).collect()
 }
 
-/// The paper's eight panels for one closed-loop run.
+/// What a case figure needs besides the rows.
+pub struct CaseTruth {
+    pub kpp: f64,
+    pub kyy: f64,
+    /// Standard deviation of the angle noise (rad): 0 for the noise-free cases.
+    pub angle_noise_std: f64,
+    /// When both gains were within the tolerance for good (`Metrics::gain_settle_s`).
+    pub settle_s: Option<f64>,
+}
+
+/// The paper's eight panels for one closed-loop run, and a ninth: the gains'
+/// relative error on a log scale with the 2 % band and the settle time.
 pub fn draw_case(
     path: &Path,
     title: &str,
     rows: &[Row],
-    kpp_true: f64,
-    kyy_true: f64,
+    truth: &CaseTruth,
 ) -> Result<(), FigureError> {
     let s = |label, color, f: &dyn Fn(&Row) -> f64| Series {
         label,
         color,
         points: decimated(rows, f),
     };
-    let noisy = rows.iter().any(|r| (r.y[0] - r.x[0]).abs() > 1e-12);
+    let (kpp, kyy) = (truth.kpp, truth.kyy);
+    let rel = |est: f64, k: f64| (est - k).abs() / k.abs().max(1e-12);
+    let noisy = truth.angle_noise_std > 0.0;
+    let tol = aero_controller::scenario::GAIN_SETTLE_TOLERANCE;
+    // One notation throughout: θ, dθ/dt, ψ, dψ/dt, and "estimate" for the EKF's
+    // (a combining hat lands beside the letter in the figure's font).
     let panels = vec![
         Panel {
             title: "(a) Estimated states".into(),
             y_label: "rad, rad/s",
             series: vec![
-                s("θ̂ (rad)", BLUE_, &|r| r.x_hat[0]),
-                s("dθ̂/dt (rad/s)", ORANGE_, &|r| r.x_hat[1]),
-                s("ψ̂ (rad)", GREEN_, &|r| r.x_hat[2]),
-                s("dψ̂/dt (rad/s)", RED_, &|r| r.x_hat[3]),
+                s("θ estimate (rad)", BLUE_, &|r| r.x_hat[0]),
+                s("dθ/dt estimate (rad/s)", ORANGE_, &|r| r.x_hat[1]),
+                s("ψ estimate (rad)", GREEN_, &|r| r.x_hat[2]),
+                s("dψ/dt estimate (rad/s)", RED_, &|r| r.x_hat[3]),
             ],
+            log: None,
         },
         Panel {
-            title: "(b) Actuator gains".into(),
+            title: "(b) Actuator gains: estimates over truth".into(),
             y_label: "N m/V",
             series: vec![
-                s("k̂pp", BLUE_, &|r| r.kpp_hat),
-                s("k̂yy", ORANGE_, &|r| r.kyy_hat),
-                s("kpp true", GREEN_, &|_| kpp_true),
-                s("kyy true", RED_, &|_| kyy_true),
+                s("kpp true", GREY_, &|_| kpp),
+                s("kyy true", BLACK_, &|_| kyy),
+                s("kpp estimate", BLUE_, &|r| r.kpp_hat),
+                s("kyy estimate", ORANGE_, &|r| r.kyy_hat),
             ],
+            log: None,
         },
         Panel {
             title: "(c) Pitch tracking".into(),
@@ -259,6 +407,7 @@ pub fn draw_case(
                 s("θ ref", GREY_, &|r| r.theta_ref),
                 s("θ", BLUE_, &|r| r.x[0]),
             ],
+            log: None,
         },
         Panel {
             title: "(d) Yaw tracking".into(),
@@ -267,44 +416,94 @@ pub fn draw_case(
                 s("ψ ref", GREY_, &|r| r.psi_ref),
                 s("ψ", BLUE_, &|r| r.x[2]),
             ],
+            log: None,
         },
         Panel {
             title: "(e) Pitch control voltage".into(),
             y_label: "Vp (V)",
             series: vec![s("Vp", BLUE_, &|r| r.vp)],
+            log: None,
         },
         Panel {
             title: "(f) Yaw control voltage".into(),
             y_label: "Vy (V)",
             series: vec![s("Vy", BLUE_, &|r| r.vy)],
+            log: None,
         },
         Panel {
             title: if noisy {
-                "(g) Noisy pitch measurement and estimated x1".into()
+                "(g) Pitch: noisy measurement and estimate".into()
             } else {
-                "(g) Pitch x1: true and estimated".into()
+                "(g) Pitch: true and estimated".into()
             },
             y_label: "θ (rad)",
             series: if noisy {
                 vec![
-                    s("measured θ", GREY_, &|r| r.y[0]),
-                    s("x̂1", BLUE_, &|r| r.x_hat[0]),
+                    s("θ measured", GREY_, &|r| r.y[0]),
+                    s("θ estimate", BLUE_, &|r| r.x_hat[0]),
                 ]
             } else {
                 vec![
-                    s("true θ", GREY_, &|r| r.x[0]),
-                    s("x̂1", BLUE_, &|r| r.x_hat[0]),
+                    s("θ true", GREY_, &|r| r.x[0]),
+                    s("θ estimate", BLUE_, &|r| r.x_hat[0]),
                 ]
             },
+            log: None,
         },
         Panel {
-            title: "(h) Pitch rate x2: true and estimated".into(),
+            title: "(h) Pitch rate: true and estimated".into(),
             y_label: "dθ/dt (rad/s)",
             series: vec![
-                s("true dθ/dt", GREY_, &|r| r.x[1]),
-                s("x̂2", BLUE_, &|r| r.x_hat[1]),
+                s("dθ/dt true", GREY_, &|r| r.x[1]),
+                s("dθ/dt estimate", BLUE_, &|r| r.x_hat[1]),
             ],
+            log: None,
+        },
+        Panel {
+            title: match truth.settle_s {
+                Some(_) => "(i) Gain estimates: relative error".into(),
+                None => format!(
+                    "(i) Gain estimates: relative error (not within {:.0} % by the end)",
+                    100.0 * tol
+                ),
+            },
+            y_label: "|k estimate − k| / k",
+            series: vec![
+                s("kpp", BLUE_, &|r| rel(r.kpp_hat, kpp)),
+                s("kyy", ORANGE_, &|r| rel(r.kyy_hat, kyy)),
+            ],
+            log: Some(LogAxis {
+                band: tol,
+                band_label: format!("{:.0} % band", 100.0 * tol),
+                mark: truth
+                    .settle_s
+                    .map(|t| (t, format!("within {:.0} % from {t:.1} s", 100.0 * tol))),
+            }),
         },
     ];
     draw_panels(path, title, &panels, 2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_of_a_narrow_range_read_apart() {
+        // A gain that settled: the axis spans a ten-thousandth.
+        let (y0, y1) = (0.013_70, 0.013_80);
+        let step = (y1 - y0) / 10.0;
+        let d = decimals_for(step);
+        let labels: Vec<String> = (0..=10)
+            .map(|i| format_tick(y0 + step * f64::from(i), d))
+            .collect();
+        let mut distinct = labels.clone();
+        distinct.dedup();
+        assert_eq!(distinct.len(), labels.len(), "{labels:?}");
+        // Angles in degrees get no more digits than they need.
+        assert_eq!(format_tick(1.5, decimals_for(0.5)), "1.5");
+        assert_eq!(format_tick(20.0, decimals_for(2.0)), "20");
+        assert_eq!(format_percent(0.01), "1 %");
+        assert_eq!(format_percent(0.001), "0.1 %");
+    }
 }

@@ -71,10 +71,15 @@ pub enum GroundCommand {
     /// List every parameter with its index and value.
     Params,
     /// Read one parameter.
-    Get { name: String },
+    Get {
+        /// The parameter's name, e.g. CTL_K2 (`aero ground params` lists them).
+        name: String,
+    },
     /// Set one parameter; fails if the vehicle keeps another value.
     Set {
+        /// The parameter's name, e.g. REF_P_AMP.
         name: String,
+        /// The new value, in the parameter's unit (docs/mavlink.md, "Parameters").
         #[arg(allow_negative_numbers = true)]
         value: f32,
     },
@@ -92,10 +97,13 @@ pub enum GroundCommand {
         #[arg(long, value_name = "S")]
         duration: Option<f64>,
     },
-    /// Draw a tlog: attitude vs reference, estimated gains, voltages.
+    /// Draw a tlog: attitude vs reference, estimated gains, voltages (offline: the
+    /// connection and signing flags do not apply).
     Plot {
+        /// A tlog from `aero ground record`, `aero run --tlog`, MAVProxy or QGC.
         #[arg(value_name = "FILE.tlog")]
         file: PathBuf,
+        /// The PNG to write.
         #[arg(short = 'o', long = "out", value_name = "FILE.png")]
         out: PathBuf,
     },
@@ -425,70 +433,75 @@ fn plot(file: &Path, out: &Path, target: Option<u8>, json: bool) -> anyhow::Resu
         v.iter().map(|&(t, x)| (t, x.to_degrees())).collect()
     };
     let named = |k: &str| tr.named.get(k).cloned().unwrap_or_default();
+    // References first, estimates over them (the estimate is what to read).
     let panels = vec![
         Panel {
             title: "pitch: estimate vs reference".into(),
             y_label: "θ (deg)",
             series: vec![
                 Series {
+                    label: "θ ref (THETA_REF)",
+                    color: GREY,
+                    points: deg(&named("THETA_REF")),
+                },
+                Series {
                     label: "θ estimate (ATTITUDE)",
                     color: BLUE,
                     points: deg(&tr.pitch),
                 },
-                Series {
-                    label: "θ_ref (THETA_REF)",
-                    color: GREY,
-                    points: deg(&named("THETA_REF")),
-                },
             ],
+            log: None,
         },
         Panel {
             title: "yaw: estimate vs reference".into(),
             y_label: "ψ (deg)",
             series: vec![
                 Series {
+                    label: "ψ ref (PSI_REF)",
+                    color: GREY,
+                    points: deg(&named("PSI_REF")),
+                },
+                Series {
                     label: "ψ estimate (ATTITUDE)",
                     color: BLUE,
                     points: deg(&tr.yaw),
                 },
-                Series {
-                    label: "ψ_ref (PSI_REF)",
-                    color: GREY,
-                    points: deg(&named("PSI_REF")),
-                },
             ],
+            log: None,
         },
         Panel {
-            title: "estimated actuator gains".into(),
+            title: "estimated actuator gains (the tlog carries no truth)".into(),
             y_label: "N m/V",
             series: vec![
                 Series {
-                    label: "k_pp estimate",
+                    label: "kpp estimate (KPP_HAT)",
                     color: BLUE,
                     points: named("KPP_HAT"),
                 },
                 Series {
-                    label: "k_yy estimate",
+                    label: "kyy estimate (KYY_HAT)",
                     color: ORANGE,
                     points: named("KYY_HAT"),
                 },
             ],
+            log: None,
         },
         Panel {
             title: "motor voltages".into(),
             y_label: "V",
             series: vec![
                 Series {
-                    label: "V_pitch",
+                    label: "Vp (V_PITCH)",
                     color: BLUE,
                     points: named("V_PITCH"),
                 },
                 Series {
-                    label: "V_yaw",
+                    label: "Vy (V_YAW)",
                     color: ORANGE,
                     points: named("V_YAW"),
                 },
             ],
+            log: None,
         },
     ];
     let name = file.file_name().map_or_else(

@@ -211,11 +211,13 @@ fn summary_table(plan: &Plan, s: &Summary) -> String {
     let rad = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2e} rad"));
     format!(
         "aero sweep: {runs} runs of {dur} s (identify = {id}, seed {seed}), {wall:.1} s wall\n\
-         failed {failed} (failsafe {fs}, non-finite {nf}); rejected plants {rej}; cancelled {can}\n\
+         failed {failed} (failsafe {fs}, non-finite {nf}); cancelled {can}\n\
+         plants redrawn {rej} (true det B too small to control; redrawn before their run, not runs)\n\
          final worst gain error    p50 {e50}   p95 {e95}   max {emax}\n\
          gains within 2 % from     p50 {s50}   p95 {s95}   max {smax}\n\
          RMS tracking error, p95   pitch {rp}   yaw {ry}\n\
-         ending identified {ident}; monitor precision {prec}, recall {rec}\n",
+         ending identified {ident}; of those, gains within 2 % {prec} (monitor precision)\n\
+         of the runs with gains within 2 %, called identified {rec} (monitor recall)\n",
         runs = s.runs,
         dur = plan.base.duration_s,
         id = plan.base.ekf.identify.name(),
