@@ -156,3 +156,61 @@ fn a_ground_station_hearing_two_vehicles_on_one_id_says_so() {
     drop(watch);
     let _ = (a.terminate(PATIENCE), b.terminate(PATIENCE));
 }
+
+/// The shared endpoint signs as every other endpoint does: a change from a ground
+/// station with the passphrase is applied over it, an unsigned one refused.
+#[test]
+fn the_shared_endpoint_is_signed_like_the_others() {
+    let dir = aero_tests::procs::scratch("shared-signing");
+    let pass = dir.join("aero.pass");
+    std::fs::write(&pass, "shared secret\n").unwrap();
+    let pass = pass.display().to_string();
+    // Its own port: the default one belongs to the test above.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .unwrap()
+        .port();
+    let shared = format!("127.0.0.1:{port}");
+    let to = format!("udpout:127.0.0.1:{}", free_udp_port());
+    let daemon = Proc::spawn(
+        "aero",
+        &[
+            "run",
+            "--quiet",
+            "--no-save",
+            "--shared",
+            &shared,
+            "--mavlink",
+            &to,
+            "--signing-passphrase-file",
+            &pass,
+        ],
+    );
+    wait_until("the shared endpoint", || {
+        TcpStream::connect(&shared).is_ok()
+    });
+    let connect = format!("tcpout:{shared}");
+    let set = |value: &str, signed: bool| {
+        let mut args = vec!["ground", "set", "CTL_K2", value, "--connect", &connect];
+        if signed {
+            args.extend(["--signing-passphrase-file", pass.as_str()]);
+        }
+        Proc::spawn("aero", &args).wait(PATIENCE)
+    };
+    let unsigned = set("8", false);
+    assert!(
+        !unsigned.success,
+        "an unsigned change was applied: {}",
+        unsigned.stdout
+    );
+    assert!(
+        unsigned.stderr.contains("the vehicle refused"),
+        "{}",
+        unsigned.stderr
+    );
+    let signed = set("7.5", true);
+    assert!(signed.success, "{}", signed.stderr);
+    assert_eq!(signed.stdout.trim(), "CTL_K2 = 7.5 (applied)");
+    assert!(daemon.terminate(PATIENCE).success);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -408,7 +408,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         status_line: !args.quiet && std::io::stderr().is_terminal(),
         json_events: args.json,
     };
-    if opts.status_line {
+    if !args.quiet {
         let source = match (&args.config, &opts.params_file) {
             (Some(p), saved) => status::ParamSource::Config {
                 file: p.clone(),
@@ -420,8 +420,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             },
             (None, None) => status::ParamSource::Defaults,
         };
+        // On a terminal as it is; in a log as INFO lines.
         for line in status::banner(&opts.config, &source) {
-            eprintln!("{line}");
+            if opts.status_line {
+                eprintln!("{line}");
+            } else {
+                tracing::info!("{}", line.split_whitespace().collect::<Vec<_>>().join(" "));
+            }
         }
     }
     let rt = tokio::runtime::Builder::new_current_thread()
