@@ -136,7 +136,23 @@ impl RigConfig {
         let mut doc: toml::Table = toml::from_str(text)?;
         let cfg: RigConfig = match doc.remove("rig") {
             Some(rig) => rig.try_into().map_err(|e: toml::de::Error| {
-                RigDocumentError::Key(format!("in [rig]: {}", e.message()))
+                // The table the key is in, as the user writes it: `[rig.effects]`
+                // (the error's own text ends with "in `effects`").
+                let table = e
+                    .to_string()
+                    .lines()
+                    .filter_map(|l| l.trim().strip_prefix("in `")?.strip_suffix('`'))
+                    .map(|t| format!("rig.{t}"))
+                    .next_back()
+                    .unwrap_or_else(|| "rig".to_owned());
+                let message = e
+                    .message()
+                    .lines()
+                    .map(str::trim)
+                    .filter(|l| !l.is_empty() && !l.starts_with("in `"))
+                    .collect::<Vec<_>>()
+                    .join(" ");
+                RigDocumentError::Key(format!("in [{table}]: {message}"))
             })?,
             None => RigConfig::default(),
         };

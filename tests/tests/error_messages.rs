@@ -173,6 +173,19 @@ fn every_listed_failure_says_its_cause_once_without_debug_forms() {
         ]),
         &["No such file or directory", "--link-timeout"],
     );
+    // aero-sim-device names the table the wrong key is in.
+    let nested = write(&dir, "effects.toml", "[rig.effects]\nmotor_lag = 0.01\n");
+    let out = run_with_timeout(
+        command("aero-sim-device").args(["--config", &nested]),
+        Duration::from_secs(30),
+    );
+    assert!(!out.status.success(), "{out}");
+    assert!(
+        out.stderr
+            .contains("in [rig.effects]: unknown field `motor_lag`"),
+        "{out}"
+    );
+    assert!(!out.stderr.contains("\x1b["), "{out}");
     drop(taken);
     let _ = std::fs::remove_dir_all(&dir);
 }
