@@ -73,6 +73,9 @@ counters! {
     tlog_dropped,
     /// tlog flushes that failed (a full disk, `/dev/full`); the first is logged at once.
     tlog_write_errors,
+    /// TCP clients refused because `tcpin` already served its cap of clients, or
+    /// accepts that failed (no free descriptor).
+    tcp_refused,
 }
 
 pub(crate) fn inc(c: &AtomicU64) {

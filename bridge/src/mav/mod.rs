@@ -58,6 +58,7 @@ mod params;
 mod profile;
 mod refusals;
 mod requests;
+mod shared;
 pub mod signing;
 pub mod streams;
 mod telemetry;
@@ -75,8 +76,8 @@ use tokio::task::JoinHandle;
 pub use mavlink;
 
 pub use config::{
-    COMPID, Endpoint, EndpointConfig, SYSID_RANGE, StreamRates, VehicleConfig, check_ids,
-    load_signing_key, parse_signing_key,
+    COMPID, DEFAULT_MAX_TCP_CLIENTS, Endpoint, EndpointConfig, SHARED_PORT, SYSID_RANGE,
+    StreamRates, VehicleConfig, check_ids, load_signing_key, parse_signing_key,
 };
 pub use counters::{CountersSnapshot, VehicleCounters};
 pub use params::ParamDef;
@@ -92,7 +93,8 @@ pub use transport::{MAX_PEERS, PEER_EXPIRY, PEER_IDLE};
 pub enum MavError {
     #[error("MAVLink endpoint '{endpoint}': {reason}")]
     BadEndpoint { endpoint: String, reason: String },
-    #[error("MAVLink endpoint {endpoint}: {source}")]
+    /// The cause is the source, said once by whoever prints the chain.
+    #[error("MAVLink endpoint {endpoint}")]
     Io {
         endpoint: String,
         #[source]
@@ -102,7 +104,8 @@ pub enum MavError {
     BadConfig(String),
     #[error("MAVLink parameter table: {0}")]
     BadParam(String),
-    #[error("MAVLink signing key: {reason}")]
+    /// `reason` names the key or passphrase file and what is wrong with it.
+    #[error("MAVLink signing: {reason}")]
     BadSigningKey { reason: String },
     #[error("tlog {path}: {source}")]
     Tlog {
@@ -236,9 +239,21 @@ impl MavVehicle {
         let mut admits = Vec::new();
         let mut profiles = Vec::new();
         let signed_only = cfg.signing_key.is_some();
-        for (i, (ep, profile)) in endpoints.into_iter().enumerate() {
-            let own = (cfg.sysid, cfg.compid);
-            match transport::open(i, ep, in_tx.clone(), counters.clone(), signed_only, own).await {
+        let cap = cfg.max_tcp_clients;
+        let own = (cfg.sysid, cfg.compid);
+        let shared = cfg.shared.map(|a| (Endpoint::TcpIn(a), Profile::Full));
+        for (i, (ep, profile)) in endpoints.into_iter().chain(shared).enumerate() {
+            let is_shared = matches!(ep, Endpoint::TcpIn(a) if Some(a) == cfg.shared);
+            let opened =
+                transport::open(i, ep, in_tx.clone(), counters.clone(), signed_only, own, cap);
+            match opened.await {
+                Err(MavError::Io { source, .. })
+                    if is_shared && source.kind() == std::io::ErrorKind::AddrInUse =>
+                {
+                    let addr = cfg.shared.expect("the shared endpoint");
+                    // Last in the list: skipping it leaves the others' indices alone.
+                    tasks.push(tokio::spawn(shared::who_holds(addr, cfg.sysid)));
+                }
                 Ok(o) => {
                     outs.push(o.tx);
                     tasks.push(o.task);
