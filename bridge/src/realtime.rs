@@ -176,6 +176,56 @@ fn cpu_count() -> usize {
     std::thread::available_parallelism().map_or(1, usize::from)
 }
 
+/// A port thread's real-time request (`link.realtime_priority`; 0 asks for nothing):
+/// `SCHED_FIFO` for the calling thread and `mlockall` for the process, a warning logged
+/// (naming `port`) when either did not take. A page fault on a port's thread is a late
+/// sample.
+pub fn apply_for_port(port: &str, priority: u8) -> Option<RealtimeReport> {
+    if priority == 0 {
+        return None;
+    }
+    match apply(&RealtimeConfig {
+        enabled: true,
+        priority: i32::from(priority),
+        ..RealtimeConfig::default()
+    }) {
+        Ok(report) => {
+            if let Some(w) = &report.warning {
+                tracing::warn!(
+                    "{port} port thread: {w} (deadlines may be missed on a busy machine; \
+                     link.realtime_priority = 0 silences this)"
+                );
+            }
+            Some(report)
+        }
+        Err(e) => {
+            tracing::warn!("{port} port thread: {e}");
+            None
+        }
+    }
+}
+
+/// `CLOCK_MONOTONIC` (ns): the clock port threads keep their deadlines on.
+pub fn monotonic_ns() -> i64 {
+    use nix::time::{ClockId, clock_gettime};
+    let t = clock_gettime(ClockId::CLOCK_MONOTONIC).unwrap_or(nix::sys::time::TimeSpec::new(0, 0));
+    t.tv_sec() * 1_000_000_000 + t.tv_nsec()
+}
+
+/// Sleeps until `at` on [`monotonic_ns`]'s clock (an absolute deadline, so that a late
+/// wake-up does not push every later one back).
+pub fn sleep_until_ns(at: i64) {
+    use nix::errno::Errno;
+    use nix::time::{ClockId, ClockNanosleepFlags, clock_nanosleep};
+    let t =
+        nix::sys::time::TimeSpec::new(at.div_euclid(1_000_000_000), at.rem_euclid(1_000_000_000));
+    while let Err(Errno::EINTR) = clock_nanosleep(
+        ClockId::CLOCK_MONOTONIC,
+        ClockNanosleepFlags::TIMER_ABSTIME,
+        &t,
+    ) {}
+}
+
 #[cfg(target_os = "linux")]
 mod os {
     use std::io;

@@ -306,6 +306,10 @@ async fn open(cli: &Cli) -> Result<(Link, String)> {
             "--link {uri}: an SPI panel is served with --spi-sim PATH (and the host \
              connects with spi-sim:PATH)"
         ),
+        LinkUri::Hil { .. } => bail!(
+            "--link {uri}: a HIL board is served with --hil-board PATH (and the host loads \
+             the stand-in library with AERO_HIL_BOARD=PATH)"
+        ),
     })
 }
 

@@ -3,6 +3,7 @@
 
 use aero_bridge::mav;
 use aero_bridge::rig::link::LinkUri;
+use aero_bridge::rig::link::hil::{self, HilConfig, HilPortConfig};
 use aero_bridge::rig::link::spi::port::PortConfig;
 use aero_bridge::rig::quanser::QuanserConfig;
 use aero_sim_device::{RigConfig, RigParams};
@@ -69,14 +70,18 @@ pub struct LinkConfig {
     /// Give up (an error) if no rig has answered this long after start (s); 0 waits
     /// for ever, as for a USB adapter plugged in later.
     pub connect_timeout_s: f64,
-    /// SPI links: the host's sample clock, transactions per second (Hz).
-    pub rate_hz: f64,
+    /// SPI and HIL links: the sample clock (Hz). Unset: the link's default (1000 Hz
+    /// on `spi:`, 500 Hz on `hil:`); see [`LinkConfig::rate_hz`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rate_hz: Option<f64>,
     /// SPI links: missed deadlines in a row that make a failsafe.
     pub max_missed_deadlines: u32,
     /// SPI links: `SCHED_FIFO` priority of the port's thread (1–99; 0 = normal).
     pub realtime_priority: u8,
     /// SPI links: the Quanser Aero's facts (docs/quanser.md).
     pub quanser: QuanserConfig,
+    /// `hil:` links: the board's wiring, clock and watchdog (docs/quanser.md).
+    pub hil: HilConfig,
     /// Samples between a command's answer and the period the rig applies it in, for
     /// the estimator's prediction. Unset: 1, right for every link `aero run` drives
     /// (the free-running devices, the built-in `sim` included, latch a command at the
@@ -89,10 +94,41 @@ impl LinkConfig {
     pub fn port_config(&self) -> PortConfig {
         PortConfig {
             quanser: self.quanser,
-            rate_hz: self.rate_hz,
+            rate_hz: self.rate_hz(),
             max_missed_deadlines: self.max_missed_deadlines,
             realtime_priority: self.realtime_priority,
         }
+    }
+
+    /// `rate_hz`, or the link's default: 500 Hz on `hil:` (the vendor's example rate),
+    /// else the SPI port's.
+    pub fn rate_hz(&self) -> f64 {
+        self.rate_hz.unwrap_or_else(|| match self.uri.parse() {
+            Ok(LinkUri::Hil { .. }) => hil::config::DEFAULT_RATE_HZ,
+            _ => PortConfig::default().rate_hz,
+        })
+    }
+
+    /// What the HIL port needs from this table; `None` unless the URI is `hil:`. The
+    /// error names the `[link.hil]` key.
+    pub fn hil_port_config(&self) -> Result<Option<HilPortConfig>, hil::HilConfigError> {
+        let Ok(uri @ LinkUri::Hil { .. }) = self.uri.parse::<LinkUri>() else {
+            return Ok(None);
+        };
+        let LinkUri::Hil { card_type, .. } = &uri else {
+            return Ok(None);
+        };
+        let identifier = uri
+            .hil_identifier()
+            .unwrap_or(aero_bridge::rig::link::DEFAULT_HIL_ID);
+        Ok(Some(HilPortConfig {
+            card_type: card_type.clone(),
+            identifier: identifier.to_owned(),
+            settings: self.hil.settings(card_type, identifier)?,
+            rate_hz: self.rate_hz(),
+            max_missed_deadlines: self.max_missed_deadlines,
+            realtime_priority: self.realtime_priority,
+        }))
     }
 }
 
@@ -148,10 +184,11 @@ impl Default for LinkConfig {
             handshake_timeout_ms: 250,
             link_lost_ms: 500,
             reconnect_backoff_ms: [50, 2000],
-            rate_hz: PortConfig::default().rate_hz,
+            rate_hz: None,
             max_missed_deadlines: PortConfig::default().max_missed_deadlines,
             realtime_priority: PortConfig::default().realtime_priority,
             quanser: QuanserConfig::default(),
+            hil: HilConfig::default(),
             command_delay_samples: None,
             connect_timeout_s: 0.0,
         }
@@ -387,7 +424,7 @@ impl DaemonConfig {
                 "link.reconnect_backoff_ms = [{lo}, {hi}] must satisfy 1 <= min <= max <= 600000"
             )));
         }
-        in_range("link.rate_hz", self.link.rate_hz, 10.0, 5000.0, " Hz")?;
+        in_range("link.rate_hz", self.link.rate_hz(), 10.0, 5000.0, " Hz")?;
         in_range(
             "link.max_missed_deadlines",
             f64::from(self.link.max_missed_deadlines),
@@ -405,6 +442,9 @@ impl DaemonConfig {
         self.link
             .quanser
             .validate()
+            .map_err(|e| range(e.to_string()))?;
+        self.link
+            .hil_port_config()
             .map_err(|e| range(e.to_string()))?;
         if let Some(d) = self
             .link
@@ -516,5 +556,22 @@ mod tests {
             (500.0, 2880, 4096)
         );
         assert_eq!(port.quanser.max_current_raw, Some(900));
+    }
+
+    #[test]
+    fn hil_links_default_to_500_hz_and_their_card_and_keys_are_checked_by_name() {
+        let cfg = DaemonConfig::default()
+            .overlay_toml("[link]\nuri = \"hil:quanser_aero_usb?id=1\"\n")
+            .unwrap();
+        let port = cfg.link.hil_port_config().unwrap().unwrap();
+        assert_eq!((port.rate_hz, port.identifier.as_str()), (500.0, "1"));
+        assert_eq!(port.settings.axes.pitch_cpr, 2048);
+        assert_eq!(cfg.link.port_config().rate_hz, 500.0);
+        let err = cfg.overlay_error("[link.hil]\nwatchdog_ms = 1000\n");
+        assert!(err.contains("link.hil.watchdog_ms = 1000"), "{err}");
+        let err = cfg.overlay_error("[link.hil]\nclock = \"wall\"\n");
+        assert!(err.contains("wall"), "{err}");
+        // Off hil: the SPI default stays.
+        assert_eq!(DaemonConfig::default().link.rate_hz(), 1000.0);
     }
 }

@@ -12,6 +12,7 @@ use aero_bridge::mav::{
     self, DaemonEnd, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry,
     VehicleState,
 };
+use aero_bridge::rig::link::hil::HilReport;
 use aero_bridge::rig::link::spi::port::SpiReport;
 use aero_bridge::rig::link::{
     Link, LinkCounters, LinkError, LinkUri, PacedPort, Received, SampleExtras,
@@ -89,6 +90,9 @@ pub struct RunSummary {
     /// On an SPI link: the port's counters (transactions, missed deadlines, ID
     /// faults, encoder jumps, the largest motor currents) and its thread's scheduling.
     pub spi: Option<SpiReport>,
+    /// On a `hil:` link: the board, the port's counters (samples, late and lost ones,
+    /// errors by call and code, the largest currents) and its thread's scheduling.
+    pub hil: Option<HilReport>,
 }
 
 impl std::fmt::Display for RunSummary {
@@ -145,6 +149,9 @@ impl std::fmt::Display for RunSummary {
         }
         if let Some(spi) = &self.spi {
             write!(f, "\n  SPI: {spi}")?;
+        }
+        if let Some(hil) = &self.hil {
+            write!(f, "\n  HIL: {hil}")?;
         }
         Ok(())
     }
@@ -373,6 +380,8 @@ struct Daemon {
     closed_totals: LinkCounters,
     /// The SPI port's counters of links closed so far (SPI links only).
     closed_spi: Option<SpiReport>,
+    /// The HIL port's counters of links closed so far (`hil:` links only).
+    closed_hil: Option<HilReport>,
     /// What came beside the last sample (the SPI panel's motor currents).
     extras: SampleExtras,
     compute: LatencyStats,
@@ -421,6 +430,7 @@ impl Daemon {
             link: None,
             closed_totals: LinkCounters::default(),
             closed_spi: None,
+            closed_hil: None,
             extras: SampleExtras::default(),
             compute: LatencyStats::default(),
             turnaround: LatencyStats::default(),
@@ -577,7 +587,12 @@ impl Daemon {
             return Flow::Stop;
         }
         match self.supervisor.on_deadline(now) {
-            Due::Open => self.open_link().await,
+            Due::Open => {
+                self.open_link().await;
+                if self.gave_up.is_some() {
+                    return Flow::Stop;
+                }
+            }
             Due::Hello { still_asking_every } => {
                 self.hello().await;
                 if let Some(every) = still_asking_every {
@@ -600,9 +615,13 @@ impl Daemon {
 
     async fn open_link(&mut self) {
         let opened = match &mut self.source {
-            RigSource::Uri(uri) => Link::connect_with(uri, &self.cfg.link.port_config())
-                .await
-                .map_err(|e| e.to_string()),
+            RigSource::Uri(uri) => match self.cfg.link.hil_port_config() {
+                Ok(Some(hil)) => Link::connect_hil(hil).await.map_err(|e| e.to_string()),
+                Ok(None) => Link::connect_with(uri, &self.cfg.link.port_config())
+                    .await
+                    .map_err(|e| e.to_string()),
+                Err(e) => Err(e.to_string()),
+            },
             RigSource::Links { links, .. } => links
                 .try_recv()
                 .map_err(|_| "no link to the rig is left".to_string()),
@@ -615,6 +634,12 @@ impl Daemon {
                     self.reconnects += 1;
                 }
                 self.hello().await;
+            }
+            Err(e) if self.hil_first_open() => {
+                // A missing library, a refused card type, a board held by another
+                // process: nothing that trying again fixes; stop with the reason.
+                self.gave_up = Some(e);
+                self.supervisor.open_failed(now);
             }
             Err(e) => {
                 // A USB adapter may appear late: say so every few seconds, not at every try.
@@ -630,6 +655,12 @@ impl Daemon {
         }
     }
 
+    /// Whether the link is `hil:` and no board has answered yet.
+    fn hil_first_open(&self) -> bool {
+        matches!(&self.source, RigSource::Uri(LinkUri::Hil { .. }))
+            && self.core.device_info().is_none()
+    }
+
     async fn hello(&mut self) {
         if let Some(l) = self.link.as_mut() {
             let _ = l.send(&Message::Hello(Hello::default())).await;
@@ -640,6 +671,10 @@ impl Daemon {
         if let Some(l) = self.link.take() {
             self.closed_totals = self.closed_totals + l.counters();
             self.closed_spi = combine(self.closed_spi.take(), l.spi_report());
+            self.closed_hil = match (self.closed_hil.take(), l.hil_report()) {
+                (Some(a), Some(b)) => Some(a + b),
+                (a, b) => a.or(b),
+            };
         }
     }
 
@@ -752,6 +787,7 @@ impl Daemon {
             last_fault: core.safety().last_fault().map(|f| f.to_string()),
             realtime: self.realtime,
             spi: self.closed_spi,
+            hil: self.closed_hil,
         })
     }
 }

@@ -23,6 +23,7 @@ mod can;
 mod can_port;
 mod counters;
 mod faults;
+pub mod hil;
 mod mem;
 pub mod paced;
 mod port;
@@ -42,7 +43,7 @@ pub use mem::MEM_CAPACITY;
 pub use paced::{LockstepDevice, PacedPort};
 pub use port::{PortFuture, Received, RigPort, SampleExtras};
 pub use transport::{Damage, Transport, TransportKind};
-pub use uri::{DEFAULT_BAUD, LinkUri, UriError};
+pub use uri::{DEFAULT_BAUD, DEFAULT_HIL_ID, LinkUri, UriError};
 
 use crate::rig::proto::{EncodeError, Message};
 use can_port::can_port;
@@ -72,6 +73,16 @@ pub enum LinkError {
          panel with `aero-sim-device --spi-sim PATH`"
     )]
     SpiIsHostOnly,
+    /// A board behind Quanser's HIL library could not be opened or driven: the library,
+    /// the call that failed, its code and the SDK's text.
+    #[error("{0}")]
+    Hil(String),
+    /// A HIL board is driven by the host; there is no device side to serve.
+    #[error(
+        "hil: is a host link (the board is driven through Quanser's HIL library); serve a \
+         simulated board with `aero-sim-device --hil-board PATH`"
+    )]
+    HilIsHostOnly,
     /// Reading or writing failed.
     #[error("link I/O failed: {0}")]
     Io(#[from] io::Error),
@@ -133,6 +144,12 @@ impl Link {
         Link::open(uri, Side::Host).await
     }
 
+    /// Host side: a board behind Quanser's HIL library (`hil:` URIs): loads the library,
+    /// opens the card and brings it up in the port's thread (see [`hil::port`]).
+    pub async fn connect_hil(cfg: hil::HilPortConfig) -> Result<Link, LinkError> {
+        Ok(Link::from_port(hil::HilPort::start(cfg).await?))
+    }
+
     /// Device side: opens the link on which to answer a host. For `udp:` this binds the
     /// address (port 0 picks a free one, see [`Link::local_addr`]) and answers the last
     /// host heard from; serial and CAN are the same on both sides.
@@ -153,6 +170,7 @@ impl Link {
             }
             LinkUri::Sim => return Err(LinkError::SimIsInProcess),
             LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => return Err(LinkError::SpiIsHostOnly),
+            LinkUri::Hil { .. } => return Err(LinkError::HilIsHostOnly),
         })
     }
 
@@ -196,6 +214,11 @@ impl Link {
     /// What a host-clocked SPI port has counted; `None` on other links.
     pub fn spi_report(&self) -> Option<spi::port::SpiReport> {
         self.port.spi_report()
+    }
+
+    /// What a HIL port has counted; `None` on other links.
+    pub fn hil_report(&self) -> Option<hil::HilReport> {
+        self.port.hil_report()
     }
 
     /// Sends one message with the fate given (its first unit, for a message of several:

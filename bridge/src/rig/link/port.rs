@@ -14,6 +14,7 @@ use crate::rig::proto::{EncodeError, Message};
 use super::LinkError;
 use super::counters::{Counter, LinkStats, SeqTracker};
 use super::faults::{Fate, FaultPlan, FaultUnit, Faulty};
+use super::hil::HilReport;
 use super::spi::port::SpiReport;
 use super::transport::{Transport, TransportKind};
 
@@ -34,6 +35,10 @@ pub trait RigPort: Send + fmt::Debug {
     fn stats(&self) -> &LinkStats;
     /// What a host-clocked SPI port has counted (`None` on every other port).
     fn spi_report(&self) -> Option<SpiReport> {
+        None
+    }
+    /// What a HIL port has counted (`None` on every other port).
+    fn hil_report(&self) -> Option<HilReport> {
         None
     }
     /// The medium underneath.

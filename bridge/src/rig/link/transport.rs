@@ -27,6 +27,9 @@ pub enum TransportKind {
     /// A Quanser Aero's SPI panel (spidev or simulated) behind the host-clocked port:
     /// one transaction per tick, not a carrier of our frames.
     Spi,
+    /// A board behind Quanser's HIL library (its own thread, one sample per board
+    /// sample): not a carrier of our frames.
+    Hil,
 }
 
 impl TransportKind {

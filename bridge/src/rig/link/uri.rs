@@ -1,5 +1,5 @@
-//! Link URIs: the one place where `serial:…`, `can:…`, `udp:…`, `spi:…`, `spi-sim:…` and
-//! `sim` are parsed.
+//! Link URIs: the one place where `serial:…`, `can:…`, `udp:…`, `spi:…`, `spi-sim:…`,
+//! `hil:…` and `sim` are parsed.
 
 use std::fmt;
 use std::str::FromStr;
@@ -17,7 +17,7 @@ pub const DEFAULT_BAUD: u32 = 921_600;
 /// assert_eq!(uri, LinkUri::Serial { path: "/dev/ttyUSB0".into(), baud: 115_200 });
 /// assert_eq!(uri.to_string(), "serial:/dev/ttyUSB0?baud=115200");
 /// let err = "foo:bar".parse::<LinkUri>().unwrap_err();
-/// assert_eq!(err.to_string(), "unknown scheme `foo` (expected serial:, can:, udp:, spi:, spi-sim: or sim)");
+/// assert_eq!(err.to_string(), "unknown scheme `foo` (expected serial:, can:, udp:, spi:, spi-sim:, hil: or sim)");
 /// ```
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub enum LinkUri {
@@ -57,8 +57,31 @@ pub enum LinkUri {
         /// The socket's path.
         path: String,
     },
+    /// `hil:CARD_TYPE[?id=IDENTIFIER]`: a board driven through Quanser's HIL library,
+    /// e.g. `hil:quanser_aero2_usb`. Everything after `id=` is the identifier, verbatim
+    /// (Quanser identifiers carry options of their own, e.g.
+    /// `0@tcpip://localhost:18950?nagle='off'`).
+    Hil {
+        /// The HIL card type, e.g. `quanser_aero2_usb`.
+        card_type: String,
+        /// The card identifier as given (`None`: [`DEFAULT_HIL_ID`]); kept to print back.
+        id: Option<String>,
+    },
     /// `sim`: the simulated rig in this process (see [`mem_pair`](super::mem_pair)).
     Sim,
+}
+
+/// The HIL card identifier when a `hil:` URI names none: the first board of its type.
+pub const DEFAULT_HIL_ID: &str = "0";
+
+impl LinkUri {
+    /// A `hil:` URI's card identifier (the default when it names none).
+    pub fn hil_identifier(&self) -> Option<&str> {
+        match self {
+            LinkUri::Hil { id, .. } => Some(id.as_deref().unwrap_or(DEFAULT_HIL_ID)),
+            _ => None,
+        }
+    }
 }
 
 /// What is wrong with a link URI.
@@ -66,11 +89,11 @@ pub enum LinkUri {
 pub enum UriError {
     /// Nothing given.
     #[error(
-        "empty link URI (expected serial:PATH, can:IFACE, udp:HOST:PORT, spi:DEV, spi-sim:PATH or sim)"
+        "empty link URI (expected serial:PATH, can:IFACE, udp:HOST:PORT, spi:DEV, spi-sim:PATH, hil:CARD_TYPE or sim)"
     )]
     Empty,
     /// A scheme this crate does not know.
-    #[error("unknown scheme `{0}` (expected serial:, can:, udp:, spi:, spi-sim: or sim)")]
+    #[error("unknown scheme `{0}` (expected serial:, can:, udp:, spi:, spi-sim:, hil: or sim)")]
     UnknownScheme(String),
     /// The part after the scheme is missing.
     #[error("`{scheme}:` needs {what}, e.g. `{example}`")]
@@ -135,6 +158,7 @@ impl FromStr for LinkUri {
             "udp" => parse_udp(rest),
             "spi" => parse_spi(rest),
             "spi-sim" => parse_spi_sim(rest),
+            "hil" => parse_hil(rest),
             other => Err(UriError::UnknownScheme(other.to_owned())),
         }
     }
@@ -314,6 +338,42 @@ fn parse_spi_sim(rest: &str) -> Result<LinkUri, UriError> {
     })
 }
 
+fn parse_hil(rest: &str) -> Result<LinkUri, UriError> {
+    const FORM: Form = Form {
+        scheme: "hil",
+        what: "a card type",
+        example: "hil:quanser_aero2_usb?id=0",
+    };
+    let (card_type, query) = split_query(rest);
+    if card_type.is_empty() {
+        return Err(FORM.missing());
+    }
+    // Only `id=`, and all of the rest is the identifier: its own `?`, `&` and `=` are
+    // Quanser's (a proxy URI's options), not ours.
+    let id = match query {
+        None => None,
+        Some(q) => match q.strip_prefix("id=") {
+            Some(id) => Some(id.to_owned()),
+            None if q == "id" => return Err(UriError::NoValue("id".into())),
+            None => {
+                let name = q.split(['=', '&']).next().unwrap_or(q);
+                return Err(UriError::UnknownParam {
+                    scheme: FORM.scheme,
+                    param: name.to_owned(),
+                    expected: "id",
+                });
+            }
+        },
+    };
+    if id.as_deref() == Some("") {
+        return Err(UriError::NoValue("id".into()));
+    }
+    Ok(LinkUri::Hil {
+        card_type: card_type.to_owned(),
+        id,
+    })
+}
+
 fn split_query(s: &str) -> (&str, Option<&str>) {
     match s.split_once('?') {
         Some((a, q)) => (a, Some(q)),
@@ -333,6 +393,14 @@ impl fmt::Display for LinkUri {
             LinkUri::Spi { path, hz: None } => write!(f, "spi:{path}"),
             LinkUri::Spi { path, hz: Some(hz) } => write!(f, "spi:{path}?hz={hz}"),
             LinkUri::SpiSim { path } => write!(f, "spi-sim:{path}"),
+            LinkUri::Hil {
+                card_type,
+                id: None,
+            } => write!(f, "hil:{card_type}"),
+            LinkUri::Hil {
+                card_type,
+                id: Some(id),
+            } => write!(f, "hil:{card_type}?id={id}"),
             LinkUri::Sim => f.write_str("sim"),
         }
     }
@@ -402,6 +470,22 @@ mod tests {
                 hz: Some(500_000)
             })
         );
+        let virtual_twin = parse("hil:quanser_aero2_usb?id=0@tcpip://localhost:18950").unwrap();
+        assert_eq!(
+            virtual_twin,
+            LinkUri::Hil {
+                card_type: "quanser_aero2_usb".into(),
+                id: Some("0@tcpip://localhost:18950".into())
+            }
+        );
+        assert_eq!(
+            virtual_twin.hil_identifier(),
+            Some("0@tcpip://localhost:18950")
+        );
+        assert_eq!(
+            parse("hil:quanser_aero_usb").unwrap().hil_identifier(),
+            Some("0")
+        );
         assert_eq!(
             parse("spi-sim:/tmp/aero.sock"),
             Ok(LinkUri::SpiSim {
@@ -420,6 +504,9 @@ mod tests {
             "spi:/dev/spidev0.0",
             "spi:/dev/spidev0.1?hz=2000000",
             "spi-sim:/tmp/a b.sock",
+            "hil:quanser_aero2_usb",
+            "hil:quanser_aero_usb?id=1",
+            "hil:quanser_aero2_usb?id=0@tcpip://localhost:18950?nagle='off'&x=1",
             "sim",
         ] {
             let uri = s.parse::<LinkUri>().unwrap();
@@ -433,15 +520,15 @@ mod tests {
         let cases = [
             (
                 "",
-                "empty link URI (expected serial:PATH, can:IFACE, udp:HOST:PORT, spi:DEV, spi-sim:PATH or sim)",
+                "empty link URI (expected serial:PATH, can:IFACE, udp:HOST:PORT, spi:DEV, spi-sim:PATH, hil:CARD_TYPE or sim)",
             ),
             (
                 "foo:bar",
-                "unknown scheme `foo` (expected serial:, can:, udp:, spi:, spi-sim: or sim)",
+                "unknown scheme `foo` (expected serial:, can:, udp:, spi:, spi-sim:, hil: or sim)",
             ),
             (
                 "tcp",
-                "unknown scheme `tcp` (expected serial:, can:, udp:, spi:, spi-sim: or sim)",
+                "unknown scheme `tcp` (expected serial:, can:, udp:, spi:, spi-sim:, hil: or sim)",
             ),
             (
                 "serial:/dev/ttyS0?baud=abc",
@@ -506,6 +593,18 @@ mod tests {
             (
                 "spi-sim:/tmp/s?hz=1",
                 "unknown parameter `hz` for `spi-sim:` (expected none)",
+            ),
+            (
+                "hil:",
+                "`hil:` needs a card type, e.g. `hil:quanser_aero2_usb?id=0`",
+            ),
+            (
+                "hil:quanser_aero2_usb?board=1",
+                "unknown parameter `board` for `hil:` (expected id)",
+            ),
+            (
+                "hil:quanser_aero2_usb?id=",
+                "parameter `id` has no value (write `id=…`)",
             ),
             (
                 "sim:fast",

@@ -118,14 +118,8 @@ impl QuanserConfig {
                 "must differ from base_id",
             );
         }
-        for (key, cpr) in [("pitch_cpr", self.pitch_cpr), ("yaw_cpr", self.yaw_cpr)] {
-            if !(1..=1 << 22).contains(&cpr) {
-                return bad(
-                    key,
-                    f64::from(cpr),
-                    "must be in [1, 4194304] counts per revolution",
-                );
-            }
+        if let Err(e) = self.axes().validate() {
+            return bad(e.key, e.value, e.reason);
         }
         if !(self.volts_per_count.is_finite()
             && self.volts_per_count > 0.0
@@ -136,14 +130,6 @@ impl QuanserConfig {
                 self.volts_per_count,
                 "must be in (0, 1] V",
             );
-        }
-        if self.pitch_motor > 1 {
-            return bad("pitch_motor", f64::from(self.pitch_motor), "must be 0 or 1");
-        }
-        for (key, sign) in [("pitch_sign", self.pitch_sign), ("yaw_sign", self.yaw_sign)] {
-            if sign != 1 && sign != -1 {
-                return bad(key, f64::from(sign), "must be 1 or -1");
-            }
         }
         let (lo, hi) = SPI_HZ_RANGE;
         if !(lo..=hi).contains(&self.spi_hz) {
@@ -163,31 +149,33 @@ impl QuanserConfig {
         Ok(())
     }
 
+    /// The axis settings, as `[link.hil]` shares them.
+    pub fn axes(&self) -> super::Axes {
+        super::Axes {
+            pitch_cpr: self.pitch_cpr,
+            yaw_cpr: self.yaw_cpr,
+            pitch_motor: self.pitch_motor,
+            pitch_sign: self.pitch_sign,
+            yaw_sign: self.yaw_sign,
+        }
+    }
+
     /// The motor index of `[pitch, yaw]`.
     pub fn motor_of_axis(&self) -> [usize; 2] {
-        let p = usize::from(self.pitch_motor);
-        [p, 1 - p]
+        self.axes().motor_of_axis()
     }
 
     /// The motor words `[motor 0, motor 1]` for axis voltages `[pitch, yaw]`: each on
     /// its motor (`pitch_motor`), with its sign, rounded to the nearest count.
     pub fn motor_words(&self, volts: [f64; 2]) -> [u16; 2] {
-        let signs = [self.pitch_sign, self.yaw_sign];
-        let mut words = [0u16; 2];
-        for (axis, motor) in self.motor_of_axis().into_iter().enumerate() {
-            words[motor] =
-                super::motor_word(volts[axis] * f64::from(signs[axis]), self.volts_per_count);
-        }
-        words
+        self.axes()
+            .motor_volts(volts)
+            .map(|v| super::motor_word(v, self.volts_per_count))
     }
 
     /// The largest encoder step `[pitch, yaw]` the rig can make in `period_s`, counts.
     pub fn max_step_counts(&self, period_s: f64) -> [i32; 2] {
-        [self.pitch_cpr, self.yaw_cpr].map(|cpr| {
-            let per_rad = f64::from(cpr) / core::f64::consts::TAU;
-            // Two counts of slack for quadrature jitter at standstill.
-            (MAX_AXIS_SPEED_RAD_S * per_rad * period_s) as i32 + 2
-        })
+        self.axes().max_step_counts(period_s)
     }
 }
 

@@ -6,13 +6,16 @@
 //! hand-worked vectors and what is unverified for the AERO 2.
 //!
 //! - [`codec`]: the raw MOSI ([`Mosi`]) and MISO ([`Miso`]) transactions, every field.
+//! - [`axes`]: [`Axes`], the motor→axis mapping and signs `[link.quanser]` and `[link.hil]` share.
 //! - [`config`]: [`QuanserConfig`], the host-side rig facts (`[link.quanser]`).
 //! - [`i24`]: the panel's 24-bit two's-complement counts.
 
+pub mod axes;
 pub mod codec;
 pub mod config;
 pub mod i24;
 
+pub use axes::{Axes, AxisError};
 pub use codec::{
     BASE_LEN, CORE_LEN, Leds, MOTOR_OFF, Miso, MisoError, Mosi, Node, TRANSACTION_LEN, motor_volts,
     motor_word,

@@ -316,7 +316,7 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
     }
     let spi = matches!(
         cfg.link.uri.parse(),
-        Ok(LinkUri::Spi { .. } | LinkUri::SpiSim { .. })
+        Ok(LinkUri::Spi { .. } | LinkUri::SpiSim { .. } | LinkUri::Hil { .. })
     );
     if spi && !reference_given {
         cfg.reference = aero_controller::daemon::config::spi_default_reference();

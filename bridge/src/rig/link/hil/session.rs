@@ -1,0 +1,960 @@
+//! The HIL port's logic without I/O: what the board's readings mean, what to write next,
+//! and what the daemon hears. The port's thread ([`super::port`]) makes the calls on a
+//! [`Board`] and hands the answers here, with the time they came in; tests do the same
+//! with scripted answers and their own clock.
+//!
+//! - A `Hello` asks for the encoders to be zeroed ([`Session::plan`]), then a
+//!   [`DeviceInfo`] from the settings; samples follow, one per board sample.
+//! - A [`Message::Command`] is held (latest wins) and written after the next reading.
+//! - Faults (an encoder step no rig can make, a motor current above
+//!   `link.hil.max_current_a`, `link.max_missed_deadlines` late or lost samples in a row,
+//!   the board's watchdog expired) switch both amplifiers off until the daemon sends a
+//!   command with `enable` clear, and are reported once each.
+//! - The LED shows the safety state: green amplifiers enabled, amber disarmed, red after
+//!   a fault (until enabled again) and at exit.
+
+use std::collections::BTreeMap;
+use std::fmt;
+
+use super::config::{Channels, HilSettings};
+use crate::rig::link::{Received, SampleExtras};
+use crate::rig::proto::{
+    DeviceInfo, Fault, FaultCode, Message, PROTOCOL_VERSION, SensorSample, Status,
+};
+
+/// Too many late or lost board samples in a row; `detail` = how many.
+pub const FAULT_DEADLINES: FaultCode = FaultCode(0x8103);
+/// The board's watchdog had expired when the port reloaded it.
+pub const FAULT_WATCHDOG: FaultCode = FaultCode::WATCHDOG;
+
+/// The LED colours `[red, green, blue]`.
+pub mod led {
+    /// Amplifiers enabled.
+    pub const GREEN: [f64; 3] = [0.0, 1.0, 0.0];
+    /// Disarmed.
+    pub const AMBER: [f64; 3] = [1.0, 0.5, 0.0];
+    /// A fault, and the state at exit and on the watchdog's expiry.
+    pub const RED: [f64; 3] = [1.0, 0.0, 0.0];
+}
+
+/// A HIL call, for errors and their counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[allow(missing_docs)]
+pub enum HilCall {
+    Open,
+    GetStringProperty,
+    SetEncoderCounts,
+    Read,
+    Write,
+    TaskCreateReader,
+    TaskSetBufferOverflowMode,
+    TaskStart,
+    TaskRead,
+    TaskGetBufferOverflows,
+    TaskStop,
+    TaskDelete,
+    WatchdogSetAnalogExpirationState,
+    WatchdogSetDigitalExpirationState,
+    WatchdogSetOtherExpirationState,
+    WatchdogStart,
+    WatchdogReload,
+    WatchdogStop,
+    WatchdogClear,
+}
+
+impl HilCall {
+    /// The C function's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            HilCall::Open => "hil_open",
+            HilCall::GetStringProperty => "hil_get_string_property",
+            HilCall::SetEncoderCounts => "hil_set_encoder_counts",
+            HilCall::Read => "hil_read",
+            HilCall::Write => "hil_write",
+            HilCall::TaskCreateReader => "hil_task_create_reader",
+            HilCall::TaskSetBufferOverflowMode => "hil_task_set_buffer_overflow_mode",
+            HilCall::TaskStart => "hil_task_start",
+            HilCall::TaskRead => "hil_task_read",
+            HilCall::TaskGetBufferOverflows => "hil_task_get_buffer_overflows",
+            HilCall::TaskStop => "hil_task_stop",
+            HilCall::TaskDelete => "hil_task_delete",
+            HilCall::WatchdogSetAnalogExpirationState => "hil_watchdog_set_analog_expiration_state",
+            HilCall::WatchdogSetDigitalExpirationState => {
+                "hil_watchdog_set_digital_expiration_state"
+            }
+            HilCall::WatchdogSetOtherExpirationState => "hil_watchdog_set_other_expiration_state",
+            HilCall::WatchdogStart => "hil_watchdog_start",
+            HilCall::WatchdogReload => "hil_watchdog_reload",
+            HilCall::WatchdogStop => "hil_watchdog_stop",
+            HilCall::WatchdogClear => "hil_watchdog_clear",
+        }
+    }
+}
+
+/// A HIL call that returned a negative `t_error`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CallError {
+    /// The call.
+    pub call: HilCall,
+    /// The `t_error` it returned (negative).
+    pub code: i32,
+    /// The SDK's text for it, where the runtime library gives one.
+    pub text: Option<String>,
+}
+
+impl CallError {
+    /// Whether the board is held by another process (`QERR_BOARD_ALREADY_OPEN`).
+    pub fn already_open(&self) -> bool {
+        self.code == -super::ffi::QERR_BOARD_ALREADY_OPEN
+    }
+
+    /// Whether the call is not supported by this card (a `..._NOT_SUPPORTED` code, as
+    /// far as the SDK's text says so).
+    pub fn not_supported(&self) -> bool {
+        self.text
+            .as_deref()
+            .is_some_and(|t| t.to_ascii_lowercase().contains("not supported"))
+    }
+}
+
+impl fmt::Display for CallError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} returned {}", self.call.name(), self.code)?;
+        if let Some(t) = &self.text {
+            write!(f, " ({t})")?;
+        }
+        if self.already_open() {
+            write!(
+                f,
+                ": QERR_BOARD_ALREADY_OPEN, another process has this board open (another \
+                 `aero run` or `aero rig`, QUARC, the vendor's Python): stop it first. If \
+                 none does, a process that crashed left the board's lock behind: unplug \
+                 and replug the board, or remove its stale semaphore under /dev/shm \
+                 (`ls /dev/shm/sem.*`)"
+            )?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for CallError {}
+
+/// The HIL calls the port makes, in Rust terms: the library ([`super::ffi::Card`]) and
+/// the tests' scripted boards implement it. Channel lists and buffers are as long as
+/// each other.
+pub trait Board {
+    /// `hil_get_string_property`.
+    fn string_property(&mut self, property: i32) -> Result<String, CallError>;
+    /// `hil_set_encoder_counts`.
+    fn set_encoder_counts(&mut self, channels: &[u32], counts: &[i32]) -> Result<(), CallError>;
+    /// `hil_read` of analog, encoder and other channels (immediate).
+    fn read(
+        &mut self,
+        analog: &[u32],
+        encoder: &[u32],
+        other: &[u32],
+        analog_out: &mut [f64],
+        encoder_out: &mut [i32],
+        other_out: &mut [f64],
+    ) -> Result<(), CallError>;
+    /// `hil_write` of analog, digital and other channels (immediate).
+    fn write(
+        &mut self,
+        analog: &[u32],
+        digital: &[u32],
+        other: &[u32],
+        analog_in: &[f64],
+        digital_in: &[bool],
+        other_in: &[f64],
+    ) -> Result<(), CallError>;
+    /// `hil_task_create_reader`, then `hil_task_set_buffer_overflow_mode`.
+    fn create_reader(
+        &mut self,
+        samples_in_buffer: u32,
+        analog: &[u32],
+        encoder: &[u32],
+        other: &[u32],
+        overflow_mode: i32,
+    ) -> Result<(), CallError>;
+    /// `hil_task_start` on the board's clock, until stopped.
+    fn start_task(&mut self, frequency_hz: f64) -> Result<(), CallError>;
+    /// `hil_task_read` of one sample (blocks until it is there).
+    fn task_read(
+        &mut self,
+        analog_out: &mut [f64],
+        encoder_out: &mut [i32],
+        other_out: &mut [f64],
+    ) -> Result<(), CallError>;
+    /// `hil_task_get_buffer_overflows`.
+    fn buffer_overflows(&mut self) -> Result<u64, CallError>;
+    /// The expiration states (0 V on `analog`, low on `digital`, `other_values` on
+    /// `other`), then `hil_watchdog_start`.
+    fn arm_watchdog(
+        &mut self,
+        timeout_s: f64,
+        analog: &[u32],
+        digital: &[u32],
+        other: &[u32],
+        other_values: &[f64],
+    ) -> Result<(), CallError>;
+    /// `hil_watchdog_reload`: whether it was reloaded (false: it had expired).
+    fn reload_watchdog(&mut self) -> Result<bool, CallError>;
+    /// `hil_watchdog_stop`, then `hil_watchdog_clear`.
+    fn stop_watchdog(&mut self) -> Result<(), CallError>;
+    /// `hil_task_stop`, then `hil_task_delete` (nothing without a task).
+    fn stop_task(&mut self) -> Result<(), CallError>;
+}
+
+/// The channels read each sample, in the order [`Reading::from_buffers`] takes them.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ReadChannels {
+    /// Analog inputs: the motor currents.
+    pub analog: [u32; 2],
+    /// Encoders: pitch, yaw.
+    pub encoder: [u32; 2],
+    /// Other inputs: tachometers pitch, yaw, then the gyro x, y, z.
+    pub other: [u32; 5],
+}
+
+impl ReadChannels {
+    /// From the channel map.
+    pub fn new(c: &Channels) -> ReadChannels {
+        ReadChannels {
+            analog: c.motor_currents,
+            encoder: c.encoders,
+            other: [
+                c.tachometers[0],
+                c.tachometers[1],
+                c.gyro[0],
+                c.gyro[1],
+                c.gyro[2],
+            ],
+        }
+    }
+}
+
+/// One board sample, as read.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Reading {
+    /// Encoder counts `[pitch, yaw]`, as the board counts them.
+    pub encoders: [i32; 2],
+    /// Motor currents `[motor 0, motor 1]` (A).
+    pub currents: [f64; 2],
+    /// Encoder velocities `[pitch, yaw]` (counts/s).
+    pub tachometers: [f64; 2],
+    /// The gyro `[x, y, z]` (rad/s).
+    pub gyro: [f64; 3],
+}
+
+impl Reading {
+    /// From the buffers of one read of [`ReadChannels`].
+    pub fn from_buffers(analog: &[f64; 2], encoder: &[i32; 2], other: &[f64; 5]) -> Reading {
+        Reading {
+            encoders: *encoder,
+            currents: *analog,
+            tachometers: [other[0], other[1]],
+            gyro: [other[2], other[3], other[4]],
+        }
+    }
+}
+
+/// What to write after a reading.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outputs {
+    /// Motor voltages `[motor 0, motor 1]` (V).
+    pub volts: [f64; 2],
+    /// Amplifier enables `[motor 0, motor 1]`.
+    pub enable: [bool; 2],
+    /// The LED `[red, green, blue]`.
+    pub led: [f64; 3],
+}
+
+impl Outputs {
+    /// 0 V, amplifiers off, the LED given.
+    pub fn off(led: [f64; 3]) -> Outputs {
+        Outputs {
+            volts: [0.0; 2],
+            enable: [false; 2],
+            led,
+        }
+    }
+
+    /// Whether both amplifiers are off at 0 V.
+    pub fn is_off(&self) -> bool {
+        self.volts == [0.0; 2] && self.enable == [false; 2]
+    }
+}
+
+/// What a HIL board reads beyond the angles, for the last sample delivered.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+pub struct HilExtras {
+    /// Motor currents `[pitch motor, yaw motor]` (A).
+    pub motor_current_a: [f64; 2],
+    /// Axis rates from the encoders' velocity counters `[pitch, yaw]` (rad/s, signed as
+    /// the samples' counts).
+    pub axis_rate_rad_s: [f64; 2],
+    /// The board's gyro `[x, y, z]` (rad/s, the board's own axes: not verified against
+    /// the beam's, so not the sample's `gyro`).
+    pub gyro_rad_s: [f64; 3],
+}
+
+/// The largest motor voltage written (V): the vendor's limit for the Aero 2's amplifiers.
+pub const MAX_VOLTS: f64 = 15.0;
+
+/// The daemon's latest command, as the port holds it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Held {
+    /// Commands received so far (a generation number).
+    pub count: u64,
+    /// Pitch voltage (mV).
+    pub pitch_mv: i16,
+    /// Yaw voltage (mV).
+    pub yaw_mv: i16,
+    /// Amplifiers enabled.
+    pub enable: bool,
+}
+
+/// What the port has counted.
+#[derive(Debug, Clone, Default, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+pub struct HilCounters {
+    /// Board samples read.
+    pub samples: u64,
+    /// Samples read too late to act on (stale in the buffer, or past the host's
+    /// deadline); not delivered.
+    pub late_samples: u64,
+    /// Board buffer overflows (`hil_task_get_buffer_overflows`): samples the board lost.
+    pub overflows: u64,
+    /// Encoder steps too large for the time since the last sample.
+    pub encoder_jumps: u64,
+    /// Samples with a motor current above `link.hil.max_current_a`.
+    pub overcurrent: u64,
+    /// Times the board's watchdog was found expired.
+    pub watchdog_expired: u64,
+    /// Faults raised (each reported once as a `Fault`).
+    pub faults: u64,
+    /// Samples dropped because the daemon did not take them.
+    pub samples_dropped: u64,
+    /// Failed calls by `call code` (e.g. `hil_task_read -1073`).
+    pub errors: BTreeMap<String, u64>,
+    /// The largest motor currents seen `[pitch motor, yaw motor]` (A, absolute).
+    pub max_current_a: [f64; 2],
+}
+
+impl HilCounters {
+    /// Over two ports (before and after a reconnection): counts add up, maxima are the
+    /// larger.
+    pub fn combine(mut self, o: &HilCounters) -> HilCounters {
+        self.samples += o.samples;
+        self.late_samples += o.late_samples;
+        self.overflows += o.overflows;
+        self.encoder_jumps += o.encoder_jumps;
+        self.overcurrent += o.overcurrent;
+        self.watchdog_expired += o.watchdog_expired;
+        self.faults += o.faults;
+        self.samples_dropped += o.samples_dropped;
+        for (k, v) in &o.errors {
+            *self.errors.entry(k.clone()).or_default() += v;
+        }
+        for i in 0..2 {
+            self.max_current_a[i] = self.max_current_a[i].max(o.max_current_a[i]);
+        }
+        self
+    }
+}
+
+/// Kinds of fault, each reported once per episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Encoder = 0,
+    Current = 1,
+    Deadlines = 2,
+    Watchdog = 3,
+}
+
+/// How a sample arrived.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Timing {
+    /// The board sample's number since the task started (board clock), or the host
+    /// tick (host clock): lost samples are gaps.
+    pub index: u64,
+    /// Too late to act on: counted, not delivered, the outputs held.
+    pub stale: bool,
+}
+
+/// Judges on the board's clock whether a sample waited in the buffer: its arrival on the
+/// host clock against the board's schedule. The schedule's origin is the earliest
+/// arrival seen, let rise by a hundredth of a period per sample so that a board clock
+/// slower than the host's (by up to 1 %) is followed rather than judged late.
+#[derive(Debug, Clone, Copy)]
+pub struct BoardPacer {
+    period_ns: i64,
+    origin: Option<i64>,
+}
+
+impl BoardPacer {
+    /// For samples every `period_ns`.
+    pub fn new(period_ns: i64) -> BoardPacer {
+        BoardPacer {
+            period_ns,
+            origin: None,
+        }
+    }
+
+    /// Whether sample `index`, read at `at_ns` (host clock), had waited more than a
+    /// period in the buffer.
+    pub fn stale(&mut self, index: u64, at_ns: i64) -> bool {
+        let offset = at_ns - index as i64 * self.period_ns;
+        let origin = match self.origin {
+            Some(o) => (o + self.period_ns / 100).min(offset),
+            None => offset,
+        };
+        self.origin = Some(origin);
+        offset - origin > self.period_ns
+    }
+}
+
+/// The port's state between board calls.
+#[derive(Debug)]
+pub struct Session {
+    settings: HilSettings,
+    rate_hz: f64,
+    period_ns: i64,
+    max_missed: u32,
+    held: Held,
+    hello: bool,
+    zeroed: bool,
+    streaming: bool,
+    /// The last delivered sample's index and counts `[pitch, yaw]`.
+    last: Option<(u64, [i32; 2])>,
+    active: [bool; 4],
+    /// Amplifiers held off since a fault, until a disabled command newer than this
+    /// generation arrives.
+    latched_at: Option<u64>,
+    red: bool,
+    missed_in_row: u32,
+    outputs: Outputs,
+    counters: HilCounters,
+    extras: HilExtras,
+    out: Vec<Received>,
+    /// Faults to log (the thread logs; the session has no I/O).
+    log: Vec<String>,
+}
+
+impl Session {
+    /// A session at `rate_hz`, failing safe after `max_missed` late samples in a row.
+    pub fn new(settings: HilSettings, rate_hz: f64, max_missed: u32) -> Session {
+        Session {
+            settings,
+            rate_hz,
+            period_ns: (1e9 / rate_hz).round() as i64,
+            max_missed,
+            held: Held::default(),
+            hello: false,
+            zeroed: false,
+            streaming: false,
+            last: None,
+            active: [false; 4],
+            latched_at: None,
+            red: false,
+            missed_in_row: 0,
+            outputs: Outputs::off(led::AMBER),
+            counters: HilCounters::default(),
+            extras: HilExtras::default(),
+            out: Vec::with_capacity(8),
+            log: Vec::new(),
+        }
+    }
+
+    /// The sample period (ns).
+    pub fn period_ns(&self) -> i64 {
+        self.period_ns
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &HilSettings {
+        &self.settings
+    }
+
+    /// The counters.
+    pub fn counters(&self) -> &HilCounters {
+        &self.counters
+    }
+
+    /// The daemon said `Hello`.
+    pub fn on_hello(&mut self) {
+        self.hello = true;
+    }
+
+    /// The daemon's latest command.
+    pub fn on_command(&mut self, held: Held) {
+        self.held = held;
+    }
+
+    /// Whether to zero the encoders before the next reading (the first `Hello`: the beam
+    /// is level and still). The thread calls [`Session::zeroed`] once it has.
+    pub fn wants_zero(&self) -> bool {
+        self.hello && !self.zeroed
+    }
+
+    /// The encoders read 0 from now on.
+    pub fn zeroed(&mut self) {
+        self.zeroed = true;
+        self.last = None;
+    }
+
+    /// A failed call: counted by call and code.
+    pub fn on_error(&mut self, e: &CallError) {
+        *self
+            .counters
+            .errors
+            .entry(format!("{} {}", e.call.name(), e.code))
+            .or_default() += 1;
+    }
+
+    /// Board samples lost since the last look (the overflow counter's growth).
+    pub fn on_overflows(&mut self, lost: u64) {
+        if lost > 0 {
+            self.counters.overflows += lost;
+            self.missed(lost.min(u64::from(u32::MAX)) as u32);
+        }
+    }
+
+    /// The watchdog's reload: `false` means it had expired (the board switched the
+    /// motors off itself).
+    pub fn on_watchdog(&mut self, reloaded: bool) {
+        if reloaded {
+            self.clear(Kind::Watchdog);
+        } else {
+            self.counters.watchdog_expired += 1;
+            self.raise(
+                Kind::Watchdog,
+                FAULT_WATCHDOG,
+                0,
+                "the board's watchdog had expired (the host fell more than link.hil.watchdog_ms behind)".into(),
+            );
+        }
+    }
+
+    /// A sample read: what the daemon hears (see [`Session::drain`]) and what to write.
+    pub fn on_sample(&mut self, r: &Reading, t: Timing) -> Outputs {
+        self.counters.samples += 1;
+        let axes = self.settings.axes;
+        let [pm, ym] = axes.motor_of_axis();
+        let currents = [r.currents[pm], r.currents[ym]];
+        for (max, c) in self.counters.max_current_a.iter_mut().zip(currents) {
+            *max = max.max(c.abs());
+        }
+        if self.hello && self.zeroed {
+            self.hello = false;
+            self.streaming = true;
+            self.emit(Message::Info(DeviceInfo {
+                version: PROTOCOL_VERSION,
+                pitch_counts_per_rev: axes.pitch_cpr,
+                yaw_counts_per_rev: axes.yaw_cpr,
+                sample_rate_hz: self.rate_hz.round().clamp(1.0, f64::from(u16::MAX)) as u16,
+                device_id: 0x4849_4C00,
+                has_gyro: false,
+            }));
+        }
+        if t.stale {
+            self.counters.late_samples += 1;
+            self.missed(1);
+            return self.outputs;
+        }
+        self.missed_in_row = 0;
+        self.clear(Kind::Deadlines);
+        if !self.streaming {
+            self.outputs = self.next_outputs();
+            return self.outputs;
+        }
+        self.check_encoders(r.encoders, t.index);
+        self.check_current(currents);
+        let signed = |axis: usize| {
+            (i64::from(r.encoders[axis]) * i64::from(axes.signs()[axis]))
+                .clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+        };
+        self.outputs = self.next_outputs();
+        let enabled = self.outputs.enable.iter().any(|&e| e);
+        let period_us = self.period_ns as u64 / 1000;
+        let rate = |axis: usize| {
+            let cpr = f64::from([axes.pitch_cpr, axes.yaw_cpr][axis]);
+            r.tachometers[axis] * f64::from(axes.signs()[axis]) * std::f64::consts::TAU / cpr
+        };
+        self.extras = HilExtras {
+            motor_current_a: currents,
+            axis_rate_rad_s: [rate(0), rate(1)],
+            gyro_rad_s: r.gyro,
+        };
+        self.emit_with(
+            Message::Sample(SensorSample {
+                seq: t.index as u32,
+                timestamp_us: t.index.wrapping_mul(period_us) as u32,
+                pitch_counts: signed(0),
+                yaw_counts: signed(1),
+                gyro: None,
+                status: Status::empty()
+                    .with(Status::MOTORS_ENABLED, enabled)
+                    .with(Status::FAULT, self.latched_at.is_some()),
+            }),
+            SampleExtras::default(),
+        );
+        self.outputs
+    }
+
+    /// The readings of the last sample delivered that our messages have no field for.
+    pub fn extras(&self) -> HilExtras {
+        self.extras
+    }
+
+    /// What the daemon hears, in order, since the last call.
+    pub fn drain(&mut self) -> std::vec::Drain<'_, Received> {
+        self.out.drain(..)
+    }
+
+    /// Fault reasons to log, since the last call.
+    pub fn drain_log(&mut self) -> std::vec::Drain<'_, String> {
+        self.log.drain(..)
+    }
+
+    /// What to write on the way out: 0 V, amplifiers off, red.
+    pub fn final_outputs() -> Outputs {
+        Outputs::off(led::RED)
+    }
+
+    fn missed(&mut self, n: u32) {
+        self.missed_in_row = self.missed_in_row.saturating_add(n);
+        if self.streaming && self.missed_in_row >= self.max_missed {
+            let n = self.missed_in_row;
+            let why = format!(
+                "{n} board samples in a row late or lost at {} Hz (link.max_missed_deadlines = {})",
+                self.rate_hz, self.max_missed
+            );
+            self.raise(Kind::Deadlines, FAULT_DEADLINES, n, why);
+            self.outputs = self.next_outputs();
+        }
+    }
+
+    fn check_encoders(&mut self, counts: [i32; 2], index: u64) {
+        let last = self.last.replace((index, counts));
+        let Some((at, before)) = last else {
+            self.clear(Kind::Encoder);
+            return;
+        };
+        let periods = index.saturating_sub(at).max(1) as f64;
+        let max = self
+            .settings
+            .axes
+            .max_step_counts(periods * self.period_ns as f64 * 1e-9);
+        for axis in 0..2 {
+            let step = i64::from(counts[axis]) - i64::from(before[axis]);
+            if step.abs() > i64::from(max[axis]) {
+                self.counters.encoder_jumps += 1;
+                let name = ["pitch", "yaw"][axis];
+                let why = format!(
+                    "{name} encoder stepped {step} counts in {periods} samples (at most {} possible)",
+                    max[axis]
+                );
+                self.raise(Kind::Encoder, FaultCode::ENCODER, axis as u32, why);
+                return;
+            }
+        }
+        self.clear(Kind::Encoder);
+    }
+
+    fn check_current(&mut self, currents: [f64; 2]) {
+        let Some(max) = self.settings.max_current_a else {
+            return;
+        };
+        let i = currents[0].abs().max(currents[1].abs());
+        if i > max {
+            self.counters.overcurrent += 1;
+            let why = format!("motor current {i:.2} A above link.hil.max_current_a = {max} A");
+            self.raise(
+                Kind::Current,
+                FaultCode::OVERCURRENT,
+                (i * 1000.0) as u32,
+                why,
+            );
+        } else {
+            self.clear(Kind::Current);
+        }
+    }
+
+    fn next_outputs(&mut self) -> Outputs {
+        let held = self.held;
+        if let Some(at) = self.latched_at
+            && held.count > at
+            && !held.enable
+        {
+            self.latched_at = None;
+        }
+        let enabled = self.streaming && held.enable && self.latched_at.is_none();
+        if enabled {
+            self.red = false;
+        }
+        if !enabled {
+            return Outputs::off(if self.red { led::RED } else { led::AMBER });
+        }
+        let volts = [held.pitch_mv, held.yaw_mv]
+            .map(|mv| (f64::from(mv) / 1000.0).clamp(-MAX_VOLTS, MAX_VOLTS));
+        Outputs {
+            volts: self.settings.axes.motor_volts(volts),
+            enable: [true; 2],
+            led: led::GREEN,
+        }
+    }
+
+    fn raise(&mut self, kind: Kind, code: FaultCode, detail: u32, why: String) {
+        self.latched_at = Some(self.held.count);
+        self.red = true;
+        if std::mem::replace(&mut self.active[kind as usize], true) {
+            return;
+        }
+        self.counters.faults += 1;
+        self.log.push(why);
+        self.emit(Message::Fault(Fault { code, detail }));
+    }
+
+    fn clear(&mut self, kind: Kind) {
+        self.active[kind as usize] = false;
+    }
+
+    fn emit(&mut self, msg: Message) {
+        self.emit_with(msg, SampleExtras::default());
+    }
+
+    fn emit_with(&mut self, msg: Message, extras: SampleExtras) {
+        self.out.push(Received { msg, extras });
+    }
+
+    /// A message the daemon did not take (its queue full).
+    pub fn dropped(&mut self) {
+        self.counters.samples_dropped += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rig::link::hil::config::{AERO2_CARD, HilConfig};
+
+    fn session(cfg: HilConfig) -> Session {
+        Session::new(cfg.settings(AERO2_CARD, "0").unwrap(), 500.0, 3)
+    }
+
+    fn at(index: u64) -> Timing {
+        Timing {
+            index,
+            stale: false,
+        }
+    }
+
+    fn msgs(s: &mut Session) -> Vec<Message> {
+        s.drain().map(|r| r.msg).collect()
+    }
+
+    /// Hello → zero → Info; then samples.
+    fn streaming(cfg: HilConfig) -> Session {
+        let mut s = session(cfg);
+        assert!(!s.wants_zero());
+        s.on_hello();
+        assert!(s.wants_zero());
+        s.zeroed();
+        s.on_sample(&Reading::default(), at(0));
+        let m = msgs(&mut s);
+        assert!(
+            matches!(m[0], Message::Info(i) if i.pitch_counts_per_rev == 2880 && i.sample_rate_hz == 500),
+            "{m:?}"
+        );
+        s
+    }
+
+    fn command(s: &mut Session, count: u64, pitch_mv: i16, yaw_mv: i16, enable: bool) {
+        s.on_command(Held {
+            count,
+            pitch_mv,
+            yaw_mv,
+            enable,
+        });
+    }
+
+    #[test]
+    fn commands_go_to_their_motors_with_signs_and_the_led_follows() {
+        let mut s = streaming(HilConfig {
+            pitch_motor: Some(1),
+            yaw_sign: Some(-1),
+            ..HilConfig::default()
+        });
+        let out = s.on_sample(&Reading::default(), at(1));
+        assert_eq!(out, Outputs::off(led::AMBER));
+        msgs(&mut s);
+        command(&mut s, 1, 2000, 20_000, true);
+        let r = Reading {
+            encoders: [10, 20],
+            currents: [0.5, -1.5],
+            tachometers: [2880.0, 4096.0],
+            gyro: [0.1, 0.2, 0.3],
+        };
+        let out = s.on_sample(&r, at(2));
+        // Pitch on motor 1; yaw (clamped to 15 V) on motor 0, flipped.
+        assert_eq!(out.volts, [-15.0, 2.0]);
+        assert_eq!((out.enable, out.led), ([true; 2], led::GREEN));
+        let got = s.drain().next().unwrap();
+        let Message::Sample(sample) = got.msg else {
+            panic!("{got:?}")
+        };
+        assert_eq!(
+            (sample.seq, sample.pitch_counts, sample.yaw_counts),
+            (2, 10, -20)
+        );
+        assert!(sample.status.contains(Status::MOTORS_ENABLED));
+        // Currents by axis: pitch is motor 1's.
+        let extras = s.extras();
+        assert_eq!(extras.motor_current_a, [-1.5, 0.5]);
+        let [p, y] = extras.axis_rate_rad_s;
+        assert!(
+            (p - std::f64::consts::TAU).abs() < 1e-9 && (y + std::f64::consts::TAU).abs() < 1e-9
+        );
+        assert_eq!(extras.gyro_rad_s, [0.1, 0.2, 0.3]);
+        assert_eq!(s.counters().max_current_a, [1.5, 0.5]);
+    }
+
+    #[test]
+    fn a_fault_holds_the_amplifiers_off_until_a_disabled_command() {
+        let mut s = streaming(HilConfig {
+            max_current_a: Some(2.0),
+            ..HilConfig::default()
+        });
+        command(&mut s, 1, 1000, 1000, true);
+        assert!(s.on_sample(&Reading::default(), at(1)).enable[0]);
+        let hot = Reading {
+            currents: [2.5, 0.0],
+            ..Reading::default()
+        };
+        s.on_sample(&hot, at(2));
+        assert!(
+            msgs(&mut s)
+                .iter()
+                .any(|m| matches!(m, Message::Fault(f) if f.code == FaultCode::OVERCURRENT))
+        );
+        assert_eq!(s.counters().overcurrent, 1);
+        // Reported once, held off while the command stays enabled.
+        let out = s.on_sample(&Reading::default(), at(3));
+        assert_eq!(out, Outputs::off(led::RED));
+        assert_eq!(s.counters().faults, 1);
+        assert_eq!(s.drain_log().count(), 1);
+        command(&mut s, 2, 0, 0, false);
+        s.on_sample(&Reading::default(), at(4));
+        command(&mut s, 3, 1000, 1000, true);
+        assert_eq!(s.on_sample(&Reading::default(), at(5)).led, led::GREEN);
+    }
+
+    #[test]
+    fn encoder_steps_are_judged_over_the_samples_between() {
+        let mut s = streaming(HilConfig::default());
+        // 50 rad/s at 500 Hz: 45.8 pitch counts per sample (+2 slack).
+        s.on_sample(&Reading::default(), at(1));
+        s.on_sample(
+            &Reading {
+                encoders: [47, 0],
+                ..Reading::default()
+            },
+            at(2),
+        );
+        assert_eq!(s.counters().encoder_jumps, 0);
+        // Ten samples lost: ten times as far is fine.
+        s.on_sample(
+            &Reading {
+                encoders: [47 + 400, 0],
+                ..Reading::default()
+            },
+            at(12),
+        );
+        assert_eq!(s.counters().encoder_jumps, 0);
+        s.on_sample(
+            &Reading {
+                encoders: [47 + 400 + 60, 0],
+                ..Reading::default()
+            },
+            at(13),
+        );
+        assert_eq!(s.counters().encoder_jumps, 1);
+    }
+
+    #[test]
+    fn late_samples_are_not_delivered_and_too_many_fail_safe() {
+        let mut s = streaming(HilConfig::default());
+        command(&mut s, 1, 1000, 0, true);
+        let on = s.on_sample(&Reading::default(), at(1));
+        msgs(&mut s);
+        let stale = |index| Timing { index, stale: true };
+        // Held outputs, nothing delivered.
+        assert_eq!(s.on_sample(&Reading::default(), stale(2)), on);
+        assert!(msgs(&mut s).is_empty());
+        s.on_overflows(1);
+        assert_eq!(s.counters().overflows, 1);
+        // The third in a row (max 3) is a fault: amplifiers off now.
+        let out = s.on_sample(&Reading::default(), stale(3));
+        assert!(out.is_off(), "{out:?}");
+        assert!(matches!(msgs(&mut s)[..], [Message::Fault(f)] if f.code == FAULT_DEADLINES));
+        assert_eq!(s.counters().late_samples, 2);
+    }
+
+    #[test]
+    fn an_expired_watchdog_is_a_fault() {
+        let mut s = streaming(HilConfig::default());
+        s.on_watchdog(true);
+        s.on_watchdog(false);
+        s.on_watchdog(false);
+        assert_eq!(s.counters().watchdog_expired, 2);
+        assert_eq!(s.counters().faults, 1);
+        assert!(matches!(msgs(&mut s)[..], [Message::Fault(f)] if f.code == FaultCode::WATCHDOG));
+    }
+
+    #[test]
+    fn the_pacer_flags_samples_that_waited_and_follows_a_slow_board() {
+        let period = 2_000_000;
+        let mut p = BoardPacer::new(period);
+        // On time, a little jitter.
+        assert!(!p.stale(0, 1_000_000));
+        assert!(!p.stale(1, 3_100_000));
+        // The host stalled 10 ms: samples 2..6 come out at once, the first ones waited.
+        let flagged: Vec<bool> = (2..8).map(|k| p.stale(k, 17_000_000)).collect();
+        assert_eq!(flagged, [true, true, true, true, true, false]);
+        // A board 0.5 % slower than the host is followed, not judged late.
+        let mut p = BoardPacer::new(period);
+        let late = (0..10_000u64)
+            .filter(|&k| p.stale(k, (k as f64 * period as f64 * 1.005) as i64))
+            .count();
+        assert_eq!(late, 0);
+    }
+
+    #[test]
+    fn errors_name_the_call_and_explain_a_board_already_open() {
+        let e = CallError {
+            call: HilCall::Open,
+            code: -1073,
+            text: Some("The board is already open".into()),
+        };
+        let msg = e.to_string();
+        assert!(
+            msg.starts_with(
+                "hil_open returned -1073 (The board is already open): QERR_BOARD_ALREADY_OPEN"
+            ),
+            "{msg}"
+        );
+        assert!(msg.contains("/dev/shm"), "{msg}");
+        let mut s = session(HilConfig::default());
+        s.on_error(&e);
+        s.on_error(&e);
+        assert_eq!(s.counters().errors.get("hil_open -1073"), Some(&2));
+        let other = CallError {
+            call: HilCall::TaskRead,
+            code: -15,
+            text: None,
+        };
+        assert_eq!(other.to_string(), "hil_task_read returned -15");
+    }
+}
