@@ -9,6 +9,7 @@
 //! - [`faults`]: what can go wrong on the wire, seeded.
 //! - [`device_model`]: the device's synchronous state machine ([`DeviceModel`]).
 //! - [`device`]: the device on a wire: [`device::serve`].
+//! - [`hil_board`]: a board behind Quanser's HIL library, for the stand-in library: [`hil_board::serve`].
 //! - [`spi_panel`]: a Quanser Aero's SPI panel on a `spi-sim:` socket: [`spi_panel::serve`].
 
 pub mod config;
@@ -16,6 +17,7 @@ pub mod device;
 pub mod device_model;
 pub mod effects;
 pub mod faults;
+pub mod hil_board;
 pub mod physics;
 pub mod sensors;
 pub mod spi_panel;

@@ -42,6 +42,19 @@ struct Cli {
     /// a loaded machine does not make it answer late; 0 = normal scheduling.
     #[arg(long, value_name = "PRIO", default_value_t = 0, requires = "spi_sim")]
     spi_realtime: u8,
+    /// Serve a board behind Quanser's HIL library (for the stand-in `libaero_hil_standin.so`
+    /// as AERO_HIL_LIBRARY, with AERO_HIL_BOARD=PATH) on a Unix stream socket at PATH.
+    /// Prints each output change and the watchdog's expiry as JSON lines, and a summary
+    /// line on exit.
+    #[arg(long, value_name = "PATH", conflicts_with_all = ["pty", "spi_sim", "link"])]
+    hil_board: Option<PathBuf>,
+    /// With --hil-board: a card type the board accepts (repeatable) [default
+    /// quanser_aero2_usb and quanser_aero_usb].
+    #[arg(long, value_name = "TYPE", requires = "hil_board")]
+    hil_card_type: Vec<String>,
+    /// With --hil-board: motor 1 drives pitch (a board wired the other way round).
+    #[arg(long, requires = "hil_board")]
+    hil_swap_motors: bool,
     /// Create a pseudo-terminal, print its path, serve on it (the default without --link).
     #[arg(long)]
     pty: bool,
@@ -407,9 +420,64 @@ async fn run_spi(cli: &Cli, path: &std::path::Path) -> Result<()> {
     Ok(())
 }
 
+/// `--hil-board PATH`: the board on its own threads until SIGINT/SIGTERM.
+async fn run_hil(cli: &Cli, path: &std::path::Path) -> Result<()> {
+    use aero_sim_device::hil_board;
+    let cfg = cli.config()?;
+    if path.exists() {
+        bail!(
+            "--hil-board {}: the path exists (remove it first)",
+            path.display()
+        );
+    }
+    let card_types = if cli.hil_card_type.is_empty() {
+        vec!["quanser_aero2_usb".into(), "quanser_aero_usb".into()]
+    } else {
+        cli.hil_card_type.clone()
+    };
+    let board = hil_board::BoardConfig {
+        truth: cfg.truth,
+        effects: cfg.effects,
+        counts_per_rev: cfg.effects.counts_per_rev([2880, 4096]),
+        card_types,
+        swap_motors: cli.hil_swap_motors,
+        lockstep: cfg.device.lockstep,
+        seed: cfg.device.seed,
+    };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (p, s) = (path.to_owned(), stop.clone());
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let thread = std::thread::spawn(move || {
+        hil_board::serve(&p, board, s, move || {
+            let _ = ready_tx.send(());
+        })
+    });
+    if ready_rx.recv().is_ok() {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "hil-board:{}", path.display())?;
+        out.flush()?;
+        drop(out);
+        shutdown_signal().await;
+    }
+    stop.store(true, std::sync::atomic::Ordering::Release);
+    let summary = thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the HIL board thread panicked"))?
+        .with_context(|| format!("--hil-board {}", path.display()))?;
+    let _ = std::fs::remove_file(path);
+    println!(
+        "{}",
+        serde_json::json!({"hil": "summary", "summary": summary})
+    );
+    Ok(())
+}
+
 async fn run(cli: Cli) -> Result<()> {
     if let Some(path) = cli.spi_sim.clone() {
         return run_spi(&cli, &path).await;
+    }
+    if let Some(path) = cli.hil_board.clone() {
+        return run_hil(&cli, &path).await;
     }
     let cfg = cli.config()?;
     let (wire, connect_to) = open(&cli).await?;

@@ -125,8 +125,14 @@ fn collect(r: impl Read + Send + 'static, into: Arc<Mutex<String>>) -> std::thre
 
 impl Proc {
     pub fn spawn(name: &str, args: &[&str]) -> Proc {
+        Proc::spawn_with_env(name, args, &[])
+    }
+
+    /// [`Proc::spawn`] with these environment variables set.
+    pub fn spawn_with_env(name: &str, args: &[&str], env: &[(&str, &Path)]) -> Proc {
         let mut child = command(name)
             .args(args)
+            .envs(env.iter().map(|(k, v)| (*k, *v)))
             .env("RUST_LOG", "info")
             .env("NO_COLOR", "1")
             .stdin(Stdio::null())

@@ -1,0 +1,249 @@
+//! `aero run --link hil:…` with the stand-in HIL library (`libaero_hil_standin.so` as
+//! `AERO_HIL_LIBRARY`) against `aero-sim-device --hil-board PATH` in its own process:
+//! the HIL port identifies the gains on the board's clock, leaves 0 V and the
+//! amplifiers off, lets the board's watchdog stop the motors after a `kill -9`, passes
+//! the identifier through verbatim, and stops with the errors the issue names (a card
+//! type refused, a library missing, a board held by another process).
+//!
+//! Real time on a loaded machine: 500 Hz, 500 late samples in a row (1 s) before a
+//! failsafe, a 1 s sample timeout, and a 250 ms watchdog.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use aero_bridge::rig::link::hil::ffi::{HilLibrary, LoadError, REQUIRED_SYMBOLS};
+use aero_tests::procs::{Exited, Proc, bin, json_f64, scratch};
+
+/// The daemon's design model is Table 1 (0.01144 N m/V); the board's truth is 20 % above.
+const MODEL_K: f64 = 0.01144;
+const TRUE_K: f64 = MODEL_K * 1.2;
+
+const SLACK: &str = "[link]\nmax_missed_deadlines = 500\nsample_timeout_ms = 1000.0\n[link.hil]\nwatchdog_ms = 250\n";
+
+/// The stand-in library, built beside the test executables.
+fn standin() -> PathBuf {
+    let dir = bin("aero").parent().unwrap().to_path_buf();
+    let name = format!("libaero_hil_standin{}", std::env::consts::DLL_SUFFIX);
+    [dir.join(&name), dir.join("deps").join(&name)]
+        .into_iter()
+        .find(|p| p.exists())
+        .unwrap_or_else(|| {
+            panic!("{name} is not built: run the tests with `cargo test --workspace`")
+        })
+}
+
+/// The board at `dir/hil`, with `extra` flags.
+fn board(dir: &Path, extra: &[&str]) -> (Proc, PathBuf) {
+    let sock = dir.join("hil");
+    let k = TRUE_K.to_string();
+    let mut args = vec![
+        "--hil-board",
+        sock.to_str().unwrap(),
+        "--k-pp",
+        &k,
+        "--k-yy",
+        &k,
+        "--seed",
+        "3",
+    ];
+    args.extend_from_slice(extra);
+    let p = Proc::spawn("aero-sim-device", &args);
+    let first = p.first_line(Duration::from_secs(20));
+    assert!(first.starts_with("hil-board:"), "{first}");
+    (p, sock)
+}
+
+/// `aero run --link URI --arm --json` with the stand-in and the board at `sock`.
+fn daemon(dir: &Path, uri: &str, sock: &Path, extra: &[&str]) -> Proc {
+    daemon_with(
+        dir,
+        uri,
+        &[("AERO_HIL_LIBRARY", &standin()), ("AERO_HIL_BOARD", sock)],
+        extra,
+    )
+}
+
+fn daemon_with(dir: &Path, uri: &str, env: &[(&str, &Path)], extra: &[&str]) -> Proc {
+    let cfg = dir.join("run.toml");
+    std::fs::write(&cfg, SLACK).unwrap();
+    let mut args = vec![
+        "run",
+        "--link",
+        uri,
+        "--arm",
+        "--no-mavlink",
+        "--quiet",
+        "--json",
+        "--config",
+        cfg.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    Proc::spawn_with_env("aero", &args, env)
+}
+
+/// The board's JSON lines of `kind` (`open`, `outputs`, `watchdog_expired`, `summary`).
+fn board_events(stdout: &str, kind: &str) -> Vec<serde_json::Value> {
+    stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["hil"] == kind)
+        .collect()
+}
+
+fn last_outputs(stdout: &str) -> serde_json::Value {
+    board_events(stdout, "outputs")
+        .pop()
+        .unwrap_or_else(|| panic!("no outputs\n{stdout}"))
+}
+
+fn assert_off(o: &serde_json::Value) {
+    assert_eq!(o["volts"], serde_json::json!([0.0, 0.0]), "{o}");
+    assert_eq!(o["enable"], serde_json::json!([false, false]), "{o}");
+}
+
+#[test]
+fn the_stand_in_exports_every_symbol_the_port_resolves() {
+    let lib = HilLibrary::open(Some(standin().to_str().unwrap()))
+        .unwrap_or_else(|e| panic!("{e} (the port resolves {REQUIRED_SYMBOLS:?})"));
+    // And the optional error texts, which the stand-in has itself.
+    assert_eq!(
+        lib.message(-1073).as_deref(),
+        Some("The board is already open by another process")
+    );
+    // Any other library lacks them: the error names the symbol.
+    match HilLibrary::open(Some("libc.so.6")) {
+        Err(LoadError::Symbol { symbol, .. }) => assert_eq!(symbol, REQUIRED_SYMBOLS[0]),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn identifies_the_gains_and_leaves_0_volts_and_the_amplifiers_off() {
+    let dir = scratch("hil-identify");
+    let (board, sock) = board(&dir, &[]);
+    let run = daemon(&dir, "hil:quanser_aero2_usb", &sock, &["--duration", "30"])
+        .wait_ok(Duration::from_secs(120));
+    let summary = run.json();
+    assert_eq!(summary["state"], "ARMED", "{summary}\n{}", run.stderr);
+    for key in ["kpp_hat", "kyy_hat"] {
+        let k = json_f64(&summary, key);
+        assert!(
+            (k / TRUE_K - 1.0).abs() < 0.02,
+            "{key} {k} vs truth {TRUE_K} (model {MODEL_K})\n{summary}"
+        );
+    }
+    let hil = &summary["hil"];
+    let c = &hil["counters"];
+    assert!(json_f64(c, "samples") >= 30.0 * 500.0 * 0.5, "{hil}");
+    assert_eq!(c["encoder_jumps"], 0, "{hil}");
+    assert_eq!(hil["board"]["watchdog"], true, "{hil}");
+    let max_current = c["max_current_a"].as_array().expect("two currents");
+    assert!(max_current.iter().all(|i| i.as_f64() > Some(0.0)), "{hil}");
+    let b = board.terminate(Duration::from_secs(20));
+    assert!(b.success, "{}", b.stderr);
+    let opens = board_events(&b.stdout, "open");
+    assert_eq!(opens[0]["identifier"], "0", "{}", b.stdout);
+    let last = last_outputs(&b.stdout);
+    assert_off(&last);
+    assert_eq!(
+        last["led"],
+        serde_json::json!([1.0, 0.0, 0.0]),
+        "red at exit: {last}"
+    );
+    // A clean exit stops the watchdog: it never expired.
+    assert!(
+        board_events(&b.stdout, "watchdog_expired").is_empty(),
+        "{}",
+        b.stdout
+    );
+}
+
+#[test]
+fn a_killed_host_leaves_the_motors_to_the_watchdog() {
+    let dir = scratch("hil-kill9");
+    let (board, sock) = board(&dir, &[]);
+    let run = daemon(&dir, "hil:quanser_aero2_usb", &sock, &[]);
+    run.wait_transition("ARMED", Duration::from_secs(60));
+    // Driven: the amplifiers are on before the kill.
+    board.wait_for("the amplifiers on", Duration::from_secs(30), |out, _| {
+        board_events(out, "outputs")
+            .iter()
+            .any(|o| o["enable"] == serde_json::json!([true, true]))
+    });
+    run.signal("-KILL");
+    let run = run.wait(Duration::from_secs(20));
+    assert!(!run.success);
+    board.wait_for(
+        "the watchdog's expiry",
+        Duration::from_secs(20),
+        |out, _| !board_events(out, "watchdog_expired").is_empty(),
+    );
+    let b = board.terminate(Duration::from_secs(20));
+    let expired = &board_events(&b.stdout, "watchdog_expired")[0];
+    // It expired on its timeout (250 ms without a reload), not before.
+    assert_eq!(json_f64(expired, "timeout_ms"), 250.0, "{expired}");
+    assert!(json_f64(expired, "since_reload_ms") >= 250.0, "{expired}");
+    let last = last_outputs(&b.stdout);
+    assert_off(&last);
+    assert_eq!(last["led"], serde_json::json!([1.0, 0.0, 0.0]), "{last}");
+}
+
+/// `aero run` that must stop at once with an error: its stderr.
+fn fails(run: Proc) -> String {
+    let out: Exited = run.wait(Duration::from_secs(60));
+    assert!(!out.success, "it ran\n{}\n{}", out.stdout, out.stderr);
+    out.stderr
+}
+
+#[test]
+fn the_identifier_reaches_hil_open_verbatim() {
+    let dir = scratch("hil-identifier");
+    let (board, sock) = board(&dir, &[]);
+    let id = "0@tcpip://localhost:18950?nagle='off'";
+    let uri = format!("hil:quanser_aero2_usb?id={id}");
+    let run = daemon(&dir, &uri, &sock, &["--duration", "1"]).wait_ok(Duration::from_secs(60));
+    assert!(run.json()["hil"].is_object(), "{}", run.stdout);
+    let b = board.terminate(Duration::from_secs(20));
+    assert_eq!(
+        board_events(&b.stdout, "open")[0]["identifier"],
+        id,
+        "{}",
+        b.stdout
+    );
+}
+
+#[test]
+fn a_refused_card_a_missing_library_and_a_board_held_elsewhere_are_errors_at_start() {
+    let dir = scratch("hil-errors");
+    let (board, sock) = board(&dir, &[]);
+    // A card type the library refuses: the call, the code, the library's text.
+    let err = fails(daemon(&dir, "hil:quanser_q8_usb", &sock, &[]));
+    assert!(
+        err.contains("hil_open returned -9001 (the simulated board is a quanser_aero2_usb or quanser_aero_usb, not a `quanser_q8_usb`)"),
+        "{err}"
+    );
+    // No library where the variable says.
+    let missing = dir.join("no-such-libhil.so");
+    let err = fails(daemon_with(
+        &dir,
+        "hil:quanser_aero2_usb",
+        &[("AERO_HIL_LIBRARY", &missing), ("AERO_HIL_BOARD", &sock)],
+        &[],
+    ));
+    assert!(
+        err.contains(&format!("`{}` (from AERO_HIL_LIBRARY)", missing.display()))
+            && err.contains("quanser-sdk"),
+        "{err}"
+    );
+    // A board another process holds.
+    let holder = daemon(&dir, "hil:quanser_aero2_usb", &sock, &[]);
+    holder.wait_transition("ARMED", Duration::from_secs(60));
+    let err = fails(daemon(&dir, "hil:quanser_aero2_usb", &sock, &[]));
+    assert!(
+        err.contains("hil_open returned -1073") && err.contains("QERR_BOARD_ALREADY_OPEN"),
+        "{err}"
+    );
+    let held = holder.terminate(Duration::from_secs(20));
+    assert!(held.success, "{}", held.stderr);
+    drop(board);
+}
