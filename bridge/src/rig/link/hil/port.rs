@@ -662,7 +662,7 @@ fn drive<B: Board>(
         for why in d.session.drain_log() {
             tracing::error!("HIL rig fault: {why}; amplifiers off");
         }
-        if index % PUBLISH_EVERY == 0 {
+        if d.session.counters().samples.is_multiple_of(PUBLISH_EVERY) {
             d.publish(&info);
         }
     }
