@@ -170,16 +170,21 @@ fn a_killed_host_leaves_the_motors_to_the_watchdog() {
             .iter()
             .any(|o| o["enable"] == serde_json::json!([true, true]))
     });
+    // Driven for a while: long past the watchdog's timeout, so a port that did not
+    // reload it would have let it expire by now.
+    std::thread::sleep(Duration::from_secs(1));
+    // Expiries before the kill (a host the machine stalled) were the port's to clear.
+    let before = board_events(&board.stdout(), "watchdog_expired").len();
     run.signal("-KILL");
     let run = run.wait(Duration::from_secs(20));
     assert!(!run.success);
     board.wait_for(
         "the watchdog's expiry",
         Duration::from_secs(20),
-        |out, _| !board_events(out, "watchdog_expired").is_empty(),
+        |out, _| board_events(out, "watchdog_expired").len() > before,
     );
     let b = board.terminate(Duration::from_secs(20));
-    let expired = &board_events(&b.stdout, "watchdog_expired")[0];
+    let expired = &board_events(&b.stdout, "watchdog_expired")[before];
     // It expired on its timeout (250 ms without a reload), not before.
     assert_eq!(json_f64(expired, "timeout_ms"), 250.0, "{expired}");
     assert!(json_f64(expired, "since_reload_ms") >= 250.0, "{expired}");

@@ -601,3 +601,42 @@ impl Drop for Card<'_> {
         unsafe { (self.lib.calls.hil_close)(self.card) };
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_library_comes_from_the_variable_then_the_config_then_the_sdk_then_the_loader() {
+        let (p, why) = library_path(Some("/x/env.so"), Some("/x/cfg.so"));
+        assert_eq!(
+            (p.to_str(), why.as_str()),
+            (Some("/x/env.so"), "`/x/env.so` (from AERO_HIL_LIBRARY)")
+        );
+        // An empty variable is no variable.
+        let (p, why) = library_path(Some(""), Some("/x/cfg.so"));
+        assert_eq!(
+            (p.to_str(), why.as_str()),
+            (Some("/x/cfg.so"), "`/x/cfg.so` (from link.hil.library)")
+        );
+        let (p, why) = library_path(None, None);
+        if Path::new(SDK_LIBRARY).exists() {
+            assert_eq!(p.to_str(), Some(SDK_LIBRARY));
+        } else {
+            assert_eq!(p.to_str(), Some("libhil.so"));
+            assert!(why.contains("loader's search path"), "{why}");
+        }
+    }
+
+    #[test]
+    fn a_missing_library_names_the_path_the_variable_and_the_package() {
+        let e = LoadError::Missing {
+            tried: "`/nowhere/libhil.so` (from link.hil.library)".into(),
+            why: "not found".into(),
+        };
+        let msg = e.to_string();
+        for part in ["/nowhere/libhil.so", "AERO_HIL_LIBRARY", "quanser-sdk"] {
+            assert!(msg.contains(part), "{msg}");
+        }
+    }
+}

@@ -347,9 +347,9 @@ fn live_ports() -> std::sync::MutexGuard<'static, Vec<Weak<Shared>>> {
     ports
 }
 
-/// On a panic anywhere, every live HIL port switches its amplifiers off before the
-/// panic goes on (its thread does, within a sample; a panic in the port's own thread
-/// does it while unwinding).
+/// On a panic anywhere but in a port's own thread, every live HIL port switches its
+/// amplifiers off before the panic goes on (its thread does, within a sample); a panic
+/// in a port's own thread does it while unwinding.
 fn install_panic_hook() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
@@ -357,6 +357,12 @@ fn install_panic_hook() {
         std::panic::set_hook(Box::new(move |info| {
             let me = thread::current().id();
             let ports: Vec<Arc<Shared>> = live_ports().iter().filter_map(Weak::upgrade).collect();
+            // A panic in a port's own thread ends that port alone (its unwinding writes
+            // the last outputs); the other ports' boards are still driven as asked.
+            if ports.iter().any(|p| p.thread.get() == Some(&me)) {
+                previous(info);
+                return;
+            }
             for p in &ports {
                 p.stop.store(true, Ordering::Release);
             }

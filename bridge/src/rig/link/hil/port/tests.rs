@@ -370,6 +370,27 @@ async fn a_failed_read_ends_the_link_with_the_call_and_switches_off() {
 
 #[tokio::test]
 async fn a_panic_in_the_thread_still_switches_off() {
+    // In a process of its own: the panic hooks of the HIL and SPI ports stop every
+    // port of the process, and other tests run theirs beside this one.
+    const CHILD: &str = "AERO_HIL_PANIC_TEST_CHILD";
+    if std::env::var_os(CHILD).is_none() {
+        let out = std::process::Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "rig::link::hil::port::tests::a_panic_in_the_thread_still_switches_off",
+                "--test-threads=1",
+            ])
+            .env(CHILD, "1")
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && text.contains("1 passed"),
+            "{text}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        return;
+    }
     let board = FakeBoard::default();
     lock(&board.0).panic_read = Some(3);
     let mut port = start(&board, cfg()).await.unwrap();
