@@ -226,9 +226,14 @@ impl MavVehicle {
         let mut profiles = Vec::new();
         let signed_only = cfg.signing_key.is_some();
         let cap = cfg.max_tcp_clients;
-        let shared = cfg.shared.map(|a| (Endpoint::TcpIn(a), Profile::Full));
+        // Last, and not twice: an endpoint may already be the same server.
+        let shared = cfg
+            .shared
+            .filter(|a| !endpoints.iter().any(|(e, _)| *e == Endpoint::TcpIn(*a)))
+            .map(|a| (Endpoint::TcpIn(a), Profile::Full));
+        let configured = endpoints.len();
         for (i, (ep, profile)) in endpoints.into_iter().chain(shared).enumerate() {
-            let is_shared = matches!(ep, Endpoint::TcpIn(a) if Some(a) == cfg.shared);
+            let is_shared = i == configured;
             match transport::open(i, ep, in_tx.clone(), counters.clone(), signed_only, cap).await {
                 Err(MavError::Io { source, .. })
                     if is_shared && source.kind() == std::io::ErrorKind::AddrInUse =>
