@@ -252,3 +252,58 @@ fn a_refused_card_a_missing_library_and_a_board_held_elsewhere_are_errors_at_sta
     assert!(held.success, "{}", held.stderr);
     drop(board);
 }
+
+#[test]
+fn rig_check_pulse_finds_a_board_with_its_motors_swapped() {
+    // As over SPI, the strong cross-coupling can make the two products too close to
+    // call on a loaded machine ("cannot tell" is honest, "as configured" never is): up
+    // to three fresh boards, one of which must say "swapped".
+    let mut said = Vec::new();
+    for attempt in 0..3 {
+        let dir = scratch(&format!("hil-rig-check-{attempt}"));
+        let (board, sock) = board(&dir, &["--hil-swap-motors"]);
+        let args = [
+            "rig",
+            "check",
+            "--link",
+            "hil:quanser_aero2_usb",
+            "--duration",
+            "0.3",
+            "--pulse",
+            "--yes",
+            "--volts",
+            "3",
+        ];
+        let env = [("AERO_HIL_LIBRARY", standin()), ("AERO_HIL_BOARD", sock)];
+        let env: Vec<(&str, &Path)> = env.iter().map(|(k, v)| (*k, v.as_path())).collect();
+        let out = Proc::spawn_with_env("aero", &args, &env).wait_ok(Duration::from_secs(60));
+        assert!(
+            out.stdout
+                .contains("board Aero 2 (aero-sim-device stand-in)"),
+            "{}",
+            out.stdout
+        );
+        let mapping = out
+            .stdout
+            .lines()
+            .find(|l| l.starts_with("mapping:"))
+            .unwrap_or_else(|| panic!("no mapping verdict\n{}", out.stdout))
+            .to_string();
+        assert!(
+            !mapping.starts_with("mapping: as configured"),
+            "{}",
+            out.stdout
+        );
+        let b = board.terminate(Duration::from_secs(20));
+        assert_off(&last_outputs(&b.stdout));
+        said.push(mapping.clone());
+        if mapping.contains("mapping is swapped") {
+            assert!(
+                mapping.ends_with("set link.hil.pitch_motor = 1"),
+                "{mapping}"
+            );
+            return;
+        }
+    }
+    panic!("never said swapped: {said:#?}");
+}

@@ -255,6 +255,8 @@ struct Device {
     last: Option<SensorSample>,
     /// Device time (s), unwrapped from the samples' 32-bit µs stamps.
     time_s: f64,
+    /// On a `hil:` link, `link.hil.pitch_motor` (the host maps the motors there).
+    hil_pitch_motor: Option<u8>,
 }
 
 /// How long `check` waits for a device's first answer or next sample.
@@ -262,11 +264,23 @@ const PROTOCOL_WAIT: Duration = Duration::from_secs(2);
 
 impl Device {
     fn open(uri: &LinkUri) -> anyhow::Result<Device> {
+        Device::open_on(uri, None)
+    }
+
+    /// [`Device::open`], through the HIL port when `hil` is given.
+    fn open_on(
+        uri: &LinkUri,
+        hil: Option<aero_bridge::rig::link::hil::HilPortConfig>,
+    ) -> anyhow::Result<Device> {
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()?;
+        let hil_pitch_motor = hil.as_ref().map(|h| h.settings.axes.pitch_motor);
         let (link, info) = rt.block_on(async {
-            let mut link = Link::connect(uri).await?;
+            let mut link = match hil {
+                Some(h) => Link::connect_hil(h).await?,
+                None => Link::connect(uri).await?,
+            };
             link.send(&Message::Hello(Hello::default())).await?;
             let deadline = tokio::time::Instant::now() + PROTOCOL_WAIT;
             loop {
@@ -287,12 +301,24 @@ impl Device {
             info.sample_rate_hz,
             if info.has_gyro { "yes" } else { "no" }
         );
+        if let Some(r) = link.hil_report() {
+            let b = &r.board;
+            println!(
+                "board {} (serial {}, firmware {}) via {}; watchdog {}",
+                b.product,
+                b.serial,
+                b.firmware,
+                b.library,
+                if b.watchdog { "armed" } else { "not supported" }
+            );
+        }
         Ok(Device {
             rt,
             link,
             info,
             last: None,
             time_s: 0.0,
+            hil_pitch_motor,
         })
     }
 
@@ -405,7 +431,10 @@ impl Bench for Device {
     }
 
     fn swap_fix(&self) -> String {
-        "the device must put each axis's voltage on the other motor".to_string()
+        match self.hil_pitch_motor {
+            Some(m) => format!("set link.hil.pitch_motor = {}", 1 - m),
+            None => "the device must put each axis's voltage on the other motor".to_string(),
+        }
     }
 }
 
@@ -459,6 +488,15 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
             Box::new(open_panel(&uri, quanser_config(a.config.as_ref())?)?)
         }
         LinkUri::Sim => bail!("`sim` is the rig inside `aero run`; there is nothing to check"),
+        LinkUri::Hil { .. } => {
+            // `[link.hil]` from --config, for the board --link names.
+            let mut link = daemon_config(a.config.as_ref())?.link;
+            link.uri = uri.to_string();
+            let hil = link
+                .hil_port_config()?
+                .context("a hil: link that is not one")?;
+            Box::new(Device::open_on(&uri, Some(hil))?)
+        }
         _ => Box::new(Device::open(&uri)?),
     };
     let start = Instant::now();
