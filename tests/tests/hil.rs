@@ -262,6 +262,8 @@ fn rig_check_pulse_finds_a_board_with_its_motors_swapped() {
     for attempt in 0..3 {
         let dir = scratch(&format!("hil-rig-check-{attempt}"));
         let (board, sock) = board(&dir, &["--hil-swap-motors"]);
+        let cfg = dir.join("check.toml");
+        std::fs::write(&cfg, SLACK).unwrap();
         let args = [
             "rig",
             "check",
@@ -273,6 +275,8 @@ fn rig_check_pulse_finds_a_board_with_its_motors_swapped() {
             "--yes",
             "--volts",
             "3",
+            "--config",
+            cfg.to_str().unwrap(),
         ];
         let env = [("AERO_HIL_LIBRARY", standin()), ("AERO_HIL_BOARD", sock)];
         let env: Vec<(&str, &Path)> = env.iter().map(|(k, v)| (*k, v.as_path())).collect();
