@@ -14,9 +14,9 @@ duration=${3:-1}
 cd "$(dirname "$0")/.."
 profile=${PROFILE:-release}
 if [ "$profile" = release ]; then
-    cargo build --release -q -p aero-controller --bin aero
+    cargo build --release -q -p aero-cli --bin aero
 else
-    cargo build -q -p aero-controller --bin aero
+    cargo build -q -p aero-cli --bin aero
 fi
 aero=target/$profile/aero
 [ -x /usr/bin/time ] || { echo "needs /usr/bin/time (Debian: apt-get install time)" >&2; exit 1; }

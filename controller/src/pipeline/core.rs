@@ -1,7 +1,7 @@
 //! One sensor sample in, one voltage command out: the daemon's per-sample work,
 //! free of I/O so it can be tested and measured on its own.
 //!
-//! Order (DESIGN.md): counts → rad with the device's resolution → EKF update →
+//! Order: counts → rad with the device's resolution → EKF update →
 //! FL law → saturate → safety → command; after the command is on the wire, the
 //! EKF is propagated over the device's measured period with the voltage the rig applies
 //! in it: the command sent `command_delay_samples` samples ago (see [`LinkTiming`]).
