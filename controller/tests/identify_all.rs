@@ -28,12 +28,26 @@ fn all_identifies_four_gains_with_cross_gains_20_percent_off() {
     assert!(all.all_finite, "{all:?}");
     let e = worst_error(&all, true);
     assert!(e < 0.02, "worst gain error {:.2} %: {all:?}", 100.0 * e);
+    // The direct-only filter folds the cross gains' error into k_pp, k_yy (18 % in
+    // docs/tuning.md): identifying all four must do better on the gains and on
+    // tracking, or "all" buys nothing.
     let direct = cross_off_plant(Identify::Direct);
+    let direct_error = worst_error(&direct, false);
+    assert!(
+        direct_error > 5.0 * e,
+        "direct {direct_error:.4} vs all {e:.4}"
+    );
+    assert!(
+        direct.rms_pitch_rad > all.rms_pitch_rad,
+        "direct {:.2e} vs all {:.2e}",
+        direct.rms_pitch_rad,
+        all.rms_pitch_rad
+    );
     eprintln!(
         "all: worst {:.3} %, rms pitch {:.2e}; direct: worst direct gain {:.3} %, rms pitch {:.2e}",
         100.0 * e,
         all.rms_pitch_rad,
-        100.0 * worst_error(&direct, false),
+        100.0 * direct_error,
         direct.rms_pitch_rad
     );
 }

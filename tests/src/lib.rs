@@ -4,4 +4,4 @@
 pub mod mav;
 pub mod procs;
 pub mod pty;
-pub mod py;
+pub use aero_test_support::py;

@@ -1,20 +1,21 @@
 //! `--realtime` without the privilege: one warning naming the fix, the run goes on,
 //! and the JSON summary says it did not take; `--realtime-require` makes it an
-//! error. The privilege is taken away with `setpriv` (util-linux) and an rtprio
-//! limit of 0; without setpriv the tests say so and pass.
+//! error. The privilege is taken away with `setpriv` (util-linux, in every Debian
+//! base system) and an rtprio limit of 0; without setpriv the tests fail saying so:
+//! a test that checked nothing must not pass.
 
 use std::process::{Command, Output};
 
 use aero_tests::procs::{bin, command, config_home};
 
 /// `bin args…` with CAP_SYS_NICE and CAP_IPC_LOCK dropped and no rtprio allowance.
-fn unprivileged(name: &str, args: &[&str]) -> Option<Output> {
-    if Command::new("setpriv").arg("--version").output().is_err() {
-        eprintln!("skipped: setpriv (util-linux) is not installed");
-        return None;
-    }
+fn unprivileged(name: &str, args: &[&str]) -> Output {
+    assert!(
+        Command::new("setpriv").arg("--version").output().is_ok(),
+        "setpriv (util-linux) is not installed: it takes the privilege away"
+    );
     let caps = "-sys_nice,-ipc_lock";
-    let out = Command::new("bash")
+    Command::new("bash")
         .arg("-c")
         .arg(r#"ulimit -r 0 && ulimit -l 64 && exec setpriv --inh-caps "$0" --bounding-set "$0" "$@""#)
         .arg(caps)
@@ -23,8 +24,7 @@ fn unprivileged(name: &str, args: &[&str]) -> Option<Output> {
         .env("XDG_CONFIG_HOME", config_home())
         .env("NO_COLOR", "1")
         .output()
-        .expect("bash");
-    Some(out)
+        .expect("bash")
 }
 
 fn text(b: &[u8]) -> String {
@@ -42,9 +42,7 @@ fn best_effort_warns_once_and_runs_on() {
         "--quiet",
         "--json",
     ];
-    let Some(out) = unprivileged("aero", &args) else {
-        return;
-    };
+    let out = unprivileged("aero", &args);
     let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
     assert!(out.status.success(), "{stderr}");
     assert_eq!(stderr.matches("real-time:").count(), 1, "{stderr}");
@@ -80,9 +78,7 @@ fn require_is_an_error_on_both_binaries() {
         ),
         ("aero-sim-device", &["--pty", "--realtime-require"][..]),
     ] {
-        let Some(out) = unprivileged(name, args) else {
-            return;
-        };
+        let out = unprivileged(name, args);
         let stderr = text(&out.stderr);
         assert!(
             !out.status.success(),

@@ -249,8 +249,15 @@ impl MavVehicle {
         let configured = endpoints.len();
         for (i, (ep, profile)) in endpoints.into_iter().chain(shared).enumerate() {
             let is_shared = i == configured;
-            let opened =
-                transport::open(i, ep, in_tx.clone(), counters.clone(), signed_only, own, cap);
+            let opened = transport::open(
+                i,
+                ep,
+                in_tx.clone(),
+                counters.clone(),
+                signed_only,
+                own,
+                cap,
+            );
             match opened.await {
                 Err(MavError::Io { source, .. })
                     if is_shared && source.kind() == std::io::ErrorKind::AddrInUse =>

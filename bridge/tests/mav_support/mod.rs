@@ -9,10 +9,7 @@ use std::time::Duration;
 use aero_bridge::mav::*;
 use tokio::sync::oneshot;
 
-// The pymavlink helpers aero-tests uses too (std and serde_json only).
-#[path = "../../../tests/src/py.rs"]
-mod py;
-pub use py::*;
+pub use aero_test_support::py::*;
 
 pub const KP_DEFAULT: f32 = 2.0;
 pub const KPP_HAT: f32 = 0.0125;

@@ -2,6 +2,7 @@
 
 // The covariance kernels index rows and columns of fixed arrays by design: the
 // indices are the structure (which rows of F change), iterators would hide it.
+#![allow(clippy::needless_range_loop, clippy::manual_memcpy)]
 
 use nalgebra::Vector2;
 use serde::Serialize;

@@ -3,6 +3,7 @@
 
 // The covariance kernels index rows and columns of fixed arrays by design: the
 // indices are the structure (which rows of F change), iterators would hide it.
+#![allow(clippy::needless_range_loop, clippy::manual_memcpy)]
 
 use super::config::MAX_STATES;
 use super::filter::{Mat, Vect};

@@ -1,14 +1,12 @@
 //! The pymavlink side of the MAVLink tests, shared by `aero-tests` and
-//! aero-bridge's own tests (which include this file by path: they cannot depend
-//! on aero-tests, and this needs nothing but std and serde_json).
+//! aero-bridge's own tests.
 
 use std::path::PathBuf;
 
-/// `tests/python/<name>` (from either crate: both sit beside `tests/`).
+/// `tests/python/<name>`.
 pub fn script(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("..")
-        .join("tests")
         .join("python")
         .join(name)
 }

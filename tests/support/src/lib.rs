@@ -1,0 +1,4 @@
+//! Helpers shared by aero-bridge's own tests and `aero-tests` (which aero-bridge cannot
+//! depend on): std and serde_json only.
+
+pub mod py;
