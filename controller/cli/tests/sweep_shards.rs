@@ -307,7 +307,7 @@ fn kubernetes_and_hyperqueue_tasks_take_their_shard_and_say_so() {
 /// docs/sweep.md's fenced blocks: (info string, text).
 fn doc_blocks() -> Vec<(String, String)> {
     let doc =
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/sweep.md"))
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/sweep.md"))
             .unwrap();
     let mut blocks = Vec::new();
     let mut open: Option<(String, String)> = None;
