@@ -411,7 +411,48 @@ fn check_resolves(uri: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `aero run`: the daemon until Ctrl-C, SIGTERM or `--duration`.
+/// The signals that end `aero run` as Ctrl-C does (0 V sent last, the summary, the
+/// record complete, pending parameters and the signing store saved): a closed ssh
+/// session's SIGHUP, SIGQUIT, SIGUSR1/2. A closed stdout does the same
+/// ([`run::stdout_closed`]); SIGPIPE itself stays ignored, as Rust sets it, so that
+/// a ground client's closed socket is an error on that socket, not a stop.
+const STOP_SIGNALS: [(tokio::signal::unix::SignalKind, &str); 6] = {
+    use tokio::signal::unix::SignalKind;
+    [
+        (SignalKind::interrupt(), "SIGINT"),
+        (SignalKind::terminate(), "SIGTERM"),
+        (SignalKind::hangup(), "SIGHUP"),
+        (SignalKind::quit(), "SIGQUIT"),
+        (SignalKind::user_defined1(), "SIGUSR1"),
+        (SignalKind::user_defined2(), "SIGUSR2"),
+    ]
+};
+
+/// Resolves at the first of [`STOP_SIGNALS`] or a closed stdout, saying which.
+async fn stop_signal() {
+    let mut streams: Vec<_> = STOP_SIGNALS
+        .iter()
+        .map(|&(kind, name)| {
+            let s = tokio::signal::unix::signal(kind).expect("a signal handler");
+            (s, name)
+        })
+        .collect();
+    let signalled = std::future::poll_fn(|cx| {
+        for (s, name) in &mut streams {
+            if s.poll_recv(cx).is_ready() {
+                return std::task::Poll::Ready(*name);
+            }
+        }
+        std::task::Poll::Pending
+    });
+    let why = tokio::select! {
+        name = signalled => name,
+        () = run::stdout_closed() => "stdout closed",
+    };
+    tracing::info!("{why}: stopping (0 V first)");
+}
+
+/// `aero run`: the daemon until a signal of [`STOP_SIGNALS`] or `--duration`.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut cfg = run_config(&args)?;
     cfg.mavlink.signing_resync = args.signing_resync;
@@ -478,15 +519,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         .enable_all()
         .build()?;
     let summary = rt.block_on(async move {
-        let shutdown = async {
-            let mut term =
-                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-                    .expect("SIGTERM handler");
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
-                _ = term.recv() => {}
-            }
-        };
+        let shutdown = stop_signal();
         match builtin {
             // The built-in simulated rig: the device model in lockstep in the loop's
             // own thread, paced to the wall clock (`aero_bridge::rig::link::paced`).
@@ -502,10 +535,14 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if !args.quiet && std::io::stderr().is_terminal() {
         eprintln!();
     }
-    if args.json {
-        println!("{}", serde_json::to_string(&summary)?);
+    let text = if args.json {
+        serde_json::to_string(&summary)?
     } else {
-        println!("{summary}");
+        summary.to_string()
+    };
+    // A closed stdout (`aero run --json | head`) is no reason to lose the summary.
+    if writeln!(std::io::stdout().lock(), "{text}").is_err() {
+        eprintln!("aero run: stdout is closed; the summary:\n{text}");
     }
     // After the summary: what was asked for was not all written.
     if let Some(e) = &summary.record_error {

@@ -213,6 +213,24 @@ struct DeviceEvent {
     rate_hz: u32,
 }
 
+/// Told when a `--json` line could not be written: stdout is closed.
+static STDOUT_CLOSED: tokio::sync::Notify = tokio::sync::Notify::const_new();
+
+/// One `--json` event line on stdout. A closed stdout is not a panic: the run is
+/// told to stop ([`stdout_closed`]), as by SIGTERM.
+fn print_event(line: &str) {
+    use std::io::Write;
+    if writeln!(std::io::stdout().lock(), "{line}").is_err() {
+        STDOUT_CLOSED.notify_one();
+    }
+}
+
+/// Resolves once an event line found stdout closed (`aero run --json | head -c 10`):
+/// a reason to stop as for SIGTERM.
+pub async fn stdout_closed() {
+    STDOUT_CLOSED.notified().await;
+}
+
 /// `aero run --json`: a transition as one line on stdout, before the exit summary.
 #[derive(serde::Serialize)]
 struct TransitionEvent<'a> {
@@ -325,7 +343,7 @@ pub async fn run_on(
                             rate_hz: info.sample_rate_hz.into(),
                         };
                         if let Ok(line) = serde_json::to_string(&e) {
-                            println!("{line}");
+                            print_event(&line);
                         }
                     }
                 }
@@ -344,7 +362,7 @@ pub async fn run_on(
                             device_time_s,
                         };
                         if let Ok(line) = serde_json::to_string(&e) {
-                            println!("{line}");
+                            print_event(&line);
                         }
                     }
                 }
