@@ -486,6 +486,7 @@ pub fn run(
                 Handled::Resend(c) => answer = Some((c, false)),
                 Handled::Skipped(_)
                 | Handled::Info { .. }
+                | Handled::Incompatible { .. }
                 | Handled::Fault(_)
                 | Handled::Ignored => {}
             }

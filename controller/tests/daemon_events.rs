@@ -159,3 +159,25 @@ async fn a_silent_armed_rig_means_failsafe_after_the_sample_timeout() {
     let fault = summary.last_fault.unwrap_or_default();
     assert!(fault.contains("no sensor sample for 20.0 ms"), "{fault}");
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_device_of_another_protocol_version_stops_the_run_naming_both() {
+    let daemon = start(true);
+    let mut dev = daemon.plug();
+    next(&mut dev, is_hello).await;
+    dev.send(&Message::Info(DeviceInfo {
+        version: 2,
+        ..DeviceInfo::default()
+    }))
+    .await
+    .unwrap();
+    // Samples after it are never acted on: no command answers them.
+    let _ = dev.send(&sample(0)).await;
+    let err = tokio::time::timeout(Duration::from_secs(5), daemon.task)
+        .await
+        .expect("the daemon ran on with a v2 rig")
+        .expect("daemon task")
+        .expect_err("a v2 rig was driven");
+    let err = format!("{err:#}");
+    assert!(err.contains("protocol v2, this host v1"), "{err}");
+}

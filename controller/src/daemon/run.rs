@@ -552,6 +552,12 @@ impl Daemon {
                 self.supervisor.on_sample(now);
             }
             Handled::Info { info, transition } => self.on_info(info, transition, now),
+            Handled::Incompatible { why, transition } => {
+                // 0 V first: the shell's stop path sends it before the summary.
+                self.note(transition);
+                self.gave_up = Some(why);
+                return Flow::Stop;
+            }
             Handled::Fault(Ok(t)) => self.note(t),
             Handled::Fault(Err(benign)) => self.event(Event::Info(benign)),
             Handled::Skipped(_) | Handled::Ignored => {}

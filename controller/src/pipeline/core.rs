@@ -11,7 +11,8 @@
 
 use aero_bridge::rig::link::{SeqTracker, SeqVerdict};
 use aero_bridge::rig::proto::{
-    DeviceInfo, Fault as DeviceFault, FaultCode, Message, SensorSample, Status, VoltageCommand,
+    DeviceInfo, Fault as DeviceFault, FaultCode, Message, PROTOCOL_VERSION, SensorSample, Status,
+    VoltageCommand,
 };
 use nalgebra::Vector2;
 
@@ -112,6 +113,13 @@ pub enum Handled {
     /// A handshake: the device's description, and the fault if it means a reboot.
     Info {
         info: DeviceInfo,
+        transition: Option<Transition>,
+    },
+    /// A handshake from a device that speaks another protocol version: not taken
+    /// (its samples cannot be read), the rig failed safe if it was driven, and why,
+    /// naming both versions. A shell on a real link stops on it.
+    Incompatible {
+        why: String,
         transition: Option<Transition>,
     },
     /// A fault message: the transition it caused, or why it was benign.
@@ -578,6 +586,16 @@ impl Core {
                 },
                 Err(skip) => Handled::Skipped(skip),
             },
+            Message::Info(info) if info.version != PROTOCOL_VERSION => {
+                let why = format!(
+                    "the rig speaks protocol v{}, this host v{PROTOCOL_VERSION}: update the \
+                     one that is older (docs/protocol.md)",
+                    info.version
+                );
+                self.info = None;
+                let transition = self.safety.fault(Fault::Device(why.clone()));
+                Handled::Incompatible { why, transition }
+            }
             Message::Info(info) => Handled::Info {
                 info: *info,
                 transition: self.on_device_info(*info),
@@ -652,7 +670,6 @@ impl Core {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use aero_bridge::rig::proto::PROTOCOL_VERSION;
 
     fn info() -> DeviceInfo {
         DeviceInfo {
@@ -684,6 +701,43 @@ mod tests {
             gyro: None,
             status,
         }
+    }
+
+    #[test]
+    fn a_device_of_another_protocol_version_is_not_taken() {
+        for version in [0, PROTOCOL_VERSION + 1, 255] {
+            let mut c = core();
+            let handled = c.on_message(&Message::Info(DeviceInfo { version, ..info() }));
+            let Handled::Incompatible { why, .. } = handled else {
+                panic!("v{version} taken: {handled:?}");
+            };
+            assert!(
+                why.contains(&format!(
+                    "protocol v{version}, this host v{PROTOCOL_VERSION}"
+                )),
+                "{why}"
+            );
+            assert!(c.device_info().is_none());
+            assert!(c.arm(true, "test").is_err(), "v{version} armed");
+        }
+        // A taken rig that answers again in another version fails safe.
+        let mut c = core();
+        c.on_device_info(info());
+        c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        c.arm(true, "test").unwrap();
+        c.on_sample(&sample(1, 0, Status::empty())).unwrap();
+        let handled = c.on_message(&Message::Info(DeviceInfo {
+            version: 2,
+            ..info()
+        }));
+        assert!(matches!(
+            handled,
+            Handled::Incompatible {
+                transition: Some(_),
+                ..
+            }
+        ));
+        assert_eq!(c.state(), SafetyState::Failsafe);
     }
 
     #[test]
