@@ -10,5 +10,7 @@
 pub mod daemon;
 pub mod overlay;
 pub mod pipeline;
+pub mod record;
+pub mod replay;
 pub mod scenario;
 pub mod sweep;

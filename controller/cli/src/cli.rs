@@ -42,7 +42,7 @@ pub struct SimArgs {
 
 /// The config file at `path` applied by `overlay` (errors name the file), and
 /// the file's text.
-fn overlay_file<T, E>(
+pub(crate) fn overlay_file<T, E>(
     path: &Path,
     overlay: impl FnOnce(&str) -> Result<T, E>,
 ) -> anyhow::Result<(T, String)>

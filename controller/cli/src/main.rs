@@ -6,6 +6,7 @@ mod cli;
 mod figure;
 mod ground_cli;
 mod pulse;
+mod replay_cli;
 mod rig_cli;
 mod sweep_cli;
 mod sweep_figure;
@@ -34,6 +35,9 @@ enum Command {
     Sweep(sweep_cli::SweepArgs),
     /// Bring-up and shutdown of a real rig: `rig check`, `rig stop`.
     Rig(rig_cli::RigArgs),
+    /// Run a record of `aero run --record` through the pipeline again: the same
+    /// estimates bit for bit, or with another config, what it would have estimated.
+    Replay(replay_cli::ReplayArgs),
 }
 
 fn main() -> ExitCode {
@@ -54,6 +58,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => cli::sim(args),
         Command::Sweep(args) => sweep_cli::sweep(args),
         Command::Rig(args) => rig_cli::rig(args),
+        Command::Replay(args) => replay_cli::replay(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

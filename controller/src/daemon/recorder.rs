@@ -15,7 +15,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 
+use aero_bridge::rig::proto::{SensorSample, VoltageCommand};
+
 use crate::pipeline::core::LoopRow;
+use crate::record::{self, End, Event};
 use crate::scenario::SignalColumns;
 
 /// Rows buffered between the loop and the writer: 4 s at 1 kHz.
@@ -27,6 +30,12 @@ const CHUNK: usize = 1 << 16;
 #[derive(Clone, Copy, Debug)]
 pub struct Record {
     pub row: LoopRow,
+    /// Samples the pipeline has processed, this one included (the `sample`
+    /// column: a gap in it is a dropped row).
+    pub index: u64,
+    /// What the pipeline read, and the command it answered with.
+    pub sample: SensorSample,
+    pub command: VoltageCommand,
     pub compute_ns: u64,
     pub turnaround_ns: u64,
     /// When the sample arrived, on the host's monotonic clock since the run began:
@@ -51,13 +60,31 @@ struct LoopColumns {
     /// Empty on our protocol, which carries no currents.
     pitch_current_raw: Option<u16>,
     yaw_current_raw: Option<u16>,
+    // What `aero replay` reads (src/record.rs): the inputs, as they arrived…
+    sample: u64,
+    timestamp_us: u32,
+    pitch_counts: i32,
+    yaw_counts: i32,
+    // …the command as sent…
+    cmd_seq: u32,
+    cmd_pitch_mv: i16,
+    cmd_yaw_mv: i16,
+    cmd_enable: u8,
+    // …and the estimates the columns before do not carry.
+    kpy_hat: f64,
+    kyp_hat: f64,
+    nis: f64,
+    innovation_theta: f64,
+    innovation_psi: f64,
+    innovation_var_theta: f64,
+    innovation_var_psi: f64,
 }
 
 /// A line of the file.
 fn csv_line(r: &Record) -> (SignalColumns, LoopColumns) {
     let row = &r.row;
     let rest = LoopColumns {
-        state: row.state.map_or("-".to_string(), |s| s.to_string()),
+        state: record::state_text(row.state),
         seq: row.seq,
         status: row.status_bits,
         trace_p: row.trace_p,
@@ -67,6 +94,21 @@ fn csv_line(r: &Record) -> (SignalColumns, LoopColumns) {
         received_us: r.received_ns as f64 / 1000.0,
         pitch_current_raw: r.motor_current_raw.map(|c| c[0]),
         yaw_current_raw: r.motor_current_raw.map(|c| c[1]),
+        sample: r.index,
+        timestamp_us: r.sample.timestamp_us,
+        pitch_counts: r.sample.pitch_counts,
+        yaw_counts: r.sample.yaw_counts,
+        cmd_seq: r.command.seq,
+        cmd_pitch_mv: r.command.pitch_mv,
+        cmd_yaw_mv: r.command.yaw_mv,
+        cmd_enable: u8::from(r.command.enable),
+        kpy_hat: row.kpy_hat,
+        kyp_hat: row.kyp_hat,
+        nis: row.nis,
+        innovation_theta: row.innovation[0],
+        innovation_psi: row.innovation[1],
+        innovation_var_theta: row.innovation_var[0],
+        innovation_var_psi: row.innovation_var[1],
     };
     (SignalColumns::measured(row), rest)
 }
@@ -192,43 +234,142 @@ pub struct RecordReport {
 }
 
 pub struct Recorder {
-    tx: Option<SyncSender<Record>>,
-    thread: Option<JoinHandle<(u64, Option<String>)>>,
+    tx: Option<SyncSender<Entry>>,
+    thread: Option<JoinHandle<Written>>,
     dropped: u64,
     lost: Arc<AtomicU64>,
+    /// Events the queue had no room for yet: sent before the next row, never
+    /// dropped (a record missing an event cannot be replayed).
+    pending: Vec<Event>,
+}
+
+/// What goes to the writer thread.
+enum Entry {
+    Row(Box<Record>),
+    Event(Event),
+}
+
+/// What the writer thread came to.
+struct Written {
+    rows: u64,
+    error: Option<String>,
+    meta: Option<Meta>,
+}
+
+/// The sidecar being appended to.
+struct Meta {
+    file: File,
+    path: String,
+    error: Option<String>,
+}
+
+impl Meta {
+    fn append(&mut self, text: Result<String, toml::ser::Error>) {
+        if self.error.is_some() {
+            return;
+        }
+        let r = text
+            .map_err(|e| e.to_string())
+            .and_then(|t| self.file.write_all(t.as_bytes()).map_err(|e| e.to_string()));
+        if let Err(e) = r {
+            tracing::error!(
+                "record sidecar {}: {e}; the record cannot be replayed",
+                self.path
+            );
+            self.error = Some(format!("{}: {e}", self.path));
+        }
+    }
 }
 
 impl Recorder {
-    /// Creates the file (an error names it) and starts the writer.
-    pub fn create(path: &Path) -> std::io::Result<Recorder> {
+    /// Creates the file (an error names it) and starts the writer. With
+    /// `opening` (the sidecar's first text, see [`record::opening_text`]), the
+    /// sidecar [`record::meta_path`] is written beside it and events go to it.
+    /// An earlier record of the same name is replaced, and the log says so.
+    pub fn create(path: &Path, opening: Option<&str>) -> std::io::Result<Recorder> {
+        let meta_path = record::meta_path(path);
+        for p in [path, meta_path.as_path()] {
+            if opening.is_some() && p.exists() {
+                tracing::warn!("record: replacing the earlier {}", p.display());
+            }
+        }
         let file = File::create(path)?;
-        let (tx, rx) = sync_channel::<Record>(QUEUE);
+        let mut meta = match opening {
+            Some(text) => {
+                let mut f = File::create(&meta_path).map_err(|e| {
+                    std::io::Error::new(e.kind(), format!("{}: {e}", meta_path.display()))
+                })?;
+                f.write_all(text.as_bytes())?;
+                Some(Meta {
+                    file: f,
+                    path: meta_path.display().to_string(),
+                    error: None,
+                })
+            }
+            None => None,
+        };
+        let (tx, rx) = sync_channel::<Entry>(QUEUE);
         let lost = Arc::new(AtomicU64::new(0));
         let mut lines = Lines::new(file, &path.display().to_string(), lost.clone());
         let thread = std::thread::Builder::new()
             .name("aero-recorder".into())
             .spawn(move || {
-                for r in rx {
-                    lines.push(&r);
+                for e in rx {
+                    match e {
+                        Entry::Row(r) => lines.push(&r),
+                        Entry::Event(e) => {
+                            // The rows before it first: a reader of both files
+                            // never sees an event ahead of its rows.
+                            lines.write_out();
+                            if let Some(m) = meta.as_mut() {
+                                m.append(record::event_text(&e));
+                            }
+                        }
+                    }
                 }
-                lines.finish()
+                let (rows, error) = lines.finish();
+                Written { rows, error, meta }
             })?;
         Ok(Recorder {
             tx: Some(tx),
             thread: Some(thread),
             dropped: 0,
             lost,
+            pending: Vec::new(),
         })
     }
 
     /// Never blocks: a full queue drops the row and counts it.
     pub fn push(&mut self, r: Record) {
+        self.flush_events();
         if let Some(tx) = &self.tx {
-            match tx.try_send(r) {
+            match tx.try_send(Entry::Row(Box::new(r))) {
                 Ok(()) => {}
                 Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
                     self.dropped += 1
                 }
+            }
+        }
+    }
+
+    /// An event between samples (see [`crate::record`]). Never blocks and never
+    /// drops it: one the queue has no room for waits for the next push.
+    pub fn event(&mut self, e: Event) {
+        self.pending.push(e);
+        self.flush_events();
+    }
+
+    fn flush_events(&mut self) {
+        let Some(tx) = &self.tx else { return };
+        while !self.pending.is_empty() {
+            let e = self.pending.remove(0);
+            match tx.try_send(Entry::Event(e)) {
+                Ok(()) => {}
+                Err(TrySendError::Full(Entry::Event(e))) => {
+                    self.pending.insert(0, e);
+                    return;
+                }
+                Err(_) => return,
             }
         }
     }
@@ -238,18 +379,42 @@ impl Recorder {
         self.dropped + self.lost.load(Ordering::Relaxed)
     }
 
-    /// Flushes and closes the file. A write failure is in the report, not an
-    /// error: the run's summary is still due.
+    /// Flushes and closes the file (and the sidecar, with its `[end]`). A write
+    /// failure is in the report, not an error: the run's summary is still due.
     pub fn finish(mut self) -> RecordReport {
+        // The last events wait for no row: blocking here is off the loop.
+        if let Some(tx) = &self.tx {
+            for e in self.pending.drain(..) {
+                let _ = tx.send(Entry::Event(e));
+            }
+        }
         drop(self.tx.take());
-        let (written, error) = match self.thread.take().map(JoinHandle::join) {
-            Some(Ok(r)) => r,
-            Some(Err(_)) => (0, Some("the recorder thread panicked".to_owned())),
-            None => (0, None),
+        let written = match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(w)) => w,
+            Some(Err(_)) => Written {
+                rows: 0,
+                error: Some("the recorder thread panicked".to_owned()),
+                meta: None,
+            },
+            None => Written {
+                rows: 0,
+                error: None,
+                meta: None,
+            },
         };
+        let dropped = self.dropped();
+        let mut error = written.error;
+        if let Some(mut m) = written.meta {
+            m.append(record::end_text(&End {
+                rows: written.rows,
+                rows_dropped: dropped,
+                error: error.clone(),
+            }));
+            error = error.or(m.error);
+        }
         RecordReport {
-            written,
-            dropped: self.dropped(),
+            written: written.rows,
+            dropped,
             error,
         }
     }
@@ -258,18 +423,36 @@ impl Recorder {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use aero_bridge::rig::proto::Status;
+
+    /// Sample `i`'s input and a command answering it.
+    fn io(i: u32) -> (SensorSample, VoltageCommand) {
+        let s = SensorSample {
+            seq: i,
+            timestamp_us: i * 1000,
+            pitch_counts: -(i as i32),
+            yaw_counts: 3 * i as i32,
+            gyro: None,
+            status: Status::empty(),
+        };
+        (s, VoltageCommand::from_volts(i + 1, i, 1.5, -0.25, true))
+    }
 
     #[test]
     fn writes_header_and_rows() {
         let path = std::env::temp_dir().join(format!("aero-rec-{}.csv", std::process::id()));
-        let mut rec = Recorder::create(&path).unwrap();
+        let mut rec = Recorder::create(&path, None).unwrap();
         for i in 0..10 {
+            let (sample, command) = io(i);
             rec.push(Record {
                 row: LoopRow {
                     t: i as f64 * 1e-3,
                     seq: i,
                     ..LoopRow::default()
                 },
+                index: u64::from(i) + 1,
+                sample,
+                command,
                 compute_ns: 1500,
                 turnaround_ns: 2500,
                 received_ns: 1_000_000 + u64::from(i) * 1_000_000,
@@ -287,7 +470,7 @@ mod tests {
         let mut reader = csv::Reader::from_path(&path).unwrap();
         let header = reader.headers().unwrap().clone();
         let col = |name: &str| header.iter().position(|h| h == name).unwrap();
-        assert_eq!(header.len(), 25);
+        assert_eq!(header.len(), 40);
         assert_eq!(
             (
                 col("t"),
@@ -309,16 +492,38 @@ mod tests {
         assert_eq!(&rows[3][col("yaw_current_raw")], "");
         assert_eq!(&rows[6][col("pitch_current_raw")], "106");
         assert_eq!(&rows[6][col("yaw_current_raw")], "7");
+        // What replay reads back.
+        let back: Vec<crate::record::RowIn> = csv::Reader::from_path(&path)
+            .unwrap()
+            .deserialize()
+            .map(Result::unwrap)
+            .collect();
+        assert_eq!(back[4].sensor_sample(), io(4).0);
+        let cmd = io(4).1;
+        assert_eq!(
+            (
+                back[4].cmd_seq,
+                back[4].cmd_pitch_mv,
+                back[4].cmd_yaw_mv,
+                back[4].cmd_enable
+            ),
+            (cmd.seq, 1500, -250, 1)
+        );
+        assert_eq!(back[4].sample, 5);
         std::fs::remove_file(path).ok();
     }
 
     fn row(i: u32) -> Record {
+        let (sample, command) = io(i);
         Record {
             row: LoopRow {
                 t: f64::from(i) * 1e-3,
                 seq: i,
                 ..LoopRow::default()
             },
+            index: u64::from(i) + 1,
+            sample,
+            command,
             compute_ns: 1500,
             turnaround_ns: 2500,
             received_ns: u64::from(i) * 1_000_000,
@@ -355,6 +560,45 @@ mod tests {
     }
 
     #[test]
+    fn events_reach_the_sidecar_in_order_with_the_end_and_none_is_dropped() {
+        let dir = std::env::temp_dir().join(format!("aero-rec-ev-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("r.csv");
+        let cfg = crate::daemon::config::DaemonConfig::default();
+        let opening = record::opening_text(&record::Header::new(None, None), &cfg).unwrap();
+        let mut rec = Recorder::create(&path, Some(&opening)).unwrap();
+        // More events than the queue holds, between rows: none may be lost.
+        let n = QUEUE as u64 + 500;
+        for i in 0..n {
+            rec.event(Event {
+                after_sample: i / 2,
+                what: record::What::Param {
+                    name: "CTL_LAG".into(),
+                    value: i as f64,
+                },
+            });
+            if i % 2 == 1 {
+                rec.push(row((i / 2) as u32));
+            }
+        }
+        let report = rec.finish();
+        let meta = record::Meta::load(&record::meta_path(&path)).unwrap();
+        assert_eq!(meta.event.len() as u64, n);
+        assert!(meta.event.iter().enumerate().all(|(i, e)| e.what
+            == record::What::Param {
+                name: "CTL_LAG".into(),
+                value: i as f64
+            }));
+        let end = meta.end.expect("[end] at a clean finish");
+        assert_eq!(
+            (end.rows, end.rows_dropped),
+            (report.written, report.dropped)
+        );
+        assert_eq!(end.rows + end.rows_dropped, n / 2);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn a_full_disk_leaves_whole_lines_and_counts_what_it_cost() {
         let mut disk = Full {
             data: Vec::new(),
@@ -382,7 +626,7 @@ mod tests {
 
     #[test]
     fn a_record_on_a_full_device_still_reports() {
-        let Ok(mut rec) = Recorder::create(Path::new("/dev/full")) else {
+        let Ok(mut rec) = Recorder::create(Path::new("/dev/full"), None) else {
             return; // no /dev/full on this system
         };
         for i in 0..10 {

@@ -15,7 +15,7 @@ use aero_bridge::mav::{
 use aero_bridge::rig::link::hil::HilReport;
 use aero_bridge::rig::link::spi::port::SpiReport;
 use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, Received, SampleExtras};
-use aero_bridge::rig::proto::{DeviceInfo, Hello, Message};
+use aero_bridge::rig::proto::{DeviceInfo, Hello, Message, SensorSample};
 use anyhow::Context;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
@@ -28,6 +28,7 @@ use super::saver::{self, Saver};
 use super::supervisor::{Due, LinkSupervisor};
 use crate::pipeline::core::{Core, Handled, LoopRow, SampleOutput};
 use crate::pipeline::safety::{SafetyState, Transition};
+use crate::record::What;
 
 /// What `aero run` was asked to do.
 pub struct RunOptions {
@@ -311,8 +312,14 @@ pub async fn run_on(
 
     let recorder = match &opts.record {
         Some(p) => Some(
-            Recorder::create(p)
-                .with_context(|| format!("cannot create record file {}", p.display()))?,
+            Recorder::create(
+                p,
+                Some(&crate::record::opening_text(
+                    &crate::record::Header::new(opts.arm, opts.duration_s),
+                    &cfg,
+                )?),
+            )
+            .with_context(|| format!("cannot create record file {}", p.display()))?,
         ),
         None => None,
     };
@@ -542,8 +549,17 @@ impl Daemon {
         if matches!(r.msg, Message::Sample(_)) {
             self.extras = r.extras;
         }
+        match &r.msg {
+            Message::Info(i) => self.journal(What::device_info(i)),
+            Message::Fault(f) => self.journal(What::fault(f)),
+            _ => {}
+        }
         match self.core.on_message(&r.msg) {
-            Handled::Sample(out) => return self.on_sample(out, now).await,
+            Handled::Sample(out) => {
+                if let Message::Sample(s) = r.msg {
+                    return self.on_sample(out, s, now).await;
+                }
+            }
             Handled::Resend(c) => {
                 // Our answer was lost and the device asks again.
                 if let Some(link) = self.link.as_mut() {
@@ -566,7 +582,7 @@ impl Daemon {
     }
 
     /// The per-sample path: answer, then the hand-offs.
-    async fn on_sample(&mut self, out: SampleOutput, now: Instant) -> Flow {
+    async fn on_sample(&mut self, out: SampleOutput, sample: SensorSample, now: Instant) -> Flow {
         let Some(link) = self.link.as_mut() else {
             return Flow::Go;
         };
@@ -578,22 +594,24 @@ impl Daemon {
         self.turnaround.record(done - now);
         self.supervisor.on_sample(now);
         self.note(out.transition);
-        if let Err(e) = sent {
-            let t = self.core.on_link_lost(e.to_string());
-            self.note(t);
-        }
-        self.note(after.armed);
-        if let Some(why) = after.refused {
-            self.event(Event::Warn(why));
-        }
         if let Some(r) = self.recorder.as_mut() {
             r.push(Record {
                 row: out.row,
+                index: self.core.samples(),
+                sample,
+                command: out.command,
                 compute_ns: (computed - now).as_nanos() as u64,
                 turnaround_ns: (done - now).as_nanos() as u64,
                 received_ns: (now - self.started).as_nanos() as u64,
                 motor_current_raw: self.extras.motor_current_raw,
             });
+        }
+        if let Err(e) = sent {
+            self.link_lost(e.to_string());
+        }
+        self.note(after.armed);
+        if let Some(why) = after.refused {
+            self.event(Event::Warn(why));
         }
         if self.core.samples().is_multiple_of(SNAPSHOT_EVERY) {
             self.publish(&out.row);
@@ -614,8 +632,7 @@ impl Daemon {
     /// it, and let the supervisor reopen it.
     fn on_link_error(&mut self, e: LinkError) -> anyhow::Result<Flow> {
         if self.core.device_info().is_some() {
-            let t = self.core.on_link_lost(e.to_string());
-            self.note(t);
+            self.link_lost(e.to_string());
         } else {
             // Never reached the device yet: nothing to fail safe from.
             self.event(Event::Warn(format!(
@@ -668,7 +685,9 @@ impl Daemon {
                 }
             }
             Due::SampleTimeout { silent } => {
-                let t = self.core.on_sample_timeout(silent.as_secs_f64() * 1000.0);
+                let ms = silent.as_secs_f64() * 1000.0;
+                self.journal(What::SampleTimeout { ms });
+                let t = self.core.on_sample_timeout(ms);
                 self.note(t);
             }
             // Silent for long: redo the handshake (the device may have restarted).
@@ -750,6 +769,17 @@ impl Daemon {
 
     fn on_request(&mut self, req: Request) {
         let healthy = self.supervisor.healthy();
+        match &req {
+            Request::Arm { .. } => self.journal(What::Arm {
+                link_healthy: healthy,
+            }),
+            Request::Disarm { .. } => self.journal(What::Disarm),
+            Request::SetParam { name, value, .. } => self.journal(What::Param {
+                name: name.clone(),
+                value: f64::from(*value),
+            }),
+            Request::SaveParams { .. } => {}
+        }
         let Daemon {
             core, cfg, saver, ..
         } = self;
@@ -770,6 +800,23 @@ impl Daemon {
         for line in lines {
             self.event(Event::Info(line));
         }
+    }
+
+    /// An event for the record's sidecar (see [`crate::record`]), before it acts.
+    fn journal(&mut self, what: What) {
+        if let Some(r) = self.recorder.as_mut() {
+            r.event(crate::record::Event {
+                after_sample: self.core.samples(),
+                what,
+            });
+        }
+    }
+
+    /// The link failed: fail safe, and say so in the record.
+    fn link_lost(&mut self, why: String) {
+        self.journal(What::LinkLost { why: why.clone() });
+        let t = self.core.on_link_lost(why);
+        self.note(t);
     }
 
     /// Counts a transition and tells the log and the ground.
@@ -915,6 +962,26 @@ fn publish(
     tx.send_replace(*snap);
 }
 
+/// A parameter set from the ground, applied to the loop and the config: the one
+/// way `aero run` and `aero replay` apply it. `Ok` with the value applied.
+pub(crate) fn set_param(
+    core: &mut Core,
+    cfg: &mut DaemonConfig,
+    name: &str,
+    value: f32,
+) -> Result<f32, String> {
+    let armed = core.state() == SafetyState::Armed;
+    params::apply(cfg, name, value, armed).map(|(next, applied)| {
+        core.retune(next.controller, next.ekf);
+        core.set_envelope_deg(next.safety.pitch_envelope_deg);
+        if next.reference != cfg.reference {
+            core.set_reference(next.reference.clone());
+        }
+        *cfg = next;
+        applied
+    })
+}
+
 /// A request from the ground, applied between two samples. Transitions and log lines
 /// are handed back for the caller to report.
 fn handle_request(
@@ -938,19 +1005,11 @@ fn handle_request(
             let _ = reply.send(Ok(()));
         }
         Request::SetParam { name, value, reply } => {
-            let armed = core.state() == SafetyState::Armed;
-            let answer = params::apply(cfg, &name, value, armed).map(|(next, applied)| {
-                core.retune(next.controller, next.ekf);
-                core.set_envelope_deg(next.safety.pitch_envelope_deg);
-                if next.reference != cfg.reference {
-                    core.set_reference(next.reference.clone());
-                }
-                *cfg = next;
+            let answer = set_param(core, cfg, &name, value).inspect(|applied| {
                 if let Some(s) = saver {
                     s.changed(cfg, &name);
                 }
                 lines.push(format!("parameter {name} = {applied}"));
-                applied
             });
             let _ = reply.send(answer);
         }

@@ -19,7 +19,7 @@ use nalgebra::Vector2;
 use super::safety::{ArmCheck, Fault, Safety, SafetyState, Transition};
 use super::spec::LoopConfig;
 use aero_model::control::ControlConfig;
-use aero_model::ekf::EkfConfig;
+use aero_model::ekf::{EkfConfig, Innovation};
 use aero_model::fl_ekf::FlEkf;
 use aero_model::model::{Input, Params};
 use aero_model::monitor::IdState;
@@ -92,6 +92,9 @@ pub struct LoopRow {
     /// Trace of the EKF covariance: its health at a glance.
     pub trace_p: f64,
     pub nis: f64,
+    /// This sample's innovation `[θ, ψ]` (rad) and its variance per axis (rad²).
+    pub innovation: [f64; 2],
+    pub innovation_var: [f64; 2],
     pub state: Option<SafetyState>,
     pub status_bits: u8,
     /// The law's voltage hit its limit.
@@ -484,12 +487,12 @@ impl Core {
             row: LoopRow {
                 saturated: out.control.saturated,
                 regularised: out.control.regularised,
-                ..self.row(s, &y, &r, out.innovation.nis)
+                ..self.row(s, &y, &r, &out.innovation)
             },
         })
     }
 
-    fn row(&self, s: &SensorSample, y: &Vector2<f64>, r: &Setpoint, nis: f64) -> LoopRow {
+    fn row(&self, s: &SensorSample, y: &Vector2<f64>, r: &Setpoint, inn: &Innovation) -> LoopRow {
         let x_hat = self.fl.ekf.state();
         let g = self.fl.ekf.all_gains();
         LoopRow {
@@ -507,7 +510,9 @@ impl Core {
             theta_ref: r.pos[0],
             psi_ref: r.pos[1],
             trace_p: self.fl.ekf.trace_p(),
-            nis,
+            nis: inn.nis,
+            innovation: inn.residual.into(),
+            innovation_var: inn.variance.into(),
             state: Some(self.safety.state()),
             status_bits: s.status.bits(),
             saturated: false,
@@ -535,6 +540,21 @@ impl Core {
             return Some(Fault::DeviceWatchdog);
         }
         None
+    }
+
+    /// Takes `command` as what answered the last sample instead of the one
+    /// [`Core::on_sample`] made: the filter then predicts with the voltage the
+    /// rig was really sent. For replaying a record with another configuration,
+    /// open loop (the rig's motion is the record's).
+    pub fn use_command(&mut self, command: VoltageCommand) {
+        let (vp, vy) = command.volts();
+        self.last_u = if command.enable {
+            Input::new(vp, vy)
+        } else {
+            Input::zeros()
+        };
+        self.applied[0] = self.last_u;
+        self.last_command = Some(command);
     }
 
     /// The command that answered the last sample (to repeat for a duplicate).

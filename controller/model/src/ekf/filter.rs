@@ -31,6 +31,10 @@ pub struct Innovation {
     /// Normalised innovation squared `ỹᵀ S⁻¹ ỹ`: χ² with 2 degrees of freedom when
     /// the filter is consistent.
     pub nis: f64,
+    /// The diagonal of the innovation covariance `S = H P Hᵀ + R` the update
+    /// used: `residual[i]² / variance[i]` is axis `i`'s own NIS (χ² with 1 degree
+    /// of freedom), the per-axis check of the filter's tuning.
+    pub variance: Vector2<f64>,
 }
 
 /// A parameter the filter can estimate; each enters one acceleration row.
@@ -472,6 +476,7 @@ impl Ekf {
         }
         let r = self.r_k;
         let residual = [y[0] - self.x[0], y[1] - self.x[2]];
+        let variance = Vector2::new(self.p[0][0] + r[0], self.p[2][2] + r[1]);
         let (nis, ok) = match self.n {
             4 => self.update_n::<4>(residual, r),
             6 => self.update_n::<6>(residual, r),
@@ -485,6 +490,7 @@ impl Ekf {
         Innovation {
             residual: Vector2::new(residual[0], residual[1]),
             nis,
+            variance,
         }
     }
 

@@ -1,0 +1,461 @@
+//! A record `aero replay` can run again: what `aero run --record FILE.csv` writes
+//! besides the rows, and how it is read back.
+//!
+//! Three things make a run's every estimate and command reproducible:
+//! - per row (the CSV), what the pipeline read and did: its sample number, the
+//!   device's sequence number, timestamp, raw counts and status, and the command
+//!   it sent (millivolts, as on the wire), beside the estimates;
+//! - the sidecar `FILE.csv.meta.toml`: the software that wrote it, the resolved
+//!   configuration (`[config]`, a whole `aero run` config) and how the run was
+//!   started (`[record]`);
+//! - in the same sidecar, every event that changed the pipeline between two
+//!   samples (`[[event]]`, with `after_sample`, the number of samples the
+//!   pipeline had processed when it took effect): a device handshake, a fault
+//!   message, a lost link or a silence, an arm or disarm, a parameter edit. The
+//!   sidecar is appended to as they happen, so it is valid TOML at every point;
+//!   `[end]` is added at a clean finish with what the record came to.
+//!
+//! The estimator's own resets (a reconnect, a device reboot, a gap too long to
+//! predict across) follow from the samples and are not events. The sidecar's name
+//! ends in `.meta.toml`, and its `[record]` table is one no config has: it cannot
+//! be taken for a config (`aero run --config` refuses an unknown table).
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use aero_bridge::rig::proto::{DeviceInfo, Fault, FaultCode, SensorSample, Status};
+use serde::{Deserialize, Serialize};
+
+use crate::daemon::config::DaemonConfig;
+
+/// The version of this layout; a record of another is refused by name.
+pub const FORMAT: u32 = 1;
+
+/// Where the sidecar of the record `csv` is.
+pub fn meta_path(csv: &Path) -> PathBuf {
+    let mut p = csv.as_os_str().to_owned();
+    p.push(".meta.toml");
+    PathBuf::from(p)
+}
+
+/// This program's version and an identity of its build: the first 16 hex
+/// digits of the SHA-256 of the running executable ("unknown" if it cannot be
+/// read), so a record from another build is told apart even at one version.
+pub fn build_id() -> String {
+    use sha2::{Digest, Sha256};
+    let hash = std::env::current_exe().ok().and_then(|p| {
+        let mut f = std::fs::File::open(p).ok()?;
+        let mut h = Sha256::new();
+        let mut buf = vec![0u8; 1 << 16];
+        loop {
+            let n = f.read(&mut buf).ok()?;
+            if n == 0 {
+                break;
+            }
+            h.update(&buf[..n]);
+        }
+        Some(h.finalize())
+    });
+    match hash {
+        Some(h) => h[..8].iter().map(|b| format!("{b:02x}")).collect(),
+        None => "unknown".to_owned(),
+    }
+}
+
+/// The `state` column's text of a safety state ("-" before the first).
+pub fn state_text(state: Option<crate::pipeline::safety::SafetyState>) -> String {
+    state.map_or("-".to_string(), |s| s.to_string())
+}
+
+/// `[record]`: who wrote the record and how the run was started.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Header {
+    pub format: u32,
+    pub aero_version: String,
+    pub build: String,
+    /// The reason the run armed by itself (`--arm`, the built-in rig), if it did.
+    pub arm: Option<String>,
+    /// `--duration`, if given.
+    pub duration_s: Option<f64>,
+}
+
+impl Header {
+    /// This program's header for a run started so.
+    pub fn new(arm: Option<&str>, duration_s: Option<f64>) -> Self {
+        Self {
+            format: FORMAT,
+            aero_version: env!("CARGO_PKG_VERSION").to_owned(),
+            build: build_id(),
+            arm: arm.map(str::to_owned),
+            duration_s,
+        }
+    }
+}
+
+/// One event between samples.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Event {
+    /// Samples processed when it took effect: it acts before sample
+    /// `after_sample + 1` (the `sample` column).
+    pub after_sample: u64,
+    #[serde(flatten)]
+    pub what: What,
+}
+
+/// What changed the pipeline.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum What {
+    /// The device's handshake answer (every one, repeated or not).
+    DeviceInfo {
+        version: u8,
+        pitch_counts_per_rev: u32,
+        yaw_counts_per_rev: u32,
+        sample_rate_hz: u16,
+        device_id: u32,
+        has_gyro: bool,
+    },
+    /// A fault message from the device.
+    Fault {
+        code: u16,
+        detail: u32,
+    },
+    /// The link failed (the daemon failed safe).
+    LinkLost {
+        why: String,
+    },
+    /// No sample for this long.
+    SampleTimeout {
+        ms: f64,
+    },
+    /// An arm request from the ground (granted or not, as the pipeline decides
+    /// again on replay); `link_healthy` is what the daemon knew of the link.
+    Arm {
+        link_healthy: bool,
+    },
+    Disarm,
+    /// A parameter set from the ground (accepted or not: replay applies it the
+    /// same way).
+    Param {
+        name: String,
+        value: f64,
+    },
+}
+
+impl What {
+    pub fn device_info(i: &DeviceInfo) -> Self {
+        What::DeviceInfo {
+            version: i.version,
+            pitch_counts_per_rev: i.pitch_counts_per_rev,
+            yaw_counts_per_rev: i.yaw_counts_per_rev,
+            sample_rate_hz: i.sample_rate_hz,
+            device_id: i.device_id,
+            has_gyro: i.has_gyro,
+        }
+    }
+
+    pub fn fault(f: &Fault) -> Self {
+        What::Fault {
+            code: f.code.0,
+            detail: f.detail,
+        }
+    }
+
+    /// The message this event was, for those that were one.
+    pub fn message(&self) -> Option<aero_bridge::rig::proto::Message> {
+        use aero_bridge::rig::proto::Message;
+        match *self {
+            What::DeviceInfo {
+                version,
+                pitch_counts_per_rev,
+                yaw_counts_per_rev,
+                sample_rate_hz,
+                device_id,
+                has_gyro,
+            } => Some(Message::Info(DeviceInfo {
+                version,
+                pitch_counts_per_rev,
+                yaw_counts_per_rev,
+                sample_rate_hz,
+                device_id,
+                has_gyro,
+            })),
+            What::Fault { code, detail } => Some(Message::Fault(Fault {
+                code: FaultCode(code),
+                detail,
+            })),
+            _ => None,
+        }
+    }
+}
+
+/// `[end]`: what the record came to, written at a clean finish.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct End {
+    pub rows: u64,
+    pub rows_dropped: u64,
+    /// The first write failure, if any.
+    pub error: Option<String>,
+}
+
+/// The sidecar's opening: `[record]` and `[config]`.
+#[derive(Serialize)]
+struct Opening<'a> {
+    record: &'a Header,
+    config: &'a DaemonConfig,
+}
+
+/// The sidecar's first text.
+pub fn opening_text(header: &Header, config: &DaemonConfig) -> Result<String, toml::ser::Error> {
+    let mut text = String::from(
+        "# aero record sidecar: what the rows of the CSV beside it depend on.\n\
+         # Read by `aero replay`; not a config (`aero run --config` refuses it).\n",
+    );
+    text.push_str(&toml::to_string(&Opening {
+        record: header,
+        config,
+    })?);
+    Ok(text)
+}
+
+/// An `[[event]]` block to append.
+pub fn event_text(e: &Event) -> Result<String, toml::ser::Error> {
+    #[derive(Serialize)]
+    struct One<'a> {
+        event: [&'a Event; 1],
+    }
+    toml::to_string(&One { event: [e] }).map(|t| format!("\n{t}"))
+}
+
+/// The `[end]` table to append.
+pub fn end_text(end: &End) -> Result<String, toml::ser::Error> {
+    #[derive(Serialize)]
+    struct Closing<'a> {
+        end: &'a End,
+    }
+    toml::to_string(&Closing { end }).map(|t| format!("\n{t}"))
+}
+
+/// A whole sidecar, read back.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Meta {
+    pub record: Header,
+    pub config: DaemonConfig,
+    #[serde(default)]
+    pub event: Vec<Event>,
+    pub end: Option<End>,
+}
+
+/// The most a sidecar may hold (a day of events is far less).
+const MAX_META_BYTES: u64 = 64 << 20;
+
+impl Meta {
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let f = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut text = String::new();
+        f.take(MAX_META_BYTES + 1)
+            .read_to_string(&mut text)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        if text.len() as u64 > MAX_META_BYTES {
+            return Err(format!(
+                "{}: larger than {} MiB: not a record's sidecar",
+                path.display(),
+                MAX_META_BYTES >> 20
+            ));
+        }
+        let meta: Meta = toml::from_str(&text).map_err(|e| {
+            format!("{}: {}", path.display(), e.message())
+                + &e.span()
+                    .map(|s| format!(" (line {})", text[..s.start].lines().count().max(1)))
+                    .unwrap_or_default()
+        })?;
+        if meta.record.format != FORMAT {
+            return Err(format!(
+                "{}: record format {}, this aero reads format {FORMAT}",
+                path.display(),
+                meta.record.format
+            ));
+        }
+        Ok(meta)
+    }
+}
+
+/// What replay reads of a row: the pipeline's inputs and what it did. Written
+/// by the recorder under these column names.
+#[derive(Clone, Debug, Deserialize)]
+pub struct RowIn {
+    pub sample: u64,
+    pub seq: u32,
+    pub timestamp_us: u32,
+    pub pitch_counts: i32,
+    pub yaw_counts: i32,
+    pub status: u8,
+    pub cmd_pitch_mv: i16,
+    pub cmd_yaw_mv: i16,
+    pub cmd_enable: u8,
+    pub cmd_seq: u32,
+    #[serde(flatten)]
+    pub out: Outputs,
+}
+
+impl RowIn {
+    /// The sample as the pipeline received it (no gyro: the pipeline reads none).
+    pub fn sensor_sample(&self) -> SensorSample {
+        SensorSample {
+            seq: self.seq,
+            timestamp_us: self.timestamp_us,
+            pitch_counts: self.pitch_counts,
+            yaw_counts: self.yaw_counts,
+            gyro: None,
+            status: Status::from_bits_retain(self.status),
+        }
+    }
+}
+
+/// The columns replay recomputes, in the order it compares them.
+pub const OUTPUT_COLUMNS: [&str; 17] = [
+    "theta",
+    "psi",
+    "theta_hat",
+    "theta_dot_hat",
+    "psi_hat",
+    "psi_dot_hat",
+    "kpp_hat",
+    "kyy_hat",
+    "kpy_hat",
+    "kyp_hat",
+    "vp",
+    "vy",
+    "theta_ref",
+    "psi_ref",
+    "trace_p",
+    "nis",
+    "t",
+];
+
+/// A row's recomputable values (see [`OUTPUT_COLUMNS`]), plus the states.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+pub struct Outputs {
+    pub t: f64,
+    pub theta: f64,
+    pub psi: f64,
+    pub theta_hat: f64,
+    pub theta_dot_hat: f64,
+    pub psi_hat: f64,
+    pub psi_dot_hat: f64,
+    pub kpp_hat: f64,
+    pub kyy_hat: f64,
+    pub kpy_hat: f64,
+    pub kyp_hat: f64,
+    pub vp: f64,
+    pub vy: f64,
+    pub theta_ref: f64,
+    pub psi_ref: f64,
+    pub trace_p: f64,
+    pub nis: f64,
+    pub state: String,
+    pub id_state: String,
+}
+
+impl Outputs {
+    /// The values in [`OUTPUT_COLUMNS`] order.
+    pub fn values(&self) -> [f64; 17] {
+        [
+            self.theta,
+            self.psi,
+            self.theta_hat,
+            self.theta_dot_hat,
+            self.psi_hat,
+            self.psi_dot_hat,
+            self.kpp_hat,
+            self.kyy_hat,
+            self.kpy_hat,
+            self.kyp_hat,
+            self.vp,
+            self.vy,
+            self.theta_ref,
+            self.psi_ref,
+            self.trace_p,
+            self.nis,
+            self.t,
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_sidecar_is_valid_toml_after_every_append_and_reads_back() {
+        let header = Header::new(Some("--arm"), Some(2.5));
+        let cfg = DaemonConfig::default();
+        let mut text = opening_text(&header, &cfg).unwrap();
+        let events = vec![
+            Event {
+                after_sample: 0,
+                what: What::DeviceInfo {
+                    version: 1,
+                    pitch_counts_per_rev: 2880,
+                    yaw_counts_per_rev: 4096,
+                    sample_rate_hz: 1000,
+                    device_id: 7,
+                    has_gyro: false,
+                },
+            },
+            Event {
+                after_sample: 250,
+                what: What::Param {
+                    name: "EKF_R_THETA".into(),
+                    value: 1.5e-7,
+                },
+            },
+            Event {
+                after_sample: 300,
+                what: What::Disarm,
+            },
+            Event {
+                after_sample: 301,
+                what: What::Arm { link_healthy: true },
+            },
+        ];
+        for e in &events {
+            text.push_str(&event_text(e).unwrap());
+            toml::from_str::<toml::Table>(&text).expect("valid TOML after an append");
+        }
+        text.push_str(
+            &end_text(&End {
+                rows: 900,
+                rows_dropped: 0,
+                error: None,
+            })
+            .unwrap(),
+        );
+        let path = std::env::temp_dir().join(format!("aero-meta-{}.toml", std::process::id()));
+        std::fs::write(&path, &text).unwrap();
+        let meta = Meta::load(&path).unwrap();
+        std::fs::remove_file(&path).ok();
+        assert_eq!(meta.record, header);
+        assert_eq!(meta.config, cfg, "the config round-trips exactly");
+        assert_eq!(meta.event, events);
+        assert_eq!(meta.end.unwrap().rows, 900);
+    }
+
+    #[test]
+    fn a_config_is_not_a_sidecar_and_another_format_is_named() {
+        let dir = std::env::temp_dir();
+        let path = dir.join(format!("aero-meta-bad-{}.toml", std::process::id()));
+        std::fs::write(&path, "[model]\nk_pp = 0.01\n").unwrap();
+        let err = Meta::load(&path).unwrap_err();
+        assert!(err.contains("record"), "{err}");
+        let mut text = opening_text(&Header::new(None, None), &DaemonConfig::default()).unwrap();
+        text = text.replace("format = 1", "format = 99");
+        std::fs::write(&path, &text).unwrap();
+        let err = Meta::load(&path).unwrap_err();
+        assert!(err.contains("record format 99"), "{err}");
+        std::fs::remove_file(&path).ok();
+    }
+}

@@ -1,0 +1,434 @@
+//! `aero replay`: a record run through the pipeline again (see [`crate::record`]).
+//!
+//! The pipeline is rebuilt from the record's configuration and fed, in order,
+//! every recorded sample and every recorded event. Two ways:
+//! - **as recorded** (the record's own configuration): closed loop, the pipeline's
+//!   own commands drive its prediction, exactly as on the rig. Every estimate and
+//!   command must then equal the recorded one bit for bit; the first that does
+//!   not is named (sample and column).
+//! - **open loop** (another configuration): the rig's motion is the record's, so
+//!   the filter predicts with the commands the rig was really sent, and the new
+//!   estimates are set beside the recorded ones.
+//!
+//! Either way the innovations are checked per axis: their RMS, and the mean
+//! normalised innovation squared against its χ² bounds.
+
+use std::io::{Read, Seek, SeekFrom};
+use std::path::Path;
+
+use aero_bridge::rig::proto::{Message, VoltageCommand};
+use serde::Serialize;
+
+use crate::daemon::config::DaemonConfig;
+use crate::pipeline::core::{Core, Handled, LoopRow};
+use crate::record::{self, Meta, OUTPUT_COLUMNS, RowIn, What};
+
+/// Where the arm and disarm of the ground come from (as the daemon names them).
+const GROUND: &str = "ground station";
+
+/// How the pipeline is driven.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// Its own commands drive it, and every output is compared with the record.
+    AsRecorded,
+    /// The recorded commands drive it.
+    OpenLoop,
+}
+
+/// One replayed row: what the pipeline computed for a recorded sample.
+#[derive(Clone, Debug)]
+pub struct Replayed {
+    pub row: LoopRow,
+    pub command: VoltageCommand,
+}
+
+impl Replayed {
+    /// The values of [`OUTPUT_COLUMNS`], computed.
+    pub fn values(&self) -> [f64; 17] {
+        let r = &self.row;
+        [
+            r.y[0],
+            r.y[1],
+            r.x_hat[0],
+            r.x_hat[1],
+            r.x_hat[2],
+            r.x_hat[3],
+            r.kpp_hat,
+            r.kyy_hat,
+            r.kpy_hat,
+            r.kyp_hat,
+            r.vp,
+            r.vy,
+            r.theta_ref,
+            r.psi_ref,
+            r.trace_p,
+            r.nis,
+            r.t,
+        ]
+    }
+}
+
+/// The first place a replay as recorded differs from the record.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Difference {
+    pub sample: u64,
+    pub column: String,
+    pub recorded: String,
+    pub replayed: String,
+}
+
+impl std::fmt::Display for Difference {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // The measured angles come straight from an input column: name it.
+        let from = match self.column.as_str() {
+            "theta" => " (from pitch_counts)",
+            "psi" => " (from yaw_counts)",
+            _ => "",
+        };
+        write!(
+            f,
+            "sample {}, column {}{from}: recorded {}, replayed {}",
+            self.sample, self.column, self.recorded, self.replayed
+        )
+    }
+}
+
+/// One axis' innovations over the replay.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct AxisCheck {
+    /// Innovation RMS (rad).
+    pub rms: f64,
+    /// Mean of `ν²/S` (each χ² with one degree of freedom when the filter is
+    /// consistent).
+    pub mean_nis: f64,
+    /// The 95 % interval of that mean for a consistent filter.
+    pub bounds: [f64; 2],
+    pub samples: u64,
+}
+
+impl AxisCheck {
+    /// Where the mean NIS lies: "below" (the filter thinks itself worse than it
+    /// is: R or Q too large), "within", or "above" (too confident).
+    pub fn verdict(&self) -> &'static str {
+        if self.mean_nis < self.bounds[0] {
+            "below"
+        } else if self.mean_nis > self.bounds[1] {
+            "above"
+        } else {
+            "within"
+        }
+    }
+}
+
+#[derive(Default)]
+struct AxisSums {
+    sq: f64,
+    nis: f64,
+    n: u64,
+}
+
+impl AxisSums {
+    fn add(&mut self, nu: f64, var: f64) {
+        if nu.is_finite() && var.is_finite() && var > 0.0 {
+            self.sq += nu * nu;
+            self.nis += nu * nu / var;
+            self.n += 1;
+        }
+    }
+
+    fn check(&self) -> AxisCheck {
+        if self.n == 0 {
+            return AxisCheck::default();
+        }
+        let n = self.n as f64;
+        AxisCheck {
+            rms: (self.sq / n).sqrt(),
+            mean_nis: self.nis / n,
+            bounds: [chi2_quantile(0.025, n) / n, chi2_quantile(0.975, n) / n],
+            samples: self.n,
+        }
+    }
+}
+
+/// The `p` quantile of χ² with `k` degrees of freedom, by the Wilson–Hilferty
+/// cube-root normal approximation (within 0.1 % for k ≥ 30; a replay has
+/// thousands). Only the two 95 % tails are needed.
+fn chi2_quantile(p: f64, k: f64) -> f64 {
+    // Standard normal quantiles of 0.025 and 0.975.
+    let z = if p < 0.5 {
+        -1.959_963_985
+    } else {
+        1.959_963_985
+    };
+    let a = 2.0 / (9.0 * k);
+    k * (1.0 - a + z * a.sqrt()).powi(3)
+}
+
+/// What a replay came to.
+#[derive(Clone, Debug, Serialize)]
+pub struct Outcome {
+    pub samples: u64,
+    pub events: usize,
+    /// As recorded: the first difference, `None` when every value matched.
+    pub first_difference: Option<Difference>,
+    pub pitch: AxisCheck,
+    pub yaw: AxisCheck,
+}
+
+/// A record that cannot be replayed, and why.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct ReplayError(pub String);
+
+/// A record's rows, read as they are replayed (a long record is never held whole).
+pub struct Rows {
+    reader: csv::DeserializeRecordsIntoIter<std::fs::File, RowIn>,
+    path: String,
+}
+
+impl Iterator for Rows {
+    type Item = Result<RowIn, ReplayError>;
+    fn next(&mut self) -> Option<Self::Item> {
+        self.reader.next().map(|r| {
+            r.map_err(|e| {
+                let line = e
+                    .position()
+                    .map_or(String::new(), |p| format!(" line {}", p.line()));
+                ReplayError(format!("{}{line}: {e}", self.path))
+            })
+        })
+    }
+}
+
+/// Opens the record `csv` and its sidecar for replay: the sidecar must be there
+/// and the last line whole.
+pub fn open(csv: &Path) -> Result<(Meta, Rows), ReplayError> {
+    let meta_path = record::meta_path(csv);
+    if !meta_path.exists() {
+        return Err(ReplayError(format!(
+            "{}: no sidecar {} beside it: only a record written by `aero run --record` \
+             can be replayed",
+            csv.display(),
+            meta_path.display()
+        )));
+    }
+    let meta = Meta::load(&meta_path).map_err(ReplayError)?;
+    if let Some(end) = &meta.end
+        && end.rows_dropped > 0
+    {
+        return Err(ReplayError(format!(
+            "{}: the recorder dropped {} rows (its [end] says so): a record with gaps \
+             cannot be replayed",
+            csv.display(),
+            end.rows_dropped
+        )));
+    }
+    let mut file =
+        std::fs::File::open(csv).map_err(|e| ReplayError(format!("{}: {e}", csv.display())))?;
+    let len = file
+        .metadata()
+        .map_err(|e| ReplayError(format!("{}: {e}", csv.display())))?
+        .len();
+    let mut last = [0u8; 1];
+    if len > 0 {
+        file.seek(SeekFrom::End(-1))
+            .and_then(|_| file.read_exact(&mut last))
+            .and_then(|()| file.seek(SeekFrom::Start(0)).map(|_| ()))
+            .map_err(|e| ReplayError(format!("{}: {e}", csv.display())))?;
+    }
+    if len == 0 || last[0] != b'\n' {
+        return Err(ReplayError(format!(
+            "{}: the last line is cut (the run was killed while writing it): delete it \
+             to replay the rows before",
+            csv.display()
+        )));
+    }
+    let reader = csv::Reader::from_reader(file).into_deserialize();
+    Ok((
+        meta,
+        Rows {
+            reader,
+            path: csv.display().to_string(),
+        },
+    ))
+}
+
+/// Replays `rows` (with the sidecar's events) through a pipeline built from
+/// `cfg`, handing each recorded row and its replay to `sink`.
+pub fn replay(
+    meta: &Meta,
+    cfg: &DaemonConfig,
+    rows: impl Iterator<Item = Result<RowIn, ReplayError>>,
+    mode: Mode,
+    mut sink: impl FnMut(&RowIn, &Replayed) -> Result<(), ReplayError>,
+) -> Result<Outcome, ReplayError> {
+    let mut cfg = cfg.clone();
+    cfg.validate().map_err(|e| ReplayError(e.to_string()))?;
+    let mut core = Core::from_config(&cfg);
+    core.set_link_timing(cfg.link.timing());
+    if let Some(source) = &meta.record.arm {
+        // The reason only labels the transition; a record names few.
+        core.arm_when_streaming(Box::leak(source.clone().into_boxed_str()));
+    }
+    core.stop_after(meta.record.duration_s);
+    let mut events = meta.event.iter().peekable();
+    let mut expected = 1u64;
+    let mut first_difference = None;
+    let (mut pitch, mut yaw) = (AxisSums::default(), AxisSums::default());
+    for row in rows {
+        let row = row?;
+        if row.sample != expected {
+            return Err(ReplayError(if row.sample > expected {
+                format!(
+                    "rows for samples {expected}–{} are missing (dropped by the recorder): \
+                     a record with gaps cannot be replayed",
+                    row.sample - 1
+                )
+            } else {
+                format!(
+                    "sample {} comes after sample {}: not a record",
+                    row.sample,
+                    expected - 1
+                )
+            }));
+        }
+        while let Some(e) = events.next_if(|e| e.after_sample < row.sample) {
+            apply(&mut core, &mut cfg, &e.what);
+        }
+        let out = match core.on_message(&Message::Sample(row.sensor_sample())) {
+            Handled::Sample(out) => out,
+            other => {
+                return Err(ReplayError(format!(
+                    "sample {}: the pipeline does not take it on replay ({other:?}): the \
+                     record and its sidecar do not belong together",
+                    row.sample
+                )));
+            }
+        };
+        let replayed = Replayed {
+            row: out.row,
+            command: out.command,
+        };
+        if mode == Mode::AsRecorded && first_difference.is_none() {
+            first_difference = compare(&row, &replayed);
+        }
+        if mode == Mode::OpenLoop {
+            core.use_command(recorded_command(&row));
+        }
+        pitch.add(out.row.innovation[0], out.row.innovation_var[0]);
+        yaw.add(out.row.innovation[1], out.row.innovation_var[1]);
+        sink(&row, &replayed)?;
+        core.on_sent(true);
+        expected += 1;
+    }
+    // Events after the last sample change nothing replay shows; they are applied
+    // so that one naming an unknown kind would still be noticed by its parse.
+    for e in events {
+        apply(&mut core, &mut cfg, &e.what);
+    }
+    Ok(Outcome {
+        samples: expected - 1,
+        events: meta.event.len(),
+        first_difference,
+        pitch: pitch.check(),
+        yaw: yaw.check(),
+    })
+}
+
+fn recorded_command(row: &RowIn) -> VoltageCommand {
+    VoltageCommand {
+        seq: row.cmd_seq,
+        answers: row.seq,
+        pitch_mv: row.cmd_pitch_mv,
+        yaw_mv: row.cmd_yaw_mv,
+        enable: row.cmd_enable != 0,
+    }
+}
+
+/// One event, as the daemon applied it.
+fn apply(core: &mut Core, cfg: &mut DaemonConfig, what: &What) {
+    match what {
+        What::DeviceInfo { .. } | What::Fault { .. } => {
+            if let Some(msg) = what.message() {
+                core.on_message(&msg);
+            }
+        }
+        What::LinkLost { why } => {
+            core.on_link_lost(why.clone());
+        }
+        What::SampleTimeout { ms } => {
+            core.on_sample_timeout(*ms);
+        }
+        What::Arm { link_healthy } => {
+            let _ = core.arm(*link_healthy, GROUND);
+        }
+        What::Disarm => {
+            core.disarm(GROUND);
+        }
+        What::Param { name, value } => {
+            // Refused edits were refused on the rig too: the same rule decides.
+            let _ = crate::daemon::run::set_param(core, cfg, name, *value as f32);
+        }
+    }
+}
+
+/// The first column where the replay differs from the record, bit for bit.
+fn compare(row: &RowIn, r: &Replayed) -> Option<Difference> {
+    let diff = |column: &str, recorded: String, replayed: String| {
+        Some(Difference {
+            sample: row.sample,
+            column: column.to_owned(),
+            recorded,
+            replayed,
+        })
+    };
+    for ((name, rec), rep) in OUTPUT_COLUMNS.iter().zip(row.out.values()).zip(r.values()) {
+        if rec.to_bits() != rep.to_bits() && !(rec.is_nan() && rep.is_nan()) {
+            return diff(name, rec.to_string(), rep.to_string());
+        }
+    }
+    let c = &r.command;
+    let ints = [
+        ("cmd_seq", i64::from(row.cmd_seq), i64::from(c.seq)),
+        ("cmd_pitch_mv", row.cmd_pitch_mv.into(), c.pitch_mv.into()),
+        ("cmd_yaw_mv", row.cmd_yaw_mv.into(), c.yaw_mv.into()),
+        ("cmd_enable", row.cmd_enable.into(), i64::from(c.enable)),
+    ];
+    for (name, rec, rep) in ints {
+        if rec != rep {
+            return diff(name, rec.to_string(), rep.to_string());
+        }
+    }
+    let state = record::state_text(r.row.state);
+    if row.out.state != state {
+        return diff("state", row.out.state.clone(), state);
+    }
+    if row.out.id_state != r.row.id_state.name() {
+        return diff(
+            "id_state",
+            row.out.id_state.clone(),
+            r.row.id_state.name().to_owned(),
+        );
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chi2_bounds_hold_the_mean_of_one_degree_of_freedom() {
+        // χ²(1000) 2.5 % and 97.5 % are 914.3 and 1089.5 (tables).
+        assert!((chi2_quantile(0.025, 1000.0) - 914.3).abs() < 0.5);
+        assert!((chi2_quantile(0.975, 1000.0) - 1089.5).abs() < 0.5);
+        let mut s = AxisSums::default();
+        for _ in 0..1000 {
+            s.add(1.0, 1.0);
+        }
+        let c = s.check();
+        assert_eq!((c.mean_nis, c.verdict()), (1.0, "within"));
+        s.add(f64::NAN, 1.0);
+        assert_eq!(s.check().samples, 1000, "a NaN innovation is not counted");
+    }
+}
