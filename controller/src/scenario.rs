@@ -249,12 +249,11 @@ pub struct Row {
 /// writes a tuple of structs as one row, headers in order).
 #[derive(Serialize)]
 pub(crate) struct SignalColumns {
+    /// Device time (s), from the samples' integer timestamps.
     t: f64,
+    /// What the pipeline measured (rad); a simulated run's truth is `theta_true`.
     theta: f64,
-    /// Empty where the rate is not measured (a real rig's log).
-    theta_dot: Option<f64>,
     psi: f64,
-    psi_dot: Option<f64>,
     theta_hat: f64,
     theta_dot_hat: f64,
     psi_hat: f64,
@@ -268,25 +267,19 @@ pub(crate) struct SignalColumns {
 }
 
 impl SignalColumns {
-    /// A simulated run's: the plant's true state.
-    fn simulated(r: &Row) -> Self {
-        let [theta, theta_dot, psi, psi_dot] = r.x;
-        Self::new(r, [theta, psi], Some([theta_dot, psi_dot]))
-    }
-
-    /// The loop's own: the measured angles, their rates unknown.
+    /// The loop's own (`aero run --record`).
     pub(crate) fn measured(r: &LoopRow) -> Self {
-        Self::new(&Row::new(r, [0.0; 4]), r.y, None)
+        Self::new(&Row::new(r, [0.0; 4]))
     }
 
-    fn new(r: &Row, [theta, psi]: [f64; 2], rates: Option<[f64; 2]>) -> Self {
+    /// A row's; `theta`, `psi` are always what the loop measured.
+    fn new(r: &Row) -> Self {
         let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = r.x_hat;
+        let [theta, psi] = r.y;
         SignalColumns {
             t: r.t,
             theta,
-            theta_dot: rates.map(|d| d[0]),
             psi,
-            psi_dot: rates.map(|d| d[1]),
             theta_hat,
             theta_dot_hat,
             psi_hat,
@@ -301,18 +294,28 @@ impl SignalColumns {
     }
 }
 
-/// The rest of a line of `caseN.csv`: the monitor's verdict.
+/// The rest of a line of `caseN.csv`: the monitor's verdict and the simulated
+/// plant's true state.
 #[derive(Serialize)]
 struct CaseColumns {
     id_state: &'static str,
+    theta_true: f64,
+    theta_dot_true: f64,
+    psi_true: f64,
+    psi_dot_true: f64,
 }
 
 /// A line of `caseN.csv`.
 fn csv_line(r: &Row) -> (SignalColumns, CaseColumns) {
+    let [theta_true, theta_dot_true, psi_true, psi_dot_true] = r.x;
     let rest = CaseColumns {
         id_state: r.id_state.name(),
+        theta_true,
+        theta_dot_true,
+        psi_true,
+        psi_dot_true,
     };
-    (SignalColumns::simulated(r), rest)
+    (SignalColumns::new(r), rest)
 }
 
 impl Row {

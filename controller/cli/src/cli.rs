@@ -137,6 +137,10 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
             },
         )
         .with_context(|| format!("cannot draw {}", png.display()))?;
+        // The metrics `--json` prints, beside the rows they came from.
+        let json = dir.join(format!("case{n}.json"));
+        std::fs::write(&json, serde_json::to_string_pretty(&metrics)? + "\n")
+            .with_context(|| format!("cannot write {}", json.display()))?;
         metrics
     } else {
         let m = scenario::run(&cfg, Some(case), |_| {}, progress)?;

@@ -69,22 +69,34 @@ fn out_writes_csv_with_the_header_and_a_png() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next().unwrap(),
-        "t,theta,theta_dot,psi,psi_dot,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,theta_ref,psi_ref,id_state"
+        "t,theta,psi,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,\
+         theta_ref,psi_ref,id_state,theta_true,theta_dot_true,psi_true,psi_dot_true"
     );
     let mut states = Vec::new();
     let rows: Vec<Vec<f64>> = lines
         .map(|l| {
-            let (numbers, state) = l.rsplit_once(',').unwrap();
-            states.push(state.to_string());
-            numbers.split(',').map(|v| v.parse().unwrap()).collect()
+            let mut cells: Vec<&str> = l.split(',').collect();
+            states.push(cells.remove(13).to_string());
+            cells.iter().map(|v| v.parse().unwrap()).collect()
         })
         .collect();
     // t = 0 to 2 s inclusive.
     assert_eq!(rows.len(), 2001);
-    assert!(rows.iter().all(|r| r.len() == 15));
+    assert!(rows.iter().all(|r| r.len() == 17));
     // 2 s is far too short to identify: the monitor says so on every row.
     assert!(states.iter().all(|s| s == "learning"), "{:?}", &states[..3]);
-    assert_eq!(rows[1][0], 0.001);
+    // Times from the sample index: exactly n ms, however long the run.
+    for (n, r) in rows.iter().enumerate() {
+        assert_eq!(r[0], n as f64 / 1000.0, "t of sample {n}");
+    }
+    // `theta` is what the loop measured (case 3: noise of 0.01 rad), `theta_true`
+    // the plant's: they differ by the noise.
+    let rms = (rows.iter().map(|r| (r[1] - r[13]).powi(2)).sum::<f64>() / rows.len() as f64).sqrt();
+    assert!((rms / 0.01 - 1.0).abs() < 0.1, "measured vs true RMS {rms}");
+    // The metrics as `--json` prints them.
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("case3.json")).unwrap()).unwrap();
+    assert_eq!(json["case"], 3);
     let png = std::fs::read(dir.join("case3.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     assert!(

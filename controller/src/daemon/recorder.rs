@@ -470,20 +470,18 @@ mod tests {
         let mut reader = csv::Reader::from_path(&path).unwrap();
         let header = reader.headers().unwrap().clone();
         let col = |name: &str| header.iter().position(|h| h == name).unwrap();
-        assert_eq!(header.len(), 40);
+        assert_eq!(header.len(), 38);
         assert_eq!(
-            (
-                col("t"),
-                col("theta_dot"),
-                col("turnaround_us"),
-                col("id_state")
-            ),
-            (0, 2, 20, 21)
+            (col("t"), col("psi"), col("turnaround_us"), col("id_state")),
+            (0, 2, 18, 19)
         );
         let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
         assert_eq!(rows.len(), 10);
         assert_eq!(&rows[3][col("seq")], "3");
-        assert_eq!(&rows[3][col("theta_dot")], "", "not measured");
+        assert!(
+            !header.iter().any(|h| h == "theta_dot"),
+            "a rate is not measured"
+        );
         assert_eq!(rows[3][col("compute_us")].parse::<f64>().unwrap(), 1.5);
         assert_eq!(&rows[3][col("id_state")], "learning");
         assert_eq!(rows[3][col("received_us")].parse::<f64>().unwrap(), 4000.0);

@@ -143,6 +143,11 @@ pub enum Skip {
     Duplicate,
 }
 
+/// Seconds of `us` microseconds, correctly rounded (no accumulated error).
+fn us_to_s(us: u64) -> f64 {
+    us as f64 / 1e6
+}
+
 #[derive(Clone, Debug)]
 pub struct Core {
     fl: FlEkf,
@@ -172,9 +177,11 @@ pub struct Core {
     prev_session_seq: Option<u32>,
     cmd_seq: u32,
     last_command: Option<VoltageCommand>,
-    device_time_s: f64,
+    /// Device time (µs), summed from the samples' timestamps in integers: a long
+    /// run's times carry no accumulated round-off.
+    device_time_us: u64,
     /// Device time at which the current arming began: the reference starts there.
-    armed_at_s: f64,
+    armed_at_us: u64,
     armed_samples: u32,
     last_theta: f64,
     samples: u64,
@@ -236,8 +243,8 @@ impl Core {
             prev_session_seq: None,
             cmd_seq: 0,
             last_command: None,
-            device_time_s: 0.0,
-            armed_at_s: 0.0,
+            device_time_us: 0,
+            armed_at_us: 0,
             armed_samples: 0,
             last_theta: 0.0,
             samples: 0,
@@ -279,7 +286,7 @@ impl Core {
     }
 
     pub fn device_time_s(&self) -> f64 {
-        self.device_time_s
+        us_to_s(self.device_time_us)
     }
 
     /// Sets the link's timing (default: lockstep, 20 ms timeout). The delay is
@@ -397,13 +404,15 @@ impl Core {
             }
         };
         if let (Some(ahead), Some(last_ts)) = (ahead, self.last_ts_us) {
-            let dt = f64::from(s.timestamp_us.wrapping_sub(last_ts)) * 1e-6;
+            let dt_us = s.timestamp_us.wrapping_sub(last_ts);
+            let dt = f64::from(dt_us) * 1e-6;
             // A clock jump (or a wrap we cannot tell apart) falls back to the
             // nominal period rather than propagating the filter for an hour.
-            let dt = if dt > 0.0 && dt < 1.0 {
-                dt
+            let (dt, dt_us) = if dt > 0.0 && dt < 1.0 {
+                (dt, u64::from(dt_us))
             } else {
-                info.sample_period_s() * f64::from(ahead)
+                let dt = info.sample_period_s() * f64::from(ahead);
+                (dt, (dt * 1e6).round() as u64)
             };
             if dt > self.timing.sample_timeout_s {
                 // Too long to predict across: the estimate restarts at this
@@ -419,7 +428,7 @@ impl Core {
                 self.fl.predict(&self.last_u, dt - self.predicted_s);
             }
             self.period_s = dt / f64::from(ahead);
-            self.device_time_s += dt;
+            self.device_time_us += dt_us;
         }
         self.last_ts_us = Some(s.timestamp_us);
         self.samples += 1;
@@ -442,7 +451,8 @@ impl Core {
         }
         let armed = self.safety.motors_enabled();
         let r = if armed {
-            self.reference.eval(self.device_time_s - self.armed_at_s)
+            self.reference
+                .eval(us_to_s(self.device_time_us - self.armed_at_us))
         } else {
             // Disarmed: hold the reference's start so arming begins smoothly.
             self.reference.eval(0.0)
@@ -496,7 +506,7 @@ impl Core {
         let x_hat = self.fl.ekf.state();
         let g = self.fl.ekf.all_gains();
         LoopRow {
-            t: self.device_time_s,
+            t: self.device_time_s(),
             seq: s.seq,
             y: [y[0], y[1]],
             x_hat: [x_hat[0], x_hat[1], x_hat[2], x_hat[3]],
@@ -655,7 +665,7 @@ impl Core {
     /// period, so that summed timestamps' round-off cannot add a sample): the one rule
     /// `aero run --duration` and `aero sim` stop by.
     fn ran_for(&self, duration_s: f64) -> bool {
-        self.device_time_s + 0.5 * self.period_s >= duration_s
+        self.device_time_s() + 0.5 * self.period_s >= duration_s
     }
 
     /// `link_healthy` is the shell's knowledge that samples arrive in time.
@@ -668,7 +678,7 @@ impl Core {
         };
         let t = self.safety.arm(check, source)?;
         if t.is_some() {
-            self.armed_at_s = self.device_time_s;
+            self.armed_at_us = self.device_time_us;
             self.armed_samples = 0;
         }
         Ok(t)
