@@ -13,3 +13,5 @@ pub mod mav;
 #[cfg(feature = "std")]
 pub mod realtime;
 pub mod rig;
+#[cfg(feature = "std")]
+pub mod small_file;

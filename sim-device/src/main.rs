@@ -215,8 +215,11 @@ impl Cli {
     fn config(&self) -> Result<RigConfig> {
         let mut cfg = match &self.config {
             Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("cannot read config file {}", path.display()))?;
+                let text = aero_bridge::small_file::read_text(
+                    path,
+                    aero_bridge::small_file::CONFIG_MAX_BYTES,
+                )
+                .with_context(|| format!("cannot read config file {}", path.display()))?;
                 RigConfig::from_document(&text)
                     .with_context(|| format!("bad config file {}", path.display()))?
             }
@@ -348,8 +351,9 @@ async fn run_spi(cli: &Cli, path: &std::path::Path) -> Result<()> {
     let cfg = cli.config()?;
     let quanser = match &cli.spi_config {
         Some(file) => {
-            let text = std::fs::read_to_string(file)
-                .with_context(|| format!("cannot read {}", file.display()))?;
+            let text =
+                aero_bridge::small_file::read_text(file, aero_bridge::small_file::CONFIG_MAX_BYTES)
+                    .with_context(|| format!("cannot read {}", file.display()))?;
             let q: aero_bridge::rig::quanser::QuanserConfig =
                 toml::from_str(&text).with_context(|| format!("bad {}", file.display()))?;
             q.validate()

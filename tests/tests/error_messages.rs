@@ -189,3 +189,39 @@ fn every_listed_failure_says_its_cause_once_without_debug_forms() {
     drop(taken);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A file named by mistake that never ends (`/dev/zero`) or is huge is refused by
+/// its size at once, by every flag that reads a file, not read until memory runs out.
+#[test]
+fn an_endless_file_is_refused_by_its_size_by_every_file_flag() {
+    let zero = "/dev/zero";
+    for (what, args, wants) in [
+        ("run --config", vec!["run", "--config", zero], "1 MiB"),
+        ("sim --config", vec!["sim", "--case", "1", "--config", zero], "1 MiB"),
+        (
+            "sweep --spread",
+            vec!["sweep", "--runs", "2", "--spread", zero],
+            "1 MiB",
+        ),
+        (
+            "run --signing-key",
+            vec!["run", "--signing-key", zero, "--no-save"],
+            "4096 bytes",
+        ),
+        (
+            "run --signing-passphrase-file",
+            vec!["run", "--signing-passphrase-file", zero, "--no-save"],
+            "4096 bytes",
+        ),
+    ] {
+        check(what, &aero(&args), &[wants, zero]);
+    }
+    let out = run_with_timeout(
+        command("aero-sim-device").args(["--config", zero]),
+        Duration::from_secs(30),
+    );
+    assert!(
+        !out.status.success() && out.stderr.contains("larger than 1 MiB"),
+        "{out}"
+    );
+}

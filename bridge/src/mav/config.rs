@@ -255,8 +255,10 @@ impl Endpoint {
 /// (surrounding whitespace allowed), so a key can be made with `openssl rand -hex 32`.
 pub fn load_signing_key(path: &std::path::Path) -> Result<[u8; 32], MavError> {
     let what = || format!("signing key file {}", path.display());
-    let bytes = std::fs::read(path).map_err(|e| MavError::BadSigningKey {
-        reason: format!("{}: {e}", what()),
+    let bytes = crate::small_file::read(path, crate::small_file::KEY_MAX_BYTES).map_err(|e| {
+        MavError::BadSigningKey {
+            reason: format!("{}: {e}", what()),
+        }
     })?;
     parse_signing_key(&bytes).map_err(|e| match e {
         MavError::BadSigningKey { reason } => MavError::BadSigningKey {

@@ -63,9 +63,12 @@ pub fn key_from_passphrase(text: &str) -> [u8; 32] {
 
 /// Reads a passphrase file (see [`key_from_passphrase`]).
 pub fn load_passphrase(path: &Path) -> Result<[u8; 32], MavError> {
-    let text = std::fs::read_to_string(path).map_err(|e| MavError::BadSigningKey {
-        reason: format!("passphrase file {}: {e}", path.display()),
-    })?;
+    let text =
+        crate::small_file::read_text(path, crate::small_file::KEY_MAX_BYTES).map_err(|e| {
+            MavError::BadSigningKey {
+                reason: format!("passphrase file {}: {e}", path.display()),
+            }
+        })?;
     if text.trim().is_empty() {
         return Err(MavError::BadSigningKey {
             reason: format!(
@@ -253,7 +256,7 @@ impl Signer {
         opts: SignerOptions,
     ) -> Result<Self, MavError> {
         let stored = match &store {
-            Some(p) => match std::fs::read_to_string(p) {
+            Some(p) => match crate::small_file::read_text(p, crate::small_file::CONFIG_MAX_BYTES) {
                 Ok(text) => Stored::parse(&text).map_err(|why| MavError::BadSigningKey {
                     reason: format!("{}: {why}", p.display()),
                 })?,

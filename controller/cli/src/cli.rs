@@ -49,7 +49,7 @@ pub(crate) fn overlay_file<T, E>(
 where
     E: std::error::Error + Send + Sync + 'static,
 {
-    let text = std::fs::read_to_string(path)
+    let text = aero_bridge::small_file::read_text(path, aero_bridge::small_file::CONFIG_MAX_BYTES)
         .with_context(|| format!("cannot read config file {}", path.display()))?;
     let cfg = overlay(&text).with_context(|| format!("in config file {}", path.display()))?;
     Ok((cfg, text))

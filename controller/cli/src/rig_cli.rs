@@ -99,8 +99,8 @@ fn daemon_config(path: Option<&PathBuf>) -> anyhow::Result<DaemonConfig> {
     let Some(p) = path else {
         return Ok(DaemonConfig::default());
     };
-    let text =
-        std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+    let text = aero_bridge::small_file::read_text(p, aero_bridge::small_file::CONFIG_MAX_BYTES)
+        .with_context(|| format!("cannot read {}", p.display()))?;
     DaemonConfig::default()
         .overlay_toml(&text)
         .with_context(|| format!("in config file {}", p.display()))

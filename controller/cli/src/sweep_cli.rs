@@ -96,7 +96,8 @@ fn parse_shard(text: &str) -> Result<Shard, String> {
 }
 
 fn read(path: &Path, what: &str) -> anyhow::Result<String> {
-    std::fs::read_to_string(path).with_context(|| format!("cannot read {what} {}", path.display()))
+    aero_bridge::small_file::read_text(path, aero_bridge::small_file::CONFIG_MAX_BYTES)
+        .with_context(|| format!("cannot read {what} {}", path.display()))
 }
 
 /// The plan from the flags.

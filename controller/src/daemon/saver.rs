@@ -251,11 +251,12 @@ fn flush(path: &Path, pending: &mut BTreeMap<&'static str, SaveEntry>) -> Result
 
 /// Edits `path` so that it holds `entries`, keeping everything else as it was.
 pub fn write(path: &Path, entries: &[SaveEntry]) -> Result<(), String> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
-        Err(e) => return Err(format!("cannot read {}: {e}", path.display())),
-    };
+    let text =
+        match aero_bridge::small_file::read_text(path, aero_bridge::small_file::CONFIG_MAX_BYTES) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(format!("cannot read {}: {e}", path.display())),
+        };
     // A file we cannot parse is left alone rather than replaced.
     let mut doc: DocumentMut = text
         .parse()
@@ -415,11 +416,12 @@ fn apply(doc: &mut DocumentMut, e: &SaveEntry, next: &mut isize) -> Result<(), S
 /// Applies the parameters saved in `path` (if it exists) over `cfg`. Returns the
 /// new config and, for the log line, what changed (`NAME old -> new`).
 pub fn load_saved(cfg: &DaemonConfig, path: &Path) -> Result<(DaemonConfig, Vec<String>), String> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((cfg.clone(), vec![])),
-        Err(e) => return Err(format!("cannot read {}: {e}", path.display())),
-    };
+    let text =
+        match aero_bridge::small_file::read_text(path, aero_bridge::small_file::CONFIG_MAX_BYTES) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((cfg.clone(), vec![])),
+            Err(e) => return Err(format!("cannot read {}: {e}", path.display())),
+        };
     let next = cfg
         .overlay_toml(&text)
         .map_err(|e| format!("in saved parameters {}: {e}", path.display()))?;
