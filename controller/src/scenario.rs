@@ -209,6 +209,9 @@ impl ScenarioConfig {
         self.safety
             .validate()
             .map_err(|e| ConfigError::Range(e.to_string()))?;
+        self.safety
+            .check_reference(&self.reference)
+            .map_err(ConfigError::Range)?;
         Ok(())
     }
 

@@ -235,13 +235,18 @@ fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
 }
 
 #[test]
-fn a_reference_beyond_the_pitch_envelope_goes_failsafe() {
+fn a_rig_driven_out_of_the_pitch_envelope_goes_failsafe() {
     let dir = scratch("envelope");
-    // Only the envelope may end this run, not a loaded machine's hiccup.
+    // A reference beyond the envelope is refused before the run (config tests);
+    // what must still fail safe is a rig that leaves it by itself: here the pitch
+    // rotor is wired backwards (the truth's k_pp has the other sign), so the law
+    // drives it the wrong way. Only the envelope may end this run, not a loaded
+    // machine's hiccup.
     let cfg = dir.join("run.toml");
     std::fs::write(
         &cfg,
-        "[link]\nsample_timeout_ms = 500.0\n[rig.device]\nwatchdog_ms = 1000\n",
+        "[link]\nsample_timeout_ms = 500.0\n[rig.device]\nwatchdog_ms = 1000\n\
+         [rig.truth]\nk_pp = -0.0137\n",
     )
     .unwrap();
     let run = Proc::spawn(
@@ -256,7 +261,7 @@ fn a_reference_beyond_the_pitch_envelope_goes_failsafe() {
             "--duration",
             "3",
             "--reference",
-            "pitch = { shape = \"smooth_step\", from = 0.0, to = 1.2, start_s = 0.2, rise_s = 0.8 }",
+            "pitch = { shape = \"smooth_step\", from = 0.0, to = 0.5, start_s = 0.2, rise_s = 0.8 }",
         ],
     )
     .wait_ok(Duration::from_secs(60));

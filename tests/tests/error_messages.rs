@@ -197,7 +197,11 @@ fn an_endless_file_is_refused_by_its_size_by_every_file_flag() {
     let zero = "/dev/zero";
     for (what, args, wants) in [
         ("run --config", vec!["run", "--config", zero], "1 MiB"),
-        ("sim --config", vec!["sim", "--case", "1", "--config", zero], "1 MiB"),
+        (
+            "sim --config",
+            vec!["sim", "--case", "1", "--config", zero],
+            "1 MiB",
+        ),
         (
             "sweep --spread",
             vec!["sweep", "--runs", "2", "--spread", zero],

@@ -158,6 +158,31 @@ impl Reference {
         }
     }
 
+    /// The largest |velocity| the reference can reach (rad/s): what a shape asks
+    /// of the rig's speed.
+    pub fn peak_rate(&self) -> f64 {
+        // The quintic blend's speed peaks at mid-rise: 30/16 of the mean.
+        const BLEND_PEAK: f64 = 30.0 / 16.0;
+        match *self {
+            Reference::Constant { .. } => 0.0,
+            Reference::Sine {
+                amplitude,
+                frequency_hz,
+                ..
+            } => amplitude.abs() * TAU * frequency_hz,
+            Reference::SumOfSines { ref terms, .. } => terms
+                .iter()
+                .map(|t| t.amplitude.abs() * TAU * t.frequency_hz)
+                .sum(),
+            Reference::SmoothStep {
+                from, to, rise_s, ..
+            } => BLEND_PEAK * (to - from).abs() / rise_s,
+            Reference::SmoothSquare {
+                amplitude, rise_s, ..
+            } => BLEND_PEAK * 2.0 * amplitude.abs() / rise_s,
+        }
+    }
+
     /// Checks that the shape is well formed; `axis` names it in the message.
     pub fn validate(&self, axis: &str) -> Result<(), String> {
         let bad = |key: &str, v: f64, range: &str| {

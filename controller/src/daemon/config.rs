@@ -499,6 +499,9 @@ impl DaemonConfig {
         self.ekf.validate().map_err(range)?;
         self.reference.validate().map_err(range)?;
         self.safety.validate().map_err(range)?;
+        self.safety
+            .check_reference(&self.reference)
+            .map_err(range)?;
         self.rig.validate().map_err(|e| range(e.to_string()))?;
         self.mavlink.validate().map_err(range)?;
         Ok(())

@@ -411,4 +411,26 @@ mod tests {
         let err = apply(&cfg, "NOPE", 1.0, false).unwrap_err();
         assert!(err.contains("unknown"), "{err}");
     }
+
+    #[test]
+    fn a_reference_the_rig_cannot_follow_is_refused_from_the_ground_and_from_a_config() {
+        let cfg = DaemonConfig::default();
+        // 1.6 rad (92 deg) of pitch offset, while armed or not: beyond the envelope.
+        for armed in [true, false] {
+            let err = apply(&cfg, "REF_P_OFS", 1.6, armed).unwrap_err();
+            assert!(err.contains("pitch envelope"), "{err}");
+        }
+        // With the default 1.8 deg of amplitude: 52 deg of offset is inside the 60 deg
+        // envelope less its 5 deg margin, 54 deg is not.
+        assert!(apply(&cfg, "REF_P_OFS", 52f32.to_radians(), true).is_ok());
+        assert!(apply(&cfg, "REF_P_OFS", 54f32.to_radians(), true).is_err());
+        // 100 rad of yaw at the default 0.1 Hz: 63 rad/s.
+        let err = apply(&cfg, "REF_Y_AMP", 100.0, true).unwrap_err();
+        assert!(err.contains("rad/s"), "{err}");
+        assert!(apply(&cfg, "REF_Y_AMP", 1.0, true).is_ok());
+        let e = cfg.overlay_error(
+            "[reference.pitch]\nshape = \"smooth_step\"\nfrom = 0.0\nto = 1e308\nstart_s = 0.0\nrise_s = 1.0\n",
+        );
+        assert!(e.contains("reference.pitch reaches"), "{e}");
+    }
 }

@@ -19,6 +19,43 @@ impl SafetyConfig {
     /// The envelope's range (deg): beyond the AERO's ±60° stops is allowed for other
     /// rigs, but not past vertical.
     pub const ENVELOPE_RANGE_DEG: [f64; 2] = [1.0, 90.0];
+    /// A pitch reference must stay this far inside the envelope (deg): tracking
+    /// overshoots a little, and a reference at the edge fails safe at once.
+    pub const REFERENCE_MARGIN_DEG: f64 = 5.0;
+    /// The fastest either axis' reference may ask to move (rad/s, one turn a
+    /// second): well beyond what identification or tracking needs, well short of
+    /// a rig spun up by a typo in an amplitude.
+    pub const MAX_REFERENCE_RATE_RAD_S: f64 = std::f64::consts::TAU;
+
+    /// Refuses a reference the rig cannot follow safely: pitch beyond the
+    /// envelope less [`Self::REFERENCE_MARGIN_DEG`], or either axis faster than
+    /// [`Self::MAX_REFERENCE_RATE_RAD_S`]. From a config and from the ground
+    /// alike (a `PARAM_SET` is checked by the same rule).
+    pub fn check_reference(&self, r: &aero_model::reference::ReferencePair) -> Result<(), String> {
+        let limit = (self.pitch_envelope_deg - Self::REFERENCE_MARGIN_DEG).max(0.0);
+        let peak = r.pitch.peak().to_degrees();
+        if peak.is_nan() || peak > limit {
+            return Err(format!(
+                "reference.pitch reaches {peak:.1} deg, beyond the pitch envelope less its \
+                 {} deg margin ({limit} deg; safety.pitch_envelope_deg = {}): the rig would \
+                 fail safe",
+                Self::REFERENCE_MARGIN_DEG,
+                self.pitch_envelope_deg
+            ));
+        }
+        for (axis, reference) in [("pitch", &r.pitch), ("yaw", &r.yaw)] {
+            let rate = reference.peak_rate();
+            if rate.is_nan() || rate > Self::MAX_REFERENCE_RATE_RAD_S {
+                return Err(format!(
+                    "reference.{axis} moves at up to {rate:.3} rad/s, faster than the {:.3} \
+                     rad/s a reference may ask (amplitude x 2 pi x frequency, or the step \
+                     over its rise time)",
+                    Self::MAX_REFERENCE_RATE_RAD_S
+                ));
+            }
+        }
+        Ok(())
+    }
 
     pub fn validate(&self) -> Result<(), String> {
         let [lo, hi] = Self::ENVELOPE_RANGE_DEG;
