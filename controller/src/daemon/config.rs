@@ -399,6 +399,8 @@ fn in_range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Daemo
 
 /// The longest `link.connect_timeout_s` (a day); 0 means no limit.
 pub const MAX_CONNECT_TIMEOUT_S: f64 = 86_400.0;
+/// The shortest `link.connect_timeout_s` other than 0 (1 ms).
+pub const MIN_CONNECT_TIMEOUT_S: f64 = 1e-3;
 
 #[cfg(test)]
 impl DaemonConfig {
@@ -492,6 +494,13 @@ impl DaemonConfig {
             MAX_CONNECT_TIMEOUT_S,
             " s (0 = wait for ever)",
         )?;
+        let t = self.link.connect_timeout_s;
+        if t > 0.0 && t < MIN_CONNECT_TIMEOUT_S {
+            // Below a millisecond it would round to no limit at all.
+            return Err(range(format!(
+                "link.connect_timeout_s = {t} is below {MIN_CONNECT_TIMEOUT_S} s (0 = wait for ever)"
+            )));
+        }
         self.model
             .validate()
             .map_err(|e| range(format!("model.{e}")))?;
@@ -606,5 +615,20 @@ mod tests {
         assert!(err.contains("wall"), "{err}");
         // Off hil: the SPI default stays.
         assert_eq!(DaemonConfig::default().link.rate_hz(), 1000.0);
+    }
+
+    #[test]
+    fn a_connect_timeout_too_small_to_mean_a_limit_is_refused() {
+        let cfg = DaemonConfig::default();
+        let err = cfg.overlay_error("[link]\nconnect_timeout_s = 1e-308\n");
+        assert!(err.contains("below 0.001 s"), "{err}");
+        assert!(
+            cfg.overlay_toml("[link]\nconnect_timeout_s = 0.0\n")
+                .is_ok()
+        );
+        assert!(
+            cfg.overlay_toml("[link]\nconnect_timeout_s = 0.001\n")
+                .is_ok()
+        );
     }
 }

@@ -677,9 +677,18 @@ impl Daemon {
             Due::Hello { still_asking_every } => {
                 self.hello().await;
                 if let Some(every) = still_asking_every {
+                    let unusable = self.link.as_ref().map_or(0, |l| l.counters().unusable_info);
+                    let what = if unusable > 0 {
+                        format!(
+                            "the rig on {} answers only with a DeviceInfo it cannot be run with \
+                             ({unusable} so far: a zero counts-per-rev or sample rate)",
+                            self.cfg.link.uri
+                        )
+                    } else {
+                        format!("no answer from the rig on {}", self.cfg.link.uri)
+                    };
                     self.event(Event::Warn(format!(
-                        "no answer from the rig on {}; still asking every {} ms",
-                        self.cfg.link.uri,
+                        "{what}; still asking every {} ms",
                         every.as_millis()
                     )));
                 }

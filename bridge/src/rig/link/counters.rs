@@ -1,6 +1,6 @@
 //! Per-link counters, shared with other tasks through an `Arc` of atomics.
 
-use crate::rig::proto::FrameError;
+use crate::rig::proto::{DecodeError, FrameError, MessageKind};
 
 /// A set of counters shared through an `Arc` of atomics: a snapshot struct (`Copy`,
 /// `Add` over two links: counts add up, maxima are the larger), the handle that owns the
@@ -124,6 +124,9 @@ counters! {
     /// Intact frames whose content was not a valid message (unknown type, wrong length,
     /// a field out of range; CAN: unassigned identifier, wrong data length).
     malformed,
+    /// Of those, DeviceInfo answers with a zero field (counts per revolution, sample
+    /// rate): a device that answers but cannot be run, said in the log at the first.
+    unusable_info,
     /// Sequence numbers skipped in received samples and commands (lost messages).
     seq_gaps,
     /// Received samples or commands whose sequence number was not after the last one
@@ -149,6 +152,20 @@ counters! {
 
 impl LinkStats {
     pub(crate) fn frame_error(&self, e: &FrameError) {
+        if let FrameError::Message(DecodeError::InvalidField {
+            kind: MessageKind::Info,
+            field,
+        }) = e
+        {
+            if self.snapshot().unusable_info == 0 {
+                tracing::error!(
+                    "the rig answers, but its DeviceInfo has {field} = 0: it cannot be run \
+                     (a device must report its encoders' counts per revolution and its sample \
+                     rate, docs/protocol.md); its answers are not taken"
+                );
+            }
+            self.bump(Counter::unusable_info);
+        }
         self.bump(match e {
             FrameError::Crc { .. } => Counter::crc_errors,
             FrameError::Message(_) => Counter::malformed,
@@ -247,6 +264,19 @@ mod tests {
         }
         let c = stats.snapshot();
         assert_eq!((c.seq_gaps, c.out_of_order), (2, 2));
+    }
+
+    #[test]
+    fn a_device_info_with_a_zero_field_is_counted_as_unusable() {
+        let stats = LinkStats::default();
+        let e = FrameError::Message(DecodeError::InvalidField {
+            kind: MessageKind::Info,
+            field: "sample_rate_hz",
+        });
+        stats.frame_error(&e);
+        stats.frame_error(&e);
+        let c = stats.snapshot();
+        assert_eq!((c.malformed, c.unusable_info), (2, 2));
     }
 
     #[test]
