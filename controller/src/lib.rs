@@ -5,10 +5,8 @@
 //! - [`scenario`]: offline closed-loop runs, the paper's three cases.
 //! - [`sweep`]: Monte Carlo of closed-loop runs over randomised plants.
 //! - [`daemon`]: the real-time shell behind `aero run`.
-//! - [`overlay`]: a TOML document merged over a config.
 
 pub mod daemon;
-pub mod overlay;
 pub mod pipeline;
 pub mod record;
 pub mod replay;

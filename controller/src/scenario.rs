@@ -54,7 +54,8 @@ impl Default for ScenarioConfig {
     /// Case 2 of the paper: wrong initial gains, identified online, no noise.
     fn default() -> Self {
         let mut rig = RigConfig::default();
-        rig.device.seed = 1;
+        // The paper's truth is Table 1 itself.
+        rig.truth = Params::default();
         rig.device.lockstep = true;
         Self {
             duration_s: 60.0,
@@ -178,7 +179,7 @@ impl ScenarioConfig {
     /// this config's, tables merge key by key (a reference table that names a
     /// `shape` replaces the old shape whole). Unknown keys are errors naming them.
     pub fn overlay_toml(&self, text: &str) -> Result<ScenarioConfig, ConfigError> {
-        let cfg = crate::overlay::overlay(self, text, MOVED, ConfigError::Range)?;
+        let cfg = aero_model::overlay::overlay(self, text, MOVED, ConfigError::Range)?;
         cfg.validate()?;
         Ok(cfg)
     }

@@ -15,12 +15,38 @@ use crate::physics::Params;
 /// 1 kHz it keeps its rate on average, in bursts.
 pub const MAX_RATE_HZ: f64 = 10_000.0;
 
+/// The default simulated rig's true direct gains over Table 1's.
+pub const TRUTH_GAIN_FACTOR: f64 = 1.2;
+
+/// The seed of the simulated rig's noise and faults unless one is given: one for
+/// `aero-sim-device`, `aero run`'s built-in rig and `aero sim`.
+pub const DEFAULT_SEED: u64 = 1;
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        let table1 = Params::default();
+        Self {
+            truth: Params {
+                k_pp: table1.k_pp * TRUTH_GAIN_FACTOR,
+                k_yy: table1.k_yy * TRUTH_GAIN_FACTOR,
+                ..table1
+            },
+            effects: Effects::default(),
+            faults: FaultConfig::default(),
+            device: DeviceSettings::default(),
+        }
+    }
+}
+
 /// Longest command watchdog accepted (ms).
 pub const MAX_WATCHDOG_MS: u64 = 60_000;
 
-/// The whole simulated rig. `RigConfig::default()` is an AERO 2 at 1 kHz with the
-/// paper's Table 1 parameters, no extra effects and no faults.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+/// The whole simulated rig. `RigConfig::default()` is an AERO 2 at 1 kHz whose true
+/// direct gains are [`TRUTH_GAIN_FACTOR`] × Table 1 (the rest is Table 1), with no
+/// extra effects and no faults: `aero-sim-device` and `aero run`'s built-in rig
+/// alike, so the EKF has gains to identify against the Table 1 design model. The
+/// paper's cases (`aero sim`) set Table 1 as the truth.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RigConfig {
     /// The true physical parameters.
@@ -55,7 +81,7 @@ impl Default for DeviceSettings {
             rate_hz: 1000.0,
             watchdog_ms: 50,
             device_id: 0xAE50_0001,
-            seed: 0,
+            seed: DEFAULT_SEED,
             lockstep: false,
         }
     }
@@ -142,7 +168,24 @@ impl RigConfig {
     pub fn from_document(text: &str) -> Result<RigConfig, RigDocumentError> {
         let mut doc: toml::Table = toml::from_str(text)?;
         let cfg: RigConfig = match doc.remove("rig") {
-            Some(rig) => rig.try_into().map_err(|e: toml::de::Error| {
+            Some(rig) => {
+                // Laid over the defaults key by key, as `aero run --config` lays its
+                // file: `[rig.truth] k_pp = …` alone keeps the default's other keys.
+                let mut base = toml::Table::try_from(RigConfig::default())
+                    .expect("the default rig always serialises");
+                match rig {
+                    toml::Value::Table(t) => aero_model::overlay::merge_tables(&mut base, t),
+                    other => {
+                        return Err(RigDocumentError::Key(format!(
+                            "rig must be a table, not {}",
+                            other.type_str()
+                        )));
+                    }
+                }
+                toml::Value::Table(base)
+            }
+            .try_into()
+            .map_err(|e: toml::de::Error| {
                 // The table the key is in, as the user writes it: `[rig.effects]`
                 // (the error's own text ends with "in `effects`").
                 let table = e
@@ -184,6 +227,18 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_default_rig_has_gains_to_identify_and_a_partial_table_keeps_the_rest() {
+        let table1 = Params::default();
+        let truth = RigConfig::default().truth;
+        assert_eq!(truth.k_pp, table1.k_pp * TRUTH_GAIN_FACTOR);
+        assert_eq!(truth.k_yy, table1.k_yy * TRUTH_GAIN_FACTOR);
+        assert_eq!((truth.d_vp, truth.k_py), (table1.d_vp, table1.k_py));
+        assert_eq!(RigConfig::default().device.seed, DEFAULT_SEED);
+        let cfg = RigConfig::from_document("[rig.truth]\nd_vp = 0.01\n").unwrap();
+        assert_eq!((cfg.truth.d_vp, cfg.truth.k_pp), (0.01, truth.k_pp));
+    }
+
+    #[test]
     fn document_reads_only_the_rig_table_and_names_bad_keys() {
         let cfg = RigConfig::from_document(
             "duration_s = 3.0\n[model]\nk_pp = 1.0\n\
@@ -192,7 +247,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(cfg.truth.k_pp, 0.02);
-        assert_eq!(cfg.truth.k_yy, Params::default().k_yy);
+        assert_eq!(cfg.truth.k_yy, RigConfig::default().truth.k_yy);
         assert_eq!(cfg.effects.motor_lag_s, 0.019);
         assert!(cfg.device.lockstep);
         assert_eq!(cfg.device.seed, 4);

@@ -5,8 +5,8 @@
 mod common;
 
 use aero_bridge::rig::proto::{FaultCode, SensorSample, Status};
+use aero_sim_device::Rig;
 use aero_sim_device::sensors::{FINE_COUNTS_PER_REV, angle_to_counts};
-use aero_sim_device::{Params, Rig};
 use common::{Device, Host};
 
 const UDP: &str = "udp:127.0.0.1:0";
@@ -82,7 +82,8 @@ async fn lockstep_voltage_step_matches_the_rig_in_process() {
         let mut s = host.sample_after(None).await;
         assert_eq!((s.seq, s.timestamp_us, s.pitch_counts), (0, 0, 0));
         let volts = [4.0, -3.0];
-        let mut rig = Rig::new(Params::default());
+        // The device's truth is the default rig's (gains above Table 1).
+        let mut rig = Rig::new(aero_sim_device::RigConfig::default().truth);
         for k in 1..=600u32 {
             host.command(s.seq, volts, true).await;
             s = host.sample_after(Some(s.seq)).await;
@@ -100,10 +101,9 @@ async fn lockstep_voltage_step_matches_the_rig_in_process() {
                 "sample {k}, quantize {quantize}"
             );
         }
-        // The step really moved the beam: pitched up, and yawed (the cross-coupling
-        // `k_yp` slightly outweighs the yaw voltage).
+        // The step really moved the beam: pitched up, and yawed.
         assert!(
-            rig.state.q[0] > 0.1 && rig.state.q[1] > 0.01,
+            rig.state.q[0] > 0.1 && rig.state.q[1].abs() > 0.01,
             "{:?}",
             rig.state
         );

@@ -142,7 +142,8 @@ fn a_pulse_the_device_cut_is_not_judged() {
     assert!(!out.success, "{}", out.stdout);
     assert!(
         out.stderr.contains("the device stopped the pulse")
-            && out.stderr.contains("watchdog tripped"),
+            && out.stderr.contains("watchdog tripped")
+            && out.stderr.contains("--watchdog-ms"),
         "{}",
         out.stderr
     );

@@ -408,7 +408,9 @@ impl Bench for Device {
             };
             anyhow::bail!(
                 "the device stopped the pulse ({why}), so it is not judged; amplifiers off. \
-                 Run the check again (on a busy machine, give the device a longer watchdog)"
+                 Run the check again; on a busy machine, give the device a longer watchdog \
+                 (aero-sim-device --watchdog-ms, [rig.device] watchdog_ms; a rig's own in \
+                 its firmware)"
             );
         }
         if let Some(prev) = self.last {
@@ -443,10 +445,10 @@ impl Bench for Device {
             format!("{x:+.3} {y:+.3} {z:+.3} rad/s")
         });
         format!(
-            "pitch {:+8.2}°  yaw {:+8.2}°  status 0x{:02x}  gyro {gyro}",
+            "pitch {:+8.2}°  yaw {:+8.2}°  status {}  gyro {gyro}",
             self.info.pitch_rad(s.pitch_counts).to_degrees(),
             self.info.yaw_rad(s.yaw_counts).to_degrees(),
-            s.status.bits()
+            status_text(s.status)
         )
     }
 
@@ -628,8 +630,8 @@ fn pulse(
 ) -> anyhow::Result<()> {
     if !a.yes
         && !confirm(&format!(
-            "drive pitch, then yaw, at {:+} V for {} s each, then as long the other way to \
-             stop them (keep clear of the rotors)?",
+            "drive pitch, then yaw, at {:+} V for {} s each, then for as long the other \
+             way to stop them (keep clear of the rotors)?",
             a.volts, a.seconds
         ))?
     {
@@ -738,5 +740,37 @@ fn stop(a: StopArgs) -> anyhow::Result<()> {
                 anyhow::Ok(())
             })
         }
+    }
+}
+
+/// A status byte with the names of its bits: `0x02 (watchdog tripped)`.
+fn status_text(status: aero_bridge::rig::proto::Status) -> String {
+    let names: Vec<String> = status
+        .iter_names()
+        .map(|(n, _)| n.to_lowercase().replace('_', " "))
+        .collect();
+    if names.is_empty() {
+        format!("0x{:02x}", status.bits())
+    } else {
+        format!("0x{:02x} ({})", status.bits(), names.join(", "))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aero_bridge::rig::proto::Status;
+
+    #[test]
+    fn a_status_is_shown_with_the_names_of_its_bits() {
+        assert_eq!(
+            status_text(Status::WATCHDOG_TRIPPED),
+            "0x02 (watchdog tripped)"
+        );
+        assert_eq!(
+            status_text(Status::MOTORS_ENABLED | Status::PITCH_STOP),
+            "0x09 (motors enabled, pitch stop)"
+        );
+        assert_eq!(status_text(Status::empty()), "0x00");
     }
 }

@@ -9,12 +9,14 @@
 //! - [`reference`]: smooth trajectories with analytic derivatives.
 //! - [`monitor`]: the identification monitor (learning / identified / lost).
 //! - [`fl_ekf`]: the filter and the law together, one sample at a time.
+//! - [`overlay`]: a TOML document merged over a config (no I/O: text in, config out).
 
 pub mod control;
 pub mod ekf;
 pub mod fl_ekf;
 pub mod model;
 pub mod monitor;
+pub mod overlay;
 pub mod params;
 pub mod reference;
 

@@ -9,12 +9,12 @@ use aero_bridge::rig::quanser::QuanserConfig;
 use aero_sim_device::RigConfig;
 use serde::{Deserialize, Serialize};
 
-use crate::overlay::overlay;
 use crate::pipeline::core::{LinkTiming, MAX_COMMAND_DELAY_SAMPLES};
 pub use crate::pipeline::safety::SafetyConfig;
 use aero_model::control::ControlConfig;
 use aero_model::ekf::EkfConfig;
 use aero_model::model::Params;
+use aero_model::overlay::overlay;
 use aero_model::reference::ReferencePair;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -46,14 +46,11 @@ impl crate::pipeline::spec::LoopConfig for DaemonConfig {
 }
 
 impl Default for DaemonConfig {
-    /// The built-in rig's true direct gains are 20 % above Table 1 (the design
-    /// model's guess), so a new user sees the EKF identify them.
+    /// The built-in rig is the simulated rig's default, whose true direct gains
+    /// are 20 % above Table 1 (the design model's guess): a new user sees the EKF
+    /// identify them.
     fn default() -> Self {
-        let table1 = Params::default();
-        let mut rig = RigConfig::default();
-        rig.truth.k_pp = table1.k_pp * 1.2;
-        rig.truth.k_yy = table1.k_yy * 1.2;
-        rig.device.seed = 1;
+        let rig = RigConfig::default();
         Self {
             link: LinkConfig::default(),
             model: Params::default(),

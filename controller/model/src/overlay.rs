@@ -31,7 +31,9 @@ where
     Ok(toml::Value::Table(merged).try_into()?)
 }
 
-fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
+/// `overlay`'s keys set over `base`'s, recursing into tables (a reference shape
+/// table, with `shape`, replaces the old one whole).
+pub fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
     for (key, value) in overlay {
         match (base.get_mut(&key), value) {
             (Some(toml::Value::Table(b)), toml::Value::Table(o)) if !o.contains_key("shape") => {
