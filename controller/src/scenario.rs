@@ -53,9 +53,11 @@ impl crate::pipeline::spec::LoopConfig for ScenarioConfig {
 impl Default for ScenarioConfig {
     /// Case 2 of the paper: wrong initial gains, identified online, no noise.
     fn default() -> Self {
-        let mut rig = RigConfig::default();
-        // The paper's truth is Table 1 itself.
-        rig.truth = Params::default();
+        let mut rig = RigConfig {
+            // The paper's truth is Table 1 itself.
+            truth: Params::default(),
+            ..RigConfig::default()
+        };
         rig.device.lockstep = true;
         Self {
             duration_s: 60.0,
