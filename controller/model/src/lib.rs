@@ -9,10 +9,12 @@
 //! - [`reference`]: smooth trajectories with analytic derivatives.
 //! - [`monitor`]: the identification monitor (learning / identified / lost).
 //! - [`fl_ekf`]: the filter and the law together, one sample at a time.
+//! - [`identify`]: the design model fitted to a record (offline, least squares).
 
 pub mod control;
 pub mod ekf;
 pub mod fl_ekf;
+pub mod identify;
 pub mod model;
 pub mod monitor;
 pub mod params;

@@ -52,6 +52,69 @@ pub enum Reference {
         #[serde(default)]
         offset: f64,
     },
+    /// `offset + a Σₖ sin(2π k t / period_s + φₖ)` over the harmonics `k` of
+    /// `1/period_s` in `[f_min_hz, f_max_hz]` (only the odd or even ones with
+    /// `harmonics`), equal amplitudes `a` so that the whole has the RMS `rms`, and
+    /// Schroeder's phases `φₖ = −π j(j−1)/K` (`j` = 1…K the term's place), which
+    /// keep the crest factor (peak/RMS) near √2 instead of the √(2K) of aligned
+    /// phases: the most excitation a given envelope allows. Deterministic, periodic.
+    Multisine {
+        rms: f64,
+        f_min_hz: f64,
+        f_max_hz: f64,
+        period_s: f64,
+        #[serde(default)]
+        harmonics: Harmonics,
+        #[serde(default)]
+        offset: f64,
+    },
+}
+
+/// Which harmonics a [`Reference::Multisine`] uses: two axes given `odd` and
+/// `even` are excited at disjoint frequencies, so their inputs are uncorrelated and
+/// the cross gains separate from the direct ones.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Harmonics {
+    #[default]
+    All,
+    Odd,
+    Even,
+}
+
+/// The most terms a multisine may have (each costs a `sin_cos` per sample).
+pub const MAX_MULTISINE_TERMS: usize = 200;
+
+/// The terms `(amplitude, frequency_hz, phase)` of a multisine (see
+/// [`Reference::Multisine`]).
+fn multisine_terms(
+    rms: f64,
+    f_min_hz: f64,
+    f_max_hz: f64,
+    period_s: f64,
+    harmonics: Harmonics,
+) -> impl Iterator<Item = (f64, f64, f64)> {
+    let f0 = 1.0 / period_s;
+    let first = (f_min_hz / f0 - 1e-9).ceil().max(1.0) as u64;
+    let last = (f_max_hz / f0 + 1e-9).floor().max(0.0) as u64;
+    let ks = move || {
+        (first..=last).filter(move |k| match harmonics {
+            Harmonics::All => true,
+            Harmonics::Odd => k % 2 == 1,
+            Harmonics::Even => k % 2 == 0,
+        })
+    };
+    let count = ks().count();
+    let amplitude = if count == 0 {
+        0.0
+    } else {
+        rms * (2.0 / count as f64).sqrt()
+    };
+    ks().enumerate().map(move |(j, k)| {
+        let j = j as f64 + 1.0;
+        let phase = -std::f64::consts::PI * j * (j - 1.0) / count as f64;
+        (amplitude, k as f64 * f0, phase)
+    })
 }
 
 /// One term of [`Reference::SumOfSines`].
@@ -137,6 +200,20 @@ impl Reference {
                 let h = 2.0 * amplitude;
                 (offset - amplitude + h * s, h * ds, h * dds)
             }
+            Reference::Multisine {
+                rms,
+                f_min_hz,
+                f_max_hz,
+                period_s,
+                harmonics,
+                offset,
+            } => multisine_terms(rms, f_min_hz, f_max_hz, period_s, harmonics).fold(
+                (offset, 0.0, 0.0),
+                |(p, v, a), (amplitude, f, phase)| {
+                    let (dp, dv, da) = sine(amplitude, f, phase, t);
+                    (p + dp, v + dv, a + da)
+                },
+            ),
         }
     }
 
@@ -155,6 +232,33 @@ impl Reference {
             Reference::SmoothSquare {
                 amplitude, offset, ..
             } => offset.abs() + amplitude.abs(),
+            Reference::Multisine {
+                rms,
+                f_min_hz,
+                f_max_hz,
+                period_s,
+                harmonics,
+                offset,
+            } => {
+                // Sampled over one period, plus what the signal can move between
+                // two grid points (its largest rate times half the spacing): a bound.
+                let terms: Vec<_> =
+                    multisine_terms(rms, f_min_hz, f_max_hz, period_s, harmonics).collect();
+                let max_rate: f64 = terms.iter().map(|(a, f, _)| (a * TAU * f).abs()).sum();
+                let n = (period_s * f_max_hz * 256.0).ceil().clamp(1.0, 1e6) as usize;
+                let h = period_s / n as f64;
+                let sampled = (0..n)
+                    .map(|i| {
+                        let t = i as f64 * h;
+                        terms
+                            .iter()
+                            .map(|(a, f, phase)| a * (TAU * f * t + phase).sin())
+                            .sum::<f64>()
+                            .abs()
+                    })
+                    .fold(0.0, f64::max);
+                offset.abs() + sampled + 0.5 * h * max_rate
+            }
         }
     }
 
@@ -228,6 +332,37 @@ impl Reference {
                 }
                 Ok(())
             }
+            Reference::Multisine {
+                rms,
+                f_min_hz,
+                f_max_hz,
+                period_s,
+                harmonics,
+                offset,
+            } => {
+                finite("offset", offset)?;
+                if !(rms.is_finite() && rms >= 0.0) {
+                    return bad("rms", rms, "[0, inf) rad");
+                }
+                if !(period_s.is_finite() && (0.1..=3600.0).contains(&period_s)) {
+                    return bad("period_s", period_s, "[0.1, 3600] s");
+                }
+                if !(f_max_hz.is_finite() && f_max_hz > 0.0 && f_max_hz <= 50.0) {
+                    return bad("f_max_hz", f_max_hz, "(0, 50] Hz");
+                }
+                if !(f_min_hz.is_finite() && f_min_hz >= 0.0 && f_min_hz <= f_max_hz) {
+                    return bad("f_min_hz", f_min_hz, "[0, f_max_hz] Hz");
+                }
+                let count =
+                    multisine_terms(rms, f_min_hz, f_max_hz, period_s, harmonics).count();
+                if !(1..=MAX_MULTISINE_TERMS).contains(&count) {
+                    return Err(format!(
+                        "reference.{axis}: the multisine has {count} harmonics of 1/period_s \
+                         in [f_min_hz, f_max_hz]; it needs 1 to {MAX_MULTISINE_TERMS}"
+                    ));
+                }
+                Ok(())
+            }
         }
     }
 }
@@ -263,7 +398,39 @@ impl Default for ReferencePair {
     }
 }
 
+/// The identification excitation's period (s): three periods in a 60 s run.
+pub const IDENTIFY_PERIOD_S: f64 = 20.0;
+
 impl ReferencePair {
+    /// The excitation `aero identify` is made for (docs/tuning.md): on each axis a
+    /// Schroeder multisine over 0.05–1.5 Hz — the pitch pendulum (≈0.18 Hz), the
+    /// closed loop's bandwidth (≈0.4 Hz) and enough above it for the damping and the
+    /// motor lag to show in the phase — pitch on the odd harmonics of 1/20 s and yaw
+    /// on the even ones, so the two voltages are uncorrelated. Pitch peaks below
+    /// a third of the default ±60° envelope (a test holds it to the envelope's one
+    /// source), which leaves room for the tracking error and keeps the voltages off
+    /// their limits at the band's top.
+    pub fn identification() -> Self {
+        Self {
+            pitch: Reference::Multisine {
+                rms: 0.12,
+                f_min_hz: 0.05,
+                f_max_hz: 1.5,
+                period_s: IDENTIFY_PERIOD_S,
+                harmonics: Harmonics::Odd,
+                offset: 0.0,
+            },
+            yaw: Reference::Multisine {
+                rms: 0.25,
+                f_min_hz: 0.05,
+                f_max_hz: 1.5,
+                period_s: IDENTIFY_PERIOD_S,
+                harmonics: Harmonics::Even,
+                offset: 0.0,
+            },
+        }
+    }
+
     pub fn eval(&self, t: f64) -> Setpoint {
         let (p, pv, pa) = self.pitch.eval(t);
         let (y, yv, ya) = self.yaw.eval(t);

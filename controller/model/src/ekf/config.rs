@@ -106,6 +106,11 @@ pub struct EkfConfig {
     pub identify: Identify,
     /// Per-axis Coulomb friction torques `[f_p, f_y]` as identified parameters.
     pub friction: bool,
+    /// The Coulomb friction torques `[f_p, f_y]` (N m) of the filter's and the law's
+    /// model (`−f tanh(ω/ε)`, `friction_epsilon`): with `friction = true` where the
+    /// estimates start, without it a known friction held as it is (what `aero
+    /// identify` fitted); `[0, 0]` with `friction = false` is the paper's model.
+    pub friction_torque: [f64; 2],
     /// Diagonal of the process noise covariance `Q` for `[θ, θ̇, ψ, ψ̇, k_pp, k_yy]`,
     /// per sample at 1 kHz.
     pub q_diag: [f64; 6],
@@ -147,6 +152,7 @@ impl Default for EkfConfig {
         Self {
             identify: Identify::Direct,
             friction: false,
+            friction_torque: [0.0; 2],
             q_diag: [1.0; 6],
             q_cross: [1.0; 2],
             q_friction: [1.0; 2],
@@ -212,6 +218,14 @@ impl EkfConfig {
                  (a rotor wired backwards is fixed in the wiring or the model's sign, not here)",
                 self.k_pp_range, self.k_yy_range
             ));
+        }
+        let [lo, hi] = self.friction_range;
+        for (i, f) in self.friction_torque.iter().enumerate() {
+            if !(f.is_finite() && (lo..=hi).contains(f)) {
+                return Err(format!(
+                    "ekf.friction_torque[{i}] = {f} is out of ekf.friction_range [{lo}, {hi}] N m"
+                ));
+            }
         }
         if !(self.friction_epsilon.is_finite() && self.friction_epsilon > 0.0) {
             return Err(format!(

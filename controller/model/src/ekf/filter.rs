@@ -124,7 +124,14 @@ impl Ekf {
             kinds: [ParamKind::KPp; MAX_STATES - 4],
             index: [0; 6],
             inv_jp: 1.0 / model.pitch_inertia(),
-            values: [model.k_pp, model.k_yy, model.k_py, model.k_yp, 0.0, 0.0],
+            values: [
+                model.k_pp,
+                model.k_yy,
+                model.k_py,
+                model.k_yp,
+                cfg.friction_torque[0],
+                cfg.friction_torque[1],
+            ],
             q_c: [0.0; MAX_STATES],
             r_c: [0.0; 2],
             r_k: [0.0; 2],
@@ -194,9 +201,14 @@ impl Ekf {
         }
     }
 
-    /// Estimated Coulomb friction torques `[f_p, f_y]` (0 unless `friction`).
+    /// The Coulomb friction torques `[f_p, f_y]` of the model: the estimates with
+    /// `friction`, else the configured `friction_torque`.
     pub fn friction(&self) -> [f64; 2] {
-        [self.values[4], self.values[5]]
+        if self.cfg.friction {
+            [self.values[4], self.values[5]]
+        } else {
+            self.cfg.friction_torque
+        }
     }
 
     /// `P[i][j]`, `i, j < dim()`.
@@ -590,10 +602,19 @@ impl Ekf {
         }
     }
 
-    /// The Coulomb friction the filter's model includes, if any.
+    /// The Coulomb friction the filter's model includes, if any: the estimates
+    /// with `friction`, else a known `friction_torque` that is not zero.
     pub fn friction_model(&self) -> Option<Friction> {
-        self.cfg.friction.then_some(Friction {
-            torque: [self.values[4], self.values[5]],
+        let known = self.cfg.friction_torque;
+        let torque = if self.cfg.friction {
+            [self.values[4], self.values[5]]
+        } else if known != [0.0; 2] {
+            known
+        } else {
+            return None;
+        };
+        Some(Friction {
+            torque,
             epsilon: self.cfg.friction_epsilon,
         })
     }
