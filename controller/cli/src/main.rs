@@ -5,6 +5,7 @@ use std::process::ExitCode;
 mod cli;
 mod figure;
 mod ground_cli;
+mod identify_cli;
 mod pulse;
 mod rig_cli;
 mod sweep_cli;
@@ -34,6 +35,8 @@ enum Command {
     Sweep(sweep_cli::SweepArgs),
     /// Bring-up and shutdown of a real rig: `rig check`, `rig stop`.
     Rig(rig_cli::RigArgs),
+    /// Fit the design model (gains, damping, gravity term, friction, motor lag) to a record.
+    Identify(identify_cli::IdentifyArgs),
 }
 
 fn main() -> ExitCode {
@@ -54,6 +57,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => cli::sim(args),
         Command::Sweep(args) => sweep_cli::sweep(args),
         Command::Rig(args) => rig_cli::rig(args),
+        Command::Identify(args) => identify_cli::identify(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

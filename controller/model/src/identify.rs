@@ -11,7 +11,10 @@
 //! below `I_p`) — and optionally the Coulomb friction torques `f_p, f_y` of the
 //! filter's model (`−f tanh(ω/ε)`, [`crate::ekf::Friction`]) and the motors'
 //! first-order lag τ (as `[controller] motor_lag_s` models it: the body gets each
-//! step's mean of the delivered voltage). Only the ratios to the inertias are
+//! step's mean of the delivered voltage), and the width ε of the friction's smooth
+//! sign (a rig's friction turns over at standstill more or less sharply, and the
+//! filter's default ε = 0.01 rad/s against a sharper rig biases `f` by several
+//! percent). Only the ratios to the inertias are
 //! physical: a wrong `i_p` scales every fitted pitch parameter by the same factor.
 //!
 //! **Why segments.** The rig ran in closed loop and yaw has no restoring force: one
@@ -62,15 +65,22 @@ pub enum Parameter {
     DVy,
     LCm,
     /// Coulomb friction torque on pitch, `ekf.friction_torque[0]`.
+    #[serde(rename = "f_p")]
     FrictionP,
     /// Coulomb friction torque on yaw, `ekf.friction_torque[1]`.
+    #[serde(rename = "f_y")]
     FrictionY,
     /// `controller.motor_lag_s`.
+    #[serde(rename = "motor_lag_s")]
     MotorLag,
+    /// ε of the friction's smooth sign, `ekf.friction_epsilon`: the sharper the
+    /// rig's friction turns at standstill, the smaller.
+    #[serde(rename = "friction_epsilon")]
+    FrictionEpsilon,
 }
 
 impl Parameter {
-    pub const ALL: [Parameter; 10] = [
+    pub const ALL: [Parameter; 11] = [
         Parameter::KPp,
         Parameter::KYy,
         Parameter::KPy,
@@ -81,6 +91,7 @@ impl Parameter {
         Parameter::FrictionP,
         Parameter::FrictionY,
         Parameter::MotorLag,
+        Parameter::FrictionEpsilon,
     ];
 
     /// Its name in `--fit` and in reports.
@@ -96,6 +107,7 @@ impl Parameter {
             Parameter::FrictionP => "f_p",
             Parameter::FrictionY => "f_y",
             Parameter::MotorLag => "motor_lag_s",
+            Parameter::FrictionEpsilon => "friction_epsilon",
         }
     }
 
@@ -112,6 +124,7 @@ impl Parameter {
             Parameter::FrictionP => "ekf.friction_torque[0]",
             Parameter::FrictionY => "ekf.friction_torque[1]",
             Parameter::MotorLag => "controller.motor_lag_s",
+            Parameter::FrictionEpsilon => "ekf.friction_epsilon",
         }
     }
 
@@ -122,16 +135,18 @@ impl Parameter {
             Parameter::LCm => "m",
             Parameter::FrictionP | Parameter::FrictionY => "N m",
             Parameter::MotorLag => "s",
+            Parameter::FrictionEpsilon => "rad/s",
         }
     }
 
-    /// The axis whose inertia it is a ratio to: 0 pitch, 1 yaw, `None` for the lag.
+    /// The axis whose inertia it is a ratio to: 0 pitch, 1 yaw, `None` for the lag
+    /// and ε.
     pub fn axis(self) -> Option<usize> {
         match self {
             Parameter::KPp | Parameter::KPy | Parameter::DVp | Parameter::LCm => Some(0),
             Parameter::FrictionP => Some(0),
             Parameter::KYy | Parameter::KYp | Parameter::DVy | Parameter::FrictionY => Some(1),
-            Parameter::MotorLag => None,
+            Parameter::MotorLag | Parameter::FrictionEpsilon => None,
         }
     }
 
@@ -176,7 +191,7 @@ impl Parameter {
             Parameter::DVy => t.d_vy,
             Parameter::LCm => t.l_cm,
             Parameter::FrictionP | Parameter::FrictionY => 1e-3,
-            Parameter::MotorLag => 1e-2,
+            Parameter::MotorLag | Parameter::FrictionEpsilon => 1e-2,
         }
     }
 }
@@ -187,7 +202,7 @@ pub struct Model {
     pub params: Params,
     /// `[f_p, f_y]` (N m).
     pub friction: [f64; 2],
-    /// ε of the friction's smooth sign (rad/s), held.
+    /// ε of the friction's smooth sign (rad/s).
     pub friction_epsilon: f64,
     /// τ (s).
     pub motor_lag_s: f64,
@@ -219,6 +234,7 @@ impl Model {
             Parameter::FrictionP => self.friction[0],
             Parameter::FrictionY => self.friction[1],
             Parameter::MotorLag => self.motor_lag_s,
+            Parameter::FrictionEpsilon => self.friction_epsilon,
         }
     }
 
@@ -235,12 +251,13 @@ impl Model {
             Parameter::FrictionP => self.friction[0] = v,
             Parameter::FrictionY => self.friction[1] = v,
             Parameter::MotorLag => self.motor_lag_s = v,
+            Parameter::FrictionEpsilon => self.friction_epsilon = v,
         }
     }
 
     /// A parameter over its axis' inertia (`I_p + m l_cm²` for pitch, `I_y` for yaw;
     /// for `l_cm`, the gravity term `m g l_cm` over `I_p + m l_cm²`): what the data
-    /// determines. The lag is itself.
+    /// determines. The lag and ε are themselves.
     pub fn ratio(&self, p: Parameter) -> f64 {
         let m = &self.params;
         let v = match p {
@@ -546,7 +563,8 @@ impl<'a> Problem<'a> {
         self.z = z.clone();
         let model = self.model_at(z);
         self.invalid = model.params.validate().is_err()
-            || !(model.motor_lag_s.is_finite() && model.motor_lag_s >= 0.0);
+            || !(model.motor_lag_s.is_finite() && model.motor_lag_s >= 0.0)
+            || !(model.friction_epsilon.is_finite() && model.friction_epsilon > 0.0);
         if self.invalid {
             // Worse than any model that runs: the solver steps back.
             self.r.fill(1e3);
@@ -676,7 +694,11 @@ impl<'a> Problem<'a> {
             let len = seg.at.len();
             for (axis, signal) in [self.rec.theta, self.rec.psi].iter().enumerate() {
                 let mean = seg.at.iter().map(|&k| signal[k]).sum::<f64>() / len as f64;
-                spread[axis] += seg.at.iter().map(|&k| (signal[k] - mean).powi(2)).sum::<f64>();
+                spread[axis] += seg
+                    .at
+                    .iter()
+                    .map(|&k| (signal[k] - mean).powi(2))
+                    .sum::<f64>();
             }
             for i in 0..len {
                 sq[0] += self.r[row + 2 * i].powi(2);

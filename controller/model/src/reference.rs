@@ -52,22 +52,163 @@ pub enum Reference {
         #[serde(default)]
         offset: f64,
     },
-    /// `offset + a Σₖ sin(2π k t / period_s + φₖ)` over the harmonics `k` of
-    /// `1/period_s` in `[f_min_hz, f_max_hz]` (only the odd or even ones with
-    /// `harmonics`), equal amplitudes `a` so that the whole has the RMS `rms`, and
-    /// Schroeder's phases `φₖ = −π j(j−1)/K` (`j` = 1…K the term's place), which
-    /// keep the crest factor (peak/RMS) near √2 instead of the √(2K) of aligned
-    /// phases: the most excitation a given envelope allows. Deterministic, periodic.
-    Multisine {
-        rms: f64,
-        f_min_hz: f64,
-        f_max_hz: f64,
-        period_s: f64,
-        #[serde(default)]
-        harmonics: Harmonics,
-        #[serde(default)]
-        offset: f64,
-    },
+    /// A multisine for identification: see [`Multisine`].
+    Multisine(Multisine),
+}
+
+/// `offset + b(t) Σₖ aₖ sin(2π k t / period_s + φₖ)` over the harmonics `k` of
+/// `1/period_s` in `[f_min_hz, f_max_hz]` (only the odd or the even ones with
+/// `harmonics`). The amplitudes are flat, or with `corner_hz` fall as
+/// `1/(1 + (f/corner_hz)²)` — a flat *acceleration* above the corner, which is what
+/// the torques and so the voltages follow — scaled so that the whole has the RMS
+/// `rms`. Schroeder's phases `φₖ = −2π Σ_{l<k} (k − l) p_l` (`p_l` the l-th term's
+/// share of the power) keep the crest factor (peak/RMS) near √2 instead of the
+/// √(2K) of aligned phases: the most excitation a given envelope allows. `b(t)` is a
+/// quintic fade-in over `fade_s` (the sum does not start at 0). Deterministic; the
+/// same every `period_s` once faded in.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Multisine {
+    pub rms: f64,
+    pub f_min_hz: f64,
+    pub f_max_hz: f64,
+    pub period_s: f64,
+    #[serde(default)]
+    pub harmonics: Harmonics,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub corner_hz: Option<f64>,
+    #[serde(default)]
+    pub fade_s: f64,
+    #[serde(default)]
+    pub offset: f64,
+}
+
+impl Multisine {
+    /// The harmonics used, in order.
+    fn harmonics(&self) -> impl Iterator<Item = u64> + Clone + use<> {
+        let f0 = 1.0 / self.period_s;
+        let first = (self.f_min_hz / f0 - 1e-9).ceil().max(1.0) as u64;
+        let last = (self.f_max_hz / f0 + 1e-9).floor().max(0.0) as u64;
+        let which = self.harmonics;
+        (first..=last.min(first + 100 * MAX_MULTISINE_TERMS as u64)).filter(move |k| match which {
+            Harmonics::All => true,
+            Harmonics::Odd => k % 2 == 1,
+            Harmonics::Even => k % 2 == 0,
+        })
+    }
+
+    fn count(&self) -> usize {
+        self.harmonics().count()
+    }
+
+    /// The relative amplitude of harmonic `k` before scaling.
+    fn shape(&self, k: u64) -> f64 {
+        match self.corner_hz {
+            Some(fc) => {
+                let r = k as f64 / (self.period_s * fc);
+                1.0 / (1.0 + r * r)
+            }
+            None => 1.0,
+        }
+    }
+
+    /// Calls `term(amplitude, frequency_hz, phase)` for every term, allocating
+    /// nothing (two passes: the power first, then the phases' running sums).
+    fn for_each_term(&self, mut term: impl FnMut(f64, f64, f64)) {
+        let power: f64 = self.harmonics().map(|k| self.shape(k).powi(2)).sum();
+        if power <= 0.0 {
+            return;
+        }
+        let scale = self.rms * (2.0 / power).sqrt();
+        // φ_j = −2π (j S₁ − S₂) with S₁ = Σ_{l<j} p_l, S₂ = Σ_{l<j} l p_l.
+        let (mut s1, mut s2) = (0.0, 0.0);
+        for (j, k) in self.harmonics().enumerate() {
+            let j = j as f64;
+            let w = self.shape(k);
+            term(scale * w, k as f64 / self.period_s, -TAU * (j * s1 - s2));
+            let p = w * w / power;
+            s1 += p;
+            s2 += j * p;
+        }
+    }
+
+    fn eval(&self, t: f64) -> Derivs {
+        let (mut p, mut v, mut a) = (0.0, 0.0, 0.0);
+        self.for_each_term(|amplitude, f, phase| {
+            let (dp, dv, da) = sine(amplitude, f, phase, t);
+            p += dp;
+            v += dv;
+            a += da;
+        });
+        if self.fade_s > 0.0 && t < self.fade_s {
+            let (b, db, ddb) = blend(t, self.fade_s);
+            (p, v, a) = (b * p, db * p + b * v, ddb * p + 2.0 * db * v + b * a);
+        }
+        (self.offset + p, v, a)
+    }
+
+    /// A bound on |position|: the sum sampled over one period, plus what it can
+    /// move between two grid points (its largest rate times half the spacing). The
+    /// fade only scales it down.
+    fn peak(&self) -> f64 {
+        let mut terms = Vec::with_capacity(self.count());
+        self.for_each_term(|a, f, phase| terms.push((a, f, phase)));
+        let max_rate: f64 = terms.iter().map(|(a, f, _)| (a * TAU * f).abs()).sum();
+        let n = (self.period_s * self.f_max_hz * 256.0)
+            .ceil()
+            .clamp(1.0, 1e6) as usize;
+        let h = self.period_s / n as f64;
+        let sampled = (0..n)
+            .map(|i| {
+                let t = i as f64 * h;
+                terms
+                    .iter()
+                    .map(|(a, f, phase)| a * (TAU * f * t + phase).sin())
+                    .sum::<f64>()
+                    .abs()
+            })
+            .fold(0.0, f64::max);
+        self.offset.abs() + sampled + 0.5 * h * max_rate
+    }
+
+    fn validate(&self, axis: &str) -> Result<(), String> {
+        let bad = |key: &str, v: f64, range: &str| {
+            Err(format!(
+                "reference.{axis}.{key} = {v} is out of range {range}"
+            ))
+        };
+        if !self.offset.is_finite() {
+            return bad("offset", self.offset, "(finite)");
+        }
+        if !(self.rms.is_finite() && self.rms >= 0.0) {
+            return bad("rms", self.rms, "[0, inf) rad");
+        }
+        if !(self.period_s.is_finite() && (0.1..=3600.0).contains(&self.period_s)) {
+            return bad("period_s", self.period_s, "[0.1, 3600] s");
+        }
+        if !(self.f_max_hz.is_finite() && self.f_max_hz > 0.0 && self.f_max_hz <= 50.0) {
+            return bad("f_max_hz", self.f_max_hz, "(0, 50] Hz");
+        }
+        if !(self.f_min_hz.is_finite() && self.f_min_hz >= 0.0 && self.f_min_hz <= self.f_max_hz) {
+            return bad("f_min_hz", self.f_min_hz, "[0, f_max_hz] Hz");
+        }
+        if let Some(fc) = self.corner_hz
+            && !(fc.is_finite() && fc > 0.0)
+        {
+            return bad("corner_hz", fc, "(0, inf) Hz");
+        }
+        if !(self.fade_s.is_finite() && self.fade_s >= 0.0) {
+            return bad("fade_s", self.fade_s, "[0, inf) s");
+        }
+        let count = self.count();
+        if !(1..=MAX_MULTISINE_TERMS).contains(&count) {
+            return Err(format!(
+                "reference.{axis}: the multisine has {count} harmonics of 1/period_s in \
+                 [f_min_hz, f_max_hz]; it needs 1 to {MAX_MULTISINE_TERMS}"
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Which harmonics a [`Reference::Multisine`] uses: two axes given `odd` and
@@ -84,38 +225,6 @@ pub enum Harmonics {
 
 /// The most terms a multisine may have (each costs a `sin_cos` per sample).
 pub const MAX_MULTISINE_TERMS: usize = 200;
-
-/// The terms `(amplitude, frequency_hz, phase)` of a multisine (see
-/// [`Reference::Multisine`]).
-fn multisine_terms(
-    rms: f64,
-    f_min_hz: f64,
-    f_max_hz: f64,
-    period_s: f64,
-    harmonics: Harmonics,
-) -> impl Iterator<Item = (f64, f64, f64)> {
-    let f0 = 1.0 / period_s;
-    let first = (f_min_hz / f0 - 1e-9).ceil().max(1.0) as u64;
-    let last = (f_max_hz / f0 + 1e-9).floor().max(0.0) as u64;
-    let ks = move || {
-        (first..=last).filter(move |k| match harmonics {
-            Harmonics::All => true,
-            Harmonics::Odd => k % 2 == 1,
-            Harmonics::Even => k % 2 == 0,
-        })
-    };
-    let count = ks().count();
-    let amplitude = if count == 0 {
-        0.0
-    } else {
-        rms * (2.0 / count as f64).sqrt()
-    };
-    ks().enumerate().map(move |(j, k)| {
-        let j = j as f64 + 1.0;
-        let phase = -std::f64::consts::PI * j * (j - 1.0) / count as f64;
-        (amplitude, k as f64 * f0, phase)
-    })
-}
 
 /// One term of [`Reference::SumOfSines`].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -200,20 +309,7 @@ impl Reference {
                 let h = 2.0 * amplitude;
                 (offset - amplitude + h * s, h * ds, h * dds)
             }
-            Reference::Multisine {
-                rms,
-                f_min_hz,
-                f_max_hz,
-                period_s,
-                harmonics,
-                offset,
-            } => multisine_terms(rms, f_min_hz, f_max_hz, period_s, harmonics).fold(
-                (offset, 0.0, 0.0),
-                |(p, v, a), (amplitude, f, phase)| {
-                    let (dp, dv, da) = sine(amplitude, f, phase, t);
-                    (p + dp, v + dv, a + da)
-                },
-            ),
+            Reference::Multisine(ref m) => m.eval(t),
         }
     }
 
@@ -232,33 +328,7 @@ impl Reference {
             Reference::SmoothSquare {
                 amplitude, offset, ..
             } => offset.abs() + amplitude.abs(),
-            Reference::Multisine {
-                rms,
-                f_min_hz,
-                f_max_hz,
-                period_s,
-                harmonics,
-                offset,
-            } => {
-                // Sampled over one period, plus what the signal can move between
-                // two grid points (its largest rate times half the spacing): a bound.
-                let terms: Vec<_> =
-                    multisine_terms(rms, f_min_hz, f_max_hz, period_s, harmonics).collect();
-                let max_rate: f64 = terms.iter().map(|(a, f, _)| (a * TAU * f).abs()).sum();
-                let n = (period_s * f_max_hz * 256.0).ceil().clamp(1.0, 1e6) as usize;
-                let h = period_s / n as f64;
-                let sampled = (0..n)
-                    .map(|i| {
-                        let t = i as f64 * h;
-                        terms
-                            .iter()
-                            .map(|(a, f, phase)| a * (TAU * f * t + phase).sin())
-                            .sum::<f64>()
-                            .abs()
-                    })
-                    .fold(0.0, f64::max);
-                offset.abs() + sampled + 0.5 * h * max_rate
-            }
+            Reference::Multisine(ref m) => m.peak(),
         }
     }
 
@@ -332,37 +402,7 @@ impl Reference {
                 }
                 Ok(())
             }
-            Reference::Multisine {
-                rms,
-                f_min_hz,
-                f_max_hz,
-                period_s,
-                harmonics,
-                offset,
-            } => {
-                finite("offset", offset)?;
-                if !(rms.is_finite() && rms >= 0.0) {
-                    return bad("rms", rms, "[0, inf) rad");
-                }
-                if !(period_s.is_finite() && (0.1..=3600.0).contains(&period_s)) {
-                    return bad("period_s", period_s, "[0.1, 3600] s");
-                }
-                if !(f_max_hz.is_finite() && f_max_hz > 0.0 && f_max_hz <= 50.0) {
-                    return bad("f_max_hz", f_max_hz, "(0, 50] Hz");
-                }
-                if !(f_min_hz.is_finite() && f_min_hz >= 0.0 && f_min_hz <= f_max_hz) {
-                    return bad("f_min_hz", f_min_hz, "[0, f_max_hz] Hz");
-                }
-                let count =
-                    multisine_terms(rms, f_min_hz, f_max_hz, period_s, harmonics).count();
-                if !(1..=MAX_MULTISINE_TERMS).contains(&count) {
-                    return Err(format!(
-                        "reference.{axis}: the multisine has {count} harmonics of 1/period_s \
-                         in [f_min_hz, f_max_hz]; it needs 1 to {MAX_MULTISINE_TERMS}"
-                    ));
-                }
-                Ok(())
-            }
+            Reference::Multisine(ref m) => m.validate(axis),
         }
     }
 }
@@ -401,33 +441,40 @@ impl Default for ReferencePair {
 /// The identification excitation's period (s): three periods in a 60 s run.
 pub const IDENTIFY_PERIOD_S: f64 = 20.0;
 
+/// Each axis' part of [`ReferencePair::identification`] (the harmonics differ).
+const IDENTIFY_MULTISINE: Multisine = Multisine {
+    rms: 0.1,
+    f_min_hz: 0.05,
+    f_max_hz: 1.0,
+    period_s: IDENTIFY_PERIOD_S,
+    harmonics: Harmonics::All,
+    corner_hz: Some(0.1),
+    fade_s: 2.0,
+    offset: 0.0,
+};
+
 impl ReferencePair {
     /// The excitation `aero identify` is made for (docs/tuning.md): on each axis a
-    /// Schroeder multisine over 0.05–1.5 Hz — the pitch pendulum (≈0.18 Hz), the
-    /// closed loop's bandwidth (≈0.4 Hz) and enough above it for the damping and the
-    /// motor lag to show in the phase — pitch on the odd harmonics of 1/20 s and yaw
-    /// on the even ones, so the two voltages are uncorrelated. Pitch peaks below
-    /// a third of the default ±60° envelope (a test holds it to the envelope's one
-    /// source), which leaves room for the tracking error and keeps the voltages off
-    /// their limits at the band's top.
+    /// Schroeder multisine of 0.1 rad RMS over 0.05–1 Hz — the damping's corner
+    /// (`d/I` ≈ 0.05 Hz), the pitch pendulum (≈0.18 Hz), the closed loop's bandwidth
+    /// (≈0.4 Hz) and above it, where the motor lag shows in the phase — with a flat
+    /// acceleration above 0.1 Hz (the voltages follow the acceleration, and the
+    /// nearly parallel rows of Table 1's `B` multiply them by ≈3.5: flat angles up
+    /// to 1 Hz would ask for 80 V). Pitch is on the odd harmonics of 1/20 s, yaw on
+    /// the even ones, so the two voltages are uncorrelated and the cross gains part
+    /// from the direct ones. Pitch peaks at ≈0.14 rad, below a third of the default
+    /// ±60° envelope (a test holds it to the envelope's one source); Table 1's law
+    /// asks for ≈7 V at most. Faded in over 2 s.
     pub fn identification() -> Self {
         Self {
-            pitch: Reference::Multisine {
-                rms: 0.12,
-                f_min_hz: 0.05,
-                f_max_hz: 1.5,
-                period_s: IDENTIFY_PERIOD_S,
+            pitch: Reference::Multisine(Multisine {
                 harmonics: Harmonics::Odd,
-                offset: 0.0,
-            },
-            yaw: Reference::Multisine {
-                rms: 0.25,
-                f_min_hz: 0.05,
-                f_max_hz: 1.5,
-                period_s: IDENTIFY_PERIOD_S,
+                ..IDENTIFY_MULTISINE
+            }),
+            yaw: Reference::Multisine(Multisine {
                 harmonics: Harmonics::Even,
-                offset: 0.0,
-            },
+                ..IDENTIFY_MULTISINE
+            }),
         }
     }
 

@@ -1,5 +1,5 @@
 use super::*;
-use crate::reference::{IDENTIFY_PERIOD_S, Reference, ReferencePair};
+use crate::reference::{IDENTIFY_PERIOD_S, Multisine, Reference, ReferencePair};
 
 /// A closed loop around `truth` (a PD law on the true state with gravity
 /// compensation, not the FL law: the fit must not depend on which law ran), sampled
@@ -128,7 +128,17 @@ fn recovers_a_far_model_with_friction_and_lag() {
         );
     }
     assert!(fit.nrmse.iter().all(|n| *n < 1e-9), "{:?}", fit.nrmse);
-    assert!(fit.correlated.is_empty(), "{:?}", fit.correlated);
+    // Table 1's B has nearly parallel rows: the law's two voltages come out
+    // anticorrelated whatever the references, so the gains of one row are
+    // correlated (and only those).
+    assert!(
+        fit.correlated.iter().all(|c| matches!(
+            (c.a, c.b),
+            (Parameter::KPp, Parameter::KPy) | (Parameter::KYy, Parameter::KYp)
+        )),
+        "{:?}",
+        fit.correlated
+    );
 }
 
 #[test]
@@ -138,7 +148,11 @@ fn noise_shows_in_the_standard_errors_and_the_truth_is_within_them() {
     let fit = fit(&rows, &Options::default());
     for e in &fit.estimates {
         let true_value = truth.get(e.parameter);
-        assert!(e.std_error > 0.0, "{}: no standard error", e.parameter.name());
+        assert!(
+            e.std_error > 0.0,
+            "{}: no standard error",
+            e.parameter.name()
+        );
         assert!(
             (e.value - true_value).abs() < 5.0 * e.std_error + 0.01 * true_value.abs(),
             "{}: fitted {} ± {} true {}",
@@ -172,8 +186,16 @@ fn held_parameters_stay_and_a_subset_fits() {
     };
     let fit = fit(&rows, &opts);
     assert_eq!(fit.estimates.len(), 2);
-    assert!((fit.model.params.k_pp / 0.0137 - 1.0).abs() < 1e-4, "{:?}", fit.model);
-    assert!((fit.model.params.d_vy / 0.011 - 1.0).abs() < 1e-4, "{:?}", fit.model);
+    assert!(
+        (fit.model.params.k_pp / 0.0137 - 1.0).abs() < 1e-4,
+        "{:?}",
+        fit.model
+    );
+    assert!(
+        (fit.model.params.d_vy / 0.011 - 1.0).abs() < 1e-4,
+        "{:?}",
+        fit.model
+    );
     assert_eq!(fit.model.params.k_yy, Params::default().k_yy);
     assert_eq!(fit.model.motor_lag_s, 0.0);
 }
@@ -198,7 +220,9 @@ fn gains_the_data_cannot_tell_apart_are_flagged() {
         fit.correlated
     );
     assert!(
-        !fit.correlated.iter().any(|c| c.a == Parameter::DVp || c.b == Parameter::DVp),
+        !fit.correlated
+            .iter()
+            .any(|c| c.a == Parameter::DVp || c.b == Parameter::DVp),
         "{:?}",
         fit.correlated
     );
@@ -239,13 +263,16 @@ fn bad_records_are_named() {
 fn the_excitation_is_low_crest_and_its_peak_a_tight_bound() {
     let r = ReferencePair::identification();
     for (axis, shape) in [("pitch", &r.pitch), ("yaw", &r.yaw)] {
-        let Reference::Multisine { rms, .. } = *shape else {
+        let Reference::Multisine(Multisine { rms, .. }) = *shape else {
             panic!("{axis} is not a multisine");
         };
         let n = 200_000;
         let (mut sq, mut peak) = (0.0f64, 0.0f64);
+        // The second period: the fade is over.
         for i in 0..n {
-            let p = shape.eval(i as f64 * IDENTIFY_PERIOD_S / n as f64).0;
+            let p = shape
+                .eval((1.0 + i as f64 / n as f64) * IDENTIFY_PERIOD_S)
+                .0;
             sq += p * p;
             peak = peak.max(p.abs());
         }
