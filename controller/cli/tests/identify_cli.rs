@@ -192,15 +192,15 @@ fn a_far_rig_is_identified_within_3_percent_and_its_model_helps_case_2() {
         "Case 2, fitted model: k_pp {:+.2} %, k_yy {:+.2} %, RMS {:.3e} + {:.3e} rad",
         100.0 * fp,
         100.0 * fy,
-        with_fit["rms_pitch_rad"],
-        with_fit["rms_yaw_rad"]
+        with_fit["rms_pitch_rad"].as_f64().unwrap(),
+        with_fit["rms_yaw_rad"].as_f64().unwrap()
     );
     eprintln!(
         "Case 2, Table 1 model: k_pp {:+.2} %, k_yy {:+.2} %, RMS {:.3e} + {:.3e} rad",
         100.0 * tp,
         100.0 * ty,
-        with_table1["rms_pitch_rad"],
-        with_table1["rms_yaw_rad"]
+        with_table1["rms_pitch_rad"].as_f64().unwrap(),
+        with_table1["rms_yaw_rad"].as_f64().unwrap()
     );
     assert!(
         fp.abs() < 0.02 && fy.abs() < 0.02,
