@@ -460,7 +460,7 @@ impl ReferencePair {
     /// (≈0.4 Hz) and above it, where the motor lag shows in the phase — with a flat
     /// acceleration above 0.1 Hz (the voltages follow the acceleration, and the
     /// nearly parallel rows of Table 1's `B` multiply them by ≈3.5: flat angles up
-    /// to 1 Hz would ask for 80 V). Pitch is on the odd harmonics of 1/20 s, yaw on
+    /// to 1 Hz would ask for 51 V). Pitch is on the odd harmonics of 1/20 s, yaw on
     /// the even ones, so the two voltages are uncorrelated and the cross gains part
     /// from the direct ones. Pitch peaks at ≈0.14 rad, below a third of the default
     /// ±60° envelope (a test holds it to the envelope's one source); Table 1's law
