@@ -55,7 +55,7 @@ fn bench(c: &mut Criterion) {
     group
         .sample_size(10)
         .measurement_time(Duration::from_secs(30));
-    group.bench_function("60 s record at 1 kHz, all 10 parameters", |b| {
+    group.bench_function("60 s record at 1 kHz, all 11 parameters", |b| {
         b.iter(|| {
             let fit =
                 identify(black_box(&rec), &Model::default(), &Options::default()).expect("it fits");

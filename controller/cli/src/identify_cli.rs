@@ -203,8 +203,13 @@ pub fn identify(args: IdentifyArgs) -> anyhow::Result<()> {
         segment_s: args.segment_s,
         ..Options::default()
     };
-    let fit = identify::identify(&record, &initial, &opts)
-        .with_context(|| format!("cannot identify {}", args.record.display()))?;
+    let fit = identify::identify(&record, &initial, &opts).map_err(|e| match e {
+        // Sample i is on line i + 2 (after the header).
+        identify::IdentifyError::Sample { index, what } => {
+            anyhow::anyhow!("{}, line {}: {what}", args.record.display(), index + 2)
+        }
+        other => anyhow::anyhow!("cannot identify {}: {other}", args.record.display()),
+    })?;
 
     let mut warnings = Vec::new();
     if !fit.converged {

@@ -235,7 +235,7 @@ fn bad_records_name_the_line_and_column() {
         ("t,theta,psi,vp,vy\n", "the record has no samples"),
         (
             "t,theta,psi,vp,vy\n0,0,0,0,0\n0,0,0,0,0\n",
-            "sample 1: t = 0 does not come after",
+            "line 3: t = 0 does not come after",
         ),
     ];
     for (i, (text, want)) in cases.iter().enumerate() {

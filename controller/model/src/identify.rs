@@ -50,7 +50,7 @@
 use nalgebra::{DMatrix, DVector, Dyn, Matrix4, Owned, Vector4};
 use serde::Serialize;
 
-use crate::ekf::{EkfConfig, Friction};
+use crate::ekf::EkfConfig;
 use crate::model::{Input, Params, State};
 
 /// A fitted quantity, by its key (`--fit`).
@@ -571,11 +571,14 @@ impl<'a> Problem<'a> {
             return;
         }
         let delivered = delivered_voltages(&self.rec, model.motor_lag_s);
-        let mut row = 0;
         let rec = self.rec;
-        for seg in &mut self.segments {
-            seg.x0 = solve_state(&rec, &model, &delivered, seg);
-            let r = segment_residuals(&rec, &model, &delivered, seg, &seg.x0);
+        let solved = par_map(&self.segments, |seg| {
+            let x0 = solve_state(&rec, &model, &delivered, seg);
+            (x0, segment_residuals(&rec, &model, &delivered, seg, &x0))
+        });
+        let mut row = 0;
+        for (seg, (x0, r)) in self.segments.iter_mut().zip(solved) {
+            seg.x0 = x0;
             self.r.rows_mut(row, r.len()).copy_from(&r);
             row += r.len();
         }
@@ -600,12 +603,9 @@ impl<'a> Problem<'a> {
                 (m, d)
             })
             .collect();
-        let mut j = DMatrix::zeros(self.residual_rows, self.fit.len());
-        let mut row = 0;
-        for seg in &self.segments {
+        let blocks = par_map(&self.segments, |seg| {
             let r0 = segment_residuals(&self.rec, &model, &delivered, seg, &seg.x0);
-            let rows = r0.len();
-            let mut jg = DMatrix::zeros(rows, self.fit.len());
+            let mut jg = DMatrix::zeros(r0.len(), self.fit.len());
             for (i, (m, d)) in perturbed.iter().enumerate() {
                 let d = d.as_deref().unwrap_or(&delivered);
                 let r = segment_residuals(&self.rec, m, d, seg, &seg.x0);
@@ -614,15 +614,19 @@ impl<'a> Problem<'a> {
             let jx = state_jacobian(&self.rec, &model, &delivered, seg, &r0);
             // jg − jx (jxᵀ jx)⁻¹ jxᵀ jg: the state's best response removed.
             let gram: Matrix4<f64> = (jx.transpose() * &jx).fixed_view::<4, 4>(0, 0).into();
-            let proj = match gram.try_inverse() {
+            match gram.try_inverse() {
                 Some(inv) => {
                     let inv = DMatrix::from_column_slice(4, 4, inv.as_slice());
                     &jg - &jx * (inv * (jx.transpose() * &jg))
                 }
                 None => jg,
-            };
-            j.rows_mut(row, rows).copy_from(&proj);
-            row += rows;
+            }
+        });
+        let mut j = DMatrix::zeros(self.residual_rows, self.fit.len());
+        let mut row = 0;
+        for block in blocks {
+            j.rows_mut(row, block.nrows()).copy_from(&block);
+            row += block.nrows();
         }
         Some(j)
     }
@@ -777,10 +781,8 @@ fn segment_residuals(
     x0: &State,
 ) -> DVector<f64> {
     let p = &model.params;
-    let friction = Friction {
-        torque: model.friction,
-        epsilon: model.friction_epsilon,
-    };
+    let (f, inv_eps) = (model.friction, 1.0 / model.friction_epsilon);
+    let friction = |x: &State| friction_torques(f, inv_eps, x);
     let with_friction = model.friction != [0.0; 2];
     let inv_jp = 1.0 / p.pitch_inertia();
     let mut r = DVector::zeros(2 * seg.at.len());
@@ -791,17 +793,8 @@ fn segment_residuals(
             let h = rec.t[k + 1] - rec.t[k];
             let (s, c) = x[0].sin_cos();
             x = if with_friction {
-                p.rk4_linearized(
-                    &x,
-                    &delivered[k],
-                    h,
-                    s,
-                    c,
-                    inv_jp,
-                    friction.torques(&x),
-                    |xs| friction.torques(xs),
-                )
-                .x_next
+                p.rk4_linearized(&x, &delivered[k], h, s, c, inv_jp, friction(&x), friction)
+                    .x_next
             } else {
                 p.rk4_step_at(&x, &delivered[k], h, s, c)
             };
@@ -813,6 +806,45 @@ fn segment_residuals(
         r[2 * i + 1] = if e[1].is_finite() { e[1] } else { 1e3 };
     }
     r
+}
+
+/// [`crate::ekf::Friction::torques`] (`−f tanh(ω/ε)`), without evaluating `tanh` where it is
+/// ±1 to the last bit (|ω/ε| ≥ 22; the libm's own cut-off too): a moving rig is
+/// there at most samples, and the simulations spend most of their time in `tanh`
+/// otherwise. The same numbers, bit for bit.
+#[inline]
+fn friction_torques(f: [f64; 2], inv_eps: f64, x: &State) -> [f64; 2] {
+    let sign = |w: f64| {
+        let a = w * inv_eps;
+        if a.abs() >= 22.0 {
+            a.signum()
+        } else {
+            a.tanh()
+        }
+    };
+    [-f[0] * sign(x[1]), -f[1] * sign(x[3])]
+}
+
+/// `f` over the segments, on every core (the segments are independent), in order.
+fn par_map<T: Send>(segments: &[Segment], f: impl Fn(&Segment) -> T + Sync) -> Vec<T> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let chunk = segments.len().div_ceil(threads.max(1)).max(1);
+    if threads <= 1 || segments.len() <= 1 {
+        return segments.iter().map(&f).collect();
+    }
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = segments
+            .chunks(chunk)
+            .map(|part| {
+                let f = &f;
+                scope.spawn(move || part.iter().map(f).collect::<Vec<T>>())
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().expect("a segment's simulation does not panic"))
+            .collect()
+    })
 }
 
 /// `∂r/∂x0` of a segment by forward differences (`r0` the residuals at `x0`).

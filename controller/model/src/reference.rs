@@ -4,6 +4,8 @@
 use std::f64::consts::TAU;
 
 use nalgebra::Vector2;
+
+use crate::params::Params;
 use serde::{Deserialize, Serialize};
 
 /// Desired `[θ_d, ψ_d]` and their first two derivatives at one instant.
@@ -77,6 +79,13 @@ pub struct Multisine {
     pub harmonics: Harmonics,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub corner_hz: Option<f64>,
+    /// `[odd, even]`: the odd and the even harmonics as two multisines of their
+    /// own, summed with RMS in these proportions (with `harmonics = "all"`). Two axes
+    /// given the columns of the design model's `B` as their weights ask the law for
+    /// voltages of one parity each: uncorrelated inputs, even through a `B` with
+    /// nearly parallel rows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<[f64; 2]>,
     #[serde(default)]
     pub fade_s: f64,
     #[serde(default)]
@@ -84,12 +93,11 @@ pub struct Multisine {
 }
 
 impl Multisine {
-    /// The harmonics used, in order.
-    fn harmonics(&self) -> impl Iterator<Item = u64> + Clone + use<> {
+    /// The harmonics of `which` parity in the band, in order.
+    fn harmonics(&self, which: Harmonics) -> impl Iterator<Item = u64> + Clone + use<> {
         let f0 = 1.0 / self.period_s;
         let first = (self.f_min_hz / f0 - 1e-9).ceil().max(1.0) as u64;
         let last = (self.f_max_hz / f0 + 1e-9).floor().max(0.0) as u64;
-        let which = self.harmonics;
         (first..=last.min(first + 100 * MAX_MULTISINE_TERMS as u64)).filter(move |k| match which {
             Harmonics::All => true,
             Harmonics::Odd => k % 2 == 1,
@@ -98,7 +106,7 @@ impl Multisine {
     }
 
     fn count(&self) -> usize {
-        self.harmonics().count()
+        self.harmonics(self.harmonics).count()
     }
 
     /// The relative amplitude of harmonic `k` before scaling.
@@ -113,16 +121,35 @@ impl Multisine {
     }
 
     /// Calls `term(amplitude, frequency_hz, phase)` for every term, allocating
-    /// nothing (two passes: the power first, then the phases' running sums).
+    /// nothing. With `weights`, the odd and the even harmonics are two multisines
+    /// of their own (each with its own phases), of RMS in those proportions.
     fn for_each_term(&self, mut term: impl FnMut(f64, f64, f64)) {
-        let power: f64 = self.harmonics().map(|k| self.shape(k).powi(2)).sum();
+        match self.weights {
+            None => self.for_each_of(self.harmonics, self.rms, &mut term),
+            Some([odd, even]) => {
+                let norm = odd.hypot(even);
+                if norm > 0.0 {
+                    // The even set's phases mirrored: the two sets' peaks then do
+                    // not line up (crest factor 1.68 against 2.14 on the preset's pitch).
+                    self.for_each_of(Harmonics::Odd, self.rms * odd / norm, &mut term);
+                    let mut mirrored = |a, f, phase: f64| term(a, f, -phase);
+                    self.for_each_of(Harmonics::Even, self.rms * even / norm, &mut mirrored);
+                }
+            }
+        }
+    }
+
+    /// One multisine of RMS `rms` over the harmonics of `which` parity (two
+    /// passes: the power first, then the phases' running sums).
+    fn for_each_of(&self, which: Harmonics, rms: f64, term: &mut impl FnMut(f64, f64, f64)) {
+        let power: f64 = self.harmonics(which).map(|k| self.shape(k).powi(2)).sum();
         if power <= 0.0 {
             return;
         }
-        let scale = self.rms * (2.0 / power).sqrt();
+        let scale = rms * (2.0 / power).sqrt();
         // φ_j = −2π (j S₁ − S₂) with S₁ = Σ_{l<j} p_l, S₂ = Σ_{l<j} l p_l.
         let (mut s1, mut s2) = (0.0, 0.0);
-        for (j, k) in self.harmonics().enumerate() {
+        for (j, k) in self.harmonics(which).enumerate() {
             let j = j as f64;
             let w = self.shape(k);
             term(scale * w, k as f64 / self.period_s, -TAU * (j * s1 - s2));
@@ -196,6 +223,19 @@ impl Multisine {
             && !(fc.is_finite() && fc > 0.0)
         {
             return bad("corner_hz", fc, "(0, inf) Hz");
+        }
+        if let Some(w) = self.weights {
+            if self.harmonics != Harmonics::All {
+                return Err(format!(
+                    "reference.{axis}.weights splits the odd and even harmonics: it needs \
+                     harmonics = \"all\""
+                ));
+            }
+            if !w.iter().all(|v| v.is_finite() && *v >= 0.0) || w == [0.0; 2] {
+                return Err(format!(
+                    "reference.{axis}.weights = {w:?} must be finite, >= 0 and not both 0"
+                ));
+            }
         }
         if !(self.fade_s.is_finite() && self.fade_s >= 0.0) {
             return bad("fade_s", self.fade_s, "[0, inf) s");
@@ -441,38 +481,42 @@ impl Default for ReferencePair {
 /// The identification excitation's period (s): three periods in a 60 s run.
 pub const IDENTIFY_PERIOD_S: f64 = 20.0;
 
-/// Each axis' part of [`ReferencePair::identification`] (the harmonics differ).
+/// Each axis' part of [`ReferencePair::identification`] (the weights differ).
 const IDENTIFY_MULTISINE: Multisine = Multisine {
-    rms: 0.1,
+    rms: 0.15,
     f_min_hz: 0.05,
     f_max_hz: 1.0,
     period_s: IDENTIFY_PERIOD_S,
     harmonics: Harmonics::All,
     corner_hz: Some(0.1),
+    weights: None,
     fade_s: 2.0,
     offset: 0.0,
 };
 
 impl ReferencePair {
-    /// The excitation `aero identify` is made for (docs/tuning.md): on each axis a
-    /// Schroeder multisine of 0.1 rad RMS over 0.05–1 Hz — the damping's corner
-    /// (`d/I` ≈ 0.05 Hz), the pitch pendulum (≈0.18 Hz), the closed loop's bandwidth
-    /// (≈0.4 Hz) and above it, where the motor lag shows in the phase — with a flat
-    /// acceleration above 0.1 Hz (the voltages follow the acceleration, and the
-    /// nearly parallel rows of Table 1's `B` multiply them by ≈3.5: flat angles up
-    /// to 1 Hz would ask for 51 V). Pitch is on the odd harmonics of 1/20 s, yaw on
-    /// the even ones, so the two voltages are uncorrelated and the cross gains part
-    /// from the direct ones. Pitch peaks at ≈0.14 rad, below a third of the default
-    /// ±60° envelope (a test holds it to the envelope's one source); Table 1's law
-    /// asks for ≈7 V at most. Faded in over 2 s.
+    /// The excitation `aero identify` is made for (docs/tuning.md): Schroeder
+    /// multisines of 0.15 rad RMS over 0.05–1 Hz — the damping's corner (`d/I` ≈
+    /// 0.05 Hz), the pitch pendulum (≈0.18 Hz), the closed loop's bandwidth (≈0.4
+    /// Hz) and above it, where the motor lag shows in the phase — with a flat
+    /// acceleration above 0.1 Hz (the voltages follow the acceleration). One
+    /// multisine on the odd harmonics of 1/20 s, one on the even ones, mixed into
+    /// both axes by the columns of Table 1's `B` (rounded to 0.01), so that the law's
+    /// voltages come out one parity each: uncorrelated, and the cross gains part from
+    /// the direct ones. With one parity per axis instead, `B`'s nearly parallel rows
+    /// make the voltages anticorrelated at ≈ −0.99, and so the gains of each row, and
+    /// multiply them by ≈3.5. Pitch peaks below a third of the default ±60° envelope
+    /// (a test holds it to the envelope's one source). Faded in over 2 s.
     pub fn identification() -> Self {
+        let b = Params::default();
+        let round = |x: f64| (x * 100.0).round() / 100.0;
         Self {
             pitch: Reference::Multisine(Multisine {
-                harmonics: Harmonics::Odd,
+                weights: Some([1.0, round(b.k_py / b.k_pp)]),
                 ..IDENTIFY_MULTISINE
             }),
             yaw: Reference::Multisine(Multisine {
-                harmonics: Harmonics::Even,
+                weights: Some([round(b.k_yp / b.k_yy), 1.0]),
                 ..IDENTIFY_MULTISINE
             }),
         }

@@ -1,8 +1,10 @@
 use super::*;
+use crate::ekf::Friction;
 use crate::reference::{IDENTIFY_PERIOD_S, Multisine, Reference, ReferencePair};
 
 /// A closed loop around `truth` (a PD law on the true state with gravity
-/// compensation, not the FL law: the fit must not depend on which law ran), sampled
+/// compensation and Table 1's decoupling, not the FL law: the fit must not depend
+/// on which law ran), sampled
 /// at `rate_hz`, driven by the identification excitation; `noise` adds a
 /// deterministic pseudo-random error to the recorded angles (and so, through the
 /// law, to the voltages). With `tied`, the yaw voltage is the pitch one.
@@ -33,12 +35,18 @@ fn closed_loop(truth: &Model, seconds: f64, rate_hz: f64, noise: f64, tied: bool
             r.acc[0] - 1.7 * (x[1] - r.vel[0]) - 7.0 * (y[0] - r.pos[0]),
             r.acc[1] - 1.7 * (x[3] - r.vel[1]) - 7.0 * (y[1] - r.pos[1]),
         ];
-        let vp = ((p.pitch_inertia() * acc[0] + p.m * p.g * p.l_cm * y[0].sin()) / p.k_pp)
-            .clamp(-24.0, 24.0);
+        // Torques to voltages through Table 1's B, as a lab's first model would.
+        let d = Params::default();
+        let tau = [
+            d.pitch_inertia() * acc[0] + d.m * d.g * d.l_cm * y[0].sin(),
+            d.i_y * acc[1],
+        ];
+        let det = d.k_pp * d.k_yy - d.k_py * d.k_yp;
+        let vp = ((d.k_yy * tau[0] - d.k_py * tau[1]) / det).clamp(-24.0, 24.0);
         let vy = if tied {
             vp
         } else {
-            (p.i_y * acc[1] / p.k_yy).clamp(-24.0, 24.0)
+            ((d.k_pp * tau[1] - d.k_yp * tau[0]) / det).clamp(-24.0, 24.0)
         };
         out.push([t, y[0], y[1], vp, vy]);
         let u = [vp, vy];
@@ -128,17 +136,9 @@ fn recovers_a_far_model_with_friction_and_lag() {
         );
     }
     assert!(fit.nrmse.iter().all(|n| *n < 1e-9), "{:?}", fit.nrmse);
-    // Table 1's B has nearly parallel rows: the law's two voltages come out
-    // anticorrelated whatever the references, so the gains of one row are
-    // correlated (and only those).
-    assert!(
-        fit.correlated.iter().all(|c| matches!(
-            (c.a, c.b),
-            (Parameter::KPp, Parameter::KPy) | (Parameter::KYy, Parameter::KYp)
-        )),
-        "{:?}",
-        fit.correlated
-    );
+    // The excitation's two parities reach the voltages apart: no pair is
+    // correlated (with one parity per axis, each row's gains were, at ≈ 0.99).
+    assert!(fit.correlated.is_empty(), "{:?}", fit.correlated);
 }
 
 #[test]
@@ -280,6 +280,11 @@ fn the_excitation_is_low_crest_and_its_peak_a_tight_bound() {
         assert!(
             (measured_rms / rms - 1.0).abs() < 1e-3,
             "{axis} rms {measured_rms}"
+        );
+        eprintln!(
+            "{axis}: crest factor {:.3}, peak {:.4} rad",
+            peak / rms,
+            peak
         );
         assert!(peak / rms < 2.0, "{axis}: crest factor {}", peak / rms);
         assert!(
