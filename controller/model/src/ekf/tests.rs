@@ -657,3 +657,51 @@ fn structured_predict_and_update_equal_the_dense_reference() {
         }
     }
 }
+
+#[test]
+fn a_known_friction_is_in_the_model_held_or_as_the_start() {
+    let known = [0.002, 0.001];
+    let held = Ekf::new(
+        Params::default(),
+        EkfConfig {
+            friction_torque: known,
+            ..EkfConfig::default()
+        },
+    );
+    assert_eq!(held.dim(), 6, "a held friction is not a state");
+    assert_eq!(held.friction(), known);
+    let f = held
+        .friction_model()
+        .expect("the known friction is modelled");
+    assert_eq!(f.torque, known);
+    // It slows a spinning beam as the truth with that friction would.
+    let mut a = held.clone();
+    let mut truth = Ekf::new(
+        Params::default(),
+        EkfConfig {
+            friction: true,
+            friction_torque: known,
+            ..EkfConfig::default()
+        },
+    );
+    assert_eq!(truth.friction(), known, "the estimates start at it");
+    a.restart_state([0.0, 0.5, 0.0, 0.5]);
+    truth.restart_state([0.0, 0.5, 0.0, 0.5]);
+    let mut none = Ekf::new(Params::default(), EkfConfig::default());
+    none.restart_state([0.0, 0.5, 0.0, 0.5]);
+    assert!(none.friction_model().is_none());
+    for _ in 0..100 {
+        a.predict(&Input::zeros(), 1e-3);
+        truth.predict(&Input::zeros(), 1e-3);
+        none.predict(&Input::zeros(), 1e-3);
+    }
+    assert_eq!(a.state(), truth.state());
+    assert!(a.state()[1] < none.state()[1] && a.state()[3] < none.state()[3]);
+    let err = EkfConfig {
+        friction_torque: [0.0, 0.06],
+        ..EkfConfig::default()
+    }
+    .validate()
+    .unwrap_err();
+    assert!(err.contains("ekf.friction_torque[1]"), "{err}");
+}
