@@ -5,6 +5,7 @@ use std::process::ExitCode;
 mod cli;
 mod figure;
 mod ground_cli;
+mod identify_cli;
 mod pulse;
 mod replay_cli;
 mod rig_cli;
@@ -38,6 +39,8 @@ enum Command {
     /// Run a record of `aero run --record` through the pipeline again: the same
     /// estimates bit for bit, or with another config, what it would have estimated.
     Replay(replay_cli::ReplayArgs),
+    /// Fit the design model (gains, damping, gravity term, friction, motor lag) to a record.
+    Identify(identify_cli::IdentifyArgs),
 }
 
 fn main() -> ExitCode {
@@ -59,6 +62,7 @@ fn main() -> ExitCode {
         Command::Sweep(args) => sweep_cli::sweep(args),
         Command::Rig(args) => rig_cli::rig(args),
         Command::Replay(args) => replay_cli::replay(args),
+        Command::Identify(args) => identify_cli::identify(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

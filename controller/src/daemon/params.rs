@@ -432,5 +432,9 @@ mod tests {
             "[reference.pitch]\nshape = \"smooth_step\"\nfrom = 0.0\nto = 1e308\nstart_s = 0.0\nrise_s = 1.0\n",
         );
         assert!(e.contains("reference.pitch reaches"), "{e}");
+        // The identification excitation is within both bounds.
+        let id = aero_model::reference::ReferencePair::identification();
+        assert!(cfg.safety.check_reference(&id).is_ok());
+        assert!(id.yaw.peak_rate() > 0.1 && id.yaw.peak_rate() < 2.0 * std::f64::consts::PI);
     }
 }
