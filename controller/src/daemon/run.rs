@@ -26,7 +26,7 @@ use super::params;
 use super::recorder::{Record, Recorder};
 use super::saver::{self, Saver};
 use super::supervisor::{Due, LinkSupervisor};
-use crate::pipeline::core::{Core, Handled, LoopRow, SampleOutput};
+use crate::pipeline::core::{Anomaly, Core, Handled, LoopRow, SampleOutput};
 use crate::pipeline::safety::{SafetyState, Transition};
 use crate::record::What;
 
@@ -71,6 +71,9 @@ pub struct RunSummary {
     pub identified_at_s: Option<f64>,
     pub transitions: u32,
     pub reconnects: u32,
+    /// Samples whose sequence number jumped or whose timestamp stalled, went back
+    /// or leapt (each kind said in the log at its first, and at every power of 10).
+    pub rig_anomalies: u64,
     pub compute: Percentiles,
     pub turnaround: Percentiles,
     pub link_frames_in: u64,
@@ -138,6 +141,14 @@ impl std::fmt::Display for RunSummary {
                 f,
                 "\n  built-in rig: {:.1} ms behind the wall clock (the machine was busy)",
                 self.sim_behind_ms
+            )?;
+        }
+        if self.rig_anomalies > 0 {
+            write!(
+                f,
+                "\n  rig anomalies: {} samples with a sequence jump or a timestamp that \
+                 stalled, went back or leapt (see the log)",
+                self.rig_anomalies
             )?;
         }
         if self.records_written + self.records_dropped > 0 {
@@ -447,6 +458,8 @@ struct Daemon {
     turnaround: LatencyStats,
     transitions: u32,
     reconnects: u32,
+    /// [`Anomaly`] counts by kind (sequence jump, stalled, leap).
+    anomalies: [u64; 3],
     snapshot: Telemetry,
     started: Instant,
     recorder: Option<Recorder>,
@@ -497,6 +510,7 @@ impl Daemon {
             turnaround: LatencyStats::default(),
             transitions: 0,
             reconnects: 0,
+            anomalies: [0; 3],
             snapshot: Telemetry::default(),
             started: Instant::now(),
             recorder,
@@ -594,6 +608,9 @@ impl Daemon {
         self.turnaround.record(done - now);
         self.supervisor.on_sample(now);
         self.note(out.transition);
+        if let Some(a) = out.anomaly {
+            self.anomaly(a);
+        }
         if let Some(r) = self.recorder.as_mut() {
             r.push(Record {
                 row: out.row,
@@ -821,6 +838,30 @@ impl Daemon {
         }
     }
 
+    /// Counts an odd sample and says so at the first of its kind and at every
+    /// power of 10 after: a rig whose clock misbehaves every sample cannot flood
+    /// the log, nor go unsaid.
+    fn anomaly(&mut self, a: Anomaly) {
+        let kind = match a {
+            Anomaly::SeqJump(_) => 0,
+            Anomaly::TimestampStalled { .. } => 1,
+            Anomaly::TimestampLeap { .. } => 2,
+        };
+        self.anomalies[kind] += 1;
+        let n = self.anomalies[kind];
+        if is_power_of_ten(n) {
+            let armed = if self.core.state() == SafetyState::Armed {
+                " while armed"
+            } else {
+                ""
+            };
+            self.event(Event::Warn(format!(
+                "{a}{armed} (at {:.3} s of device time; {n} such so far)",
+                self.core.device_time_s()
+            )));
+        }
+    }
+
     /// The link failed: fail safe, and say so in the record.
     fn link_lost(&mut self, why: String) {
         self.journal(What::LinkLost { why: why.clone() });
@@ -895,6 +936,7 @@ impl Daemon {
             identified_at_s: core.fl().monitor.identified_at_s(),
             transitions: self.transitions,
             reconnects: self.reconnects,
+            rig_anomalies: self.anomalies.iter().sum(),
             compute: self.compute.percentiles(),
             turnaround: self.turnaround.percentiles(),
             link_frames_in: totals.frames_in,
@@ -969,6 +1011,14 @@ fn publish(
         motor_current_raw: extras.motor_current_raw,
     };
     tx.send_replace(*snap);
+}
+
+/// 1, 10, 100, …: when a repeated warning is said again.
+fn is_power_of_ten(mut n: u64) -> bool {
+    while n >= 10 && n.is_multiple_of(10) {
+        n /= 10;
+    }
+    n == 1
 }
 
 /// A parameter set from the ground, applied to the loop and the config: the one

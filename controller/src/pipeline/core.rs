@@ -65,7 +65,42 @@ pub struct SampleOutput {
     pub command: VoltageCommand,
     pub transition: Option<Transition>,
     pub row: LoopRow,
+    /// Something odd about this sample's numbering or clock, for the log.
+    pub anomaly: Option<Anomaly>,
 }
+
+/// A sample whose sequence number or timestamp does not follow the last one's
+/// as a healthy device's do. The loop copes (a nominal period stands in for a
+/// clock that jumped); the shell says so.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Anomaly {
+    /// The sequence number jumped ahead by this much (more than
+    /// [`SEQ_JUMP_SAMPLES`]: not a few lost samples).
+    SeqJump(u32),
+    /// The timestamp did not advance (frozen) or went back.
+    TimestampStalled { delta_us: i64 },
+    /// The timestamp leapt ahead by a second or more.
+    TimestampLeap { delta_us: u64 },
+}
+
+impl std::fmt::Display for Anomaly {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Anomaly::SeqJump(n) => write!(f, "the rig's sequence number jumped by {n}"),
+            Anomaly::TimestampStalled { delta_us } => write!(
+                f,
+                "the rig's timestamp did not advance ({delta_us} µs): the nominal period stands in"
+            ),
+            Anomaly::TimestampLeap { delta_us } => write!(
+                f,
+                "the rig's timestamp leapt {delta_us} µs ahead: the nominal period stands in"
+            ),
+        }
+    }
+}
+
+/// A sequence jump beyond this many samples is an anomaly, not a loss.
+pub const SEQ_JUMP_SAMPLES: u32 = 1000;
 
 /// One sample's numbers, for the recorder, the status line and MAVLink.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -379,6 +414,7 @@ impl Core {
     pub fn on_sample(&mut self, s: &SensorSample) -> Result<SampleOutput, Skip> {
         let info = self.info.ok_or(Skip::NoDeviceInfo)?;
         let mut transition = None;
+        let mut anomaly = None;
         let ahead = match self.seq.next(s.seq) {
             SeqVerdict::First => {
                 // Sequence numbers restart at 0 when a device boots (docs/protocol.md); a
@@ -391,7 +427,12 @@ impl Core {
                 None
             }
             SeqVerdict::Next => Some(1),
-            SeqVerdict::Gap(missing) => Some(missing.saturating_add(1)),
+            SeqVerdict::Gap(missing) => {
+                if missing > SEQ_JUMP_SAMPLES {
+                    anomaly = Some(Anomaly::SeqJump(missing.saturating_add(1)));
+                }
+                Some(missing.saturating_add(1))
+            }
             SeqVerdict::Repeat if self.last_command.is_some() => return Err(Skip::Duplicate),
             SeqVerdict::Repeat | SeqVerdict::Late => return Err(Skip::Stale),
             SeqVerdict::Restart => {
@@ -411,6 +452,16 @@ impl Core {
             let (dt, dt_us) = if dt > 0.0 && dt < 1.0 {
                 (dt, u64::from(dt_us))
             } else {
+                let signed = dt_us as i32;
+                anomaly = anomaly.or(Some(if signed <= 0 {
+                    Anomaly::TimestampStalled {
+                        delta_us: i64::from(signed),
+                    }
+                } else {
+                    Anomaly::TimestampLeap {
+                        delta_us: u64::from(dt_us),
+                    }
+                }));
                 let dt = info.sample_period_s() * f64::from(ahead);
                 (dt, (dt * 1e6).round() as u64)
             };
@@ -494,6 +545,7 @@ impl Core {
         Ok(SampleOutput {
             command,
             transition,
+            anomaly,
             row: LoopRow {
                 saturated: out.control.saturated,
                 regularised: out.control.regularised,
@@ -731,6 +783,47 @@ mod tests {
             gyro: None,
             status,
         }
+    }
+
+    #[test]
+    fn a_jumped_sequence_and_a_frozen_backward_or_leaping_clock_are_anomalies() {
+        let mut c = core();
+        c.on_device_info(info());
+        let at = |seq: u32, ts: u32| SensorSample {
+            timestamp_us: ts,
+            ..sample(seq, 0, Status::empty())
+        };
+        let mut run = |s: SensorSample| c.on_sample(&s).unwrap().anomaly;
+        assert_eq!(run(at(0, 0)), None);
+        assert_eq!(run(at(1, 1000)), None);
+        assert_eq!(
+            run(at(5, 5000)),
+            None,
+            "a few lost samples are not an anomaly"
+        );
+        assert_eq!(run(at(1_000_006, 6000)), Some(Anomaly::SeqJump(1_000_001)));
+        assert_eq!(
+            run(at(1_000_007, 6000)),
+            Some(Anomaly::TimestampStalled { delta_us: 0 })
+        );
+        assert_eq!(
+            run(at(1_000_008, 5000)),
+            Some(Anomaly::TimestampStalled { delta_us: -1000 })
+        );
+        assert_eq!(
+            run(at(1_000_009, 5000 + (1 << 31))),
+            Some(Anomaly::TimestampStalled {
+                delta_us: -(1 << 31)
+            }),
+            "+2^31 us reads as going back: it cannot be told from a wrap"
+        );
+        assert_eq!(
+            run(at(1_000_010, 5000 + (1 << 31) + 2_000_000)),
+            Some(Anomaly::TimestampLeap {
+                delta_us: 2_000_000
+            })
+        );
+        assert_eq!(run(at(1_000_011, 5000 + (1 << 31) + 2_001_000)), None);
     }
 
     #[test]
