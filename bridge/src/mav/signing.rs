@@ -37,6 +37,14 @@ pub const FUTURE_WINDOW: Duration = Duration::from_secs(10);
 pub const CLOCK_FLOOR_UNIX_S: u64 = 1_735_689_600;
 /// [`CLOCK_FLOOR_UNIX_S`] in signing ticks.
 pub const CLOCK_FLOOR: u64 = (CLOCK_FLOOR_UNIX_S - EPOCH_2015_UNIX_S) * TICKS_PER_S;
+/// A timestamp past this (2075-01-01 UTC) is not a time either: the 48 bits of a
+/// signature wrap in 2104, and a vehicle whose now ran up to the wrap (a clock,
+/// or the first frame of a ground station with a wrong one) would sign stamps
+/// that go back. No wall clock past it is believed, and no frame stamped past it
+/// is accepted or sets the time.
+pub const CLOCK_CEILING_UNIX_S: u64 = 3_313_526_400;
+/// [`CLOCK_CEILING_UNIX_S`] in signing ticks.
+pub const CLOCK_CEILING: u64 = (CLOCK_CEILING_UNIX_S - EPOCH_2015_UNIX_S) * TICKS_PER_S;
 /// A new stream's first frame may be this much older than our timestamp (the
 /// MAVLink rule: one minute).
 const NEW_STREAM_WINDOW: u64 = 60 * TICKS_PER_S;
@@ -46,6 +54,11 @@ const MAX_STREAMS: usize = 256;
 const EPOCH_2015_UNIX_S: u64 = 1_420_070_400;
 /// Signing timestamps count 10 µs.
 pub const TICKS_PER_S: u64 = 100_000;
+
+/// Whether a wall clock reads a time ([`CLOCK_FLOOR`] to [`CLOCK_CEILING`]).
+fn plausible(wall: u64) -> bool {
+    (CLOCK_FLOOR..=CLOCK_CEILING).contains(&wall)
+}
 
 fn ticks(d: Duration) -> u64 {
     (d.as_micros() / 10).min(u128::from(u64::MAX)) as u64
@@ -303,7 +316,7 @@ impl Signer {
             saved: store.as_ref().map(|_| 0),
             store,
             stored_at: None,
-            anchored: wall >= CLOCK_FLOOR || base > 0,
+            anchored: plausible(wall) || base > 0,
             base,
             floor: stored.floor.max(killed_floor),
             clock: opts.clock,
@@ -311,7 +324,7 @@ impl Signer {
             unclean,
             resynced: false,
         };
-        if s.resync_pending && wall >= CLOCK_FLOOR {
+        if s.resync_pending && plausible(wall) {
             s.resync_to(wall);
         } else if s.resync_pending {
             // No clock: now comes from the first validly signed frame.
@@ -348,7 +361,7 @@ impl Signer {
     /// later) the stored stamp plus the time since start.
     pub fn now(&self) -> u64 {
         let wall = self.clock.wall_ticks();
-        let wall = if wall >= CLOCK_FLOOR { wall } else { 0 };
+        let wall = if plausible(wall) { wall } else { 0 };
         wall.max(self.base + ticks(self.clock.since_start()))
     }
 
@@ -508,6 +521,9 @@ impl Signer {
             return Err(Refusal::Signature);
         }
         let t = raw.signature_timestamp();
+        if t > CLOCK_CEILING {
+            return Err(Refusal::Ahead(t.saturating_sub(self.now())));
+        }
         if !self.anchored {
             // No clock and nothing stored: the first frame with our key sets now.
             let since = ticks(self.clock.since_start());
@@ -614,21 +630,25 @@ mod tests {
         raw
     }
 
-    /// A ground station's frame stamped `t` (its own clock), link 1.
+    /// A ground station's frame stamped `t` (its own clock, whatever it reads), link 1.
     fn frame_at(t: u64, sysid: u8) -> MAVLinkV2MessageRaw {
-        let mut g = Signer::open(
-            KEY,
-            None,
-            SignerOptions {
-                link_id: 1,
-                resync: false,
-                clock: Box::new(clock_at(t)),
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.serialize_message_for_signing(
+            MavHeader {
+                system_id: u32::from(sysid),
+                component_id: 190,
+                sequence: 0,
             },
-        )
-        .unwrap();
-        let f = signed_by(&mut g, sysid);
-        assert_eq!(f.signature_timestamp(), t);
-        f
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+        );
+        raw.signature_timestamp_bytes_mut()
+            .copy_from_slice(&t.to_le_bytes()[..SIGNATURE_TIMESTAMP_SIZE]);
+        *raw.signature_link_id_mut() = 1;
+        let mut sig = [0u8; SIGNATURE_VALUE_SIZE];
+        raw.calculate_signature(&KEY, &mut sig);
+        raw.signature_value_mut().copy_from_slice(&sig);
+        assert_eq!(raw.signature_timestamp(), t);
+        raw
     }
 
     #[test]
@@ -734,9 +754,19 @@ mod tests {
                 Err(Refusal::Ahead(_))
             ));
         }
-        // No clock and nothing stored: the first signed frame sets now.
+        // No clock and nothing stored: the first signed frame sets now, but not
+        // one stamped near the 48-bit wrap (the fuzzer's find: our stamps then
+        // wrapped and went back), nor does a wall clock there count.
         let clock = clock_at(0);
         let mut v = vehicle(None, &clock, false);
+        let near_wrap = (1u64 << 48) - 256;
+        assert!(matches!(
+            v.check(&frame_at(near_wrap, 255)),
+            Err(Refusal::Ahead(_))
+        ));
+        assert_eq!(v.now(), 0, "no time taken from it");
+        let far = vehicle(None, &clock_at(near_wrap), false);
+        assert_eq!(far.now(), 0, "a wall clock at the wrap is not believed");
         assert!(v.check(&frame_at(T0, 255)).is_ok());
         assert_eq!(v.now(), T0);
         assert!(matches!(
