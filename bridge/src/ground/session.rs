@@ -112,12 +112,28 @@ impl Session {
     /// Connects and waits for the vehicle's first HEARTBEAT.
     pub(super) async fn open(cfg: &GroundConfig) -> Result<Self, GroundError> {
         let deadline = Instant::now() + cfg.timeout;
-        let mut conn = mavlink::connect_async::<MavMessage>(&cfg.connect)
-            .await
-            .map_err(|e| GroundError::Connect {
-                connect: cfg.connect.clone(),
-                source: e,
-            })?;
+        // A port just freed can be held for a moment by someone else (another
+        // program probing for a free port picks the one we let go between two
+        // commands): a bind that finds it in use is tried again until a second
+        // has passed, then refused with the cause.
+        let retry_until = Instant::now() + Duration::from_secs(1);
+        let mut conn = loop {
+            match mavlink::connect_async::<MavMessage>(&cfg.connect).await {
+                Ok(c) => break c,
+                Err(e)
+                    if e.kind() == std::io::ErrorKind::AddrInUse
+                        && Instant::now() < retry_until.min(deadline) =>
+                {
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                Err(e) => {
+                    return Err(GroundError::Connect {
+                        connect: cfg.connect.clone(),
+                        source: e,
+                    });
+                }
+            }
+        };
         conn.set_allow_recv_any_version(true);
         let signer = match cfg.signing_key {
             Some(key) => {
