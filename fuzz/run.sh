@@ -23,14 +23,14 @@ sanitizer=(-s none)
 mkdir -p logs
 failed=0
 for t in "${targets[@]}"; do
-  mkdir -p "corpus/$t"
+  mkdir -p "corpus/$t" "artifacts/$t"
   log="logs/$t.log"
-  before=$(find "artifacts/$t" -type f 2>/dev/null | wc -l)
+  before=$(find "artifacts/$t" -type f | wc -l)
   # shellcheck disable=SC2086
   if cargo ${FUZZ_TOOLCHAIN:-} fuzz run "${sanitizer[@]}" "$t" "corpus/$t" -- \
       -max_total_time="$secs" ${FUZZ_RUNS:+-runs=$FUZZ_RUNS} ${FUZZ_ARGS:-} -print_final_stats=1 >"$log" 2>&1; then
     verdict="no crash"
-  elif [[ $(find "artifacts/$t" -type f 2>/dev/null | wc -l) -gt $before ]]; then
+  elif [[ $(find "artifacts/$t" -type f | wc -l) -gt $before ]]; then
     # A finding: libFuzzer wrote the input (crash-, oom-, timeout-, leak-…).
     verdict="CRASH (see $log and artifacts/$t/)"
     failed=1
@@ -40,7 +40,7 @@ for t in "${targets[@]}"; do
     # not a finding, but said, with what it printed last.
     verdict="STOPPED without a finding (see $log)"
     tail -n 20 "$log" | sed "s/^/  $t: /" >&2
-    grep -q "error\[E" "$log" && failed=1
+    if grep -q "error\[E" "$log"; then failed=1; fi
   fi
   execs=$(awk '/stat::number_of_executed_units/ {print $NF}' "$log" | tail -1)
   rate=$(awk '/stat::average_exec_per_sec/ {print $NF}' "$log" | tail -1)
