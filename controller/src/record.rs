@@ -6,7 +6,8 @@
 //!   device's sequence number, timestamp, raw counts and status, and the command
 //!   it sent (millivolts, as on the wire), beside the estimates;
 //! - the sidecar `FILE.csv.meta.toml`: the software that wrote it, the resolved
-//!   configuration (`[config]`, a whole `aero run` config) and how the run was
+//!   configuration (`[config]`, a whole `aero run` config; or `[scenario]`, a whole
+//!   `aero sim` one, for `aero sim --out DIR`'s `caseN.csv`) and how the run was
 //!   started (`[record]`);
 //! - in the same sidecar, every event that changed the pipeline between two
 //!   samples (`[[event]]`, with `after_sample`, the number of samples the
@@ -23,10 +24,12 @@
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use aero_bridge::rig::proto::{DeviceInfo, Fault, FaultCode, SensorSample, Status};
+use aero_bridge::rig::proto::{DeviceInfo, Fault, FaultCode, SensorSample, Status, VoltageCommand};
 use serde::{Deserialize, Serialize};
 
 use crate::daemon::config::DaemonConfig;
+use crate::pipeline::core::LoopRow;
+use crate::scenario::ScenarioConfig;
 
 /// The version of this layout; a record of another is refused by name.
 pub const FORMAT: u32 = 1;
@@ -200,22 +203,62 @@ pub struct End {
     pub error: Option<String>,
 }
 
-/// The sidecar's opening: `[record]` and `[config]`.
+/// The configuration a record was made with, which replay rebuilds the pipeline
+/// from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Recorded {
+    /// `aero run --record`'s (`[config]`).
+    Run(Box<DaemonConfig>),
+    /// `aero sim --out`'s (`[scenario]`): the simulated rig ran in process.
+    Sim(Box<ScenarioConfig>),
+}
+
+impl Recorded {
+    /// The config file `text` laid over this one, as the command that made the
+    /// record would have read it.
+    pub fn overlay_toml(&self, text: &str) -> Result<Recorded, OverlayError> {
+        Ok(match self {
+            Recorded::Run(c) => Recorded::Run(Box::new(
+                c.overlay_toml(text)
+                    .map_err(|e| OverlayError(e.to_string()))?,
+            )),
+            Recorded::Sim(c) => Recorded::Sim(Box::new(
+                c.overlay_toml(text)
+                    .map_err(|e| OverlayError(e.to_string()))?,
+            )),
+        })
+    }
+}
+
+/// A config file that does not lay over a record's configuration.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct OverlayError(String);
+
+/// The sidecar's opening: `[record]` and `[config]` or `[scenario]`.
 #[derive(Serialize)]
 struct Opening<'a> {
     record: &'a Header,
-    config: &'a DaemonConfig,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    config: Option<&'a DaemonConfig>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scenario: Option<&'a ScenarioConfig>,
 }
 
 /// The sidecar's first text.
-pub fn opening_text(header: &Header, config: &DaemonConfig) -> Result<String, toml::ser::Error> {
+pub fn opening_text(header: &Header, config: &Recorded) -> Result<String, toml::ser::Error> {
     let mut text = String::from(
         "# aero record sidecar: what the rows of the CSV beside it depend on.\n\
          # Read by `aero replay`; not a config (`aero run --config` refuses it).\n",
     );
+    let (config, scenario) = match config {
+        Recorded::Run(c) => (Some(&**c), None),
+        Recorded::Sim(c) => (None, Some(&**c)),
+    };
     text.push_str(&toml::to_string(&Opening {
         record: header,
         config,
+        scenario,
     })?);
     Ok(text)
 }
@@ -239,14 +282,24 @@ pub fn end_text(end: &End) -> Result<String, toml::ser::Error> {
 }
 
 /// A whole sidecar, read back.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Clone, Debug)]
 pub struct Meta {
     pub record: Header,
-    pub config: DaemonConfig,
-    #[serde(default)]
+    pub config: Recorded,
     pub event: Vec<Event>,
     pub end: Option<End>,
+}
+
+/// A sidecar as written: one of `[config]` and `[scenario]`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MetaFile {
+    record: Header,
+    config: Option<DaemonConfig>,
+    scenario: Option<ScenarioConfig>,
+    #[serde(default)]
+    event: Vec<Event>,
+    end: Option<End>,
 }
 
 /// The most a sidecar may hold (a day of events is far less).
@@ -266,7 +319,7 @@ impl Meta {
                 MAX_META_BYTES >> 20
             ));
         }
-        let meta: Meta = toml::from_str(&text).map_err(|e| {
+        let meta: MetaFile = toml::from_str(&text).map_err(|e| {
             format!("{}: {}", path.display(), e.message())
                 + &e.span()
                     .map(|s| format!(" (line {})", text[..s.start].lines().count().max(1)))
@@ -279,7 +332,86 @@ impl Meta {
                 meta.record.format
             ));
         }
-        Ok(meta)
+        let config = match (meta.config, meta.scenario) {
+            (Some(c), None) => Recorded::Run(Box::new(c)),
+            (None, Some(c)) => Recorded::Sim(Box::new(c)),
+            (c, _) => {
+                return Err(format!(
+                    "{}: {}: a sidecar holds exactly one of [config] (aero run's) and \
+                     [scenario] (aero sim's)",
+                    path.display(),
+                    if c.is_some() { "both" } else { "neither" }
+                ));
+            }
+        };
+        Ok(Meta {
+            record: meta.record,
+            config,
+            event: meta.event,
+            end: meta.end,
+        })
+    }
+}
+
+/// The columns replay reads besides the signals (the safety state, the sample as
+/// it arrived, the command as sent, the estimates the signals leave out): one
+/// schema for `aero run --record` and `aero sim --out`, whose writers put it
+/// last in a line (a tuple of structs is one CSV row).
+#[derive(Serialize)]
+pub(crate) struct ReplayColumns {
+    state: String,
+    seq: u32,
+    status: u8,
+    trace_p: f64,
+    id_state: &'static str,
+    /// Samples the pipeline has processed, this one included: a gap is a
+    /// dropped row.
+    sample: u64,
+    timestamp_us: u32,
+    pitch_counts: i32,
+    yaw_counts: i32,
+    cmd_seq: u32,
+    cmd_pitch_mv: i16,
+    cmd_yaw_mv: i16,
+    cmd_enable: u8,
+    kpy_hat: f64,
+    kyp_hat: f64,
+    nis: f64,
+    innovation_theta: f64,
+    innovation_psi: f64,
+    innovation_var_theta: f64,
+    innovation_var_psi: f64,
+}
+
+impl ReplayColumns {
+    pub(crate) fn new(
+        index: u64,
+        row: &LoopRow,
+        sample: &SensorSample,
+        command: &VoltageCommand,
+    ) -> Self {
+        ReplayColumns {
+            state: state_text(row.state),
+            seq: row.seq,
+            status: row.status_bits,
+            trace_p: row.trace_p,
+            id_state: row.id_state.name(),
+            sample: index,
+            timestamp_us: sample.timestamp_us,
+            pitch_counts: sample.pitch_counts,
+            yaw_counts: sample.yaw_counts,
+            cmd_seq: command.seq,
+            cmd_pitch_mv: command.pitch_mv,
+            cmd_yaw_mv: command.yaw_mv,
+            cmd_enable: u8::from(command.enable),
+            kpy_hat: row.kpy_hat,
+            kyp_hat: row.kyp_hat,
+            nis: row.nis,
+            innovation_theta: row.innovation[0],
+            innovation_psi: row.innovation[1],
+            innovation_var_theta: row.innovation_var[0],
+            innovation_var_psi: row.innovation_var[1],
+        }
     }
 }
 
@@ -335,6 +467,12 @@ pub const OUTPUT_COLUMNS: [&str; 17] = [
     "nis",
     "t",
 ];
+
+/// The command columns replay compares after [`OUTPUT_COLUMNS`].
+pub const COMMAND_COLUMNS: [&str; 4] = ["cmd_seq", "cmd_pitch_mv", "cmd_yaw_mv", "cmd_enable"];
+
+/// The state columns replay compares last.
+pub const STATE_COLUMNS: [&str; 2] = ["state", "id_state"];
 
 /// A row's recomputable values (see [`OUTPUT_COLUMNS`]), plus the states.
 #[derive(Clone, Debug, Default, PartialEq, Deserialize)]
@@ -392,7 +530,7 @@ mod tests {
     #[test]
     fn the_sidecar_is_valid_toml_after_every_append_and_reads_back() {
         let header = Header::new(Some("--arm"), Some(2.5));
-        let cfg = DaemonConfig::default();
+        let cfg = Recorded::Run(Box::default());
         let mut text = opening_text(&header, &cfg).unwrap();
         let events = vec![
             Event {
@@ -451,11 +589,35 @@ mod tests {
         std::fs::write(&path, "[model]\nk_pp = 0.01\n").unwrap();
         let err = Meta::load(&path).unwrap_err();
         assert!(err.contains("record"), "{err}");
-        let mut text = opening_text(&Header::new(None, None), &DaemonConfig::default()).unwrap();
+        let mut text =
+            opening_text(&Header::new(None, None), &Recorded::Run(Box::default())).unwrap();
         text = text.replace("format = 1", "format = 99");
         std::fs::write(&path, &text).unwrap();
         let err = Meta::load(&path).unwrap_err();
         assert!(err.contains("record format 99"), "{err}");
+        std::fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn a_sim_sidecar_round_trips_its_scenario_and_holds_one_config() {
+        let scenario = crate::scenario::Case::IdentifiedNoisy.preset();
+        let header = Header::new(Some("aero sim"), Some(scenario.duration_s));
+        let text = opening_text(&header, &Recorded::Sim(Box::new(scenario.clone()))).unwrap();
+        let path = std::env::temp_dir().join(format!("aero-meta-sim-{}.toml", std::process::id()));
+        std::fs::write(&path, &text).unwrap();
+        let meta = Meta::load(&path).unwrap();
+        assert_eq!(
+            meta.config,
+            Recorded::Sim(Box::new(scenario)),
+            "the scenario round-trips exactly"
+        );
+        std::fs::write(&path, text + "\n[config]\n").unwrap();
+        let err = Meta::load(&path).unwrap_err();
+        assert!(err.contains("both"), "{err}");
+        let bare = format!("[record]\n{}", toml::to_string(&header).unwrap());
+        std::fs::write(&path, bare).unwrap();
+        let err = Meta::load(&path).unwrap_err();
+        assert!(err.contains("neither"), "{err}");
         std::fs::remove_file(&path).ok();
     }
 }

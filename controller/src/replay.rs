@@ -19,9 +19,10 @@ use std::path::Path;
 use aero_bridge::rig::proto::{Message, VoltageCommand};
 use serde::Serialize;
 
-use crate::daemon::config::DaemonConfig;
 use crate::pipeline::core::{Core, Handled, LoopRow};
-use crate::record::{self, Meta, OUTPUT_COLUMNS, RowIn, What};
+use crate::record::{
+    self, COMMAND_COLUMNS, Meta, OUTPUT_COLUMNS, Recorded, RowIn, STATE_COLUMNS, What,
+};
 
 /// Where the arm and disarm of the ground come from (as the daemon names them).
 const GROUND: &str = "ground station";
@@ -207,7 +208,7 @@ pub fn open(csv: &Path) -> Result<(Meta, Rows), ReplayError> {
     if !meta_path.exists() {
         return Err(ReplayError(format!(
             "{}: no sidecar {} beside it: only a record written by `aero run --record` \
-             can be replayed",
+             or `aero sim --out` can be replayed",
             csv.display(),
             meta_path.display()
         )));
@@ -257,15 +258,25 @@ pub fn open(csv: &Path) -> Result<(Meta, Rows), ReplayError> {
 /// `cfg`, handing each recorded row and its replay to `sink`.
 pub fn replay(
     meta: &Meta,
-    cfg: &DaemonConfig,
+    cfg: &Recorded,
     rows: impl Iterator<Item = Result<RowIn, ReplayError>>,
     mode: Mode,
     mut sink: impl FnMut(&RowIn, &Replayed) -> Result<(), ReplayError>,
 ) -> Result<Outcome, ReplayError> {
     let mut cfg = cfg.clone();
-    cfg.validate().map_err(|e| ReplayError(e.to_string()))?;
-    let mut core = Core::from_config(&cfg);
-    core.set_link_timing(cfg.link.timing());
+    let mut core = match &cfg {
+        Recorded::Run(c) => {
+            c.validate().map_err(|e| ReplayError(e.to_string()))?;
+            let mut core = Core::from_config(&**c);
+            core.set_link_timing(c.link.timing());
+            core
+        }
+        // `aero sim` runs on no link: nothing to time.
+        Recorded::Sim(c) => {
+            c.validate().map_err(|e| ReplayError(e.to_string()))?;
+            Core::from_config(&**c)
+        }
+    };
     if let Some(source) = &meta.record.arm {
         // The reason only labels the transition; a record names few.
         core.arm_when_streaming(Box::leak(source.clone().into_boxed_str()));
@@ -293,7 +304,7 @@ pub fn replay(
             }));
         }
         while let Some(e) = events.next_if(|e| e.after_sample < row.sample) {
-            apply(&mut core, &mut cfg, &e.what);
+            apply(&mut core, &mut cfg, &e.what)?;
         }
         let out = match core.on_message(&Message::Sample(row.sensor_sample())) {
             Handled::Sample(out) => out,
@@ -324,7 +335,7 @@ pub fn replay(
     // Events after the last sample change nothing replay shows; they are applied
     // so that one naming an unknown kind would still be noticed by its parse.
     for e in events {
-        apply(&mut core, &mut cfg, &e.what);
+        apply(&mut core, &mut cfg, &e.what)?;
     }
     Ok(Outcome {
         samples: expected - 1,
@@ -346,7 +357,7 @@ fn recorded_command(row: &RowIn) -> VoltageCommand {
 }
 
 /// One event, as the daemon applied it.
-fn apply(core: &mut Core, cfg: &mut DaemonConfig, what: &What) {
+fn apply(core: &mut Core, cfg: &mut Recorded, what: &What) -> Result<(), ReplayError> {
     match what {
         What::DeviceInfo { .. } | What::Fault { .. } => {
             if let Some(msg) = what.message() {
@@ -365,11 +376,20 @@ fn apply(core: &mut Core, cfg: &mut DaemonConfig, what: &What) {
         What::Disarm => {
             core.disarm(GROUND);
         }
-        What::Param { name, value } => {
+        What::Param { name, value } => match cfg {
             // Refused edits were refused on the rig too: the same rule decides.
-            let _ = crate::daemon::run::set_param(core, cfg, name, *value as f32);
-        }
+            Recorded::Run(cfg) => {
+                let _ = crate::daemon::run::set_param(core, cfg, name, *value as f32);
+            }
+            Recorded::Sim(_) => {
+                return Err(ReplayError(format!(
+                    "a parameter edit ({name} = {value}) in the record of an `aero sim` run, \
+                     which takes none: the sidecar was edited"
+                )));
+            }
+        },
     }
+    Ok(())
 }
 
 /// The first column where the replay differs from the record, bit for bit.
@@ -388,24 +408,31 @@ fn compare(row: &RowIn, r: &Replayed) -> Option<Difference> {
         }
     }
     let c = &r.command;
-    let ints = [
-        ("cmd_seq", i64::from(row.cmd_seq), i64::from(c.seq)),
-        ("cmd_pitch_mv", row.cmd_pitch_mv.into(), c.pitch_mv.into()),
-        ("cmd_yaw_mv", row.cmd_yaw_mv.into(), c.yaw_mv.into()),
-        ("cmd_enable", row.cmd_enable.into(), i64::from(c.enable)),
+    let recorded = [
+        i64::from(row.cmd_seq),
+        row.cmd_pitch_mv.into(),
+        row.cmd_yaw_mv.into(),
+        row.cmd_enable.into(),
     ];
-    for (name, rec, rep) in ints {
+    let replayed = [
+        i64::from(c.seq),
+        c.pitch_mv.into(),
+        c.yaw_mv.into(),
+        i64::from(c.enable),
+    ];
+    for ((name, rec), rep) in COMMAND_COLUMNS.iter().zip(recorded).zip(replayed) {
         if rec != rep {
             return diff(name, rec.to_string(), rep.to_string());
         }
     }
+    let [state_col, id_state_col] = STATE_COLUMNS;
     let state = record::state_text(r.row.state);
     if row.out.state != state {
-        return diff("state", row.out.state.clone(), state);
+        return diff(state_col, row.out.state.clone(), state);
     }
     if row.out.id_state != r.row.id_state.name() {
         return diff(
-            "id_state",
+            id_state_col,
             row.out.id_state.clone(),
             r.row.id_state.name().to_owned(),
         );

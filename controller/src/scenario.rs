@@ -6,12 +6,13 @@
 
 use std::io::Write;
 
-use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
+use aero_bridge::rig::proto::{Hello, Message, SensorSample, VoltageCommand};
 use aero_sim_device::{DeviceModel, RigConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::pipeline::core::{Core, Handled, LoopRow};
 use crate::pipeline::safety::SafetyConfig;
+use crate::record::{Event, ReplayColumns, What};
 use aero_model::control::ControlConfig;
 use aero_model::ekf::{EkfConfig, Identify};
 use aero_model::model::Params;
@@ -300,28 +301,55 @@ impl SignalColumns {
     }
 }
 
-/// The rest of a line of `caseN.csv`: the monitor's verdict and the simulated
-/// plant's true state.
+/// The middle of a line of `caseN.csv`: the simulated plant's true state.
 #[derive(Serialize)]
 struct CaseColumns {
-    id_state: &'static str,
     theta_true: f64,
     theta_dot_true: f64,
     psi_true: f64,
     psi_dot_true: f64,
 }
 
-/// A line of `caseN.csv`.
-fn csv_line(r: &Row) -> (SignalColumns, CaseColumns) {
-    let [theta_true, theta_dot_true, psi_true, psi_dot_true] = r.x;
-    let rest = CaseColumns {
-        id_state: r.id_state.name(),
+/// A line of `caseN.csv`: the signals, the truth, then what replay reads.
+fn csv_line(s: &Step) -> (SignalColumns, CaseColumns, ReplayColumns) {
+    let [theta_true, theta_dot_true, psi_true, psi_dot_true] = s.row.x;
+    let truth = CaseColumns {
         theta_true,
         theta_dot_true,
         psi_true,
         psi_dot_true,
     };
-    (SignalColumns::new(r), rest)
+    (
+        SignalColumns::new(s.row),
+        truth,
+        ReplayColumns::new(s.index, s.out, s.sample, s.command),
+    )
+}
+
+/// One answered sample of a run, with what the loop read and sent.
+pub struct Step<'a> {
+    pub row: &'a Row,
+    /// Samples answered so far, this one included (a record's `sample`).
+    pub index: u64,
+    pub out: &'a LoopRow,
+    pub sample: &'a SensorSample,
+    pub command: &'a VoltageCommand,
+}
+
+/// What a run shows as it goes: every answered sample, and every event that
+/// changed the pipeline between two (as `aero run --record` records them).
+pub trait Observer {
+    fn step(&mut self, step: &Step);
+    fn event(&mut self, _event: Event) {}
+}
+
+/// The rows alone.
+struct Rows<F>(F);
+
+impl<F: FnMut(&Row)> Observer for Rows<F> {
+    fn step(&mut self, step: &Step) {
+        (self.0)(step.row)
+    }
 }
 
 impl Row {
@@ -452,12 +480,25 @@ impl MetricsAccumulator {
     }
 }
 
+/// Why a run arms (from its first sample), as the transition and a record say.
+pub const ARMS: &str = "aero sim";
+
 /// Runs the closed loop, handing every sample to `sink`, and returns the metrics.
 /// `progress` is told the fraction done now and then.
 pub fn run(
     cfg: &ScenarioConfig,
     case: Option<Case>,
-    mut sink: impl FnMut(&Row),
+    sink: impl FnMut(&Row),
+    progress: impl FnMut(f64),
+) -> Result<Metrics, ConfigError> {
+    observe(cfg, case, &mut Rows(sink), progress)
+}
+
+/// [`run`], showing `observer` each sample with its inputs and each event.
+pub fn observe(
+    cfg: &ScenarioConfig,
+    case: Option<Case>,
+    observer: &mut impl Observer,
     mut progress: impl FnMut(f64),
 ) -> Result<Metrics, ConfigError> {
     cfg.validate()?;
@@ -473,20 +514,39 @@ pub fn run(
     let mut inbox = Vec::with_capacity(8);
     dev.exchange(Message::Hello(Hello::default()), &mut inbox);
     // Armed from the first sample, exactly when `aero run --arm` arms.
-    core.arm_when_streaming("aero sim");
+    core.arm_when_streaming(ARMS);
     core.stop_after(Some(cfg.duration_s));
     let mut rows = 0usize;
     let mut silent = 0;
     loop {
         let mut answer: Option<(VoltageCommand, bool)> = None;
         for msg in inbox.drain(..) {
+            match &msg {
+                Message::Info(i) => observer.event(Event {
+                    after_sample: rows as u64,
+                    what: What::device_info(i),
+                }),
+                Message::Fault(f) => observer.event(Event {
+                    after_sample: rows as u64,
+                    what: What::fault(f),
+                }),
+                _ => {}
+            }
             match core.on_message(&msg) {
                 Handled::Sample(out) => {
                     answer = Some((out.command, true));
                     let q = dev.plant().rig.state;
                     let row = Row::new(&out.row, [q.q[0], q.q_dot[0], q.q[1], q.q_dot[1]]);
                     acc.add(&row, dt, out.row.saturated, out.row.regularised);
-                    sink(&row);
+                    if let Message::Sample(sample) = &msg {
+                        observer.step(&Step {
+                            row: &row,
+                            index: rows as u64 + 1,
+                            out: &out.row,
+                            sample,
+                            command: &out.command,
+                        });
+                    }
                     if rows.is_multiple_of(progress_every) {
                         progress(rows as f64 / n.max(1) as f64);
                     }
@@ -504,7 +564,12 @@ pub fn run(
             silent += 1;
             if dev.in_session() || silent > 2 {
                 // Nothing comes any more: on a wire the sample timeout would fire.
-                core.on_sample_timeout(cfg.rig.device.watchdog_ms as f64);
+                let ms = cfg.rig.device.watchdog_ms as f64;
+                observer.event(Event {
+                    after_sample: rows as u64,
+                    what: What::SampleTimeout { ms },
+                });
+                core.on_sample_timeout(ms);
                 break;
             }
             // A rebooted device streams again only after a new handshake, as on a wire.
@@ -567,17 +632,8 @@ pub fn run_recorded(
     Ok((metrics, rows))
 }
 
-/// Writes the rows as CSV, a header line first.
-pub fn write_csv(rows: &[Row], out: impl Write) -> csv::Result<()> {
-    let mut w = CsvRows::new(out);
-    for row in rows {
-        w.write(row)?;
-    }
-    w.finish()
-}
-
-/// The CSV of a run written one row at a time (as [`write_csv`] writes them all),
-/// so that a long run streams to disk instead of being held.
+/// The CSV of a run (`caseN.csv`), written one row at a time so that a long run
+/// streams to disk instead of being held.
 pub struct CsvRows<W: Write>(csv::Writer<W>);
 
 impl<W: Write> CsvRows<W> {
@@ -585,9 +641,9 @@ impl<W: Write> CsvRows<W> {
         CsvRows(csv::Writer::from_writer(out))
     }
 
-    /// Writes `row` (the header line before the first).
-    pub fn write(&mut self, row: &Row) -> csv::Result<()> {
-        self.0.serialize(csv_line(row))
+    /// Writes `step` (the header line before the first).
+    pub fn write(&mut self, step: &Step) -> csv::Result<()> {
+        self.0.serialize(csv_line(step))
     }
 
     pub fn finish(mut self) -> csv::Result<()> {

@@ -10,32 +10,14 @@ use std::time::Duration;
 use aero_tests::mav::ground;
 use aero_tests::procs::{Proc, free_udp_port, json_f64, scratch};
 
-/// The columns replay recomputes (aero_controller::record), and the commands.
-const OUTPUTS: [&str; 23] = [
-    "theta",
-    "psi",
-    "theta_hat",
-    "theta_dot_hat",
-    "psi_hat",
-    "psi_dot_hat",
-    "kpp_hat",
-    "kyy_hat",
-    "kpy_hat",
-    "kyp_hat",
-    "vp",
-    "vy",
-    "theta_ref",
-    "psi_ref",
-    "trace_p",
-    "nis",
-    "t",
-    "state",
-    "id_state",
-    "cmd_seq",
-    "cmd_pitch_mv",
-    "cmd_yaw_mv",
-    "cmd_enable",
-];
+/// Every column replay compares (aero_controller::record).
+fn outputs() -> impl Iterator<Item = &'static str> {
+    use aero_controller::record::{COMMAND_COLUMNS, OUTPUT_COLUMNS, STATE_COLUMNS};
+    OUTPUT_COLUMNS
+        .into_iter()
+        .chain(COMMAND_COLUMNS)
+        .chain(STATE_COLUMNS)
+}
 
 /// The record's lines as cells (the recorder never quotes: no cell has a comma).
 fn cells(path: &Path) -> Vec<Vec<String>> {
@@ -172,7 +154,7 @@ fn a_run_with_ground_edits_replays_bit_for_bit_and_replay_computes() {
     // Every output corrupted: the replay's outputs are still the original ones.
     let bad = dir.join("corrupt.csv");
     copy_with(&record, &bad, |h, lines| {
-        let cols: Vec<usize> = OUTPUTS.iter().map(|c| col(h, c)).collect();
+        let cols: Vec<usize> = outputs().map(|c| col(h, c)).collect();
         for l in lines.iter_mut().skip(1) {
             for &c in &cols {
                 l[c] = if h[c] == "state" || h[c] == "id_state" {
@@ -306,4 +288,62 @@ fn the_nis_check_tells_r_too_large_from_too_small() {
     };
     assert_eq!(verdicts(1.0e-2), ("below", "below"));
     assert_eq!(verdicts(1.0e-6), ("above", "above"));
+}
+
+/// `aero sim --out`'s CSV is a record too: a run with dropped and corrupted
+/// frames and a device reboot replays bit for bit (both handshakes are events),
+/// a changed input is named, and another config runs open loop.
+#[test]
+fn a_sim_run_with_faults_and_a_reboot_replays_bit_for_bit() {
+    let dir = scratch("replay-sim");
+    let faults = dir.join("faults.toml");
+    std::fs::write(
+        &faults,
+        "[rig.faults]\ndrop_rx = 0.05\ndrop_tx = 0.05\ncorrupt = 0.02\nreboot_at_s = 2.0\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    Proc::spawn(
+        "aero",
+        &[
+            "sim",
+            "--case",
+            "3",
+            "--duration",
+            "4",
+            "--config",
+            faults.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    )
+    .wait_ok(Duration::from_secs(120));
+    let record = out.join("case3.csv");
+    let (ok, v, stderr) = replay(&[record.to_str().unwrap()]);
+    assert!(ok, "{v}\n{stderr}");
+    assert_eq!(v["identical"], true, "{v}");
+    assert_eq!(
+        v["events"], 2,
+        "the handshake and the one after the reboot: {v}"
+    );
+    let lines = cells(&record);
+    assert_eq!(v["samples"], lines.len() - 1, "{v}");
+
+    let changed = dir.join("changed.csv");
+    copy_with(&record, &changed, |h, lines| {
+        let c = col(h, "yaw_counts");
+        let n: i64 = lines[3000][c].parse().unwrap();
+        lines[3000][c] = (n + 100).to_string();
+    });
+    let (ok, v, _) = replay(&[changed.to_str().unwrap()]);
+    assert!(!ok, "{v}");
+    let sample: u64 = lines[3000][col(&lines[0], "sample")].parse().unwrap();
+    assert_eq!(v["first_difference"]["sample"], sample, "{v}");
+    assert_eq!(v["first_difference"]["column"], "psi", "{v}");
+
+    let over = dir.join("r.toml");
+    std::fs::write(&over, "[ekf]\nr_diag = [1.0e-4, 1.0e-4]\n").unwrap();
+    let (ok, v, stderr) = replay(&[record.to_str().unwrap(), "--config", over.to_str().unwrap()]);
+    assert!(ok, "{v}\n{stderr}");
+    assert_eq!(v["mode"], "open_loop", "{v}");
 }

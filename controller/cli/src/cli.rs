@@ -15,6 +15,7 @@ use aero_controller::daemon::config::DaemonConfig;
 use aero_controller::daemon::realtime;
 use aero_controller::daemon::run::{self, RunOptions};
 use aero_controller::daemon::{saver, status};
+use aero_controller::record;
 use aero_controller::scenario::{self, Case, Metrics};
 
 /// `aero sim`'s flags.
@@ -32,7 +33,8 @@ pub struct SimArgs {
     /// Seed of the simulated rig's noise and faults (`rig.device.seed`).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Write DIR/case<N>.csv and DIR/case<N>.png.
+    /// Write DIR/case<N>.csv (a record `aero replay` takes, its sidecar
+    /// DIR/case<N>.csv.meta.toml beside it), DIR/case<N>.png and DIR/case<N>.json.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Print the metrics as one JSON object instead of a table.
@@ -94,36 +96,47 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
             .with_context(|| format!("cannot create output directory {}", dir.display()))?;
         let n = case.number();
         let csv = dir.join(format!("case{n}.csv"));
-        let mut w = scenario::CsvRows::new(BufWriter::new(
-            File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?,
-        ));
+        let meta = record::meta_path(&csv);
+        for p in [&csv, &meta] {
+            if p.exists() {
+                tracing::warn!("replacing the earlier {}", p.display());
+            }
+        }
         // Rows stream to the CSV; the figure keeps every k-th (all of them up to
         // FIGURE_ROWS, more than a panel has pixels), so a long run is not held.
-        let every = cfg.samples().div_ceil(FIGURE_ROWS).max(1);
-        let mut rows = Vec::with_capacity(cfg.samples().min(FIGURE_ROWS) + 1);
-        let (mut seen, mut failed) = (0usize, None);
-        let metrics = scenario::run(
-            &cfg,
-            Some(case),
-            |r| {
-                if seen.is_multiple_of(every) {
-                    rows.push(*r);
-                }
-                seen += 1;
-                if failed.is_none()
-                    && let Err(e) = w.write(r)
-                {
-                    failed = Some(e);
-                }
-            },
-            progress,
-        )?;
+        let mut out = SimOut {
+            csv: scenario::CsvRows::new(BufWriter::new(
+                File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?,
+            )),
+            failed: None,
+            every: cfg.samples().div_ceil(FIGURE_ROWS).max(1),
+            seen: 0,
+            rows: Vec::with_capacity(cfg.samples().min(FIGURE_ROWS) + 1),
+            events: Vec::new(),
+        };
+        let metrics = scenario::observe(&cfg, Some(case), &mut out, progress)?;
         bar.finish_and_clear();
-        if let Some(e) = failed {
+        if let Some(e) = out.failed {
             return Err(e).with_context(|| format!("cannot write {}", csv.display()));
         }
-        w.finish()
+        out.csv
+            .finish()
             .with_context(|| format!("cannot write {}", csv.display()))?;
+        // The sidecar that makes the CSV a record `aero replay` takes.
+        let mut text = record::opening_text(
+            &record::Header::new(Some(scenario::ARMS), Some(cfg.duration_s)),
+            &record::Recorded::Sim(Box::new(cfg.clone())),
+        )?;
+        for e in &out.events {
+            text.push_str(&record::event_text(e)?);
+        }
+        text.push_str(&record::end_text(&record::End {
+            rows: out.seen as u64,
+            rows_dropped: 0,
+            error: None,
+        })?);
+        std::fs::write(&meta, text).with_context(|| format!("cannot write {}", meta.display()))?;
+        let rows = out.rows;
         let png = dir.join(format!("case{n}.png"));
         figure::draw_case(
             &png,
@@ -158,6 +171,35 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
 
 /// Rows `aero sim --out` keeps for its figure: a 100 s run at 1 kHz whole.
 const FIGURE_ROWS: usize = 100_000;
+
+/// What `aero sim --out` keeps as the run goes: the CSV, the figure's rows and
+/// the sidecar's events.
+struct SimOut<W: Write> {
+    csv: scenario::CsvRows<W>,
+    failed: Option<csv::Error>,
+    every: usize,
+    seen: usize,
+    rows: Vec<scenario::Row>,
+    events: Vec<record::Event>,
+}
+
+impl<W: Write> scenario::Observer for SimOut<W> {
+    fn step(&mut self, s: &scenario::Step) {
+        if self.seen.is_multiple_of(self.every) {
+            self.rows.push(*s.row);
+        }
+        self.seen += 1;
+        if self.failed.is_none()
+            && let Err(e) = self.csv.write(s)
+        {
+            self.failed = Some(e);
+        }
+    }
+
+    fn event(&mut self, e: record::Event) {
+        self.events.push(e);
+    }
+}
 
 fn case_title(case: Case) -> String {
     match case {

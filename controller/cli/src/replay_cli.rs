@@ -13,7 +13,8 @@ use crate::figure::{self, Panel, Series};
 /// `aero replay`'s flags.
 #[derive(clap::Args)]
 pub struct ReplayArgs {
-    /// A record of `aero run --record FILE.csv`, its sidecar FILE.csv.meta.toml beside it.
+    /// A record of `aero run --record FILE.csv` or `aero sim --out DIR` (DIR/caseN.csv),
+    /// its sidecar FILE.csv.meta.toml beside it.
     pub record: PathBuf,
     /// A config laid over the record's own (e.g. other `[ekf] r_diag`): the filter
     /// then runs open loop on the recorded commands, its estimates set beside the

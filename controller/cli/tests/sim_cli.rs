@@ -67,32 +67,45 @@ fn out_writes_csv_with_the_header_and_a_png() {
     assert!(table.contains("RMS error"), "{table}");
     let csv = std::fs::read_to_string(dir.join("case3.csv")).unwrap();
     let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     assert_eq!(
-        lines.next().unwrap(),
+        header[..17].join(","),
         "t,theta,psi,theta_hat,theta_dot_hat,psi_hat,psi_dot_hat,kpp_hat,kyy_hat,vp,vy,\
-         theta_ref,psi_ref,id_state,theta_true,theta_dot_true,psi_true,psi_dot_true"
+         theta_ref,psi_ref,theta_true,theta_dot_true,psi_true,psi_dot_true",
+        "the paper's signals and the truth first; what replay reads after"
     );
-    let mut states = Vec::new();
-    let rows: Vec<Vec<f64>> = lines
-        .map(|l| {
-            let mut cells: Vec<&str> = l.split(',').collect();
-            states.push(cells.remove(13).to_string());
-            cells.iter().map(|v| v.parse().unwrap()).collect()
-        })
-        .collect();
+    let at = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let num = |r: &[&str], name: &str| -> f64 { r[at(name)].parse().unwrap() };
     // t = 0 to 2 s inclusive.
     assert_eq!(rows.len(), 2001);
-    assert!(rows.iter().all(|r| r.len() == 17));
+    assert!(rows.iter().all(|r| r.len() == header.len()));
     // 2 s is far too short to identify: the monitor says so on every row.
-    assert!(states.iter().all(|s| s == "learning"), "{:?}", &states[..3]);
+    assert!(
+        rows.iter().all(|r| r[at("id_state")] == "learning"),
+        "{:?}",
+        &rows[..3]
+    );
     // Times from the sample index: exactly n ms, however long the run.
     for (n, r) in rows.iter().enumerate() {
-        assert_eq!(r[0], n as f64 / 1000.0, "t of sample {n}");
+        assert_eq!(num(r, "t"), n as f64 / 1000.0, "t of sample {n}");
+        assert_eq!(num(r, "sample"), (n + 1) as f64, "sample of row {n}");
     }
     // `theta` is what the loop measured (case 3: noise of 0.01 rad), `theta_true`
     // the plant's: they differ by the noise.
-    let rms = (rows.iter().map(|r| (r[1] - r[13]).powi(2)).sum::<f64>() / rows.len() as f64).sqrt();
+    let rms = (rows
+        .iter()
+        .map(|r| (num(r, "theta") - num(r, "theta_true")).powi(2))
+        .sum::<f64>()
+        / rows.len() as f64)
+        .sqrt();
     assert!((rms / 0.01 - 1.0).abs() < 0.1, "measured vs true RMS {rms}");
+    // The sidecar that makes it a record (`aero replay` takes it: tests/replay.rs).
+    let meta = std::fs::read_to_string(dir.join("case3.csv.meta.toml")).unwrap();
+    assert!(
+        meta.contains("[scenario.rig.effects]") && meta.contains("[end]"),
+        "{meta}"
+    );
     // The metrics as `--json` prints them.
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("case3.json")).unwrap()).unwrap();

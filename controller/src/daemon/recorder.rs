@@ -18,7 +18,7 @@ use std::thread::JoinHandle;
 use aero_bridge::rig::proto::{SensorSample, VoltageCommand};
 
 use crate::pipeline::core::LoopRow;
-use crate::record::{self, End, Event};
+use crate::record::{self, End, Event, ReplayColumns};
 use crate::scenario::SignalColumns;
 
 /// Rows buffered between the loop and the writer: 4 s at 1 kHz.
@@ -45,72 +45,32 @@ pub struct Record {
     pub motor_current_raw: Option<[u16; 2]>,
 }
 
-/// The columns of a line after [`SignalColumns`] (`aero sim`'s; θ, ψ measured,
-/// their rates not measured and left empty): state and timing.
+/// The columns of a line between [`SignalColumns`] and [`ReplayColumns`]: the
+/// loop's timing and what only some links carry.
 #[derive(serde::Serialize)]
 struct LoopColumns {
-    state: String,
-    seq: u32,
-    status: u8,
-    trace_p: f64,
     compute_us: f64,
     turnaround_us: f64,
-    id_state: &'static str,
     received_us: f64,
     /// Empty on our protocol, which carries no currents.
     pitch_current_raw: Option<u16>,
     yaw_current_raw: Option<u16>,
-    // What `aero replay` reads (src/record.rs): the inputs, as they arrived…
-    sample: u64,
-    timestamp_us: u32,
-    pitch_counts: i32,
-    yaw_counts: i32,
-    // …the command as sent…
-    cmd_seq: u32,
-    cmd_pitch_mv: i16,
-    cmd_yaw_mv: i16,
-    cmd_enable: u8,
-    // …and the estimates the columns before do not carry.
-    kpy_hat: f64,
-    kyp_hat: f64,
-    nis: f64,
-    innovation_theta: f64,
-    innovation_psi: f64,
-    innovation_var_theta: f64,
-    innovation_var_psi: f64,
 }
 
 /// A line of the file.
-fn csv_line(r: &Record) -> (SignalColumns, LoopColumns) {
-    let row = &r.row;
+fn csv_line(r: &Record) -> (SignalColumns, LoopColumns, ReplayColumns) {
     let rest = LoopColumns {
-        state: record::state_text(row.state),
-        seq: row.seq,
-        status: row.status_bits,
-        trace_p: row.trace_p,
         compute_us: r.compute_ns as f64 / 1000.0,
         turnaround_us: r.turnaround_ns as f64 / 1000.0,
-        id_state: row.id_state.name(),
         received_us: r.received_ns as f64 / 1000.0,
         pitch_current_raw: r.motor_current_raw.map(|c| c[0]),
         yaw_current_raw: r.motor_current_raw.map(|c| c[1]),
-        sample: r.index,
-        timestamp_us: r.sample.timestamp_us,
-        pitch_counts: r.sample.pitch_counts,
-        yaw_counts: r.sample.yaw_counts,
-        cmd_seq: r.command.seq,
-        cmd_pitch_mv: r.command.pitch_mv,
-        cmd_yaw_mv: r.command.yaw_mv,
-        cmd_enable: u8::from(r.command.enable),
-        kpy_hat: row.kpy_hat,
-        kyp_hat: row.kyp_hat,
-        nis: row.nis,
-        innovation_theta: row.innovation[0],
-        innovation_psi: row.innovation[1],
-        innovation_var_theta: row.innovation_var[0],
-        innovation_var_psi: row.innovation_var[1],
     };
-    (SignalColumns::measured(row), rest)
+    (
+        SignalColumns::measured(&r.row),
+        rest,
+        ReplayColumns::new(r.index, &r.row, &r.sample, &r.command),
+    )
 }
 
 /// A file that can be cut back to a length (a partly written chunk undone).
@@ -473,7 +433,7 @@ mod tests {
         assert_eq!(header.len(), 38);
         assert_eq!(
             (col("t"), col("psi"), col("turnaround_us"), col("id_state")),
-            (0, 2, 18, 19)
+            (0, 2, 14, 22)
         );
         let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
         assert_eq!(rows.len(), 10);
@@ -563,7 +523,11 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("r.csv");
         let cfg = crate::daemon::config::DaemonConfig::default();
-        let opening = record::opening_text(&record::Header::new(None, None), &cfg).unwrap();
+        let opening = record::opening_text(
+            &record::Header::new(None, None),
+            &record::Recorded::Run(Box::new(cfg.clone())),
+        )
+        .unwrap();
         let mut rec = Recorder::create(&path, Some(&opening)).unwrap();
         // More events than the queue holds, between rows: none may be lost.
         let n = QUEUE as u64 + 500;

@@ -327,7 +327,7 @@ pub async fn run_on(
                 p,
                 Some(&crate::record::opening_text(
                     &crate::record::Header::new(opts.arm, opts.duration_s),
-                    &cfg,
+                    &crate::record::Recorded::Run(Box::new(cfg.clone())),
                 )?),
             )
             .with_context(|| format!("cannot create record file {}", p.display()))?,
