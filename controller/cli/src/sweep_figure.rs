@@ -1,5 +1,5 @@
 //! `sweep.png`: histograms of the final gain error and of the settle time, and the
-//! final error against the truth/model gain ratio, failed runs marked. Gathered
+//! final error against the identifiable gain over the initial guess, failed runs marked. Gathered
 //! one run at a time ([`SweepFigure`]), in memory that does not grow with the runs.
 
 use std::collections::BTreeSet;
@@ -15,8 +15,13 @@ use aero_controller::sweep::RunResult;
 const ERR_RANGE: (f64, f64) = (1e-5, 2.0);
 const ERR_BINS: usize = 30;
 
-/// Panel (c)'s axes: identifiable / model gain, and the relative error.
+/// Panel (c)'s axes: identifiable gain over the model's initial guess, and the
+/// relative error.
 const RATIO_RANGE: (f64, f64) = (0.3, 3.0);
+/// Panel (c)'s ticks along the ratio (a log axis has few powers of ten to show).
+const RATIO_TICKS: [f64; 6] = [0.3, 0.5, 1.0, 1.5, 2.0, 3.0];
+/// The one name of panel (c)'s ratio, in its title and on its axis.
+const RATIO_NAME: &str = "identifiable gain / initial guess";
 /// Panel (c)'s points are kept on a grid this fine per axis (log), so that the
 /// figure's memory does not grow with the run count; at about 400 pixels a panel,
 /// a cell is under a pixel.
@@ -48,6 +53,14 @@ pub struct SweepFigure {
     failed: BTreeSet<u16>,
     failed_runs: u64,
     runs: u64,
+    /// Runs whose final error lies outside [`ERR_RANGE`], drawn at its edge.
+    pinned_errors: u64,
+    /// Points of panel (c) outside its axes, drawn at their edge.
+    pinned_points: u64,
+}
+
+fn outside(v: f64, (lo, hi): (f64, f64)) -> bool {
+    !(lo..=hi).contains(&v)
 }
 
 impl SweepFigure {
@@ -62,6 +75,8 @@ impl SweepFigure {
             failed: BTreeSet::new(),
             failed_runs: 0,
             runs: 0,
+            pinned_errors: 0,
+            pinned_points: 0,
         }
     }
 
@@ -74,6 +89,7 @@ impl SweepFigure {
         }
         let (l0, l1) = (ERR_RANGE.0.log10(), ERR_RANGE.1.log10());
         let width = (l1 - l0) / ERR_BINS as f64;
+        self.pinned_errors += u64::from(outside(r.gain_error, ERR_RANGE));
         let b = ((clamp_err(r.gain_error).log10() - l0) / width) as usize;
         self.errors[b.min(ERR_BINS - 1)] += 1;
         let bins = self.settle.len() - 1;
@@ -82,16 +98,18 @@ impl SweepFigure {
             Some(t) => self.settle[((t / bin) as usize).min(bins - 1)] += 1,
             None => self.settle[bins] += 1,
         }
-        let point = |ratio: f64, err: f64| {
+        let mut point = |ratio: f64, err: f64| {
+            self.pinned_points +=
+                u64::from(outside(ratio, RATIO_RANGE) || outside(err.abs(), ERR_RANGE));
             (
                 log_cell(ratio, RATIO_RANGE),
                 log_cell(clamp_err(err.abs()), ERR_RANGE),
             )
         };
-        self.kpp
-            .insert(point(r.kpp_ratio, r.kpp_final / r.kpp_ident - 1.0));
-        self.kyy
-            .insert(point(r.kyy_ratio, r.kyy_final / r.kyy_ident - 1.0));
+        let kpp = point(r.kpp_ratio, r.kpp_final / r.kpp_ident - 1.0);
+        let kyy = point(r.kyy_ratio, r.kyy_final / r.kyy_ident - 1.0);
+        self.kpp.insert(kpp);
+        self.kyy.insert(kyy);
     }
 }
 
@@ -104,6 +122,21 @@ const MAX_SETTLE_BINS: usize = 600;
 
 fn clamp_err(e: f64) -> f64 {
     e.clamp(ERR_RANGE.0, ERR_RANGE.1 * 0.999)
+}
+
+/// A count's tick: whole numbers only (a histogram has no half runs).
+fn count_label(v: &f64) -> String {
+    if v.fract() == 0.0 {
+        format!("{v:.0}")
+    } else {
+        String::new()
+    }
+}
+
+/// What a panel says of values drawn at its axis' edge, if any are.
+fn pinned_note(n: u64, what: &str) -> Option<String> {
+    let plural = if n == 1 { "" } else { "s" };
+    (n > 0).then(|| format!("{n} {what}{plural} off the axis, drawn at its edge"))
 }
 
 pub fn draw_sweep(path: &Path, title: &str, fig: &SweepFigure) -> Result<(), FigureError> {
@@ -135,6 +168,7 @@ pub fn draw_sweep(path: &Path, title: &str, fig: &SweepFigure) -> Result<(), Fig
         .y_desc("runs")
         .label_style(("sans-serif", 13))
         .x_label_formatter(&|v| format!("{:.0e}", v))
+        .y_label_formatter(&count_label)
         .draw()
         .map_err(draw_err)?;
     chart
@@ -160,6 +194,15 @@ pub fn draw_sweep(path: &Path, title: &str, fig: &SweepFigure) -> Result<(), Fig
         .label_font(("sans-serif", 13))
         .draw()
         .map_err(draw_err)?;
+    if let Some(note) = pinned_note(fig.pinned_errors, "run") {
+        chart
+            .draw_series([Text::new(
+                note,
+                (ERR_RANGE.0 * 1.3, top * 0.95),
+                ("sans-serif", 13),
+            )])
+            .map_err(draw_err)?;
+    }
 
     // (b) settle time, 1 s bins (longer past 600 s), "never" as the last (red) bar.
     let duration_s = fig.duration_s;
@@ -187,6 +230,7 @@ pub fn draw_sweep(path: &Path, title: &str, fig: &SweepFigure) -> Result<(), Fig
         .x_desc("settle time (s)")
         .y_desc("runs")
         .label_style(("sans-serif", 13))
+        .y_label_formatter(&count_label)
         .draw()
         .map_err(draw_err)?;
     chart
@@ -200,29 +244,29 @@ pub fn draw_sweep(path: &Path, title: &str, fig: &SweepFigure) -> Result<(), Fig
         }))
         .map_err(draw_err)?;
 
-    // (c) final error per direct gain against its truth/model ratio.
+    // (c) final error per direct gain against its identifiable/guess ratio.
     let mut chart = ChartBuilder::on(&areas[2])
         .caption(
-            format!(
-                "(c) final error vs truth/model ({} failed: red ×)",
-                fig.failed_runs
-            ),
+            format!("(c) error by ratio ({} failed: red ×)", fig.failed_runs),
             ("sans-serif", 18),
         )
         .margin(10)
         .x_label_area_size(40)
         .y_label_area_size(60)
         .build_cartesian_2d(
-            (RATIO_RANGE.0..RATIO_RANGE.1).log_scale(),
+            (RATIO_RANGE.0..RATIO_RANGE.1)
+                .log_scale()
+                .with_key_points(RATIO_TICKS.to_vec()),
             (ERR_RANGE.0..ERR_RANGE.1).log_scale(),
         )
         .map_err(draw_err)?;
     chart
         .configure_mesh()
         .light_line_style(WHITE)
-        .x_desc("identifiable gain / model gain (log)")
+        .x_desc(format!("{RATIO_NAME} (log)"))
         .y_desc("relative error (log)")
         .label_style(("sans-serif", 13))
+        .x_label_formatter(&|v| format!("{v}"))
         .y_label_formatter(&|v| format!("{:.0e}", v))
         .draw()
         .map_err(draw_err)?;
@@ -256,6 +300,15 @@ pub fn draw_sweep(path: &Path, title: &str, fig: &SweepFigure) -> Result<(), Fig
         .position(SeriesLabelPosition::LowerRight)
         .draw()
         .map_err(draw_err)?;
+    if let Some(note) = pinned_note(fig.pinned_points, "point") {
+        chart
+            .draw_series([Text::new(
+                note,
+                (RATIO_RANGE.0 * 1.05, ERR_RANGE.1 * 0.6),
+                ("sans-serif", 13),
+            )])
+            .map_err(draw_err)?;
+    }
     root.present().map_err(draw_err)?;
     Ok(())
 }
