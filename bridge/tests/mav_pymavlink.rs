@@ -4,7 +4,7 @@ mod mav_support;
 
 use std::sync::atomic::Ordering;
 
-use aero_bridge::mav::{NAMED_VALUES, VehicleState};
+use aero_bridge::mav::{BOARD_VALUES, NAMED_VALUES, VehicleState};
 use mav_support::*;
 
 fn rate(v: &serde_json::Value, msg: &str) -> f64 {
@@ -33,7 +33,8 @@ async fn heartbeat_streams_and_named_values() {
     );
     let hb_rate = rate(&r, "HEARTBEAT");
     assert!((0.3..=3.0).contains(&hb_rate), "HEARTBEAT {hb_rate} Hz");
-    let nv = rate(&r, "NAMED_VALUE_FLOAT") / NAMED_VALUES.len() as f64;
+    // The stand-in is a HIL board: its currents and rates come beside the values.
+    let nv = rate(&r, "NAMED_VALUE_FLOAT") / (NAMED_VALUES.len() + BOARD_VALUES.len()) as f64;
     assert!(
         (4.0..=16.0).contains(&nv),
         "named values {nv} Hz, configured 10"
@@ -46,6 +47,25 @@ async fn heartbeat_streams_and_named_values() {
     assert!((kpp - f64::from(KPP_HAT)).abs() < 1e-6);
     assert_eq!(r["named"]["THETA_REF"].as_f64().unwrap(), 0.25);
     assert_eq!(r["named"]["V_YAW"].as_f64().unwrap(), -1.5);
+    let board = [
+        BOARD.motor_current_a[0],
+        BOARD.motor_current_a[1],
+        BOARD.axis_rate_rad_s[0],
+        BOARD.axis_rate_rad_s[1],
+    ];
+    for (n, want) in BOARD_VALUES.iter().zip(board) {
+        assert_eq!(r["named"][*n].as_f64(), Some(want), "{n}: {r}");
+    }
+    let imu = &r["last"]["SCALED_IMU"];
+    let gyro: Vec<i64> = ["xgyro", "ygyro", "zgyro"]
+        .iter()
+        .map(|k| {
+            imu[*k]
+                .as_i64()
+                .unwrap_or_else(|| panic!("SCALED_IMU {k}: {r}"))
+        })
+        .collect();
+    assert_eq!(gyro, [125, -500, 2000], "mrad/s");
 
     let att = &r["last"]["ATTITUDE"];
     assert_eq!(att["roll"].as_f64().unwrap(), 0.0);

@@ -130,7 +130,7 @@ def cmd_observe(c, a):
             if isinstance(n, bytes):
                 n = n.decode("ascii", "replace")
             named[n.rstrip("\x00")] = m.value
-        elif t in ("ATTITUDE", "SYS_STATUS", "HEARTBEAT", "NAV_CONTROLLER_OUTPUT"):
+        elif t in ("ATTITUDE", "SYS_STATUS", "HEARTBEAT", "NAV_CONTROLLER_OUTPUT", "SCALED_IMU"):
             last[t] = m.to_dict()
         elif t == "STATUSTEXT":
             c.statustexts.append(text_of(m))

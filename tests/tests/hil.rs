@@ -121,8 +121,14 @@ fn the_stand_in_exports_every_symbol_the_port_resolves() {
 fn identifies_the_gains_and_leaves_0_volts_and_the_amplifiers_off() {
     let dir = scratch("hil-identify");
     let (board, sock) = board(&dir, &[]);
-    let run = daemon(&dir, "hil:quanser_aero2_usb", &sock, &["--duration", "30"])
-        .wait_ok(Duration::from_secs(120));
+    let record = dir.join("r.csv");
+    let run = daemon(
+        &dir,
+        "hil:quanser_aero2_usb",
+        &sock,
+        &["--duration", "30", "--record", record.to_str().unwrap()],
+    )
+    .wait_ok(Duration::from_secs(120));
     let summary = run.json();
     assert_eq!(summary["state"], "ARMED", "{summary}\n{}", run.stderr);
     for key in ["kpp_hat", "kyy_hat"] {
@@ -139,6 +145,35 @@ fn identifies_the_gains_and_leaves_0_volts_and_the_amplifiers_off() {
     assert_eq!(hil["board"]["watchdog"], true, "{hil}");
     let max_current = c["max_current_a"].as_array().expect("two currents");
     assert!(max_current.iter().all(|i| i.as_f64() > Some(0.0)), "{hil}");
+    // What the board reads beyond the angles reaches the record: currents in A
+    // while the motors run, and tachometer rates that follow the estimated rates.
+    let text = std::fs::read_to_string(&record).unwrap();
+    let mut lines = text.lines().map(|l| l.split(',').collect::<Vec<_>>());
+    let header = lines.next().unwrap();
+    let at = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.collect();
+    let num = |r: &[&str], c: &str| r[at(c)].parse::<f64>().unwrap_or(f64::NAN);
+    assert!(
+        rows.iter().all(|r| !r[at("gyro_z")].is_empty()),
+        "every row has the board's readings"
+    );
+    let current_rms = (rows
+        .iter()
+        .map(|r| num(r, "pitch_current_a").powi(2))
+        .sum::<f64>()
+        / rows.len() as f64)
+        .sqrt();
+    assert!(current_rms > 1e-3, "pitch current RMS {current_rms} A");
+    let (tach, est): (Vec<f64>, Vec<f64>) = rows
+        .iter()
+        .skip(rows.len() / 2)
+        .map(|r| (num(r, "pitch_rate_tach"), num(r, "theta_dot_hat")))
+        .unzip();
+    let corr = correlation(&tach, &est);
+    assert!(
+        corr > 0.9,
+        "tachometer vs estimated pitch rate: correlation {corr}"
+    );
     let b = board.terminate(Duration::from_secs(20));
     assert!(b.success, "{}", b.stderr);
     let opens = board_events(&b.stdout, "open");
@@ -310,4 +345,13 @@ fn rig_check_pulse_finds_a_board_with_its_motors_swapped() {
         }
     }
     panic!("never said swapped: {said:#?}");
+}
+
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
 }

@@ -83,7 +83,7 @@ pub use counters::{CountersSnapshot, VehicleCounters};
 pub use params::ParamDef;
 pub use profile::{PROFILE_NAMES, Profile, RADIO_RATES};
 pub use requests::Request;
-pub use streams::{CURRENT_VALUES, NAMED_VALUES};
+pub use streams::{BOARD_VALUES, CURRENT_VALUES, NAMED_VALUES};
 pub use telemetry::{Identification, RigLinkHealth, Severity, StatusText, Telemetry, VehicleState};
 pub use transport::{MAX_PEERS, PEER_EXPIRY, PEER_IDLE};
 

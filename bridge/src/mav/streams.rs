@@ -360,6 +360,44 @@ pub(crate) fn motor_currents(t: &Telemetry) -> Option<[MavMessage; 2]> {
     }))
 }
 
+/// The named values sent beside [`NAMED_VALUES`] on a HIL board: motor currents
+/// (A) and the tachometers' axis rates (rad/s), pitch then yaw.
+pub const BOARD_VALUES: [&str; 4] = ["I_PITCH_A", "I_YAW_A", "RATE_P", "RATE_Y"];
+
+pub(crate) fn board_values(t: &Telemetry) -> Option<[MavMessage; 4]> {
+    let b = t.board?;
+    let ms = time_boot_ms(t);
+    let [ip, iy] = b.motor_current_a;
+    let [rp, ry] = b.axis_rate_rad_s;
+    let values = [ip, iy, rp, ry];
+    Some(std::array::from_fn(|i| {
+        MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+            time_boot_ms: ms,
+            value: values[i] as f32,
+            name: CharArray::from(BOARD_VALUES[i]),
+        })
+    }))
+}
+
+/// The board's gyro as SCALED_IMU (mrad/s, the board's axes; no accelerometer or
+/// magnetometer: zeros, as the message allows), on a HIL board only.
+pub(crate) fn scaled_imu(t: &Telemetry) -> Option<MavMessage> {
+    let b = t.board?;
+    let mrad = |w: f64| {
+        (w * 1000.0)
+            .round()
+            .clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16
+    };
+    let [x, y, z] = b.gyro_rad_s;
+    Some(MavMessage::SCALED_IMU(SCALED_IMU_DATA {
+        time_boot_ms: time_boot_ms(t),
+        xgyro: mrad(x),
+        ygyro: mrad(y),
+        zgyro: mrad(z),
+        ..SCALED_IMU_DATA::default()
+    }))
+}
+
 /// Rig-link counters at the previous SYS_STATUS, to turn totals into a drop rate.
 #[derive(Default)]
 pub(crate) struct LinkRate {
@@ -512,6 +550,39 @@ mod tests {
             got,
             [("I_PITCH".to_string(), 120.0), ("I_YAW".to_string(), 45.0)]
         );
+    }
+
+    #[test]
+    fn a_boards_currents_rates_and_gyro_are_sent_only_where_there_is_a_board() {
+        assert!(board_values(&Telemetry::default()).is_none());
+        assert!(scaled_imu(&Telemetry::default()).is_none());
+        let t = Telemetry {
+            board: Some(crate::rig::link::BoardReadings {
+                motor_current_a: [0.25, -0.5],
+                axis_rate_rad_s: [1.5, -2.0],
+                gyro_rad_s: [0.1, -0.2, 40.0],
+            }),
+            ..Telemetry::default()
+        };
+        let got: Vec<(String, f32)> = board_values(&t)
+            .unwrap()
+            .iter()
+            .map(|m| match m {
+                MavMessage::NAMED_VALUE_FLOAT(v) => (v.name.to_str().unwrap().to_string(), v.value),
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        let want: Vec<(String, f32)> = BOARD_VALUES
+            .iter()
+            .map(|n| n.to_string())
+            .zip([0.25, -0.5, 1.5, -2.0])
+            .collect();
+        assert_eq!(got, want);
+        let Some(MavMessage::SCALED_IMU(imu)) = scaled_imu(&t) else {
+            panic!("no SCALED_IMU");
+        };
+        // mrad/s; 40 rad/s is past an i16 of mrad/s and is held at its end.
+        assert_eq!((imu.xgyro, imu.ygyro, imu.zgyro), (100, -200, i16::MAX));
     }
 
     #[test]

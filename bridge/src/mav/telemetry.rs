@@ -74,6 +74,10 @@ pub struct Telemetry {
     /// Motor currents (raw panel units) `[pitch, yaw]` where the link carries them
     /// (SPI); sent as the named values `I_PITCH`, `I_YAW`.
     pub motor_current_raw: Option<[u16; 2]>,
+    /// What a HIL board (the Aero 2) reads beyond the angles: currents in A and the
+    /// tachometer rates (named values `I_PITCH_A`, `I_YAW_A`, `RATE_P`, `RATE_Y`),
+    /// the gyro (SCALED_IMU).
+    pub board: Option<crate::rig::link::BoardReadings>,
     /// The identification monitor's verdict, when the daemon has one: sent in
     /// NAV_CONTROLLER_OUTPUT and as an INFO text when it changes.
     pub identification: Option<Identification>,

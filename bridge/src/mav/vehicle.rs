@@ -298,7 +298,13 @@ impl Vehicle {
                     self.send_to(&m, only);
                 }
                 for m in streams::motor_currents(t).into_iter().flatten() {
-                    self.send(&m);
+                    self.send_to(&m, only);
+                }
+                for m in streams::board_values(t).into_iter().flatten() {
+                    self.send_to(&m, only);
+                }
+                if let Some(m) = streams::scaled_imu(t) {
+                    self.send_to(&m, only);
                 }
             }
             Stream::SystemTime => self.send_to(&streams::system_time(t), only),

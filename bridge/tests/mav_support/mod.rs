@@ -13,6 +13,12 @@ pub use aero_test_support::py::*;
 
 pub const KP_DEFAULT: f32 = 2.0;
 pub const KPP_HAT: f32 = 0.0125;
+/// What the stand-in daemon's board reads beyond the angles (a HIL link).
+pub const BOARD: aero_bridge::rig::link::BoardReadings = aero_bridge::rig::link::BoardReadings {
+    motor_current_a: [0.5, -0.25],
+    axis_rate_rad_s: [1.5, -2.5],
+    gyro_rad_s: [0.125, -0.5, 2.0],
+};
 
 pub fn test_params() -> Vec<ParamDef> {
     vec![
@@ -146,6 +152,7 @@ impl TestVehicle {
                     loop_period_us: 1000.0,
                     identification: None,
                     motor_current_raw: None,
+                    board: Some(BOARD),
                 });
             }
         });

@@ -15,6 +15,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 
+use aero_bridge::rig::link::SampleExtras;
 use aero_bridge::rig::proto::{SensorSample, VoltageCommand};
 
 use crate::pipeline::core::LoopRow;
@@ -41,30 +42,49 @@ pub struct Record {
     /// When the sample arrived, on the host's monotonic clock since the run began:
     /// against `t` (the device's clock) it shows how late the loop ran.
     pub received_ns: u64,
-    /// Motor currents (raw panel units) `[pitch, yaw]`, on links that carry them (SPI).
-    pub motor_current_raw: Option<[u16; 2]>,
+    /// What the link read beside the sample: the SPI panel's raw currents, a HIL
+    /// board's currents in A, tachometer rates and gyro.
+    pub extras: SampleExtras,
 }
 
 /// The columns of a line between [`SignalColumns`] and [`ReplayColumns`]: the
-/// loop's timing and what only some links carry.
+/// loop's timing and what only some links carry (empty elsewhere).
 #[derive(serde::Serialize)]
 struct LoopColumns {
     compute_us: f64,
     turnaround_us: f64,
     received_us: f64,
-    /// Empty on our protocol, which carries no currents.
+    /// The SPI panel's motor currents, in its raw units.
     pitch_current_raw: Option<u16>,
     yaw_current_raw: Option<u16>,
+    /// A HIL board's: motor currents (A), the tachometers' axis rates (rad/s), the
+    /// gyro (rad/s, the board's axes).
+    pitch_current_a: Option<f64>,
+    yaw_current_a: Option<f64>,
+    pitch_rate_tach: Option<f64>,
+    yaw_rate_tach: Option<f64>,
+    gyro_x: Option<f64>,
+    gyro_y: Option<f64>,
+    gyro_z: Option<f64>,
 }
 
 /// A line of the file.
 fn csv_line(r: &Record) -> (SignalColumns, LoopColumns, ReplayColumns) {
+    let raw = r.extras.motor_current_raw;
+    let board = r.extras.board;
     let rest = LoopColumns {
         compute_us: r.compute_ns as f64 / 1000.0,
         turnaround_us: r.turnaround_ns as f64 / 1000.0,
         received_us: r.received_ns as f64 / 1000.0,
-        pitch_current_raw: r.motor_current_raw.map(|c| c[0]),
-        yaw_current_raw: r.motor_current_raw.map(|c| c[1]),
+        pitch_current_raw: raw.map(|c| c[0]),
+        yaw_current_raw: raw.map(|c| c[1]),
+        pitch_current_a: board.map(|b| b.motor_current_a[0]),
+        yaw_current_a: board.map(|b| b.motor_current_a[1]),
+        pitch_rate_tach: board.map(|b| b.axis_rate_rad_s[0]),
+        yaw_rate_tach: board.map(|b| b.axis_rate_rad_s[1]),
+        gyro_x: board.map(|b| b.gyro_rad_s[0]),
+        gyro_y: board.map(|b| b.gyro_rad_s[1]),
+        gyro_z: board.map(|b| b.gyro_rad_s[2]),
     };
     (
         SignalColumns::measured(&r.row),
@@ -416,7 +436,14 @@ mod tests {
                 compute_ns: 1500,
                 turnaround_ns: 2500,
                 received_ns: 1_000_000 + u64::from(i) * 1_000_000,
-                motor_current_raw: (i >= 5).then_some([100 + i as u16, 7]),
+                extras: SampleExtras {
+                    motor_current_raw: (i >= 5).then_some([100 + i as u16, 7]),
+                    board: (i == 7).then_some(aero_bridge::rig::link::BoardReadings {
+                        motor_current_a: [0.5, -0.25],
+                        axis_rate_rad_s: [1.5, 2.5],
+                        gyro_rad_s: [0.125, 0.0, -3.0],
+                    }),
+                },
             });
         }
         assert_eq!(
@@ -430,10 +457,10 @@ mod tests {
         let mut reader = csv::Reader::from_path(&path).unwrap();
         let header = reader.headers().unwrap().clone();
         let col = |name: &str| header.iter().position(|h| h == name).unwrap();
-        assert_eq!(header.len(), 38);
+        assert_eq!(header.len(), 45);
         assert_eq!(
             (col("t"), col("psi"), col("turnaround_us"), col("id_state")),
-            (0, 2, 14, 22)
+            (0, 2, 14, 29)
         );
         let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
         assert_eq!(rows.len(), 10);
@@ -450,6 +477,17 @@ mod tests {
         assert_eq!(&rows[3][col("yaw_current_raw")], "");
         assert_eq!(&rows[6][col("pitch_current_raw")], "106");
         assert_eq!(&rows[6][col("yaw_current_raw")], "7");
+        // A board's readings: empty but for the row that has them.
+        assert_eq!(&rows[6][col("pitch_current_a")], "");
+        let board = [
+            "pitch_current_a",
+            "yaw_current_a",
+            "pitch_rate_tach",
+            "yaw_rate_tach",
+        ];
+        let got: Vec<&str> = board.iter().map(|c| &rows[7][col(c)]).collect();
+        assert_eq!(got, ["0.5", "-0.25", "1.5", "2.5"]);
+        assert_eq!(&rows[7][col("gyro_z")], "-3.0");
         // What replay reads back.
         let back: Vec<crate::record::RowIn> = csv::Reader::from_path(&path)
             .unwrap()
@@ -485,7 +523,7 @@ mod tests {
             compute_ns: 1500,
             turnaround_ns: 2500,
             received_ns: u64::from(i) * 1_000_000,
-            motor_current_raw: None,
+            extras: SampleExtras::default(),
         }
     }
 

@@ -620,7 +620,7 @@ impl Daemon {
                 compute_ns: (computed - now).as_nanos() as u64,
                 turnaround_ns: (done - now).as_nanos() as u64,
                 received_ns: (now - self.started).as_nanos() as u64,
-                motor_current_raw: self.extras.motor_current_raw,
+                extras: self.extras,
             });
         }
         if let Err(e) = sent {
@@ -1009,6 +1009,7 @@ fn publish(
         loop_period_us: period_us as f32,
         identification: Some(super::telemetry::identification(row.id_state)),
         motor_current_raw: extras.motor_current_raw,
+        board: extras.board,
     };
     tx.send_replace(*snap);
 }

@@ -68,6 +68,21 @@ fn fields(t: &Telemetry, realtime: &str) -> Vec<Field> {
     if let Some([p, y]) = t.motor_current_raw {
         f.push(Field::same(8, format!("I {p}/{y}")));
     }
+    if let Some(b) = t.board {
+        let [p, y] = b.motor_current_a;
+        f.push(Field::new(
+            8,
+            format!("I {p:+.2}/{y:+.2} A"),
+            format!("I{p:+.1}/{y:+.1}"),
+        ));
+        // The tachometers' rates: the estimates' check at a glance, dropped first.
+        let [rp, ry] = b.axis_rate_rad_s;
+        f.push(Field::new(
+            10,
+            format!("ω {rp:+.2}/{ry:+.2} rad/s"),
+            format!("ω{rp:+.1}/{ry:+.1}"),
+        ));
+    }
     f.push(Field::new(
         9,
         format!("p99 {:.1} µs", t.loop_p99_us),
@@ -227,5 +242,29 @@ mod tests {
         let line = format_status(&spi, "RT 40", 200);
         assert!(line.contains("  lost 3  k̂pp"), "{line}");
         assert!(line.contains("  I 120/45  p99"), "{line}");
+    }
+
+    #[test]
+    fn a_boards_currents_and_rates_show_and_every_width_still_fits() {
+        let hil = Telemetry {
+            identification: Some(Identification::Identified),
+            board: Some(aero_bridge::rig::link::BoardReadings {
+                motor_current_a: [0.25, -1.5],
+                axis_rate_rad_s: [0.5, -12.25],
+                gyro_rad_s: [0.0; 3],
+            }),
+            ..Telemetry::default()
+        };
+        let line = format_status(&hil, "RT 50", 200);
+        assert!(line.contains("I +0.25/-1.50 A"), "{line}");
+        assert!(line.contains("ω +0.50/-12.25 rad/s"), "{line}");
+        for cols in 60..=200 {
+            let line = format_status(&hil, "RT 50", cols);
+            assert!(
+                aero_bridge::ground::fit::width(&line) < cols,
+                "{cols}: {line}"
+            );
+            assert!(line.contains('θ') && line.contains('ψ'), "{cols}: {line}");
+        }
     }
 }

@@ -42,7 +42,7 @@ pub use counters::{LinkCounters, LinkStats, RESTART_WINDOW, SeqTracker, SeqVerdi
 pub use faults::{Fate, FaultPlan, flip_bit_in_frame};
 pub use mem::MEM_CAPACITY;
 pub use paced::{LockstepDevice, PacedPort};
-pub use port::{PortFuture, Received, RigPort, SampleExtras};
+pub use port::{BoardReadings, PortFuture, Received, RigPort, SampleExtras};
 pub use transport::{Damage, Transport, TransportKind};
 pub use uri::{DEFAULT_BAUD, DEFAULT_HIL_ID, LinkUri, UriError};
 

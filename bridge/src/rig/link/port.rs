@@ -75,11 +75,27 @@ impl From<Message> for Received {
 }
 
 /// Readings that come with a sample on some links but are not in our messages.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SampleExtras {
     /// Motor currents in the panel's raw units, `[pitch motor, yaw motor]` (the Quanser
     /// panel; `None` on our protocol, which has no field for them).
     pub motor_current_raw: Option<[u16; 2]>,
+    /// What a HIL board reads beyond the angles (the Aero 2).
+    pub board: Option<BoardReadings>,
+}
+
+/// What a HIL board reads beyond the angles, with a sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+pub struct BoardReadings {
+    /// Motor currents `[pitch motor, yaw motor]` (A).
+    pub motor_current_a: [f64; 2],
+    /// Axis rates from the encoders' velocity counters `[pitch, yaw]` (rad/s, signed as
+    /// the samples' counts).
+    pub axis_rate_rad_s: [f64; 2],
+    /// The board's gyro `[x, y, z]` (rad/s, the board's own axes: not verified against
+    /// the beam's, so not the sample's `gyro`).
+    pub gyro_rad_s: [f64; 3],
 }
 
 /// What every port counts about the messages it delivers: the counters, and the

@@ -286,18 +286,7 @@ impl Outputs {
 }
 
 /// What a HIL board reads beyond the angles, for the last sample delivered.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-pub struct HilExtras {
-    /// Motor currents `[pitch motor, yaw motor]` (A).
-    pub motor_current_a: [f64; 2],
-    /// Axis rates from the encoders' velocity counters `[pitch, yaw]` (rad/s, signed as
-    /// the samples' counts).
-    pub axis_rate_rad_s: [f64; 2],
-    /// The board's gyro `[x, y, z]` (rad/s, the board's own axes: not verified against
-    /// the beam's, so not the sample's `gyro`).
-    pub gyro_rad_s: [f64; 3],
-}
+pub type HilExtras = crate::rig::link::BoardReadings;
 
 /// The largest motor voltage written (V): the vendor's limit for the Aero 2's amplifiers.
 pub const MAX_VOLTS: f64 = 15.0;
@@ -598,7 +587,10 @@ impl Session {
                     .with(Status::MOTORS_ENABLED, enabled)
                     .with(Status::FAULT, self.latched_at.is_some()),
             }),
-            SampleExtras::default(),
+            SampleExtras {
+                board: Some(self.extras),
+                ..SampleExtras::default()
+            },
         );
         self.outputs
     }

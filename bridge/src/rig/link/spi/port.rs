@@ -251,6 +251,7 @@ fn deliver(event: Event, shared: &Shared, tx: &Sender) {
             Message::Sample(s),
             SampleExtras {
                 motor_current_raw: Some(currents),
+                board: None,
             },
         ),
         Event::Fault(f, log) => {
