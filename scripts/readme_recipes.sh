@@ -17,9 +17,9 @@ cd "$(dirname "$0")/.."
 root=$PWD
 busy=${1:-2}
 export CARGO_HOME=${CARGO_HOME:-$HOME/.cargo} RUSTUP_HOME=${RUSTUP_HOME:-$HOME/.rustup}
-cargo build --release -p aero-cli -p aero-sim-device || exit 1
-cargo build -p aero-hil-standin || exit 1
-export PATH="$root/target/release:$PATH"
+# The first recipe's own build, then the others' (cargo rebuilds a package whose
+# features another build unified differently, so no build may come between).
+cargo build --release -p aero-cli --bin aero || exit 1
 work=$(mktemp -d)
 export HOME="$work/home"
 mkdir -p "$HOME"
@@ -69,8 +69,11 @@ gain=$(grep -m1 'gains:' main.out | sed 's/.*k_pp \([0-9.]*\).*/\1/')
 if [[ $state == ARMED ]] && awk -v g="$gain" 'BEGIN { exit !(g > 0.0134 && g < 0.0140) }'; then
   report "main job (cargo run … -- run)" ok "ends ARMED, k_pp $gain (truth 0.013728)"
 else
-  report "main job (cargo run … -- run)" fail "ends '$state', k_pp '$gain' (main.err: $(tail -1 main.err))"
+  report "main job (cargo run … -- run)" fail "ends '$state', k_pp '$gain': $(grep -v INFO main.err | tail -1)"
 fi
+
+(cd "$root" && cargo build --release -p aero-sim-device && cargo build -p aero-hil-standin) || exit 1
+export PATH="$root/target/release:$PATH"
 
 # 2. The simulated rig on a pty.
 device pty.out --pty
@@ -91,15 +94,16 @@ state=$(ended spi.run)
   || report "spi-sim (contrib/spi-sim.toml, --realtime)" fail "ends '$state': $(grep -m1 -i 'fault\|error' spi.err)"
 kill "${pids[-1]}" 2>/dev/null
 
-# 4. The simulated HIL board through the stand-in library.
+# 4. The simulated HIL board through the stand-in library, the README's form.
 rm -f /tmp/aero-hil.sock
-SOCK=/tmp/aero-hil.sock device hil.out --hil-board /tmp/aero-hil.sock
-(cd "$root" && AERO_HIL_LIBRARY=target/debug/libaero_hil_standin.so \
-  AERO_HIL_BOARD=/tmp/aero-hil.sock timeout -s INT 20 aero run --link hil:quanser_aero2_usb --arm) \
+SOCK=/tmp/aero-hil.sock device hil.out --hil-board /tmp/aero-hil.sock --realtime
+(cd "$root" && AERO_HIL_LIBRARY=target/debug/libaero_hil_standin.so AERO_HIL_BOARD=/tmp/aero-hil.sock \
+  timeout -s INT 30 aero run --link hil:quanser_aero2_usb --config contrib/hil-sim.toml --realtime --arm) \
   >hil.run 2>hil.err
 state=$(ended hil.run)
-[[ $state == ARMED ]] && report "hil: stand-in library + --hil-board" ok "ends ARMED" \
-  || report "hil: stand-in library + --hil-board" fail "ends '$state': $(tail -1 hil.err)"
+late=$(grep -m1 'HIL:' hil.run | sed 's/.*(\([0-9]* late\).*/\1/')
+[[ $state == ARMED ]] && report "hil: stand-in library + --hil-board" ok "ends ARMED after 30 s ($late)" \
+  || report "hil: stand-in library + --hil-board" fail "ends '$state': $(grep -m1 'fault' hil.err)"
 kill "${pids[-1]}" 2>/dev/null
 
 # 5. The ground tools side by side against one `aero run` with its defaults.
@@ -112,7 +116,7 @@ watch=$!
 g() { aero ground "$@" >"g-$1.out" 2>&1; }
 g params && g get CTL_K2 && g set REF_P_AMP 0.1 && g disarm && g arm && g save
 rc=$?
-n=$(grep -c '=' g-params.out)
+n=$(grep -cE '^ *[0-9]+ +[A-Z_0-9]+ ' g-params.out)
 wait "$watch"
 if [[ $rc -eq 0 && $n -ge 22 && -s watch.out ]]; then
   report "ground: watch + params|get|set|disarm|arm|save" ok "$n parameters, watch drew $(wc -l <watch.out) lines"
@@ -167,4 +171,5 @@ panel, --link hil:quanser_aero2_usb / quanser_aero_usb on a board with Quanser's
 the virtual Aero 2 (hil:…?id=0@tcpip://localhost:18950), contrib/aero-spi.service.
 The README's test command is what .ci/run runs.
 LIST
+if (( failed )); then echo "outputs kept in $work"; else rm -rf "$work"; fi
 exit "$failed"
