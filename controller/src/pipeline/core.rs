@@ -863,6 +863,40 @@ mod tests {
         assert_eq!(c.state(), SafetyState::Failsafe);
     }
 
+    /// Issue 23 item 6: 0.3 s of absurd encoder counts, then 7 s of sane ones.
+    fn extreme_then_sane(c: &mut Core) -> Vec<Handled> {
+        let mut seen = Vec::new();
+        c.on_message(&Message::Info(info()));
+        for seq in 0..7300u32 {
+            let counts = match seq {
+                0..300 if seq % 2 == 0 => i32::MIN,
+                0..300 => i32::MAX,
+                _ => 0,
+            };
+            let s = SensorSample {
+                yaw_counts: counts,
+                ..sample(seq, counts, Status::empty())
+            };
+            seen.push(c.on_message(&Message::Sample(s)));
+            c.on_sent(true);
+        }
+        seen
+    }
+
+    #[test]
+    fn extreme_counts_leave_the_estimator_healthy_after_sane_samples_and_the_rig_armable() {
+        let mut c = core();
+        extreme_then_sane(&mut c);
+        assert!(
+            c.fl().ekf.health().is_ok(),
+            "{:?}: {:?}",
+            c.fl().ekf.health(),
+            c.fl().ekf.augmented_state()
+        );
+        c.arm(true, "test").unwrap().unwrap();
+        assert_eq!(c.state(), SafetyState::Armed);
+    }
+
     #[test]
     fn disarmed_sends_zero_and_arming_needs_samples() {
         let mut c = core();
