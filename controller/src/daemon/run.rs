@@ -205,6 +205,32 @@ fn vehicle_state(s: SafetyState) -> VehicleState {
     }
 }
 
+/// Lines the loop may have waiting for the logger task.
+const LOG_QUEUE: usize = 64;
+
+/// The loop's end of the logger's queue. The loop never waits on a terminal: a line
+/// that finds the queue full (or the logger gone) is dropped, and counted for the
+/// summary.
+struct LogQueue {
+    tx: mpsc::Sender<Event>,
+    dropped: u64,
+}
+
+impl LogQueue {
+    fn new(tx: mpsc::Sender<Event>) -> Self {
+        Self { tx, dropped: 0 }
+    }
+
+    fn send(&mut self, e: Event) {
+        let _ = self.tx.try_send(e);
+    }
+
+    /// Lines dropped so far.
+    fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
 /// A line for the log, written by the logger task (never by the loop).
 enum Event {
     Info(String),
@@ -336,7 +362,7 @@ pub async fn run_on(
     };
 
     // Transitions are logged by their own task: the loop never writes to a terminal.
-    let (events, mut events_rx) = mpsc::channel::<Event>(64);
+    let (events, mut events_rx) = mpsc::channel::<Event>(LOG_QUEUE);
     let json_events = opts.json_events;
     let logger = opts.aux.spawn(async move {
         while let Some(e) = events_rx.recv().await {
@@ -393,7 +419,7 @@ pub async fn run_on(
             .spawn(super::status::status_line(rx, opts.realtime.tag()))
     });
 
-    let mut daemon = Daemon::new(cfg, &opts, source, mav_end, events, recorder)?;
+    let mut daemon = Daemon::new(cfg, &opts, source, mav_end, LogQueue::new(events), recorder)?;
     let outcome = daemon.serve(shutdown).await;
     daemon.stop().await;
 
@@ -463,7 +489,7 @@ struct Daemon {
     snapshot: Telemetry,
     started: Instant,
     recorder: Option<Recorder>,
-    events: mpsc::Sender<Event>,
+    events: LogQueue,
     mav: DaemonEnd,
     realtime: super::realtime::RealtimeReport,
     /// Why the run stopped as a failure (`link.connect_timeout_s`).
@@ -480,7 +506,7 @@ impl Daemon {
         opts: &RunOptions,
         source: RigSource,
         mav: DaemonEnd,
-        events: mpsc::Sender<Event>,
+        events: LogQueue,
         recorder: Option<Recorder>,
     ) -> anyhow::Result<Self> {
         let saver = match &opts.params_file {
@@ -886,8 +912,8 @@ impl Daemon {
         self.event(Event::Transition(t, self.core.device_time_s()));
     }
 
-    fn event(&self, e: Event) {
-        let _ = self.events.try_send(e);
+    fn event(&mut self, e: Event) {
+        self.events.send(e);
     }
 
     fn counters(&self) -> LinkCounters {
@@ -1078,5 +1104,27 @@ fn handle_request(
             }
             Some(s) => s.save_all(cfg, reply),
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_lines_that_find_the_queue_full_are_counted() {
+        // Nobody reads: the logger is behind by the whole queue.
+        let (tx, _rx) = mpsc::channel::<Event>(2);
+        let mut q = LogQueue::new(tx);
+        for i in 0..5 {
+            q.send(Event::Info(format!("parameter K1 = {i}")));
+        }
+        assert_eq!(q.dropped(), 3);
+        // A logger that is gone loses every line.
+        let (tx, rx) = mpsc::channel::<Event>(2);
+        drop(rx);
+        let mut q = LogQueue::new(tx);
+        q.send(Event::Warn("lost".into()));
+        assert_eq!(q.dropped(), 1);
     }
 }
