@@ -141,6 +141,12 @@ pub enum What {
         name: String,
         value: f64,
     },
+    /// The estimator went bad at this sample and was reset (the first reset of an
+    /// occurrence). Informational: the reset follows from the samples, and replay
+    /// repeats it by itself.
+    EstimatorReset {
+        why: String,
+    },
 }
 
 impl What {

@@ -369,6 +369,9 @@ fn apply(core: &mut Core, cfg: &mut DaemonConfig, what: &What) {
             // Refused edits were refused on the rig too: the same rule decides.
             let _ = crate::daemon::run::set_param(core, cfg, name, *value as f32);
         }
+        // The pipeline resets its estimator from the samples alone; the rows that
+        // follow are compared as any others.
+        What::EstimatorReset { .. } => {}
     }
 }
 

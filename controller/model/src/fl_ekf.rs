@@ -50,6 +50,18 @@ impl FlEkf {
         }
     }
 
+    /// Starts the estimate afresh (the filter's `x0`, `P₀` and the design model's
+    /// gains, see [`Ekf::reset`]), and with it what was built on it: the
+    /// identification monitor's verdict and the motor lag's state. The way back from
+    /// a filter that can no longer be trusted (non-finite or diverged).
+    pub fn reset(&mut self) {
+        self.ekf.reset();
+        self.monitor = IdMonitor::default();
+        self.delivered = [0.0; 2];
+        self.prev_acc = None;
+        self.lag_step = [0.0; 4];
+    }
+
     /// Folds in the measurement `y = [θ, ψ]` and returns the voltages for `r`.
     pub fn correct_and_control(&mut self, y: &Vector2<f64>, r: &Setpoint) -> StepOutput {
         let innovation = self.ekf.update(y);

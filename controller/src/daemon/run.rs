@@ -71,6 +71,14 @@ pub struct RunSummary {
     pub identified_at_s: Option<f64>,
     pub transitions: u32,
     pub reconnects: u32,
+    /// Times the estimator went bad (non-finite or diverged) and was reset, each said
+    /// once in the log and the record; resets within
+    /// [`RESET_OCCURRENCE_SAMPLES`](crate::pipeline::core::RESET_OCCURRENCE_SAMPLES)
+    /// samples of the last are one time. `estimator_reset_samples`: every reset.
+    pub estimator_resets: u64,
+    pub estimator_reset_samples: u64,
+    /// Log lines dropped because the logger fell behind (the loop never waits on it).
+    pub log_lines_dropped: u64,
     /// Samples whose sequence number jumped or whose timestamp stalled, went back
     /// or leapt (each kind said in the log at its first, and at every power of 10).
     pub rig_anomalies: u64,
@@ -143,6 +151,14 @@ impl std::fmt::Display for RunSummary {
                 self.sim_behind_ms
             )?;
         }
+        if self.estimator_resets > 0 {
+            write!(
+                f,
+                "\n  estimator reset {} times ({} samples): it went non-finite or diverged \
+                 (see the log)",
+                self.estimator_resets, self.estimator_reset_samples
+            )?;
+        }
         if self.rig_anomalies > 0 {
             write!(
                 f,
@@ -186,6 +202,14 @@ impl std::fmt::Display for RunSummary {
         }
         if let Some(hil) = &self.hil {
             write!(f, "\n  HIL: {hil}")?;
+        }
+        // Last: what the log above lacks.
+        if self.log_lines_dropped > 0 {
+            write!(
+                f,
+                "\n  {} log lines were dropped (the logger fell behind)",
+                self.log_lines_dropped
+            )?;
         }
         Ok(())
     }
@@ -637,6 +661,15 @@ impl Daemon {
         if let Some(a) = out.anomaly {
             self.anomaly(a);
         }
+        if let Some(reset) = &out.estimator_reset {
+            self.journal(What::EstimatorReset {
+                why: reset.why.clone(),
+            });
+            self.event(Event::Warn(format!(
+                "{reset} (at {:.3} s of device time)",
+                self.core.device_time_s()
+            )));
+        }
         if let Some(r) = self.recorder.as_mut() {
             r.push(Record {
                 row: out.row,
@@ -950,6 +983,7 @@ impl Daemon {
         let totals = self.closed_totals;
         let core = &self.core;
         let gains = core.fl().ekf.all_gains();
+        let (estimator_resets, estimator_reset_samples) = core.estimator_resets();
         Ok(RunSummary {
             state: core.state().to_string(),
             samples: core.samples(),
@@ -962,6 +996,9 @@ impl Daemon {
             identified_at_s: core.fl().monitor.identified_at_s(),
             transitions: self.transitions,
             reconnects: self.reconnects,
+            estimator_resets,
+            estimator_reset_samples,
+            log_lines_dropped: self.events.dropped(),
             rig_anomalies: self.anomalies.iter().sum(),
             compute: self.compute.percentiles(),
             turnaround: self.turnaround.percentiles(),

@@ -67,7 +67,35 @@ pub struct SampleOutput {
     pub row: LoopRow,
     /// Something odd about this sample's numbering or clock, for the log.
     pub anomaly: Option<Anomaly>,
+    /// The estimator went bad on this sample and was started afresh: said (and
+    /// recorded) only for the first reset of an occurrence (see
+    /// [`RESET_OCCURRENCE_SAMPLES`]).
+    pub estimator_reset: Option<EstimatorReset>,
 }
+
+/// The estimator could no longer be trusted (non-finite or diverged) and was reset
+/// to its initial state and covariance, the configured initial gains, and the
+/// measurement of the sample.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EstimatorReset {
+    /// Why (the filter's fault).
+    pub why: String,
+}
+
+impl std::fmt::Display for EstimatorReset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}: the estimator was reset to its initial state and gains (the gains \
+             learnt so far are lost)",
+            self.why
+        )
+    }
+}
+
+/// Resets fewer than this many samples after the last one are the same occurrence
+/// (a burst of absurd samples can spoil a fresh filter again and again): said once.
+pub const RESET_OCCURRENCE_SAMPLES: u64 = 1000;
 
 /// A sample whose sequence number or timestamp does not follow the last one's
 /// as a healthy device's do. The loop copes (a nominal period stands in for a
@@ -227,6 +255,11 @@ pub struct Core {
     auto_arm: Option<&'static str>,
     /// Stop once this much device time is covered (s).
     duration_s: Option<f64>,
+    /// Estimator resets: every one, and the occurrences said.
+    resets: u64,
+    reset_occurrences: u64,
+    /// The sample count at the last reset.
+    last_reset_at: Option<u64>,
 }
 
 /// What happened once a sample's command was on the wire ([`Core::on_sent`]).
@@ -286,6 +319,9 @@ impl Core {
             session_samples: 0,
             auto_arm: None,
             duration_s: None,
+            resets: 0,
+            reset_occurrences: 0,
+            last_reset_at: None,
         }
     }
 
@@ -322,6 +358,11 @@ impl Core {
 
     pub fn device_time_s(&self) -> f64 {
         us_to_s(self.device_time_us)
+    }
+
+    /// Estimator resets so far: `(occurrences, resets)` (see [`EstimatorReset`]).
+    pub fn estimator_resets(&self) -> (u64, u64) {
+        (self.reset_occurrences, self.resets)
     }
 
     /// Sets the link's timing (default: lockstep, 20 ms timeout). The delay is
@@ -512,6 +553,31 @@ impl Core {
         // unobservable and would wander.
         self.fl.ekf.set_learning(armed);
         let out = self.fl.correct_and_control(&y, &r);
+        // A filter that went bad (in this update or the prediction before it) never
+        // recovers by itself: NaN stays NaN, and every arm would be refused. A
+        // controlled rig fails safe on it (the law's voltage from such a state is
+        // 0 V anyway); then the filter starts afresh at this measurement, so the rig
+        // can be armed again. It follows from the samples alone: replay repeats it.
+        let estimator_reset = match self.fl.ekf.health() {
+            Ok(()) => None,
+            Err(e) => {
+                if self.safety.motors_enabled() {
+                    transition = transition.or(self.safety.fault(Fault::Estimator(e.to_string())));
+                }
+                self.fl.reset();
+                self.fl.ekf.restart_state([y[0], 0.0, y[1], 0.0]);
+                self.fl.ekf.set_learning(self.safety.motors_enabled());
+                self.resets += 1;
+                let new_occurrence = self
+                    .last_reset_at
+                    .is_none_or(|at| self.samples - at >= RESET_OCCURRENCE_SAMPLES);
+                self.last_reset_at = Some(self.samples);
+                new_occurrence.then(|| {
+                    self.reset_occurrences += 1;
+                    EstimatorReset { why: e.to_string() }
+                })
+            }
+        };
 
         if armed {
             self.armed_samples = self.armed_samples.saturating_add(1);
@@ -546,6 +612,7 @@ impl Core {
             command,
             transition,
             anomaly,
+            estimator_reset,
             row: LoopRow {
                 saturated: out.control.saturated,
                 regularised: out.control.regularised,
