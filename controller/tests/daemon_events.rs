@@ -30,6 +30,11 @@ struct Daemon {
 
 /// Starts the daemon; it gets its links from `Daemon::links`.
 fn start(arm: bool) -> Daemon {
+    start_recording(arm, None)
+}
+
+/// [`start`], recording to `record`.
+fn start_recording(arm: bool, record: Option<std::path::PathBuf>) -> Daemon {
     let (links, rx) = mpsc::unbounded_channel();
     let (stop, stopped) = oneshot::channel::<()>();
     let opts = RunOptions {
@@ -37,7 +42,7 @@ fn start(arm: bool) -> Daemon {
         params_file: None,
         arm: arm.then_some("--arm"),
         duration_s: None,
-        record: None,
+        record,
         status_line: false,
         aux: tokio::runtime::Handle::current(),
         realtime: Default::default(),
@@ -180,4 +185,52 @@ async fn a_device_of_another_protocol_version_stops_the_run_naming_both() {
         .expect_err("a v2 rig was driven");
     let err = format!("{err:#}");
     assert!(err.contains("protocol v2, this host v1"), "{err}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_estimator_spoilt_by_absurd_counts_is_reset_once_recorded_and_replayed() {
+    use aero_controller::record::What;
+    use aero_controller::replay::{self, Mode};
+    let dir = std::env::temp_dir().join(format!("aero-reset-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let csv = dir.join("reset.csv");
+    let daemon = start_recording(false, Some(csv.clone()));
+    let mut dev = daemon.plug_and_greet().await;
+    // 0.3 s of counts at the ends of their range, then sane ones.
+    for seq in 0..1500u32 {
+        let counts = match seq {
+            0..300 if seq % 2 == 0 => i32::MIN,
+            0..300 => i32::MAX,
+            _ => 0,
+        };
+        let Message::Sample(s) = sample(seq) else {
+            unreachable!()
+        };
+        let s = SensorSample {
+            pitch_counts: counts,
+            yaw_counts: counts,
+            ..s
+        };
+        dev.send(&Message::Sample(s)).await.unwrap();
+        next(&mut dev, |m| matches!(m, Message::Command(_))).await;
+        tokio::time::advance(Duration::from_millis(1)).await;
+    }
+    let summary = daemon.stop().await;
+    assert!(
+        summary.estimator_resets >= 1
+            && summary.estimator_reset_samples >= summary.estimator_resets,
+        "{summary}"
+    );
+    let (meta, rows) = replay::open(&csv).unwrap();
+    let said = meta
+        .event
+        .iter()
+        .filter(|e| matches!(e.what, What::EstimatorReset { .. }))
+        .count() as u64;
+    assert_eq!(said, summary.estimator_resets, "{:?}", meta.event);
+    let outcome =
+        replay::replay(&meta, &meta.config, rows, Mode::AsRecorded, |_, _| Ok(())).unwrap();
+    assert_eq!(outcome.samples, 1500);
+    assert_eq!(outcome.first_difference, None);
+    let _ = std::fs::remove_dir_all(&dir);
 }

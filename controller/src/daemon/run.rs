@@ -246,7 +246,9 @@ impl LogQueue {
     }
 
     fn send(&mut self, e: Event) {
-        let _ = self.tx.try_send(e);
+        if self.tx.try_send(e).is_err() {
+            self.dropped += 1;
+        }
     }
 
     /// Lines dropped so far.

@@ -953,7 +953,19 @@ mod tests {
     #[test]
     fn extreme_counts_leave_the_estimator_healthy_after_sane_samples_and_the_rig_armable() {
         let mut c = core();
-        extreme_then_sane(&mut c);
+        let said: Vec<EstimatorReset> = extreme_then_sane(&mut c)
+            .into_iter()
+            .filter_map(|h| match h {
+                Handled::Sample(out) => out.estimator_reset,
+                _ => None,
+            })
+            .collect();
+        let (occurrences, resets) = c.estimator_resets();
+        assert_eq!(said.len(), 1, "said once: {said:?}");
+        // It diverges on its way to NaN: caught there, or at NaN.
+        assert!(said[0].why.starts_with("EKF"), "{}", said[0].why);
+        assert_eq!(occurrences, 1);
+        assert!(resets >= 1);
         assert!(
             c.fl().ekf.health().is_ok(),
             "{:?}: {:?}",
@@ -962,6 +974,51 @@ mod tests {
         );
         c.arm(true, "test").unwrap().unwrap();
         assert_eq!(c.state(), SafetyState::Armed);
+    }
+
+    #[test]
+    fn an_armed_rig_whose_estimator_diverges_fails_safe_once_and_can_be_armed_again() {
+        // A divergence limit the covariance's growth reaches every few samples.
+        let ekf = EkfConfig {
+            max_trace: 100.0,
+            ..EkfConfig::default()
+        };
+        let mut c = Core::new(
+            Params::default(),
+            ControlConfig::default(),
+            ekf,
+            ReferencePair::default(),
+            60.0,
+        );
+        c.on_device_info(info());
+        c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        c.after_send();
+        c.arm(true, "test").unwrap().unwrap();
+        let (mut said, mut transitions) = (Vec::new(), Vec::new());
+        for seq in 1..200 {
+            let out = c.on_sample(&sample(seq, 0, Status::empty())).unwrap();
+            // A prediction may spoil it again: the next sample mends that.
+            assert!(c.fl().ekf.health().is_ok(), "healthy after every sample");
+            c.after_send();
+            if out.estimator_reset.is_some() {
+                assert!(!out.command.enable && out.command.pitch_mv == 0);
+            }
+            said.extend(out.estimator_reset);
+            transitions.extend(out.transition);
+        }
+        assert_eq!(transitions.len(), 1, "{transitions:?}");
+        assert_eq!(transitions[0].to, SafetyState::Failsafe);
+        assert!(
+            transitions[0].reason.contains("estimator fault")
+                && transitions[0].reason.contains("trace"),
+            "{}",
+            transitions[0].reason
+        );
+        assert_eq!(said.len(), 1, "{said:?}");
+        let (occurrences, resets) = c.estimator_resets();
+        assert_eq!(occurrences, 1);
+        assert!(resets > 1, "it diverged again and again: {resets}");
+        c.arm(true, "test").unwrap().unwrap();
     }
 
     #[test]
