@@ -663,9 +663,11 @@ impl Daemon {
         if let Some(a) = out.anomaly {
             self.anomaly(a);
         }
-        if let Some(reset) = &out.estimator_reset {
+        if out.estimator_reset
+            && let Some(reset) = self.core.last_estimator_reset()
+        {
             self.journal(What::EstimatorReset {
-                why: reset.why.clone(),
+                why: reset.fault.to_string(),
             });
             self.event(Event::Warn(format!(
                 "{reset} (at {:.3} s of device time)",

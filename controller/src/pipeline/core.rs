@@ -19,7 +19,7 @@ use nalgebra::Vector2;
 use super::safety::{ArmCheck, Fault, Safety, SafetyState, Transition};
 use super::spec::LoopConfig;
 use aero_model::control::ControlConfig;
-use aero_model::ekf::{EkfConfig, Innovation};
+use aero_model::ekf::{EkfConfig, EkfFault, Innovation};
 use aero_model::fl_ekf::FlEkf;
 use aero_model::model::{Input, Params};
 use aero_model::monitor::IdState;
@@ -67,19 +67,22 @@ pub struct SampleOutput {
     pub row: LoopRow,
     /// Something odd about this sample's numbering or clock, for the log.
     pub anomaly: Option<Anomaly>,
-    /// The estimator went bad on this sample and was started afresh: said (and
-    /// recorded) only for the first reset of an occurrence (see
-    /// [`RESET_OCCURRENCE_SAMPLES`]).
-    pub estimator_reset: Option<EstimatorReset>,
+    /// The estimator went bad on this sample and was started afresh, and this
+    /// reset begins an occurrence (see [`RESET_OCCURRENCE_SAMPLES`]): say it, once
+    /// ([`Core::last_estimator_reset`] has why). A flag rather than the reason: every
+    /// sample's output is moved, and it is rare.
+    pub estimator_reset: bool,
 }
 
 /// The estimator could no longer be trusted (non-finite or diverged) and was reset
 /// to its initial state and covariance, the configured initial gains, and the
 /// measurement of the sample.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EstimatorReset {
-    /// Why (the filter's fault).
-    pub why: String,
+    /// Why.
+    pub fault: EkfFault,
+    /// The sample it happened at (the count of samples processed).
+    pub at_sample: u64,
 }
 
 impl std::fmt::Display for EstimatorReset {
@@ -88,7 +91,7 @@ impl std::fmt::Display for EstimatorReset {
             f,
             "{}: the estimator was reset to its initial state and gains (the gains \
              learnt so far are lost)",
-            self.why
+            self.fault
         )
     }
 }
@@ -258,8 +261,7 @@ pub struct Core {
     /// Estimator resets: every one, and the occurrences said.
     resets: u64,
     reset_occurrences: u64,
-    /// The sample count at the last reset.
-    last_reset_at: Option<u64>,
+    last_reset: Option<EstimatorReset>,
 }
 
 /// What happened once a sample's command was on the wire ([`Core::on_sent`]).
@@ -321,7 +323,7 @@ impl Core {
             duration_s: None,
             resets: 0,
             reset_occurrences: 0,
-            last_reset_at: None,
+            last_reset: None,
         }
     }
 
@@ -363,6 +365,11 @@ impl Core {
     /// Estimator resets so far: `(occurrences, resets)` (see [`EstimatorReset`]).
     pub fn estimator_resets(&self) -> (u64, u64) {
         (self.reset_occurrences, self.resets)
+    }
+
+    /// The last estimator reset, if there was one.
+    pub fn last_estimator_reset(&self) -> Option<EstimatorReset> {
+        self.last_reset
     }
 
     /// Sets the link's timing (default: lockstep, 20 ms timeout). The delay is
@@ -559,7 +566,7 @@ impl Core {
         // 0 V anyway); then the filter starts afresh at this measurement, so the rig
         // can be armed again. It follows from the samples alone: replay repeats it.
         let estimator_reset = match self.fl.ekf.health() {
-            Ok(()) => None,
+            Ok(()) => false,
             Err(e) => {
                 if self.safety.motors_enabled() {
                     transition = transition.or(self.safety.fault(Fault::Estimator(e.to_string())));
@@ -569,13 +576,14 @@ impl Core {
                 self.fl.ekf.set_learning(self.safety.motors_enabled());
                 self.resets += 1;
                 let new_occurrence = self
-                    .last_reset_at
-                    .is_none_or(|at| self.samples - at >= RESET_OCCURRENCE_SAMPLES);
-                self.last_reset_at = Some(self.samples);
-                new_occurrence.then(|| {
-                    self.reset_occurrences += 1;
-                    EstimatorReset { why: e.to_string() }
-                })
+                    .last_reset
+                    .is_none_or(|last| self.samples - last.at_sample >= RESET_OCCURRENCE_SAMPLES);
+                self.last_reset = Some(EstimatorReset {
+                    fault: e,
+                    at_sample: self.samples,
+                });
+                self.reset_occurrences += u64::from(new_occurrence);
+                new_occurrence
             }
         };
 
@@ -953,17 +961,23 @@ mod tests {
     #[test]
     fn extreme_counts_leave_the_estimator_healthy_after_sane_samples_and_the_rig_armable() {
         let mut c = core();
-        let said: Vec<EstimatorReset> = extreme_then_sane(&mut c)
+        let said: Vec<u64> = extreme_then_sane(&mut c)
             .into_iter()
-            .filter_map(|h| match h {
-                Handled::Sample(out) => out.estimator_reset,
+            .enumerate()
+            .filter_map(|(i, h)| match h {
+                Handled::Sample(out) if out.estimator_reset => Some(i as u64),
                 _ => None,
             })
             .collect();
         let (occurrences, resets) = c.estimator_resets();
         assert_eq!(said.len(), 1, "said once: {said:?}");
+        assert!(said[0] < 300, "among the absurd samples: {said:?}");
+        let last = c.last_estimator_reset().unwrap();
+        // A filter restarted at an absurd angle can diverge again once the sane
+        // samples come: the same occurrence.
+        assert!(last.at_sample < 300 + RESET_OCCURRENCE_SAMPLES, "{last:?}");
         // It diverges on its way to NaN: caught there, or at NaN.
-        assert!(said[0].why.starts_with("EKF"), "{}", said[0].why);
+        assert!(last.to_string().starts_with("EKF"), "{last}");
         assert_eq!(occurrences, 1);
         assert!(resets >= 1);
         assert!(
@@ -1000,10 +1014,10 @@ mod tests {
             // A prediction may spoil it again: the next sample mends that.
             assert!(c.fl().ekf.health().is_ok(), "healthy after every sample");
             c.after_send();
-            if out.estimator_reset.is_some() {
+            if out.estimator_reset {
                 assert!(!out.command.enable && out.command.pitch_mv == 0);
+                said.push(c.last_estimator_reset().unwrap());
             }
-            said.extend(out.estimator_reset);
             transitions.extend(out.transition);
         }
         assert_eq!(transitions.len(), 1, "{transitions:?}");
