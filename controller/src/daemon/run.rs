@@ -57,7 +57,7 @@ pub struct RunOptions {
 }
 
 /// What the run did, printed on exit.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct RunSummary {
     pub state: String,
     pub samples: u64,
@@ -154,8 +154,8 @@ impl std::fmt::Display for RunSummary {
         if self.estimator_resets > 0 {
             write!(
                 f,
-                "\n  estimator reset {} times ({} samples): it went non-finite or diverged \
-                 (see the log)",
+                "\n  estimator resets: {} (at {} samples in all): it went non-finite or \
+                 diverged (see the log)",
                 self.estimator_resets, self.estimator_reset_samples
             )?;
         }
@@ -1167,5 +1167,30 @@ mod tests {
         let mut q = LogQueue::new(tx);
         q.send(Event::Warn("lost".into()));
         assert_eq!(q.dropped(), 1);
+    }
+
+    #[test]
+    fn the_summary_ends_saying_how_many_log_lines_were_dropped() {
+        let s = RunSummary {
+            log_lines_dropped: 5900,
+            estimator_resets: 1,
+            estimator_reset_samples: 3,
+            last_fault: Some("estimator fault: EKF state is not finite".into()),
+            ..RunSummary::default()
+        };
+        let text = s.to_string();
+        assert!(
+            text.ends_with("\n  5900 log lines were dropped (the logger fell behind)"),
+            "{text}"
+        );
+        assert!(
+            text.contains("estimator resets: 1 (at 3 samples in all)"),
+            "{text}"
+        );
+        let json = serde_json::to_value(&s).unwrap();
+        assert_eq!(json["log_lines_dropped"], 5900);
+        assert_eq!(json["estimator_resets"], 1);
+        // Nothing dropped, nothing said.
+        assert!(!RunSummary::default().to_string().contains("log lines"));
     }
 }
