@@ -388,6 +388,9 @@ fn apply(core: &mut Core, cfg: &mut Recorded, what: &What) -> Result<(), ReplayE
                 )));
             }
         },
+        // The pipeline resets its estimator from the samples alone; the rows that
+        // follow are compared as any others.
+        What::EstimatorReset { .. } => {}
     }
     Ok(())
 }

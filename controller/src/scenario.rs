@@ -538,6 +538,18 @@ pub fn observe(
                     let q = dev.plant().rig.state;
                     let row = Row::new(&out.row, [q.q[0], q.q_dot[0], q.q[1], q.q_dot[1]]);
                     acc.add(&row, dt, out.row.saturated, out.row.regularised);
+                    // Said as `aero run --record` says it (replay takes it as
+                    // information: the reset follows from the samples).
+                    if out.estimator_reset
+                        && let Some(reset) = core.last_estimator_reset()
+                    {
+                        observer.event(Event {
+                            after_sample: rows as u64 + 1,
+                            what: What::EstimatorReset {
+                                why: reset.fault.to_string(),
+                            },
+                        });
+                    }
                     if let Message::Sample(sample) = &msg {
                         observer.step(&Step {
                             row: &row,

@@ -57,7 +57,7 @@ pub struct RunOptions {
 }
 
 /// What the run did, printed on exit.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct RunSummary {
     pub state: String,
     pub samples: u64,
@@ -71,6 +71,14 @@ pub struct RunSummary {
     pub identified_at_s: Option<f64>,
     pub transitions: u32,
     pub reconnects: u32,
+    /// Times the estimator went bad (non-finite or diverged) and was reset, each said
+    /// once in the log and the record; resets within
+    /// [`RESET_OCCURRENCE_SAMPLES`](crate::pipeline::core::RESET_OCCURRENCE_SAMPLES)
+    /// samples of the last are one time. `estimator_reset_samples`: every reset.
+    pub estimator_resets: u64,
+    pub estimator_reset_samples: u64,
+    /// Log lines dropped because the logger fell behind (the loop never waits on it).
+    pub log_lines_dropped: u64,
     /// Samples whose sequence number jumped or whose timestamp stalled, went back
     /// or leapt (each kind said in the log at its first, and at every power of 10).
     pub rig_anomalies: u64,
@@ -143,6 +151,14 @@ impl std::fmt::Display for RunSummary {
                 self.sim_behind_ms
             )?;
         }
+        if self.estimator_resets > 0 {
+            write!(
+                f,
+                "\n  estimator resets: {} (at {} samples in all): it went non-finite or \
+                 diverged (see the log)",
+                self.estimator_resets, self.estimator_reset_samples
+            )?;
+        }
         if self.rig_anomalies > 0 {
             write!(
                 f,
@@ -187,6 +203,14 @@ impl std::fmt::Display for RunSummary {
         if let Some(hil) = &self.hil {
             write!(f, "\n  HIL: {hil}")?;
         }
+        // Last: what the log above lacks.
+        if self.log_lines_dropped > 0 {
+            write!(
+                f,
+                "\n  {} log lines were dropped (the logger fell behind)",
+                self.log_lines_dropped
+            )?;
+        }
         Ok(())
     }
 }
@@ -202,6 +226,34 @@ fn vehicle_state(s: SafetyState) -> VehicleState {
         SafetyState::Disarmed => VehicleState::Disarmed,
         SafetyState::Armed => VehicleState::Armed,
         SafetyState::Failsafe => VehicleState::Failsafe,
+    }
+}
+
+/// Lines the loop may have waiting for the logger task.
+const LOG_QUEUE: usize = 64;
+
+/// The loop's end of the logger's queue. The loop never waits on a terminal: a line
+/// that finds the queue full (or the logger gone) is dropped, and counted for the
+/// summary.
+struct LogQueue {
+    tx: mpsc::Sender<Event>,
+    dropped: u64,
+}
+
+impl LogQueue {
+    fn new(tx: mpsc::Sender<Event>) -> Self {
+        Self { tx, dropped: 0 }
+    }
+
+    fn send(&mut self, e: Event) {
+        if self.tx.try_send(e).is_err() {
+            self.dropped += 1;
+        }
+    }
+
+    /// Lines dropped so far.
+    fn dropped(&self) -> u64 {
+        self.dropped
     }
 }
 
@@ -336,7 +388,7 @@ pub async fn run_on(
     };
 
     // Transitions are logged by their own task: the loop never writes to a terminal.
-    let (events, mut events_rx) = mpsc::channel::<Event>(64);
+    let (events, mut events_rx) = mpsc::channel::<Event>(LOG_QUEUE);
     let json_events = opts.json_events;
     let logger = opts.aux.spawn(async move {
         while let Some(e) = events_rx.recv().await {
@@ -393,7 +445,7 @@ pub async fn run_on(
             .spawn(super::status::status_line(rx, opts.realtime.tag()))
     });
 
-    let mut daemon = Daemon::new(cfg, &opts, source, mav_end, events, recorder)?;
+    let mut daemon = Daemon::new(cfg, &opts, source, mav_end, LogQueue::new(events), recorder)?;
     let outcome = daemon.serve(shutdown).await;
     daemon.stop().await;
 
@@ -463,7 +515,7 @@ struct Daemon {
     snapshot: Telemetry,
     started: Instant,
     recorder: Option<Recorder>,
-    events: mpsc::Sender<Event>,
+    events: LogQueue,
     mav: DaemonEnd,
     realtime: super::realtime::RealtimeReport,
     /// Why the run stopped as a failure (`link.connect_timeout_s`).
@@ -480,7 +532,7 @@ impl Daemon {
         opts: &RunOptions,
         source: RigSource,
         mav: DaemonEnd,
-        events: mpsc::Sender<Event>,
+        events: LogQueue,
         recorder: Option<Recorder>,
     ) -> anyhow::Result<Self> {
         let saver = match &opts.params_file {
@@ -610,6 +662,17 @@ impl Daemon {
         self.note(out.transition);
         if let Some(a) = out.anomaly {
             self.anomaly(a);
+        }
+        if out.estimator_reset
+            && let Some(reset) = self.core.last_estimator_reset()
+        {
+            self.journal(What::EstimatorReset {
+                why: reset.fault.to_string(),
+            });
+            self.event(Event::Warn(format!(
+                "{reset} (at {:.3} s of device time)",
+                self.core.device_time_s()
+            )));
         }
         if let Some(r) = self.recorder.as_mut() {
             r.push(Record {
@@ -886,8 +949,8 @@ impl Daemon {
         self.event(Event::Transition(t, self.core.device_time_s()));
     }
 
-    fn event(&self, e: Event) {
-        let _ = self.events.try_send(e);
+    fn event(&mut self, e: Event) {
+        self.events.send(e);
     }
 
     fn counters(&self) -> LinkCounters {
@@ -924,6 +987,7 @@ impl Daemon {
         let totals = self.closed_totals;
         let core = &self.core;
         let gains = core.fl().ekf.all_gains();
+        let (estimator_resets, estimator_reset_samples) = core.estimator_resets();
         Ok(RunSummary {
             state: core.state().to_string(),
             samples: core.samples(),
@@ -936,6 +1000,9 @@ impl Daemon {
             identified_at_s: core.fl().monitor.identified_at_s(),
             transitions: self.transitions,
             reconnects: self.reconnects,
+            estimator_resets,
+            estimator_reset_samples,
+            log_lines_dropped: self.events.dropped(),
             rig_anomalies: self.anomalies.iter().sum(),
             compute: self.compute.percentiles(),
             turnaround: self.turnaround.percentiles(),
@@ -1079,5 +1146,52 @@ fn handle_request(
             }
             Some(s) => s.save_all(cfg, reply),
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_lines_that_find_the_queue_full_are_counted() {
+        // Nobody reads: the logger is behind by the whole queue.
+        let (tx, _rx) = mpsc::channel::<Event>(2);
+        let mut q = LogQueue::new(tx);
+        for i in 0..5 {
+            q.send(Event::Info(format!("parameter K1 = {i}")));
+        }
+        assert_eq!(q.dropped(), 3);
+        // A logger that is gone loses every line.
+        let (tx, rx) = mpsc::channel::<Event>(2);
+        drop(rx);
+        let mut q = LogQueue::new(tx);
+        q.send(Event::Warn("lost".into()));
+        assert_eq!(q.dropped(), 1);
+    }
+
+    #[test]
+    fn the_summary_ends_saying_how_many_log_lines_were_dropped() {
+        let s = RunSummary {
+            log_lines_dropped: 5900,
+            estimator_resets: 1,
+            estimator_reset_samples: 3,
+            last_fault: Some("estimator fault: EKF state is not finite".into()),
+            ..RunSummary::default()
+        };
+        let text = s.to_string();
+        assert!(
+            text.ends_with("\n  5900 log lines were dropped (the logger fell behind)"),
+            "{text}"
+        );
+        assert!(
+            text.contains("estimator resets: 1 (at 3 samples in all)"),
+            "{text}"
+        );
+        let json = serde_json::to_value(&s).unwrap();
+        assert_eq!(json["log_lines_dropped"], 5900);
+        assert_eq!(json["estimator_resets"], 1);
+        // Nothing dropped, nothing said.
+        assert!(!RunSummary::default().to_string().contains("log lines"));
     }
 }

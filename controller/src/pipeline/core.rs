@@ -19,7 +19,7 @@ use nalgebra::Vector2;
 use super::safety::{ArmCheck, Fault, Safety, SafetyState, Transition};
 use super::spec::LoopConfig;
 use aero_model::control::ControlConfig;
-use aero_model::ekf::{EkfConfig, Innovation};
+use aero_model::ekf::{EkfConfig, EkfFault, Innovation};
 use aero_model::fl_ekf::FlEkf;
 use aero_model::model::{Input, Params};
 use aero_model::monitor::IdState;
@@ -67,7 +67,38 @@ pub struct SampleOutput {
     pub row: LoopRow,
     /// Something odd about this sample's numbering or clock, for the log.
     pub anomaly: Option<Anomaly>,
+    /// The estimator went bad on this sample and was started afresh, and this
+    /// reset begins an occurrence (see [`RESET_OCCURRENCE_SAMPLES`]): say it, once
+    /// ([`Core::last_estimator_reset`] has why). A flag rather than the reason: every
+    /// sample's output is moved, and it is rare.
+    pub estimator_reset: bool,
 }
+
+/// The estimator could no longer be trusted (non-finite or diverged) and was reset
+/// to its initial state and covariance, the configured initial gains, and the
+/// measurement of the sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EstimatorReset {
+    /// Why.
+    pub fault: EkfFault,
+    /// The sample it happened at (the count of samples processed).
+    pub at_sample: u64,
+}
+
+impl std::fmt::Display for EstimatorReset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}: the estimator was reset to its initial state and gains (the gains \
+             learnt so far are lost)",
+            self.fault
+        )
+    }
+}
+
+/// Resets fewer than this many samples after the last one are the same occurrence
+/// (a burst of absurd samples can spoil a fresh filter again and again): said once.
+pub const RESET_OCCURRENCE_SAMPLES: u64 = 1000;
 
 /// A sample whose sequence number or timestamp does not follow the last one's
 /// as a healthy device's do. The loop copes (a nominal period stands in for a
@@ -227,6 +258,10 @@ pub struct Core {
     auto_arm: Option<&'static str>,
     /// Stop once this much device time is covered (s).
     duration_s: Option<f64>,
+    /// Estimator resets: every one, and the occurrences said.
+    resets: u64,
+    reset_occurrences: u64,
+    last_reset: Option<EstimatorReset>,
 }
 
 /// What happened once a sample's command was on the wire ([`Core::on_sent`]).
@@ -286,6 +321,9 @@ impl Core {
             session_samples: 0,
             auto_arm: None,
             duration_s: None,
+            resets: 0,
+            reset_occurrences: 0,
+            last_reset: None,
         }
     }
 
@@ -322,6 +360,16 @@ impl Core {
 
     pub fn device_time_s(&self) -> f64 {
         us_to_s(self.device_time_us)
+    }
+
+    /// Estimator resets so far: `(occurrences, resets)` (see [`EstimatorReset`]).
+    pub fn estimator_resets(&self) -> (u64, u64) {
+        (self.reset_occurrences, self.resets)
+    }
+
+    /// The last estimator reset, if there was one.
+    pub fn last_estimator_reset(&self) -> Option<EstimatorReset> {
+        self.last_reset
     }
 
     /// Sets the link's timing (default: lockstep, 20 ms timeout). The delay is
@@ -512,6 +560,32 @@ impl Core {
         // unobservable and would wander.
         self.fl.ekf.set_learning(armed);
         let out = self.fl.correct_and_control(&y, &r);
+        // A filter that went bad (in this update or the prediction before it) never
+        // recovers by itself: NaN stays NaN, and every arm would be refused. A
+        // controlled rig fails safe on it (the law's voltage from such a state is
+        // 0 V anyway); then the filter starts afresh at this measurement, so the rig
+        // can be armed again. It follows from the samples alone: replay repeats it.
+        let estimator_reset = match self.fl.ekf.health() {
+            Ok(()) => false,
+            Err(e) => {
+                if self.safety.motors_enabled() {
+                    transition = transition.or(self.safety.fault(Fault::Estimator(e.to_string())));
+                }
+                self.fl.reset();
+                self.fl.ekf.restart_state([y[0], 0.0, y[1], 0.0]);
+                self.fl.ekf.set_learning(self.safety.motors_enabled());
+                self.resets += 1;
+                let new_occurrence = self
+                    .last_reset
+                    .is_none_or(|last| self.samples - last.at_sample >= RESET_OCCURRENCE_SAMPLES);
+                self.last_reset = Some(EstimatorReset {
+                    fault: e,
+                    at_sample: self.samples,
+                });
+                self.reset_occurrences += u64::from(new_occurrence);
+                new_occurrence
+            }
+        };
 
         if armed {
             self.armed_samples = self.armed_samples.saturating_add(1);
@@ -546,6 +620,7 @@ impl Core {
             command,
             transition,
             anomaly,
+            estimator_reset,
             row: LoopRow {
                 saturated: out.control.saturated,
                 regularised: out.control.regularised,
@@ -861,6 +936,103 @@ mod tests {
             }
         ));
         assert_eq!(c.state(), SafetyState::Failsafe);
+    }
+
+    /// Issue 23 item 6: 0.3 s of absurd encoder counts, then 7 s of sane ones.
+    fn extreme_then_sane(c: &mut Core) -> Vec<Handled> {
+        let mut seen = Vec::new();
+        c.on_message(&Message::Info(info()));
+        for seq in 0..7300u32 {
+            let counts = match seq {
+                0..300 if seq % 2 == 0 => i32::MIN,
+                0..300 => i32::MAX,
+                _ => 0,
+            };
+            let s = SensorSample {
+                yaw_counts: counts,
+                ..sample(seq, counts, Status::empty())
+            };
+            seen.push(c.on_message(&Message::Sample(s)));
+            c.on_sent(true);
+        }
+        seen
+    }
+
+    #[test]
+    fn extreme_counts_leave_the_estimator_healthy_after_sane_samples_and_the_rig_armable() {
+        let mut c = core();
+        let said: Vec<u64> = extreme_then_sane(&mut c)
+            .into_iter()
+            .enumerate()
+            .filter_map(|(i, h)| match h {
+                Handled::Sample(out) if out.estimator_reset => Some(i as u64),
+                _ => None,
+            })
+            .collect();
+        let (occurrences, resets) = c.estimator_resets();
+        assert_eq!(said.len(), 1, "said once: {said:?}");
+        assert!(said[0] < 300, "among the absurd samples: {said:?}");
+        let last = c.last_estimator_reset().unwrap();
+        // A filter restarted at an absurd angle can diverge again once the sane
+        // samples come: the same occurrence.
+        assert!(last.at_sample < 300 + RESET_OCCURRENCE_SAMPLES, "{last:?}");
+        // It diverges on its way to NaN: caught there, or at NaN.
+        assert!(last.to_string().starts_with("EKF"), "{last}");
+        assert_eq!(occurrences, 1);
+        assert!(resets >= 1);
+        assert!(
+            c.fl().ekf.health().is_ok(),
+            "{:?}: {:?}",
+            c.fl().ekf.health(),
+            c.fl().ekf.augmented_state()
+        );
+        c.arm(true, "test").unwrap().unwrap();
+        assert_eq!(c.state(), SafetyState::Armed);
+    }
+
+    #[test]
+    fn an_armed_rig_whose_estimator_diverges_fails_safe_once_and_can_be_armed_again() {
+        // A divergence limit the covariance's growth reaches every few samples.
+        let ekf = EkfConfig {
+            max_trace: 100.0,
+            ..EkfConfig::default()
+        };
+        let mut c = Core::new(
+            Params::default(),
+            ControlConfig::default(),
+            ekf,
+            ReferencePair::default(),
+            60.0,
+        );
+        c.on_device_info(info());
+        c.on_sample(&sample(0, 0, Status::empty())).unwrap();
+        c.after_send();
+        c.arm(true, "test").unwrap().unwrap();
+        let (mut said, mut transitions) = (Vec::new(), Vec::new());
+        for seq in 1..200 {
+            let out = c.on_sample(&sample(seq, 0, Status::empty())).unwrap();
+            // A prediction may spoil it again: the next sample mends that.
+            assert!(c.fl().ekf.health().is_ok(), "healthy after every sample");
+            c.after_send();
+            if out.estimator_reset {
+                assert!(!out.command.enable && out.command.pitch_mv == 0);
+                said.push(c.last_estimator_reset().unwrap());
+            }
+            transitions.extend(out.transition);
+        }
+        assert_eq!(transitions.len(), 1, "{transitions:?}");
+        assert_eq!(transitions[0].to, SafetyState::Failsafe);
+        assert!(
+            transitions[0].reason.contains("estimator fault")
+                && transitions[0].reason.contains("trace"),
+            "{}",
+            transitions[0].reason
+        );
+        assert_eq!(said.len(), 1, "{said:?}");
+        let (occurrences, resets) = c.estimator_resets();
+        assert_eq!(occurrences, 1);
+        assert!(resets > 1, "it diverged again and again: {resets}");
+        c.arm(true, "test").unwrap().unwrap();
     }
 
     #[test]
