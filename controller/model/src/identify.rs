@@ -808,20 +808,10 @@ fn segment_residuals(
     r
 }
 
-/// [`crate::ekf::Friction::torques`] (`−f tanh(ω/ε)`), without evaluating `tanh` where it is
-/// ±1 to the last bit (|ω/ε| ≥ 22; the libm's own cut-off too): a moving rig is
-/// there at most samples, and the simulations spend most of their time in `tanh`
-/// otherwise. The same numbers, bit for bit.
+/// [`crate::ekf::Friction::torques`] (`−f tanh(ω/ε)`) with ε given as its inverse.
 #[inline]
 fn friction_torques(f: [f64; 2], inv_eps: f64, x: &State) -> [f64; 2] {
-    let sign = |w: f64| {
-        let a = w * inv_eps;
-        if a.abs() >= 22.0 {
-            a.signum()
-        } else {
-            a.tanh()
-        }
-    };
+    let sign = |w: f64| crate::ekf::smooth_sign(w * inv_eps);
     [-f[0] * sign(x[1]), -f[1] * sign(x[3])]
 }
 

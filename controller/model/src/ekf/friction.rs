@@ -11,20 +11,34 @@ pub struct Friction {
     pub epsilon: f64,
 }
 
+/// `tanh(a)`, the friction's smooth sign, without evaluating `tanh` where it is ±1
+/// to the last bit (|a| ≥ 22, the libm's own cut-off): bit for bit the same
+/// numbers. It pays where the rig moves fast (`aero identify`'s excitation); a
+/// sweep's runs sit mostly inside ±22 ε, where `tanh` is still evaluated
+/// (docs/benchmarks.md, "Where a sample's time goes").
+#[inline]
+pub fn smooth_sign(a: f64) -> f64 {
+    if a.abs() >= 22.0 {
+        a.signum()
+    } else {
+        a.tanh()
+    }
+}
+
 impl Friction {
     /// `[pitch, yaw]` friction torques at `x`.
     pub fn torques(&self, x: &State) -> [f64; 2] {
         [
-            -self.torque[0] * (x[1] / self.epsilon).tanh(),
-            -self.torque[1] * (x[3] / self.epsilon).tanh(),
+            -self.torque[0] * smooth_sign(x[1] / self.epsilon),
+            -self.torque[1] * smooth_sign(x[3] / self.epsilon),
         ]
     }
 
     /// The torques at `x` with their smooth signs and rate derivatives, from
-    /// one `tanh` per axis.
+    /// one smooth sign per axis.
     pub(super) fn at(&self, x: &State) -> FrictionAt {
         let inv_eps = 1.0 / self.epsilon;
-        let sign = [(x[1] * inv_eps).tanh(), (x[3] * inv_eps).tanh()];
+        let sign = [smooth_sign(x[1] * inv_eps), smooth_sign(x[3] * inv_eps)];
         FrictionAt {
             torque: [-self.torque[0] * sign[0], -self.torque[1] * sign[1]],
             sign,
@@ -45,4 +59,22 @@ pub(super) struct FrictionAt {
     pub(super) sign: [f64; 2],
     /// `∂τ_p/∂θ̇`, `∂τ_y/∂ψ̇`.
     pub(super) d_rate: [f64; 2],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::smooth_sign;
+
+    #[test]
+    fn the_smooth_sign_is_tanh_bit_for_bit() {
+        let mut a = -40.0;
+        while a <= 40.0 {
+            assert_eq!(smooth_sign(a).to_bits(), a.tanh().to_bits(), "at {a}");
+            a += 1.0 / 64.0;
+        }
+        for a in [22.0, -22.0, 21.999_999_999, 1e300, f64::INFINITY, -0.0] {
+            assert_eq!(smooth_sign(a).to_bits(), a.tanh().to_bits(), "at {a}");
+        }
+        assert!(smooth_sign(f64::NAN).is_nan());
+    }
 }

@@ -24,4 +24,4 @@ mod kernels;
 
 pub use config::{EkfConfig, Identify, MAX_STATES, PAPER_RATE_HZ};
 pub use filter::{Ekf, EkfFault, Gains, Innovation, ParamKind};
-pub use friction::Friction;
+pub use friction::{Friction, smooth_sign};
