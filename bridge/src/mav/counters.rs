@@ -13,6 +13,7 @@ macro_rules! counters {
 
         /// A copy of [`VehicleCounters`] at one moment.
         #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+        #[cfg_attr(feature = "serde", derive(serde::Serialize))]
         pub struct CountersSnapshot {
             $($(#[$doc])* pub $name: u64,)*
         }

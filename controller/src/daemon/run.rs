@@ -71,6 +71,11 @@ pub struct RunSummary {
     pub identified_at_s: Option<f64>,
     pub transitions: u32,
     pub reconnects: u32,
+    /// The rig link as configured (`link.uri`; `sim`, the built-in rig, carries
+    /// no frames).
+    pub link: String,
+    /// The MAVLink side's counters (frames, refusals, signing), when it ran.
+    pub mavlink: Option<aero_bridge::mav::CountersSnapshot>,
     /// Times the estimator went bad (non-finite or diverged) and was reset, each said
     /// once in the log and the record; resets within
     /// [`RESET_OCCURRENCE_SAMPLES`](crate::pipeline::core::RESET_OCCURRENCE_SAMPLES)
@@ -116,7 +121,7 @@ impl std::fmt::Display for RunSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "aero run: {} after {} samples ({:.2} s of device time), {} transitions, {} reconnects",
+            "aero run: {} at the end; {} samples ({:.2} s of device time), {} transitions, {} reconnects",
             self.state, self.samples, self.device_time_s, self.transitions, self.reconnects
         )?;
         writeln!(
@@ -134,16 +139,29 @@ impl std::fmt::Display for RunSummary {
             "  turnaround p50 {:.1} µs  p99 {:.1} µs  max {:.1} µs",
             self.turnaround.p50_us, self.turnaround.p99_us, self.turnaround.max_us
         )?;
-        write!(
-            f,
-            "  link: {} frames in, {} out, {} CRC errors, {} framing errors, {} gaps, {} out of order",
-            self.link_frames_in,
-            self.link_frames_out,
-            self.link_crc_errors,
-            self.link_framing_errors,
-            self.link_seq_gaps,
-            self.link_out_of_order
-        )?;
+        if matches!(self.link.parse(), Ok(LinkUri::Sim)) {
+            write!(f, "  link sim: the built-in rig, in process (no frames)")?;
+        } else {
+            write!(
+                f,
+                "  link {}: {} frames in, {} out, {} CRC errors, {} framing errors, {} gaps, {} out of order",
+                self.link,
+                self.link_frames_in,
+                self.link_frames_out,
+                self.link_crc_errors,
+                self.link_framing_errors,
+                self.link_seq_gaps,
+                self.link_out_of_order
+            )?;
+        }
+        if let Some(m) = &self.mavlink {
+            write!(
+                f,
+                "\n  MAVLink: {} frames in, {} out, {} requests refused, {} bad signatures, \
+                 {} frames dropped on slow endpoints",
+                m.rx_frames, m.tx_frames, m.requests_rejected, m.rx_bad_signature, m.tx_dropped
+            )?;
+        }
         if self.sim_behind_ms > 0.0 {
             write!(
                 f,
@@ -461,6 +479,7 @@ pub async fn run_on(
     if let Some(c) = mav_counters.map(|c| c.snapshot()) {
         summary.tlog_dropped = c.tlog_dropped;
         summary.tlog_write_errors = c.tlog_write_errors;
+        summary.mavlink = Some(c);
     }
     let _ = logger.await;
     Ok(summary)
@@ -1000,6 +1019,8 @@ impl Daemon {
             identified_at_s: core.fl().monitor.identified_at_s(),
             transitions: self.transitions,
             reconnects: self.reconnects,
+            link: self.cfg.link.uri.clone(),
+            mavlink: None,
             estimator_resets,
             estimator_reset_samples,
             log_lines_dropped: self.events.dropped(),
@@ -1193,5 +1214,50 @@ mod tests {
         assert_eq!(json["estimator_resets"], 1);
         // Nothing dropped, nothing said.
         assert!(!RunSummary::default().to_string().contains("log lines"));
+    }
+
+    #[test]
+    fn the_summary_names_the_link_says_the_built_in_rig_has_no_frames_and_counts_mavlink() {
+        let sim = RunSummary {
+            state: "ARMED".into(),
+            link: "sim".into(),
+            ..RunSummary::default()
+        };
+        let text = sim.to_string();
+        assert!(
+            text.starts_with("aero run: ARMED at the end; 0 samples"),
+            "{text}"
+        );
+        assert!(
+            text.contains("link sim: the built-in rig, in process (no frames)"),
+            "{text}"
+        );
+        assert!(
+            !text.contains("frames in") && !text.contains("MAVLink"),
+            "{text}"
+        );
+        let serial = RunSummary {
+            link: "serial:/dev/ttyUSB0?baud=921600".into(),
+            link_frames_in: 12,
+            mavlink: Some(aero_bridge::mav::CountersSnapshot {
+                rx_frames: 7,
+                tx_frames: 900,
+                requests_rejected: 2,
+                ..Default::default()
+            }),
+            ..RunSummary::default()
+        };
+        let text = serial.to_string();
+        assert!(
+            text.contains("link serial:/dev/ttyUSB0?baud=921600: 12 frames in"),
+            "{text}"
+        );
+        assert!(
+            text.contains("MAVLink: 7 frames in, 900 out, 2 requests refused"),
+            "{text}"
+        );
+        let json = serde_json::to_value(&serial).unwrap();
+        assert_eq!(json["mavlink"]["tx_frames"], 900, "{json}");
+        assert_eq!(json["link"], "serial:/dev/ttyUSB0?baud=921600");
     }
 }
