@@ -23,6 +23,7 @@ mod can;
 mod can_port;
 pub mod clock;
 mod counters;
+mod fault_log;
 mod faults;
 pub mod hil;
 mod mem;

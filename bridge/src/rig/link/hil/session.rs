@@ -17,6 +17,7 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 use super::config::{Channels, HilSettings};
+use crate::rig::link::fault_log::Logged;
 use crate::rig::link::{Received, SampleExtras};
 use crate::rig::proto::{
     DeviceInfo, Fault, FaultCode, Message, PROTOCOL_VERSION, SensorSample, Status,
@@ -418,6 +419,8 @@ pub struct Session {
     /// The last delivered sample's index and counts `[pitch, yaw]`.
     last: Option<(u64, [i32; 2])>,
     active: [bool; 4],
+    /// Per kind: how much the log has been told since the amplifiers were last enabled.
+    logged: [Logged; 4],
     /// Amplifiers held off since a fault, until a disabled command newer than this
     /// generation arrives.
     latched_at: Option<u64>,
@@ -445,6 +448,7 @@ impl Session {
             streaming: false,
             last: None,
             active: [false; 4],
+            logged: [Logged::Nothing; 4],
             latched_at: None,
             red: false,
             missed_in_row: 0,
@@ -685,6 +689,7 @@ impl Session {
         let enabled = self.streaming && held.enable && self.latched_at.is_none();
         if enabled {
             self.red = false;
+            self.logged = [Logged::Nothing; 4];
         }
         if !enabled {
             return Outputs::off(if self.red { led::RED } else { led::AMBER });
@@ -705,7 +710,9 @@ impl Session {
             return;
         }
         self.counters.faults += 1;
-        self.log.push(why);
+        if let Some(line) = self.logged[kind as usize].line(why, "HIL") {
+            self.log.push(line);
+        }
         self.emit(Message::Fault(Fault { code, detail }));
     }
 
@@ -841,6 +848,40 @@ mod tests {
         s.on_sample(&Reading::default(), at(4));
         command(&mut s, 3, 1000, 1000, true);
         assert_eq!(s.on_sample(&Reading::default(), at(5)).led, led::GREEN);
+    }
+
+    #[test]
+    fn a_fault_that_repeats_while_held_off_is_logged_twice_then_only_counted() {
+        let mut s = streaming(HilConfig {
+            max_current_a: Some(2.0),
+            ..HilConfig::default()
+        });
+        let hot = Reading {
+            currents: [2.5, 0.0],
+            ..Reading::default()
+        };
+        command(&mut s, 1, 1000, 1000, true);
+        s.on_sample(&Reading::default(), at(1));
+        // A failsafe's disabled commands: the fault clears and comes back, four times.
+        for i in 0..4 {
+            s.on_sample(&hot, at(2 + 3 * i));
+            command(&mut s, 2 + i, 0, 0, false);
+            s.on_sample(&Reading::default(), at(3 + 3 * i));
+            s.on_sample(&Reading::default(), at(4 + 3 * i));
+        }
+        assert_eq!(s.counters().faults, 4, "each one counted");
+        let lines: Vec<String> = s.drain_log().collect();
+        assert_eq!(lines.len(), 2, "{lines:?}");
+        assert!(
+            lines[1].contains("again") && lines[1].contains("HIL summary"),
+            "{lines:?}"
+        );
+        // Enabled again, the next one is said in full.
+        command(&mut s, 10, 1000, 1000, true);
+        s.on_sample(&Reading::default(), at(20));
+        s.on_sample(&hot, at(21));
+        let lines: Vec<String> = s.drain_log().collect();
+        assert!(lines.len() == 1 && !lines[0].contains("again"), "{lines:?}");
     }
 
     #[test]

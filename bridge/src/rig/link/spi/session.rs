@@ -21,6 +21,7 @@ use super::config::PortConfig;
 use super::counters::{Count, Max, PortStats};
 use super::schedule::TickOutcome;
 use crate::rig::link::counters::{Counter, LinkStats};
+use crate::rig::link::fault_log::Logged;
 use crate::rig::proto::{DeviceInfo, Fault, FaultCode, PROTOCOL_VERSION, SensorSample, Status};
 use crate::rig::quanser::{Leds, Miso, MisoError, Mosi, Node, TRANSACTION_LEN, i24};
 
@@ -78,15 +79,6 @@ enum FaultKind {
     Encoder = 2,
     Deadlines = 3,
     Current = 4,
-}
-
-/// How much of a kind of fault the log has been told.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-enum Logged {
-    #[default]
-    Nothing,
-    Once,
-    Repeating,
 }
 
 /// What the transaction in flight was sent as.
@@ -289,19 +281,7 @@ impl Session {
             return;
         }
         self.counters.bump(Count::faults);
-        let logged = &mut self.logged[kind as usize];
-        let log = match *logged {
-            Logged::Nothing => Some(why),
-            Logged::Once => Some(format!(
-                "{why} (again, with the amplifiers still off: further repeats are counted \
-                 in the SPI summary's faults, not logged)"
-            )),
-            Logged::Repeating => None,
-        };
-        *logged = match *logged {
-            Logged::Nothing => Logged::Once,
-            _ => Logged::Repeating,
-        };
+        let log = self.logged[kind as usize].line(why, "SPI");
         self.events
             .push_back(Event::Fault(Fault { code, detail }, log));
     }
