@@ -27,9 +27,7 @@ use std::path::{Path, PathBuf};
 use aero_bridge::rig::proto::{DeviceInfo, Fault, FaultCode, SensorSample, Status, VoltageCommand};
 use serde::{Deserialize, Serialize};
 
-use crate::daemon::config::DaemonConfig;
 use crate::pipeline::core::LoopRow;
-use crate::scenario::ScenarioConfig;
 
 /// The version of this layout; a record of another is refused by name.
 pub const FORMAT: u32 = 1;
@@ -209,57 +207,39 @@ pub struct End {
     pub error: Option<String>,
 }
 
-/// The configuration a record was made with, which replay rebuilds the pipeline
-/// from.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Recorded {
-    /// `aero run --record`'s (`[config]`).
-    Run(Box<DaemonConfig>),
-    /// `aero sim --out`'s (`[scenario]`): the simulated rig ran in process.
-    Sim(Box<ScenarioConfig>),
+/// Which command made a record, and so which table of the sidecar holds its
+/// configuration (read back by `aero replay`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MadeBy {
+    /// `aero run --record`: `[config]`, a whole `aero run` config.
+    Run,
+    /// `aero sim --out`: `[scenario]`, a whole `aero sim` config.
+    Sim,
 }
-
-impl Recorded {
-    /// The config file `text` laid over this one, as the command that made the
-    /// record would have read it.
-    pub fn overlay_toml(&self, text: &str) -> Result<Recorded, OverlayError> {
-        Ok(match self {
-            Recorded::Run(c) => Recorded::Run(Box::new(
-                c.overlay_toml(text)
-                    .map_err(|e| OverlayError(e.to_string()))?,
-            )),
-            Recorded::Sim(c) => Recorded::Sim(Box::new(
-                c.overlay_toml(text)
-                    .map_err(|e| OverlayError(e.to_string()))?,
-            )),
-        })
-    }
-}
-
-/// A config file that does not lay over a record's configuration.
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct OverlayError(String);
 
 /// The sidecar's opening: `[record]` and `[config]` or `[scenario]`.
 #[derive(Serialize)]
-struct Opening<'a> {
+struct Opening<'a, C: Serialize> {
     record: &'a Header,
     #[serde(skip_serializing_if = "Option::is_none")]
-    config: Option<&'a DaemonConfig>,
+    config: Option<&'a C>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    scenario: Option<&'a ScenarioConfig>,
+    scenario: Option<&'a C>,
 }
 
-/// The sidecar's first text.
-pub fn opening_text(header: &Header, config: &Recorded) -> Result<String, toml::ser::Error> {
+/// The sidecar's first text: `header`, and `config` under the table `by` names.
+pub fn opening_text<C: Serialize>(
+    header: &Header,
+    by: MadeBy,
+    config: &C,
+) -> Result<String, toml::ser::Error> {
     let mut text = String::from(
         "# aero record sidecar: what the rows of the CSV beside it depend on.\n\
          # Read by `aero replay`; not a config (`aero run --config` refuses it).\n",
     );
-    let (config, scenario) = match config {
-        Recorded::Run(c) => (Some(&**c), None),
-        Recorded::Sim(c) => (None, Some(&**c)),
+    let (config, scenario) = match by {
+        MadeBy::Run => (Some(config), None),
+        MadeBy::Sim => (None, Some(config)),
     };
     text.push_str(&toml::to_string(&Opening {
         record: header,
@@ -285,78 +265,6 @@ pub fn end_text(end: &End) -> Result<String, toml::ser::Error> {
         end: &'a End,
     }
     toml::to_string(&Closing { end }).map(|t| format!("\n{t}"))
-}
-
-/// A whole sidecar, read back.
-#[derive(Clone, Debug)]
-pub struct Meta {
-    pub record: Header,
-    pub config: Recorded,
-    pub event: Vec<Event>,
-    pub end: Option<End>,
-}
-
-/// A sidecar as written: one of `[config]` and `[scenario]`.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct MetaFile {
-    record: Header,
-    config: Option<DaemonConfig>,
-    scenario: Option<ScenarioConfig>,
-    #[serde(default)]
-    event: Vec<Event>,
-    end: Option<End>,
-}
-
-/// The most a sidecar may hold (a day of events is far less).
-const MAX_META_BYTES: u64 = 64 << 20;
-
-impl Meta {
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let f = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let mut text = String::new();
-        f.take(MAX_META_BYTES + 1)
-            .read_to_string(&mut text)
-            .map_err(|e| format!("{}: {e}", path.display()))?;
-        if text.len() as u64 > MAX_META_BYTES {
-            return Err(format!(
-                "{}: larger than {} MiB: not a record's sidecar",
-                path.display(),
-                MAX_META_BYTES >> 20
-            ));
-        }
-        let meta: MetaFile = toml::from_str(&text).map_err(|e| {
-            format!("{}: {}", path.display(), e.message())
-                + &e.span()
-                    .map(|s| format!(" (line {})", text[..s.start].lines().count().max(1)))
-                    .unwrap_or_default()
-        })?;
-        if meta.record.format != FORMAT {
-            return Err(format!(
-                "{}: record format {}, this aero reads format {FORMAT}",
-                path.display(),
-                meta.record.format
-            ));
-        }
-        let config = match (meta.config, meta.scenario) {
-            (Some(c), None) => Recorded::Run(Box::new(c)),
-            (None, Some(c)) => Recorded::Sim(Box::new(c)),
-            (c, _) => {
-                return Err(format!(
-                    "{}: {}: a sidecar holds exactly one of [config] (aero run's) and \
-                     [scenario] (aero sim's)",
-                    path.display(),
-                    if c.is_some() { "both" } else { "neither" }
-                ));
-            }
-        };
-        Ok(Meta {
-            record: meta.record,
-            config,
-            event: meta.event,
-            end: meta.end,
-        })
-    }
 }
 
 /// The columns replay reads besides the signals (the safety state, the sample as
@@ -526,104 +434,5 @@ impl Outputs {
             self.nis,
             self.t,
         ]
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_sidecar_is_valid_toml_after_every_append_and_reads_back() {
-        let header = Header::new(Some("--arm"), Some(2.5));
-        let cfg = Recorded::Run(Box::default());
-        let mut text = opening_text(&header, &cfg).unwrap();
-        let events = vec![
-            Event {
-                after_sample: 0,
-                what: What::DeviceInfo {
-                    version: 1,
-                    pitch_counts_per_rev: 2880,
-                    yaw_counts_per_rev: 4096,
-                    sample_rate_hz: 1000,
-                    device_id: 7,
-                    has_gyro: false,
-                },
-            },
-            Event {
-                after_sample: 250,
-                what: What::Param {
-                    name: "EKF_R_THETA".into(),
-                    value: 1.5e-7,
-                },
-            },
-            Event {
-                after_sample: 300,
-                what: What::Disarm,
-            },
-            Event {
-                after_sample: 301,
-                what: What::Arm { link_healthy: true },
-            },
-        ];
-        for e in &events {
-            text.push_str(&event_text(e).unwrap());
-            toml::from_str::<toml::Table>(&text).expect("valid TOML after an append");
-        }
-        text.push_str(
-            &end_text(&End {
-                rows: 900,
-                rows_dropped: 0,
-                error: None,
-            })
-            .unwrap(),
-        );
-        let path = std::env::temp_dir().join(format!("aero-meta-{}.toml", std::process::id()));
-        std::fs::write(&path, &text).unwrap();
-        let meta = Meta::load(&path).unwrap();
-        std::fs::remove_file(&path).ok();
-        assert_eq!(meta.record, header);
-        assert_eq!(meta.config, cfg, "the config round-trips exactly");
-        assert_eq!(meta.event, events);
-        assert_eq!(meta.end.unwrap().rows, 900);
-    }
-
-    #[test]
-    fn a_config_is_not_a_sidecar_and_another_format_is_named() {
-        let dir = std::env::temp_dir();
-        let path = dir.join(format!("aero-meta-bad-{}.toml", std::process::id()));
-        std::fs::write(&path, "[model]\nk_pp = 0.01\n").unwrap();
-        let err = Meta::load(&path).unwrap_err();
-        assert!(err.contains("record"), "{err}");
-        let mut text =
-            opening_text(&Header::new(None, None), &Recorded::Run(Box::default())).unwrap();
-        text = text.replace("format = 1", "format = 99");
-        std::fs::write(&path, &text).unwrap();
-        let err = Meta::load(&path).unwrap_err();
-        assert!(err.contains("record format 99"), "{err}");
-        std::fs::remove_file(&path).ok();
-    }
-
-    #[test]
-    fn a_sim_sidecar_round_trips_its_scenario_and_holds_one_config() {
-        let scenario = crate::scenario::Case::IdentifiedNoisy.preset();
-        let header = Header::new(Some("aero sim"), Some(scenario.duration_s));
-        let text = opening_text(&header, &Recorded::Sim(Box::new(scenario.clone()))).unwrap();
-        let path = std::env::temp_dir().join(format!("aero-meta-sim-{}.toml", std::process::id()));
-        std::fs::write(&path, &text).unwrap();
-        let meta = Meta::load(&path).unwrap();
-        assert_eq!(
-            meta.config,
-            Recorded::Sim(Box::new(scenario)),
-            "the scenario round-trips exactly"
-        );
-        std::fs::write(&path, text + "\n[config]\n").unwrap();
-        let err = Meta::load(&path).unwrap_err();
-        assert!(err.contains("both"), "{err}");
-        let bare = format!("[record]\n{}", toml::to_string(&header).unwrap());
-        std::fs::write(&path, bare).unwrap();
-        let err = Meta::load(&path).unwrap_err();
-        assert!(err.contains("neither"), "{err}");
-        std::fs::remove_file(&path).ok();
     }
 }

@@ -17,12 +17,14 @@ use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
 
 use aero_bridge::rig::proto::{Message, VoltageCommand};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
+use crate::daemon::config::DaemonConfig;
 use crate::pipeline::core::{Core, Handled, LoopRow};
 use crate::record::{
-    self, COMMAND_COLUMNS, Meta, OUTPUT_COLUMNS, Recorded, RowIn, STATE_COLUMNS, What,
+    self, COMMAND_COLUMNS, End, Event, Header, OUTPUT_COLUMNS, RowIn, STATE_COLUMNS, What,
 };
+use crate::scenario::ScenarioConfig;
 
 /// Where the arm and disarm of the ground come from (as the daemon names them).
 const GROUND: &str = "ground station";
@@ -163,6 +165,111 @@ fn chi2_quantile(p: f64, k: f64) -> f64 {
     };
     let a = 2.0 / (9.0 * k);
     k * (1.0 - a + z * a.sqrt()).powi(3)
+}
+
+/// The configuration a record was made with, which replay rebuilds the pipeline
+/// from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Recorded {
+    /// `aero run --record`'s (`[config]`).
+    Run(Box<DaemonConfig>),
+    /// `aero sim --out`'s (`[scenario]`): the simulated rig ran in process.
+    Sim(Box<ScenarioConfig>),
+}
+
+impl Recorded {
+    /// The config file `text` laid over this one, as the command that made the
+    /// record would have read it.
+    pub fn overlay_toml(&self, text: &str) -> Result<Recorded, OverlayError> {
+        Ok(match self {
+            Recorded::Run(c) => Recorded::Run(Box::new(
+                c.overlay_toml(text)
+                    .map_err(|e| OverlayError(e.to_string()))?,
+            )),
+            Recorded::Sim(c) => Recorded::Sim(Box::new(
+                c.overlay_toml(text)
+                    .map_err(|e| OverlayError(e.to_string()))?,
+            )),
+        })
+    }
+}
+
+/// A config file that does not lay over a record's configuration.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct OverlayError(String);
+
+/// A whole sidecar, read back.
+#[derive(Clone, Debug)]
+pub struct Meta {
+    pub record: Header,
+    pub config: Recorded,
+    pub event: Vec<Event>,
+    pub end: Option<End>,
+}
+
+/// A sidecar as written: one of `[config]` and `[scenario]`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MetaFile {
+    record: Header,
+    config: Option<DaemonConfig>,
+    scenario: Option<ScenarioConfig>,
+    #[serde(default)]
+    event: Vec<Event>,
+    end: Option<End>,
+}
+
+/// The most a sidecar may hold (a day of events is far less).
+const MAX_META_BYTES: u64 = 64 << 20;
+
+impl Meta {
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let f = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut text = String::new();
+        f.take(MAX_META_BYTES + 1)
+            .read_to_string(&mut text)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        if text.len() as u64 > MAX_META_BYTES {
+            return Err(format!(
+                "{}: larger than {} MiB: not a record's sidecar",
+                path.display(),
+                MAX_META_BYTES >> 20
+            ));
+        }
+        let meta: MetaFile = toml::from_str(&text).map_err(|e| {
+            format!("{}: {}", path.display(), e.message())
+                + &e.span()
+                    .map(|s| format!(" (line {})", text[..s.start].lines().count().max(1)))
+                    .unwrap_or_default()
+        })?;
+        if meta.record.format != record::FORMAT {
+            return Err(format!(
+                "{}: record format {}, this aero reads format {}",
+                path.display(),
+                meta.record.format,
+                record::FORMAT
+            ));
+        }
+        let config = match (meta.config, meta.scenario) {
+            (Some(c), None) => Recorded::Run(Box::new(c)),
+            (None, Some(c)) => Recorded::Sim(Box::new(c)),
+            (c, _) => {
+                return Err(format!(
+                    "{}: {}: a sidecar holds exactly one of [config] (aero run's) and \
+                     [scenario] (aero sim's)",
+                    path.display(),
+                    if c.is_some() { "both" } else { "neither" }
+                ));
+            }
+        };
+        Ok(Meta {
+            record: meta.record,
+            config,
+            event: meta.event,
+            end: meta.end,
+        })
+    }
 }
 
 /// What a replay came to.
@@ -446,6 +553,108 @@ fn compare(row: &RowIn, r: &Replayed) -> Option<Difference> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_sidecar_is_valid_toml_after_every_append_and_reads_back() {
+        let header = Header::new(Some("--arm"), Some(2.5));
+        let cfg = DaemonConfig::default();
+        let mut text = record::opening_text(&header, record::MadeBy::Run, &cfg).unwrap();
+        let events = vec![
+            Event {
+                after_sample: 0,
+                what: What::DeviceInfo {
+                    version: 1,
+                    pitch_counts_per_rev: 2880,
+                    yaw_counts_per_rev: 4096,
+                    sample_rate_hz: 1000,
+                    device_id: 7,
+                    has_gyro: false,
+                },
+            },
+            Event {
+                after_sample: 250,
+                what: What::Param {
+                    name: "EKF_R_THETA".into(),
+                    value: 1.5e-7,
+                },
+            },
+            Event {
+                after_sample: 300,
+                what: What::Disarm,
+            },
+            Event {
+                after_sample: 301,
+                what: What::Arm { link_healthy: true },
+            },
+        ];
+        for e in &events {
+            text.push_str(&record::event_text(e).unwrap());
+            toml::from_str::<toml::Table>(&text).expect("valid TOML after an append");
+        }
+        text.push_str(
+            &record::end_text(&End {
+                rows: 900,
+                rows_dropped: 0,
+                error: None,
+            })
+            .unwrap(),
+        );
+        let path = std::env::temp_dir().join(format!("aero-meta-{}.toml", std::process::id()));
+        std::fs::write(&path, &text).unwrap();
+        let meta = Meta::load(&path).unwrap();
+        std::fs::remove_file(&path).ok();
+        assert_eq!(meta.record, header);
+        assert_eq!(
+            meta.config,
+            Recorded::Run(Box::new(cfg)),
+            "the config round-trips exactly"
+        );
+        assert_eq!(meta.event, events);
+        assert_eq!(meta.end.unwrap().rows, 900);
+    }
+
+    #[test]
+    fn a_config_is_not_a_sidecar_and_another_format_is_named() {
+        let dir = std::env::temp_dir();
+        let path = dir.join(format!("aero-meta-bad-{}.toml", std::process::id()));
+        std::fs::write(&path, "[model]\nk_pp = 0.01\n").unwrap();
+        let err = Meta::load(&path).unwrap_err();
+        assert!(err.contains("record"), "{err}");
+        let mut text = record::opening_text(
+            &Header::new(None, None),
+            record::MadeBy::Run,
+            &DaemonConfig::default(),
+        )
+        .unwrap();
+        text = text.replace("format = 1", "format = 99");
+        std::fs::write(&path, &text).unwrap();
+        let err = Meta::load(&path).unwrap_err();
+        assert!(err.contains("record format 99"), "{err}");
+        std::fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn a_sim_sidecar_round_trips_its_scenario_and_holds_one_config() {
+        let scenario = crate::scenario::Case::IdentifiedNoisy.preset();
+        let header = Header::new(Some("aero sim"), Some(scenario.duration_s));
+        let text = record::opening_text(&header, record::MadeBy::Sim, &scenario).unwrap();
+        let path = std::env::temp_dir().join(format!("aero-meta-sim-{}.toml", std::process::id()));
+        std::fs::write(&path, &text).unwrap();
+        let meta = Meta::load(&path).unwrap();
+        assert_eq!(
+            meta.config,
+            Recorded::Sim(Box::new(scenario)),
+            "the scenario round-trips exactly"
+        );
+        std::fs::write(&path, text + "\n[config]\n").unwrap();
+        let err = Meta::load(&path).unwrap_err();
+        assert!(err.contains("both"), "{err}");
+        let bare = format!("[record]\n{}", toml::to_string(&header).unwrap());
+        std::fs::write(&path, bare).unwrap();
+        let err = Meta::load(&path).unwrap_err();
+        assert!(err.contains("neither"), "{err}");
+        std::fs::remove_file(&path).ok();
+    }
 
     #[test]
     fn chi2_bounds_hold_the_mean_of_one_degree_of_freedom() {

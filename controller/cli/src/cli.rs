@@ -125,7 +125,8 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
         // The sidecar that makes the CSV a record `aero replay` takes.
         let mut text = record::opening_text(
             &record::Header::new(Some(scenario::ARMS), Some(cfg.duration_s)),
-            &record::Recorded::Sim(Box::new(cfg.clone())),
+            record::MadeBy::Sim,
+            &cfg,
         )?;
         for e in &out.events {
             text.push_str(&record::event_text(e)?);

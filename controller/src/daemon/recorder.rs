@@ -561,11 +561,9 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("r.csv");
         let cfg = crate::daemon::config::DaemonConfig::default();
-        let opening = record::opening_text(
-            &record::Header::new(None, None),
-            &record::Recorded::Run(Box::new(cfg.clone())),
-        )
-        .unwrap();
+        let opening =
+            record::opening_text(&record::Header::new(None, None), record::MadeBy::Run, &cfg)
+                .unwrap();
         let mut rec = Recorder::create(&path, Some(&opening)).unwrap();
         // More events than the queue holds, between rows: none may be lost.
         let n = QUEUE as u64 + 500;
@@ -582,7 +580,7 @@ mod tests {
             }
         }
         let report = rec.finish();
-        let meta = record::Meta::load(&record::meta_path(&path)).unwrap();
+        let meta = crate::replay::Meta::load(&record::meta_path(&path)).unwrap();
         assert_eq!(meta.event.len() as u64, n);
         assert!(meta.event.iter().enumerate().all(|(i, e)| e.what
             == record::What::Param {

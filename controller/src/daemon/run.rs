@@ -397,7 +397,8 @@ pub async fn run_on(
                 p,
                 Some(&crate::record::opening_text(
                     &crate::record::Header::new(opts.arm, opts.duration_s),
-                    &crate::record::Recorded::Run(Box::new(cfg.clone())),
+                    crate::record::MadeBy::Run,
+                    &cfg,
                 )?),
             )
             .with_context(|| format!("cannot create record file {}", p.display()))?,
