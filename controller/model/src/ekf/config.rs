@@ -245,6 +245,29 @@ impl EkfConfig {
                 self.max_trace
             ));
         }
+        // A filter that starts diverged would be reset at every sample and fail safe at
+        // every arm (the pipeline resets a diverged filter to P0).
+        let p0_trace = self.p0_trace();
+        if p0_trace >= self.max_trace {
+            return Err(format!(
+                "ekf.p0_diag, p0_cross, p0_friction give an initial covariance of trace \
+                 {p0_trace:e}, not below ekf.max_trace = {:e}: the filter would start \
+                 diverged; lower the one or raise the other",
+                self.max_trace
+            ));
+        }
         Ok(())
+    }
+
+    /// The trace of the initial covariance, over the states this config has.
+    pub fn p0_trace(&self) -> f64 {
+        let mut t: f64 = self.p0_diag.iter().sum();
+        if self.identify == Identify::All {
+            t += self.p0_cross.iter().sum::<f64>();
+        }
+        if self.friction {
+            t += self.p0_friction.iter().sum::<f64>();
+        }
+        t
     }
 }

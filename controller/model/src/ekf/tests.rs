@@ -705,3 +705,41 @@ fn a_known_friction_is_in_the_model_held_or_as_the_start() {
     .unwrap_err();
     assert!(err.contains("ekf.friction_torque[1]"), "{err}");
 }
+
+/// A filter that would start diverged is refused by its config, naming both keys:
+/// the pipeline would reset it at every sample.
+#[test]
+fn an_initial_covariance_above_the_divergence_limit_is_refused() {
+    let cfg = EkfConfig {
+        max_trace: 100.0,
+        ..EkfConfig::default()
+    };
+    assert!(
+        cfg.validate().is_ok(),
+        "the default P0 (trace 6) is below 100"
+    );
+    let err = EkfConfig {
+        p0_diag: [1.0, 1.0, 1.0, 1.0, 50.0, 50.0],
+        ..cfg
+    }
+    .validate()
+    .unwrap_err();
+    assert!(
+        err.contains("ekf.max_trace") && err.contains("p0_diag"),
+        "{err}"
+    );
+    // Only the states the filter has count: cross-gain variances without `all`.
+    let cross = EkfConfig {
+        p0_cross: [60.0, 60.0],
+        ..cfg
+    };
+    assert!(cross.validate().is_ok());
+    assert!(
+        EkfConfig {
+            identify: crate::ekf::Identify::All,
+            ..cross
+        }
+        .validate()
+        .is_err()
+    );
+}
