@@ -335,12 +335,17 @@ pub(crate) fn named_values(t: &Telemetry) -> [MavMessage; 8] {
         t.ekf_trace_p,
         t.loop_p99_us,
     ];
+    named(t, NAMED_VALUES, values)
+}
+
+/// NAMED_VALUE_FLOATs of `values` under `names`, stamped with `t`'s time.
+fn named<const N: usize>(t: &Telemetry, names: [&str; N], values: [f32; N]) -> [MavMessage; N] {
     let ms = time_boot_ms(t);
     std::array::from_fn(|i| {
         MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
             time_boot_ms: ms,
             value: values[i],
-            name: CharArray::from(NAMED_VALUES[i]),
+            name: CharArray::from(names[i]),
         })
     })
 }
@@ -350,14 +355,7 @@ pub const CURRENT_VALUES: [&str; 2] = ["I_PITCH", "I_YAW"];
 
 pub(crate) fn motor_currents(t: &Telemetry) -> Option<[MavMessage; 2]> {
     let raw = t.motor_current_raw?;
-    let ms = time_boot_ms(t);
-    Some(std::array::from_fn(|i| {
-        MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
-            time_boot_ms: ms,
-            value: f32::from(raw[i]),
-            name: CharArray::from(CURRENT_VALUES[i]),
-        })
-    }))
+    Some(named(t, CURRENT_VALUES, raw.map(f32::from)))
 }
 
 /// The named values sent beside [`NAMED_VALUES`] on a HIL board: motor currents
@@ -366,17 +364,9 @@ pub const BOARD_VALUES: [&str; 4] = ["I_PITCH_A", "I_YAW_A", "RATE_P", "RATE_Y"]
 
 pub(crate) fn board_values(t: &Telemetry) -> Option<[MavMessage; 4]> {
     let b = t.board?;
-    let ms = time_boot_ms(t);
     let [ip, iy] = b.motor_current_a;
     let [rp, ry] = b.axis_rate_rad_s;
-    let values = [ip, iy, rp, ry];
-    Some(std::array::from_fn(|i| {
-        MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
-            time_boot_ms: ms,
-            value: values[i] as f32,
-            name: CharArray::from(BOARD_VALUES[i]),
-        })
-    }))
+    Some(named(t, BOARD_VALUES, [ip, iy, rp, ry].map(|v| v as f32)))
 }
 
 /// The board's gyro as SCALED_IMU (mrad/s, the board's axes; no accelerometer or
@@ -531,6 +521,15 @@ mod tests {
         assert!((wrap_pi(-0.5 - std::f32::consts::TAU) + 0.5).abs() < 1e-5);
     }
 
+    fn names_and_values(msgs: &[MavMessage]) -> Vec<(String, f32)> {
+        msgs.iter()
+            .map(|m| match m {
+                MavMessage::NAMED_VALUE_FLOAT(v) => (v.name.to_str().unwrap().to_string(), v.value),
+                other => panic!("{other:?}"),
+            })
+            .collect()
+    }
+
     #[test]
     fn motor_currents_are_sent_only_where_the_link_carries_them() {
         assert!(motor_currents(&Telemetry::default()).is_none());
@@ -538,14 +537,7 @@ mod tests {
             motor_current_raw: Some([120, 45]),
             ..Telemetry::default()
         };
-        let got: Vec<(String, f32)> = motor_currents(&t)
-            .unwrap()
-            .iter()
-            .map(|m| match m {
-                MavMessage::NAMED_VALUE_FLOAT(v) => (v.name.to_str().unwrap().to_string(), v.value),
-                other => panic!("{other:?}"),
-            })
-            .collect();
+        let got = names_and_values(&motor_currents(&t).unwrap());
         assert_eq!(
             got,
             [("I_PITCH".to_string(), 120.0), ("I_YAW".to_string(), 45.0)]
@@ -564,14 +556,7 @@ mod tests {
             }),
             ..Telemetry::default()
         };
-        let got: Vec<(String, f32)> = board_values(&t)
-            .unwrap()
-            .iter()
-            .map(|m| match m {
-                MavMessage::NAMED_VALUE_FLOAT(v) => (v.name.to_str().unwrap().to_string(), v.value),
-                other => panic!("{other:?}"),
-            })
-            .collect();
+        let got = names_and_values(&board_values(&t).unwrap());
         let want: Vec<(String, f32)> = BOARD_VALUES
             .iter()
             .map(|n| n.to_string())
