@@ -19,8 +19,8 @@ use tokio::sync::{mpsc, oneshot};
 use super::config::{ClockSource, HilSettings};
 use super::ffi::{self, HilLibrary};
 use super::session::{
-    Board, BoardPacer, CallError, Held, HilCounters, HilExtras, Outputs, ReadChannels, Reading,
-    Session, Timing, led,
+    Board, BoardPacer, CallError, Held, HilCounters, Outputs, ReadChannels, Reading, Session,
+    Timing, led,
 };
 use crate::realtime::{self, RealtimeReport};
 use crate::rig::link::counters::{Counter, LinkStats};
@@ -136,7 +136,6 @@ struct Shared {
     stopped: AtomicBool,
     thread: OnceLock<ThreadId>,
     report: Mutex<HilReport>,
-    extras: Mutex<HilExtras>,
 }
 
 /// The host's end of a HIL link: the daemon's side of the port thread.
@@ -269,11 +268,6 @@ impl HilPort {
         let r = self.rx.recv().await.unwrap_or(Err(LinkError::Closed))?;
         self.acct.delivered(&r.msg);
         Ok(r)
-    }
-
-    /// What the board read beyond the angles, for the last sample delivered.
-    pub fn extras(&self) -> HilExtras {
-        *lock(&self.shared.extras)
     }
 
     /// The board, the counters and the port thread's scheduling.
@@ -634,7 +628,6 @@ fn drive<B: Board>(
             }
         };
         let out = d.session.on_sample(&reading, timing);
-        *lock(&shared.extras) = d.session.extras();
         if let Err(e) = d.write(&out) {
             let _ = tx.try_send(Err(fail(&mut d, e)));
             break;

@@ -309,7 +309,11 @@ async fn brings_up_zeroes_drives_and_switches_off_on_the_way_out() {
         panic!("{r:?}")
     };
     assert!(s.pitch_counts < 10, "counted from 0: {s:?}");
-    assert_eq!(port.extras().motor_current_a, [0.25, -0.5]);
+    assert_eq!(
+        r.extras.board.map(|b| b.motor_current_a),
+        Some([0.25, -0.5]),
+        "the board's readings beside the sample"
+    );
 
     port.send(&Message::Command(VoltageCommand::from_volts(
         1, 0, 3.0, -2.0, true,
