@@ -105,7 +105,10 @@ fn the_declared_types_match_the_installed_header() {
             "PROPERTY_STRING_FIRMWARE_VERSION",
             ffi::PROPERTY_STRING_FIRMWARE_VERSION,
         ),
-        ("QERR_BOARD_ALREADY_OPEN", ffi::QERR_BOARD_ALREADY_OPEN),
+        (
+            "QERR_BOARD_ALREADY_OPEN",
+            aero_bridge::rig::link::hil::session::QERR_BOARD_ALREADY_OPEN,
+        ),
     ] {
         assert_eq!(value(name), i64::from(v), "{name}");
     }

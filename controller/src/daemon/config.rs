@@ -1,5 +1,8 @@
 //! The daemon's configuration: every tunable, loadable from TOML, checked with
-//! errors that name the key and its allowed range.
+//! errors that name the key and its allowed range. [`params`] is the part of it
+//! that MAVLink sees: which settings are parameters, their names and ranges.
+
+pub mod params;
 
 use aero_bridge::mav;
 use aero_bridge::rig::link::LinkUri;
@@ -425,7 +428,7 @@ impl DaemonConfig {
             .parse::<aero_bridge::rig::link::LinkUri>()
             .map_err(|e| range(format!("link.uri = {:?}: {e}", self.link.uri)))?;
         // Every setting that is a MAVLink parameter, against the parameter's range.
-        super::params::validate_config(self).map_err(range)?;
+        params::validate_config(self).map_err(range)?;
         in_range(
             "link.sample_timeout_ms",
             self.link.sample_timeout_ms,

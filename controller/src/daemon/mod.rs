@@ -6,7 +6,7 @@
 //! - [`run`]: the async shell: a `Daemon` with one handler per event (rig message,
 //!   link deadline, ground request) and the hand-offs.
 //! - [`supervisor`]: the rig link's states (closed, handshake, streaming, back-off).
-//! - [`config`], [`params`]: the tunables, from TOML and as MAVLink parameters;
+//! - [`config`] (and its [`params`]): the tunables, from TOML and as MAVLink parameters;
 //!   [`endpoint`]: one `mavlink.endpoints` entry.
 //! - [`saver`]: accepted parameter changes written back to the file, off the loop.
 //! - [`recorder`], [`status`], [`latency`]: what the loop hands off without waiting.
@@ -16,7 +16,7 @@
 pub mod config;
 pub mod endpoint;
 pub mod latency;
-pub mod params;
+pub use config::params;
 pub mod realtime;
 pub mod recorder;
 pub mod run;

@@ -40,8 +40,6 @@ pub const PROPERTY_STRING_PRODUCT_NAME: i32 = 1;
 pub const PROPERTY_STRING_SERIAL_NUMBER: i32 = 3;
 /// See [`PROPERTY_STRING_PRODUCT_NAME`].
 pub const PROPERTY_STRING_FIRMWARE_VERSION: i32 = 4;
-/// `QERR_BOARD_ALREADY_OPEN`, returned negated.
-pub const QERR_BOARD_ALREADY_OPEN: TError = 1073;
 /// `hil_task_start`'s sample count for "until stopped" (`t_uint32`).
 pub const INFINITE_SAMPLES: u32 = u32::MAX;
 

@@ -92,6 +92,9 @@ impl HilCall {
     }
 }
 
+/// Quanser's `QERR_BOARD_ALREADY_OPEN`, which a call returns negated.
+pub const QERR_BOARD_ALREADY_OPEN: i32 = 1073;
+
 /// A HIL call that returned a negative `t_error`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CallError {
@@ -106,7 +109,7 @@ pub struct CallError {
 impl CallError {
     /// Whether the board is held by another process (`QERR_BOARD_ALREADY_OPEN`).
     pub fn already_open(&self) -> bool {
-        self.code == -super::ffi::QERR_BOARD_ALREADY_OPEN
+        self.code == -QERR_BOARD_ALREADY_OPEN
     }
 
     /// Whether the call is not supported by this card (a `..._NOT_SUPPORTED` code, as

@@ -3,7 +3,7 @@
 
 use aero_bridge::mav::ParamDef;
 
-use super::config::DaemonConfig;
+use super::DaemonConfig;
 use aero_model::reference::Reference;
 
 /// Whether a parameter may change while the motors are driven.
