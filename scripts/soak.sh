@@ -46,7 +46,7 @@ growth = peak - base
 ok = (rc == 0 and growth <= 1024 and summary["records_dropped"] == 0
       and summary["state"] == "ARMED" and summary["transitions"] == 1)
 print(f"exit {rc}; state {summary['state']} after {summary['transitions']} transitions; "
-      f"{summary['sim_behind_ms']:.0f} ms behind the wall clock; {summary['samples']} samples, "
+      f"{summary['paced']['behind_ms']:.0f} ms behind the wall clock; {summary['samples']} samples, "
       f"{summary['device_time_s']:.0f} s; RSS minute 1 {base} kB, peak {peak} kB, "
       f"growth {growth} kB over {len(rows)} samples; recorded {summary['records_written']} "
       f"rows, dropped {summary['records_dropped']}; turnaround p99 "

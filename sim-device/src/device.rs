@@ -67,6 +67,13 @@ pub enum DeviceError {
     /// The link failed (not merely closed: a closed link ends `serve` normally).
     #[error(transparent)]
     Link(#[from] LinkError),
+    /// `rig.faults` asks for received frames to be dropped or damaged on a link that
+    /// carries none of our frames (a host's SPI, HIL or paced port).
+    #[error(
+        "rig.faults.drop_rx and rig.faults.corrupt need a link of our protocol: a {0:?} \
+         link carries no frames to drop or damage"
+    )]
+    NoFramesToDamage(aero_bridge::rig::link::TransportKind),
 }
 
 /// A write that cannot finish in this time is given up: nobody is reading the port
@@ -89,7 +96,11 @@ pub async fn serve(
     shutdown: impl Future<Output = ()>,
 ) -> Result<DeviceSummary, DeviceError> {
     let mut dev = DeviceModel::new(cfg)?;
-    link.set_faults(dev.rx_faults_for_link());
+    if let Some(plan) = dev.rx_faults_for_link()
+        && !link.set_faults(Some(plan))
+    {
+        return Err(DeviceError::NoFramesToDamage(link.transport()));
+    }
     let period = cfg.period();
     let lockstep = cfg.device.lockstep;
     let mut ticker = tokio::time::interval(period);

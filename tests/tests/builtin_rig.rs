@@ -61,6 +61,6 @@ fn a_stalled_machine_slows_the_built_in_rig_without_failing_it_safe() {
     assert_eq!(summary["state"], "ARMED", "{summary}\n{}", run.stderr);
     assert_eq!(summary["transitions"], 1, "{summary}");
     // The stall is accounted for, not hidden.
-    let behind = json_f64(&summary, "sim_behind_ms");
+    let behind = json_f64(&summary["paced"], "behind_ms");
     assert!(behind >= 250.0, "behind by {behind} ms: {summary}");
 }

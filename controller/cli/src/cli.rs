@@ -4,7 +4,7 @@ use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
-use aero_bridge::rig::link::{Link, LinkUri, PacedPort};
+use aero_bridge::rig::link::{Link, LinkUri};
 use aero_sim_device::DeviceModel;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -571,7 +571,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             // The built-in simulated rig: the device model in lockstep in the loop's
             // own thread, paced to the wall clock (`aero_bridge::rig::link::paced`).
             Some(device) => {
-                let link = Link::from_port(PacedPort::new(device));
+                let link = Link::paced(device);
                 run::run_on(opts, run::single_link(link), shutdown).await
             }
             None => run::run(opts, shutdown).await,

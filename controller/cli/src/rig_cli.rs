@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use aero_bridge::rig::link::clock::{Clock, Monotonic};
 use aero_bridge::rig::link::spi::session::{Event, HeldCommand};
 use aero_bridge::rig::link::spi::{self, config::PortConfig, driver::PanelDriver};
-use aero_bridge::rig::link::{Link, LinkUri};
+use aero_bridge::rig::link::{Link, LinkUri, PortReport};
 use aero_bridge::rig::proto::{
     DeviceInfo, FaultCode, Hello, Message, SensorSample, VoltageCommand,
 };
@@ -336,7 +336,7 @@ impl Device {
             info.sample_rate_hz,
             if info.has_gyro { "yes" } else { "no" }
         );
-        if let Some(r) = link.hil_report() {
+        if let PortReport::Hil(r) = link.report() {
             let b = &r.board;
             println!(
                 "board {} (serial {}, firmware {}) via {}; watchdog {}",

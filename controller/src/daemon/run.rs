@@ -12,9 +12,9 @@ use aero_bridge::mav::{
     self, DaemonEnd, MavVehicle, Request, RigLinkHealth, Severity, StatusText, Telemetry,
     VehicleState,
 };
-use aero_bridge::rig::link::hil::HilReport;
-use aero_bridge::rig::link::spi::port::SpiReport;
-use aero_bridge::rig::link::{Link, LinkCounters, LinkError, LinkUri, Received, SampleExtras};
+use aero_bridge::rig::link::{
+    Link, LinkCounters, LinkError, LinkUri, PortReport, Received, SampleExtras,
+};
 use aero_bridge::rig::proto::{DeviceInfo, Hello, Message, SensorSample};
 use anyhow::Context;
 use tokio::sync::mpsc;
@@ -95,9 +95,6 @@ pub struct RunSummary {
     pub link_framing_errors: u64,
     pub link_seq_gaps: u64,
     pub link_out_of_order: u64,
-    /// The built-in rig: how far, in all, the simulation fell behind the wall clock
-    /// when the machine could not keep its pace (ms; see `rig::link::paced`).
-    pub sim_behind_ms: f64,
     pub records_written: u64,
     pub records_dropped: u64,
     /// Why the record file lacks rows (a full disk…): the run exits non-zero.
@@ -109,12 +106,14 @@ pub struct RunSummary {
     pub tlog_write_errors: u64,
     pub last_fault: Option<String>,
     pub realtime: super::realtime::RealtimeReport,
-    /// On an SPI link: the port's counters (transactions, missed deadlines, ID
-    /// faults, encoder jumps, the largest motor currents) and its thread's scheduling.
-    pub spi: Option<SpiReport>,
-    /// On a `hil:` link: the board, the port's counters (samples, late and lost ones,
-    /// errors by call and code, the largest currents) and its thread's scheduling.
-    pub hil: Option<HilReport>,
+    /// What the kind of port counted beyond the link counters, under its own key:
+    /// `spi` (transactions, missed deadlines, ID faults, encoder jumps, the largest
+    /// motor currents, its thread's scheduling), `hil` (the board, samples late and
+    /// lost, errors by call and code, the largest currents, its thread's scheduling),
+    /// `paced` (the built-in rig: ms it fell behind the wall clock) or `framed` (the
+    /// medium). Absent when no link opened.
+    #[serde(flatten)]
+    pub port: Option<PortReport>,
 }
 
 impl std::fmt::Display for RunSummary {
@@ -162,11 +161,13 @@ impl std::fmt::Display for RunSummary {
                 m.rx_frames, m.tx_frames, m.requests_rejected, m.rx_bad_signature, m.tx_dropped
             )?;
         }
-        if self.sim_behind_ms > 0.0 {
+        if let Some(PortReport::Paced(p)) = &self.port
+            && p.behind_ms > 0.0
+        {
             write!(
                 f,
                 "\n  built-in rig: {:.1} ms behind the wall clock (the machine was busy)",
-                self.sim_behind_ms
+                p.behind_ms
             )?;
         }
         if self.estimator_resets > 0 {
@@ -215,11 +216,10 @@ impl std::fmt::Display for RunSummary {
         if self.realtime.requested || self.realtime.cpu.is_some() {
             write!(f, "\n  real-time: {}", self.realtime)?;
         }
-        if let Some(spi) = &self.spi {
-            write!(f, "\n  SPI: {spi}")?;
-        }
-        if let Some(hil) = &self.hil {
-            write!(f, "\n  HIL: {hil}")?;
+        match &self.port {
+            Some(PortReport::Spi(spi)) => write!(f, "\n  SPI: {spi}")?,
+            Some(PortReport::Hil(hil)) => write!(f, "\n  HIL: {hil}")?,
+            _ => {}
         }
         // Last: what the log above lacks.
         if self.log_lines_dropped > 0 {
@@ -520,10 +520,8 @@ struct Daemon {
     supervisor: LinkSupervisor,
     /// Counters of links closed so far.
     closed_totals: LinkCounters,
-    /// The SPI port's counters of links closed so far (SPI links only).
-    closed_spi: Option<SpiReport>,
-    /// The HIL port's counters of links closed so far (`hil:` links only).
-    closed_hil: Option<HilReport>,
+    /// What the ports of links closed so far reported beyond the counters.
+    closed_report: Option<PortReport>,
     /// What came beside the last sample (the SPI panel's motor currents).
     extras: SampleExtras,
     compute: LatencyStats,
@@ -575,8 +573,7 @@ impl Daemon {
             source,
             link: None,
             closed_totals: LinkCounters::default(),
-            closed_spi: None,
-            closed_hil: None,
+            closed_report: None,
             extras: SampleExtras::default(),
             compute: LatencyStats::default(),
             turnaround: LatencyStats::default(),
@@ -868,11 +865,11 @@ impl Daemon {
     fn close_link(&mut self) {
         if let Some(l) = self.link.take() {
             self.closed_totals = self.closed_totals + l.counters();
-            self.closed_spi = combine(self.closed_spi.take(), l.spi_report());
-            self.closed_hil = match (self.closed_hil.take(), l.hil_report()) {
-                (Some(a), Some(b)) => Some(a + b),
-                (a, b) => a.or(b),
-            };
+            let report = l.report();
+            self.closed_report = Some(match self.closed_report.take() {
+                Some(before) => before.then(report),
+                None => report,
+            });
         }
     }
 
@@ -1034,7 +1031,6 @@ impl Daemon {
             link_framing_errors: totals.framing_errors,
             link_seq_gaps: totals.seq_gaps,
             link_out_of_order: totals.out_of_order,
-            sim_behind_ms: totals.paced_behind_us as f64 / 1000.0,
             records_written,
             records_dropped,
             record_error: record.error,
@@ -1043,17 +1039,8 @@ impl Daemon {
             tlog_write_errors: 0,
             last_fault: core.safety().last_fault().map(|f| f.to_string()),
             realtime: self.realtime,
-            spi: self.closed_spi,
-            hil: self.closed_hil,
+            port: self.closed_report,
         })
-    }
-}
-
-/// SPI reports over two links (either may be absent).
-fn combine(a: Option<SpiReport>, b: Option<SpiReport>) -> Option<SpiReport> {
-    match (a, b) {
-        (Some(a), Some(b)) => Some(a + b),
-        (a, b) => a.or(b),
     }
 }
 

@@ -143,9 +143,6 @@ counters! {
     fault_rx_dropped,
     /// Received units that fault injection damaged before decoding.
     fault_rx_damaged,
-    /// The built-in rig ([`PacedPort`](super::paced::PacedPort)): microseconds its
-    /// schedule was given up by, in all, when the loop fell too far behind it.
-    paced_behind_us,
     }
     maxima {}
 }

@@ -1,7 +1,8 @@
 //! One async link to the rig, in two layers: a [`Transport`] moves units (byte chunks
 //! over serial, a pty, UDP or in-memory channels; frames over SocketCAN), and a
 //! [`RigPort`] speaks the rig protocol over it. A [`Link`] holds one port, chosen by
-//! URI; fault injection ([`FaultPlan`]) can sit between the two layers of any link.
+//! URI; fault injection ([`FaultPlan`]) can sit between the two layers of any link of
+//! our protocol.
 //! A Quanser Aero's SPI panel is a port of its own ([`spi`]): a host-clocked thread
 //! that owns the bus and speaks our messages to the daemon.
 //!
@@ -42,14 +43,14 @@ use std::net::SocketAddr;
 pub use counters::{LinkCounters, LinkStats, RESTART_WINDOW, SeqTracker, SeqVerdict};
 pub use faults::{Fate, FaultPlan, flip_bit_in_frame};
 pub use mem::MEM_CAPACITY;
-pub use paced::{LockstepDevice, PacedPort};
-pub use port::{BoardReadings, PortFuture, Received, RigPort, SampleExtras};
+pub use paced::{LockstepDevice, PacedPort, PacedReport};
+pub use port::{BoardReadings, FramedReport, Received, RigPort, SampleExtras};
 pub use transport::{Damage, Transport, TransportKind};
 pub use uri::{DEFAULT_BAUD, DEFAULT_HIL_ID, LinkUri, UriError};
 
 use crate::rig::proto::{EncodeError, Message};
-use can_port::can_port;
-use stream_port::stream_port;
+use can_port::{CanPort, can_port};
+use stream_port::{StreamPort, stream_port};
 
 /// Why a link could not be opened or used.
 #[derive(Debug, thiserror::Error)]
@@ -100,10 +101,85 @@ pub enum LinkError {
     Encode(#[from] EncodeError),
 }
 
-/// A link to the rig (host side) or to the host (device side): one [`RigPort`].
+/// What a port has counted beyond the [`LinkCounters`], one variant per kind of port
+/// (each serialised under its own key: `spi`, `hil`, `paced`, `framed`).
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize),
+    serde(rename_all = "snake_case")
+)]
+pub enum PortReport {
+    /// Our protocol over a transport.
+    Framed(FramedReport),
+    /// The host-clocked SPI port: transactions, missed deadlines, ID faults, encoder
+    /// jumps, currents, and its thread's scheduling.
+    Spi(spi::port::SpiReport),
+    /// The HIL port: the board, its counters and its thread's scheduling.
+    Hil(hil::HilReport),
+    /// The paced in-process device: how far it fell behind the wall clock.
+    Paced(PacedReport),
+}
+
+impl PortReport {
+    /// Over two ports of one link (a reconnect): the counters of both where they are of
+    /// one kind, else the later port's.
+    pub fn then(self, later: PortReport) -> PortReport {
+        match (self, later) {
+            (PortReport::Spi(a), PortReport::Spi(b)) => PortReport::Spi(a + b),
+            (PortReport::Hil(a), PortReport::Hil(b)) => PortReport::Hil(a + b),
+            (PortReport::Paced(a), PortReport::Paced(b)) => PortReport::Paced(a + b),
+            (_, later) => later,
+        }
+    }
+}
+
+/// A link to the rig (host side) or to the host (device side): one port, chosen by
+/// URI.
 #[derive(Debug)]
 pub struct Link {
-    port: Box<dyn RigPort>,
+    port: Port,
+}
+
+/// The ports a link can hold. The set is closed (a URI names one of them, or the CLI
+/// hands over a paced device), so a call is one `match`, with no boxed future.
+#[derive(Debug)]
+enum Port {
+    Mem(StreamPort<mem::Mem>),
+    Udp(StreamPort<udp::Udp>),
+    Serial(StreamPort<serial::Serial>),
+    Can(CanPort<can::Can>),
+    Spi(spi::port::QuanserPort),
+    Hil(hil::HilPort),
+    Paced(PacedPort<Box<dyn LockstepDevice>>),
+}
+
+/// `$body` with `$p` bound to whichever port `$port` holds.
+macro_rules! each_port {
+    ($port:expr, $p:ident => $body:expr) => {
+        match $port {
+            Port::Mem($p) => $body,
+            Port::Udp($p) => $body,
+            Port::Serial($p) => $body,
+            Port::Can($p) => $body,
+            Port::Spi($p) => $body,
+            Port::Hil($p) => $body,
+            Port::Paced($p) => $body,
+        }
+    };
+}
+
+/// `$body` with `$p` bound to the port if it is one of our framed ports, else `$other`.
+macro_rules! framed_port {
+    ($port:expr, $p:ident => $body:expr, else $other:expr) => {
+        match $port {
+            Port::Mem($p) => $body,
+            Port::Udp($p) => $body,
+            Port::Serial($p) => $body,
+            Port::Can($p) => $body,
+            Port::Spi(_) | Port::Hil(_) | Port::Paced(_) => $other,
+        }
+    };
 }
 
 /// A connected host end and device end in memory, for a rig simulated in this process:
@@ -111,17 +187,22 @@ pub struct Link {
 pub fn mem_pair() -> (Link, Link) {
     let (host, device) = mem::Mem::pair();
     (
-        Link::from_port(stream_port(host)),
-        Link::from_port(stream_port(device)),
+        Link::from(Port::Mem(stream_port(host))),
+        Link::from(Port::Mem(stream_port(device))),
     )
 }
 
+impl From<Port> for Link {
+    fn from(port: Port) -> Link {
+        Link { port }
+    }
+}
+
 impl Link {
-    /// A link over any port (another protocol, another transport).
-    pub fn from_port(port: impl RigPort + 'static) -> Link {
-        Link {
-            port: Box::new(port),
-        }
+    /// Host side: a device model in this process, stepped in lockstep and paced to the
+    /// wall clock ([`PacedPort`]).
+    pub fn paced(device: impl LockstepDevice + 'static) -> Link {
+        Link::from(Port::Paced(PacedPort::new(Box::new(device))))
     }
 
     /// Host side: opens the link to the device at `uri`. `sim` is refused with
@@ -141,7 +222,7 @@ impl Link {
     ) -> Result<Link, LinkError> {
         if let Some(bus) = spi::open_bus(uri, spi_cfg)? {
             let port = spi::port::QuanserPort::start(bus, *spi_cfg).map_err(LinkError::Io)?;
-            return Ok(Link::from_port(port));
+            return Ok(Link::from(Port::Spi(port)));
         }
         Link::open(uri, Side::Host).await
     }
@@ -149,7 +230,7 @@ impl Link {
     /// Host side: a board behind Quanser's HIL library (`hil:` URIs): loads the library,
     /// opens the card and brings it up in the port's thread (see [`hil::port`]).
     pub async fn connect_hil(cfg: hil::HilPortConfig) -> Result<Link, LinkError> {
-        Ok(Link::from_port(hil::HilPort::start(cfg).await?))
+        Ok(Link::from(Port::Hil(hil::HilPort::start(cfg).await?)))
     }
 
     /// Device side: opens the link on which to answer a host. For `udp:` this binds the
@@ -161,104 +242,115 @@ impl Link {
 
     /// The one place where a URI picks a transport and a protocol.
     async fn open(uri: &LinkUri, side: Side) -> Result<Link, LinkError> {
-        Ok(match uri {
-            LinkUri::Udp { host, port } => Link::from_port(stream_port(match side {
+        Ok(Link::from(match uri {
+            LinkUri::Udp { host, port } => Port::Udp(stream_port(match side {
                 Side::Host => udp::Udp::connect(host, *port).await?,
                 Side::Device => udp::Udp::bind(host, *port).await?,
             })),
-            LinkUri::Serial { path, baud } => Link::open_serial(path, *baud)?,
+            LinkUri::Serial { path, baud } => return Link::open_serial(path, *baud),
             LinkUri::Can { interface, config } => {
-                Link::from_port(can_port(can::Can::open(interface, *config)?, *config))
+                Port::Can(can_port(can::Can::open(interface, *config)?, *config))
             }
             LinkUri::Sim => return Err(LinkError::SimIsInProcess),
             LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => return Err(LinkError::SpiIsHostOnly),
             LinkUri::Hil { .. } => return Err(LinkError::HilIsHostOnly),
-        })
+        }))
     }
 
     /// Opens the serial port at `path`, raw 8N1 (the same from both ends).
     pub fn open_serial(path: &str, baud: u32) -> Result<Link, LinkError> {
-        Ok(Link::from_port(stream_port(serial::Serial::open(
+        Ok(Link::from(Port::Serial(stream_port(serial::Serial::open(
             path, baud,
-        )?)))
+        )?))))
     }
 
     /// A link over an already open serial port, e.g. one end of
     /// `tokio_serial::SerialStream::pair()`.
     pub fn from_serial(port: tokio_serial::SerialStream) -> Link {
-        Link::from_port(stream_port(serial::Serial::new(port)))
+        Link::from(Port::Serial(stream_port(serial::Serial::new(port))))
     }
 
     /// Device side: a link on a new pseudo-terminal, and the path the host opens
     /// (as `serial:PATH`). The other end is held open, so the host may come and go.
     pub fn pty() -> Result<(Link, String), LinkError> {
         let (port, path) = serial::Serial::pty()?;
-        Ok((Link::from_port(stream_port(port)), path))
+        Ok((Link::from(Port::Serial(stream_port(port))), path))
     }
 
     /// Sends one message. Not cancel-safe (see the module docs).
     pub async fn send(&mut self, msg: &Message) -> Result<(), LinkError> {
-        self.port.send(*msg).await
+        each_port!(&mut self.port, p => RigPort::send(p, *msg).await)
     }
 
     /// The next good message. Bad frames are skipped and counted; `Err` means the link
     /// itself failed or closed. Cancel-safe: dropping the future loses nothing.
     pub async fn recv(&mut self) -> Result<Message, LinkError> {
-        Ok(self.port.recv().await?.msg)
+        Ok(self.recv_with_extras().await?.msg)
     }
 
     /// [`Link::recv`], with the readings the protocol carries beside the message (the
     /// SPI panel's motor currents). Cancel-safe.
     pub async fn recv_with_extras(&mut self) -> Result<Received, LinkError> {
-        self.port.recv().await
+        each_port!(&mut self.port, p => RigPort::recv(p).await)
     }
 
-    /// What a host-clocked SPI port has counted; `None` on other links.
-    pub fn spi_report(&self) -> Option<spi::port::SpiReport> {
-        self.port.spi_report()
-    }
-
-    /// What a HIL port has counted; `None` on other links.
-    pub fn hil_report(&self) -> Option<hil::HilReport> {
-        self.port.hil_report()
+    /// What this kind of port has counted beyond [`Link::counters`].
+    pub fn report(&self) -> PortReport {
+        each_port!(&self.port, p => RigPort::report(p))
     }
 
     /// Sends one message with the fate given (its first unit, for a message of several:
-    /// on CAN a damaged frame is a lost one). Not cancel-safe.
+    /// on CAN a damaged frame is a lost one). Not cancel-safe. A port with no units of
+    /// ours to damage (SPI, HIL, paced) sends it as it is.
     pub async fn send_with(&mut self, msg: &Message, fate: Fate) -> Result<(), LinkError> {
-        self.port.set_next_send(fate);
-        self.port.send(*msg).await
+        framed_port!(&mut self.port, p => p.transport().set_next_send(fate), else ());
+        self.send(msg).await
     }
 
-    /// Injects faults from now on (`None`: stops).
-    pub fn set_faults(&mut self, plan: Option<Box<dyn FaultPlan>>) {
-        self.port.set_faults(plan);
+    /// Injects faults from now on (`None`: stops). Only our framed ports carry units to
+    /// damage: on an SPI, HIL or paced port (whose faults come from the panel, the
+    /// board or the device model) the plan is not taken, and this says `false`.
+    #[must_use = "a port with no units to damage does not take the plan"]
+    pub fn set_faults(&mut self, plan: Option<Box<dyn FaultPlan>>) -> bool {
+        framed_port!(&mut self.port, p => { p.transport().set_plan(plan); true }, else false)
     }
 
     /// A snapshot of this link's counters.
     pub fn counters(&self) -> LinkCounters {
-        self.port.stats().snapshot()
+        self.stats_ref().snapshot()
     }
 
     /// A handle on this link's counters for another task (e.g. telemetry).
     pub fn stats(&self) -> LinkStats {
-        self.port.stats().clone()
+        self.stats_ref().clone()
+    }
+
+    fn stats_ref(&self) -> &LinkStats {
+        each_port!(&self.port, p => RigPort::stats(p))
     }
 
     /// The transport in use.
     pub fn transport(&self) -> TransportKind {
-        self.port.transport()
+        match &self.port {
+            Port::Mem(_) => TransportKind::Mem,
+            Port::Udp(_) => TransportKind::Udp,
+            Port::Serial(_) => TransportKind::Serial,
+            Port::Can(_) => TransportKind::Can,
+            Port::Spi(_) => TransportKind::Spi,
+            Port::Hil(_) => TransportKind::Hil,
+            Port::Paced(_) => TransportKind::InProcess,
+        }
     }
 
     /// The local address of a UDP link (to learn the port `serve` picked for port 0).
     pub fn local_addr(&self) -> Option<SocketAddr> {
-        self.port.local_addr()
+        framed_port!(&self.port, p => p.medium().local_addr(), else None)
     }
 
     /// The remote address of a UDP link: the device (host side) or the last host heard
     /// (device side).
     pub fn peer_addr(&self) -> Option<SocketAddr> {
-        self.port.peer_addr()
+        framed_port!(&self.port, p => p.medium().peer_addr(), else None)
     }
 }
 

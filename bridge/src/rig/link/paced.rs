@@ -9,19 +9,17 @@
 //! safe. (A real rig, or `aero-sim-device` in another process, keeps its own clock;
 //! there a late loop is a sample timeout, and `--realtime` is the remedy.) A run that
 //! falls more than [`MAX_CATCH_UP`] behind is re-anchored instead of bursting; how far
-//! it fell behind in all is in the counters (`paced_behind_us`).
+//! it fell behind in all is its report ([`PacedReport`]).
 
 use std::collections::VecDeque;
 use std::fmt;
-use std::net::SocketAddr;
 use std::time::Duration;
 
 use tokio::time::Instant;
 
 use super::counters::{Counter, LinkStats};
-use super::faults::{Fate, FaultPlan};
-use super::port::{Accounting, PortFuture, Received, RigPort};
-use super::transport::TransportKind;
+use super::port::{Accounting, Received, RigPort};
+use super::{LinkError, PortReport};
 use crate::rig::proto::Message;
 
 /// A run later than this behind its schedule starts a new one from now rather than
@@ -42,6 +40,42 @@ pub trait LockstepDevice: Send {
     fn period(&self) -> Duration;
 }
 
+impl<D: LockstepDevice + ?Sized> LockstepDevice for Box<D> {
+    fn exchange(&mut self, msg: Message, now: Duration, out: &mut Vec<Message>) {
+        (**self).exchange(msg, now, out);
+    }
+
+    fn resend_deadline(&self) -> Option<Duration> {
+        (**self).resend_deadline()
+    }
+
+    fn resend(&mut self, now: Duration, out: &mut Vec<Message>) {
+        (**self).resend(now, out);
+    }
+
+    fn period(&self) -> Duration {
+        (**self).period()
+    }
+}
+
+/// What a paced port reports beyond the counters.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+pub struct PacedReport {
+    /// How far, in all, the simulation fell behind the wall clock when the machine
+    /// could not keep its pace (ms).
+    pub behind_ms: f64,
+}
+
+impl std::ops::Add for PacedReport {
+    type Output = PacedReport;
+    fn add(self, later: PacedReport) -> PacedReport {
+        PacedReport {
+            behind_ms: self.behind_ms + later.behind_ms,
+        }
+    }
+}
+
 /// The [`RigPort`] of a [`LockstepDevice`]: see the module docs.
 pub struct PacedPort<D: LockstepDevice> {
     device: D,
@@ -52,6 +86,8 @@ pub struct PacedPort<D: LockstepDevice> {
     next_due: Instant,
     scratch: Vec<Message>,
     acct: Accounting,
+    /// Microseconds behind the schedule at each re-anchoring, summed.
+    behind_us: u64,
 }
 
 impl<D: LockstepDevice> fmt::Debug for PacedPort<D> {
@@ -72,6 +108,7 @@ impl<D: LockstepDevice> PacedPort<D> {
             next_due: now,
             scratch: Vec::with_capacity(8),
             acct: Accounting::default(),
+            behind_us: 0,
         }
     }
 
@@ -87,9 +124,7 @@ impl<D: LockstepDevice> PacedPort<D> {
             let due = if let Message::Sample(_) = msg {
                 let behind = now.saturating_duration_since(self.next_due);
                 if behind > MAX_CATCH_UP {
-                    self.acct
-                        .stats
-                        .add(Counter::paced_behind_us, behind.as_micros() as u64);
+                    self.behind_us += behind.as_micros() as u64;
                     self.next_due = now;
                 }
                 let due = self.next_due;
@@ -104,69 +139,56 @@ impl<D: LockstepDevice> PacedPort<D> {
 }
 
 impl<D: LockstepDevice> RigPort for PacedPort<D> {
-    fn send(&mut self, msg: Message) -> PortFuture<'_, ()> {
-        Box::pin(async move {
-            self.acct.stats.bump(Counter::messages_out);
-            let now = Instant::now();
-            if let Message::Hello(_) = msg {
-                // A new session starts its schedule now.
-                self.next_due = now;
-            }
-            let since = now.duration_since(self.opened);
-            self.device.exchange(msg, since, &mut self.scratch);
-            self.queue(now);
-            Ok(())
-        })
+    async fn send(&mut self, msg: Message) -> Result<(), LinkError> {
+        self.acct.stats.bump(Counter::messages_out);
+        let now = Instant::now();
+        if let Message::Hello(_) = msg {
+            // A new session starts its schedule now.
+            self.next_due = now;
+        }
+        let since = now.duration_since(self.opened);
+        self.device.exchange(msg, since, &mut self.scratch);
+        self.queue(now);
+        Ok(())
     }
 
-    fn recv(&mut self) -> PortFuture<'_, Received> {
-        Box::pin(async move {
-            loop {
-                if let Some(&(due, _)) = self.inbox.front() {
-                    // A sample already due is handed up on this very poll, without a
-                    // timer: after a stall it must win against the sample timeout.
-                    if due > Instant::now() {
-                        tokio::time::sleep_until(due).await;
-                    }
-                    let Some((_, msg)) = self.inbox.pop_front() else {
-                        continue;
-                    };
-                    self.acct.delivered(&msg);
-                    return Ok(msg.into());
+    async fn recv(&mut self) -> Result<Received, LinkError> {
+        loop {
+            if let Some(&(due, _)) = self.inbox.front() {
+                // A sample already due is handed up on this very poll, without a
+                // timer: after a stall it must win against the sample timeout.
+                if due > Instant::now() {
+                    tokio::time::sleep_until(due).await;
                 }
-                match self.device.resend_deadline() {
-                    Some(at) => {
-                        tokio::time::sleep_until(self.opened + at).await;
-                        let now = Instant::now();
-                        self.device
-                            .resend(now.duration_since(self.opened), &mut self.scratch);
-                        self.queue(now);
-                    }
-                    // Silent until spoken to (before a hello, or stalled for good).
-                    None => std::future::pending::<()>().await,
-                }
+                let Some((_, msg)) = self.inbox.pop_front() else {
+                    continue;
+                };
+                self.acct.delivered(&msg);
+                return Ok(msg.into());
             }
-        })
+            match self.device.resend_deadline() {
+                Some(at) => {
+                    tokio::time::sleep_until(self.opened + at).await;
+                    let now = Instant::now();
+                    self.device
+                        .resend(now.duration_since(self.opened), &mut self.scratch);
+                    self.queue(now);
+                }
+                // Silent until spoken to (before a hello, or stalled for good).
+                None => std::future::pending::<()>().await,
+            }
+        }
     }
 
     fn stats(&self) -> &LinkStats {
         &self.acct.stats
     }
 
-    fn transport(&self) -> TransportKind {
-        TransportKind::InProcess
+    /// There are no units to damage (the device model draws its own faults): what
+    /// this port counts beyond the messages is how far it fell behind.
+    fn report(&self) -> PortReport {
+        PortReport::Paced(PacedReport {
+            behind_ms: self.behind_us as f64 / 1000.0,
+        })
     }
-
-    fn local_addr(&self) -> Option<SocketAddr> {
-        None
-    }
-
-    fn peer_addr(&self) -> Option<SocketAddr> {
-        None
-    }
-
-    /// There are no units to damage: the device model draws its own faults.
-    fn set_faults(&mut self, _plan: Option<Box<dyn FaultPlan>>) {}
-
-    fn set_next_send(&mut self, _fate: Fate) {}
 }

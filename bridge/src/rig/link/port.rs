@@ -2,56 +2,34 @@
 //! the rig: device info, samples in, commands out, faults — as [`Message`]s. There is
 //! one implementation per protocol: our messages over any [`Transport`] ([`FramedPort`],
 //! with a [`Framing`] per medium: COBS frames over a byte stream, multi-frame messages
-//! over CAN) and the Quanser panel's host-clocked SPI port.
+//! over CAN), the Quanser panel's host-clocked SPI port, the HIL port and the paced
+//! in-process device. What only some ports have (fault injection and addresses on our
+//! framed ports) is reached through the [`Link`](super::Link) that knows which it holds.
 
 use std::fmt;
 use std::future::Future;
-use std::net::SocketAddr;
-use std::pin::Pin;
 
 use crate::rig::proto::{EncodeError, Message};
 
-use super::LinkError;
 use super::counters::{Counter, LinkStats, SeqTracker};
-use super::faults::{Fate, FaultPlan, FaultUnit, Faulty};
-use super::hil::HilReport;
-use super::spi::port::SpiReport;
+use super::faults::{FaultUnit, Faulty};
 use super::transport::{Transport, TransportKind};
+use super::{LinkError, PortReport};
 
-/// The future of one [`RigPort`] call.
-pub type PortFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, LinkError>> + Send + 'a>>;
-
-/// One protocol spoken over one transport. Object-safe, so that one
-/// [`Link`](super::Link) holds any of them.
+/// One protocol spoken over one medium: messages out and in, the counters every port
+/// keeps, and what its kind of port counts beyond them.
 pub trait RigPort: Send + fmt::Debug {
     /// Sends one message. Not cancel-safe (a cancelled send may leave part of a frame
     /// on a stream, which the peer drops and counts).
-    fn send(&mut self, msg: Message) -> PortFuture<'_, ()>;
+    fn send(&mut self, msg: Message) -> impl Future<Output = Result<(), LinkError>> + Send;
     /// The next good message, with what the protocol carries beside it. Bad frames are
     /// skipped and counted; `Err` means the link failed or closed. Cancel-safe:
     /// dropping the future loses nothing.
-    fn recv(&mut self) -> PortFuture<'_, Received>;
+    fn recv(&mut self) -> impl Future<Output = Result<Received, LinkError>> + Send;
     /// This port's counters.
     fn stats(&self) -> &LinkStats;
-    /// What a host-clocked SPI port has counted (`None` on every other port).
-    fn spi_report(&self) -> Option<SpiReport> {
-        None
-    }
-    /// What a HIL port has counted (`None` on every other port).
-    fn hil_report(&self) -> Option<HilReport> {
-        None
-    }
-    /// The medium underneath.
-    fn transport(&self) -> TransportKind;
-    /// The local address, where the medium has one (UDP).
-    fn local_addr(&self) -> Option<SocketAddr>;
-    /// The other end's address, where the medium has one (UDP).
-    fn peer_addr(&self) -> Option<SocketAddr>;
-    /// Puts a fault plan between this protocol and its transport (`None`: no faults).
-    fn set_faults(&mut self, plan: Option<Box<dyn FaultPlan>>);
-    /// Decides the fate of the next unit sent, over any plan (a simulated device that
-    /// draws its own faults).
-    fn set_next_send(&mut self, fate: Fate);
+    /// What this kind of port has counted beyond [`RigPort::stats`].
+    fn report(&self) -> PortReport;
 }
 
 /// What a port delivers: one message, and the readings its protocol carries beside
@@ -163,6 +141,17 @@ where
         }
     }
 
+    /// The transport, behind its fault injection (plans, the next unit's fate, the
+    /// medium's addresses).
+    pub(crate) fn transport(&mut self) -> &mut Faulty<T> {
+        &mut self.transport
+    }
+
+    /// The transport, to read its kind and addresses.
+    pub(crate) fn medium(&self) -> &Faulty<T> {
+        &self.transport
+    }
+
     async fn send_msg(&mut self, msg: Message) -> Result<(), LinkError> {
         self.framing.encode(&msg, &mut self.tx)?;
         for unit in &mut self.tx {
@@ -196,35 +185,29 @@ where
     T::Unit: FaultUnit + fmt::Debug,
     F: Framing<T::Unit>,
 {
-    fn send(&mut self, msg: Message) -> PortFuture<'_, ()> {
-        Box::pin(self.send_msg(msg))
+    fn send(&mut self, msg: Message) -> impl Future<Output = Result<(), LinkError>> + Send {
+        self.send_msg(msg)
     }
 
-    fn recv(&mut self) -> PortFuture<'_, Received> {
-        Box::pin(async { self.recv_msg().await.map(Received::from) })
+    async fn recv(&mut self) -> Result<Received, LinkError> {
+        self.recv_msg().await.map(Received::from)
     }
 
     fn stats(&self) -> &LinkStats {
         &self.acct.stats
     }
 
-    fn transport(&self) -> TransportKind {
-        self.transport.kind()
+    fn report(&self) -> PortReport {
+        PortReport::Framed(FramedReport {
+            transport: self.transport.kind(),
+        })
     }
+}
 
-    fn local_addr(&self) -> Option<SocketAddr> {
-        self.transport.local_addr()
-    }
-
-    fn peer_addr(&self) -> Option<SocketAddr> {
-        self.transport.peer_addr()
-    }
-
-    fn set_faults(&mut self, plan: Option<Box<dyn FaultPlan>>) {
-        self.transport.set_plan(plan);
-    }
-
-    fn set_next_send(&mut self, fate: Fate) {
-        self.transport.set_next_send(fate);
-    }
+/// What a port of our protocol reports beyond the counters: the medium.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+pub struct FramedReport {
+    /// The medium underneath.
+    pub transport: TransportKind,
 }

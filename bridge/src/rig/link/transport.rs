@@ -1,8 +1,7 @@
 //! The lower layer: a [`Transport`] moves *units* and knows nothing of messages.
 //!
 //! A unit is what the medium carries in one piece: a chunk of bytes for a serial line,
-//! a UDP datagram or an in-memory channel; one frame for CAN; one full-duplex transfer
-//! for SPI. The protocol on top (a [`RigPort`](super::RigPort)) turns units into
+//! a UDP datagram or an in-memory channel; one frame for CAN. The protocol on top (a [`RigPort`](super::RigPort)) turns units into
 //! messages, and [`Faulty`](super::Faulty) can sit in between and damage units.
 
 use std::future::Future;
@@ -12,6 +11,11 @@ use super::LinkError;
 
 /// Which kind of medium a link uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize),
+    serde(rename_all = "snake_case")
+)]
 pub enum TransportKind {
     /// A tty or pty: a byte stream with no boundaries.
     Serial,
@@ -53,8 +57,7 @@ pub trait Transport: Send {
     -> impl Future<Output = Result<(), LinkError>> + Send;
 
     /// Puts `unit` on the medium. Not cancel-safe on a stream (a cancelled write may
-    /// leave part of it on the line). A full-duplex transport (SPI) writes what it clocked
-    /// in back into `unit`.
+    /// leave part of it on the line).
     fn send(&mut self, unit: &mut Self::Unit)
     -> impl Future<Output = Result<(), LinkError>> + Send;
 

@@ -9,6 +9,7 @@
 //! the panic hook) writes 0 V, amplifiers off and a red LED, stops the watchdog, stops
 //! and deletes the task and closes the card.
 
+use std::future::Future;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, Once, OnceLock, Weak};
 use std::thread::{self, JoinHandle, ThreadId};
@@ -277,39 +278,21 @@ impl HilPort {
 }
 
 impl crate::rig::link::RigPort for HilPort {
-    fn send(&mut self, msg: Message) -> crate::rig::link::PortFuture<'_, ()> {
-        let r = HilPort::send(self, &msg);
-        Box::pin(async move { r })
+    async fn send(&mut self, msg: Message) -> Result<(), LinkError> {
+        HilPort::send(self, &msg)
     }
 
-    fn recv(&mut self) -> crate::rig::link::PortFuture<'_, Received> {
-        Box::pin(self.recv_message())
+    fn recv(&mut self) -> impl Future<Output = Result<Received, LinkError>> + Send {
+        self.recv_message()
     }
 
     fn stats(&self) -> &LinkStats {
         &self.acct.stats
     }
 
-    fn hil_report(&self) -> Option<HilReport> {
-        Some(self.report())
+    fn report(&self) -> crate::rig::link::PortReport {
+        crate::rig::link::PortReport::Hil(HilPort::report(self))
     }
-
-    fn transport(&self) -> crate::rig::link::TransportKind {
-        crate::rig::link::TransportKind::Hil
-    }
-
-    fn local_addr(&self) -> Option<std::net::SocketAddr> {
-        None
-    }
-
-    fn peer_addr(&self) -> Option<std::net::SocketAddr> {
-        None
-    }
-
-    /// The HIL port has no frames to damage: its faults come from the board.
-    fn set_faults(&mut self, _plan: Option<Box<dyn crate::rig::link::FaultPlan>>) {}
-
-    fn set_next_send(&mut self, _fate: crate::rig::link::Fate) {}
 }
 
 impl Drop for HilPort {

@@ -12,6 +12,7 @@
 //! [`panic_stop`](super::panic_stop)) ends with a transaction that switches both
 //! amplifiers off.
 
+use std::future::Future;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::thread::{self, JoinHandle};
@@ -134,39 +135,21 @@ impl QuanserPort {
 }
 
 impl crate::rig::link::RigPort for QuanserPort {
-    fn send(&mut self, msg: Message) -> crate::rig::link::PortFuture<'_, ()> {
-        let r = QuanserPort::send(self, &msg);
-        Box::pin(async move { r })
+    async fn send(&mut self, msg: Message) -> Result<(), LinkError> {
+        QuanserPort::send(self, &msg)
     }
 
-    fn recv(&mut self) -> crate::rig::link::PortFuture<'_, Received> {
-        Box::pin(self.recv_message())
+    fn recv(&mut self) -> impl Future<Output = Result<Received, LinkError>> + Send {
+        self.recv_message()
     }
 
     fn stats(&self) -> &LinkStats {
         &self.acct.stats
     }
 
-    fn spi_report(&self) -> Option<SpiReport> {
-        Some(self.report())
+    fn report(&self) -> crate::rig::link::PortReport {
+        crate::rig::link::PortReport::Spi(QuanserPort::report(self))
     }
-
-    fn transport(&self) -> crate::rig::link::TransportKind {
-        crate::rig::link::TransportKind::Spi
-    }
-
-    fn local_addr(&self) -> Option<std::net::SocketAddr> {
-        None
-    }
-
-    fn peer_addr(&self) -> Option<std::net::SocketAddr> {
-        None
-    }
-
-    /// The SPI port has no frames to damage: its faults come from the simulated panel.
-    fn set_faults(&mut self, _plan: Option<Box<dyn crate::rig::link::FaultPlan>>) {}
-
-    fn set_next_send(&mut self, _fate: crate::rig::link::Fate) {}
 }
 
 impl Drop for QuanserPort {
