@@ -9,7 +9,6 @@
 //! device held; a gap longer than the sample timeout is never predicted across (it is a
 //! failsafe anyway): the state estimate restarts at the measurement.
 
-use aero_bridge::rig::link::{SeqTracker, SeqVerdict};
 use aero_bridge::rig::proto::{
     DeviceInfo, Fault as DeviceFault, FaultCode, Message, PROTOCOL_VERSION, SensorSample, Status,
     VoltageCommand,
@@ -17,6 +16,8 @@ use aero_bridge::rig::proto::{
 use nalgebra::Vector2;
 
 use super::safety::{ArmCheck, Fault, Safety, SafetyState, Transition};
+use super::session::Session;
+pub use super::session::{Anomaly, SEQ_JUMP_SAMPLES, Skip};
 use super::spec::LoopConfig;
 use aero_model::control::ControlConfig;
 use aero_model::ekf::{EkfConfig, EkfFault, Innovation};
@@ -100,39 +101,6 @@ impl std::fmt::Display for EstimatorReset {
 /// (a burst of absurd samples can spoil a fresh filter again and again): said once.
 pub const RESET_OCCURRENCE_SAMPLES: u64 = 1000;
 
-/// A sample whose sequence number or timestamp does not follow the last one's
-/// as a healthy device's do. The loop copes (a nominal period stands in for a
-/// clock that jumped); the shell says so.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Anomaly {
-    /// The sequence number jumped ahead by this much (more than
-    /// [`SEQ_JUMP_SAMPLES`]: not a few lost samples).
-    SeqJump(u32),
-    /// The timestamp did not advance (frozen) or went back.
-    TimestampStalled { delta_us: i64 },
-    /// The timestamp leapt ahead by a second or more.
-    TimestampLeap { delta_us: u64 },
-}
-
-impl std::fmt::Display for Anomaly {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Anomaly::SeqJump(n) => write!(f, "the rig's sequence number jumped by {n}"),
-            Anomaly::TimestampStalled { delta_us } => write!(
-                f,
-                "the rig's timestamp did not advance ({delta_us} µs): the nominal period stands in"
-            ),
-            Anomaly::TimestampLeap { delta_us } => write!(
-                f,
-                "the rig's timestamp leapt {delta_us} µs ahead: the nominal period stands in"
-            ),
-        }
-    }
-}
-
-/// A sequence jump beyond this many samples is an anomaly, not a loss.
-pub const SEQ_JUMP_SAMPLES: u32 = 1000;
-
 /// One sample's numbers, for the recorder, the status line and MAVLink.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct LoopRow {
@@ -197,18 +165,6 @@ pub enum Handled {
     Ignored,
 }
 
-/// Why a sample was not acted on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Skip {
-    /// No handshake yet: counts cannot be turned into radians.
-    NoDeviceInfo,
-    /// Older than the last one (reordered).
-    Stale,
-    /// The last sample again: the device re-sent it because our answer was lost.
-    /// Answer with [`Core::last_command`]; the estimate must not step twice.
-    Duplicate,
-}
-
 /// Seconds of `us` microseconds, correctly rounded (no accumulated error).
 fn us_to_s(us: u64) -> f64 {
     us as f64 / 1e6
@@ -220,9 +176,7 @@ pub struct Core {
     reference: ReferencePair,
     envelope_rad: f64,
     safety: Safety,
-    info: Option<DeviceInfo>,
-    seq: SeqTracker,
-    last_ts_us: Option<u32>,
+    session: Session,
     /// Seconds the EKF has been propagated since the last sample.
     predicted_s: f64,
     /// The last measured sample period (s).
@@ -233,14 +187,6 @@ pub struct Core {
     /// rig applies over the period after the latest sample with `d` of delay.
     applied: [Input; MAX_COMMAND_DELAY_SAMPLES + 1],
     timing: LinkTiming,
-    /// The next sample restarts the state estimate at its measurement.
-    restart_state: bool,
-    /// Added to the measured `[θ, ψ]`: where this session's encoder zero stands in
-    /// the frame of the first session (see [`Core::carry_frame`]).
-    zero_rad: [f64; 2],
-    /// The last sequence number of the previous session of the same rig: a new
-    /// session whose numbers start below it is a device that booted again.
-    prev_session_seq: Option<u32>,
     cmd_seq: u32,
     last_command: Option<VoltageCommand>,
     /// Device time (µs), summed from the samples' timestamps in integers: a long
@@ -251,8 +197,6 @@ pub struct Core {
     armed_samples: u32,
     last_theta: f64,
     samples: u64,
-    /// Samples of the current session (since the last handshake or reboot).
-    session_samples: u64,
     /// Arm once, on the [`AUTO_ARM_AFTER_SAMPLES`]th sample of a session, saying
     /// this as the reason.
     auto_arm: Option<&'static str>,
@@ -300,17 +244,12 @@ impl Core {
             reference,
             envelope_rad: pitch_envelope_deg.to_radians(),
             safety: Safety::default(),
-            info: None,
-            seq: SeqTracker::default(),
-            last_ts_us: None,
+            session: Session::default(),
             predicted_s: 0.0,
             period_s: 1e-3,
             last_u: Input::zeros(),
             applied: [Input::zeros(); MAX_COMMAND_DELAY_SAMPLES + 1],
             timing: LinkTiming::default(),
-            restart_state: false,
-            zero_rad: [0.0; 2],
-            prev_session_seq: None,
             cmd_seq: 0,
             last_command: None,
             device_time_us: 0,
@@ -318,7 +257,6 @@ impl Core {
             armed_samples: 0,
             last_theta: 0.0,
             samples: 0,
-            session_samples: 0,
             auto_arm: None,
             duration_s: None,
             resets: 0,
@@ -351,7 +289,7 @@ impl Core {
     }
 
     pub fn device_info(&self) -> Option<&DeviceInfo> {
-        self.info.as_ref()
+        self.session.info()
     }
 
     pub fn samples(&self) -> u64 {
@@ -407,17 +345,10 @@ impl Core {
     /// A DeviceInfo arrived: a new session. A second one while samples were
     /// flowing means the device rebooted.
     pub fn on_device_info(&mut self, info: DeviceInfo) -> Option<Transition> {
-        let rebooted = self.info.is_some() && self.seq.last().is_some();
-        let same_rig = self.info.is_some_and(|old| old.device_id == info.device_id);
-        self.info = Some(info);
+        let rebooted = self.session.on_device_info(info);
         self.period_s = info.sample_period_s();
         self.fl.ekf.set_nominal_period(self.period_s);
-        self.restart_session();
-        if !same_rig {
-            // Another rig (or the first): its zero is where it was powered.
-            self.zero_rad = [0.0; 2];
-            self.prev_session_seq = None;
-        }
+        self.new_session();
         if rebooted {
             self.safety.fault(Fault::DeviceReboot)
         } else {
@@ -425,98 +356,40 @@ impl Core {
         }
     }
 
-    /// A device that reboots zeroes its encoders where the beam stands, and the
-    /// model's gravity term (and the reference) would then act on a shifted angle:
-    /// learning on it biases `k̂_pp` by tens of per cent. The filter's state,
-    /// predicted one period past the last sample, is where the beam was when the
-    /// device went down, so the new zero is put there. Only right when the reboot
-    /// is quick next to the beam's motion; a rig power-cycled for seconds while the
-    /// beam falls lands off by what it fell (docs/daemon.md, "Known limits").
-    fn carry_frame(&mut self) {
-        let x = self.fl.ekf.state();
-        let zero = [x[0], x[2]];
-        if zero.iter().all(|v| v.is_finite()) {
-            self.zero_rad = zero;
-        }
-    }
-
     /// Where this session's encoder zero stands in the first session's frame (rad).
     pub fn encoder_zero_rad(&self) -> [f64; 2] {
-        self.zero_rad
+        self.session.encoder_zero_rad()
     }
 
-    fn restart_session(&mut self) {
-        self.prev_session_seq = self.seq.last().or(self.prev_session_seq);
-        self.seq.reset();
-        self.session_samples = 0;
-        self.last_ts_us = None;
+    /// What a new session voids of the loop's own state: the voltages the device
+    /// held and the answer it had.
+    fn new_session(&mut self) {
         self.predicted_s = 0.0;
         self.last_u = Input::zeros();
         self.applied = [Input::zeros(); MAX_COMMAND_DELAY_SAMPLES + 1];
         self.last_command = None;
-        // New encoder zero: the old state estimate is meaningless; the gains are not.
-        self.restart_state = true;
     }
 
     /// Processes one sample, or says why it was skipped.
     pub fn on_sample(&mut self, s: &SensorSample) -> Result<SampleOutput, Skip> {
-        let info = self.info.ok_or(Skip::NoDeviceInfo)?;
+        let ekf = &self.fl.ekf;
+        let arrival = self.session.on_sample(s, self.last_command.is_some(), || {
+            let x = ekf.state();
+            [x[0], x[2]]
+        })?;
+        let info = arrival.info;
+        let anomaly = arrival.anomaly;
         let mut transition = None;
-        let mut anomaly = None;
-        let ahead = match self.seq.next(s.seq) {
-            SeqVerdict::First => {
-                // Sequence numbers restart at 0 when a device boots (docs/protocol.md); a
-                // host that only reconnected sees them go on.
-                if let Some(prev) = self.prev_session_seq.take()
-                    && (s.seq.wrapping_sub(prev) as i32) <= 0
-                {
-                    self.carry_frame();
-                }
-                None
-            }
-            SeqVerdict::Next => Some(1),
-            SeqVerdict::Gap(missing) => {
-                if missing > SEQ_JUMP_SAMPLES {
-                    anomaly = Some(Anomaly::SeqJump(missing.saturating_add(1)));
-                }
-                Some(missing.saturating_add(1))
-            }
-            SeqVerdict::Repeat if self.last_command.is_some() => return Err(Skip::Duplicate),
-            SeqVerdict::Repeat | SeqVerdict::Late => return Err(Skip::Stale),
-            SeqVerdict::Restart => {
-                transition = self.safety.fault(Fault::DeviceReboot);
-                self.carry_frame();
-                self.restart_session();
-                self.prev_session_seq = None;
-                self.seq.next(s.seq);
-                None
-            }
-        };
-        if let (Some(ahead), Some(last_ts)) = (ahead, self.last_ts_us) {
-            let dt_us = s.timestamp_us.wrapping_sub(last_ts);
-            let dt = f64::from(dt_us) * 1e-6;
-            // A clock jump (or a wrap we cannot tell apart) falls back to the
-            // nominal period rather than propagating the filter for an hour.
-            let (dt, dt_us) = if dt > 0.0 && dt < 1.0 {
-                (dt, u64::from(dt_us))
-            } else {
-                let signed = dt_us as i32;
-                anomaly = anomaly.or(Some(if signed <= 0 {
-                    Anomaly::TimestampStalled {
-                        delta_us: i64::from(signed),
-                    }
-                } else {
-                    Anomaly::TimestampLeap {
-                        delta_us: u64::from(dt_us),
-                    }
-                }));
-                let dt = info.sample_period_s() * f64::from(ahead);
-                (dt, (dt * 1e6).round() as u64)
-            };
+        if arrival.restarted {
+            transition = self.safety.fault(Fault::DeviceReboot);
+            self.new_session();
+        }
+        if let Some(elapsed) = arrival.elapsed {
+            let dt = elapsed.s;
             if dt > self.timing.sample_timeout_s {
                 // Too long to predict across: the estimate restarts at this
                 // measurement, and a controlled rig fails safe.
-                self.restart_state = true;
+                self.session.restart_estimate();
                 if self.safety.motors_enabled() {
                     transition =
                         transition.or(self.safety.fault(Fault::SampleTimeout { ms: dt * 1e3 }));
@@ -526,17 +399,16 @@ impl Core {
                 // (split into nominal steps by the filter).
                 self.fl.predict(&self.last_u, dt - self.predicted_s);
             }
-            self.period_s = dt / f64::from(ahead);
-            self.device_time_us += dt_us;
+            self.period_s = dt / f64::from(elapsed.periods);
+            self.device_time_us += elapsed.us;
         }
-        self.last_ts_us = Some(s.timestamp_us);
         self.samples += 1;
-        self.session_samples += 1;
 
+        let zero_rad = self.session.encoder_zero_rad();
         let raw_pitch = info.pitch_rad(s.pitch_counts);
         let y = Vector2::new(
-            raw_pitch + self.zero_rad[0],
-            info.yaw_rad(s.yaw_counts) + self.zero_rad[1],
+            raw_pitch + zero_rad[0],
+            info.yaw_rad(s.yaw_counts) + zero_rad[1],
         );
         // The envelope holds in both frames, the carried one and the device's own:
         // a frame carried wrongly (a long power cycle) must not hide a breach.
@@ -545,7 +417,7 @@ impl Core {
         } else {
             y[0]
         };
-        if std::mem::take(&mut self.restart_state) {
+        if self.session.take_estimate_restart() {
             self.fl.ekf.restart_state([y[0], 0.0, y[1], 0.0]);
         }
         let armed = self.safety.motors_enabled();
@@ -712,7 +584,7 @@ impl Core {
         };
         if let Some(source) = self.auto_arm
             && !sent.done
-            && self.session_samples >= AUTO_ARM_AFTER_SAMPLES
+            && self.session.samples() >= AUTO_ARM_AFTER_SAMPLES
         {
             self.auto_arm = None;
             match self.arm(link_healthy, source) {
@@ -749,7 +621,7 @@ impl Core {
                      one that is older (docs/protocol.md)",
                     info.version
                 );
-                self.info = None;
+                self.session.forget_device();
                 let transition = self.safety.fault(Fault::Device(why.clone()));
                 Handled::Incompatible { why, transition }
             }
@@ -798,7 +670,7 @@ impl Core {
     /// `link_healthy` is the shell's knowledge that samples arrive in time.
     pub fn arm(&mut self, link_healthy: bool, source: &str) -> Result<Option<Transition>, String> {
         let check = ArmCheck {
-            link_healthy: link_healthy && self.info.is_some() && self.seq.last().is_some(),
+            link_healthy: link_healthy && self.session.streaming(),
             in_envelope: self.last_theta.abs() <= self.envelope_rad,
             estimator_ok: self.fl.ekf.health().is_ok(),
             device_ok: true,
@@ -820,7 +692,13 @@ impl Core {
         self.cmd_seq = self.cmd_seq.wrapping_add(1);
         self.last_u = Input::zeros();
         self.applied[0] = Input::zeros();
-        VoltageCommand::from_volts(self.cmd_seq, self.seq.last().unwrap_or(0), 0.0, 0.0, false)
+        VoltageCommand::from_volts(
+            self.cmd_seq,
+            self.session.last_seq().unwrap_or(0),
+            0.0,
+            0.0,
+            false,
+        )
     }
 }
 
@@ -861,44 +739,23 @@ mod tests {
     }
 
     #[test]
-    fn a_jumped_sequence_and_a_frozen_backward_or_leaping_clock_are_anomalies() {
+    fn the_sessions_anomalies_reach_the_samples_output() {
+        // Which numbers and clocks are anomalies: session.rs's tests.
         let mut c = core();
         c.on_device_info(info());
-        let at = |seq: u32, ts: u32| SensorSample {
-            timestamp_us: ts,
-            ..sample(seq, 0, Status::empty())
+        let mut run = |seq: u32, timestamp_us: u32| {
+            let s = SensorSample {
+                timestamp_us,
+                ..sample(seq, 0, Status::empty())
+            };
+            c.on_sample(&s).unwrap().anomaly
         };
-        let mut run = |s: SensorSample| c.on_sample(&s).unwrap().anomaly;
-        assert_eq!(run(at(0, 0)), None);
-        assert_eq!(run(at(1, 1000)), None);
+        assert_eq!(run(0, 0), None);
+        assert_eq!(run(1_000_002, 1000), Some(Anomaly::SeqJump(1_000_002)));
         assert_eq!(
-            run(at(5, 5000)),
-            None,
-            "a few lost samples are not an anomaly"
-        );
-        assert_eq!(run(at(1_000_006, 6000)), Some(Anomaly::SeqJump(1_000_001)));
-        assert_eq!(
-            run(at(1_000_007, 6000)),
+            run(1_000_003, 1000),
             Some(Anomaly::TimestampStalled { delta_us: 0 })
         );
-        assert_eq!(
-            run(at(1_000_008, 5000)),
-            Some(Anomaly::TimestampStalled { delta_us: -1000 })
-        );
-        assert_eq!(
-            run(at(1_000_009, 5000 + (1 << 31))),
-            Some(Anomaly::TimestampStalled {
-                delta_us: -(1 << 31)
-            }),
-            "+2^31 us reads as going back: it cannot be told from a wrap"
-        );
-        assert_eq!(
-            run(at(1_000_010, 5000 + (1 << 31) + 2_000_000)),
-            Some(Anomaly::TimestampLeap {
-                delta_us: 2_000_000
-            })
-        );
-        assert_eq!(run(at(1_000_011, 5000 + (1 << 31) + 2_001_000)), None);
     }
 
     #[test]

@@ -4,9 +4,12 @@
 //!
 //! - [`core`]: [`Core`](core::Core), one message in, what to send out, and
 //!   [`Core::on_sent`](core::Core::on_sent) once it is on the wire.
+//! - [`session`]: the device session a sample belongs to: its handshake,
+//!   numbering and clock, and the angle frame carried over a reboot.
 //! - [`safety`]: Disarmed / Armed / Failsafe, and `[safety]`.
 //! - [`spec`]: the parts of a config the loop is built from.
 
 pub mod core;
 pub mod safety;
+pub mod session;
 pub mod spec;
