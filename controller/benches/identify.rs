@@ -34,11 +34,11 @@ fn record() -> [Vec<f64>; 5] {
     cfg.duration_s = 60.0;
     let (_, rows) = scenario::run_recorded(&cfg, None, |_| {}).expect("the run runs");
     [
-        rows.iter().map(|r| r.t).collect(),
-        rows.iter().map(|r| r.y[0]).collect(),
-        rows.iter().map(|r| r.y[1]).collect(),
-        rows.iter().map(|r| r.vp).collect(),
-        rows.iter().map(|r| r.vy).collect(),
+        rows.iter().map(|r| r.out.t).collect(),
+        rows.iter().map(|r| r.out.y[0]).collect(),
+        rows.iter().map(|r| r.out.y[1]).collect(),
+        rows.iter().map(|r| r.out.vp).collect(),
+        rows.iter().map(|r| r.out.vy).collect(),
     ]
 }
 

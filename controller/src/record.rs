@@ -267,6 +267,51 @@ pub fn end_text(end: &End) -> Result<String, toml::ser::Error> {
     toml::to_string(&Closing { end }).map(|t| format!("\n{t}"))
 }
 
+/// The paper's signals, the first columns of every per-sample CSV (`aero sim`'s
+/// `caseN.csv` and `aero run --record`): its field names are the header. A
+/// writer serializes it in a tuple with its own further columns (the csv crate
+/// writes a tuple of structs as one row, headers in order).
+#[derive(Serialize)]
+pub(crate) struct SignalColumns {
+    /// Device time (s), from the samples' integer timestamps.
+    t: f64,
+    /// What the pipeline measured (rad); a simulated run's truth is `theta_true`.
+    theta: f64,
+    psi: f64,
+    theta_hat: f64,
+    theta_dot_hat: f64,
+    psi_hat: f64,
+    psi_dot_hat: f64,
+    kpp_hat: f64,
+    kyy_hat: f64,
+    vp: f64,
+    vy: f64,
+    theta_ref: f64,
+    psi_ref: f64,
+}
+
+impl SignalColumns {
+    pub(crate) fn new(r: &LoopRow) -> Self {
+        let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = r.x_hat;
+        let [theta, psi] = r.y;
+        SignalColumns {
+            t: r.t,
+            theta,
+            psi,
+            theta_hat,
+            theta_dot_hat,
+            psi_hat,
+            psi_dot_hat,
+            kpp_hat: r.kpp_hat,
+            kyy_hat: r.kyy_hat,
+            vp: r.vp,
+            vy: r.vy,
+            theta_ref: r.theta_ref,
+            psi_ref: r.psi_ref,
+        }
+    }
+}
+
 /// The columns replay reads besides the signals (the safety state, the sample as
 /// it arrived, the command as sent, the estimates the signals leave out): one
 /// schema for `aero run --record` and `aero sim --out`, whose writers put it

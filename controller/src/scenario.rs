@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::pipeline::core::{Core, Handled, LoopRow};
 use crate::pipeline::safety::SafetyConfig;
-use crate::record::{Event, ReplayColumns, What};
+use crate::record::{Event, ReplayColumns, SignalColumns, What};
 use aero_model::control::ControlConfig;
 use aero_model::ekf::{EkfConfig, Identify};
 use aero_model::model::Params;
@@ -229,76 +229,10 @@ impl ScenarioConfig {
 /// One sample of a run: what the CSV and the figures show.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Row {
-    pub t: f64,
+    /// What the loop made of the sample.
+    pub out: LoopRow,
     /// True `[θ, θ̇, ψ, ψ̇]`.
     pub x: [f64; 4],
-    /// Estimated `[θ, θ̇, ψ, ψ̇]`.
-    pub x_hat: [f64; 4],
-    pub kpp_hat: f64,
-    pub kyy_hat: f64,
-    /// The cross-gain estimates (held at the model's unless `identify = "all"`); not
-    /// in the CSV.
-    pub kpy_hat: f64,
-    pub kyp_hat: f64,
-    pub vp: f64,
-    pub vy: f64,
-    pub theta_ref: f64,
-    pub psi_ref: f64,
-    /// The measured (possibly noisy) `[θ, ψ]`.
-    pub y: [f64; 2],
-    /// The identification monitor's verdict.
-    pub id_state: IdState,
-}
-
-/// The paper's signals, the first columns of every per-sample CSV (`aero sim`'s
-/// `caseN.csv` and `aero run --record`): its field names are the header. A
-/// writer serializes it in a tuple with its own further columns (the csv crate
-/// writes a tuple of structs as one row, headers in order).
-#[derive(Serialize)]
-pub(crate) struct SignalColumns {
-    /// Device time (s), from the samples' integer timestamps.
-    t: f64,
-    /// What the pipeline measured (rad); a simulated run's truth is `theta_true`.
-    theta: f64,
-    psi: f64,
-    theta_hat: f64,
-    theta_dot_hat: f64,
-    psi_hat: f64,
-    psi_dot_hat: f64,
-    kpp_hat: f64,
-    kyy_hat: f64,
-    vp: f64,
-    vy: f64,
-    theta_ref: f64,
-    psi_ref: f64,
-}
-
-impl SignalColumns {
-    /// The loop's own (`aero run --record`).
-    pub(crate) fn measured(r: &LoopRow) -> Self {
-        Self::new(&Row::new(r, [0.0; 4]))
-    }
-
-    /// A row's; `theta`, `psi` are always what the loop measured.
-    fn new(r: &Row) -> Self {
-        let [theta_hat, theta_dot_hat, psi_hat, psi_dot_hat] = r.x_hat;
-        let [theta, psi] = r.y;
-        SignalColumns {
-            t: r.t,
-            theta,
-            psi,
-            theta_hat,
-            theta_dot_hat,
-            psi_hat,
-            psi_dot_hat,
-            kpp_hat: r.kpp_hat,
-            kyy_hat: r.kyy_hat,
-            vp: r.vp,
-            vy: r.vy,
-            theta_ref: r.theta_ref,
-            psi_ref: r.psi_ref,
-        }
-    }
 }
 
 /// The middle of a line of `caseN.csv`: the simulated plant's true state.
@@ -320,9 +254,9 @@ fn csv_line(s: &Step) -> (SignalColumns, CaseColumns, ReplayColumns) {
         psi_dot_true,
     };
     (
-        SignalColumns::new(s.row),
+        SignalColumns::new(&s.row.out),
         truth,
-        ReplayColumns::new(s.index, s.out, s.sample, s.command),
+        ReplayColumns::new(s.index, &s.row.out, s.sample, s.command),
     )
 }
 
@@ -331,7 +265,6 @@ pub struct Step<'a> {
     pub row: &'a Row,
     /// Samples answered so far, this one included (a record's `sample`).
     pub index: u64,
-    pub out: &'a LoopRow,
     pub sample: &'a SensorSample,
     pub command: &'a VoltageCommand,
 }
@@ -353,40 +286,22 @@ impl<F: FnMut(&Row)> Observer for Rows<F> {
 }
 
 impl Row {
-    /// The loop's row of a sample, with the plant's true state `x` beside it.
-    pub fn new(r: &LoopRow, x: [f64; 4]) -> Self {
-        Row {
-            t: r.t,
-            x,
-            x_hat: r.x_hat,
-            kpp_hat: r.kpp_hat,
-            kyy_hat: r.kyy_hat,
-            kpy_hat: r.kpy_hat,
-            kyp_hat: r.kyp_hat,
-            vp: r.vp,
-            vy: r.vy,
-            theta_ref: r.theta_ref,
-            psi_ref: r.psi_ref,
-            y: r.y,
-            id_state: r.id_state,
-        }
-    }
-
     pub fn is_finite(&self) -> bool {
+        let r = &self.out;
         let scalars = [
-            self.t,
-            self.kpp_hat,
-            self.kyy_hat,
-            self.vp,
-            self.vy,
-            self.theta_ref,
-            self.psi_ref,
+            r.t,
+            r.kpp_hat,
+            r.kyy_hat,
+            r.vp,
+            r.vy,
+            r.theta_ref,
+            r.psi_ref,
         ];
         scalars
             .iter()
             .chain(&self.x)
-            .chain(&self.x_hat)
-            .chain(&self.y)
+            .chain(&r.x_hat)
+            .chain(&r.y)
             .all(|v| v.is_finite())
     }
 }
@@ -461,21 +376,22 @@ impl MetricsAccumulator {
         }
     }
 
-    fn add(&mut self, row: &Row, dt: f64, saturated: bool, regularised: bool) {
-        if row.t >= self.half {
-            self.sq_pitch += (row.x[0] - row.theta_ref).powi(2);
-            self.sq_yaw += (row.x[2] - row.psi_ref).powi(2);
+    fn add(&mut self, row: &Row, dt: f64) {
+        let r = &row.out;
+        if r.t >= self.half {
+            self.sq_pitch += (row.x[0] - r.theta_ref).powi(2);
+            self.sq_yaw += (row.x[2] - r.psi_ref).powi(2);
             self.n_half += 1;
         }
-        self.max_vp = self.max_vp.max(row.vp.abs());
-        self.max_vy = self.max_vy.max(row.vy.abs());
+        self.max_vp = self.max_vp.max(r.vp.abs());
+        self.max_vy = self.max_vy.max(r.vy.abs());
         let within =
             |est: f64, truth: f64| (est - truth).abs() <= GAIN_SETTLE_TOLERANCE * truth.abs();
-        if !(within(row.kpp_hat, self.truth.0) && within(row.kyy_hat, self.truth.1)) {
-            self.last_outside = Some(row.t + dt);
+        if !(within(r.kpp_hat, self.truth.0) && within(r.kyy_hat, self.truth.1)) {
+            self.last_outside = Some(r.t + dt);
         }
-        self.saturated += saturated as usize;
-        self.regularised += regularised as usize;
+        self.saturated += r.saturated as usize;
+        self.regularised += r.regularised as usize;
         self.all_finite &= row.is_finite();
     }
 }
@@ -536,8 +452,11 @@ pub fn observe(
                 Handled::Sample(out) => {
                     answer = Some((out.command, true));
                     let q = dev.plant().rig.state;
-                    let row = Row::new(&out.row, [q.q[0], q.q_dot[0], q.q[1], q.q_dot[1]]);
-                    acc.add(&row, dt, out.row.saturated, out.row.regularised);
+                    let row = Row {
+                        out: out.row,
+                        x: [q.q[0], q.q_dot[0], q.q[1], q.q_dot[1]],
+                    };
+                    acc.add(&row, dt);
                     // Said as `aero run --record` says it (replay takes it as
                     // information: the reset follows from the samples).
                     if out.estimator_reset
@@ -554,7 +473,6 @@ pub fn observe(
                         observer.step(&Step {
                             row: &row,
                             index: rows as u64 + 1,
-                            out: &out.row,
                             sample,
                             command: &out.command,
                         });
@@ -774,15 +692,15 @@ mod tests {
         cfg.rig.effects.quantize = true;
         let (m, rows) = run_recorded(&cfg, None, |_| {}).unwrap();
         let per = std::f64::consts::TAU / 2880.0;
-        assert!(rows.iter().any(|r| r.y[0] != 0.0));
+        assert!(rows.iter().any(|r| r.out.y[0] != 0.0));
         for r in &rows {
-            let counts = r.y[0] / per;
-            assert!((counts - counts.round()).abs() < 1e-6, "{}", r.y[0]);
-            assert!((r.x[0] - r.y[0]).abs() <= 0.5 * per + 1e-12);
+            let counts = r.out.y[0] / per;
+            assert!((counts - counts.round()).abs() < 1e-6, "{}", r.out.y[0]);
+            assert!((r.x[0] - r.out.y[0]).abs() <= 0.5 * per + 1e-12);
             assert!(
-                (r.vp * 1000.0 - (r.vp * 1000.0).round()).abs() < 1e-6,
+                (r.out.vp * 1000.0 - (r.out.vp * 1000.0).round()).abs() < 1e-6,
                 "{}",
-                r.vp
+                r.out.vp
             );
         }
         assert_eq!(m.final_state, "ARMED");
@@ -795,13 +713,13 @@ mod tests {
         let (_, rows) = run_recorded(&cfg, None, |_| {}).unwrap();
         // Disarmed at the first sample (0 V), armed from the second: the safety state
         // machine is in the loop.
-        assert_eq!((rows[0].vp, rows[0].vy), (0.0, 0.0));
-        assert!(rows[1..].iter().any(|r| r.vp != 0.0));
+        assert_eq!((rows[0].out.vp, rows[0].out.vy), (0.0, 0.0));
+        assert!(rows[1..].iter().any(|r| r.out.vp != 0.0));
         // A beam that starts beyond the envelope fails safe and stays at 0 V.
         cfg.initial_state = [70f64.to_radians(), 0.0, 0.0, 0.0];
         let (m, rows) = run_recorded(&cfg, None, |_| {}).unwrap();
         assert_eq!(m.final_state, "FAILSAFE");
-        assert!(rows.iter().all(|r| r.vp == 0.0 && r.vy == 0.0));
+        assert!(rows.iter().all(|r| r.out.vp == 0.0 && r.out.vy == 0.0));
     }
 
     #[test]
@@ -811,18 +729,18 @@ mod tests {
         let (m, rows) = run_recorded(&cfg, None, |_| {}).unwrap();
         // t = 0 to t = 4 s inclusive, as `aero run --duration 4` stops.
         assert_eq!(rows.len(), 4001);
-        assert!((rows[4000].t - 4.0).abs() < 1e-9);
-        let half: Vec<&Row> = rows.iter().filter(|r| r.t >= 2.0).collect();
+        assert!((rows[4000].out.t - 4.0).abs() < 1e-9);
+        let half: Vec<&Row> = rows.iter().filter(|r| r.out.t >= 2.0).collect();
         let rms = (half
             .iter()
-            .map(|r| (r.x[0] - r.theta_ref).powi(2))
+            .map(|r| (r.x[0] - r.out.theta_ref).powi(2))
             .sum::<f64>()
             / half.len() as f64)
             .sqrt();
         assert!((m.rms_pitch_rad - rms).abs() < 1e-15);
         // 4 s is far too short to identify from 0.099: never settled.
         assert_eq!(m.gain_settle_s, None);
-        let max_vp = rows.iter().map(|r| r.vp.abs()).fold(0.0, f64::max);
+        let max_vp = rows.iter().map(|r| r.out.vp.abs()).fold(0.0, f64::max);
         assert_eq!(m.max_abs_vp, max_vp);
     }
 }

@@ -13,7 +13,8 @@ fn case2_says_identified_late_enough_and_soon_enough() {
     let m = scenario::run(
         &cfg,
         None,
-        |r| {
+        |row| {
+            let r = &row.out;
             if r.id_state == IdState::Identified {
                 let err = (r.kpp_hat / truth.0 - 1.0)
                     .abs()

@@ -345,7 +345,7 @@ const MAX_POINTS: usize = 4000;
 
 fn decimated(rows: &[Row], f: impl Fn(&Row) -> f64) -> Vec<(f64, f64)> {
     let step = rows.len().div_ceil(MAX_POINTS).max(1);
-    rows.iter().step_by(step).map(|r| (r.t, f(r))).collect()
+    rows.iter().step_by(step).map(|r| (r.out.t, f(r))).collect()
 }
 
 /// What a case figure needs besides the rows.
@@ -382,10 +382,10 @@ pub fn draw_case(
             title: "(a) Estimated states".into(),
             y_label: "rad, rad/s",
             series: vec![
-                s("θ estimate (rad)", BLUE_, &|r| r.x_hat[0]),
-                s("dθ/dt estimate (rad/s)", ORANGE_, &|r| r.x_hat[1]),
-                s("ψ estimate (rad)", GREEN_, &|r| r.x_hat[2]),
-                s("dψ/dt estimate (rad/s)", RED_, &|r| r.x_hat[3]),
+                s("θ estimate (rad)", BLUE_, &|r| r.out.x_hat[0]),
+                s("dθ/dt estimate (rad/s)", ORANGE_, &|r| r.out.x_hat[1]),
+                s("ψ estimate (rad)", GREEN_, &|r| r.out.x_hat[2]),
+                s("dψ/dt estimate (rad/s)", RED_, &|r| r.out.x_hat[3]),
             ],
             log: None,
         },
@@ -395,8 +395,8 @@ pub fn draw_case(
             series: vec![
                 s("kpp true", GREY_, &|_| kpp),
                 s("kyy true", BLACK_, &|_| kyy),
-                s("kpp estimate", BLUE_, &|r| r.kpp_hat),
-                s("kyy estimate", ORANGE_, &|r| r.kyy_hat),
+                s("kpp estimate", BLUE_, &|r| r.out.kpp_hat),
+                s("kyy estimate", ORANGE_, &|r| r.out.kyy_hat),
             ],
             log: None,
         },
@@ -404,7 +404,7 @@ pub fn draw_case(
             title: "(c) Pitch tracking".into(),
             y_label: "θ (rad)",
             series: vec![
-                s("θ ref", GREY_, &|r| r.theta_ref),
+                s("θ ref", GREY_, &|r| r.out.theta_ref),
                 s("θ", BLUE_, &|r| r.x[0]),
             ],
             log: None,
@@ -413,7 +413,7 @@ pub fn draw_case(
             title: "(d) Yaw tracking".into(),
             y_label: "ψ (rad)",
             series: vec![
-                s("ψ ref", GREY_, &|r| r.psi_ref),
+                s("ψ ref", GREY_, &|r| r.out.psi_ref),
                 s("ψ", BLUE_, &|r| r.x[2]),
             ],
             log: None,
@@ -421,13 +421,13 @@ pub fn draw_case(
         Panel {
             title: "(e) Pitch control voltage".into(),
             y_label: "Vp (V)",
-            series: vec![s("Vp", BLUE_, &|r| r.vp)],
+            series: vec![s("Vp", BLUE_, &|r| r.out.vp)],
             log: None,
         },
         Panel {
             title: "(f) Yaw control voltage".into(),
             y_label: "Vy (V)",
-            series: vec![s("Vy", BLUE_, &|r| r.vy)],
+            series: vec![s("Vy", BLUE_, &|r| r.out.vy)],
             log: None,
         },
         Panel {
@@ -439,13 +439,13 @@ pub fn draw_case(
             y_label: "θ (rad)",
             series: if noisy {
                 vec![
-                    s("θ measured", GREY_, &|r| r.y[0]),
-                    s("θ estimate", BLUE_, &|r| r.x_hat[0]),
+                    s("θ measured", GREY_, &|r| r.out.y[0]),
+                    s("θ estimate", BLUE_, &|r| r.out.x_hat[0]),
                 ]
             } else {
                 vec![
                     s("θ true", GREY_, &|r| r.x[0]),
-                    s("θ estimate", BLUE_, &|r| r.x_hat[0]),
+                    s("θ estimate", BLUE_, &|r| r.out.x_hat[0]),
                 ]
             },
             log: None,
@@ -455,7 +455,7 @@ pub fn draw_case(
             y_label: "dθ/dt (rad/s)",
             series: vec![
                 s("dθ/dt true", GREY_, &|r| r.x[1]),
-                s("dθ/dt estimate", BLUE_, &|r| r.x_hat[1]),
+                s("dθ/dt estimate", BLUE_, &|r| r.out.x_hat[1]),
             ],
             log: None,
         },
@@ -469,8 +469,8 @@ pub fn draw_case(
             },
             y_label: "|k estimate − k| / k",
             series: vec![
-                s("kpp", BLUE_, &|r| rel(r.kpp_hat, kpp)),
-                s("kyy", ORANGE_, &|r| rel(r.kyy_hat, kyy)),
+                s("kpp", BLUE_, &|r| rel(r.out.kpp_hat, kpp)),
+                s("kyy", ORANGE_, &|r| rel(r.out.kyy_hat, kyy)),
             ],
             log: Some(LogAxis {
                 band: tol,

@@ -19,8 +19,7 @@ use aero_bridge::rig::link::SampleExtras;
 use aero_bridge::rig::proto::{SensorSample, VoltageCommand};
 
 use crate::pipeline::core::LoopRow;
-use crate::record::{self, End, Event, ReplayColumns};
-use crate::scenario::SignalColumns;
+use crate::record::{self, End, Event, ReplayColumns, SignalColumns};
 
 /// Rows buffered between the loop and the writer: 4 s at 1 kHz.
 const QUEUE: usize = 4096;
@@ -87,7 +86,7 @@ fn csv_line(r: &Record) -> (SignalColumns, LoopColumns, ReplayColumns) {
         gyro_z: board.map(|b| b.gyro_rad_s[2]),
     };
     (
-        SignalColumns::measured(&r.row),
+        SignalColumns::new(&r.row),
         rest,
         ReplayColumns::new(r.index, &r.row, &r.sample, &r.command),
     )

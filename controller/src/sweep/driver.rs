@@ -181,7 +181,8 @@ pub fn evaluate(cfg: &ScenarioConfig, index: u64, rejected: u32) -> RunResult {
     let mut last_outside: Option<f64> = None;
     // The monitor's tracking measure, recomputed from the rows for runs.csv.
     let mut tracking = Tracking::default();
-    let sink = |r: &scenario::Row| {
+    let sink = |row: &scenario::Row| {
+        let r = &row.out;
         tracking.step(dt, r.y, [r.theta_ref, r.psi_ref]);
         let est = [r.kpp_hat, r.kyy_hat, r.kpy_hat, r.kyp_hat];
         let w = worst(est, ident);
