@@ -2,31 +2,17 @@
 //! with the identification excitation, identified, and the fitted model used.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use aero_model::model::Params;
+use aero_test_support::cli::{ok, run, tmp_dir};
 
 fn aero(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aero"))
-        .args(args)
-        .output()
-        .expect("aero runs")
-}
-
-fn ok(out: Output) -> Output {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
+    run(env!("CARGO_BIN_EXE_aero"), args)
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("aero-identify-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    tmp_dir("identify-cli", name)
 }
 
 const FRICTION_NM: f64 = 0.0015;

@@ -1,30 +1,22 @@
 //! `aero sim` as a user runs it.
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::Output;
+
+use aero_test_support::cli::{ok, run, tmp_dir};
 
 fn aero(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aero"))
-        .args(args)
-        .output()
-        .expect("aero runs")
+    run(env!("CARGO_BIN_EXE_aero"), args)
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("aero-sim-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    tmp_dir("sim-cli", name)
 }
 
 #[test]
 fn json_has_the_documented_keys() {
     let out = aero(&["sim", "--case", "2", "--duration", "30", "--json"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    ok(&out);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     for key in [
         "case",
@@ -58,11 +50,7 @@ fn out_writes_csv_with_the_header_and_a_png() {
         "--out",
         dir.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    ok(&out);
     let table = String::from_utf8(out.stdout).unwrap();
     assert!(table.contains("RMS error"), "{table}");
     let csv = std::fs::read_to_string(dir.join("case3.csv")).unwrap();
@@ -135,11 +123,7 @@ fn config_overrides_preset_and_unknown_keys_are_named() {
         good.to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    ok(&out);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["duration_s"], 1.5);
     assert_eq!(v["kpp_true"], 0.02);

@@ -3,7 +3,9 @@
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, Output, Stdio};
+
+use aero_test_support::cli::{ok, tmp_dir};
 
 /// A scheduler's task variables would make a sweep a shard: cleared.
 const SCHEDULER_VARS: [&str; 3] = ["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX", "HQ_TASK_ID"];
@@ -20,20 +22,18 @@ fn aero(args: &[&str]) -> Output {
     aero_command().args(args).output().expect("aero runs")
 }
 
-fn ok(out: &Output) -> &Output {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
+/// `aero args` started, its stdout and stderr piped to this test.
+fn spawn_aero(args: &[&str]) -> Child {
+    aero_command()
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("aero-sweep-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    tmp_dir("sweep-cli", name)
 }
 
 /// Six 4 s runs with `seed` on `jobs` threads into `dir`; returns its runs.csv.
@@ -181,21 +181,16 @@ fn spread_file_errors_name_the_key_and_the_file() {
 
 #[test]
 fn ctrl_c_stops_between_runs_and_reports_what_finished() {
-    let mut child = aero_command()
-        .args([
-            "sweep",
-            "--runs",
-            "100000",
-            "--duration",
-            "2",
-            "--jobs",
-            "1",
-            "--json",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_aero(&[
+        "sweep",
+        "--runs",
+        "100000",
+        "--duration",
+        "2",
+        "--jobs",
+        "1",
+        "--json",
+    ]);
     // The start line is logged once the Ctrl-C handler is in place.
     let mut stderr = BufReader::new(child.stderr.take().unwrap());
     let mut line = String::new();
@@ -226,21 +221,16 @@ fn ctrl_c_stops_between_runs_and_reports_what_finished() {
 fn a_huge_run_count_and_job_count_start_without_allocating_for_them() {
     // Nothing is sized by --runs before a run finishes, and --jobs is clamped
     // (issue 23: a capacity-overflow panic and 100 000 threads).
-    let mut child = aero_command()
-        .args([
-            "sweep",
-            "--runs",
-            "18446744073709551615",
-            "--duration",
-            "1",
-            "--jobs",
-            "100000",
-            "--json",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_aero(&[
+        "sweep",
+        "--runs",
+        "18446744073709551615",
+        "--duration",
+        "1",
+        "--jobs",
+        "100000",
+        "--json",
+    ]);
     let mut stderr = BufReader::new(child.stderr.take().unwrap());
     let mut seen = String::new();
     let mut line = String::new();

@@ -5,6 +5,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 
+use aero_test_support::cli::{failed, ok, tmp_dir};
+
 /// Every variable a scheduler's task may carry: cleared, so that a test run inside
 /// a scheduler's task is not taken for a shard.
 const SCHEDULER_VARS: [&str; 7] = [
@@ -36,27 +38,41 @@ fn aero_in(dir: &Path, args: &[&str], env: &[(&str, String)]) -> Output {
         .expect("aero runs")
 }
 
-fn ok(out: Output) -> Output {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn failed(out: Output) -> String {
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success(), "accepted:\n{err}");
-    assert!(!err.contains("panicked"), "{err}");
-    err
-}
-
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("aero-sweep-shards-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    tmp_dir("sweep-shards", name)
+}
+
+/// `program args` started in `dir` with `env`, its output kept for [`wait`].
+fn spawn_in(
+    dir: &Path,
+    program: impl AsRef<std::ffi::OsStr>,
+    env: &[(&str, String)],
+    args: &[impl AsRef<std::ffi::OsStr>],
+) -> Child {
+    command(program, env)
+        .args(args)
+        .current_dir(dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// `aero argv[1..]` in `dir` once per task id of `ids`, given in `var`, all at
+/// once; then their parts merged as docs/sweep.md says.
+fn run_tasks(dir: &Path, var: &str, ids: impl Iterator<Item = u64>, argv: &[String]) {
+    let children = ids
+        .map(|id| {
+            spawn_in(
+                dir,
+                env!("CARGO_BIN_EXE_aero"),
+                &[(var, id.to_string())],
+                &argv[1..],
+            )
+        })
+        .collect();
+    wait(children);
+    merge_as_documented(dir);
 }
 
 fn wait(children: Vec<Child>) {
@@ -102,13 +118,7 @@ fn shards(dir: &Path, out: &str, seed: &str, which: &[u64]) {
             let mut args = SMALL.to_vec();
             args[6] = seed;
             args.extend(["--jobs", "1", "--json", "--shard", &shard, "--out", out]);
-            command(env!("CARGO_BIN_EXE_aero"), &[])
-                .args(&args)
-                .current_dir(dir)
-                .stdout(Stdio::piped())
-                .stderr(Stdio::piped())
-                .spawn()
-                .unwrap()
+            spawn_in(dir, env!("CARGO_BIN_EXE_aero"), &[], &args)
         })
         .collect();
     wait(children);
@@ -422,22 +432,7 @@ fn the_docs_scheduler_examples_run_as_written_and_merge_into_the_whole_sweep() {
 
     let dir = base.join("k8s");
     std::fs::create_dir_all(&dir).unwrap();
-    let children = (0..completions)
-        .map(|i| {
-            command(
-                env!("CARGO_BIN_EXE_aero"),
-                &[("JOB_COMPLETION_INDEX", i.to_string())],
-            )
-            .args(&argv[1..])
-            .current_dir(&dir)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap()
-        })
-        .collect();
-    wait(children);
-    merge_as_documented(&dir);
+    run_tasks(&dir, "JOB_COMPLETION_INDEX", 0..completions, &argv);
 
     // Slurm: the batch script run by bash, once per array index.
     let script = doc_block("bash", "#SBATCH --array=");
@@ -467,13 +462,7 @@ fn the_docs_scheduler_examples_run_as_written_and_merge_into_the_whole_sweep() {
                 ("SLURM_ARRAY_TASK_COUNT", count.to_string()),
                 ("SLURM_ARRAY_TASK_STEP", "1".to_string()),
             ];
-            command("bash", &env)
-                .arg("sweep.sbatch")
-                .current_dir(&dir)
-                .stdout(Stdio::piped())
-                .stderr(Stdio::piped())
-                .spawn()
-                .unwrap()
+            spawn_in(&dir, "bash", &env, &["sweep.sbatch"])
         })
         .collect();
     wait(children);
@@ -492,20 +481,5 @@ fn the_docs_scheduler_examples_run_as_written_and_merge_into_the_whole_sweep() {
     let argv = small(&argv);
     let dir = base.join("hq");
     std::fs::create_dir_all(&dir).unwrap();
-    let children = array(spec)
-        .map(|id| {
-            command(
-                env!("CARGO_BIN_EXE_aero"),
-                &[("HQ_TASK_ID", id.to_string())],
-            )
-            .args(&argv[1..])
-            .current_dir(&dir)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap()
-        })
-        .collect();
-    wait(children);
-    merge_as_documented(&dir);
+    run_tasks(&dir, "HQ_TASK_ID", array(spec), &argv);
 }

@@ -181,20 +181,7 @@ impl Multisine {
         let mut terms = Vec::with_capacity(self.count());
         self.for_each_term(|a, f, phase| terms.push((a, f, phase)));
         let max_rate: f64 = terms.iter().map(|(a, f, _)| (a * TAU * f).abs()).sum();
-        let n = (self.period_s * self.f_max_hz * 256.0)
-            .ceil()
-            .clamp(1.0, 1e6) as usize;
-        let h = self.period_s / n as f64;
-        let sampled = (0..n)
-            .map(|i| {
-                let t = i as f64 * h;
-                terms
-                    .iter()
-                    .map(|(a, f, phase)| a * (TAU * f * t + phase).sin())
-                    .sum::<f64>()
-                    .abs()
-            })
-            .fold(0.0, f64::max);
+        let (sampled, h) = self.sampled_peak(&terms, f64::sin);
         self.offset.abs() + sampled + 0.5 * h * max_rate
     }
 
@@ -204,6 +191,13 @@ impl Multisine {
         let mut terms = Vec::with_capacity(self.count());
         self.for_each_term(|a, f, phase| terms.push((a * TAU * f, f, phase)));
         let max_acc: f64 = terms.iter().map(|(v, f, _)| (v * TAU * f).abs()).sum();
+        let (sampled, h) = self.sampled_peak(&terms, f64::cos);
+        sampled + 0.5 * h * max_acc
+    }
+
+    /// The largest |Σ a·wave(2π f t + phase)| over `terms` `(a, f, phase)` on a grid
+    /// of one period, 256 points per period of `f_max_hz`, and the grid's spacing.
+    fn sampled_peak(&self, terms: &[(f64, f64, f64)], wave: fn(f64) -> f64) -> (f64, f64) {
         let n = (self.period_s * self.f_max_hz * 256.0)
             .ceil()
             .clamp(1.0, 1e6) as usize;
@@ -213,12 +207,12 @@ impl Multisine {
                 let t = i as f64 * h;
                 terms
                     .iter()
-                    .map(|(v, f, phase)| v * (TAU * f * t + phase).cos())
+                    .map(|(a, f, phase)| a * wave(TAU * f * t + phase))
                     .sum::<f64>()
                     .abs()
             })
             .fold(0.0, f64::max);
-        sampled + 0.5 * h * max_acc
+        (sampled, h)
     }
 
     fn validate(&self, axis: &str) -> Result<(), String> {

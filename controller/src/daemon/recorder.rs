@@ -422,18 +422,7 @@ mod tests {
         let path = std::env::temp_dir().join(format!("aero-rec-{}.csv", std::process::id()));
         let mut rec = Recorder::create(&path, None).unwrap();
         for i in 0..10 {
-            let (sample, command) = io(i);
             rec.push(Record {
-                row: LoopRow {
-                    t: i as f64 * 1e-3,
-                    seq: i,
-                    ..LoopRow::default()
-                },
-                index: u64::from(i) + 1,
-                sample,
-                command,
-                compute_ns: 1500,
-                turnaround_ns: 2500,
                 received_ns: 1_000_000 + u64::from(i) * 1_000_000,
                 extras: SampleExtras {
                     motor_current_raw: (i >= 5).then_some([100 + i as u16, 7]),
@@ -443,6 +432,7 @@ mod tests {
                         gyro_rad_s: [0.125, 0.0, -3.0],
                     }),
                 },
+                ..row(i)
             });
         }
         assert_eq!(

@@ -705,17 +705,7 @@ impl Core {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn info() -> DeviceInfo {
-        DeviceInfo {
-            version: PROTOCOL_VERSION,
-            pitch_counts_per_rev: 2880,
-            yaw_counts_per_rev: 4096,
-            sample_rate_hz: 1000,
-            device_id: 7,
-            has_gyro: false,
-        }
-    }
+    use crate::pipeline::session::tests::info;
 
     fn core() -> Core {
         Core::new(

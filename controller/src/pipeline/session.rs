@@ -251,11 +251,12 @@ impl Session {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use aero_bridge::rig::proto::{PROTOCOL_VERSION, Status};
 
-    fn info() -> DeviceInfo {
+    /// A 1 kHz rig of 2880 and 4096 counts per turn: the pipeline's tests' rig.
+    pub(in crate::pipeline) fn info() -> DeviceInfo {
         DeviceInfo {
             version: PROTOCOL_VERSION,
             pitch_counts_per_rev: 2880,
