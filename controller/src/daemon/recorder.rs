@@ -19,8 +19,7 @@ use aero_bridge::rig::link::SampleExtras;
 use aero_bridge::rig::proto::{SensorSample, VoltageCommand};
 
 use crate::pipeline::core::LoopRow;
-use crate::record::{self, End, Event, ReplayColumns};
-use crate::scenario::SignalColumns;
+use crate::record::{self, End, Event, ReplayColumns, SignalColumns};
 
 /// Rows buffered between the loop and the writer: 4 s at 1 kHz.
 const QUEUE: usize = 4096;
@@ -87,7 +86,7 @@ fn csv_line(r: &Record) -> (SignalColumns, LoopColumns, ReplayColumns) {
         gyro_z: board.map(|b| b.gyro_rad_s[2]),
     };
     (
-        SignalColumns::measured(&r.row),
+        SignalColumns::new(&r.row),
         rest,
         ReplayColumns::new(r.index, &r.row, &r.sample, &r.command),
     )
@@ -423,18 +422,7 @@ mod tests {
         let path = std::env::temp_dir().join(format!("aero-rec-{}.csv", std::process::id()));
         let mut rec = Recorder::create(&path, None).unwrap();
         for i in 0..10 {
-            let (sample, command) = io(i);
             rec.push(Record {
-                row: LoopRow {
-                    t: i as f64 * 1e-3,
-                    seq: i,
-                    ..LoopRow::default()
-                },
-                index: u64::from(i) + 1,
-                sample,
-                command,
-                compute_ns: 1500,
-                turnaround_ns: 2500,
                 received_ns: 1_000_000 + u64::from(i) * 1_000_000,
                 extras: SampleExtras {
                     motor_current_raw: (i >= 5).then_some([100 + i as u16, 7]),
@@ -444,6 +432,7 @@ mod tests {
                         gyro_rad_s: [0.125, 0.0, -3.0],
                     }),
                 },
+                ..row(i)
             });
         }
         assert_eq!(
