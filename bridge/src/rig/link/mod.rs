@@ -33,6 +33,7 @@ mod port;
 mod serial;
 pub mod spi;
 mod stream_port;
+mod thread_port;
 mod transport;
 mod udp;
 mod uri;

@@ -10,27 +10,23 @@
 //! and deletes the task and closes the card.
 
 use std::future::Future;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, Once, OnceLock, Weak};
-use std::thread::{self, JoinHandle, ThreadId};
-use std::time::Duration;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+use std::thread::{self, JoinHandle};
 
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::oneshot;
 
 use super::config::{ClockSource, HilSettings};
 use super::ffi::{self, HilLibrary};
 use super::session::{
-    Board, BoardPacer, CallError, Held, HilCounters, Outputs, ReadChannels, Reading, Session,
-    Timing, led,
+    Board, BoardPacer, CallError, HilCounters, Outputs, ReadChannels, Reading, Session, Timing, led,
 };
 use crate::realtime::{self, RealtimeReport};
-use crate::rig::link::counters::{Counter, LinkStats};
-use crate::rig::link::port::Accounting;
+use crate::rig::link::counters::LinkStats;
+use crate::rig::link::thread_port::{self, Mailbox, MarkStopped, PortEnd, Sender, StopFlags, lock};
 use crate::rig::link::{LinkError, Received};
 use crate::rig::proto::Message;
 
-/// Messages to the daemon in flight before samples are dropped (and counted).
-const QUEUE: usize = 256;
 /// Samples between two publications of the counters to the daemon's side.
 const PUBLISH_EVERY: u64 = 25;
 
@@ -131,20 +127,16 @@ impl std::fmt::Display for HilReport {
 
 #[derive(Debug, Default)]
 struct Shared {
-    held: Mutex<Held>,
-    hello: AtomicBool,
-    stop: AtomicBool,
-    stopped: AtomicBool,
-    thread: OnceLock<ThreadId>,
+    mailbox: Mailbox,
+    flags: Arc<StopFlags>,
     report: Mutex<HilReport>,
 }
 
 /// The host's end of a HIL link: the daemon's side of the port thread.
 #[derive(Debug)]
 pub struct HilPort {
-    acct: Accounting,
+    end: PortEnd,
     shared: Arc<Shared>,
-    rx: mpsc::Receiver<Result<Received, LinkError>>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -202,33 +194,27 @@ impl HilPort {
     /// [`HilPort::start`] over any board: `body` runs in the port's thread.
     async fn start_with(
         cfg: HilPortConfig,
-        body: impl FnOnce(
-            HilPortConfig,
-            Arc<Shared>,
-            mpsc::Sender<Result<Received, LinkError>>,
-            oneshot::Sender<Result<(), LinkError>>,
-        ) + Send
+        body: impl FnOnce(HilPortConfig, Arc<Shared>, Sender, oneshot::Sender<Result<(), LinkError>>)
+        + Send
         + 'static,
     ) -> Result<HilPort, LinkError> {
-        install_panic_hook();
         let shared = Arc::new(Shared::default());
-        let (tx, rx) = mpsc::channel(QUEUE);
+        thread_port::register(&shared.flags);
+        let (end, tx) = PortEnd::new();
         let (ready_tx, ready_rx) = oneshot::channel();
         let s = shared.clone();
         let thread = thread::Builder::new()
             .name("aero-hil".into())
             .spawn(move || {
                 // Set however the thread ends, a panic included.
-                let _stopped = Stopped(s.clone());
+                let _stopped = MarkStopped(s.flags.clone());
                 body(cfg, s, tx, ready_tx);
             })
             .map_err(LinkError::Io)?;
-        let _ = shared.thread.set(thread.thread().id());
-        live_ports().push(Arc::downgrade(&shared));
+        let _ = shared.flags.thread.set(thread.thread().id());
         let port = HilPort {
-            acct: Accounting::default(),
+            end,
             shared,
-            rx,
             thread: Some(thread),
         };
         match ready_rx.await {
@@ -243,32 +229,13 @@ impl HilPort {
     /// Hands a message to the port: `Hello` starts a session, a `VoltageCommand` is
     /// held for the next write; anything else is not for a device and ignored.
     pub fn send(&self, msg: &Message) -> Result<(), LinkError> {
-        self.acct.stats.bump(Counter::messages_out);
-        if self.shared.stopped.load(Ordering::Acquire) {
-            return Err(LinkError::Closed);
-        }
-        match msg {
-            Message::Hello(_) => self.shared.hello.store(true, Ordering::Release),
-            Message::Command(c) => {
-                let mut held = lock(&self.shared.held);
-                *held = Held {
-                    count: held.count + 1,
-                    pitch_mv: c.pitch_mv,
-                    yaw_mv: c.yaw_mv,
-                    enable: c.enable,
-                };
-            }
-            _ => {}
-        }
-        Ok(())
+        self.end.send(&self.shared.flags, &self.shared.mailbox, msg)
     }
 
     /// The next message from the board, with the currents, rates and gyro beside a
     /// sample. Cancel-safe.
     pub async fn recv_message(&mut self) -> Result<Received, LinkError> {
-        let r = self.rx.recv().await.unwrap_or(Err(LinkError::Closed))?;
-        self.acct.delivered(&r.msg);
-        Ok(r)
+        self.end.recv().await
     }
 
     /// The board, the counters and the port thread's scheduling.
@@ -287,7 +254,7 @@ impl crate::rig::link::RigPort for HilPort {
     }
 
     fn stats(&self) -> &LinkStats {
-        &self.acct.stats
+        &self.end.acct.stats
     }
 
     fn report(&self) -> crate::rig::link::PortReport {
@@ -297,63 +264,11 @@ impl crate::rig::link::RigPort for HilPort {
 
 impl Drop for HilPort {
     fn drop(&mut self) {
-        self.shared.stop.store(true, Ordering::Release);
+        self.shared.flags.stop.store(true, Ordering::Release);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
     }
-}
-
-struct Stopped(Arc<Shared>);
-
-impl Drop for Stopped {
-    fn drop(&mut self) {
-        self.0.stopped.store(true, Ordering::Release);
-    }
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    // A panic elsewhere must not stop the motors from being switched off.
-    m.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn live_ports() -> std::sync::MutexGuard<'static, Vec<Weak<Shared>>> {
-    static PORTS: Mutex<Vec<Weak<Shared>>> = Mutex::new(Vec::new());
-    let mut ports = lock(&PORTS);
-    ports.retain(|p| p.strong_count() > 0);
-    ports
-}
-
-/// On a panic anywhere but in a port's own thread, every live HIL port switches its
-/// amplifiers off before the panic goes on (its thread does, within a sample); a panic
-/// in a port's own thread does it while unwinding.
-fn install_panic_hook() {
-    static ONCE: Once = Once::new();
-    ONCE.call_once(|| {
-        let previous = std::panic::take_hook();
-        std::panic::set_hook(Box::new(move |info| {
-            let me = thread::current().id();
-            let ports: Vec<Arc<Shared>> = live_ports().iter().filter_map(Weak::upgrade).collect();
-            // A panic in a port's own thread ends that port alone (its unwinding writes
-            // the last outputs); the other ports' boards are still driven as asked.
-            if ports.iter().any(|p| p.thread.get() == Some(&me)) {
-                previous(info);
-                return;
-            }
-            for p in &ports {
-                p.stop.store(true, Ordering::Release);
-            }
-            for p in ports.iter().filter(|p| p.thread.get() != Some(&me)) {
-                for _ in 0..500 {
-                    if p.stopped.load(Ordering::Acquire) {
-                        break;
-                    }
-                    thread::sleep(Duration::from_millis(1));
-                }
-            }
-            previous(info);
-        }));
-    });
 }
 
 /// The writes of one set of outputs.
@@ -447,7 +362,7 @@ fn drive<B: Board>(
     cfg: &HilPortConfig,
     clock: &dyn HostClock,
     shared: &Arc<Shared>,
-    tx: &mpsc::Sender<Result<Received, LinkError>>,
+    tx: &Sender,
     ready: oneshot::Sender<Result<(), LinkError>>,
 ) {
     let realtime = realtime::apply_for_port("HIL", cfg.realtime_priority);
@@ -547,11 +462,11 @@ fn drive<B: Board>(
     let mut overflows = 0;
     let mut held_count = 0;
     let mut next = clock.now_ns();
-    while !shared.stop.load(Ordering::Acquire) {
-        if shared.hello.swap(false, Ordering::AcqRel) {
+    while !shared.flags.stop.load(Ordering::Acquire) {
+        if shared.mailbox.take_hello() {
             d.session.on_hello();
         }
-        let held = *lock(&shared.held);
+        let held = shared.mailbox.held();
         if held.count != held_count {
             held_count = held.count;
             d.session.on_command(held);

@@ -295,18 +295,7 @@ pub type HilExtras = crate::rig::link::BoardReadings;
 /// The largest motor voltage written (V): the vendor's limit for the Aero 2's amplifiers.
 pub const MAX_VOLTS: f64 = 15.0;
 
-/// The daemon's latest command, as the port holds it.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct Held {
-    /// Commands received so far (a generation number).
-    pub count: u64,
-    /// Pitch voltage (mV).
-    pub pitch_mv: i16,
-    /// Yaw voltage (mV).
-    pub yaw_mv: i16,
-    /// Amplifiers enabled.
-    pub enable: bool,
-}
+pub use crate::rig::link::thread_port::HeldCommand;
 
 /// What the port has counted.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -415,7 +404,7 @@ pub struct Session {
     rate_hz: f64,
     period_ns: i64,
     max_missed: u32,
-    held: Held,
+    held: HeldCommand,
     hello: bool,
     zeroed: bool,
     streaming: bool,
@@ -445,7 +434,7 @@ impl Session {
             rate_hz,
             period_ns: (1e9 / rate_hz).round() as i64,
             max_missed,
-            held: Held::default(),
+            held: HeldCommand::default(),
             hello: false,
             zeroed: false,
             streaming: false,
@@ -484,7 +473,7 @@ impl Session {
     }
 
     /// The daemon's latest command.
-    pub fn on_command(&mut self, held: Held) {
+    pub fn on_command(&mut self, held: HeldCommand) {
         self.held = held;
     }
 
@@ -774,7 +763,7 @@ mod tests {
     }
 
     fn command(s: &mut Session, count: u64, pitch_mv: i16, yaw_mv: i16, enable: bool) {
-        s.on_command(Held {
+        s.on_command(HeldCommand {
             count,
             pitch_mv,
             yaw_mv,

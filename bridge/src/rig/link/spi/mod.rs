@@ -15,7 +15,6 @@
 pub mod config;
 pub mod counters;
 pub mod driver;
-mod panic_stop;
 pub mod port;
 pub mod schedule;
 pub mod script;

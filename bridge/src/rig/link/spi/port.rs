@@ -9,24 +9,21 @@
 //! wins) for the next transaction, and the session's events come back as messages.
 //!
 //! Every way out of the thread (the port dropped, a link error, a panic anywhere: see
-//! [`panic_stop`](super::panic_stop)) ends with a transaction that switches both
-//! amplifiers off.
+//! [`thread_port`](crate::rig::link::thread_port)) ends with a transaction that switches
+//! both amplifiers off.
 
 use std::future::Future;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, OnceLock};
 use std::thread::{self, JoinHandle};
-
-use tokio::sync::mpsc;
 
 use super::SpiBus;
 use super::driver::PanelDriver;
-use super::panic_stop::{self, StopFlags, lock};
-use super::session::{Event, HeldCommand};
+use super::session::Event;
 use crate::realtime::{self, RealtimeConfig, RealtimeReport};
 use crate::rig::link::clock::Monotonic;
-use crate::rig::link::counters::{Counter, LinkStats};
-use crate::rig::link::port::Accounting;
+use crate::rig::link::counters::LinkStats;
+use crate::rig::link::thread_port::{self, Mailbox, MarkStopped, PortEnd, Sender, StopFlags};
 use crate::rig::link::{LinkError, Received, SampleExtras};
 use crate::rig::proto::Message;
 
@@ -36,13 +33,9 @@ pub use super::config::{
 pub use super::counters::{PortCounters, PortStats, SpiReport};
 pub use super::session::{FAULT_DEADLINES, FAULT_MODULE_ID, FAULT_MODULE_STATUS};
 
-/// Messages to the daemon in flight before samples are dropped (and counted).
-const QUEUE: usize = 256;
-
 #[derive(Debug, Default)]
 struct Shared {
-    held: Mutex<HeldCommand>,
-    hello: AtomicBool,
+    mailbox: Mailbox,
     flags: Arc<StopFlags>,
     counters: PortStats,
     /// What the thread's real-time request got.
@@ -52,9 +45,8 @@ struct Shared {
 /// The host's end of an SPI link: the daemon's side of the port thread.
 #[derive(Debug)]
 pub struct QuanserPort {
-    acct: Accounting,
+    end: PortEnd,
     shared: Arc<Shared>,
-    rx: mpsc::Receiver<Result<Received, LinkError>>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -64,15 +56,14 @@ impl QuanserPort {
     /// `Hello`.
     pub fn start(bus: Box<dyn SpiBus>, cfg: PortConfig) -> std::io::Result<QuanserPort> {
         let shared = Arc::new(Shared::default());
-        panic_stop::register(&shared.flags);
-        let (tx, rx) = mpsc::channel(QUEUE);
-        let acct = Accounting::default();
+        thread_port::register(&shared.flags);
+        let (end, tx) = PortEnd::new();
         let driver = PanelDriver::with_stats(
             bus,
             cfg,
             Monotonic,
             shared.counters.clone(),
-            acct.stats.clone(),
+            end.acct.stats.clone(),
         );
         let thread_shared = shared.clone();
         let thread = thread::Builder::new()
@@ -80,9 +71,8 @@ impl QuanserPort {
             .spawn(move || run(driver, &thread_shared, &tx))?;
         let _ = shared.flags.thread.set(thread.thread().id());
         Ok(QuanserPort {
-            acct,
+            end,
             shared,
-            rx,
             thread: Some(thread),
         })
     }
@@ -90,34 +80,13 @@ impl QuanserPort {
     /// Hands a message to the port: `Hello` starts a session, a `VoltageCommand` is
     /// held for the next transaction; anything else is not for a device and ignored.
     pub fn send(&self, msg: &Message) -> Result<(), LinkError> {
-        self.acct.stats.bump(Counter::messages_out);
-        if self.shared.flags.stopped.load(Ordering::Acquire) {
-            return Err(LinkError::Closed);
-        }
-        match msg {
-            Message::Hello(_) => self.shared.hello.store(true, Ordering::Release),
-            Message::Command(c) => {
-                let mut held = lock(&self.shared.held);
-                *held = HeldCommand {
-                    count: held.count + 1,
-                    pitch_mv: c.pitch_mv,
-                    yaw_mv: c.yaw_mv,
-                    enable: c.enable,
-                };
-            }
-            _ => {}
-        }
-        Ok(())
+        self.end.send(&self.shared.flags, &self.shared.mailbox, msg)
     }
 
     /// The next message from the rig, with the motor currents beside a sample.
     /// Cancel-safe.
     pub async fn recv_message(&mut self) -> Result<Received, LinkError> {
-        let r = self.rx.recv().await.unwrap_or(Err(LinkError::Closed))?;
-        // Counted here, as every port counts: a tick skipped (a missed deadline, an
-        // unanswered transaction) is a gap in the samples' numbers.
-        self.acct.delivered(&r.msg);
-        Ok(r)
+        self.end.recv().await
     }
 
     /// The port's counters.
@@ -144,7 +113,7 @@ impl crate::rig::link::RigPort for QuanserPort {
     }
 
     fn stats(&self) -> &LinkStats {
-        &self.acct.stats
+        &self.end.acct.stats
     }
 
     fn report(&self) -> crate::rig::link::PortReport {
@@ -160,18 +129,6 @@ impl Drop for QuanserPort {
         }
     }
 }
-
-/// Marks the port stopped when dropped: after the driver's last transaction, however
-/// the thread ends.
-struct MarkStopped(Arc<StopFlags>);
-
-impl Drop for MarkStopped {
-    fn drop(&mut self) {
-        self.0.stopped.store(true, Ordering::Release);
-    }
-}
-
-type Sender = mpsc::Sender<Result<Received, LinkError>>;
 
 /// The port's thread. The driver is dropped (its last transaction, amplifiers off)
 /// before the port is marked stopped.
@@ -189,10 +146,10 @@ fn run(driver: PanelDriver<Monotonic>, shared: &Shared, tx: &Sender) {
         if stop.load(Ordering::Acquire) {
             break;
         }
-        if shared.hello.swap(false, Ordering::AcqRel) {
+        if shared.mailbox.take_hello() {
             driver.session().hello();
         }
-        let result = driver.exchange(|| *lock(&shared.held));
+        let result = driver.exchange(|| shared.mailbox.held());
         while let Some(event) = driver.poll_event() {
             deliver(event, shared, tx);
         }
@@ -274,8 +231,10 @@ fn fatal(e: super::BusError, tx: &Sender) {
 mod tests {
     use super::*;
     use crate::rig::link::spi::{BusResult, Frame};
+    use crate::rig::link::thread_port::lock;
     use crate::rig::proto::{Fault, Hello, VoltageCommand};
     use crate::rig::quanser::{Miso, Mosi};
+    use std::sync::Mutex;
     use std::time::{Duration, Instant};
 
     const PATIENCE: Duration = Duration::from_secs(10);
@@ -400,7 +359,7 @@ mod tests {
         until("twenty more transactions", || {
             port.counters().transactions >= after + 20
         });
-        assert!(port.rx.try_recv().is_err(), "nothing after the fault");
+        assert!(port.end.try_recv().is_none(), "nothing after the fault");
         assert!(port.counters().wrong_ids >= 20);
         drop(port);
         assert!(lock(&log).iter().all(Mosi::amplifiers_off));

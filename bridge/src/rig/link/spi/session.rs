@@ -33,19 +33,7 @@ pub const FAULT_MODULE_STATUS: FaultCode = FaultCode(0x8002);
 /// Too many missed deadlines in a row; `detail` = how many.
 pub const FAULT_DEADLINES: FaultCode = FaultCode(0x8003);
 
-/// The daemon's latest command, as the port holds it for the next transaction.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct HeldCommand {
-    /// Commands received so far (a generation number: a fault is cleared only by a
-    /// disabled command newer than it).
-    pub count: u64,
-    /// Pitch axis voltage (mV).
-    pub pitch_mv: i16,
-    /// Yaw axis voltage (mV).
-    pub yaw_mv: i16,
-    /// Amplifiers enabled.
-    pub enable: bool,
-}
+pub use crate::rig::link::thread_port::HeldCommand;
 
 /// When a transaction began and when its answer was in, host clock (ns).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -1,6 +1,7 @@
 //! The port's thread over a scripted board: bring-up order, the way out, errors.
 
 use std::sync::atomic::AtomicI64;
+use std::time::Duration;
 
 use super::*;
 use crate::rig::link::hil::config::{AERO2_CARD, HilConfig};
@@ -374,7 +375,7 @@ async fn a_failed_read_ends_the_link_with_the_call_and_switches_off() {
 
 #[tokio::test]
 async fn a_panic_in_the_thread_still_switches_off() {
-    // In a process of its own: the panic hooks of the HIL and SPI ports stop every
+    // In a process of its own: the ports' panic hook stops every
     // port of the process, and other tests run theirs beside this one.
     const CHILD: &str = "AERO_HIL_PANIC_TEST_CHILD";
     if std::env::var_os(CHILD).is_none() {
