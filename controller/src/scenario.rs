@@ -182,7 +182,7 @@ impl ScenarioConfig {
     /// this config's, tables merge key by key (a reference table that names a
     /// `shape` replaces the old shape whole). Unknown keys are errors naming them.
     pub fn overlay_toml(&self, text: &str) -> Result<ScenarioConfig, ConfigError> {
-        let cfg = aero_model::overlay::overlay(self, text, MOVED, ConfigError::Range)?;
+        let cfg = aero_sim_device::overlay::overlay(self, text, MOVED, ConfigError::Range)?;
         cfg.validate()?;
         Ok(cfg)
     }

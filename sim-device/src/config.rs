@@ -174,7 +174,7 @@ impl RigConfig {
                 let mut base = toml::Table::try_from(RigConfig::default())
                     .expect("the default rig always serialises");
                 match rig {
-                    toml::Value::Table(t) => aero_model::overlay::merge_tables(&mut base, t),
+                    toml::Value::Table(t) => crate::overlay::merge_tables(&mut base, t),
                     other => {
                         return Err(RigDocumentError::Key(format!(
                             "rig must be a table, not {}",

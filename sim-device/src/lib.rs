@@ -3,6 +3,8 @@
 //! any link, with a command watchdog and fault injection.
 //!
 //! - [`config`]: the one `[rig]` schema ([`RigConfig`]) and its validation.
+//! - [`overlay`]: a TOML document merged over a config, key by key (every command's
+//!   `--config` files and flags over its defaults; no I/O: text in, config out).
 //! - [`physics`]: the rigid body of eqs. 7–8 ([`Rig`]).
 //! - [`effects`]: motor lag, Coulomb friction, pitch stops ([`Plant`]); all off by default.
 //! - [`sensors`]: encoders and gyro.
@@ -18,6 +20,7 @@ pub mod device_model;
 pub mod effects;
 pub mod faults;
 pub mod hil_board;
+pub mod overlay;
 pub mod physics;
 pub mod sensors;
 pub mod spi_panel;

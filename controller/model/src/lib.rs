@@ -9,7 +9,6 @@
 //! - [`reference`]: smooth trajectories with analytic derivatives.
 //! - [`monitor`]: the identification monitor (learning / identified / lost).
 //! - [`fl_ekf`]: the filter and the law together, one sample at a time.
-//! - [`overlay`]: a TOML document merged over a config (no I/O: text in, config out).
 //! - [`identify`]: the design model fitted to a record (offline, least squares).
 
 pub mod control;
@@ -18,7 +17,6 @@ pub mod fl_ekf;
 pub mod identify;
 pub mod model;
 pub mod monitor;
-pub mod overlay;
 pub mod params;
 pub mod reference;
 

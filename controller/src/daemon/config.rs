@@ -17,7 +17,7 @@ pub use crate::pipeline::safety::SafetyConfig;
 use aero_model::control::ControlConfig;
 use aero_model::ekf::EkfConfig;
 use aero_model::model::Params;
-use aero_model::overlay::overlay;
+use aero_sim_device::overlay::overlay;
 use aero_model::reference::ReferencePair;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
