@@ -14,7 +14,11 @@ fn no_module_cycles_in_the_rig_side_of_the_bridge() {
     assert!(cycles.is_empty(), "module cycles:\n{}", cycles.join("\n"));
     // The scan sees the uses it should (an empty graph has no cycles either).
     let link = g.edges_under(&["rig", "link"]);
-    for edge in ["stream_port -> port", "spi -> thread_port", "thread_port -> port"] {
+    for edge in [
+        "stream_port -> port",
+        "spi -> thread_port",
+        "thread_port -> port",
+    ] {
         assert!(link.contains(&edge.to_owned()), "{edge} not in {link:?}");
     }
 }

@@ -17,8 +17,8 @@ pub use crate::pipeline::safety::SafetyConfig;
 use aero_model::control::ControlConfig;
 use aero_model::ekf::EkfConfig;
 use aero_model::model::Params;
-use aero_sim_device::overlay::overlay;
 use aero_model::reference::ReferencePair;
+use aero_sim_device::overlay::overlay;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
