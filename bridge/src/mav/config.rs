@@ -5,7 +5,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use super::MavError;
-use super::profile::Profile;
+use profile::Profile;
+
+pub mod profile;
 
 /// Where telemetry goes and commands come from, and how often each stream is sent.
 ///
@@ -297,7 +299,7 @@ impl VehicleConfig {
     pub fn validate(&self) -> Result<Vec<(Endpoint, Profile)>, MavError> {
         check_ids(self.sysid, self.compid).map_err(MavError::BadConfig)?;
         let hb = self.rates.heartbeat_hz;
-        if hb < 1.0 / super::streams::MAX_HEARTBEAT_INTERVAL_S {
+        if hb < 1.0 / super::rates::MAX_HEARTBEAT_INTERVAL_S {
             return Err(MavError::BadConfig(format!(
                 "heartbeat rate {hb} Hz under 1 Hz: ground stations declare the link lost after 3.5 s"
             )));
@@ -318,11 +320,11 @@ impl VehicleConfig {
             ("system_time", self.rates.system_time_hz),
             ("current_mode", self.rates.current_mode_hz),
         ] {
-            if !super::streams::rate_ok(hz) {
+            if !super::rates::rate_ok(hz) {
                 return Err(MavError::BadConfig(format!(
                     "{name} rate {hz} Hz must be 0 (off) or in [{}, {}] Hz",
-                    super::streams::MIN_RATE_HZ,
-                    super::streams::MAX_RATE_HZ
+                    super::rates::MIN_RATE_HZ,
+                    super::rates::MAX_RATE_HZ
                 )));
             }
         }

@@ -7,7 +7,7 @@
 
 use mavlink::dialects::common::{FILE_TRANSFER_PROTOCOL_DATA, MavMessage};
 
-use super::vehicle::Requester;
+use super::requests::Requester;
 
 /// Payload offsets of the FTP header (MAVLink FTP specification).
 const SEQ: usize = 0;

@@ -7,7 +7,7 @@
 
 use mavlink::dialects::common::*;
 
-use super::vehicle::Requester;
+use super::requests::Requester;
 
 /// The answer to a mission message addressed to us, if it needs one.
 pub(crate) fn answer(msg: &MavMessage, to: Requester) -> Option<MavMessage> {

@@ -47,7 +47,6 @@
 //! Behaviour on the wire (streams, names, parameters, commands, signing, tlog) is
 //! documented in `docs/mavlink.md`.
 
-mod commands;
 mod config;
 mod counters;
 pub(crate) mod frame;
@@ -55,7 +54,7 @@ mod ftp;
 mod lanes;
 mod mission;
 mod params;
-mod profile;
+mod rates;
 mod refusals;
 mod requests;
 mod shared;
@@ -75,13 +74,13 @@ use tokio::task::JoinHandle;
 /// The `mavlink` crate whose types this API hands out (`tlog::TlogRecord::message`).
 pub use mavlink;
 
+pub use config::profile::{PROFILE_NAMES, Profile, RADIO_RATES};
 pub use config::{
     COMPID, DEFAULT_MAX_TCP_CLIENTS, Endpoint, EndpointConfig, SHARED_PORT, SYSID_RANGE,
     StreamRates, VehicleConfig, check_ids, load_signing_key, parse_signing_key,
 };
 pub use counters::{CountersSnapshot, VehicleCounters};
 pub use params::ParamDef;
-pub use profile::{PROFILE_NAMES, Profile, RADIO_RATES};
 pub use requests::Request;
 pub use streams::{BOARD_VALUES, CURRENT_VALUES, NAMED_VALUES};
 pub use telemetry::{Identification, RigLinkHealth, Severity, StatusText, Telemetry, VehicleState};

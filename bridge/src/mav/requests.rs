@@ -32,3 +32,12 @@ pub enum Request {
         reply: oneshot::Sender<Result<(), String>>,
     },
 }
+
+/// Who asked, so the answer can be addressed.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Requester {
+    pub(super) sysid: u8,
+    pub(super) compid: u8,
+    /// The endpoint it came in on (stream intervals are per endpoint profile).
+    pub(super) endpoint: usize,
+}

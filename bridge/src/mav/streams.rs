@@ -7,20 +7,8 @@ use mavlink::types::CharArray;
 use tokio::time::Instant;
 
 use super::config::StreamRates;
+pub use super::rates::{MAX_HEARTBEAT_INTERVAL_S, MAX_RATE_HZ, MIN_RATE_HZ, rate_ok};
 use super::telemetry::{Telemetry, VehicleState};
-
-/// Fastest stream rate accepted (config or `MAV_CMD_SET_MESSAGE_INTERVAL`).
-pub const MAX_RATE_HZ: f32 = 200.0;
-
-/// Slowest stream rate accepted; 0 turns a stream off. Below it a period no longer
-/// fits a `Duration` sensibly (1e-30 Hz would overflow it).
-pub const MIN_RATE_HZ: f32 = 0.01;
-
-/// Whether `hz` is a stream rate the vehicle takes: 0 (off) or in
-/// [[`MIN_RATE_HZ`], [`MAX_RATE_HZ`]].
-pub fn rate_ok(hz: f32) -> bool {
-    hz == 0.0 || (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&hz)
-}
 
 /// MAVLink message ids of the streams, in [`Stream`] order.
 pub(crate) const HEARTBEAT_ID: u32 = 0;
@@ -35,10 +23,6 @@ pub(crate) const NAMED_VALUE_FLOAT_ID: u32 = 251;
 pub(crate) const PROTOCOL_VERSION_ID: u32 = 300;
 pub(crate) const AVAILABLE_MODES_ID: u32 = 435;
 pub(crate) const CURRENT_MODE_ID: u32 = 436;
-
-/// QGroundControl declares the link lost after 3.5 s without a HEARTBEAT; one a
-/// second leaves room for two lost in a row.
-pub const MAX_HEARTBEAT_INTERVAL_S: f32 = 1.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Stream {

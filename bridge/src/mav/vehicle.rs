@@ -15,6 +15,7 @@ use super::frame::{self, Encoder, Signature};
 use super::lanes::{Lane, LaneTx};
 use super::params::{ParamTable, SetCheck, param_name};
 use super::refusals::Refusals;
+use super::requests::Requester;
 use super::signing::{Refusal, Signer};
 use super::streams::{self, LinkRate, Scheduler, Stream};
 use super::telemetry::{Identification, Severity, StatusText, Telemetry};
@@ -23,14 +24,7 @@ use super::transport::Inbound;
 use super::{MavError, Request};
 use super::{ftp, mission};
 
-/// Who asked, so the answer can be addressed.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct Requester {
-    pub(super) sysid: u8,
-    pub(super) compid: u8,
-    /// The endpoint it came in on (stream intervals are per endpoint profile).
-    pub(super) endpoint: usize,
-}
+mod commands;
 
 /// The endpoints that share one stream profile, and its schedule.
 pub(super) struct Group {
@@ -438,15 +432,15 @@ impl Vehicle {
                     }
                     return;
                 }
-                let value = super::commands::param_value(d.param_value, d.param_type);
+                let value = commands::param_value(d.param_value, d.param_type);
                 self.on_param_set(from, name, value);
             }
             MavMessage::COMMAND_LONG(d) if self.for_me(d.target_system, d.target_component) => {
-                let cmd = super::commands::Command::from(&d);
+                let cmd = commands::Command::from(&d);
                 self.on_command_message(from, "COMMAND_LONG", &cmd, must_be_signed);
             }
             MavMessage::COMMAND_INT(d) if self.for_me(d.target_system, d.target_component) => {
-                let cmd = super::commands::Command::from(&d);
+                let cmd = commands::Command::from(&d);
                 self.on_command_message(from, "COMMAND_INT", &cmd, must_be_signed);
             }
             MavMessage::FILE_TRANSFER_PROTOCOL(d)
@@ -475,7 +469,7 @@ impl Vehicle {
         &mut self,
         from: Requester,
         what: &str,
-        cmd: &super::commands::Command,
+        cmd: &commands::Command,
         must_be_signed: bool,
     ) {
         if must_be_signed {
@@ -669,7 +663,7 @@ impl Vehicle {
             (Pending::Command { to, command, what }, Err(why)) => {
                 let text = format!("{what}: {why}");
                 // Arm refusals are for a person to act on; QGC groups "PreArm: ".
-                if what == super::commands::PREARM {
+                if what == commands::PREARM {
                     self.reject_at(Severity::Warning, what, &text);
                 } else {
                     self.reject(what, &text);

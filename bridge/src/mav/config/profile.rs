@@ -23,8 +23,8 @@
 //! see `lanes`). The `full` profile's defaults need 6572 B/s signed: more
 //! than such a radio carries.
 
-use super::config::{Endpoint, StreamRates};
-use super::lanes::RADIO_MAX_BAUD;
+use super::{Endpoint, StreamRates};
+use crate::mav::lanes::RADIO_MAX_BAUD;
 
 /// A set of stream rates for one endpoint.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -6,9 +6,10 @@ use mavlink::Message;
 use mavlink::dialects::common::*;
 use tokio::time::Instant;
 
-use super::Request;
-use super::streams::{self, IntervalChange, Stream};
-use super::vehicle::{MakeRequest, Pending, Requester, Vehicle};
+use super::{MakeRequest, Pending, Vehicle};
+use crate::mav::Request;
+use crate::mav::requests::Requester;
+use crate::mav::streams::{self, IntervalChange, Stream};
 
 /// What arm refusals start with: QGroundControl groups and rate-limits these.
 pub(super) const PREARM: &str = "PreArm";
@@ -124,7 +125,7 @@ impl Vehicle {
                 self.send(&streams::autopilot_version(self.uid));
             }
             _ => {
-                super::counters::inc(&self.counters.commands_unsupported);
+                crate::mav::counters::inc(&self.counters.commands_unsupported);
                 self.ack(from, cmd, MAV_RESULT_UNSUPPORTED);
             }
         }
@@ -225,7 +226,7 @@ impl Vehicle {
                     self.send_stream(s, &t, None);
                 }
                 None => {
-                    super::counters::inc(&self.counters.commands_unsupported);
+                    crate::mav::counters::inc(&self.counters.commands_unsupported);
                     self.ack(from, cmd, MAV_RESULT_UNSUPPORTED);
                 }
             },
