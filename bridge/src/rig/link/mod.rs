@@ -304,7 +304,7 @@ impl Link {
     /// on CAN a damaged frame is a lost one). Not cancel-safe. A port with no units of
     /// ours to damage (SPI, HIL, paced) sends it as it is.
     pub async fn send_with(&mut self, msg: &Message, fate: Fate) -> Result<(), LinkError> {
-        framed_port!(&mut self.port, p => p.transport().set_next_send(fate), else ());
+        framed_port!(&mut self.port, p => p.medium_mut().set_next_send(fate), else ());
         self.send(msg).await
     }
 
@@ -313,7 +313,7 @@ impl Link {
     /// board or the device model) the plan is not taken, and this says `false`.
     #[must_use = "a port with no units to damage does not take the plan"]
     pub fn set_faults(&mut self, plan: Option<Box<dyn FaultPlan>>) -> bool {
-        framed_port!(&mut self.port, p => { p.transport().set_plan(plan); true }, else false)
+        framed_port!(&mut self.port, p => { p.medium_mut().set_plan(plan); true }, else false)
     }
 
     /// A snapshot of this link's counters.

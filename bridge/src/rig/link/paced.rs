@@ -112,11 +112,6 @@ impl<D: LockstepDevice> PacedPort<D> {
         }
     }
 
-    /// The device (e.g. for its summary once the run is over).
-    pub fn device(&self) -> &D {
-        &self.device
-    }
-
     /// Queues what the device just said: a sample at the next period of the schedule,
     /// anything else with it.
     fn queue(&mut self, now: Instant) {

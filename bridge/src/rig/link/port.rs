@@ -141,13 +141,12 @@ where
         }
     }
 
-    /// The transport, behind its fault injection (plans, the next unit's fate, the
-    /// medium's addresses).
-    pub(crate) fn transport(&mut self) -> &mut Faulty<T> {
+    /// The transport behind its fault injection, to set a plan or the next unit's fate.
+    pub(crate) fn medium_mut(&mut self) -> &mut Faulty<T> {
         &mut self.transport
     }
 
-    /// The transport, to read its kind and addresses.
+    /// The transport, to read its addresses.
     pub(crate) fn medium(&self) -> &Faulty<T> {
         &self.transport
     }
