@@ -21,4 +21,11 @@ fn no_module_cycles_in_the_controller() {
     ] {
         assert!(top.contains(&edge.to_owned()), "{edge} not in {top:?}");
     }
+    // The daemon drives a rig, not the offline runs: it builds on neither.
+    for edge in ["daemon -> scenario", "daemon -> sweep"] {
+        assert!(
+            !top.contains(&edge.to_owned()),
+            "{edge} is a layering break"
+        );
+    }
 }

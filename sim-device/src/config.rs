@@ -7,6 +7,8 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::check::RigConfigError;
+use crate::check::check_range;
 use crate::effects::Effects;
 use crate::faults::FaultConfig;
 use crate::physics::Params;
@@ -84,51 +86,6 @@ impl Default for DeviceSettings {
             seed: DEFAULT_SEED,
             lockstep: false,
         }
-    }
-}
-
-/// A setting that cannot be used: the key (relative to `[rig]`, e.g. `device.rate_hz`)
-/// and what it must be.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("rig.{key} = {value} {reason}")]
-pub struct RigConfigError {
-    /// The key under `[rig]`, e.g. `truth.k_pp`.
-    pub key: String,
-    /// The offending value as written.
-    pub value: String,
-    pub reason: String,
-}
-
-impl RigConfigError {
-    pub(crate) fn new(
-        key: impl Into<String>,
-        value: impl ToString,
-        reason: impl Into<String>,
-    ) -> Self {
-        RigConfigError {
-            key: key.into(),
-            value: value.to_string(),
-            reason: reason.into(),
-        }
-    }
-}
-
-/// `Ok` when `v` is finite and within `[lo, hi]`.
-pub(crate) fn check_range(
-    key: &'static str,
-    v: f64,
-    lo: f64,
-    hi: f64,
-    unit: &str,
-) -> Result<(), RigConfigError> {
-    if v.is_finite() && (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err(RigConfigError::new(
-            key,
-            v,
-            format!("is out of range [{lo}, {hi}]{unit}"),
-        ))
     }
 }
 

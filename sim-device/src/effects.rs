@@ -7,7 +7,7 @@ use std::f64::consts::PI;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{RigConfigError, check_range};
+use crate::check::{RigConfigError, check_range};
 use crate::physics::{self, Params, Rig};
 
 /// Motor time constant from the AERO 2 manual's motor data: `J·Rm/(kt·km)` with

@@ -10,7 +10,7 @@ use rand::Rng;
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{RigConfigError, check_range};
+use crate::check::{RigConfigError, check_range};
 
 /// `[rig.faults]`: which faults to inject. `FaultConfig::default()` injects none.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

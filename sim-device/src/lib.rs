@@ -2,6 +2,7 @@
 //! effects a real rig adds, its sensors, and a device that speaks the rig protocol over
 //! any link, with a command watchdog and fault injection.
 //!
+//! - [`check`]: a setting's error and range test.
 //! - [`config`]: the one `[rig]` schema ([`RigConfig`]) and its validation.
 //! - [`overlay`]: a TOML document merged over a config, key by key (every command's
 //!   `--config` files and flags over its defaults; no I/O: text in, config out).
@@ -14,6 +15,7 @@
 //! - [`hil_board`]: a board behind Quanser's HIL library, for the stand-in library: [`hil_board::serve`].
 //! - [`spi_panel`]: a Quanser Aero's SPI panel on a `spi-sim:` socket: [`spi_panel::serve`].
 
+pub mod check;
 pub mod config;
 pub mod device;
 pub mod device_model;

@@ -45,3 +45,30 @@ pub fn merge_tables(base: &mut toml::Table, overlay: toml::Table) {
         }
     }
 }
+
+/// A TOML or wrong-key error on one line, the same for every command:
+/// `line 2, column 1: …` for bad TOML, `[controller]: unknown field …` for a key
+/// (the `toml` crate puts the table on a line of its own, and ends with a newline).
+pub fn toml_error(e: &toml::de::Error) -> String {
+    let message = e.message().trim();
+    let text = e.to_string();
+    let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
+    let first = lines.next().unwrap_or("");
+    if let Some(at) = first.strip_prefix("TOML parse error at ") {
+        return format!("{at}: {message}");
+    }
+    let table = text
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("in `")?.strip_suffix('`'))
+        .next_back();
+    let message = message
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with("in `"))
+        .collect::<Vec<_>>()
+        .join(" ");
+    match table {
+        Some(t) => format!("[{t}]: {message}"),
+        None => message,
+    }
+}

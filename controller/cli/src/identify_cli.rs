@@ -127,7 +127,7 @@ fn initial_model(path: Option<&Path>) -> anyhow::Result<Model> {
         anyhow::anyhow!(
             "in config file {}: {}",
             path.display(),
-            aero_controller::scenario::toml_error(&e)
+            aero_sim_device::overlay::toml_error(&e)
         )
     })?;
     let ctx = || format!("in config file {}", path.display());

@@ -375,7 +375,7 @@ const MOVED: &[(&str, &str)] = &[(
 pub enum DaemonConfigError {
     // Not `#[from]` (which would make it the source as well): a chain printed
     // with `{:#}` would repeat it. One line, as `aero sim` says it.
-    #[error("{}", crate::scenario::toml_error(.0))]
+    #[error("{}", aero_sim_device::overlay::toml_error(.0))]
     Toml(toml::de::Error),
     #[error("{0}")]
     Range(String),

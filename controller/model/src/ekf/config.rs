@@ -13,6 +13,11 @@ pub(super) const MAX_SPLIT_STEPS: usize = 10_000;
 /// The most states the filter can have: 4 + 4 gains + 2 friction torques.
 pub const MAX_STATES: usize = 10;
 
+/// The filter's storage: a state vector and its covariance at the largest layout (a
+/// smaller layout uses the leading block), shared by the filter and its kernels.
+pub(super) type Mat = [[f64; MAX_STATES]; MAX_STATES];
+pub(super) type Vect = [f64; MAX_STATES];
+
 /// Which thrust gains the filter identifies online.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Identify {

@@ -7,7 +7,7 @@
 use nalgebra::Vector2;
 use serde::Serialize;
 
-use super::config::{EkfConfig, MAX_SPLIT_STEPS, MAX_STATES, PAPER_RATE_HZ};
+use super::config::{EkfConfig, MAX_SPLIT_STEPS, MAX_STATES, Mat, PAPER_RATE_HZ, Vect};
 use super::friction::{Friction, FrictionAt};
 use super::kernels::{predict_cov, update_cov};
 use crate::model::{Input, Linearized, Params, State};
@@ -78,9 +78,6 @@ pub struct Gains {
     pub k_py: f64,
     pub k_yp: f64,
 }
-
-pub(super) type Mat = [[f64; MAX_STATES]; MAX_STATES];
-pub(super) type Vect = [f64; MAX_STATES];
 
 #[derive(Clone, Debug)]
 pub struct Ekf {

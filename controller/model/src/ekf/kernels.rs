@@ -5,8 +5,7 @@
 // indices are the structure (which rows of F change), iterators would hide it.
 #![allow(clippy::needless_range_loop, clippy::manual_memcpy)]
 
-use super::config::MAX_STATES;
-use super::filter::{Mat, Vect};
+use super::config::{MAX_STATES, Mat, Vect};
 
 /// `a · P[j]` over the entries `a` can have: `a`'s column 2 is zero (ψ does not
 /// enter the dynamics) and a row has parameter entries at every other index
