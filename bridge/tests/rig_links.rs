@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use aero_bridge::rig::link::{Link, LinkError, LinkUri, TransportKind, mem_pair};
+use aero_bridge::rig::link::{Link, LinkError, LinkOptions, LinkUri, TransportKind, mem_pair};
 use aero_bridge::rig::proto::{
     DeviceInfo, Fault, FaultCode, Gyro, Heartbeat, Hello, Message, SensorSample, Status,
     VoltageCommand, encode_frame,
@@ -115,7 +115,7 @@ async fn every_message_over_udp_loopback() {
         Err(LinkError::NoPeer)
     ));
     let uri: LinkUri = format!("udp:127.0.0.1:{port}").parse().unwrap();
-    let mut host = Link::connect(&uri).await.unwrap();
+    let mut host = Link::connect(&uri, &LinkOptions::default()).await.unwrap();
     assert_eq!(host.transport(), TransportKind::Udp);
     round_trip_all(&mut host, &mut device).await;
     let port_of = |a: Option<std::net::SocketAddr>| a.map(|a| a.port());
@@ -131,7 +131,9 @@ async fn every_message_in_memory() {
 
 #[tokio::test]
 async fn sim_is_refused_with_a_pointer_to_mem_pair() {
-    let err = Link::connect(&LinkUri::Sim).await.unwrap_err();
+    let err = Link::connect(&LinkUri::Sim, &LinkOptions::default())
+        .await
+        .unwrap_err();
     assert!(matches!(err, LinkError::SimIsInProcess));
     assert!(err.to_string().contains("mem_pair()"), "{err}");
 }
@@ -139,7 +141,9 @@ async fn sim_is_refused_with_a_pointer_to_mem_pair() {
 #[tokio::test]
 async fn opening_a_missing_port_names_it() {
     let uri: LinkUri = "serial:/nonexistent/tty-for-aero-test".parse().unwrap();
-    let err = Link::connect(&uri).await.unwrap_err();
+    let err = Link::connect(&uri, &LinkOptions::default())
+        .await
+        .unwrap_err();
     assert!(matches!(err, LinkError::Open { .. }));
     assert!(
         err.to_string().contains("/nonexistent/tty-for-aero-test"),

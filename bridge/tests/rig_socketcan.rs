@@ -10,7 +10,7 @@
 
 use std::time::Duration;
 
-use aero_bridge::rig::link::{Link, LinkUri, TransportKind};
+use aero_bridge::rig::link::{Link, LinkOptions, LinkUri, TransportKind};
 use aero_bridge::rig::proto::{
     DeviceInfo, Fault, FaultCode, Gyro, Heartbeat, Hello, Message, SensorSample, Status,
     VoltageCommand,
@@ -25,7 +25,7 @@ async fn every_message_over_vcan0() {
     let uri: LinkUri = "can:vcan0?id=0x100".parse().unwrap();
     // Two sockets on one bus: SocketCAN does not loop a socket's own frames back to it,
     // but does deliver them to the other socket.
-    let mut host = Link::connect(&uri)
+    let mut host = Link::connect(&uri, &LinkOptions::default())
         .await
         .expect("open vcan0 (see the module docs)");
     let mut device = Link::serve(&uri).await.expect("open vcan0");

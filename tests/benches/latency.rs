@@ -27,7 +27,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use aero_bridge::realtime::{self, RealtimeConfig};
-use aero_bridge::rig::link::{Link, LinkUri};
+use aero_bridge::rig::link::{Link, LinkOptions, LinkUri};
 use aero_bridge::rig::proto::{FrameDecoder, Hello, Message, VoltageCommand, encode_frame};
 use aero_tests::procs::{Csv, Proc, scratch};
 
@@ -208,7 +208,7 @@ fn echo(uri: &str, rt: bool, secs: f64) -> Vec<Seen> {
             .build()
             .unwrap();
         runtime.block_on(async {
-            let mut link = Link::connect(&uri).await.unwrap();
+            let mut link = Link::connect(&uri, &LinkOptions::default()).await.unwrap();
             link.send(&Message::Hello(Hello::default())).await.unwrap();
             let mut clock = Clock::new(secs);
             while !clock.done(secs) {

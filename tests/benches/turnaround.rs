@@ -14,7 +14,7 @@
 
 use std::time::{Duration, Instant};
 
-use aero_bridge::rig::link::{Link, LinkUri};
+use aero_bridge::rig::link::{Link, LinkOptions, LinkUri};
 use aero_bridge::rig::proto::{Hello, Message, VoltageCommand};
 use aero_tests::procs::Proc;
 
@@ -39,7 +39,7 @@ fn echo_round_trip() -> f64 {
         .unwrap();
     let per = rt.block_on(async {
         let uri: LinkUri = uri.parse().unwrap();
-        let mut link = Link::connect(&uri).await.unwrap();
+        let mut link = Link::connect(&uri, &LinkOptions::default()).await.unwrap();
         link.send(&Message::Hello(Hello::default())).await.unwrap();
         let mut n = 0u64;
         let mut start = None;

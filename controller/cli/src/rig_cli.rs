@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use aero_bridge::rig::link::clock::{Clock, Monotonic};
 use aero_bridge::rig::link::spi::session::{Event, HeldCommand};
 use aero_bridge::rig::link::spi::{self, config::PortConfig, driver::PanelDriver};
-use aero_bridge::rig::link::{Link, LinkUri, PortReport};
+use aero_bridge::rig::link::{Link, LinkOptions, LinkUri, PortReport};
 use aero_bridge::rig::proto::{
     DeviceInfo, FaultCode, Hello, Message, SensorSample, VoltageCommand,
 };
@@ -155,7 +155,7 @@ impl Panel {
             max_missed_deadlines: u32::MAX,
             realtime_priority: 0,
         };
-        let bus = spi::open_bus(uri, &port_cfg)?.context("not an SPI link")?;
+        let bus = spi::open_bus(uri, cfg.spi_hz)?.context("not an SPI link")?;
         let mut clock = Monotonic;
         let opened_ns = clock.now_ns();
         let driver = PanelDriver::new(bus, port_cfg, clock).with_answer_timeout(TIMEOUT);
@@ -298,24 +298,23 @@ struct Device {
 const PROTOCOL_WAIT: Duration = Duration::from_secs(2);
 
 impl Device {
-    fn open(uri: &LinkUri) -> anyhow::Result<Device> {
-        Device::open_on(uri, None)
-    }
-
-    /// [`Device::open`], through the HIL port when `hil` is given.
-    fn open_on(
-        uri: &LinkUri,
-        hil: Option<aero_bridge::rig::link::hil::HilPortConfig>,
-    ) -> anyhow::Result<Device> {
+    fn open(uri: &LinkUri, opts: &LinkOptions) -> anyhow::Result<Device> {
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()?;
-        let hil_pitch_motor = hil.as_ref().map(|h| h.settings.axes.pitch_motor);
+        let hil_pitch_motor = match uri {
+            LinkUri::Hil { card_type, .. } => {
+                Some(opts.hil_port(uri, card_type)?.settings.axes.pitch_motor)
+            }
+            LinkUri::Serial { .. }
+            | LinkUri::Udp { .. }
+            | LinkUri::Can { .. }
+            | LinkUri::Spi { .. }
+            | LinkUri::SpiSim { .. }
+            | LinkUri::Sim => None,
+        };
         let (link, info) = rt.block_on(async {
-            let mut link = match hil {
-                Some(h) => Link::connect_hil(h).await?,
-                None => Link::connect(uri).await?,
-            };
+            let mut link = Link::connect(uri, opts).await?;
             link.send(&Message::Hello(Hello::default())).await?;
             let deadline = tokio::time::Instant::now() + PROTOCOL_WAIT;
             loop {
@@ -525,16 +524,16 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
             Box::new(open_panel(&uri, quanser_config(a.config.as_ref())?)?)
         }
         LinkUri::Sim => bail!("`sim` is the rig inside `aero run`; there is nothing to check"),
-        LinkUri::Hil { .. } => {
-            // `[link.hil]` from --config, for the board --link names.
-            let mut link = daemon_config(a.config.as_ref())?.link;
-            link.uri = uri.to_string();
-            let hil = link
-                .hil_port_config()?
-                .context("a hil: link that is not one")?;
-            Box::new(Device::open_on(&uri, Some(hil))?)
+        LinkUri::Hil { .. }
+        | LinkUri::Serial { .. }
+        | LinkUri::Udp { .. }
+        | LinkUri::Can { .. } => {
+            // `[link]` from --config (on a hil: link, `[link.hil]` for the board --link names).
+            Box::new(Device::open(
+                &uri,
+                &daemon_config(a.config.as_ref())?.link.options(),
+            )?)
         }
-        _ => Box::new(Device::open(&uri)?),
     };
     let start = Instant::now();
     let mut last_print = None::<Instant>;
@@ -726,12 +725,16 @@ fn stop(a: StopArgs) -> anyhow::Result<()> {
             Ok(())
         }
         LinkUri::Sim => bail!("`sim` is the rig inside `aero run`; there is nothing to stop"),
-        _ => {
+        LinkUri::Serial { .. }
+        | LinkUri::Udp { .. }
+        | LinkUri::Can { .. }
+        | LinkUri::Hil { .. } => {
             let rt = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
                 .build()?;
             rt.block_on(async {
-                let mut link = Link::connect(&uri).await?;
+                let opts = daemon_config(a.config.as_ref())?.link.options();
+                let mut link = Link::connect(&uri, &opts).await?;
                 link.send(&Message::Command(VoltageCommand::from_volts(
                     0, 0, 0.0, 0.0, false,
                 )))

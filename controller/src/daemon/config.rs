@@ -5,9 +5,9 @@
 pub mod params;
 
 use aero_bridge::mav;
-use aero_bridge::rig::link::LinkUri;
-use aero_bridge::rig::link::hil::{self, HilConfig, HilPortConfig};
-use aero_bridge::rig::link::spi::port::PortConfig;
+use aero_bridge::rig::link::hil::HilConfig;
+use aero_bridge::rig::link::spi::port::PortConfig as SpiPortConfig;
+use aero_bridge::rig::link::{LinkOptions, LinkUri};
 use aero_bridge::rig::quanser::QuanserConfig;
 use aero_sim_device::RigConfig;
 use serde::{Deserialize, Serialize};
@@ -103,45 +103,24 @@ pub struct LinkConfig {
 }
 
 impl LinkConfig {
-    /// What the SPI port needs from this table.
-    pub fn port_config(&self) -> PortConfig {
-        PortConfig {
-            quanser: self.quanser,
-            rate_hz: self.rate_hz(),
+    /// What opening this link needs beyond its URI ([`Link::connect`](aero_bridge::rig::link::Link::connect)).
+    pub fn options(&self) -> LinkOptions {
+        LinkOptions {
+            rate_hz: self.rate_hz,
             max_missed_deadlines: self.max_missed_deadlines,
             realtime_priority: self.realtime_priority,
+            quanser: self.quanser,
+            hil: self.hil.clone(),
         }
     }
 
-    /// `rate_hz`, or the link's default: 500 Hz on `hil:` (the vendor's example rate),
-    /// else the SPI port's.
+    /// The sample clock of an SPI or HIL link: `rate_hz`, or that link's default
+    /// ([`LinkOptions::rate_hz`]).
     pub fn rate_hz(&self) -> f64 {
-        self.rate_hz.unwrap_or_else(|| match self.uri.parse() {
-            Ok(LinkUri::Hil { .. }) => hil::config::DEFAULT_RATE_HZ,
-            _ => PortConfig::default().rate_hz,
-        })
-    }
-
-    /// What the HIL port needs from this table; `None` unless the URI is `hil:`. The
-    /// error names the `[link.hil]` key.
-    pub fn hil_port_config(&self) -> Result<Option<HilPortConfig>, hil::HilConfigError> {
-        let Ok(uri @ LinkUri::Hil { .. }) = self.uri.parse::<LinkUri>() else {
-            return Ok(None);
-        };
-        let LinkUri::Hil { card_type, .. } = &uri else {
-            return Ok(None);
-        };
-        let identifier = uri
-            .hil_identifier()
-            .unwrap_or(aero_bridge::rig::link::DEFAULT_HIL_ID);
-        Ok(Some(HilPortConfig {
-            card_type: card_type.clone(),
-            identifier: identifier.to_owned(),
-            settings: self.hil.settings(card_type, identifier)?,
-            rate_hz: self.rate_hz(),
-            max_missed_deadlines: self.max_missed_deadlines,
-            realtime_priority: self.realtime_priority,
-        }))
+        match self.uri.parse::<LinkUri>() {
+            Ok(uri) => self.options().rate_hz(&uri),
+            Err(_) => self.rate_hz.unwrap_or(SpiPortConfig::default().rate_hz),
+        }
     }
 }
 
@@ -198,8 +177,8 @@ impl Default for LinkConfig {
             link_lost_ms: 500,
             reconnect_backoff_ms: [50, 2000],
             rate_hz: None,
-            max_missed_deadlines: PortConfig::default().max_missed_deadlines,
-            realtime_priority: PortConfig::default().realtime_priority,
+            max_missed_deadlines: SpiPortConfig::default().max_missed_deadlines,
+            realtime_priority: SpiPortConfig::default().realtime_priority,
             quanser: QuanserConfig::default(),
             hil: HilConfig::default(),
             command_delay_samples: None,
@@ -475,9 +454,12 @@ impl DaemonConfig {
             .quanser
             .validate()
             .map_err(|e| range(e.to_string()))?;
-        self.link
-            .hil_port_config()
-            .map_err(|e| range(e.to_string()))?;
+        if let Ok(uri) = self.link.uri.parse::<LinkUri>() {
+            self.link
+                .options()
+                .check(&uri)
+                .map_err(|e| range(e.to_string()))?;
+        }
         if let Some(d) = self
             .link
             .command_delay_samples
@@ -592,7 +574,7 @@ mod tests {
         let cfg = cfg
             .overlay_toml("[link]\nuri = \"spi:/dev/spidev0.0\"\nrate_hz = 500\n[link.quanser]\npitch_cpr = 2880\nmax_current_raw = 900\n")
             .unwrap();
-        let port = cfg.link.port_config();
+        let port = cfg.link.options().spi_port(&cfg.link.uri.parse().unwrap());
         assert_eq!(
             (port.rate_hz, port.quanser.pitch_cpr, port.quanser.yaw_cpr),
             (500.0, 2880, 4096)
@@ -605,10 +587,15 @@ mod tests {
         let cfg = DaemonConfig::default()
             .overlay_toml("[link]\nuri = \"hil:quanser_aero_usb?id=1\"\n")
             .unwrap();
-        let port = cfg.link.hil_port_config().unwrap().unwrap();
+        let uri: LinkUri = cfg.link.uri.parse().unwrap();
+        let port = cfg
+            .link
+            .options()
+            .hil_port(&uri, "quanser_aero_usb")
+            .unwrap();
         assert_eq!((port.rate_hz, port.identifier.as_str()), (500.0, "1"));
         assert_eq!(port.settings.axes.pitch_cpr, 2048);
-        assert_eq!(cfg.link.port_config().rate_hz, 500.0);
+        assert_eq!(cfg.link.rate_hz(), 500.0);
         let err = cfg.overlay_error("[link.hil]\nwatchdog_ms = 1000\n");
         assert!(err.contains("link.hil.watchdog_ms = 1000"), "{err}");
         let err = cfg.overlay_error("[link.hil]\nclock = \"wall\"\n");

@@ -804,13 +804,9 @@ impl Daemon {
 
     async fn open_link(&mut self) {
         let opened = match &mut self.source {
-            RigSource::Uri(uri) => match self.cfg.link.hil_port_config() {
-                Ok(Some(hil)) => Link::connect_hil(hil).await.map_err(|e| e.to_string()),
-                Ok(None) => Link::connect_with(uri, &self.cfg.link.port_config())
-                    .await
-                    .map_err(|e| e.to_string()),
-                Err(e) => Err(e.to_string()),
-            },
+            RigSource::Uri(uri) => Link::connect(uri, &self.cfg.link.options())
+                .await
+                .map_err(|e| e.to_string()),
             RigSource::Links { links, .. } => links
                 .try_recv()
                 .map_err(|_| "no link to the rig is left".to_string()),

@@ -7,7 +7,7 @@ use std::io::{BufRead, BufReader, Read};
 use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::Duration;
 
-use aero_bridge::rig::link::{Link, LinkUri};
+use aero_bridge::rig::link::{Link, LinkOptions, LinkUri};
 use aero_bridge::rig::proto::{
     DeviceInfo, Fault, Heartbeat, Hello, Message, SensorSample, VoltageCommand,
 };
@@ -34,7 +34,11 @@ impl Host {
 
     pub async fn connect(uri: &str) -> Self {
         let uri: LinkUri = uri.parse().expect("uri");
-        Host::new(Link::connect(&uri).await.expect("connect"))
+        Host::new(
+            Link::connect(&uri, &LinkOptions::default())
+                .await
+                .expect("connect"),
+        )
     }
 
     async fn recv_any(&mut self) -> Message {

@@ -8,10 +8,10 @@
 //!
 //! ```no_run
 //! # async fn run() -> Result<(), aero_bridge::rig::link::LinkError> {
-//! use aero_bridge::rig::link::{Link, LinkUri};
+//! use aero_bridge::rig::link::{Link, LinkOptions, LinkUri};
 //! use aero_bridge::rig::proto::{Hello, Message};
 //! let uri: LinkUri = "serial:/dev/ttyUSB0?baud=921600".parse().unwrap();
-//! let mut link = Link::connect(&uri).await?;
+//! let mut link = Link::connect(&uri, &LinkOptions::default()).await?;
 //! link.send(&Message::Hello(Hello::default())).await?;
 //! let info = link.recv().await?;
 //! # Ok(()) }
@@ -28,6 +28,7 @@ mod fault_log;
 mod faults;
 pub mod hil;
 mod mem;
+mod options;
 pub mod paced;
 mod port;
 mod serial;
@@ -44,6 +45,7 @@ use std::net::SocketAddr;
 pub use counters::{LinkCounters, LinkStats, RESTART_WINDOW, SeqTracker, SeqVerdict};
 pub use faults::{Fate, FaultPlan, flip_bit_in_frame};
 pub use mem::MEM_CAPACITY;
+pub use options::LinkOptions;
 pub use paced::{LockstepDevice, PacedPort, PacedReport};
 pub use port::{BoardReadings, FramedReport, Received, RigPort, SampleExtras};
 pub use transport::{Damage, Transport, TransportKind};
@@ -81,6 +83,9 @@ pub enum LinkError {
     /// the call that failed, its code and the SDK's text.
     #[error("{0}")]
     Hil(String),
+    /// A `[link.hil]` key that cannot be used for this card.
+    #[error("{0}")]
+    HilConfig(#[from] hil::HilConfigError),
     /// A HIL board is driven by the host; there is no device side to serve.
     #[error(
         "hil: is a host link (the board is driven through Quanser's HIL library); serve a \
@@ -206,32 +211,31 @@ impl Link {
         Link::from(Port::Paced(PacedPort::new(Box::new(device))))
     }
 
-    /// Host side: opens the link to the device at `uri`. `sim` is refused with
-    /// [`LinkError::SimIsInProcess`]: use [`mem_pair`].
-    ///
-    /// SPI links get the default [`PortConfig`](spi::port::PortConfig) (see
-    /// [`Link::connect_with`]).
-    pub async fn connect(uri: &LinkUri) -> Result<Link, LinkError> {
-        Link::connect_with(uri, &spi::port::PortConfig::default()).await
-    }
-
-    /// [`Link::connect`], with what an SPI link needs to know about the rig and its clock
-    /// (other transports ignore it).
-    pub async fn connect_with(
-        uri: &LinkUri,
-        spi_cfg: &spi::port::PortConfig,
-    ) -> Result<Link, LinkError> {
-        if let Some(bus) = spi::open_bus(uri, spi_cfg)? {
-            let port = spi::port::QuanserPort::start(bus, *spi_cfg).map_err(LinkError::Io)?;
+    /// Host side: opens the link to the device at `uri`, every kind through this one
+    /// call: our protocol over serial, UDP or CAN; a Quanser Aero's SPI panel (its
+    /// real-time port, [`spi::port`]); a board behind Quanser's HIL library (the library
+    /// loaded, the card opened and brought up in the port's thread, [`hil::port`]).
+    /// `opts` carries what the SPI and HIL ports need; the framed links ignore it.
+    /// `sim` is refused with [`LinkError::SimIsInProcess`]: use [`mem_pair`] or
+    /// [`Link::paced`].
+    pub async fn connect(uri: &LinkUri, opts: &LinkOptions) -> Result<Link, LinkError> {
+        if let Some(bus) = spi::open_bus(uri, opts.quanser.spi_hz)? {
+            let port =
+                spi::port::QuanserPort::start(bus, opts.spi_port(uri)).map_err(LinkError::Io)?;
             return Ok(Link::from(Port::Spi(port)));
         }
-        Link::open(uri, Side::Host).await
-    }
-
-    /// Host side: a board behind Quanser's HIL library (`hil:` URIs): loads the library,
-    /// opens the card and brings it up in the port's thread (see [`hil::port`]).
-    pub async fn connect_hil(cfg: hil::HilPortConfig) -> Result<Link, LinkError> {
-        Ok(Link::from(Port::Hil(hil::HilPort::start(cfg).await?)))
+        match uri {
+            LinkUri::Hil { card_type, .. } => {
+                let cfg = opts.hil_port(uri, card_type)?;
+                Ok(Link::from(Port::Hil(hil::HilPort::start(cfg).await?)))
+            }
+            LinkUri::Serial { .. }
+            | LinkUri::Udp { .. }
+            | LinkUri::Can { .. }
+            | LinkUri::Sim
+            | LinkUri::Spi { .. }
+            | LinkUri::SpiSim { .. } => Link::open(uri, Side::Host).await,
+        }
     }
 
     /// Device side: opens the link on which to answer a host. For `udp:` this binds the

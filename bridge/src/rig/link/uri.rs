@@ -79,7 +79,12 @@ impl LinkUri {
     pub fn hil_identifier(&self) -> Option<&str> {
         match self {
             LinkUri::Hil { id, .. } => Some(id.as_deref().unwrap_or(DEFAULT_HIL_ID)),
-            _ => None,
+            LinkUri::Serial { .. }
+            | LinkUri::Udp { .. }
+            | LinkUri::Can { .. }
+            | LinkUri::Spi { .. }
+            | LinkUri::SpiSim { .. }
+            | LinkUri::Sim => None,
         }
     }
 }

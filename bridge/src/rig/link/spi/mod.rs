@@ -27,24 +27,29 @@ use std::time::Duration;
 
 pub use crate::rig::quanser::TRANSACTION_LEN;
 
-/// The bus an `spi:` or `spi-sim:` URI names, opened; `None` for other URIs.
+/// The bus an `spi:` or `spi-sim:` URI names, opened (at `spi_hz` unless the URI sets
+/// the clock); `None` for the links that are not an SPI panel.
 pub fn open_bus(
     uri: &super::LinkUri,
-    cfg: &config::PortConfig,
+    spi_hz: u32,
 ) -> Result<Option<Box<dyn SpiBus>>, super::LinkError> {
-    let open_err = |uri: &super::LinkUri, source| super::LinkError::Open {
+    use super::LinkUri;
+    let open_err = |source| super::LinkError::Open {
         uri: uri.to_string(),
         source,
     };
     Ok(Some(match uri {
-        super::LinkUri::Spi { path, hz } => Box::new(
-            spidev_bus::SpidevBus::open(path.as_ref(), hz.unwrap_or(cfg.quanser.spi_hz))
-                .map_err(|e| open_err(uri, e))?,
+        LinkUri::Spi { path, hz } => Box::new(
+            spidev_bus::SpidevBus::open(path.as_ref(), hz.unwrap_or(spi_hz)).map_err(open_err)?,
         ),
-        super::LinkUri::SpiSim { path } => {
-            Box::new(seqpacket::SeqpacketBus::connect(path.as_ref()).map_err(|e| open_err(uri, e))?)
+        LinkUri::SpiSim { path } => {
+            Box::new(seqpacket::SeqpacketBus::connect(path.as_ref()).map_err(open_err)?)
         }
-        _ => return Ok(None),
+        LinkUri::Serial { .. }
+        | LinkUri::Udp { .. }
+        | LinkUri::Can { .. }
+        | LinkUri::Hil { .. }
+        | LinkUri::Sim => return Ok(None),
     }))
 }
 
