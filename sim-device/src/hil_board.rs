@@ -66,6 +66,19 @@ pub struct BoardSummary {
     pub overflows: u64,
     /// Times the watchdog expired.
     pub watchdog_expired: u64,
+    /// Times `hil_watchdog_clear` cleared an expired watchdog.
+    pub watchdog_cleared: u64,
+    /// Calls refused because the expired watchdog protected the card.
+    pub protected_refusals: u64,
+    /// `hil_set_encoder_counts` on channels a running task reads (a sample taken
+    /// before it may still sit in the task's buffer).
+    pub encoder_sets_while_task_runs: u64,
+    /// `hil_set_encoder_counts` calls.
+    pub encoder_sets: u64,
+    /// The digital lines last made outputs (`hil_set_digital_directions`).
+    pub digital_outputs: Vec<u32>,
+    /// The encoders' quadrature modes last set `(channel, mode)`.
+    pub quadrature: Vec<(u32, i32)>,
     /// The outputs at the end.
     pub last_volts: [f64; 2],
     /// See `last_volts`.
@@ -303,9 +316,37 @@ impl Board {
         self.apply_outputs(out);
     }
 
+    /// Whether the expired watchdog keeps `req` from the hardware (`hil.h`: the card
+    /// "prevents further access to the hardware" until `hil_watchdog_clear`).
+    fn protects(&self, req: &Request) -> bool {
+        self.watchdog.expired
+            && matches!(
+                req,
+                Request::Read { .. }
+                    | Request::Write { .. }
+                    | Request::SetEncoderCounts { .. }
+                    | Request::SetDigitalDirections { .. }
+                    | Request::SetQuadrature { .. }
+                    | Request::TaskStart { .. }
+                    | Request::TaskRead
+            )
+    }
+
+    fn refuse_protected(&mut self) -> Response {
+        self.summary.protected_refusals += 1;
+        Response::error(
+            code::WATCHDOG_PROTECTED,
+            "the board's watchdog expired: access to the hardware is refused until \
+             hil_watchdog_clear",
+        )
+    }
+
     fn handle(&mut self, conn: u64, req: Request) -> Response {
         if !matches!(req, Request::Open { .. }) && self.owner != Some(conn) {
             return Response::error(code::INVALID, "the card is not open on this connection");
+        }
+        if self.protects(&req) {
+            return self.refuse_protected();
         }
         let now_s = self.wall_s();
         match req {
@@ -335,6 +376,16 @@ impl Board {
                 }
                 self.owner = Some(conn);
                 self.summary.opens += 1;
+                // The token other connections of this card join with.
+                Response::r(conn as i32)
+            }
+            Request::Join { .. } => unreachable!("served by serve_conn"),
+            Request::SetDigitalDirections { outputs, .. } => {
+                self.summary.digital_outputs = outputs;
+                Response::r(0)
+            }
+            Request::SetQuadrature { channels, modes } => {
+                self.summary.quadrature = channels.into_iter().zip(modes).collect();
                 Response::r(0)
             }
             Request::Close => {
@@ -357,6 +408,17 @@ impl Board {
                 ..Response::default()
             },
             Request::SetEncoderCounts { channels, counts } => {
+                self.summary.encoder_sets += 1;
+                if self
+                    .task
+                    .as_ref()
+                    .is_some_and(|t| t.running && channels.iter().any(|c| t.encoder.contains(c)))
+                {
+                    self.summary.encoder_sets_while_task_runs += 1;
+                    event(serde_json::json!({
+                        "hil": "encoder_set_while_task_runs", "channels": channels,
+                    }));
+                }
                 self.advance_to(now_s.max(self.time_s));
                 self.sensors.rezero(&self.plant.rig.state);
                 for (ch, c) in channels.iter().zip(counts) {
@@ -383,10 +445,6 @@ impl Board {
                 digital,
                 other,
             } => {
-                if self.watchdog.expired {
-                    // Held in the expiration state until cleared.
-                    return Response::r(0);
-                }
                 if !self.cfg.lockstep {
                     self.advance_to(now_s);
                 }
@@ -498,11 +556,17 @@ impl Board {
                 Response::r(0)
             }
             Request::WatchdogClear => {
-                self.watchdog = Watchdog {
-                    timeout: self.watchdog.timeout,
-                    last_reload: Some(Instant::now()),
-                    ..Watchdog::default()
-                };
+                if !self.watchdog.expired {
+                    return Response::error(
+                        code::WATCHDOG_NOTHING_TO_CLEAR,
+                        "the watchdog has not expired: nothing to clear",
+                    );
+                }
+                // Accessible again, the watchdog stopped and its states forgotten: the
+                // host sets them and starts it again.
+                self.watchdog = Watchdog::default();
+                self.summary.watchdog_cleared += 1;
+                event(serde_json::json!({"hil": "watchdog_cleared"}));
                 Response::r(0)
             }
         }
@@ -526,6 +590,9 @@ fn serve_read(board: &Mutex<Board>, conn: u64) -> Response {
         let mut b = lock(board);
         if b.owner != Some(conn) {
             return Response::error(code::INVALID, "the card is not open on this connection");
+        }
+        if b.protects(&Request::TaskRead) {
+            return b.refuse_protected();
         }
         if b.cfg.lockstep {
             let due = b.next_due_s().unwrap_or(b.time_s);
@@ -557,11 +624,21 @@ fn serve_read(board: &Mutex<Board>, conn: u64) -> Response {
 fn serve_conn(board: &Mutex<Board>, conn: u64, stream: UnixStream) -> std::io::Result<()> {
     let mut writer = stream.try_clone()?;
     let reader = BufReader::new(stream);
+    // The card this connection serves: its own, or the one it joined.
+    let mut card = conn;
     for line in reader.lines() {
         let line = line?;
         let resp = match serde_json::from_str::<Request>(&line) {
-            Ok(Request::TaskRead) => serve_read(board, conn),
-            Ok(req) => lock(board).handle(conn, req),
+            Ok(Request::TaskRead) => serve_read(board, card),
+            Ok(Request::Join { token }) => {
+                if lock(board).owner == Some(token as u64) {
+                    card = token as u64;
+                    Response::r(0)
+                } else {
+                    Response::error(code::INVALID, "no such open card to join")
+                }
+            }
+            Ok(req) => lock(board).handle(card, req),
             Err(e) => Response::error(code::INVALID, format!("bad request: {e}")),
         };
         let mut out = serde_json::to_string(&resp).map_err(std::io::Error::other)?;

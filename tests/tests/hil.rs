@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use aero_bridge::rig::link::hil::ffi::{HilLibrary, LoadError, REQUIRED_SYMBOLS};
+use aero_hil_standin::wire::FAULTS_ENV;
 use aero_tests::procs::{Exited, Proc, bin, json_f64, scratch};
 
 /// The daemon's design model is Table 1 (0.01144 N m/V); the board's truth is 20 % above.
@@ -61,6 +62,42 @@ fn daemon(dir: &Path, uri: &str, sock: &Path, extra: &[&str]) -> Proc {
         &[("AERO_HIL_LIBRARY", &standin()), ("AERO_HIL_BOARD", sock)],
         extra,
     )
+}
+
+/// [`daemon`] with the stand-in's injected faults ([`FAULTS_ENV`]) and more of the
+/// config file.
+fn daemon_faulty(dir: &Path, sock: &Path, faults: &str, config: &str, extra: &[&str]) -> Proc {
+    let cfg = dir.join("faulty.toml");
+    std::fs::write(&cfg, format!("{SLACK}{config}")).unwrap();
+    let mut args = vec![
+        "run",
+        "--link",
+        "hil:quanser_aero2_usb",
+        "--arm",
+        "--no-mavlink",
+        "--json",
+        "--config",
+        cfg.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let lib = standin();
+    Proc::spawn_with_env(
+        "aero",
+        &args,
+        &[
+            ("AERO_HIL_LIBRARY", &lib),
+            ("AERO_HIL_BOARD", sock),
+            (FAULTS_ENV, Path::new(faults)),
+        ],
+    )
+}
+
+/// The board's summary line (after it stopped).
+fn board_summary(stdout: &str) -> serde_json::Value {
+    board_events(stdout, "summary")
+        .pop()
+        .unwrap_or_else(|| panic!("no board summary\n{stdout}"))["summary"]
+        .clone()
 }
 
 fn daemon_with(dir: &Path, uri: &str, env: &[(&str, &Path)], extra: &[&str]) -> Proc {
@@ -191,10 +228,20 @@ fn identifies_the_gains_and_leaves_0_volts_and_the_amplifiers_off() {
         "{}",
         b.stdout
     );
+    // Zeroed once, before the task existed; set up as QUARC does.
+    let bs = board_summary(&b.stdout);
+    assert_eq!(bs["encoder_sets"], 1, "{bs}");
+    assert_eq!(bs["encoder_sets_while_task_runs"], 0, "{bs}");
+    assert_eq!(bs["digital_outputs"], serde_json::json!([0, 1]), "{bs}");
+    assert_eq!(
+        bs["quadrature"],
+        serde_json::json!([[2, 4], [3, 4]]),
+        "{bs}"
+    );
 }
 
 #[test]
-fn a_killed_host_leaves_the_motors_to_the_watchdog() {
+fn a_killed_host_leaves_the_motors_to_the_watchdog_and_the_next_run_clears_it() {
     let dir = scratch("hil-kill9");
     let (board, sock) = board(&dir, &[]);
     let run = daemon(&dir, "hil:quanser_aero2_usb", &sock, &[]);
@@ -218,7 +265,37 @@ fn a_killed_host_leaves_the_motors_to_the_watchdog() {
         Duration::from_secs(20),
         |out, _| board_events(out, "watchdog_expired").len() > before,
     );
+    // The card is protected now (hil.h): the next run clears it, says so, and runs.
+    let record = dir.join("second.csv");
+    let second = daemon_with(
+        &dir,
+        "hil:quanser_aero2_usb",
+        &[("AERO_HIL_LIBRARY", &standin()), ("AERO_HIL_BOARD", &sock)],
+        &["--duration", "30", "--record", record.to_str().unwrap()],
+    );
+    let second = second.wait_ok(Duration::from_secs(120));
+    assert!(
+        second.stderr.contains(
+            "the board's watchdog had expired — the last run did not stop cleanly; cleared"
+        ),
+        "{}",
+        second.stderr
+    );
+    let summary = second.json();
+    assert_eq!(summary["state"], "ARMED", "{summary}");
+    assert_eq!(
+        summary["hil"]["board"]["cleared_at_open"], true,
+        "{summary}"
+    );
+    for key in ["kpp_hat", "kyy_hat"] {
+        let k = json_f64(&summary, key);
+        assert!((k / TRUE_K - 1.0).abs() < 0.02, "{key} {k}\n{summary}");
+    }
     let b = board.terminate(Duration::from_secs(20));
+    let bs = board_summary(&b.stdout);
+    assert!(json_f64(&bs, "protected_refusals") >= 0.0, "{bs}");
+    assert_eq!(bs["watchdog_cleared"], 1, "{bs}");
+    assert_eq!(bs["encoder_sets_while_task_runs"], 0, "{bs}");
     let expired = &board_events(&b.stdout, "watchdog_expired")[before];
     // It expired on its timeout (250 ms without a reload), not before.
     assert_eq!(json_f64(expired, "timeout_ms"), 250.0, "{expired}");
@@ -354,4 +431,183 @@ fn correlation(a: &[f64], b: &[f64]) -> f64 {
     let va: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
     let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
     cov / (va * vb).sqrt()
+}
+
+#[test]
+fn a_stalled_port_thread_is_a_watchdog_fault_never_a_link_error() {
+    let dir = scratch("hil-stall");
+    let (board, sock) = board(&dir, &[]);
+    // The 1500th read takes 600 ms: the 250 ms watchdog expires meanwhile.
+    let run = daemon_faulty(&dir, &sock, "stall_read=1500:600", "", &["--duration", "8"])
+        .wait_ok(Duration::from_secs(120));
+    assert!(
+        run.stderr.contains("the board's watchdog expired"),
+        "{}",
+        run.stderr
+    );
+    let failsafe: Vec<serde_json::Value> = aero_tests::procs::events(&run.stdout, "transition")
+        .into_iter()
+        .filter(|e| e["to"] == "FAILSAFE")
+        .collect();
+    assert!(!failsafe.is_empty(), "{}", run.stdout);
+    let summary = run.json();
+    let c = &summary["hil"]["counters"];
+    assert!(json_f64(c, "watchdog_expired") >= 1.0, "{summary}");
+    assert_eq!(summary["reconnects"], 0, "no link error: {summary}");
+    let b = board.terminate(Duration::from_secs(20));
+    let bs = board_summary(&b.stdout);
+    assert!(json_f64(&bs, "watchdog_cleared") >= 1.0, "{bs}");
+    assert_off(&last_outputs(&b.stdout));
+}
+
+#[test]
+fn sigterm_ends_a_run_whose_read_never_returns_with_its_summary() {
+    let dir = scratch("hil-hang");
+    let (board, sock) = board(&dir, &[]);
+    let record = dir.join("hang.csv");
+    let run = daemon_faulty(
+        &dir,
+        &sock,
+        "hang_read=1000",
+        "",
+        &["--record", record.to_str().unwrap()],
+    );
+    run.wait_transition("ARMED", Duration::from_secs(60));
+    // The read hangs: no samples, a failsafe, and the board's watchdog expires.
+    run.wait_transition("FAILSAFE", Duration::from_secs(60));
+    board.wait_for(
+        "the watchdog's expiry",
+        Duration::from_secs(20),
+        |out, _| !board_events(out, "watchdog_expired").is_empty(),
+    );
+    let run = run.terminate(Duration::from_secs(20));
+    assert!(run.success, "{}", run.stderr);
+    assert!(run.json().is_object(), "the summary\n{}", run.stdout);
+    assert!(
+        run.stderr.contains("left behind"),
+        "the thread left in its call is said\n{}",
+        run.stderr
+    );
+    let b = board.terminate(Duration::from_secs(20));
+    assert_off(&last_outputs(&b.stdout));
+}
+
+#[test]
+fn nan_currents_fail_safe_with_the_current_limit_set() {
+    let dir = scratch("hil-nan");
+    let (board, sock) = board(&dir, &[]);
+    let run = daemon_faulty(
+        &dir,
+        &sock,
+        "nan_currents",
+        "max_current_a = 3.0\n",
+        &["--duration", "3"],
+    )
+    .wait(Duration::from_secs(60));
+    assert!(
+        run.stderr.contains("motor current that is not a number"),
+        "{}",
+        run.stderr
+    );
+    let summary = run.json();
+    assert_ne!(summary["state"], "ARMED", "{summary}");
+    assert!(
+        json_f64(&summary["hil"]["counters"], "faults") >= 1.0,
+        "{summary}"
+    );
+    let b = board.terminate(Duration::from_secs(20));
+    assert!(
+        !board_events(&b.stdout, "outputs")
+            .iter()
+            .any(|o| o["enable"] == serde_json::json!([true, true])),
+        "the amplifiers never went on\n{}",
+        b.stdout
+    );
+}
+
+#[test]
+fn the_watchdog_is_armed_when_the_board_refuses_the_led_state() {
+    let dir = scratch("hil-led");
+    let (board, sock) = board(&dir, &[]);
+    let run = daemon_faulty(&dir, &sock, "refuse_led_expiry", "", &["--duration", "2"])
+        .wait_ok(Duration::from_secs(60));
+    let summary = run.json();
+    let b = &summary["hil"]["board"];
+    assert_eq!(
+        (&b["watchdog"], &b["led_expiry"]),
+        (&serde_json::json!(true), &serde_json::json!(false)),
+        "{summary}"
+    );
+    assert!(
+        run.stderr.contains("refused the LED's expiration state"),
+        "{}",
+        run.stderr
+    );
+    drop(board);
+}
+
+/// `aero rig stop --link hil:quanser_aero2_usb` with the stand-in and the board.
+fn rig_stop(sock: &Path) -> Exited {
+    let lib = standin();
+    Proc::spawn_with_env(
+        "aero",
+        &["rig", "stop", "--link", "hil:quanser_aero2_usb"],
+        &[("AERO_HIL_LIBRARY", &lib), ("AERO_HIL_BOARD", sock)],
+    )
+    .wait(Duration::from_secs(60))
+}
+
+#[test]
+fn rig_stop_switches_a_board_off_clears_it_and_names_another_holder() {
+    let dir = scratch("hil-rig-stop");
+    let (board, sock) = board(&dir, &[]);
+    let out = rig_stop(&sock);
+    assert!(out.success, "{}\n{}", out.stdout, out.stderr);
+    assert!(
+        out.stdout.contains("0 V, amplifiers off, LED red"),
+        "{}",
+        out.stdout
+    );
+    // Held by a run: said, with how to free it.
+    let run = daemon(&dir, "hil:quanser_aero2_usb", &sock, &[]);
+    run.wait_transition("ARMED", Duration::from_secs(60));
+    let held = rig_stop(&sock);
+    assert!(!held.success);
+    assert!(
+        held.stderr.contains("-1073") && held.stderr.contains("/dev/shm"),
+        "{}",
+        held.stderr
+    );
+    // Killed: the watchdog expires, the stop clears the card and switches it off.
+    let before = board_events(&board.stdout(), "watchdog_expired").len();
+    run.signal("-KILL");
+    let _ = run.wait(Duration::from_secs(20));
+    board.wait_for(
+        "the watchdog's expiry",
+        Duration::from_secs(20),
+        |out, _| board_events(out, "watchdog_expired").len() > before,
+    );
+    let out = rig_stop(&sock);
+    assert!(out.success, "{}\n{}", out.stdout, out.stderr);
+    assert!(out.stdout.contains("cleared"), "{}", out.stdout);
+    let b = board.terminate(Duration::from_secs(20));
+    let last = last_outputs(&b.stdout);
+    assert_off(&last);
+    assert_eq!(last["led"], serde_json::json!([1.0, 0.0, 0.0]), "{last}");
+}
+
+#[test]
+fn a_truncated_library_is_refused_with_a_message() {
+    let dir = scratch("hil-truncated");
+    let (_board, sock) = board(&dir, &[]);
+    let cut = dir.join("libhil-cut.so");
+    let bytes = std::fs::read(standin()).unwrap();
+    std::fs::write(&cut, &bytes[..20_000]).unwrap();
+    let err = fails(daemon_with(
+        &dir,
+        "hil:quanser_aero2_usb",
+        &[("AERO_HIL_LIBRARY", &cut), ("AERO_HIL_BOARD", &sock)],
+        &[],
+    ));
+    assert!(err.contains("is not a whole shared object"), "{err}");
 }

@@ -43,7 +43,8 @@ pub enum RigCommand {
     /// currents, status; on our protocol device info, angles, status, gyro.
     Check(CheckArgs),
     /// Switch the amplifiers off: one amplifiers-off transaction on SPI, a disabled
-    /// 0 V command on our protocol. For `ExecStopPost=` after `aero run`.
+    /// 0 V command on our protocol, on a HIL card its watchdog cleared and 0 V,
+    /// amplifiers off and a red LED written. For `ExecStopPost=` after `aero run`.
     Stop(StopArgs),
 }
 
@@ -526,12 +527,7 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
         }
         LinkUri::Sim => bail!("`sim` is the rig inside `aero run`; there is nothing to check"),
         LinkUri::Hil { .. } => {
-            // `[link.hil]` from --config, for the board --link names.
-            let mut link = daemon_config(a.config.as_ref())?.link;
-            link.uri = uri.to_string();
-            let hil = link
-                .hil_port_config()?
-                .context("a hil: link that is not one")?;
+            let hil = hil_port_config(&uri, a.config.as_ref())?;
             Box::new(Device::open_on(&uri, Some(hil))?)
         }
         _ => Box::new(Device::open(&uri)?),
@@ -585,6 +581,17 @@ fn open_panel(uri: &LinkUri, cfg: QuanserConfig) -> anyhow::Result<Panel> {
             }
         }
     }
+}
+
+/// `[link.hil]` from --config, for the board --link names.
+fn hil_port_config(
+    uri: &LinkUri,
+    config: Option<&PathBuf>,
+) -> anyhow::Result<aero_bridge::rig::link::hil::HilPortConfig> {
+    let mut link = daemon_config(config)?.link;
+    link.uri = uri.to_string();
+    link.hil_port_config()?
+        .context("a hil: link that is not one")
 }
 
 fn confirm(question: &str) -> anyhow::Result<bool> {
@@ -726,6 +733,12 @@ fn stop(a: StopArgs) -> anyhow::Result<()> {
             Ok(())
         }
         LinkUri::Sim => bail!("`sim` is the rig inside `aero run`; there is nothing to stop"),
+        LinkUri::Hil { .. } => {
+            // Straight on the card, in this thread: open, clear, 0 V / off / red, close.
+            let hil = hil_port_config(&uri, a.config.as_ref())?;
+            println!("{}", aero_bridge::rig::link::hil::stop::stop_board(&hil)?);
+            Ok(())
+        }
         _ => {
             let rt = tokio::runtime::Builder::new_current_thread()
                 .enable_all()

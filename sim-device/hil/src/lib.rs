@@ -15,19 +15,60 @@ use std::collections::HashMap;
 use std::ffi::{CStr, c_char, c_int, c_uint, c_void};
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Condvar, Mutex};
 
-use wire::{BOARD_ENV, Request, Response, code};
+use wire::{BOARD_ENV, FAULTS_ENV, Request, Response, code};
 
-/// An open card: the connection to the board.
+/// An open card: its connections to the board (one per call in flight: a call from a
+/// second thread is served while a read waits), and the faults to inject.
 struct Card {
-    conn: Mutex<Conn>,
+    path: std::ffi::OsString,
+    token: i32,
+    idle: Mutex<Vec<Conn>>,
+    faults: Faults,
+    reads: AtomicU64,
+    /// Set by `hil_task_stop`: a `block_read` read returns.
+    stopped: (Mutex<bool>, Condvar),
 }
 
 struct Conn {
     writer: UnixStream,
     reader: BufReader<UnixStream>,
     line: String,
+}
+
+/// What [`FAULTS_ENV`] asks for.
+#[derive(Debug, Default, Clone, PartialEq)]
+struct Faults {
+    refuse_led_expiry: bool,
+    nan_currents: bool,
+    stall_read: Option<(u64, u64)>,
+    hang_read: Option<u64>,
+    block_read: Option<u64>,
+}
+
+impl Faults {
+    fn parse(text: &str) -> Faults {
+        let mut f = Faults::default();
+        let num = |v: &str| v.trim().parse::<u64>().ok();
+        for item in text.split(',').map(str::trim).filter(|i| !i.is_empty()) {
+            let (key, value) = item.split_once('=').unwrap_or((item, ""));
+            match key {
+                "refuse_led_expiry" => f.refuse_led_expiry = true,
+                "nan_currents" => f.nan_currents = true,
+                "stall_read" => {
+                    f.stall_read = value
+                        .split_once(':')
+                        .and_then(|(n, ms)| Some((num(n)?, num(ms)?)))
+                }
+                "hang_read" => f.hang_read = num(value),
+                "block_read" => f.block_read = num(value),
+                _ => {}
+            }
+        }
+        f
+    }
 }
 
 /// A reader task: its card and how many channels of each kind one sample has.
@@ -48,6 +89,16 @@ fn remember(code: i32, text: &str) {
 }
 
 impl Conn {
+    fn connect(path: &std::ffi::OsStr) -> std::io::Result<Conn> {
+        let writer = UnixStream::connect(path)?;
+        let reader = BufReader::new(writer.try_clone()?);
+        Ok(Conn {
+            writer,
+            reader,
+            line: String::new(),
+        })
+    }
+
     fn call(&mut self, req: &Request) -> Response {
         let mut line = match serde_json::to_string(req) {
             Ok(l) => l,
@@ -67,6 +118,62 @@ impl Conn {
     }
 }
 
+impl Card {
+    /// One call on an idle connection, or on a new one joined to the card.
+    fn call(&self, req: &Request) -> Response {
+        let idle = self.idle.lock().unwrap_or_else(|e| e.into_inner()).pop();
+        let mut conn = match idle {
+            Some(c) => c,
+            None => {
+                let joined = Conn::connect(&self.path).map_err(lost).and_then(|mut c| {
+                    let r = c.call(&Request::Join { token: self.token });
+                    if r.r < 0 { Err(r) } else { Ok(c) }
+                });
+                match joined {
+                    Ok(c) => c,
+                    Err(r) => return r,
+                }
+            }
+        };
+        let resp = conn.call(req);
+        self.idle
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push(conn);
+        resp
+    }
+
+    /// The next read's number, and what the faults make of it before it goes out.
+    fn before_read(&self) {
+        let n = self.reads.fetch_add(1, Ordering::Relaxed) + 1;
+        let f = &self.faults;
+        if let Some((at, ms)) = f.stall_read
+            && at == n
+        {
+            std::thread::sleep(std::time::Duration::from_millis(ms));
+        }
+        if f.hang_read == Some(n) {
+            loop {
+                std::thread::park();
+            }
+        }
+        if f.block_read == Some(n) {
+            let (m, cv) = &self.stopped;
+            let mut stopped = m.lock().unwrap_or_else(|e| e.into_inner());
+            while !*stopped {
+                stopped = cv.wait(stopped).unwrap_or_else(|e| e.into_inner());
+            }
+        }
+    }
+
+    /// A reading as the faults make it.
+    fn after_read(&self, resp: &mut Response) {
+        if self.faults.nan_currents {
+            resp.analog.iter_mut().for_each(|a| *a = f64::NAN);
+        }
+    }
+}
+
 fn lost(e: std::io::Error) -> Response {
     Response::error(
         code::BOARD_LOST,
@@ -79,22 +186,30 @@ fn lost(e: std::io::Error) -> Response {
 /// # Safety
 /// `card` is null or a pointer `hil_open` gave and `hil_close` has not freed.
 unsafe fn call(card: *mut c_void, req: &Request) -> Response {
-    if card.is_null() {
-        return Response::error(code::INVALID, "no card (a null t_card)");
+    // SAFETY: per the contract.
+    match unsafe { card_ref(card) } {
+        Some(card) => said(card.call(req)),
+        None => Response::error(code::INVALID, "no card (a null t_card)"),
     }
-    // SAFETY: per the contract, a live `Card`.
-    let card = unsafe { &*(card as *const Card) };
-    let resp = card
-        .conn
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .call(req);
+}
+
+/// A negative result's text, remembered for `msg_get_error_messageA`.
+fn said(resp: Response) -> Response {
     if resp.r < 0
         && let Some(t) = &resp.text
     {
         remember(resp.r, t);
     }
     resp
+}
+
+/// The card behind a handle.
+///
+/// # Safety
+/// As [`call`].
+unsafe fn card_ref<'a>(card: *mut c_void) -> Option<&'a Card> {
+    // SAFETY: per the contract, a live `Card`.
+    (!card.is_null()).then(|| unsafe { &*(card as *const Card) })
 }
 
 /// `n` values from a C array (empty for a null pointer or `n` = 0).
@@ -146,8 +261,8 @@ pub unsafe extern "C" fn hil_open(
         remember(code::NO_BOARD, &text);
         return code::NO_BOARD;
     };
-    let stream = match UnixStream::connect(&path) {
-        Ok(s) => s,
+    let mut conn = match Conn::connect(&path) {
+        Ok(c) => c,
         Err(e) => {
             let text = format!(
                 "no simulated board at {} ({e}); start `aero-sim-device --hil-board PATH`",
@@ -157,35 +272,25 @@ pub unsafe extern "C" fn hil_open(
             return code::NO_BOARD;
         }
     };
-    let reader = match stream.try_clone() {
-        Ok(r) => BufReader::new(r),
-        Err(_) => return code::NO_BOARD,
-    };
-    let boxed = Box::new(Card {
-        conn: Mutex::new(Conn {
-            writer: stream,
-            reader,
-            line: String::new(),
-        }),
-    });
-    let ptr = Box::into_raw(boxed) as *mut c_void;
-    // SAFETY: the card just made.
-    let resp = unsafe {
-        call(
-            ptr,
-            &Request::Open {
-                card_type,
-                identifier,
-            },
-        )
-    };
+    let resp = said(conn.call(&Request::Open {
+        card_type,
+        identifier,
+    }));
     if resp.r < 0 {
-        // SAFETY: made above, not handed out.
-        drop(unsafe { Box::from_raw(ptr as *mut Card) });
         return resp.r;
     }
+    let faults =
+        std::env::var(FAULTS_ENV).map_or_else(|_| Faults::default(), |f| Faults::parse(&f));
+    let boxed = Box::new(Card {
+        path,
+        token: resp.r,
+        idle: Mutex::new(vec![conn]),
+        faults,
+        reads: AtomicU64::new(0),
+        stopped: (Mutex::new(false), Condvar::new()),
+    });
     // SAFETY: the caller's place for the handle.
-    unsafe { *card = ptr };
+    unsafe { *card = Box::into_raw(boxed) as *mut c_void };
     0
 }
 
@@ -253,6 +358,47 @@ pub unsafe extern "C" fn hil_set_encoder_counts(
 /// # Safety
 /// As `hil.h` declares.
 #[unsafe(no_mangle)]
+pub unsafe extern "C" fn hil_set_digital_directions(
+    card: *mut c_void,
+    input_channels: *const c_uint,
+    num_input_channels: c_uint,
+    output_channels: *const c_uint,
+    num_output_channels: c_uint,
+) -> c_int {
+    // SAFETY: arrays as long as their counts, per the header.
+    let req = unsafe {
+        Request::SetDigitalDirections {
+            inputs: slice(input_channels, num_input_channels).to_vec(),
+            outputs: slice(output_channels, num_output_channels).to_vec(),
+        }
+    };
+    // SAFETY: per the contract.
+    unsafe { call(card, &req) }.r
+}
+
+/// # Safety
+/// As `hil.h` declares (`t_encoder_quadrature_mode` is int-sized).
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn hil_set_encoder_quadrature_mode(
+    card: *mut c_void,
+    channels: *const c_uint,
+    num_channels: c_uint,
+    modes: *const c_int,
+) -> c_int {
+    // SAFETY: arrays of `num_channels`, per the header.
+    let req = unsafe {
+        Request::SetQuadrature {
+            channels: slice(channels, num_channels).to_vec(),
+            modes: slice(modes, num_channels).to_vec(),
+        }
+    };
+    // SAFETY: per the contract.
+    unsafe { call(card, &req) }.r
+}
+
+/// # Safety
+/// As `hil.h` declares.
+#[unsafe(no_mangle)]
 pub unsafe extern "C" fn hil_read(
     card: *mut c_void,
     analog_channels: *const c_uint,
@@ -281,7 +427,12 @@ pub unsafe extern "C" fn hil_read(
         }
     };
     // SAFETY: per the contract.
-    let resp = unsafe { call(card, &req) };
+    let Some(c) = (unsafe { card_ref(card) }) else {
+        return code::INVALID;
+    };
+    c.before_read();
+    let mut resp = said(c.call(&req));
+    c.after_read(&mut resp);
     // SAFETY: the buffers have room for what the channels ask.
     unsafe { deliver(&resp, analog_buffer, encoder_buffer, other_buffer) }
 }
@@ -475,8 +626,11 @@ pub unsafe extern "C" fn hil_task_read(
     let Some(t) = (unsafe { self::task(task) }) else {
         return code::INVALID;
     };
-    // SAFETY: per the contract.
-    let resp = unsafe { task_call(task, &Request::TaskRead) };
+    // SAFETY: the task's card outlives it.
+    let c = unsafe { &*t.card };
+    c.before_read();
+    let mut resp = said(c.call(&Request::TaskRead));
+    c.after_read(&mut resp);
     if resp.r >= 0
         && (resp.analog.len(), resp.encoder.len(), resp.other.len())
             != (t.analog, t.encoder, t.other)
@@ -491,6 +645,13 @@ pub unsafe extern "C" fn hil_task_read(
 /// As `hil.h` declares.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn hil_task_stop(task: *mut c_void) -> c_int {
+    // SAFETY: per the contract.
+    if let Some(t) = unsafe { self::task(task) } {
+        // SAFETY: the task's card outlives it.
+        let (m, cv) = unsafe { &(*t.card).stopped };
+        *m.lock().unwrap_or_else(|e| e.into_inner()) = true;
+        cv.notify_all();
+    }
     // SAFETY: per the contract.
     unsafe { task_call(task, &Request::TaskStop) }.r
 }
@@ -577,6 +738,14 @@ pub unsafe extern "C" fn hil_watchdog_set_other_expiration_state(
             .zip(slice(values, num_channels).iter().copied())
             .collect()
     };
+    // SAFETY: per the contract.
+    if unsafe { card_ref(card) }.is_some_and(|c| c.faults.refuse_led_expiry) {
+        remember(
+            code::REFUSED,
+            "the stand-in refuses the other outputs' expiration state (AERO_HIL_STANDIN_FAULTS)",
+        );
+        return code::REFUSED;
+    }
     let req = Request::WatchdogExpiration {
         analog: vec![],
         digital: vec![],

@@ -6,6 +6,15 @@ use serde::{Deserialize, Serialize};
 /// The environment variable naming the board's socket (`aero-sim-device --hil-board`).
 pub const BOARD_ENV: &str = "AERO_HIL_BOARD";
 
+/// The environment variable with the faults the stand-in library injects, comma
+/// separated: `refuse_led_expiry` (`hil_watchdog_set_other_expiration_state`
+/// refused), `nan_currents` (the analog inputs read NaN), `stall_read=N:MS` (the N-th
+/// read, task or immediate, takes MS ms: a stalled port thread), `hang_read=N` (the
+/// N-th read never returns, whatever the host does: a hung USB call),
+/// `block_read=N` (the N-th read waits until `hil_task_stop`: a board that stopped
+/// sampling).
+pub const FAULTS_ENV: &str = "AERO_HIL_STANDIN_FAULTS";
+
 /// A HIL call, as the board serves it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "op", rename_all = "snake_case")]
@@ -16,6 +25,13 @@ pub enum Request {
         card_type: String,
         /// The identifier, verbatim.
         identifier: String,
+    },
+    /// Another connection of the card `hil_open` answered with `token`: the library
+    /// opens one per call made while its others are busy (a `hil_task_stop` while a
+    /// read waits), as a real card serves calls from several threads.
+    Join {
+        /// `hil_open`'s answer.
+        token: i32,
     },
     /// `hil_close`.
     Close,
@@ -30,6 +46,20 @@ pub enum Request {
         channels: Vec<u32>,
         /// Counts.
         counts: Vec<i32>,
+    },
+    /// `hil_set_digital_directions` (inputs, outputs).
+    SetDigitalDirections {
+        /// Lines made inputs.
+        inputs: Vec<u32>,
+        /// Lines made outputs.
+        outputs: Vec<u32>,
+    },
+    /// `hil_set_encoder_quadrature_mode`.
+    SetQuadrature {
+        /// Channels.
+        channels: Vec<u32>,
+        /// `t_encoder_quadrature_mode` per channel (4: `ENCODER_QUADRATURE_4X`).
+        modes: Vec<i32>,
     },
     /// `hil_read`.
     Read {
@@ -160,4 +190,14 @@ pub mod code {
     pub const INVALID: i32 = -9004;
     /// The stand-in's: a buffer overflowed in `error` mode.
     pub const OVERFLOW: i32 = -9005;
+    /// The stand-in's: the watchdog expired, and the card refuses access to the
+    /// hardware until `hil_watchdog_clear` (as `hil.h` says a real card does).
+    pub const WATCHDOG_PROTECTED: i32 = -9006;
+    /// The stand-in's: a call the settings ([`super::FAULTS_ENV`]) make it refuse.
+    pub const REFUSED: i32 = -9007;
+    /// The stand-in's: a task read the host stopped (`hil_task_stop`).
+    pub const TASK_STOPPED: i32 = -9008;
+    /// `-QERR_HIL_WATCHDOG_CLEAR`: `hil_watchdog_clear` with nothing to clear (the
+    /// number QUARC's generated code treats as harmless).
+    pub const WATCHDOG_NOTHING_TO_CLEAR: i32 = -599;
 }

@@ -12,7 +12,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use super::config::{LIBRARY_ENV, SDK_LIBRARY};
-use super::session::{Board, CallError, HilCall};
+use super::session::{Board, CallError, HilCall, QERR_HIL_WATCHDOG_CLEAR, TaskStopper};
 
 /// `t_error`: 0 or positive on success, a negative error code on failure.
 pub type TError = i32;
@@ -40,6 +40,8 @@ pub const PROPERTY_STRING_PRODUCT_NAME: i32 = 1;
 pub const PROPERTY_STRING_SERIAL_NUMBER: i32 = 3;
 /// See [`PROPERTY_STRING_PRODUCT_NAME`].
 pub const PROPERTY_STRING_FIRMWARE_VERSION: i32 = 4;
+/// `ENCODER_QUADRATURE_4X` (`t_encoder_quadrature_mode`, an `int`-sized enum).
+pub const ENCODER_QUADRATURE_4X: i32 = 4;
 /// `hil_task_start`'s sample count for "until stopped" (`t_uint32`).
 pub const INFINITE_SAMPLES: u32 = u32::MAX;
 
@@ -97,6 +99,8 @@ type TaskReadFn =
 type ExpiryDoubleFn = unsafe extern "C" fn(TCard, *const u32, u32, *const f64) -> TError;
 type ExpiryDigitalFn = unsafe extern "C" fn(TCard, *const u32, u32, *const TDigitalState) -> TError;
 type WatchdogStartFn = unsafe extern "C" fn(TCard, f64) -> TError;
+type DirectionsFn = unsafe extern "C" fn(TCard, *const u32, u32, *const u32, u32) -> TError;
+type QuadratureFn = unsafe extern "C" fn(TCard, *const u32, u32, *const i32) -> TError;
 type StringPropertyFn = unsafe extern "C" fn(TCard, i32, *mut c_char, usize) -> TError;
 type ErrorMessageFn = unsafe extern "C" fn(*const c_char, TError, *mut c_char, usize) -> TError;
 
@@ -144,6 +148,9 @@ hil_table! {
     hil_watchdog_reload: CardFn,
     hil_watchdog_stop: CardFn,
     hil_watchdog_clear: CardFn,
+    hil_watchdog_is_expired: CardFn,
+    hil_set_digital_directions: DirectionsFn,
+    hil_set_encoder_quadrature_mode: QuadratureFn,
     hil_get_string_property: StringPropertyFn,
 }
 
@@ -162,6 +169,18 @@ pub enum LoadError {
         /// What was tried, and where it came from.
         tried: String,
         /// What the loader said.
+        why: String,
+    },
+    /// The file is not a whole shared object (truncated, or not an ELF one): loading
+    /// it could crash the process (a SIGBUS on the missing pages).
+    #[error(
+        "the HIL library {path} is not a whole shared object: {why} (reinstall Quanser's \
+         `quanser-sdk` package, or name another with {LIBRARY_ENV} or link.hil.library)"
+    )]
+    NotASharedObject {
+        /// The library.
+        path: String,
+        /// What is wrong with it.
         why: String,
     },
     /// The library lacks a call the port needs.
@@ -201,6 +220,63 @@ pub fn library_path(env: Option<&str>, configured: Option<&str>) -> (PathBuf, St
     )
 }
 
+/// Whether `bytes` is a whole ELF shared object: the magic, a shared-object type, and
+/// every segment and the section table inside the file (a truncated library passes
+/// `dlopen` and then crashes the process on the pages that are not there).
+pub fn whole_shared_object(bytes: &[u8]) -> Result<(), String> {
+    if bytes.len() < 64 || bytes[..4] != *b"\x7fELF" {
+        return Err(format!("{} bytes without an ELF header", bytes.len()));
+    }
+    let wide = match bytes[4] {
+        1 => false,
+        2 => true,
+        c => return Err(format!("ELF class {c} is neither 32- nor 64-bit")),
+    };
+    let little = match bytes[5] {
+        1 => true,
+        2 => false,
+        d => return Err(format!("ELF data encoding {d} is unknown")),
+    };
+    let int = |at: usize, n: usize| -> Result<u64, String> {
+        let b = bytes
+            .get(at..at + n)
+            .ok_or_else(|| format!("the header ends at {} bytes", bytes.len()))?;
+        Ok(b.iter().enumerate().fold(0u64, |v, (i, &x)| {
+            let shift = if little { i } else { n - 1 - i } * 8;
+            v | (u64::from(x) << shift)
+        }))
+    };
+    let word = if wide { 8 } else { 4 };
+    let e_type = int(16, 2)?;
+    if e_type != 3 {
+        return Err(format!("ELF type {e_type} is not a shared object (3)"));
+    }
+    let (phoff, shoff) = (int(24 + word, word)?, int(24 + 2 * word, word)?);
+    let at = 24 + 3 * word + 4 + 2;
+    let (phentsize, phnum) = (int(at, 2)?, int(at + 2, 2)?);
+    let (shentsize, shnum) = (int(at + 4, 2)?, int(at + 6, 2)?);
+    let len = bytes.len() as u64;
+    let need = |what: &str, end: u64| {
+        if end > len {
+            Err(format!("{len} bytes, but its {what} end at byte {end}"))
+        } else {
+            Ok(())
+        }
+    };
+    need("program headers", phoff + phentsize * phnum)?;
+    need("section headers", shoff + shentsize * shnum)?;
+    for i in 0..phnum {
+        let h = (phoff + i * phentsize) as usize;
+        let (offset, filesz) = if wide {
+            (int(h + 8, 8)?, int(h + 32, 8)?)
+        } else {
+            (int(h + 4, 4)?, int(h + 16, 4)?)
+        };
+        need("segments", offset + filesz)?;
+    }
+    Ok(())
+}
+
 /// The HIL library, opened, with every call resolved.
 pub struct HilLibrary {
     calls: Calls,
@@ -224,6 +300,25 @@ impl HilLibrary {
     pub fn open(configured: Option<&str>) -> Result<HilLibrary, LoadError> {
         let env = std::env::var(LIBRARY_ENV).ok();
         let (path, tried) = library_path(env.as_deref(), configured);
+        // A path the loader searches for is not ours to read; a file we name is checked.
+        if path.components().count() > 1 || path.exists() {
+            match std::fs::read(&path) {
+                Ok(bytes) => {
+                    if let Err(why) = whole_shared_object(&bytes) {
+                        return Err(LoadError::NotASharedObject {
+                            path: path.display().to_string(),
+                            why,
+                        });
+                    }
+                }
+                Err(e) => {
+                    return Err(LoadError::Missing {
+                        tried,
+                        why: e.to_string(),
+                    });
+                }
+            }
+        }
         // SAFETY: loading a shared library runs its initialisers; the HIL library is
         // the user's choice of Quanser's SDK (or the project's stand-in).
         let lib = unsafe { libloading::Library::new(&path) }.map_err(|e| LoadError::Missing {
@@ -359,7 +454,76 @@ fn len<T>(s: &[T]) -> u32 {
     s.len() as u32
 }
 
+/// `hil_task_stop` on a task, for another thread.
+struct Stopper {
+    stop: TaskFn,
+    task: TTask,
+}
+
+// `hil_task_stop` is the one call made on the task from another thread, as QUARC's
+// Ctrl-C handler makes it; the port deletes the task only after taking the stopper
+// back.
+unsafe impl Send for Stopper {}
+
+impl Stopper {
+    fn stop(&self) {
+        // SAFETY: the task lives until the port has taken this back.
+        unsafe { (self.stop)(self.task) };
+    }
+}
+
 impl Board for Card<'_> {
+    fn watchdog_clear(&mut self) -> Result<bool, CallError> {
+        // SAFETY: an open card.
+        let r = unsafe { (self.lib.calls.hil_watchdog_clear)(self.card) };
+        if r == -QERR_HIL_WATCHDOG_CLEAR {
+            return Ok(false);
+        }
+        self.check(HilCall::WatchdogClear, r).map(|_| true)
+    }
+
+    fn watchdog_is_expired(&mut self) -> Result<bool, CallError> {
+        // SAFETY: an open card.
+        let r = unsafe { (self.lib.calls.hil_watchdog_is_expired)(self.card) };
+        self.check(HilCall::WatchdogIsExpired, r).map(|n| n != 0)
+    }
+
+    fn set_digital_directions(&mut self, outputs: &[u32]) -> Result<(), CallError> {
+        // SAFETY: no inputs; an output list with its length.
+        let r = unsafe {
+            (self.lib.calls.hil_set_digital_directions)(
+                self.card,
+                std::ptr::null(),
+                0,
+                ptr(outputs),
+                len(outputs),
+            )
+        };
+        self.check(HilCall::SetDigitalDirections, r).map(drop)
+    }
+
+    fn set_quadrature_4x(&mut self, encoders: &[u32]) -> Result<(), CallError> {
+        let modes = vec![ENCODER_QUADRATURE_4X; encoders.len()];
+        // SAFETY: a channel list and modes of the same length.
+        let r = unsafe {
+            (self.lib.calls.hil_set_encoder_quadrature_mode)(
+                self.card,
+                ptr(encoders),
+                len(encoders),
+                ptr(&modes),
+            )
+        };
+        self.check(HilCall::SetEncoderQuadratureMode, r).map(drop)
+    }
+
+    fn task_stopper(&mut self) -> Option<TaskStopper> {
+        let s = Stopper {
+            stop: self.lib.calls.hil_task_stop,
+            task: self.task?,
+        };
+        Some(Box::new(move || s.stop()))
+    }
+
     fn string_property(&mut self, property: i32) -> Result<String, CallError> {
         let mut buf = [0 as c_char; 256];
         // SAFETY: our buffer and its size.
@@ -523,43 +687,54 @@ impl Board for Card<'_> {
             .map(|n| n as u64)
     }
 
-    fn arm_watchdog(
-        &mut self,
-        timeout_s: f64,
-        analog: &[u32],
-        digital: &[u32],
-        other: &[u32],
-        other_values: &[f64],
-    ) -> Result<(), CallError> {
-        let zero_volts = vec![0.0; analog.len()];
-        let low = vec![DIGITAL_STATE_LOW; digital.len()];
-        let c = &self.lib.calls;
-        // SAFETY: channel lists with states of the same length.
-        unsafe {
-            let r = (c.hil_watchdog_set_analog_expiration_state)(
+    fn expire_analog_at_zero(&mut self, channels: &[u32]) -> Result<(), CallError> {
+        let zero_volts = vec![0.0; channels.len()];
+        // SAFETY: a channel list with states of the same length.
+        let r = unsafe {
+            (self.lib.calls.hil_watchdog_set_analog_expiration_state)(
                 self.card,
-                ptr(analog),
-                len(analog),
+                ptr(channels),
+                len(channels),
                 ptr(&zero_volts),
-            );
-            self.check(HilCall::WatchdogSetAnalogExpirationState, r)?;
-            let r = (c.hil_watchdog_set_digital_expiration_state)(
+            )
+        };
+        self.check(HilCall::WatchdogSetAnalogExpirationState, r)
+            .map(drop)
+    }
+
+    fn expire_digital_low(&mut self, channels: &[u32]) -> Result<(), CallError> {
+        let low = vec![DIGITAL_STATE_LOW; channels.len()];
+        // SAFETY: a channel list with states of the same length.
+        let r = unsafe {
+            (self.lib.calls.hil_watchdog_set_digital_expiration_state)(
                 self.card,
-                ptr(digital),
-                len(digital),
+                ptr(channels),
+                len(channels),
                 ptr(&low),
-            );
-            self.check(HilCall::WatchdogSetDigitalExpirationState, r)?;
-            let r = (c.hil_watchdog_set_other_expiration_state)(
+            )
+        };
+        self.check(HilCall::WatchdogSetDigitalExpirationState, r)
+            .map(drop)
+    }
+
+    fn expire_other(&mut self, channels: &[u32], values: &[f64]) -> Result<(), CallError> {
+        // SAFETY: a channel list with values of the same length.
+        let r = unsafe {
+            (self.lib.calls.hil_watchdog_set_other_expiration_state)(
                 self.card,
-                ptr(other),
-                len(other),
-                ptr(other_values),
-            );
-            self.check(HilCall::WatchdogSetOtherExpirationState, r)?;
-            let r = (c.hil_watchdog_start)(self.card, timeout_s);
-            self.check(HilCall::WatchdogStart, r).map(drop)
-        }
+                ptr(channels),
+                len(channels),
+                ptr(values),
+            )
+        };
+        self.check(HilCall::WatchdogSetOtherExpirationState, r)
+            .map(drop)
+    }
+
+    fn start_watchdog(&mut self, timeout_s: f64) -> Result<(), CallError> {
+        // SAFETY: an open card.
+        let r = unsafe { (self.lib.calls.hil_watchdog_start)(self.card, timeout_s) };
+        self.check(HilCall::WatchdogStart, r).map(drop)
     }
 
     fn reload_watchdog(&mut self) -> Result<bool, CallError> {
@@ -569,32 +744,34 @@ impl Board for Card<'_> {
     }
 
     fn stop_watchdog(&mut self) -> Result<(), CallError> {
-        let c = &self.lib.calls;
         // SAFETY: an open card.
-        let r = unsafe { (c.hil_watchdog_stop)(self.card) };
-        self.check(HilCall::WatchdogStop, r)?;
-        // SAFETY: as above.
-        let r = unsafe { (c.hil_watchdog_clear)(self.card) };
-        self.check(HilCall::WatchdogClear, r).map(drop)
+        let r = unsafe { (self.lib.calls.hil_watchdog_stop)(self.card) };
+        self.check(HilCall::WatchdogStop, r).map(drop)
     }
 
     fn stop_task(&mut self) -> Result<(), CallError> {
+        let Some(task) = self.task else {
+            return Ok(());
+        };
+        // SAFETY: a live task.
+        let r = unsafe { (self.lib.calls.hil_task_stop)(task) };
+        self.check(HilCall::TaskStop, r).map(drop)
+    }
+
+    fn delete_task(&mut self) -> Result<(), CallError> {
         let Some(task) = self.task.take() else {
             return Ok(());
         };
-        let c = &self.lib.calls;
         // SAFETY: a live task, deleted once.
-        let stopped = unsafe { (c.hil_task_stop)(task) };
-        // SAFETY: as above.
-        let deleted = unsafe { (c.hil_task_delete)(task) };
-        self.check(HilCall::TaskStop, stopped)?;
-        self.check(HilCall::TaskDelete, deleted).map(drop)
+        let r = unsafe { (self.lib.calls.hil_task_delete)(task) };
+        self.check(HilCall::TaskDelete, r).map(drop)
     }
 }
 
 impl Drop for Card<'_> {
     fn drop(&mut self) {
         let _ = self.stop_task();
+        let _ = self.delete_task();
         // SAFETY: the card, closed once.
         unsafe { (self.lib.calls.hil_close)(self.card) };
     }
@@ -636,5 +813,27 @@ mod tests {
         for part in ["/nowhere/libhil.so", "AERO_HIL_LIBRARY", "quanser-sdk"] {
             assert!(msg.contains(part), "{msg}");
         }
+    }
+
+    #[test]
+    fn a_truncated_library_is_not_a_whole_shared_object() {
+        let exe = std::fs::read(std::env::current_exe().unwrap()).unwrap();
+        // The test binary is an executable (ET_EXEC or, PIE, ET_DYN); a libc is a
+        // shared object for sure.
+        let libc = [
+            "/lib/x86_64-linux-gnu/libc.so.6",
+            "/lib/aarch64-linux-gnu/libc.so.6",
+            "/usr/lib/libc.so.6",
+        ]
+        .into_iter()
+        .find_map(|p| std::fs::read(p).ok());
+        if let Some(libc) = libc {
+            assert_eq!(whole_shared_object(&libc), Ok(()));
+            let cut = whole_shared_object(&libc[..20_000]).unwrap_err();
+            assert!(cut.contains("20000 bytes, but its"), "{cut}");
+        }
+        let e = whole_shared_object(&exe[..10]).unwrap_err();
+        assert!(e.contains("without an ELF header"), "{e}");
+        assert!(whole_shared_object(b"#!/bin/sh\n").is_err());
     }
 }

@@ -6,6 +6,7 @@
 //! - [`ffi`]: the library, loaded at run time (never linked), and its C types.
 //! - [`session`]: the port's logic without I/O, over the [`session::Board`] calls.
 //! - [`port`]: the real-time thread that makes the calls, and the daemon's side of it.
+//! - [`stop`]: `aero rig stop`'s outputs off, without a thread.
 //!
 //! docs/quanser.md says what is unverified: no real Aero 2 has run this yet.
 
@@ -13,6 +14,7 @@ pub mod config;
 pub mod ffi;
 pub mod port;
 pub mod session;
+pub mod stop;
 
 pub use config::{ClockSource, HilConfig, HilConfigError, HilSettings, OverflowMode};
 pub use port::{HilPort, HilPortConfig, HilReport};

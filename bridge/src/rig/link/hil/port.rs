@@ -1,25 +1,38 @@
 //! The HIL port: a thread that owns the card and speaks our rig messages to the daemon.
 //!
-//! The thread opens the library and the card, and before anything else writes 0 V with
-//! the amplifiers off (whatever a previous run left), arms the board's watchdog (0 V,
-//! amplifiers off and a red LED on expiry; reloaded after every sample) and, on the
-//! board's clock, starts a reader task with a small buffer. Each sample: read (the task,
-//! or an immediate read at the host's deadline), [`Session::on_sample`], write, reload.
+//! It starts the board as QUARC's generated code does: `hil_open`, `hil_watchdog_clear`
+//! (an expired watchdog protects the card until cleared; `-599` is nothing to clear),
+//! 0 V with the amplifiers off, the amplifier enables made digital outputs, 4X
+//! quadrature, the encoders zeroed once with the beam still (before the reader task
+//! exists, so no sample from before the zeroing can wait in its buffer), the
+//! watchdog's expiration states (0 V, amplifiers off, a red LED), the task and its
+//! start on the board's clock, then the watchdog's start. Each sample: read (the task,
+//! or an immediate read at the host's deadline), [`Session::on_sample`], reload the
+//! watchdog, write. An expired watchdog is a watchdog fault, never a link error: the
+//! port clears it (the board's own expiration state already holds the motors off) and
+//! arms it again before the amplifiers go on again.
+//!
 //! Every way out of the thread (the port dropped, a link error, a panic anywhere: see
-//! the panic hook) writes 0 V, amplifiers off and a red LED, stops the watchdog, stops
-//! and deletes the task and closes the card.
+//! the panic hook) is QUARC's: the task stopped, 0 V, amplifiers off and a red LED
+//! (one write per kind of channel if the combined write is refused), the watchdog
+//! stopped, the task deleted, the card closed. Dropping the port stops a read that
+//! waits on the board (`hil_task_stop` from the dropping thread) and waits at most
+//! [`STOP_BOUND`] for the thread: a HIL call that never returns leaves the thread
+//! behind, and the board's watchdog switches the motors off.
 
 use std::future::Future;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
 
 use tokio::sync::oneshot;
 
 use super::config::{ClockSource, HilSettings};
 use super::ffi::{self, HilLibrary};
 use super::session::{
-    Board, BoardPacer, CallError, HilCounters, Outputs, ReadChannels, Reading, Session, Timing, led,
+    Board, BoardPacer, CallError, HilCounters, Outputs, ReadChannels, Reading, Session,
+    TaskStopper, Timing, led,
 };
 use crate::realtime::{self, RealtimeReport};
 use crate::rig::link::counters::LinkStats;
@@ -29,6 +42,12 @@ use crate::rig::proto::Message;
 
 /// Samples between two publications of the counters to the daemon's side.
 const PUBLISH_EVERY: u64 = 25;
+/// How long dropping the port waits for its thread's way out (the last write, the
+/// card closed) before leaving a thread stuck in a HIL call behind.
+pub const STOP_BOUND: Duration = Duration::from_millis(1500);
+/// How long the bring-up waits for the beam to be still before it zeroes the
+/// encoders anyway (and says so).
+pub const STILL_WAIT: Duration = Duration::from_secs(3);
 
 /// What the port needs: the card, its settings and the clock.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,6 +80,14 @@ pub struct BoardInfo {
     pub firmware: String,
     /// Whether the board's watchdog is armed (false: the board refused it).
     pub watchdog: bool,
+    /// Whether the board took the LED's expiration state (red on expiry).
+    pub led_expiry: bool,
+    /// Whether the card was found protected by an expired watchdog at open (a run
+    /// before this one did not stop cleanly) and cleared.
+    pub cleared_at_open: bool,
+    /// Whether the beam was still (both tachometers near 0) when the encoders were
+    /// zeroed.
+    pub zeroed_still: bool,
 }
 
 /// What a HIL port reports: the board, its counters, and the real-time scheduling its
@@ -130,6 +157,17 @@ struct Shared {
     mailbox: Mailbox,
     flags: Arc<StopFlags>,
     report: Mutex<HilReport>,
+    stopper: StopperSlot,
+}
+
+/// The reader task's `hil_task_stop`, while the task exists.
+#[derive(Default)]
+struct StopperSlot(Mutex<Option<TaskStopper>>);
+
+impl std::fmt::Debug for StopperSlot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("StopperSlot")
+    }
 }
 
 /// The host's end of a HIL link: the daemon's side of the port thread.
@@ -265,9 +303,34 @@ impl crate::rig::link::RigPort for HilPort {
 impl Drop for HilPort {
     fn drop(&mut self) {
         self.shared.flags.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
+        let Some(t) = self.thread.take() else {
+            return;
+        };
+        // QUARC's Ctrl-C handler: `hil_task_stop` from another thread ends a read that
+        // waits on the board. On a thread of its own, so that a stop call that hangs
+        // too cannot hold this one.
+        let s = self.shared.clone();
+        let _ = thread::Builder::new()
+            .name("aero-hil-stop".into())
+            .spawn(move || {
+                if let Some(stop) = lock(&s.stopper.0).as_mut() {
+                    stop();
+                }
+            });
+        let give_up = Instant::now() + STOP_BOUND;
+        while !t.is_finished() {
+            if Instant::now() >= give_up {
+                tracing::error!(
+                    "HIL: the port's thread did not finish within {STOP_BOUND:?} (a HIL call \
+                     that does not return: a hung USB link or library); left behind: the \
+                     board's watchdog sets 0 V and the amplifiers off. Unplug and replug the \
+                     board before the next run if it is refused"
+                );
+                return;
+            }
+            thread::sleep(Duration::from_millis(2));
         }
+        let _ = t.join();
     }
 }
 
@@ -278,14 +341,28 @@ struct OutChannels {
     other: [u32; 3],
 }
 
+/// What the thread knows of the board's watchdog.
+#[derive(Debug, Clone, Copy, Default)]
+struct Watchdog {
+    /// The board took the analog and digital expiration states and the start.
+    supported: bool,
+    /// Started and not expired since.
+    running: bool,
+    /// The board took the LED's expiration state.
+    led: bool,
+    /// The LED's refusal has been said.
+    led_said: bool,
+}
+
 /// The thread's hold on the board while it drives it: its `Drop` is the way out.
 struct Driver<'b, B: Board> {
     board: &'b mut B,
     session: Session,
     read: ReadChannels,
     write: OutChannels,
-    watchdog: bool,
+    watchdog: Watchdog,
     shared: Arc<Shared>,
+    info: BoardInfo,
 }
 
 impl<B: Board> Driver<'_, B> {
@@ -295,22 +372,106 @@ impl<B: Board> Driver<'_, B> {
             .write(&w.analog, &w.digital, &w.other, &o.volts, &o.enable, &o.led)
     }
 
-    fn publish(&self, board: &BoardInfo) {
-        let mut r = lock(&self.shared.report);
-        r.counters = self.session.counters().clone();
-        r.board = board.clone();
+    /// The last write: combined, else one per kind of channel (QUARC's fallback when
+    /// the combined write is refused), the amplifiers first.
+    fn write_final(&mut self, o: &Outputs) {
+        let Err(e) = self.write(o) else {
+            return;
+        };
+        self.session.on_error(&e);
+        tracing::warn!("HIL: the last write failed ({e}); writing each kind of channel alone");
+        let w = &self.write;
+        let (analog, digital, other) = (w.analog, w.digital, w.other);
+        for r in [
+            self.board.write(&[], &digital, &[], &[], &o.enable, &[]),
+            self.board.write(&analog, &[], &[], &o.volts, &[], &[]),
+            self.board.write(&[], &[], &other, &[], &[], &o.led),
+        ] {
+            if let Err(e) = r {
+                self.session.on_error(&e);
+                tracing::error!("HIL: the last write (0 V, amplifiers off) failed: {e}");
+            }
+        }
     }
 
-    fn arm_watchdog(&mut self) -> Result<(), CallError> {
-        let s = self.session.settings();
-        let c = s.channels;
-        self.board.arm_watchdog(
-            s.watchdog_s,
-            &c.motor_volts,
-            &c.amplifier_enable,
-            &c.led,
-            &led::RED,
-        )
+    fn publish(&self) {
+        let mut r = lock(&self.shared.report);
+        r.counters = self.session.counters().clone();
+        r.board = self.info.clone();
+        r.board.watchdog = self.watchdog.supported;
+        r.board.led_expiry = self.watchdog.led;
+    }
+
+    /// The expiration states: 0 V, amplifiers off (the watchdog is supported when the
+    /// board takes these two) and a red LED (said once when refused: it costs only the
+    /// LED's colour on an expiry).
+    fn set_expiration_states(&mut self) -> Result<(), CallError> {
+        let c = self.session.settings().channels;
+        self.board.expire_analog_at_zero(&c.motor_volts)?;
+        self.board.expire_digital_low(&c.amplifier_enable)?;
+        match self.board.expire_other(&c.led, &led::RED) {
+            Ok(()) => self.watchdog.led = true,
+            Err(e) => {
+                self.session.on_error(&e);
+                self.watchdog.led = false;
+                if !std::mem::replace(&mut self.watchdog.led_said, true) {
+                    tracing::warn!(
+                        "HIL: the board refused the LED's expiration state ({e}): on an \
+                         expiry the LED keeps its colour; the watchdog still sets 0 V and \
+                         the amplifiers off"
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn start_watchdog(&mut self) -> Result<(), CallError> {
+        self.board
+            .start_watchdog(self.session.settings().watchdog_s)?;
+        self.watchdog.running = true;
+        Ok(())
+    }
+
+    /// Arms the watchdog again after an expiry, before the amplifiers go on.
+    fn rearm_watchdog(&mut self) {
+        let armed = self
+            .set_expiration_states()
+            .and_then(|()| self.start_watchdog());
+        if let Err(e) = armed {
+            self.session.on_error(&e);
+            self.watchdog.supported = false;
+            tracing::error!(
+                "HIL: the watchdog could not be armed again ({e}): driving without it; a \
+                 kill -9 or a hung process leaves the motors at their last voltage"
+            );
+        }
+    }
+
+    /// The watchdog expired: a watchdog fault (the board's expiration state holds the
+    /// motors off), then cleared so that the card answers again; it is armed again at
+    /// the next arm.
+    fn on_expired(&mut self) {
+        self.session.on_watchdog(false);
+        self.watchdog.running = false;
+        if let Err(e) = self.board.stop_watchdog() {
+            self.session.on_error(&e);
+        }
+        if let Err(e) = self.board.watchdog_clear() {
+            self.session.on_error(&e);
+            tracing::error!("HIL: the expired watchdog could not be cleared: {e}");
+        }
+    }
+
+    /// A refused call: a watchdog fault when the card is protected by an expired
+    /// watchdog, else the error.
+    fn expired_or(&mut self, e: CallError) -> Result<(), CallError> {
+        if self.watchdog.running && matches!(self.board.watchdog_is_expired(), Ok(true)) {
+            self.session.on_error(&e);
+            self.on_expired();
+            return Ok(());
+        }
+        Err(e)
     }
 
     fn read(&mut self, clock: ClockSource) -> Result<Reading, CallError> {
@@ -332,25 +493,55 @@ impl<B: Board> Driver<'_, B> {
         }
         Ok(Reading::from_buffers(&analog, &encoder, &other))
     }
+
+    /// Zeroes the encoders once, before the task exists: when both tachometers say the
+    /// beam is still, or after [`STILL_WAIT`] anyway (and says so).
+    fn zero_encoders(&mut self, clock: &dyn HostClock) -> Result<(), CallError> {
+        let give_up = clock.now_ns() + STILL_WAIT.as_nanos() as i64;
+        let rates = loop {
+            let r = self.read(ClockSource::Host)?;
+            if self.session.still(&r) {
+                break None;
+            }
+            let now = clock.now_ns();
+            if now >= give_up {
+                break Some(self.session.axis_rates(r.tachometers));
+            }
+            clock.sleep_until_ns(now + 20_000_000);
+        };
+        let c = self.session.settings().channels;
+        self.board.set_encoder_counts(&c.encoders, &[0, 0])?;
+        self.info.zeroed_still = rates.is_none();
+        if let Some([p, y]) = rates {
+            tracing::warn!(
+                "HIL: the beam was still moving after {STILL_WAIT:?} (pitch {p:+.3} rad/s, yaw \
+                 {y:+.3} rad/s) when the encoders were zeroed: θ = 0 and ψ = 0 are where it \
+                 was then; let it come to rest level and start again"
+            );
+        }
+        Ok(())
+    }
 }
 
 impl<B: Board> Drop for Driver<'_, B> {
     fn drop(&mut self) {
-        // The last write, whatever ended the thread (including a panic in it).
-        let off = Session::final_outputs();
-        if let Err(e) = self.write(&off) {
-            tracing::error!("HIL: the last write (0 V, amplifiers off) failed: {e}");
+        // QUARC's termination: the task stopped, the final outputs, the task deleted
+        // (the card is closed by its owner). Whatever ended the thread, a panic included.
+        let stopper = lock(&self.shared.stopper.0).take();
+        drop(stopper);
+        if let Err(e) = self.board.stop_task() {
+            tracing::warn!("HIL: {e}");
         }
-        if self.watchdog
+        self.write_final(&Session::final_outputs());
+        if self.watchdog.running
             && let Err(e) = self.board.stop_watchdog()
         {
             tracing::warn!("HIL: {e}");
         }
-        if let Err(e) = self.board.stop_task() {
+        if let Err(e) = self.board.delete_task() {
             tracing::warn!("HIL: {e}");
         }
-        let mut r = lock(&self.shared.report);
-        r.counters = self.session.counters().clone();
+        self.publish();
     }
 }
 
@@ -378,8 +569,12 @@ fn drive<B: Board>(
             digital: c.amplifier_enable,
             other: c.led,
         },
-        watchdog: false,
+        watchdog: Watchdog::default(),
         shared: shared.clone(),
+        info: BoardInfo {
+            library: library.to_owned(),
+            ..BoardInfo::default()
+        },
     };
     let fail = |d: &mut Driver<'_, B>, e: CallError| {
         d.session.on_error(&e);
@@ -388,27 +583,58 @@ fn drive<B: Board>(
             cfg.card_type, cfg.identifier
         ))
     };
+    // First, as every QUARC model does: an expired watchdog protects the card (it
+    // refuses every read and write) until cleared, and stopping it does not clear it.
+    match d.board.watchdog_clear() {
+        Ok(true) => {
+            d.info.cleared_at_open = true;
+            tracing::warn!(
+                "HIL: the board's watchdog had expired — the last run did not stop cleanly; \
+                 cleared"
+            );
+        }
+        Ok(false) => {}
+        Err(e) => {
+            d.session.on_error(&e);
+            tracing::warn!("HIL: at open, {e}; going on");
+        }
+    }
     // Whatever a previous run left the amplifiers at, they go off now.
     if let Err(e) = d.write(&Outputs::off(led::AMBER)) {
         let _ = ready.send(Err(fail(&mut d, e)));
         return;
     }
-    let mut info = BoardInfo {
-        library: library.to_owned(),
-        ..BoardInfo::default()
-    };
-    for (property, field) in [
-        (ffi::PROPERTY_STRING_PRODUCT_NAME, &mut info.product),
-        (ffi::PROPERTY_STRING_SERIAL_NUMBER, &mut info.serial),
-        (ffi::PROPERTY_STRING_FIRMWARE_VERSION, &mut info.firmware),
+    let [product, serial, firmware] = [
+        ffi::PROPERTY_STRING_PRODUCT_NAME,
+        ffi::PROPERTY_STRING_SERIAL_NUMBER,
+        ffi::PROPERTY_STRING_FIRMWARE_VERSION,
+    ]
+    .map(|p| d.board.string_property(p));
+    for (got, field) in [
+        (product, &mut d.info.product),
+        (serial, &mut d.info.serial),
+        (firmware, &mut d.info.firmware),
     ] {
-        match d.board.string_property(property) {
+        match got {
             Ok(v) => *field = v,
             Err(e) => d.session.on_error(&e),
         }
     }
-    match d.arm_watchdog() {
-        Ok(()) => d.watchdog = true,
+    // QUARC's configuration; `aero2.py` does without, so a refusal is only said.
+    if let Err(e) = d.board.set_digital_directions(&c.amplifier_enable) {
+        d.session.on_error(&e);
+        tracing::warn!("HIL: {e}: the amplifier enables keep the board's own directions");
+    }
+    if let Err(e) = d.board.set_quadrature_4x(&c.encoders) {
+        d.session.on_error(&e);
+        tracing::warn!("HIL: {e}: the encoders keep the board's own quadrature mode");
+    }
+    if let Err(e) = d.zero_encoders(clock) {
+        let _ = ready.send(Err(fail(&mut d, e)));
+        return;
+    }
+    match d.set_expiration_states() {
+        Ok(()) => d.watchdog.supported = true,
         Err(e) => {
             d.session.on_error(&e);
             tracing::warn!(
@@ -417,7 +643,6 @@ fn drive<B: Board>(
             );
         }
     }
-    info.watchdog = d.watchdog;
     if s.clock == ClockSource::Board {
         let r = &d.read;
         let (analog, encoder, other) = (r.analog, r.encoder, r.other);
@@ -430,14 +655,28 @@ fn drive<B: Board>(
                 &other,
                 s.overflow.code(),
             )
-            .and_then(|()| d.board.start_task(cfg.rate_hz));
+            .and_then(|()| {
+                *lock(&shared.stopper.0) = d.board.task_stopper();
+                d.board.start_task(cfg.rate_hz)
+            });
         if let Err(e) = started {
             let _ = ready.send(Err(fail(&mut d, e)));
             return;
         }
     }
-    d.publish(&info);
+    if d.watchdog.supported
+        && let Err(e) = d.start_watchdog()
+    {
+        d.session.on_error(&e);
+        d.watchdog.supported = false;
+        tracing::warn!(
+            "HIL: the board's watchdog is not armed ({e}): a kill -9 or a hung process \
+             leaves the motors at their last voltage; keep the amplifier switch in reach"
+        );
+    }
+    d.publish();
     let _ = ready.send(Ok(()));
+    let info = &d.info;
     tracing::info!(
         "HIL: {} {} (serial {}, firmware {}) via {library}, {} clock at {} Hz, watchdog {}",
         cfg.card_type,
@@ -453,7 +692,11 @@ fn drive<B: Board>(
             ClockSource::Host => "host",
         },
         cfg.rate_hz,
-        if d.watchdog { "armed" } else { "not supported" },
+        match (d.watchdog.supported, d.watchdog.led) {
+            (true, true) => "armed",
+            (true, false) => "armed (without the LED)",
+            _ => "not supported",
+        },
     );
 
     let period = d.session.period_ns();
@@ -462,7 +705,8 @@ fn drive<B: Board>(
     let mut overflows = 0;
     let mut held_count = 0;
     let mut next = clock.now_ns();
-    while !shared.flags.stop.load(Ordering::Acquire) {
+    let stopping = || shared.flags.stop.load(Ordering::Acquire);
+    while !stopping() {
         if shared.mailbox.take_hello() {
             d.session.on_hello();
         }
@@ -471,80 +715,83 @@ fn drive<B: Board>(
             held_count = held.count;
             d.session.on_command(held);
         }
-        if d.session.wants_zero() {
-            match d.board.set_encoder_counts(&c.encoders, &[0, 0]) {
-                Ok(()) => d.session.zeroed(),
-                Err(e) => {
-                    let _ = tx.try_send(Err(fail(&mut d, e)));
-                    break;
-                }
-            }
-        }
         if s.clock == ClockSource::Host {
             clock.sleep_until_ns(next);
         }
         let reading = match d.read(s.clock) {
-            Ok(r) => r,
-            Err(e) => {
-                let _ = tx.try_send(Err(fail(&mut d, e)));
-                break;
-            }
+            Ok(r) => Some(r),
+            // A read the dropping side stopped (`hil_task_stop`).
+            Err(_) if stopping() => break,
+            Err(e) => match d.expired_or(e) {
+                Ok(()) => None,
+                Err(e) => {
+                    let _ = tx.try_send(Err(fail(&mut d, e)));
+                    break;
+                }
+            },
         };
-        let at = clock.now_ns();
-        let timing = match s.clock {
-            ClockSource::Board => {
-                match d.board.buffer_overflows() {
-                    Ok(n) => {
-                        let n = n.max(overflows);
-                        d.session.on_overflows(n - overflows);
-                        index += n - overflows;
-                        overflows = n;
+        if let Some(reading) = reading {
+            let at = clock.now_ns();
+            let timing = match s.clock {
+                ClockSource::Board => {
+                    match d.board.buffer_overflows() {
+                        Ok(n) => {
+                            let n = n.max(overflows);
+                            d.session.on_overflows(n - overflows);
+                            index += n - overflows;
+                            overflows = n;
+                        }
+                        Err(e) => d.session.on_error(&e),
+                    }
+                    let t = Timing {
+                        index,
+                        stale: pacer.stale(index, at),
+                    };
+                    index += 1;
+                    t
+                }
+                ClockSource::Host => {
+                    next += period;
+                    let late = if at > next {
+                        (at - next) / period + 1
+                    } else {
+                        0
+                    };
+                    let t = Timing {
+                        index,
+                        stale: late > 0,
+                    };
+                    next += late * period;
+                    index += 1 + late as u64;
+                    t
+                }
+            };
+            let mut out = d.session.on_sample(&reading, timing);
+            // Reloaded before the write: an expired watchdog has protected the card,
+            // so the write would be refused, and the expiry is a watchdog fault.
+            if d.watchdog.running {
+                match d.board.reload_watchdog() {
+                    Ok(true) => d.session.on_watchdog(true),
+                    Ok(false) => {
+                        d.on_expired();
+                        out = Session::final_outputs();
                     }
                     Err(e) => d.session.on_error(&e),
                 }
-                let t = Timing {
-                    index,
-                    stale: pacer.stale(index, at),
-                };
-                index += 1;
-                t
             }
-            ClockSource::Host => {
-                next += period;
-                let late = if at > next {
-                    (at - next) / period + 1
-                } else {
-                    0
-                };
-                let t = Timing {
-                    index,
-                    stale: late > 0,
-                };
-                next += late * period;
-                index += 1 + late as u64;
-                t
+            // The amplifiers go on only with the watchdog running again.
+            if out.enable.iter().any(|&e| e) && d.watchdog.supported && !d.watchdog.running {
+                d.rearm_watchdog();
             }
-        };
-        let out = d.session.on_sample(&reading, timing);
-        if let Err(e) = d.write(&out) {
-            let _ = tx.try_send(Err(fail(&mut d, e)));
-            break;
-        }
-        if d.watchdog {
-            match d.board.reload_watchdog() {
-                Ok(true) => d.session.on_watchdog(true),
-                Ok(false) => {
-                    d.session.on_watchdog(false);
-                    // Expired: the board holds its expiration state until cleared; arm it
-                    // again (the fault holds the amplifiers off meanwhile).
-                    let rearm = d.board.stop_watchdog().and_then(|()| d.arm_watchdog());
-                    if let Err(e) = rearm {
-                        d.session.on_error(&e);
-                        d.watchdog = false;
-                        tracing::error!("HIL: the watchdog could not be armed again: {e}");
+            match d.write(&out) {
+                Ok(()) => {}
+                Err(_) if stopping() => break,
+                Err(e) => {
+                    if let Err(e) = d.expired_or(e) {
+                        let _ = tx.try_send(Err(fail(&mut d, e)));
+                        break;
                     }
                 }
-                Err(e) => d.session.on_error(&e),
             }
         }
         let mut dropped = 0;
@@ -560,10 +807,10 @@ fn drive<B: Board>(
             tracing::error!("HIL rig fault: {why}; amplifiers off");
         }
         if d.session.counters().samples.is_multiple_of(PUBLISH_EVERY) {
-            d.publish(&info);
+            d.publish();
         }
     }
-    d.publish(&info);
+    d.publish();
 }
 
 #[cfg(test)]

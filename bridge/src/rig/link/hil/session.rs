@@ -3,11 +3,13 @@
 //! [`Board`] and hands the answers here, with the time they came in; tests do the same
 //! with scripted answers and their own clock.
 //!
-//! - A `Hello` asks for the encoders to be zeroed ([`Session::plan`]), then a
-//!   [`DeviceInfo`] from the settings; samples follow, one per board sample.
+//! - The encoders are zeroed once, before the reader task exists (the thread does it,
+//!   with the beam still: [`Session::axis_rates`], [`STILL_RAD_S`]); a `Hello` (the
+//!   first or a later one) is answered with a [`DeviceInfo`] from the settings and
+//!   keeps the counts; samples follow, one per board sample.
 //! - A [`Message::Command`] is held (latest wins) and written after the next reading.
-//! - Faults (an encoder step no rig can make, a motor current above
-//!   `link.hil.max_current_a`, `link.max_missed_deadlines` late or lost samples in a row,
+//! - Faults (an encoder step no rig can make, a reading that is not a number, a motor
+//!   current above `link.hil.max_current_a`, `link.max_missed_deadlines` late or lost samples in a row,
 //!   the board's watchdog expired) switch both amplifiers off until the daemon sends a
 //!   command with `enable` clear, and are reported once each.
 //! - The LED shows the safety state: green amplifiers enabled, amber disarmed, red after
@@ -27,6 +29,12 @@ use crate::rig::proto::{
 pub const FAULT_DEADLINES: FaultCode = FaultCode(0x8103);
 /// The board's watchdog had expired when the port reloaded it.
 pub const FAULT_WATCHDOG: FaultCode = FaultCode::WATCHDOG;
+/// A current, tachometer or gyro reading that is not a finite number; `detail` says
+/// which (0 currents, 1 tachometers, 2 gyro).
+pub const FAULT_NOT_A_NUMBER: FaultCode = FaultCode(0x8104);
+/// The beam counts as still for the zeroing when both axes' tachometer rates are
+/// within this (rad/s).
+pub const STILL_RAD_S: f64 = 0.02;
 
 /// The LED colours `[red, green, blue]`.
 pub mod led {
@@ -61,6 +69,9 @@ pub enum HilCall {
     WatchdogReload,
     WatchdogStop,
     WatchdogClear,
+    WatchdogIsExpired,
+    SetDigitalDirections,
+    SetEncoderQuadratureMode,
 }
 
 impl HilCall {
@@ -88,12 +99,18 @@ impl HilCall {
             HilCall::WatchdogReload => "hil_watchdog_reload",
             HilCall::WatchdogStop => "hil_watchdog_stop",
             HilCall::WatchdogClear => "hil_watchdog_clear",
+            HilCall::WatchdogIsExpired => "hil_watchdog_is_expired",
+            HilCall::SetDigitalDirections => "hil_set_digital_directions",
+            HilCall::SetEncoderQuadratureMode => "hil_set_encoder_quadrature_mode",
         }
     }
 }
 
 /// Quanser's `QERR_BOARD_ALREADY_OPEN`, which a call returns negated.
 pub const QERR_BOARD_ALREADY_OPEN: i32 = 1073;
+/// Quanser's `QERR_HIL_WATCHDOG_CLEAR`: `hil_watchdog_clear` returns it negated when
+/// there is nothing to clear, which QUARC's generated code treats as harmless.
+pub const QERR_HIL_WATCHDOG_CLEAR: i32 = 599;
 
 /// A HIL call that returned a negative `t_error`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -143,12 +160,26 @@ impl fmt::Display for CallError {
 
 impl std::error::Error for CallError {}
 
+/// `hil_task_stop` on the reader task, callable from another thread while the port's
+/// thread waits in `hil_task_read` (QUARC's Ctrl-C handler does this to unblock a read
+/// that waits on the board).
+pub type TaskStopper = Box<dyn FnMut() + Send>;
+
 /// The HIL calls the port makes, in Rust terms: the library ([`super::ffi::Card`]) and
 /// the tests' scripted boards implement it. Channel lists and buffers are as long as
 /// each other.
 pub trait Board {
     /// `hil_get_string_property`.
     fn string_property(&mut self, property: i32) -> Result<String, CallError>;
+    /// `hil_watchdog_clear`: `true` when it cleared an expired watchdog, `false` when
+    /// there was nothing to clear (`-QERR_HIL_WATCHDOG_CLEAR`, [`QERR_HIL_WATCHDOG_CLEAR`]).
+    fn watchdog_clear(&mut self) -> Result<bool, CallError>;
+    /// `hil_watchdog_is_expired`.
+    fn watchdog_is_expired(&mut self) -> Result<bool, CallError>;
+    /// `hil_set_digital_directions`: `outputs` made outputs, no inputs.
+    fn set_digital_directions(&mut self, outputs: &[u32]) -> Result<(), CallError>;
+    /// `hil_set_encoder_quadrature_mode` to `ENCODER_QUADRATURE_4X` on `encoders`.
+    fn set_quadrature_4x(&mut self, encoders: &[u32]) -> Result<(), CallError>;
     /// `hil_set_encoder_counts`.
     fn set_encoder_counts(&mut self, channels: &[u32], counts: &[i32]) -> Result<(), CallError>;
     /// `hil_read` of analog, encoder and other channels (immediate).
@@ -182,6 +213,8 @@ pub trait Board {
     ) -> Result<(), CallError>;
     /// `hil_task_start` on the board's clock, until stopped.
     fn start_task(&mut self, frequency_hz: f64) -> Result<(), CallError>;
+    /// `hil_task_stop` for another thread, once the task exists.
+    fn task_stopper(&mut self) -> Option<TaskStopper>;
     /// `hil_task_read` of one sample (blocks until it is there).
     fn task_read(
         &mut self,
@@ -191,22 +224,22 @@ pub trait Board {
     ) -> Result<(), CallError>;
     /// `hil_task_get_buffer_overflows`.
     fn buffer_overflows(&mut self) -> Result<u64, CallError>;
-    /// The expiration states (0 V on `analog`, low on `digital`, `other_values` on
-    /// `other`), then `hil_watchdog_start`.
-    fn arm_watchdog(
-        &mut self,
-        timeout_s: f64,
-        analog: &[u32],
-        digital: &[u32],
-        other: &[u32],
-        other_values: &[f64],
-    ) -> Result<(), CallError>;
+    /// `hil_watchdog_set_analog_expiration_state`: 0 V on `channels`.
+    fn expire_analog_at_zero(&mut self, channels: &[u32]) -> Result<(), CallError>;
+    /// `hil_watchdog_set_digital_expiration_state`: `DIGITAL_STATE_LOW` on `channels`.
+    fn expire_digital_low(&mut self, channels: &[u32]) -> Result<(), CallError>;
+    /// `hil_watchdog_set_other_expiration_state`.
+    fn expire_other(&mut self, channels: &[u32], values: &[f64]) -> Result<(), CallError>;
+    /// `hil_watchdog_start`.
+    fn start_watchdog(&mut self, timeout_s: f64) -> Result<(), CallError>;
     /// `hil_watchdog_reload`: whether it was reloaded (false: it had expired).
     fn reload_watchdog(&mut self) -> Result<bool, CallError>;
-    /// `hil_watchdog_stop`, then `hil_watchdog_clear`.
+    /// `hil_watchdog_stop` (which does not clear an expiry).
     fn stop_watchdog(&mut self) -> Result<(), CallError>;
-    /// `hil_task_stop`, then `hil_task_delete` (nothing without a task).
+    /// `hil_task_stop` (nothing without a task).
     fn stop_task(&mut self) -> Result<(), CallError>;
+    /// `hil_task_delete` (nothing without a task).
+    fn delete_task(&mut self) -> Result<(), CallError>;
 }
 
 /// The channels read each sample, in the order [`Reading::from_buffers`] takes them.
@@ -353,7 +386,11 @@ enum Kind {
     Current = 1,
     Deadlines = 2,
     Watchdog = 3,
+    NotANumber = 4,
 }
+
+/// Kinds of fault.
+const KINDS: usize = 5;
 
 /// How a sample arrived.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -406,13 +443,12 @@ pub struct Session {
     max_missed: u32,
     held: HeldCommand,
     hello: bool,
-    zeroed: bool,
     streaming: bool,
     /// The last delivered sample's index and counts `[pitch, yaw]`.
     last: Option<(u64, [i32; 2])>,
-    active: [bool; 4],
+    active: [bool; KINDS],
     /// Per kind: how much the log has been told since the amplifiers were last enabled.
-    logged: [Logged; 4],
+    logged: [Logged; KINDS],
     /// Amplifiers held off since a fault, until a disabled command newer than this
     /// generation arrives.
     latched_at: Option<u64>,
@@ -436,11 +472,10 @@ impl Session {
             max_missed,
             held: HeldCommand::default(),
             hello: false,
-            zeroed: false,
             streaming: false,
             last: None,
-            active: [false; 4],
-            logged: [Logged::Nothing; 4],
+            active: [false; KINDS],
+            logged: [Logged::Nothing; KINDS],
             latched_at: None,
             red: false,
             missed_in_row: 0,
@@ -477,16 +512,22 @@ impl Session {
         self.held = held;
     }
 
-    /// Whether to zero the encoders before the next reading (the first `Hello`: the beam
-    /// is level and still). The thread calls [`Session::zeroed`] once it has.
-    pub fn wants_zero(&self) -> bool {
-        self.hello && !self.zeroed
+    /// The axes' rates `[pitch, yaw]` (rad/s, signed as the angles) from the
+    /// tachometers' counts/s.
+    pub fn axis_rates(&self, tachometers: [f64; 2]) -> [f64; 2] {
+        let axes = self.settings.axes;
+        let cpr = [axes.pitch_cpr, axes.yaw_cpr];
+        let signs = axes.signs();
+        [0, 1].map(|a| {
+            tachometers[a] * f64::from(signs[a]) * std::f64::consts::TAU / f64::from(cpr[a])
+        })
     }
 
-    /// The encoders read 0 from now on.
-    pub fn zeroed(&mut self) {
-        self.zeroed = true;
-        self.last = None;
+    /// Whether the beam is still enough to zero the encoders at ([`STILL_RAD_S`]).
+    pub fn still(&self, r: &Reading) -> bool {
+        self.axis_rates(r.tachometers)
+            .iter()
+            .all(|w| w.abs() <= STILL_RAD_S)
     }
 
     /// A failed call: counted by call and code.
@@ -517,7 +558,10 @@ impl Session {
                 Kind::Watchdog,
                 FAULT_WATCHDOG,
                 0,
-                "the board's watchdog had expired (the host fell more than link.hil.watchdog_ms behind)".into(),
+                "the board's watchdog expired (the port did not reload it within \
+                 link.hil.watchdog_ms): the board set 0 V and the amplifiers off itself; \
+                 cleared, and armed again at the next arm"
+                    .into(),
             );
         }
     }
@@ -531,7 +575,7 @@ impl Session {
         for (max, c) in self.counters.max_current_a.iter_mut().zip(currents) {
             *max = max.max(c.abs());
         }
-        if self.hello && self.zeroed {
+        if self.hello {
             self.hello = false;
             self.streaming = true;
             self.emit(Message::Info(DeviceInfo {
@@ -555,6 +599,7 @@ impl Session {
             return self.outputs;
         }
         self.check_encoders(r.encoders, t.index);
+        self.check_numbers(r);
         self.check_current(currents);
         let signed = |axis: usize| {
             (i64::from(r.encoders[axis]) * i64::from(axes.signs()[axis]))
@@ -563,13 +608,9 @@ impl Session {
         self.outputs = self.next_outputs();
         let enabled = self.outputs.enable.iter().any(|&e| e);
         let period_us = self.period_ns as u64 / 1000;
-        let rate = |axis: usize| {
-            let cpr = f64::from([axes.pitch_cpr, axes.yaw_cpr][axis]);
-            r.tachometers[axis] * f64::from(axes.signs()[axis]) * std::f64::consts::TAU / cpr
-        };
         self.extras = HilExtras {
             motor_current_a: currents,
-            axis_rate_rad_s: [rate(0), rate(1)],
+            axis_rate_rad_s: self.axis_rates(r.tachometers),
             gyro_rad_s: r.gyro,
         };
         self.emit_with(
@@ -651,6 +692,27 @@ impl Session {
         self.clear(Kind::Encoder);
     }
 
+    /// A reading that is not a number can hide anything (a NaN current passes every
+    /// limit): a fault, whatever the limits.
+    fn check_numbers(&mut self, r: &Reading) {
+        let groups = [
+            ("motor current", &r.currents[..]),
+            ("tachometer", &r.tachometers[..]),
+            ("gyro", &r.gyro[..]),
+        ];
+        let bad = groups
+            .iter()
+            .enumerate()
+            .find(|(_, (_, v))| v.iter().any(|x| !x.is_finite()));
+        match bad {
+            Some((i, (what, values))) => {
+                let why = format!("the board read a {what} that is not a number ({values:?})");
+                self.raise(Kind::NotANumber, FAULT_NOT_A_NUMBER, i as u32, why);
+            }
+            None => self.clear(Kind::NotANumber),
+        }
+    }
+
     fn check_current(&mut self, currents: [f64; 2]) {
         let Some(max) = self.settings.max_current_a else {
             return;
@@ -681,7 +743,7 @@ impl Session {
         let enabled = self.streaming && held.enable && self.latched_at.is_none();
         if enabled {
             self.red = false;
-            self.logged = [Logged::Nothing; 4];
+            self.logged = [Logged::Nothing; KINDS];
         }
         if !enabled {
             return Outputs::off(if self.red { led::RED } else { led::AMBER });
@@ -746,13 +808,10 @@ mod tests {
         s.drain().map(|r| r.msg).collect()
     }
 
-    /// Hello → zero → Info; then samples.
+    /// Hello → Info; then samples.
     fn streaming(cfg: HilConfig) -> Session {
         let mut s = session(cfg);
-        assert!(!s.wants_zero());
         s.on_hello();
-        assert!(s.wants_zero());
-        s.zeroed();
         s.on_sample(&Reading::default(), at(0));
         let m = msgs(&mut s);
         assert!(
@@ -981,5 +1040,81 @@ mod tests {
             text: None,
         };
         assert_eq!(other.to_string(), "hil_task_read returned -15");
+    }
+
+    #[test]
+    fn a_reading_that_is_not_a_number_fails_safe_whatever_the_limits() {
+        for cfg in [
+            HilConfig {
+                max_current_a: Some(2.0),
+                ..HilConfig::default()
+            },
+            HilConfig::default(),
+        ] {
+            let mut s = streaming(cfg);
+            command(&mut s, 1, 1000, 1000, true);
+            assert!(s.on_sample(&Reading::default(), at(1)).enable[0]);
+            msgs(&mut s);
+            let nan = Reading {
+                currents: [f64::NAN, 0.0],
+                ..Reading::default()
+            };
+            let out = s.on_sample(&nan, at(2));
+            assert!(out.is_off(), "{out:?}");
+            assert!(msgs(&mut s).iter().any(
+                |m| matches!(m, Message::Fault(f) if f.code == FAULT_NOT_A_NUMBER && f.detail == 0)
+            ));
+            let line = s.drain_log().next().unwrap();
+            assert!(
+                line.contains("motor current that is not a number"),
+                "{line}"
+            );
+            assert_eq!(s.counters().max_current_a, [0.0, 0.0]);
+        }
+        // A gyro too.
+        let mut s = streaming(HilConfig::default());
+        let r = Reading {
+            gyro: [0.0, f64::INFINITY, 0.0],
+            ..Reading::default()
+        };
+        s.on_sample(&r, at(1));
+        assert!(msgs(&mut s).iter().any(
+            |m| matches!(m, Message::Fault(f) if f.code == FAULT_NOT_A_NUMBER && f.detail == 2)
+        ));
+    }
+
+    #[test]
+    fn a_second_hello_is_answered_and_keeps_the_counts() {
+        let mut s = streaming(HilConfig::default());
+        let r = Reading {
+            encoders: [123, -4567],
+            ..Reading::default()
+        };
+        s.on_sample(&r, at(1));
+        msgs(&mut s);
+        s.on_hello();
+        s.on_sample(&r, at(2));
+        let m = msgs(&mut s);
+        assert!(matches!(m[0], Message::Info(_)), "{m:?}");
+        assert!(
+            matches!(m[1], Message::Sample(x) if x.pitch_counts == 123 && x.yaw_counts == -4567),
+            "{m:?}"
+        );
+    }
+
+    #[test]
+    fn the_beam_is_still_when_both_tachometers_are_near_zero() {
+        let s = session(HilConfig::default());
+        // 2880 counts/rev: 0.02 rad/s is 9.2 counts/s.
+        let at_rest = Reading {
+            tachometers: [9.0, -13.0],
+            ..Reading::default()
+        };
+        assert!(s.still(&at_rest));
+        let swinging = Reading {
+            tachometers: [10.0, 0.0],
+            ..Reading::default()
+        };
+        assert!(!s.still(&swinging));
     }
 }
