@@ -3,7 +3,13 @@
 //! Unix stream socket. It holds what a real board holds: the outputs, the sample clock
 //! of a reader task (paced on the wall clock, or one period per read in lockstep), the
 //! task's small buffer and its overflows, and the watchdog, which runs on its own
-//! thread and so stops the motors after a `kill -9` of the host.
+//! thread and so stops the motors after a `kill -9` of the host. As `hil.h` says of a
+//! real card, an expired watchdog protects the card (reads, writes and the encoders'
+//! settings refused) until `hil_watchdog_clear`, which returns `-599` when there is
+//! nothing to clear; the expiry outlives the host's process, so the next open finds the
+//! card protected. It counts `hil_set_encoder_counts` on channels a running task reads,
+//! and serves calls from several connections of one card at once (a `hil_task_stop`
+//! while a read waits).
 //!
 //! Wiring (the vendor's Aero 2 map): analog out 0/1 motor voltages, digital out 0/1
 //! amplifier enables, other out 11000–11002 the LED; encoders 2/3 pitch and yaw, analog

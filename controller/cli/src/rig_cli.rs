@@ -340,13 +340,25 @@ impl Device {
         if let PortReport::Hil(r) = link.report() {
             let b = &r.board;
             println!(
-                "board {} (serial {}, firmware {}) via {}; watchdog {}",
+                "board {} (serial {}, firmware {}) via {}; watchdog {}{}; voltage limit \
+                 ±{} V (aero2.py's; QUARC's Aero 2 models allow ±24 V)",
                 b.product,
                 b.serial,
                 b.firmware,
                 b.library,
-                if b.watchdog { "armed" } else { "not supported" }
+                if b.watchdog { "armed" } else { "not supported" },
+                if b.watchdog && !b.led_expiry {
+                    " (without the LED)"
+                } else {
+                    ""
+                },
+                aero_bridge::rig::link::hil::session::MAX_VOLTS,
             );
+            if b.cleared_at_open {
+                println!(
+                    "the board's watchdog had expired — the last run did not stop cleanly; cleared"
+                );
+            }
         }
         Ok(Device {
             rt,

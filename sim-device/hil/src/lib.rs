@@ -3,10 +3,12 @@
 //! a simulated board in another process (`aero-sim-device --hil-board SOCK`, the socket
 //! named by `AERO_HIL_BOARD`). The board holds the outputs, the clock and the watchdog,
 //! so a `kill -9` of the host and a second open from another process behave as on a
-//! real board.
+//! real board. Each call in flight has a connection of its own (a call from a second
+//! thread, such as `hil_task_stop`, is served while a read waits), and
+//! [`wire::FAULTS_ENV`] injects the faults tests need.
 //!
 //! Nothing here is Quanser's: the declarations are written from the public header's
-//! signatures, and the error codes other than `QERR_BOARD_ALREADY_OPEN` are the
+//! signatures, and the error codes other than `QERR_BOARD_ALREADY_OPEN` and `-QERR_HIL_WATCHDOG_CLEAR` are the
 //! stand-in's own ([`wire::code`]).
 
 pub mod wire;
