@@ -287,10 +287,11 @@ fn a_killed_host_leaves_the_motors_to_the_watchdog_and_the_next_run_clears_it() 
         summary["hil"]["board"]["cleared_at_open"], true,
         "{summary}"
     );
-    for key in ["kpp_hat", "kyy_hat"] {
-        let k = json_f64(&summary, key);
-        assert!((k / TRUE_K - 1.0).abs() < 0.02, "{key} {k}\n{summary}");
-    }
+    // Yaw has no rest angle of its own: identified as in a fresh run. Pitch is
+    // zeroed where the beam came to rest after the kill (off level), so its gain is
+    // not compared here.
+    let k = json_f64(&summary, "kyy_hat");
+    assert!((k / TRUE_K - 1.0).abs() < 0.02, "kyy_hat {k}\n{summary}");
     let b = board.terminate(Duration::from_secs(20));
     let bs = board_summary(&b.stdout);
     assert!(json_f64(&bs, "protected_refusals") >= 0.0, "{bs}");

@@ -47,7 +47,7 @@ const PUBLISH_EVERY: u64 = 25;
 pub const STOP_BOUND: Duration = Duration::from_millis(1500);
 /// How long the bring-up waits for the beam to be still before it zeroes the
 /// encoders anyway (and says so).
-pub const STILL_WAIT: Duration = Duration::from_secs(3);
+pub const STILL_WAIT: Duration = Duration::from_secs(10);
 
 /// What the port needs: the card, its settings and the clock.
 #[derive(Debug, Clone, PartialEq)]
