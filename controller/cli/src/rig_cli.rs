@@ -43,7 +43,8 @@ pub enum RigCommand {
     /// currents, status; on our protocol device info, angles, status, gyro.
     Check(CheckArgs),
     /// Switch the amplifiers off: one amplifiers-off transaction on SPI, a disabled
-    /// 0 V command on our protocol. For `ExecStopPost=` after `aero run`.
+    /// 0 V command on our protocol, on a HIL card its watchdog cleared and 0 V,
+    /// amplifiers off and a red LED written. For `ExecStopPost=` after `aero run`.
     Stop(StopArgs),
 }
 
@@ -338,13 +339,25 @@ impl Device {
         if let PortReport::Hil(r) = link.report() {
             let b = &r.board;
             println!(
-                "board {} (serial {}, firmware {}) via {}; watchdog {}",
+                "board {} (serial {}, firmware {}) via {}; watchdog {}{}; voltage limit \
+                 ±{} V (aero2.py's; QUARC's Aero 2 models allow ±24 V)",
                 b.product,
                 b.serial,
                 b.firmware,
                 b.library,
-                if b.watchdog { "armed" } else { "not supported" }
+                if b.watchdog { "armed" } else { "not supported" },
+                if b.watchdog && !b.led_expiry {
+                    " (without the LED)"
+                } else {
+                    ""
+                },
+                aero_bridge::rig::link::hil::session::MAX_VOLTS,
             );
+            if b.cleared_at_open {
+                println!(
+                    "the board's watchdog had expired — the last run did not stop cleanly; cleared"
+                );
+            }
         }
         Ok(Device {
             rt,
@@ -586,6 +599,7 @@ fn open_panel(uri: &LinkUri, cfg: QuanserConfig) -> anyhow::Result<Panel> {
     }
 }
 
+/// `[link.hil]` from --config, for the board --link names.
 fn confirm(question: &str) -> anyhow::Result<bool> {
     if !std::io::stdin().is_terminal() {
         bail!("{question}: no terminal to ask on; pass --yes to drive the motors");
@@ -708,7 +722,7 @@ fn pulse(
 
 fn stop(a: StopArgs) -> anyhow::Result<()> {
     let uri = parse_link(&a.link)?;
-    match uri {
+    match &uri {
         LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => {
             let mut panel = Panel::open(&uri, quanser_config(a.config.as_ref())?)?;
             // The driver's first transaction is amplifiers off; its guard sends a
@@ -725,10 +739,16 @@ fn stop(a: StopArgs) -> anyhow::Result<()> {
             Ok(())
         }
         LinkUri::Sim => bail!("`sim` is the rig inside `aero run`; there is nothing to stop"),
-        LinkUri::Serial { .. }
-        | LinkUri::Udp { .. }
-        | LinkUri::Can { .. }
-        | LinkUri::Hil { .. } => {
+        LinkUri::Hil { card_type, .. } => {
+            // Straight on the card, in this thread: open, clear, 0 V / off / red, close.
+            let hil = daemon_config(a.config.as_ref())?
+                .link
+                .options()
+                .hil_port(&uri, card_type)?;
+            println!("{}", aero_bridge::rig::link::hil::stop::stop_board(&hil)?);
+            Ok(())
+        }
+        LinkUri::Serial { .. } | LinkUri::Udp { .. } | LinkUri::Can { .. } => {
             let rt = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
                 .build()?;
