@@ -15,17 +15,34 @@ use aero_bridge::rig::link::spi::session::{
 };
 use aero_bridge::rig::link::spi::{BusError, TRANSACTION_LEN};
 use aero_bridge::rig::proto::{Fault, FaultCode, SensorSample, Status};
-use aero_bridge::rig::quanser::{Leds, Miso, Mosi, QuanserConfig, i24, motor_volts};
+use aero_bridge::rig::quanser::{
+    CurrentEncoding, Leds, Miso, Mosi, QuanserConfig, i24, motor_volts,
+};
 
 const OFF: Mosi = Mosi::off(Leds::BLUE);
 const RED: Mosi = Mosi::off(Leds::RED);
 
+/// A panel at rest: its currents read 0 A (offset binary, 8190).
 fn panel() -> Miso {
     Miso {
         base_id: 772,
         core_id: 775,
+        currents: [8190; 2],
         ..Miso::default()
     }
+}
+
+/// The port at 1 kHz (the times below are worked out at 1 ms a tick).
+fn at_1khz() -> PortConfig {
+    PortConfig {
+        rate_hz: 1000.0,
+        ..PortConfig::default()
+    }
+}
+
+/// The offset-binary reading of `amps` (Quanser's formula, inverted).
+fn raw(amps: f64) -> u16 {
+    CurrentEncoding::Offset.raw(amps)
 }
 
 /// A driver on a script whose first transaction (amplifiers off) is done.
@@ -88,7 +105,7 @@ impl Rig {
     }
 }
 
-fn sample(events: &[Event]) -> (SensorSample, [u16; 2]) {
+fn sample(events: &[Event]) -> (SensorSample, [f64; 2]) {
     match events.iter().find_map(|e| match e {
         Event::Sample(s, c) => Some((*s, *c)),
         _ => None,
@@ -117,7 +134,7 @@ fn handshake_unwraps_latches_a_fault_drives_and_ends_off() {
     };
     let mut rig = Rig::new(PortConfig {
         quanser: q,
-        ..PortConfig::default()
+        ..at_1khz()
     });
     // Nothing before a hello.
     assert!(rig.tick(Exchange::answer(OFF, panel())).is_empty());
@@ -190,48 +207,73 @@ fn handshake_unwraps_latches_a_fault_drives_and_ends_off() {
 }
 
 #[test]
-fn currents_ride_by_axis_and_the_report_keeps_their_maxima() {
+fn currents_ride_by_axis_in_amperes_and_the_report_keeps_their_largest() {
     let mut rig = Rig::new(PortConfig {
         quanser: QuanserConfig {
             pitch_motor: 1,
             ..QuanserConfig::default()
         },
-        ..PortConfig::default()
+        ..at_1khz()
     });
     rig.hello();
     rig.tick(Exchange::answer(Mosi::reset(), panel()));
-    // Motor 1 drives pitch: its current is the pitch current.
+    // Offset binary: 8190 is 0 A, below it a negative current. Motor 1 drives pitch:
+    // its current is the pitch current.
     let (_, currents) = sample(&rig.tick(Exchange::answer(
         OFF,
         Miso {
-            currents: [30, 700],
+            currents: [raw(0.05), 3226],
             ..panel()
         },
     )));
-    assert_eq!(currents, [700, 30]);
-    sample(&rig.tick(Exchange::answer(
-        OFF,
-        Miso {
-            currents: [5, 5],
-            ..panel()
-        },
-    )));
+    assert!(
+        (currents[0] + 0.5).abs() < 1e-4 && (currents[1] - 0.05).abs() < 1e-4,
+        "{currents:?}"
+    );
+    let (_, at_rest) = sample(&rig.tick(Exchange::answer(OFF, panel())));
+    assert_eq!(at_rest, [0.0, 0.0], "8190 is 0 A");
     let report = rig.report();
     let c = report.counters;
-    assert_eq!((c.max_pitch_current_raw, c.max_yaw_current_raw), (700, 30));
+    // |I|, in µA: the negative pitch current is the largest.
+    assert_eq!(
+        (c.max_pitch_current_ua / 100, c.max_yaw_current_ua / 100),
+        (5000, 500)
+    );
     assert_eq!((c.transactions, c.good, c.faults), (4, 3, 0));
     let text = report.to_string();
     assert!(
         text.starts_with("4 transactions (3 good, 0 unanswered), 0 missed deadlines, ")
-            && text.ends_with("pitch 700 yaw 30"),
+            && text.ends_with("largest current pitch 0.500 A yaw 0.050 A"),
         "{text}"
     );
     let twice = report.clone() + report.clone();
     assert_eq!(twice.counters.transactions, 8);
-    assert_eq!(twice.counters.max_pitch_current_raw, 700);
+    assert_eq!(twice.counters.max_pitch_current_ua, c.max_pitch_current_ua);
     let link = rig.driver.link_stats().snapshot();
     assert_eq!((link.frames_out, link.frames_in), (4, 4));
     assert_eq!(link.bytes_in, 4 * TRANSACTION_LEN as u64);
+    rig.finish();
+}
+
+#[test]
+fn a_magnitude_sense_reads_from_zero() {
+    let mut rig = Rig::new(PortConfig {
+        quanser: QuanserConfig {
+            current_encoding: CurrentEncoding::Magnitude,
+            ..QuanserConfig::default()
+        },
+        max_current_a: Some(0.8),
+        ..at_1khz()
+    });
+    rig.hello();
+    let rest = Miso {
+        currents: [0, 0],
+        ..panel()
+    };
+    rig.tick(Exchange::answer(Mosi::reset(), rest));
+    let events = rig.tick(Exchange::answer(OFF, rest));
+    assert!(faults(&events).is_empty(), "0 is 0 A: {events:?}");
+    assert_eq!(sample(&events).1, [0.0, 0.0]);
     rig.finish();
 }
 
@@ -241,7 +283,7 @@ fn a_wrong_panel_gets_no_device_info_and_nothing_after_the_fault() {
         core_id: 1234,
         ..panel()
     };
-    let mut rig = Rig::new(PortConfig::default());
+    let mut rig = Rig::new(at_1khz());
     rig.hello();
     let events = rig.tick(Exchange::answer(Mosi::reset(), wrong));
     let why = "expected module IDs 772 (Base Node) and 775 (Core Node), read 772 and 1234";
@@ -280,7 +322,7 @@ fn a_wrong_panel_gets_no_device_info_and_nothing_after_the_fault() {
 
 #[test]
 fn a_floating_bus_is_a_fault_not_a_sample() {
-    let mut rig = Rig::new(PortConfig::default());
+    let mut rig = Rig::new(at_1khz());
     rig.hello();
     rig.tick(Exchange::answer(Mosi::reset(), panel()));
     let events = rig.tick(Exchange::bytes(OFF, [0xFF; TRANSACTION_LEN]));
@@ -299,40 +341,81 @@ fn a_floating_bus_is_a_fault_not_a_sample() {
 }
 
 #[test]
-fn module_status_and_overcurrent_are_faults() {
-    let mut rig = Rig::new(PortConfig {
-        quanser: QuanserConfig {
-            max_current_raw: Some(500),
-            ..QuanserConfig::default()
-        },
-        ..PortConfig::default()
-    });
+fn module_status_bits_are_named_in_the_fault() {
+    let mut rig = Rig::new(at_1khz());
     rig.hello();
     rig.tick(Exchange::answer(Mosi::reset(), panel()));
     let events = rig.tick(Exchange::answer(
         OFF,
         Miso {
-            status: 0x02,
-            currents: [600, 0],
+            status: 0x09,
             ..panel()
         },
     ));
-    let codes: Vec<_> = faults(&events)
-        .iter()
-        .map(|(f, _)| (f.code, f.detail))
-        .collect();
+    let f = faults(&events);
+    assert_eq!((f[0].0.code, f[0].0.detail), (FAULT_MODULE_STATUS, 9));
     assert_eq!(
-        codes,
-        [(FAULT_MODULE_STATUS, 2), (FaultCode::OVERCURRENT, 600)]
+        f[0].1.as_deref(),
+        Some("Core Node module status 0x09 (amplifier fault, motor 0; stall error, motor 0)")
     );
-    let c = rig.report().counters;
-    assert_eq!((c.status_errors, c.overcurrent, c.faults), (1, 1, 2));
+    assert_eq!(rig.report().counters.status_errors, 1);
     rig.finish();
+}
+
+/// The pitch motor's current `amps` past a 0.8 A limit: the fault, its log line.
+fn overcurrent(amps: f64) -> (Fault, String) {
+    let mut rig = Rig::new(PortConfig {
+        max_current_a: Some(0.8),
+        ..at_1khz()
+    });
+    rig.hello();
+    rig.tick(Exchange::answer(Mosi::reset(), panel()));
+    // At rest (8190, 0 A) and just inside the limit either way: no fault.
+    for ok in [0.0, 0.79, -0.79] {
+        let events = rig.tick(Exchange::answer(
+            OFF,
+            Miso {
+                currents: [raw(ok), raw(0.0)],
+                ..panel()
+            },
+        ));
+        assert!(faults(&events).is_empty(), "{ok} A: {events:?}");
+    }
+    let events = rig.tick(Exchange::answer(
+        OFF,
+        Miso {
+            currents: [raw(amps), raw(0.0)],
+            ..panel()
+        },
+    ));
+    let f = faults(&events);
+    assert_eq!(f.len(), 1, "{events:?}");
+    let c = rig.report().counters;
+    assert_eq!((c.overcurrent, c.faults), (1, 1));
+    rig.finish();
+    (f[0].0, f[0].1.clone().unwrap())
+}
+
+#[test]
+fn a_current_beyond_the_limit_either_way_fails_safe_naming_the_motor_and_the_amperes() {
+    let (f, why) = overcurrent(0.81);
+    assert_eq!((f.code, f.detail), (FaultCode::OVERCURRENT, 810));
+    assert_eq!(
+        why,
+        "motor 0 (pitch) current +0.810 A, beyond link.max_current_a = 0.8 A"
+    );
+    let (f, why) = overcurrent(-0.81);
+    assert_eq!((f.code, f.detail), (FaultCode::OVERCURRENT, 810));
+    assert!(why.starts_with("motor 0 (pitch) current -0.810 A"), "{why}");
+    // Beyond what the sense reads below zero: it reads its bottom, -0.825 A, still
+    // beyond the limit.
+    let (_, why) = overcurrent(-3.0);
+    assert!(why.starts_with("motor 0 (pitch) current -0.825 A"), "{why}");
 }
 
 #[test]
 fn an_unanswered_hello_is_asked_again() {
-    let mut rig = Rig::new(PortConfig::default());
+    let mut rig = Rig::new(at_1khz());
     rig.hello();
     assert!(rig.tick(Exchange::silent(Mosi::reset())).is_empty());
     let events = rig.tick(Exchange::answer(Mosi::reset(), panel()));
@@ -346,7 +429,7 @@ fn an_unanswered_hello_is_asked_again() {
 fn the_first_and_last_transactions_are_off_even_when_unanswered_or_closed() {
     let script = Script::new();
     script.expect(Exchange::silent(OFF));
-    let mut driver = PanelDriver::new(script.bus(), PortConfig::default(), script.clock());
+    let mut driver = PanelDriver::new(script.bus(), at_1khz(), script.clock());
     assert_eq!(driver.start().unwrap(), None);
     driver.session().hello();
     script.expect(Exchange::closed(Mosi::reset()));
@@ -368,7 +451,7 @@ fn slow(rig: &mut Rig, n: usize, late: Duration) -> Vec<Vec<Event>> {
 
 #[test]
 fn missed_deadlines_in_a_row_fail_safe_and_repeats_are_logged_once() {
-    let mut rig = Rig::new(PortConfig::default());
+    let mut rig = Rig::new(at_1khz());
     // 1.5 ms at 1 kHz: each misses one deadline and skips a tick.
     let late = Duration::from_micros(1500);
     // Not streaming yet: no fault however many.
@@ -436,7 +519,7 @@ fn a_stopped_host_is_not_an_encoder_jump() {
     let cfg = PortConfig {
         rate_hz: 200.0,
         max_missed_deadlines: 1000,
-        ..PortConfig::default()
+        ..at_1khz()
     };
     let q = cfg.quanser;
     let period_s = 1.0 / cfg.rate_hz;

@@ -22,25 +22,35 @@ fn node() -> PathBuf {
         .into()
 }
 
-fn open() -> SpidevBus {
+fn open_with_gap(gap_us: u16) -> SpidevBus {
     let path = node();
-    SpidevBus::open(&path, QuanserConfig::default().spi_hz)
+    SpidevBus::open(&path, QuanserConfig::default().spi_hz, gap_us)
         .unwrap_or_else(|e| panic!("open {} (set AERO_SPIDEV): {e}", path.display()))
+}
+
+fn open() -> SpidevBus {
+    open_with_gap(0)
 }
 
 /// The bus itself, mode and full duplex: with MISO wired to MOSI every byte comes back.
 #[test]
 #[ignore = "needs a spidev node with MISO jumpered to MOSI (AERO_SPIDEV=/dev/spidevB.C)"]
 fn loopback_returns_every_byte() {
-    let mut bus = open();
     let mut out = [0u8; TRANSACTION_LEN];
     for (i, b) in out.iter_mut().enumerate() {
         *b = (i as u8).wrapping_mul(37) ^ 0xA5;
     }
-    let mut back = [0u8; TRANSACTION_LEN];
-    bus.transfer(&out, &mut back, Duration::from_millis(10))
-        .expect("transfer");
-    assert_eq!(back, out, "MISO is not MOSI: check the jumper and the mode");
+    // Back to back, and one segment a byte with gaps (`link.quanser.byte_gap_us`).
+    for gap_us in [0, 10] {
+        let mut bus = open_with_gap(gap_us);
+        let mut back = [0u8; TRANSACTION_LEN];
+        bus.transfer(&out, &mut back, Duration::from_millis(10))
+            .expect("transfer");
+        assert_eq!(
+            back, out,
+            "gap {gap_us} µs: MISO is not MOSI: check the jumper and the mode"
+        );
+    }
 }
 
 /// The first Aero's panel answers with its module IDs, no module error, and takes the

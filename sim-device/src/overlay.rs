@@ -3,9 +3,22 @@
 
 use serde::Serialize;
 
-/// An error naming where a key of an older version moved, if `doc` has one.
+/// An error naming where a key of an older version (a dotted path: `link.hil.key`)
+/// moved, if `doc` has one.
 fn moved_keys(doc: &toml::Table, moved: &[(&str, &str)]) -> Result<(), String> {
-    match moved.iter().find(|(key, _)| doc.contains_key(*key)) {
+    let has = |path: &str| {
+        let mut table = doc;
+        let mut keys = path.split('.').peekable();
+        while let Some(key) = keys.next() {
+            match (table.get(key), keys.peek()) {
+                (Some(_), None) => return true,
+                (Some(toml::Value::Table(t)), Some(_)) => table = t,
+                _ => return false,
+            }
+        }
+        false
+    };
+    match moved.iter().find(|(key, _)| has(key)) {
         Some((_, why)) => Err(why.to_string()),
         None => Ok(()),
     }

@@ -22,6 +22,7 @@ use rand::rngs::StdRng;
 use serde::Serialize;
 
 use crate::effects::{Effects, Plant};
+use crate::hil_board::STANDIN_OHMS;
 use crate::physics::Params;
 use crate::sensors::Sensors;
 
@@ -171,9 +172,11 @@ impl Panel {
         let v = self.plant.effective_voltage();
         let [pm, ym] = q.motor_of_axis();
         let mut currents = [0u16; 2];
-        // Unknown scale on the real panel: here the duty's magnitude in counts.
-        currents[pm] = (v[0].abs() / q.volts_per_count).round() as u16;
-        currents[ym] = (v[1].abs() / q.volts_per_count).round() as u16;
+        // Each motor's current is its voltage over the stand-in's resistance, encoded
+        // as `[link.quanser]` says (offset binary by default: 8190 at rest).
+        let amps = |axis: usize, sign: i8| v[axis] * f64::from(sign) / STANDIN_OHMS;
+        currents[pm] = q.current_encoding.raw(amps(0, q.pitch_sign));
+        currents[ym] = q.current_encoding.raw(amps(1, q.yaw_sign));
         let miso = Miso {
             base_id: q.base_id,
             pitch: i24::wrap((counts[0] + self.offset[0]).wrapping_mul(signs[0])),
@@ -298,6 +301,8 @@ mod tests {
         // The first answer: still at rest; the drive applies from now on.
         let first = Miso::decode(&p.transact(&drive.encode(), t));
         assert_eq!((first.base_id, first.core_id, first.pitch), (772, 775, 0));
+        // At rest the currents read 0 A, offset binary as Quanser's library reads them.
+        assert_eq!(first.currents, [8190, 8190]);
         for _ in 0..200 {
             p.transact(&drive.encode(), t);
         }
@@ -307,6 +312,15 @@ mod tests {
             "10 V on pitch for 0.2 s moves it: {}",
             moved.pitch
         );
+        // 10 V over the stand-in's resistance, once the motor's lag has passed.
+        let e = p.cfg.quanser.current_encoding;
+        let driven = e.amperes(moved.currents[0]);
+        assert!(
+            (driven - 10.0 / STANDIN_OHMS).abs() < 0.05,
+            "{driven} A from {:?}",
+            moved.currents
+        );
+        assert!(e.amperes(moved.currents[1]).abs() < 1e-3);
         let after = Miso::decode(&p.transact(&Mosi::off(Leds::BLUE).encode(), t));
         assert!(
             after.pitch.abs() < moved.pitch,

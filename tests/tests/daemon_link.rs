@@ -331,7 +331,7 @@ fn dropped_and_corrupted_frames_are_counted_and_survived() {
         .fold(0.0, f64::max);
     assert!(worst < 0.02, "tracking error {worst} rad on a lossy link");
     // Our protocol carries no motor currents: the columns are there, empty.
-    let current = csv.col("pitch_current_raw");
+    let current = csv.col("pitch_current_a");
     assert!(csv.rows.iter().all(|row| row[current].is_nan()));
     assert!(s["spi"].is_null(), "no SPI counters off SPI: {s}");
     let dev = device.terminate(Duration::from_secs(20));

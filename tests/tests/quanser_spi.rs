@@ -1,7 +1,9 @@
 //! `aero run --link spi-sim:PATH` against `aero-sim-device --spi-sim PATH` in its own
-//! process: the host-clocked SPI port identifies the gains, switches the amplifiers off
-//! on the way out, refuses a wrong panel, and fails safe on a floating bus, a silent
-//! panel and missed deadlines.
+//! process: the host-clocked SPI port identifies the gains within the documented
+//! current limit (the panel's currents offset binary), switches the amplifiers off on
+//! the way out, refuses a wrong panel and the retired raw limit, and fails safe on a
+//! current beyond the limit, a floating bus, a silent panel and missed deadlines;
+//! `aero rig check` tells the current sense's encoding from its reading at rest.
 //!
 //! These run in real time on a loaded 2-core machine, so they get slack: 500 Hz (2 ms
 //! per transaction), both ends at SCHED_FIFO (the port by default, the panel with
@@ -15,6 +17,16 @@ use std::path::Path;
 use std::time::Duration;
 
 use aero_tests::procs::{Csv, Exited, Proc, json_f64, scratch};
+
+/// `link.max_current_a` as docs/quanser.md suggests it in its `[link]` example.
+fn documented_limit_a() -> f64 {
+    const DOC: &str = include_str!("../../docs/quanser.md");
+    DOC.lines()
+        .find_map(|l| l.trim().strip_prefix("max_current_a = "))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .expect("docs/quanser.md suggests a max_current_a")
+}
 
 /// The daemon's design model is Table 1 (0.01144 N m/V); the panel's truth is 20 % above.
 const MODEL_K: f64 = 0.01144;
@@ -75,43 +87,56 @@ fn assert_amplifiers_off(panel: &serde_json::Value) {
 }
 
 #[test]
-fn identifies_the_gains_and_leaves_the_amplifiers_off() {
+fn identifies_the_gains_within_the_documented_current_limit_and_leaves_the_amplifiers_off() {
     let dir = scratch("spi-identify");
+    // The panel's currents offset binary (its default, as Quanser's library reads them).
     let (panel, uri) = panel(&dir, &[]);
     let record = dir.join("run.csv");
+    let limit = documented_limit_a();
+    let toml = format!("{SLACK}max_current_a = {limit}\n");
     let run = daemon(
         &dir,
         &uri,
-        SLACK,
+        &toml,
         &["--duration", "30", "--record", record.to_str().unwrap()],
     )
     .wait_ok(Duration::from_secs(120));
     let summary = run.json();
     assert_eq!(summary["state"], "ARMED", "{summary}\n{}", run.stderr);
     // The port's own counters, in the summary: a transaction a tick (but those a
-    // missed deadline skipped), the currents' maxima those the panel reported (its
-    // duty in counts, so non-zero when driven).
+    // missed deadline skipped), the largest |I| the panel reported (A: driven, so
+    // above 0; armed throughout, so within the limit).
     let spi = &summary["spi"];
     let c = &spi["counters"];
     assert!(json_f64(c, "transactions") >= 30.0 * 500.0 * 0.5, "{spi}");
     assert_eq!(c["wrong_ids"], 0, "{spi}");
     assert_eq!(c["encoder_jumps"], 0, "{spi}");
+    assert_eq!(c["overcurrent"], 0, "{spi}");
     let max_current = [
-        json_f64(c, "max_pitch_current_raw"),
-        json_f64(c, "max_yaw_current_raw"),
+        json_f64(c, "max_pitch_current_a"),
+        json_f64(c, "max_yaw_current_a"),
     ];
-    assert!(max_current.iter().all(|&m| m > 0.0), "{spi}");
+    assert!(
+        max_current.iter().all(|&m| m > 0.0 && m <= limit),
+        "{max_current:?} vs {limit} A\n{spi}"
+    );
+    eprintln!("largest currents {max_current:?} A, limit {limit} A");
     // Root in the tests: SCHED_FIFO and mlockall both took on the port thread.
     assert_eq!(spi["realtime"]["applied"], true, "{spi}");
     assert_eq!(spi["realtime"]["memory_locked"], true, "{spi}");
-    // The currents are in the record, sample by sample, up to the maxima.
+    // The currents are in the record in amperes, signed, sample by sample, up to the
+    // maxima (within the resolution of a µA).
     let csv = Csv::read(&record);
-    let col = [csv.col("pitch_current_raw"), csv.col("yaw_current_raw")];
+    let col = [csv.col("pitch_current_a"), csv.col("yaw_current_a")];
     for (axis, &i) in col.iter().enumerate() {
-        let seen = csv.rows.iter().map(|r| r[i]).fold(f64::NAN, f64::max);
+        let seen = csv.rows.iter().map(|r| r[i].abs()).fold(f64::NAN, f64::max);
         assert!(
-            seen > 0.0 && seen <= max_current[axis],
+            seen > 0.0 && (seen - max_current[axis]).abs() < 1e-5,
             "{axis}: {seen} vs {max_current:?}"
+        );
+        assert!(
+            csv.rows.iter().any(|r| r[i] < 0.0) && csv.rows.iter().any(|r| r[i] > 0.0),
+            "{axis}: currents both ways"
         );
     }
     for key in ["kpp_hat", "kyy_hat"] {
@@ -124,6 +149,28 @@ fn identifies_the_gains_and_leaves_the_amplifiers_off() {
     let p = panel_summary(&panel.terminate(Duration::from_secs(20)));
     assert_eq!(p["resets"], 1, "{p}");
     assert_amplifiers_off(&p);
+}
+
+#[test]
+fn rig_check_says_a_magnitude_sense_is_not_the_offset_configured() {
+    let dir = scratch("spi-magnitude");
+    let facts = dir.join("panel.toml");
+    std::fs::write(&facts, "current_encoding = \"magnitude\"\n").unwrap();
+    let (panel, uri) = panel(&dir, &["--spi-config", facts.to_str().unwrap()]);
+    let check = Proc::spawn(
+        "aero",
+        &["rig", "check", "--link", &uri, "--duration", "0.3"],
+    )
+    .wait_ok(Duration::from_secs(30));
+    assert!(
+        check.stdout.contains(
+            "raw 0/0 (motor 0/1) → ≈ 0: a magnitude from 0: set \
+             link.quanser.current_encoding = \"magnitude\" (configured: \"offset\""
+        ),
+        "{}",
+        check.stdout
+    );
+    assert_amplifiers_off(&panel_summary(&panel.terminate(Duration::from_secs(20))));
 }
 
 #[test]
@@ -228,6 +275,46 @@ fn missed_deadlines_fail_safe() {
     assert_amplifiers_off(&p);
 }
 
+/// A limit the run's currents pass one way: pitch holds 0.15 rad against gravity and
+/// the yaw sine swings both ways, so the failsafe names a motor and its amperes.
+#[test]
+fn a_current_beyond_the_limit_fails_safe_naming_the_motor_and_the_amperes() {
+    let toml = format!("{SLACK}max_current_a = 0.05\n");
+    let (summary, run, p) = until_failsafe("spi-overcurrent", &[], &toml, Duration::ZERO);
+    assert_eq!(summary["state"], "FAILSAFE", "{summary}");
+    let line = run
+        .stderr
+        .lines()
+        .find(|l| l.contains("SPI rig fault: motor "))
+        .unwrap_or_else(|| panic!("no overcurrent fault\n{}", run.stderr));
+    assert!(
+        line.contains(" A, beyond link.max_current_a = 0.05 A"),
+        "{line}"
+    );
+    assert!(
+        json_f64(&summary["spi"]["counters"], "overcurrent") >= 1.0,
+        "{summary}"
+    );
+    assert_amplifiers_off(&p);
+}
+
+#[test]
+fn the_retired_raw_limit_is_refused_naming_its_replacement() {
+    let dir = scratch("spi-raw-limit");
+    let cfg = dir.join("run.toml");
+    std::fs::write(&cfg, "[link.quanser]\nmax_current_raw = 900\n").unwrap();
+    let out = Proc::aero_run("spi-sim:/nonexistent", &["--config", cfg.to_str().unwrap()])
+        .wait(Duration::from_secs(30));
+    assert!(!out.success, "{}", out.stderr);
+    assert!(
+        out.stderr
+            .contains("link.quanser.max_current_raw is no longer read")
+            && out.stderr.contains("set link.max_current_a"),
+        "{}",
+        out.stderr
+    );
+}
+
 #[test]
 fn rig_check_reads_the_panel_pulses_each_motor_and_rig_stop_answers() {
     let dir = scratch("spi-rig-cli");
@@ -250,6 +337,17 @@ fn rig_check_reads_the_panel_pulses_each_motor_and_rig_stop_answers() {
         check
             .stdout
             .contains("module IDs 772 (Base Node) and 775 (Core Node)"),
+        "{}",
+        check.stdout
+    );
+    // The simulated panel reads 0 A as 8190, as Quanser's library says the real one does.
+    assert!(
+        check.stdout.contains(
+            "current sense at rest (amplifiers off): raw 8190/8190 (motor 0/1) → ≈ 8190: \
+             offset binary"
+        ) && check
+            .stdout
+            .contains("as link.quanser.current_encoding = \"offset\" says"),
         "{}",
         check.stdout
     );

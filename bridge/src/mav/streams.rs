@@ -334,17 +334,19 @@ fn named<const N: usize>(t: &Telemetry, names: [&str; N], values: [f32; N]) -> [
     })
 }
 
-/// The named values sent beside [`NAMED_VALUES`] on links that carry motor currents.
-pub const CURRENT_VALUES: [&str; 2] = ["I_PITCH", "I_YAW"];
+/// The named values sent beside [`NAMED_VALUES`] on links that carry motor currents
+/// (A, pitch motor then yaw motor): the SPI panel's; a HIL board's among
+/// [`BOARD_VALUES`].
+pub const CURRENT_VALUES: [&str; 2] = ["I_PITCH_A", "I_YAW_A"];
 
 pub(crate) fn motor_currents(t: &Telemetry) -> Option<[MavMessage; 2]> {
-    let raw = t.motor_current_raw?;
-    Some(named(t, CURRENT_VALUES, raw.map(f32::from)))
+    let amps = t.motor_current_a?;
+    Some(named(t, CURRENT_VALUES, amps.map(|a| a as f32)))
 }
 
 /// The named values sent beside [`NAMED_VALUES`] on a HIL board: motor currents
 /// (A) and the tachometers' axis rates (rad/s), pitch then yaw.
-pub const BOARD_VALUES: [&str; 4] = ["I_PITCH_A", "I_YAW_A", "RATE_P", "RATE_Y"];
+pub const BOARD_VALUES: [&str; 4] = [CURRENT_VALUES[0], CURRENT_VALUES[1], "RATE_P", "RATE_Y"];
 
 pub(crate) fn board_values(t: &Telemetry) -> Option<[MavMessage; 4]> {
     let b = t.board?;
@@ -518,13 +520,16 @@ mod tests {
     fn motor_currents_are_sent_only_where_the_link_carries_them() {
         assert!(motor_currents(&Telemetry::default()).is_none());
         let t = Telemetry {
-            motor_current_raw: Some([120, 45]),
+            motor_current_a: Some([0.125, -0.5]),
             ..Telemetry::default()
         };
         let got = names_and_values(&motor_currents(&t).unwrap());
         assert_eq!(
             got,
-            [("I_PITCH".to_string(), 120.0), ("I_YAW".to_string(), 45.0)]
+            [
+                ("I_PITCH_A".to_string(), 0.125),
+                ("I_YAW_A".to_string(), -0.5)
+            ]
         );
     }
 

@@ -71,9 +71,9 @@ pub struct Telemetry {
     /// (their ratio is SYS_STATUS `load`).
     pub loop_p99_us: f32,
     pub loop_period_us: f32,
-    /// Motor currents (raw panel units) `[pitch, yaw]` where the link carries them
-    /// (SPI); sent as the named values `I_PITCH`, `I_YAW`.
-    pub motor_current_raw: Option<[u16; 2]>,
+    /// The Quanser panel's motor currents (A) `[pitch motor, yaw motor]` where the link
+    /// carries them (SPI); sent as the named values `I_PITCH_A`, `I_YAW_A`.
+    pub motor_current_a: Option<[f64; 2]>,
     /// What a HIL board (the Aero 2) reads beyond the angles: currents in A and the
     /// tachometer rates (named values `I_PITCH_A`, `I_YAW_A`, `RATE_P`, `RATE_Y`),
     /// the gyro (SCALED_IMU).

@@ -151,7 +151,7 @@ impl TestVehicle {
                     loop_p99_us: 150.0,
                     loop_period_us: 1000.0,
                     identification: None,
-                    motor_current_raw: None,
+                    motor_current_a: None,
                     board: Some(BOARD),
                 });
             }

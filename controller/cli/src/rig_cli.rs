@@ -23,7 +23,7 @@ use aero_bridge::rig::link::{Link, LinkUri, PortReport};
 use aero_bridge::rig::proto::{
     DeviceInfo, FaultCode, Hello, Message, SensorSample, VoltageCommand,
 };
-use aero_bridge::rig::quanser::QuanserConfig;
+use aero_bridge::rig::quanser::{CurrentEncoding, ModuleStatus, QuanserConfig, current};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 
@@ -110,6 +110,21 @@ fn quanser_config(path: Option<&PathBuf>) -> anyhow::Result<QuanserConfig> {
     Ok(daemon_config(path)?.link.quanser)
 }
 
+/// `[link.quanser]` and `link.max_current_a` from `--config`, the limit checked against
+/// the panel's sense as `aero run` checks it.
+fn panel_config(path: Option<&PathBuf>) -> anyhow::Result<(QuanserConfig, Option<f64>)> {
+    let link = daemon_config(path)?.link;
+    if let Some(limit) = link.max_current_a {
+        current::check_limit_for(limit, link.quanser.current_encoding).map_err(|e| {
+            anyhow::anyhow!("{e}").context(format!(
+                "in config file {}",
+                path.map_or_else(String::new, |p| p.display().to_string())
+            ))
+        })?;
+    }
+    Ok((link.quanser, link.max_current_a))
+}
+
 fn parse_link(link: &str) -> anyhow::Result<LinkUri> {
     link.parse::<LinkUri>()
         .with_context(|| format!("--link {link:?}"))
@@ -128,6 +143,10 @@ trait Bench {
     fn fix(&self, r: &PulseResult) -> String;
     /// What to change when the motors are swapped.
     fn swap_fix(&self) -> String;
+    /// What the readings taken with the amplifiers off tell, said after them.
+    fn at_rest(&self) -> Option<String> {
+        None
+    }
 }
 
 /// The panel driven by the port's session, one transaction a tick; the driver's guard
@@ -138,6 +157,8 @@ struct Panel {
     last: Option<SensorSample>,
     /// The panel has no clock: readings are timed by the host, at the transaction.
     opened_ns: i64,
+    /// The raw current sense of both motors in each answer with the amplifiers off.
+    at_rest: Vec<[u16; 2]>,
 }
 
 /// An answer's wait (a simulated panel only: spidev always answers at once); generous,
@@ -148,12 +169,17 @@ const TIMEOUT: Duration = Duration::from_secs(1);
 const SPI_RATE_HZ: f64 = 200.0;
 
 impl Panel {
-    fn open(uri: &LinkUri, cfg: QuanserConfig) -> anyhow::Result<Panel> {
+    fn open(
+        uri: &LinkUri,
+        cfg: QuanserConfig,
+        max_current_a: Option<f64>,
+    ) -> anyhow::Result<Panel> {
         let port_cfg = PortConfig {
             quanser: cfg,
             rate_hz: SPI_RATE_HZ,
             max_missed_deadlines: u32::MAX,
             realtime_priority: 0,
+            max_current_a,
         };
         let bus = spi::open_bus(uri, &port_cfg)?.context("not an SPI link")?;
         let mut clock = Monotonic;
@@ -164,6 +190,7 @@ impl Panel {
             held: HeldCommand::default(),
             last: None,
             opened_ns,
+            at_rest: Vec::new(),
         })
     }
 
@@ -218,6 +245,9 @@ impl Bench for Panel {
         };
         let s = self.next_sample(volts.is_some())?;
         self.last = Some(s);
+        if volts.is_none() {
+            self.at_rest.push(self.driver.last_answer().currents);
+        }
         let started = self
             .driver
             .last_times()
@@ -236,18 +266,27 @@ impl Bench for Panel {
         let m = self.driver.last_answer();
         let (pitch, yaw) = self.last.map_or((0, 0), |s| (s.pitch_counts, s.yaw_counts));
         let deg = |c: i32, cpr: u32| f64::from(c) * 360.0 / f64::from(cpr);
+        let amps = m.currents.map(|raw| q.current_encoding.amperes(raw));
         format!(
-            "ids {}/{}  pitch {:+8.2}°  yaw {:+8.2}°  tach {}/{}  current {}/{}  status 0x{:02x}",
+            "ids {}/{}  pitch {:+8.2}°  yaw {:+8.2}°  tach {}/{}  current motor 0/1 \
+             {:+.3}/{:+.3} A (raw {}/{})  status {}",
             m.base_id,
             m.core_id,
             deg(pitch, q.pitch_cpr),
             deg(yaw, q.yaw_cpr),
             m.tach_pitch,
             m.tach_yaw,
+            amps[0],
+            amps[1],
             m.currents[0],
             m.currents[1],
-            m.status
+            ModuleStatus(m.status)
         )
+    }
+
+    fn at_rest(&self) -> Option<String> {
+        let q = &self.driver.session_config().quanser;
+        encoding_at_rest(&self.at_rest, q.current_encoding)
     }
 
     fn fix(&self, r: &PulseResult) -> String {
@@ -522,7 +561,8 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
     let stop = interrupted();
     let mut bench: Box<dyn Bench> = match uri {
         LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => {
-            Box::new(open_panel(&uri, quanser_config(a.config.as_ref())?)?)
+            let (q, max_current_a) = panel_config(a.config.as_ref())?;
+            Box::new(open_panel(&uri, q, max_current_a)?)
         }
         LinkUri::Sim => bail!("`sim` is the rig inside `aero run`; there is nothing to check"),
         LinkUri::Hil { .. } => {
@@ -538,12 +578,18 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
     };
     let start = Instant::now();
     let mut last_print = None::<Instant>;
-    while start.elapsed().as_secs_f64() < a.duration && !stop.load(Ordering::Acquire) {
+    // At least one reading at rest, so that there is something to judge.
+    while (last_print.is_none() || start.elapsed().as_secs_f64() < a.duration)
+        && !stop.load(Ordering::Acquire)
+    {
         bench.step(None)?;
         if last_print.is_none_or(|t| t.elapsed() >= Duration::from_millis(200)) {
             last_print = Some(Instant::now());
             println!("{}", bench.line());
         }
+    }
+    if let Some(verdict) = bench.at_rest() {
+        println!("{verdict}");
     }
     if a.pulse {
         let model = daemon_config(a.config.as_ref())?.model;
@@ -554,8 +600,12 @@ fn check(a: CheckArgs) -> anyhow::Result<()> {
 
 /// The panel's session started as the daemon starts it: amplifiers off, then the
 /// handshake's reset (the encoders read 0 where the rig rests now), its IDs checked.
-fn open_panel(uri: &LinkUri, cfg: QuanserConfig) -> anyhow::Result<Panel> {
-    let mut panel = Panel::open(uri, cfg)?;
+fn open_panel(
+    uri: &LinkUri,
+    cfg: QuanserConfig,
+    max_current_a: Option<f64>,
+) -> anyhow::Result<Panel> {
+    let mut panel = Panel::open(uri, cfg, max_current_a)?;
     panel.driver.start().context("SPI transaction")?;
     panel.driver.session().hello();
     let give_up = Instant::now() + TIMEOUT * 2;
@@ -711,7 +761,7 @@ fn stop(a: StopArgs) -> anyhow::Result<()> {
     let uri = parse_link(&a.link)?;
     match uri {
         LinkUri::Spi { .. } | LinkUri::SpiSim { .. } => {
-            let mut panel = Panel::open(&uri, quanser_config(a.config.as_ref())?)?;
+            let mut panel = Panel::open(&uri, quanser_config(a.config.as_ref())?, None)?;
             // The driver's first transaction is amplifiers off; its guard sends a
             // second. The first's answer says who heard it.
             let m = panel
@@ -743,6 +793,45 @@ fn stop(a: StopArgs) -> anyhow::Result<()> {
     }
 }
 
+/// What the current sense read with the amplifiers off (the median of each motor's
+/// readings) says of its encoding, against the configured one; `None` without readings.
+fn encoding_at_rest(readings: &[[u16; 2]], configured: CurrentEncoding) -> Option<String> {
+    if readings.is_empty() {
+        return None;
+    }
+    let median = |motor: usize| {
+        let mut raw: Vec<u16> = readings.iter().map(|r| r[motor]).collect();
+        raw.sort_unstable();
+        raw[raw.len() / 2]
+    };
+    let raw = [median(0), median(1)];
+    let seen = format!(
+        "current sense at rest (amplifiers off): raw {}/{} (motor 0/1)",
+        raw[0], raw[1]
+    );
+    let describe = |e: CurrentEncoding| match e {
+        CurrentEncoding::Offset => "≈ 8190: offset binary, 0 A at 8190 (Quanser's formula)",
+        CurrentEncoding::Magnitude => "≈ 0: a magnitude from 0",
+    };
+    Some(match CurrentEncoding::judge(raw) {
+        Some(e) if e == configured => format!(
+            "{seen} → {}, as link.quanser.current_encoding = \"{e}\" says",
+            describe(e)
+        ),
+        Some(e) => format!(
+            "{seen} → {}: set link.quanser.current_encoding = \"{e}\" (configured: \
+             \"{configured}\"; until then the currents in amperes and link.max_current_a \
+             are wrong)",
+            describe(e)
+        ),
+        None => format!(
+            "{seen}: neither ≈ 8190 (offset binary) nor ≈ 0 (a magnitude), so the \
+             encoding cannot be told; do not trust the currents in amperes or \
+             link.max_current_a until it is known"
+        ),
+    })
+}
+
 /// A status byte with the names of its bits: `0x02 (watchdog tripped)`.
 fn status_text(status: aero_bridge::rig::proto::Status) -> String {
     let names: Vec<String> = status
@@ -760,6 +849,27 @@ fn status_text(status: aero_bridge::rig::proto::Status) -> String {
 mod tests {
     use super::*;
     use aero_bridge::rig::proto::Status;
+
+    #[test]
+    fn the_current_sense_at_rest_tells_its_encoding() {
+        use CurrentEncoding::{Magnitude, Offset};
+        assert_eq!(encoding_at_rest(&[], Offset), None);
+        let offset = [[8190, 8191], [8189, 8190], [9000, 8190]];
+        let said = encoding_at_rest(&offset, Offset).unwrap();
+        assert!(
+            said.contains("raw 8190/8190")
+                && said.contains("offset binary")
+                && said.ends_with("as link.quanser.current_encoding = \"offset\" says"),
+            "{said}"
+        );
+        let said = encoding_at_rest(&[[3, 0]], Offset).unwrap();
+        assert!(
+            said.contains("a magnitude from 0: set link.quanser.current_encoding = \"magnitude\""),
+            "{said}"
+        );
+        let said = encoding_at_rest(&[[4000, 4000]], Magnitude).unwrap();
+        assert!(said.contains("cannot be told"), "{said}");
+    }
 
     #[test]
     fn a_status_is_shown_with_the_names_of_its_bits() {

@@ -91,6 +91,10 @@ pub struct LinkConfig {
     pub max_missed_deadlines: u32,
     /// SPI links: `SCHED_FIFO` priority of the port's thread (1–99; 0 = normal).
     pub realtime_priority: u8,
+    /// SPI and `hil:` links: |I| of either motor above this (A) fails safe, either
+    /// direction; none by default.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_current_a: Option<f64>,
     /// SPI links: the Quanser Aero's facts (docs/quanser.md).
     pub quanser: QuanserConfig,
     /// `hil:` links: the board's wiring, clock and watchdog (docs/quanser.md).
@@ -110,7 +114,20 @@ impl LinkConfig {
             rate_hz: self.rate_hz(),
             max_missed_deadlines: self.max_missed_deadlines,
             realtime_priority: self.realtime_priority,
+            max_current_a: self.max_current_a,
         }
+    }
+
+    /// What only the whole of an SPI link's settings can tell (the current limit
+    /// against the panel's sense, the byte gaps against the period); `Ok` off SPI.
+    pub fn check_spi(&self) -> Result<(), String> {
+        let hz = match self.uri.parse() {
+            Ok(LinkUri::Spi { hz, .. }) => hz,
+            Ok(LinkUri::SpiSim { .. }) => None,
+            _ => return Ok(()),
+        };
+        self.port_config()
+            .validate(hz.unwrap_or(self.quanser.spi_hz))
     }
 
     /// `rate_hz`, or the link's default: 500 Hz on `hil:` (the vendor's example rate),
@@ -134,10 +151,12 @@ impl LinkConfig {
         let identifier = uri
             .hil_identifier()
             .unwrap_or(aero_bridge::rig::link::DEFAULT_HIL_ID);
+        let mut settings = self.hil.settings(card_type, identifier)?;
+        settings.max_current_a = self.max_current_a;
         Ok(Some(HilPortConfig {
             card_type: card_type.clone(),
             identifier: identifier.to_owned(),
-            settings: self.hil.settings(card_type, identifier)?,
+            settings,
             rate_hz: self.rate_hz(),
             max_missed_deadlines: self.max_missed_deadlines,
             realtime_priority: self.realtime_priority,
@@ -200,6 +219,7 @@ impl Default for LinkConfig {
             rate_hz: None,
             max_missed_deadlines: PortConfig::default().max_missed_deadlines,
             realtime_priority: PortConfig::default().realtime_priority,
+            max_current_a: None,
             quanser: QuanserConfig::default(),
             hil: HilConfig::default(),
             command_delay_samples: None,
@@ -363,12 +383,25 @@ impl MavlinkConfig {
     }
 }
 
-/// Keys of older versions and where they went.
-const MOVED: &[(&str, &str)] = &[(
-    "sim",
-    "[sim] moved to [rig]: [sim.truth] is [rig.truth]; sim.rate_hz, sim.watchdog_ms and \
-     sim.seed are rig.device.rate_hz, rig.device.watchdog_ms and rig.device.seed",
-)];
+/// Keys of older versions (dotted paths) and where they went.
+const MOVED: &[(&str, &str)] = &[
+    (
+        "sim",
+        "[sim] moved to [rig]: [sim.truth] is [rig.truth]; sim.rate_hz, sim.watchdog_ms and \
+         sim.seed are rig.device.rate_hz, rig.device.watchdog_ms and rig.device.seed",
+    ),
+    (
+        "link.quanser.max_current_raw",
+        "link.quanser.max_current_raw is no longer read (it compared raw counts from 0, \
+         where the panel reads 0 A as 8190): set link.max_current_a, the limit on |I| in \
+         amperes for SPI and HIL alike (docs/quanser.md)",
+    ),
+    (
+        "link.hil.max_current_a",
+        "link.hil.max_current_a moved to link.max_current_a (one limit on |I| in amperes \
+         for SPI and HIL alike): put it under [link]",
+    ),
+];
 
 /// A configuration that cannot be used, naming the key.
 #[derive(Debug, thiserror::Error)]
@@ -478,6 +511,10 @@ impl DaemonConfig {
         self.link
             .hil_port_config()
             .map_err(|e| range(e.to_string()))?;
+        if let Some(a) = self.link.max_current_a {
+            aero_bridge::rig::quanser::current::check_limit(a).map_err(|e| range(e.to_string()))?;
+        }
+        self.link.check_spi().map_err(range)?;
         if let Some(d) = self
             .link
             .command_delay_samples
@@ -590,14 +627,57 @@ mod tests {
             assert!(err.contains(key), "{toml}: {err}");
         }
         let cfg = cfg
-            .overlay_toml("[link]\nuri = \"spi:/dev/spidev0.0\"\nrate_hz = 500\n[link.quanser]\npitch_cpr = 2880\nmax_current_raw = 900\n")
+            .overlay_toml("[link]\nuri = \"spi:/dev/spidev0.0\"\nrate_hz = 400\nmax_current_a = 0.8\n[link.quanser]\npitch_cpr = 2880\ncurrent_encoding = \"magnitude\"\nbyte_gap_us = 5\n")
             .unwrap();
         let port = cfg.link.port_config();
         assert_eq!(
             (port.rate_hz, port.quanser.pitch_cpr, port.quanser.yaw_cpr),
-            (500.0, 2880, 4096)
+            (400.0, 2880, 4096)
         );
-        assert_eq!(port.quanser.max_current_raw, Some(900));
+        assert_eq!(port.max_current_a, Some(0.8));
+        assert_eq!(
+            (port.quanser.current_encoding, port.quanser.byte_gap_us),
+            (aero_bridge::rig::quanser::CurrentEncoding::Magnitude, 5)
+        );
+        // The SPI default follows Quanser's examples: 500 Hz.
+        assert_eq!(DaemonConfig::default().link.rate_hz(), 500.0);
+    }
+
+    #[test]
+    fn one_current_limit_for_spi_and_hil_and_the_old_keys_name_it() {
+        let cfg = DaemonConfig::default();
+        for old in [
+            "[link.quanser]\nmax_current_raw = 900\n",
+            "[link.hil]\nmax_current_a = 3.0\n",
+        ] {
+            let err = cfg.overlay_error(old);
+            assert!(
+                err.contains("link.max_current_a") && err.contains("amperes"),
+                "{old}: {err}"
+            );
+        }
+        let err = cfg.overlay_error("[link]\nmax_current_a = -1\n");
+        assert!(
+            err.starts_with("link.max_current_a = -1 must be above 0 A"),
+            "{err}"
+        );
+        // On SPI, a limit the offset-binary sense cannot see below zero is refused;
+        // on HIL the same number is a limit like any other.
+        let err = cfg.overlay_error("[link]\nuri = \"spi-sim:/tmp/x\"\nmax_current_a = 2.0\n");
+        assert!(
+            err.contains("beyond what the panel's current sense reads"),
+            "{err}"
+        );
+        let hil = cfg
+            .overlay_toml("[link]\nuri = \"hil:quanser_aero2_usb\"\nmax_current_a = 2.0\n")
+            .unwrap();
+        let port = hil.link.hil_port_config().unwrap().unwrap();
+        assert_eq!(port.settings.max_current_a, Some(2.0));
+        // Byte gaps that do not fit the period are refused by name.
+        let err = cfg.overlay_error(
+            "[link]\nuri = \"spi:/dev/spidev0.0\"\n[link.quanser]\nbyte_gap_us = 100\n",
+        );
+        assert!(err.contains("byte_gap_us = 100"), "{err}");
     }
 
     #[test]
@@ -614,7 +694,10 @@ mod tests {
         let err = cfg.overlay_error("[link.hil]\nclock = \"wall\"\n");
         assert!(err.contains("wall"), "{err}");
         // Off hil: the SPI default stays.
-        assert_eq!(DaemonConfig::default().link.rate_hz(), 1000.0);
+        assert_eq!(
+            DaemonConfig::default().link.rate_hz(),
+            PortConfig::default().rate_hz
+        );
     }
 
     #[test]

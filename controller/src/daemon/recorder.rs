@@ -53,11 +53,9 @@ struct LoopColumns {
     compute_us: f64,
     turnaround_us: f64,
     received_us: f64,
-    /// The SPI panel's motor currents, in its raw units.
-    pitch_current_raw: Option<u16>,
-    yaw_current_raw: Option<u16>,
-    /// A HIL board's: motor currents (A), the tachometers' axis rates (rad/s), the
-    /// gyro (rad/s, the board's axes).
+    /// The motor currents (A) of the links that carry them (the SPI panel, a HIL
+    /// board); then a HIL board's tachometers' axis rates (rad/s) and gyro (rad/s, the
+    /// board's axes).
     pitch_current_a: Option<f64>,
     yaw_current_a: Option<f64>,
     pitch_rate_tach: Option<f64>,
@@ -69,16 +67,17 @@ struct LoopColumns {
 
 /// A line of the file.
 fn csv_line(r: &Record) -> (SignalColumns, LoopColumns, ReplayColumns) {
-    let raw = r.extras.motor_current_raw;
     let board = r.extras.board;
+    let amps = r
+        .extras
+        .motor_current_a
+        .or(board.map(|b| b.motor_current_a));
     let rest = LoopColumns {
         compute_us: r.compute_ns as f64 / 1000.0,
         turnaround_us: r.turnaround_ns as f64 / 1000.0,
         received_us: r.received_ns as f64 / 1000.0,
-        pitch_current_raw: raw.map(|c| c[0]),
-        yaw_current_raw: raw.map(|c| c[1]),
-        pitch_current_a: board.map(|b| b.motor_current_a[0]),
-        yaw_current_a: board.map(|b| b.motor_current_a[1]),
+        pitch_current_a: amps.map(|c| c[0]),
+        yaw_current_a: amps.map(|c| c[1]),
         pitch_rate_tach: board.map(|b| b.axis_rate_rad_s[0]),
         yaw_rate_tach: board.map(|b| b.axis_rate_rad_s[1]),
         gyro_x: board.map(|b| b.gyro_rad_s[0]),
@@ -425,7 +424,7 @@ mod tests {
             rec.push(Record {
                 received_ns: 1_000_000 + u64::from(i) * 1_000_000,
                 extras: SampleExtras {
-                    motor_current_raw: (i >= 5).then_some([100 + i as u16, 7]),
+                    motor_current_a: (i >= 5 && i != 7).then_some([0.125 * f64::from(i), -0.75]),
                     board: (i == 7).then_some(aero_bridge::rig::link::BoardReadings {
                         motor_current_a: [0.5, -0.25],
                         axis_rate_rad_s: [1.5, 2.5],
@@ -446,7 +445,7 @@ mod tests {
         let mut reader = csv::Reader::from_path(&path).unwrap();
         let header = reader.headers().unwrap().clone();
         let col = |name: &str| header.iter().position(|h| h == name).unwrap();
-        assert_eq!(header.len(), 45);
+        assert_eq!(header.len(), 43);
         assert_eq!(
             (col("t"), col("psi"), col("turnaround_us"), col("id_state")),
             (0, 2, 14, 29)
@@ -461,13 +460,14 @@ mod tests {
         assert_eq!(rows[3][col("compute_us")].parse::<f64>().unwrap(), 1.5);
         assert_eq!(&rows[3][col("id_state")], "learning");
         assert_eq!(rows[3][col("received_us")].parse::<f64>().unwrap(), 4000.0);
-        // Currents: empty where the link carries none, raw counts where it does.
-        assert_eq!(&rows[3][col("pitch_current_raw")], "");
-        assert_eq!(&rows[3][col("yaw_current_raw")], "");
-        assert_eq!(&rows[6][col("pitch_current_raw")], "106");
-        assert_eq!(&rows[6][col("yaw_current_raw")], "7");
+        // Currents: empty where the link carries none, amperes where it does (the
+        // panel's, or a board's).
+        assert_eq!(&rows[3][col("pitch_current_a")], "");
+        assert_eq!(&rows[3][col("yaw_current_a")], "");
+        assert_eq!(&rows[6][col("pitch_current_a")], "0.75");
+        assert_eq!(&rows[6][col("yaw_current_a")], "-0.75");
         // A board's readings: empty but for the row that has them.
-        assert_eq!(&rows[6][col("pitch_current_a")], "");
+        assert_eq!(&rows[6][col("pitch_rate_tach")], "");
         let board = [
             "pitch_current_a",
             "yaw_current_a",

@@ -1084,7 +1084,7 @@ fn publish(
         loop_p99_us: compute.percentiles().p99_us as f32,
         loop_period_us: period_us as f32,
         identification: Some(super::telemetry::identification(row.id_state)),
-        motor_current_raw: extras.motor_current_raw,
+        motor_current_a: extras.motor_current_a,
         board: extras.board,
     };
     tx.send_replace(*snap);

@@ -65,16 +65,15 @@ fn fields(t: &Telemetry, realtime: &str) -> Vec<Field> {
         format!("k̂pp {:.5} k̂yy {:.5}", t.kpp_hat, t.kyy_hat),
         format!("k {:.4}/{:.4}", t.kpp_hat, t.kyy_hat),
     ));
-    if let Some([p, y]) = t.motor_current_raw {
-        f.push(Field::same(8, format!("I {p}/{y}")));
-    }
-    if let Some(b) = t.board {
-        let [p, y] = b.motor_current_a;
+    // Amperes, the SPI panel's or a HIL board's.
+    if let Some([p, y]) = t.motor_current_a.or(t.board.map(|b| b.motor_current_a)) {
         f.push(Field::new(
             8,
             format!("I {p:+.2}/{y:+.2} A"),
             format!("I{p:+.1}/{y:+.1}"),
         ));
+    }
+    if let Some(b) = t.board {
         // The tachometers' rates: the estimates' check at a glance, dropped first.
         let [rp, ry] = b.axis_rate_rad_s;
         f.push(Field::new(
@@ -212,7 +211,7 @@ mod tests {
     fn every_width_from_60_fits_and_keeps_the_state_and_angles() {
         let t = Telemetry {
             identification: Some(Identification::Identified),
-            motor_current_raw: Some([120, 45]),
+            motor_current_a: Some([0.12, -0.45]),
             ..Telemetry::default()
         };
         for cols in 60..=200 {
@@ -236,12 +235,12 @@ mod tests {
                 drops: 3,
                 ..RigLinkHealth::default()
             },
-            motor_current_raw: Some([120, 45]),
+            motor_current_a: Some([0.12, -0.45]),
             ..Telemetry::default()
         };
         let line = format_status(&spi, "RT 40", 200);
         assert!(line.contains("  lost 3  k̂pp"), "{line}");
-        assert!(line.contains("  I 120/45  p99"), "{line}");
+        assert!(line.contains("  I +0.12/-0.45 A  p99"), "{line}");
     }
 
     #[test]

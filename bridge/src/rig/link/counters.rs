@@ -31,13 +31,13 @@ macro_rules! counters {
         snapshot $snap:ident, handle $handle:ident, atomics $atomics:ident,
         counter $counter:ident, maximum $maximum:ident;
         counts { $($(#[doc = $doc:literal])* $name:ident),* $(,)? }
-        maxima { $($(#[doc = $mdoc:literal])* $max:ident),* $(,)? }
+        maxima { $($(#[$mmeta:meta])* $max:ident),* $(,)? }
     ) => {
         $(#[$meta])*
         #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
         pub struct $snap {
             $($(#[doc = $doc])* pub $name: u64,)*
-            $($(#[doc = $mdoc])* pub $max: u64,)*
+            $($(#[$mmeta])* pub $max: u64,)*
         }
 
         #[derive(Debug, Default)]

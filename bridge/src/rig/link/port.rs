@@ -55,9 +55,10 @@ impl From<Message> for Received {
 /// Readings that come with a sample on some links but are not in our messages.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SampleExtras {
-    /// Motor currents in the panel's raw units, `[pitch motor, yaw motor]` (the Quanser
-    /// panel; `None` on our protocol, which has no field for them).
-    pub motor_current_raw: Option<[u16; 2]>,
+    /// The Quanser panel's motor currents `[pitch motor, yaw motor]` (A, decoded as
+    /// `link.quanser.current_encoding` says; `None` on our protocol, which has no field
+    /// for them).
+    pub motor_current_a: Option<[f64; 2]>,
     /// What a HIL board reads beyond the angles (the Aero 2).
     pub board: Option<BoardReadings>,
 }

@@ -239,6 +239,45 @@ pub struct Miso {
     pub reserved: [u8; 5],
 }
 
+/// The Core Node's module status bits, as Quanser's Aero Core Library names them (0 is
+/// good).
+pub const STATUS_BITS: [(u8, &str); 6] = [
+    (0x01, "amplifier fault, motor 0"),
+    (0x02, "amplifier fault, motor 1"),
+    (0x04, "stall detected, motor 0"),
+    (0x08, "stall error, motor 0"),
+    (0x10, "stall detected, motor 1"),
+    (0x20, "stall error, motor 1"),
+];
+
+/// A Core Node module status byte, shown with the names of its bits:
+/// `0x05 (amplifier fault, motor 0; stall detected, motor 0)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ModuleStatus(pub u8);
+
+impl fmt::Display for ModuleStatus {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "0x{:02x}", self.0)?;
+        if self.0 == 0 {
+            return Ok(());
+        }
+        let mut sep = " (";
+        for bit in 0..8u8 {
+            let mask = 1u8 << bit;
+            if self.0 & mask == 0 {
+                continue;
+            }
+            f.write_str(sep)?;
+            sep = "; ";
+            match STATUS_BITS.iter().find(|(m, _)| *m == mask) {
+                Some((_, name)) => f.write_str(name)?,
+                None => write!(f, "bit {bit}, not in Quanser's library")?,
+            }
+        }
+        f.write_str(")")
+    }
+}
+
 /// Which segment of the transaction.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Node {
@@ -451,6 +490,23 @@ mod tests {
         assert!(Mosi::reset().amplifiers_off());
         assert!(Mosi::off(Leds::RED).amplifiers_off());
         assert!(!Mosi::normal(Leds::GREEN, [0x8000, 0]).amplifiers_off());
+    }
+
+    #[test]
+    fn status_bits_are_named() {
+        assert_eq!(ModuleStatus(0).to_string(), "0x00");
+        assert_eq!(
+            ModuleStatus(0x05).to_string(),
+            "0x05 (amplifier fault, motor 0; stall detected, motor 0)"
+        );
+        assert_eq!(
+            ModuleStatus(0x2A).to_string(),
+            "0x2a (amplifier fault, motor 1; stall error, motor 0; stall error, motor 1)"
+        );
+        assert_eq!(
+            ModuleStatus(0x90).to_string(),
+            "0x90 (stall detected, motor 1; bit 7, not in Quanser's library)"
+        );
     }
 
     #[test]

@@ -45,9 +45,12 @@ pub struct QuanserConfig {
     pub yaw_sign: i8,
     /// SPI clock (Hz), unless the `spi:` URI gives `?hz=`.
     pub spi_hz: u32,
-    /// Motor current sense (raw) above which the host fails safe; none by default.
-    #[cfg_attr(feature = "std", serde(skip_serializing_if = "Option::is_none"))]
-    pub max_current_raw: Option<u16>,
+    /// A pause after each byte of a transaction but the last (µs), chip select held
+    /// low throughout: Quanser's examples clock byte by byte with gaps. 0 clocks the
+    /// 51 bytes back to back.
+    pub byte_gap_us: u16,
+    /// How the motor current sense encodes amperes (offset binary, Quanser's formula).
+    pub current_encoding: super::CurrentEncoding,
 }
 
 impl Default for QuanserConfig {
@@ -63,7 +66,8 @@ impl Default for QuanserConfig {
             pitch_sign: 1,
             yaw_sign: 1,
             spi_hz: 1_000_000,
-            max_current_raw: None,
+            byte_gap_us: 0,
+            current_encoding: super::CurrentEncoding::Offset,
         }
     }
 }
@@ -74,6 +78,9 @@ pub const MAX_AXIS_SPEED_RAD_S: f64 = 50.0;
 
 /// The SPI clock range accepted (Hz).
 pub const SPI_HZ_RANGE: (u32, u32) = (10_000, 10_000_000);
+
+/// The longest `byte_gap_us` accepted (µs): 50 gaps of it still fit a 100 Hz period.
+pub const MAX_BYTE_GAP_US: u16 = 100;
 
 /// A `[link.quanser]` value that cannot be used.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -139,14 +146,21 @@ impl QuanserConfig {
                 "must be in [10000, 10000000] Hz",
             );
         }
-        if self.max_current_raw == Some(0) {
+        if self.byte_gap_us > MAX_BYTE_GAP_US {
             return bad(
-                "max_current_raw",
-                0.0,
-                "must be above 0 (leave it out for no limit)",
+                "byte_gap_us",
+                f64::from(self.byte_gap_us),
+                "must be in [0, 100] µs",
             );
         }
         Ok(())
+    }
+
+    /// How long one transaction takes on the bus at `spi_hz` (s): 8 clocks a byte and
+    /// the gaps between bytes.
+    pub fn transaction_s(&self, spi_hz: u32) -> f64 {
+        let bytes = super::TRANSACTION_LEN as f64;
+        bytes * 8.0 / f64::from(spi_hz) + (bytes - 1.0) * f64::from(self.byte_gap_us) * 1e-6
     }
 
     /// The axis settings, as `[link.hil]` shares them.
@@ -202,6 +216,13 @@ mod tests {
         );
         // 50 rad/s at 1 kHz: 16.3 pitch counts and 32.6 yaw counts per period.
         assert_eq!(c.max_step_counts(1e-3), [18, 34]);
+        // 408 clocks at 1 MHz; 50 gaps of 10 µs more.
+        assert!((c.transaction_s(1_000_000) - 408e-6).abs() < 1e-12);
+        let gaps = QuanserConfig {
+            byte_gap_us: 10,
+            ..c
+        };
+        assert!((gaps.transaction_s(1_000_000) - 908e-6).abs() < 1e-12);
     }
 
     #[test]
@@ -244,10 +265,10 @@ mod tests {
             (QuanserConfig { spi_hz: 1, ..c }, "link.quanser.spi_hz = 1"),
             (
                 QuanserConfig {
-                    max_current_raw: Some(0),
+                    byte_gap_us: 101,
                     ..c
                 },
-                "link.quanser.max_current_raw = 0",
+                "link.quanser.byte_gap_us = 101 must be in [0, 100] µs",
             ),
         ];
         for (cfg, start) in cases {

@@ -136,9 +136,6 @@ pub struct HilConfig {
     /// The board watchdog's timeout (ms).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub watchdog_ms: Option<f64>,
-    /// A motor current above this (A) fails safe; none by default.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub max_current_a: Option<f64>,
     /// The channel numbers.
     pub channels: Channels,
 }
@@ -158,7 +155,8 @@ pub struct HilSettings {
     pub samples_in_buffer: u32,
     /// The watchdog's timeout (s).
     pub watchdog_s: f64,
-    /// The overcurrent limit (A).
+    /// The overcurrent limit (A): `link.max_current_a`, which the daemon's config
+    /// checks and sets here (one limit for SPI and HIL).
     pub max_current_a: Option<f64>,
     /// The channels.
     pub channels: Channels,
@@ -220,15 +218,6 @@ impl HilConfig {
                 "must be in [10, 500] ms",
             );
         }
-        if let Some(a) = self.max_current_a
-            && !(a.is_finite() && a > 0.0)
-        {
-            return bad(
-                "max_current_a",
-                a.to_string(),
-                "must be above 0 A (leave it out for no limit)",
-            );
-        }
         let overflow = self.overflow.unwrap_or(if is_remote(identifier) {
             OverflowMode::Wait
         } else {
@@ -248,7 +237,7 @@ impl HilConfig {
             overflow,
             samples_in_buffer,
             watchdog_s: watchdog_ms / 1000.0,
-            max_current_a: self.max_current_a,
+            max_current_a: None,
             channels: self.channels,
         })
     }
@@ -316,13 +305,6 @@ mod tests {
                     ..c.clone()
                 },
                 "link.hil.samples_in_buffer = 0",
-            ),
-            (
-                HilConfig {
-                    max_current_a: Some(-1.0),
-                    ..c.clone()
-                },
-                "link.hil.max_current_a = -1",
             ),
         ];
         for (cfg, start) in cases {

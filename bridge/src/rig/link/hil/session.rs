@@ -732,7 +732,16 @@ mod tests {
     use crate::rig::link::hil::config::{AERO2_CARD, HilConfig};
 
     fn session(cfg: HilConfig) -> Session {
-        Session::new(cfg.settings(AERO2_CARD, "0").unwrap(), 500.0, 3)
+        session_limited(cfg, None)
+    }
+
+    /// With `link.max_current_a`, which the daemon's config sets in the settings.
+    fn session_limited(cfg: HilConfig, max_current_a: Option<f64>) -> Session {
+        let settings = HilSettings {
+            max_current_a,
+            ..cfg.settings(AERO2_CARD, "0").unwrap()
+        };
+        Session::new(settings, 500.0, 3)
     }
 
     fn at(index: u64) -> Timing {
@@ -748,7 +757,11 @@ mod tests {
 
     /// Hello → zero → Info; then samples.
     fn streaming(cfg: HilConfig) -> Session {
-        let mut s = session(cfg);
+        streaming_limited(cfg, None)
+    }
+
+    fn streaming_limited(cfg: HilConfig, max_current_a: Option<f64>) -> Session {
+        let mut s = session_limited(cfg, max_current_a);
         assert!(!s.wants_zero());
         s.on_hello();
         assert!(s.wants_zero());
@@ -814,10 +827,7 @@ mod tests {
 
     #[test]
     fn a_fault_holds_the_amplifiers_off_until_a_disabled_command() {
-        let mut s = streaming(HilConfig {
-            max_current_a: Some(2.0),
-            ..HilConfig::default()
-        });
+        let mut s = streaming_limited(HilConfig::default(), Some(2.0));
         command(&mut s, 1, 1000, 1000, true);
         assert!(s.on_sample(&Reading::default(), at(1)).enable[0]);
         let hot = Reading {
@@ -844,10 +854,7 @@ mod tests {
 
     #[test]
     fn a_fault_that_repeats_while_held_off_is_logged_twice_then_only_counted() {
-        let mut s = streaming(HilConfig {
-            max_current_a: Some(2.0),
-            ..HilConfig::default()
-        });
+        let mut s = streaming_limited(HilConfig::default(), Some(2.0));
         let hot = Reading {
             currents: [2.5, 0.0],
             ..Reading::default()

@@ -26,7 +26,7 @@ counters! {
     status_errors,
     /// Encoder steps too large for one period.
     encoder_jumps,
-    /// Transactions with a motor current above `max_current_raw`.
+    /// Transactions with a motor current beyond `link.max_current_a` (or not a number).
     overcurrent,
     /// Faults raised (each reported once as a `Fault`).
     faults,
@@ -34,11 +34,24 @@ counters! {
     samples_dropped,
     }
     maxima {
-    /// The largest pitch motor current (raw) seen.
-    max_pitch_current_raw,
-    /// The largest yaw motor current (raw) seen.
-    max_yaw_current_raw,
+    /// The largest |I| of the pitch motor seen, µA (in amperes as
+    /// `max_pitch_current_a` in a summary).
+    #[cfg_attr(feature = "serde", serde(rename = "max_pitch_current_a", serialize_with = "as_amperes"))]
+    max_pitch_current_ua,
+    /// The same for the yaw motor.
+    #[cfg_attr(feature = "serde", serde(rename = "max_yaw_current_a", serialize_with = "as_amperes"))]
+    max_yaw_current_ua,
     }
+}
+
+/// µA as amperes.
+#[cfg(feature = "serde")]
+fn as_amperes<S: serde::Serializer>(ua: &u64, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_f64(amperes(*ua))
+}
+
+fn amperes(ua: u64) -> f64 {
+    ua as f64 * 1e-6
 }
 
 /// What an SPI port reports about itself: its counters, and the real-time scheduling
@@ -71,7 +84,7 @@ impl std::fmt::Display for SpiReport {
             f,
             "{} transactions ({} good, {} unanswered), {} missed deadlines, {} wrong IDs, \
              {} floating, {} status errors, {} encoder jumps, {} overcurrent, {} faults, \
-             {} samples dropped; max current (raw) pitch {} yaw {}",
+             {} samples dropped; largest current pitch {:.3} A yaw {:.3} A",
             c.transactions,
             c.good,
             c.no_answer,
@@ -83,8 +96,8 @@ impl std::fmt::Display for SpiReport {
             c.overcurrent,
             c.faults,
             c.samples_dropped,
-            c.max_pitch_current_raw,
-            c.max_yaw_current_raw
+            amperes(c.max_pitch_current_ua),
+            amperes(c.max_yaw_current_ua)
         )?;
         match &self.realtime {
             Some(rt) => write!(f, "; port thread {rt}"),

@@ -38,8 +38,12 @@ pub fn open_bus(
     };
     Ok(Some(match uri {
         super::LinkUri::Spi { path, hz } => Box::new(
-            spidev_bus::SpidevBus::open(path.as_ref(), hz.unwrap_or(cfg.quanser.spi_hz))
-                .map_err(|e| open_err(uri, e))?,
+            spidev_bus::SpidevBus::open(
+                path.as_ref(),
+                hz.unwrap_or(cfg.quanser.spi_hz),
+                cfg.quanser.byte_gap_us,
+            )
+            .map_err(|e| open_err(uri, e))?,
         ),
         super::LinkUri::SpiSim { path } => {
             Box::new(seqpacket::SeqpacketBus::connect(path.as_ref()).map_err(|e| open_err(uri, e))?)

@@ -190,7 +190,7 @@ fn deliver(event: Event, shared: &Shared, tx: &Sender) {
         Event::Sample(s, currents) => (
             Message::Sample(s),
             SampleExtras {
-                motor_current_raw: Some(currents),
+                motor_current_a: Some(currents),
                 board: None,
             },
         ),
@@ -253,10 +253,12 @@ mod tests {
         }
     }
 
+    /// A panel at rest: its currents read 0 A (offset binary).
     fn panel() -> Miso {
         Miso {
             base_id: 772,
             core_id: 775,
+            currents: [8190; 2],
             ..Miso::default()
         }
     }
@@ -299,7 +301,7 @@ mod tests {
     #[tokio::test]
     async fn the_thread_carries_hello_samples_and_commands_and_ends_off() {
         let (mut port, log) = start(Miso {
-            currents: [30, 700],
+            currents: [8190 + 2, 8190 - 2000],
             ..panel()
         });
         port.send(&Message::Hello(Hello::default())).unwrap();
@@ -311,7 +313,11 @@ mod tests {
         assert_eq!(first.extras, SampleExtras::default());
         let r = next(&mut port).await;
         assert!(matches!(r.msg, Message::Sample(_)), "{r:?}");
-        assert_eq!(r.extras.motor_current_raw, Some([30, 700]));
+        let amps = r.extras.motor_current_a.expect("currents beside a sample");
+        assert!(
+            (amps[0] - 2.015e-4).abs() < 1e-6 && (amps[1] + 0.2015).abs() < 1e-4,
+            "{amps:?}"
+        );
         port.send(&Message::Command(VoltageCommand::from_volts(
             1, 0, 2.4, 1.2, true,
         )))

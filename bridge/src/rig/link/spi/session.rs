@@ -8,10 +8,11 @@
 //!   [`QuanserConfig`] and the host's rate. A wrong or floating ID never gives one.
 //! - one [`Event::Sample`] per answered tick: `seq` = tick, `timestamp_us` = tick ·
 //!   period, the counts unwrapped from 24 bits with the configured signs.
-//! - [`Event::Fault`] on a wrong or floating module ID, a non-zero module status, an
-//!   encoder step no rig can make in the time since the last counts, `max_missed_deadlines`
-//!   missed deadlines in a row, or a motor current above `max_current_raw`. A fault holds
-//!   both amplifiers off until a command with `enable` clear newer than the fault.
+//! - [`Event::Fault`] on a wrong or floating module ID, a non-zero module status (its
+//!   bits named), an encoder step no rig can make in the time since the last counts,
+//!   `max_missed_deadlines` missed deadlines in a row, or a motor current (A, decoded as
+//!   `current_encoding` says) beyond `link.max_current_a` either way. A fault holds both
+//!   amplifiers off until a command with `enable` clear newer than the fault.
 //!
 //! LEDs: blue disarmed, green amplifiers enabled, red after a fault (until enabled again).
 
@@ -23,12 +24,15 @@ use super::schedule::TickOutcome;
 use crate::rig::link::counters::{Counter, LinkStats};
 use crate::rig::link::fault_log::Logged;
 use crate::rig::proto::{DeviceInfo, Fault, FaultCode, PROTOCOL_VERSION, SensorSample, Status};
-use crate::rig::quanser::{Leds, Miso, MisoError, Mosi, Node, TRANSACTION_LEN, i24};
+use crate::rig::quanser::{
+    Leds, Miso, MisoError, ModuleStatus, Mosi, Node, TRANSACTION_LEN, current, i24,
+};
 
 /// A module ID that is not the configured one; `detail` = node (0 Base, 1 Core) << 16 |
 /// the ID read.
 pub const FAULT_MODULE_ID: FaultCode = FaultCode(0x8001);
-/// The Core Node's module status is not 0; `detail` = the status byte.
+/// The Core Node's module status is not 0; `detail` = the status byte (its bits:
+/// [`STATUS_BITS`](crate::rig::quanser::codec::STATUS_BITS)).
 pub const FAULT_MODULE_STATUS: FaultCode = FaultCode(0x8002);
 /// Too many missed deadlines in a row; `detail` = how many.
 pub const FAULT_DEADLINES: FaultCode = FaultCode(0x8003);
@@ -49,8 +53,8 @@ pub struct TransactionTimes {
 pub enum Event {
     /// The handshake's answer: the rig as `[link.quanser]` describes it.
     Info(DeviceInfo),
-    /// One tick's sample, with the motor currents `[pitch, yaw]` (raw).
-    Sample(SensorSample, [u16; 2]),
+    /// One tick's sample, with the motor currents `[pitch motor, yaw motor]` (A).
+    Sample(SensorSample, [f64; 2]),
     /// A new fault (one per episode), and why, for the log: `None` for a fault of a kind
     /// already logged (and noted as repeating) since the amplifiers were last enabled,
     /// so a rig held off by a failsafe does not log the same cause over and over.
@@ -374,10 +378,7 @@ impl Session {
         }
         if miso.status != 0 {
             self.counters.bump(Count::status_errors);
-            let why = format!(
-                "Core Node module status 0x{:02x} (e.g. an amplifier stall)",
-                miso.status
-            );
+            let why = format!("Core Node module status {}", ModuleStatus(miso.status));
             self.raise(
                 FaultKind::Status,
                 FAULT_MODULE_STATUS,
@@ -387,27 +388,25 @@ impl Session {
         } else {
             self.clear(FaultKind::Status);
         }
-        let [pm, ym] = q.motor_of_axis();
-        let currents = [miso.currents[pm], miso.currents[ym]];
-        self.counters
-            .raise(Max::max_pitch_current_raw, u64::from(currents[0]));
-        self.counters
-            .raise(Max::max_yaw_current_raw, u64::from(currents[1]));
-        let current = currents[0].max(currents[1]);
-        match q.max_current_raw {
-            Some(max) if current > max => {
+        let motors = q.motor_of_axis();
+        let currents = motors.map(|m| q.current_encoding.amperes(miso.currents[m]));
+        for (max, i) in [Max::max_pitch_current_ua, Max::max_yaw_current_ua]
+            .into_iter()
+            .zip(currents)
+        {
+            self.counters.raise(max, (i.abs() * 1e6) as u64);
+        }
+        match current::check_currents(currents, motors, self.cfg.max_current_a) {
+            Err(fault) => {
                 self.counters.bump(Count::overcurrent);
-                let why = format!(
-                    "motor current {current} (raw) above link.quanser.max_current_raw = {max}"
-                );
                 self.raise(
                     FaultKind::Current,
                     FaultCode::OVERCURRENT,
-                    u32::from(current),
-                    why,
+                    fault.milliamps(),
+                    fault.to_string(),
                 );
             }
-            _ => self.clear(FaultKind::Current),
+            Ok(()) => self.clear(FaultKind::Current),
         }
         let signed = |axis: usize, sign: i8| {
             (self.unwrapped[axis] * i64::from(sign)).clamp(i64::from(i32::MIN), i64::from(i32::MAX))
