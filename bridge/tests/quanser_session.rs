@@ -234,10 +234,12 @@ fn currents_ride_by_axis_in_amperes_and_the_report_keeps_their_largest() {
     assert_eq!(at_rest, [0.0, 0.0], "8190 is 0 A");
     let report = rig.report();
     let c = report.counters;
-    // |I|, in µA: the negative pitch current is the largest.
-    assert_eq!(
-        (c.max_pitch_current_ua / 100, c.max_yaw_current_ua / 100),
-        (5000, 500)
+    // |I|, in µA (to the sense's 0.1 mA): the negative pitch current is the largest.
+    let ua = |a: f64| (a * 1e6) as u64;
+    assert!(
+        c.max_pitch_current_ua.abs_diff(ua(0.5)) < 100
+            && c.max_yaw_current_ua.abs_diff(ua(0.05)) < 100,
+        "{c:?}"
     );
     assert_eq!((c.transactions, c.good, c.faults), (4, 3, 0));
     let text = report.to_string();

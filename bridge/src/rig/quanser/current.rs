@@ -183,7 +183,7 @@ impl CurrentFault {
     pub fn milliamps(&self) -> u32 {
         match *self {
             CurrentFault::NonFinite { .. } => 0,
-            CurrentFault::Over { amps, .. } => (amps.abs() * 1000.0) as u32,
+            CurrentFault::Over { amps, .. } => (amps.abs() * 1000.0 + 0.5) as u32,
         }
     }
 }

@@ -394,7 +394,7 @@ impl Session {
             .into_iter()
             .zip(currents)
         {
-            self.counters.raise(max, (i.abs() * 1e6) as u64);
+            self.counters.raise(max, (i.abs() * 1e6).round() as u64);
         }
         match current::check_currents(currents, motors, self.cfg.max_current_a) {
             Err(fault) => {
