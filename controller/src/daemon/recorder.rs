@@ -448,7 +448,7 @@ mod tests {
         assert_eq!(header.len(), 43);
         assert_eq!(
             (col("t"), col("psi"), col("turnaround_us"), col("id_state")),
-            (0, 2, 14, 29)
+            (0, 2, 14, 27)
         );
         let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
         assert_eq!(rows.len(), 10);
