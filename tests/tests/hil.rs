@@ -21,6 +21,11 @@ const TRUE_K: f64 = MODEL_K * 1.2;
 
 const SLACK: &str = "[link]\nmax_missed_deadlines = 500\nsample_timeout_ms = 1000.0\n[link.hil]\nwatchdog_ms = 250\n";
 
+/// [`SLACK`] with more `[link]` keys (`link`: lines of that table).
+fn slack_with(link: &str) -> String {
+    SLACK.replacen("[link.hil]", &format!("{link}[link.hil]"), 1)
+}
+
 /// The stand-in library, built beside the test executables.
 fn standin() -> PathBuf {
     let dir = bin("aero").parent().unwrap().to_path_buf();
@@ -64,11 +69,11 @@ fn daemon(dir: &Path, uri: &str, sock: &Path, extra: &[&str]) -> Proc {
     )
 }
 
-/// [`daemon`] with the stand-in's injected faults ([`FAULTS_ENV`]) and more of the
-/// config file.
+/// [`daemon`] with the stand-in's injected faults ([`FAULTS_ENV`]) and more `[link]`
+/// keys (`config`).
 fn daemon_faulty(dir: &Path, sock: &Path, faults: &str, config: &str, extra: &[&str]) -> Proc {
     let cfg = dir.join("faulty.toml");
-    std::fs::write(&cfg, format!("{SLACK}{config}")).unwrap();
+    std::fs::write(&cfg, slack_with(config)).unwrap();
     let mut args = vec![
         "run",
         "--link",

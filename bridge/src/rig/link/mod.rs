@@ -219,7 +219,7 @@ impl Link {
     /// `sim` is refused with [`LinkError::SimIsInProcess`]: use [`mem_pair`] or
     /// [`Link::paced`].
     pub async fn connect(uri: &LinkUri, opts: &LinkOptions) -> Result<Link, LinkError> {
-        if let Some(bus) = spi::open_bus(uri, opts.quanser.spi_hz)? {
+        if let Some(bus) = spi::open_bus(uri, &opts.quanser)? {
             let port =
                 spi::port::QuanserPort::start(bus, opts.spi_port(uri)).map_err(LinkError::Io)?;
             return Ok(Link::from(Port::Spi(port)));

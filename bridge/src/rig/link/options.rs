@@ -3,7 +3,7 @@
 //! `[link]` table and `aero rig` hand one of these to [`Link::connect`](super::Link::connect),
 //! whatever the link; the framed links ignore it.
 
-use super::hil::{self, HilConfig, HilConfigError, HilPortConfig};
+use super::hil::{self, HilConfig, HilConfigError, HilPortConfig, HilSettings};
 use super::spi::config::{
     DEFAULT_MAX_MISSED_DEADLINES, DEFAULT_REALTIME_PRIORITY, PortConfig as SpiPortConfig,
 };
@@ -25,6 +25,9 @@ pub struct LinkOptions {
     pub quanser: QuanserConfig,
     /// HIL links: `[link.hil]`, resolved per card by [`LinkOptions::hil_port`].
     pub hil: HilConfig,
+    /// SPI and HIL links: |I| of either motor above this (A) fails safe; none by
+    /// default.
+    pub max_current_a: Option<f64>,
 }
 
 impl Default for LinkOptions {
@@ -35,6 +38,7 @@ impl Default for LinkOptions {
             realtime_priority: DEFAULT_REALTIME_PRIORITY,
             quanser: QuanserConfig::default(),
             hil: HilConfig::default(),
+            max_current_a: None,
         }
     }
 }
@@ -62,6 +66,7 @@ impl LinkOptions {
             rate_hz: self.rate_hz(uri),
             max_missed_deadlines: self.max_missed_deadlines,
             realtime_priority: self.realtime_priority,
+            max_current_a: self.max_current_a,
         }
     }
 
@@ -76,24 +81,33 @@ impl LinkOptions {
         Ok(HilPortConfig {
             card_type: card_type.to_owned(),
             identifier: identifier.to_owned(),
-            settings: self.hil.settings(card_type, identifier)?,
+            settings: HilSettings {
+                max_current_a: self.max_current_a,
+                ..self.hil.settings(card_type, identifier)?
+            },
             rate_hz: self.rate_hz(uri),
             max_missed_deadlines: self.max_missed_deadlines,
             realtime_priority: self.realtime_priority,
         })
     }
 
-    /// `Ok` when the port `uri` names could be configured from these options (on a
-    /// `hil:` link: the `[link.hil]` keys for that card).
-    pub fn check(&self, uri: &LinkUri) -> Result<(), HilConfigError> {
+    /// `Ok` when the port `uri` names could be configured from these options: on a
+    /// `hil:` link the `[link.hil]` keys for that card, on SPI what only the whole of
+    /// its settings can tell (the current limit against the panel's sense, the byte
+    /// gaps against the period). The message names the keys.
+    pub fn check(&self, uri: &LinkUri) -> Result<(), String> {
         match uri {
-            LinkUri::Hil { card_type, .. } => self.hil_port(uri, card_type).map(drop),
-            LinkUri::Spi { .. }
-            | LinkUri::SpiSim { .. }
-            | LinkUri::Serial { .. }
-            | LinkUri::Udp { .. }
-            | LinkUri::Can { .. }
-            | LinkUri::Sim => Ok(()),
+            LinkUri::Hil { card_type, .. } => self
+                .hil_port(uri, card_type)
+                .map(drop)
+                .map_err(|e| e.to_string()),
+            LinkUri::Spi { hz, .. } => self
+                .spi_port(uri)
+                .validate(hz.unwrap_or(self.quanser.spi_hz)),
+            LinkUri::SpiSim { .. } => self.spi_port(uri).validate(self.quanser.spi_hz),
+            LinkUri::Serial { .. } | LinkUri::Udp { .. } | LinkUri::Can { .. } | LinkUri::Sim => {
+                Ok(())
+            }
         }
     }
 }

@@ -9,7 +9,7 @@
 //!   keeps the counts; samples follow, one per board sample.
 //! - A [`Message::Command`] is held (latest wins) and written after the next reading.
 //! - Faults (an encoder step no rig can make, a reading that is not a number, a motor
-//!   current above `link.hil.max_current_a`, `link.max_missed_deadlines` late or lost samples in a row,
+//!   current above `link.max_current_a`, `link.max_missed_deadlines` late or lost samples in a row,
 //!   the board's watchdog expired) switch both amplifiers off until the daemon sends a
 //!   command with `enable` clear, and are reported once each.
 //! - The LED shows the safety state: green amplifiers enabled, amber disarmed, red after
@@ -343,7 +343,7 @@ pub struct HilCounters {
     pub overflows: u64,
     /// Encoder steps too large for the time since the last sample.
     pub encoder_jumps: u64,
-    /// Samples with a motor current above `link.hil.max_current_a`.
+    /// Samples with a motor current above `link.max_current_a`.
     pub overcurrent: u64,
     /// Times the board's watchdog was found expired.
     pub watchdog_expired: u64,
@@ -717,10 +717,14 @@ impl Session {
         let Some(max) = self.settings.max_current_a else {
             return;
         };
-        let i = currents[0].abs().max(currents[1].abs());
+        let motor = usize::from(currents[1].abs() > currents[0].abs());
+        let i = currents[motor].abs();
         if i > max {
             self.counters.overcurrent += 1;
-            let why = format!("motor current {i:.2} A above link.hil.max_current_a = {max} A");
+            let why = format!(
+                "motor {motor} current {:+.2} A, beyond link.max_current_a = {max} A",
+                currents[motor]
+            );
             self.raise(
                 Kind::Current,
                 FaultCode::OVERCURRENT,
@@ -794,7 +798,16 @@ mod tests {
     use crate::rig::link::hil::config::{AERO2_CARD, HilConfig};
 
     fn session(cfg: HilConfig) -> Session {
-        Session::new(cfg.settings(AERO2_CARD, "0").unwrap(), 500.0, 3)
+        session_limited(cfg, None)
+    }
+
+    /// With `link.max_current_a`, which the daemon's config sets in the settings.
+    fn session_limited(cfg: HilConfig, max_current_a: Option<f64>) -> Session {
+        let settings = HilSettings {
+            max_current_a,
+            ..cfg.settings(AERO2_CARD, "0").unwrap()
+        };
+        Session::new(settings, 500.0, 3)
     }
 
     fn at(index: u64) -> Timing {
@@ -810,7 +823,11 @@ mod tests {
 
     /// Hello → Info; then samples.
     fn streaming(cfg: HilConfig) -> Session {
-        let mut s = session(cfg);
+        streaming_limited(cfg, None)
+    }
+
+    fn streaming_limited(cfg: HilConfig, max_current_a: Option<f64>) -> Session {
+        let mut s = session_limited(cfg, max_current_a);
         s.on_hello();
         s.on_sample(&Reading::default(), at(0));
         let m = msgs(&mut s);
@@ -873,10 +890,7 @@ mod tests {
 
     #[test]
     fn a_fault_holds_the_amplifiers_off_until_a_disabled_command() {
-        let mut s = streaming(HilConfig {
-            max_current_a: Some(2.0),
-            ..HilConfig::default()
-        });
+        let mut s = streaming_limited(HilConfig::default(), Some(2.0));
         command(&mut s, 1, 1000, 1000, true);
         assert!(s.on_sample(&Reading::default(), at(1)).enable[0]);
         let hot = Reading {
@@ -903,10 +917,7 @@ mod tests {
 
     #[test]
     fn a_fault_that_repeats_while_held_off_is_logged_twice_then_only_counted() {
-        let mut s = streaming(HilConfig {
-            max_current_a: Some(2.0),
-            ..HilConfig::default()
-        });
+        let mut s = streaming_limited(HilConfig::default(), Some(2.0));
         let hot = Reading {
             currents: [2.5, 0.0],
             ..Reading::default()
@@ -1044,14 +1055,8 @@ mod tests {
 
     #[test]
     fn a_reading_that_is_not_a_number_fails_safe_whatever_the_limits() {
-        for cfg in [
-            HilConfig {
-                max_current_a: Some(2.0),
-                ..HilConfig::default()
-            },
-            HilConfig::default(),
-        ] {
-            let mut s = streaming(cfg);
+        for limit in [Some(2.0), None] {
+            let mut s = streaming_limited(HilConfig::default(), limit);
             command(&mut s, 1, 1000, 1000, true);
             assert!(s.on_sample(&Reading::default(), at(1)).enable[0]);
             msgs(&mut s);

@@ -27,11 +27,12 @@ use std::time::Duration;
 
 pub use crate::rig::quanser::TRANSACTION_LEN;
 
-/// The bus an `spi:` or `spi-sim:` URI names, opened (at `spi_hz` unless the URI sets
-/// the clock); `None` for the links that are not an SPI panel.
+/// The bus an `spi:` or `spi-sim:` URI names, opened (at `quanser.spi_hz` unless the
+/// URI sets the clock, with its byte gaps); `None` for the links that are not an SPI
+/// panel.
 pub fn open_bus(
     uri: &super::LinkUri,
-    spi_hz: u32,
+    quanser: &crate::rig::quanser::QuanserConfig,
 ) -> Result<Option<Box<dyn SpiBus>>, super::LinkError> {
     use super::LinkUri;
     let open_err = |source| super::LinkError::Open {
@@ -40,7 +41,12 @@ pub fn open_bus(
     };
     Ok(Some(match uri {
         LinkUri::Spi { path, hz } => Box::new(
-            spidev_bus::SpidevBus::open(path.as_ref(), hz.unwrap_or(spi_hz)).map_err(open_err)?,
+            spidev_bus::SpidevBus::open(
+                path.as_ref(),
+                hz.unwrap_or(quanser.spi_hz),
+                quanser.byte_gap_us,
+            )
+            .map_err(open_err)?,
         ),
         LinkUri::SpiSim { path } => {
             Box::new(seqpacket::SeqpacketBus::connect(path.as_ref()).map_err(open_err)?)
