@@ -82,7 +82,7 @@ pub use config::{
 pub use counters::{CountersSnapshot, VehicleCounters};
 pub use params::ParamDef;
 pub use requests::Request;
-pub use streams::{BOARD_VALUES, CURRENT_VALUES, NAMED_VALUES};
+pub use streams::{BOARD_VALUES, CURRENT_VALUES, NAMED_VALUES, STALE_VALUE};
 pub use telemetry::{Identification, RigLinkHealth, Severity, StatusText, Telemetry, VehicleState};
 pub use transport::{MAX_PEERS, PEER_EXPIRY, PEER_IDLE};
 

@@ -334,6 +334,16 @@ fn named<const N: usize>(t: &Telemetry, names: [&str; N], values: [f32; N]) -> [
     })
 }
 
+/// The named value sent instead of every sample-derived message (ATTITUDE,
+/// NAV_CONTROLLER_OUTPUT, [`NAMED_VALUES`], currents, SCALED_IMU) while no sample
+/// comes ([`Telemetry::stale`]): value 1, stamped with the daemon's time.
+pub const STALE_VALUE: &str = "STALE";
+
+pub(crate) fn stale_value(t: &Telemetry) -> MavMessage {
+    let [m] = named(t, [STALE_VALUE], [1.0]);
+    m
+}
+
 /// The named values sent beside [`NAMED_VALUES`] on links that carry motor currents.
 pub const CURRENT_VALUES: [&str; 2] = ["I_PITCH", "I_YAW"];
 

@@ -46,9 +46,15 @@ pub struct Telemetry {
     /// Increments with every snapshot published; lets the vehicle side count how many
     /// snapshots were superseded before it sent one.
     pub seq: u64,
-    /// Daemon time in seconds since it started (becomes `time_boot_ms`).
+    /// Daemon time in seconds since it started (becomes `time_boot_ms`): the host's
+    /// clock at publishing, never the device's, so it goes on when samples stop.
     pub t_s: f64,
     pub state: VehicleState,
+    /// No sample has come for longer than the sample timeout (or none yet): the
+    /// angles, rates and voltages below are the last known, not the rig's now. The
+    /// streams then send no ATTITUDE and no sample values, but the named value
+    /// `STALE` (1), beside HEARTBEAT, SYS_STATUS and SYSTEM_TIME as ever.
+    pub stale: bool,
     /// Estimated pitch θ̂ and its rate.
     pub theta: f32,
     pub theta_dot: f32,

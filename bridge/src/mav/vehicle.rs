@@ -282,10 +282,14 @@ impl Vehicle {
 
     /// Sends stream `s` to group `only` (its schedule said so) or to everyone
     /// (a REQUEST_MESSAGE).
+    /// While no sample comes ([`Telemetry::stale`]) nothing the samples carry is sent
+    /// again as if new: no ATTITUDE, and `STALE` in place of the named values.
     pub(super) fn send_stream(&mut self, s: Stream, t: &Telemetry, only: Option<usize>) {
         match s {
             Stream::Heartbeat => self.send_to(&streams::heartbeat(t), only),
+            Stream::Attitude if t.stale => {}
             Stream::Attitude => self.send_to(&streams::attitude(t), only),
+            Stream::NamedValues if t.stale => self.send_to(&streams::stale_value(t), only),
             Stream::NamedValues => {
                 self.send_to(&streams::tracking(t), only);
                 for m in streams::named_values(t) {

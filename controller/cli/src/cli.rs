@@ -15,6 +15,7 @@ use aero_controller::daemon::config::DaemonConfig;
 use aero_controller::daemon::realtime;
 use aero_controller::daemon::run::{self, RunOptions};
 use aero_controller::daemon::{saver, status};
+use aero_controller::pipeline::safety::SafetyState;
 use aero_controller::record;
 use aero_controller::scenario::{self, Case, Metrics};
 
@@ -335,6 +336,44 @@ pub struct RunArgs {
     /// to $XDG_CONFIG_HOME/aero/params.toml).
     #[arg(long)]
     pub no_save: bool,
+    /// Tests only: die as KIND (`abort`, `segv`, `trap`, `sys`) after N samples, to
+    /// check the last word to the rig (`rig::link::last_word`).
+    #[arg(long, hide = true, value_name = "KIND@N", value_parser = parse_test_die)]
+    pub test_die: Option<(u64, fn())>,
+}
+
+/// `--test-die KIND@N`.
+fn parse_test_die(s: &str) -> Result<(u64, fn()), String> {
+    fn segv() {
+        // SAFETY: none; a write through a null pointer, as a bug would.
+        unsafe { std::ptr::null_mut::<u8>().write_volatile(1) }
+    }
+    fn trap() {
+        // SAFETY: raise is always safe to call.
+        unsafe {
+            libc::raise(libc::SIGTRAP);
+        }
+    }
+    fn sys() {
+        // SAFETY: raise is always safe to call.
+        unsafe {
+            libc::raise(libc::SIGSYS);
+        }
+    }
+    let (kind, n) = s
+        .split_once('@')
+        .ok_or_else(|| format!("`{s}`: KIND@N, e.g. abort@2000"))?;
+    let n = n
+        .parse::<u64>()
+        .map_err(|e| format!("`{n}`: not a number of samples ({e})"))?;
+    let die: fn() = match kind {
+        "abort" => || std::process::abort(),
+        "segv" => segv,
+        "trap" => trap,
+        "sys" => sys,
+        other => return Err(format!("`{other}`: abort, segv, trap or sys")),
+    };
+    Ok((n, die))
 }
 
 /// Builds the daemon's config from the file and the flags (flags win).
@@ -459,48 +498,149 @@ fn check_resolves(uri: &str) -> anyhow::Result<()> {
 }
 
 /// The signals that end `aero run` as Ctrl-C does (0 V sent last, the summary, the
-/// record complete, pending parameters and the signing store saved): a closed ssh
-/// session's SIGHUP, SIGQUIT, SIGUSR1/2. A closed stdout does the same
-/// ([`run::stdout_closed`]); SIGPIPE itself stays ignored, as Rust sets it, so that
-/// a ground client's closed socket is an error on that socket, not a stop.
-const STOP_SIGNALS: [(tokio::signal::unix::SignalKind, &str); 6] = {
-    use tokio::signal::unix::SignalKind;
-    [
-        (SignalKind::interrupt(), "SIGINT"),
-        (SignalKind::terminate(), "SIGTERM"),
-        (SignalKind::hangup(), "SIGHUP"),
-        (SignalKind::quit(), "SIGQUIT"),
-        (SignalKind::user_defined1(), "SIGUSR1"),
-        (SignalKind::user_defined2(), "SIGUSR2"),
-    ]
-};
+/// record complete, pending parameters and the signing store saved): every signal
+/// whose default is to terminate and that can be caught — a closed ssh session's
+/// SIGHUP, SIGQUIT, SIGUSR1/2, systemd's `LimitCPU` (SIGXCPU), a UPS daemon's
+/// SIGPWR, timers (SIGALRM, SIGVTALRM, SIGPROF), SIGIO, SIGSTKFLT and every real-time
+/// signal. A closed stdout does the same ([`run::stdout_closed`]). SIGPIPE stays
+/// ignored, as Rust sets it, so that a ground client's closed socket is an error on
+/// that socket, not a stop; SIGXFSZ is ignored ([`ignore_file_size_signal`]) so that
+/// a file over `ulimit -f` is a failed write (EFBIG), handled as a storage fault.
+/// SIGABRT, SIGSYS, SIGTRAP and faults cannot end cleanly: their last word to the
+/// rig is `aero_bridge::rig::link::last_word`.
+fn stop_signals() -> Vec<(i32, String)> {
+    let named = [
+        (libc::SIGINT, "SIGINT"),
+        (libc::SIGTERM, "SIGTERM"),
+        (libc::SIGHUP, "SIGHUP"),
+        (libc::SIGQUIT, "SIGQUIT"),
+        (libc::SIGUSR1, "SIGUSR1"),
+        (libc::SIGUSR2, "SIGUSR2"),
+        (libc::SIGALRM, "SIGALRM"),
+        (libc::SIGXCPU, "SIGXCPU"),
+        (libc::SIGPWR, "SIGPWR"),
+        (libc::SIGVTALRM, "SIGVTALRM"),
+        (libc::SIGPROF, "SIGPROF"),
+        (libc::SIGIO, "SIGIO"),
+        (libc::SIGSTKFLT, "SIGSTKFLT"),
+    ];
+    let mut all: Vec<(i32, String)> = named.iter().map(|&(n, s)| (n, s.to_owned())).collect();
+    let (min, max) = (libc::SIGRTMIN(), libc::SIGRTMAX());
+    all.extend((min..=max).map(|n| (n, format!("SIGRTMIN+{}", n - min))));
+    all
+}
 
-/// Resolves at the first of [`STOP_SIGNALS`] or a closed stdout, saying which.
-async fn stop_signal() {
-    let mut streams: Vec<_> = STOP_SIGNALS
-        .iter()
-        .map(|&(kind, name)| {
-            let s = tokio::signal::unix::signal(kind).expect("a signal handler");
-            (s, name)
+/// SIGXFSZ's default kills the process with the motors on; ignored, a write past
+/// the file-size limit fails with EFBIG instead, which the recorder and the tlog
+/// handle as any storage fault (logged, counted, the run goes on).
+fn ignore_file_size_signal() {
+    // SAFETY: setting a signal's disposition to SIG_IGN runs no code of ours.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
+}
+
+/// How often `aero run --json` looks whether its reader has gone.
+const STDOUT_CHECK_EVERY: std::time::Duration = std::time::Duration::from_millis(200);
+
+/// Resolves once stdout is a pipe whose reader has gone (`aero run --json | head -c
+/// 10`), found without writing: between event lines a run can be long.
+async fn stdout_reader_gone() {
+    let mut tick = tokio::time::interval(STDOUT_CHECK_EVERY);
+    loop {
+        tick.tick().await;
+        let mut fd = libc::pollfd {
+            fd: libc::STDOUT_FILENO,
+            events: 0,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd, no wait.
+        let n = unsafe { libc::poll(&mut fd, 1, 0) };
+        if n > 0 && fd.revents & (libc::POLLERR | libc::POLLHUP) != 0 {
+            return;
+        }
+    }
+}
+
+/// Resolves at the first of [`stop_signals`] or a closed stdout (with `--json`, also
+/// found between lines), saying which.
+async fn stop_signal(json: bool) {
+    let mut streams: Vec<_> = stop_signals()
+        .into_iter()
+        .filter_map(|(n, name)| {
+            // A signal the runtime cannot take is named, never a panic.
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::from_raw(n)) {
+                Ok(s) => Some((s, name)),
+                Err(e) => {
+                    tracing::warn!("{name} cannot be caught ({e}): it is not a clean stop");
+                    None
+                }
+            }
         })
         .collect();
     let signalled = std::future::poll_fn(|cx| {
         for (s, name) in &mut streams {
             if s.poll_recv(cx).is_ready() {
-                return std::task::Poll::Ready(*name);
+                return std::task::Poll::Ready(name.clone());
             }
         }
         std::task::Poll::Pending
     });
+    let reader_gone = async {
+        if json {
+            stdout_reader_gone().await
+        } else {
+            std::future::pending().await
+        }
+    };
     let why = tokio::select! {
         name = signalled => name,
-        () = run::stdout_closed() => "stdout closed",
+        () = run::stdout_closed() => "stdout closed".to_owned(),
+        () = reader_gone => "stdout closed".to_owned(),
     };
     tracing::info!("{why}: stopping (0 V first)");
 }
 
-/// `aero run`: the daemon until a signal of [`STOP_SIGNALS`] or `--duration`.
-pub fn run(args: RunArgs) -> anyhow::Result<()> {
+/// `aero run`'s exit status: the one table (docs/daemon.md, "Exit status"), so that
+/// a script can tell how a run ended. 2 is the command line's own (a bad flag).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunExit {
+    /// Ended as asked (a stop signal, a closed stdout, `--duration`), not in FAILSAFE.
+    Done = 0,
+    /// Could not run (a config, the rig, MAVLink), or ran but did not write all it
+    /// was asked to (the record, the tlog): the error says which.
+    Failed = 1,
+    /// Ended as asked, but in FAILSAFE (the rig was lost, stalled or faulted and
+    /// nobody disarmed it).
+    Failsafe = 3,
+}
+
+impl RunExit {
+    /// What a run that printed `summary` exits with (a write error is
+    /// [`RunExit::Failed`], returned as the error itself).
+    pub fn of(summary: &run::RunSummary) -> RunExit {
+        if summary.state == SafetyState::Failsafe.to_string() {
+            RunExit::Failsafe
+        } else {
+            RunExit::Done
+        }
+    }
+}
+
+impl From<RunExit> for std::process::ExitCode {
+    fn from(e: RunExit) -> Self {
+        std::process::ExitCode::from(e as u8)
+    }
+}
+
+/// `aero run`: the daemon until a signal of [`stop_signals`] or `--duration`.
+pub fn run(args: RunArgs) -> anyhow::Result<RunExit> {
+    ignore_file_size_signal();
+    // What cannot end cleanly still says 0 V to the rig where the link allows it.
+    aero_bridge::rig::link::last_word::install();
+    if let Some(die) = args.test_die {
+        let _ = run::DIE_AFTER_SAMPLES.set(die);
+    }
     let mut cfg = run_config(&args)?;
     cfg.mavlink.signing_resync = args.signing_resync;
     check_resolves(&cfg.link.uri)?;
@@ -565,8 +705,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
+    let json = args.json;
     let summary = rt.block_on(async move {
-        let shutdown = stop_signal();
+        let shutdown = stop_signal(json);
         match builtin {
             // The built-in simulated rig: the device model in lockstep in the loop's
             // own thread, paced to the wall clock (`aero_bridge::rig::link::paced`).
@@ -602,7 +743,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             summary.tlog_write_errors
         );
     }
-    Ok(())
+    Ok(RunExit::of(&summary))
 }
 
 /// stderr for log lines. On a terminal each line first clears the current one, so

@@ -56,7 +56,11 @@ fn main() -> ExitCode {
         )
         .init();
     let result = match cli.command {
-        Command::Run(args) => cli::run(args),
+        // The one command whose success has more than one code (cli::RunExit).
+        Command::Run(args) => match cli::run(args) {
+            Ok(exit) => return exit.into(),
+            Err(e) => Err(e),
+        },
         Command::Ground(args) => ground_cli::ground(args),
         Command::Sim(args) => cli::sim(args),
         Command::Sweep(args) => sweep_cli::sweep(args),

@@ -39,7 +39,9 @@ pub struct RunOptions {
     /// Arm once the link is up, giving this as the reason (`--arm`; the built-in
     /// simulated rig always arms); `None` waits for the ground.
     pub arm: Option<&'static str>,
-    /// Stop after this much device time (s).
+    /// Stop after this much device time (s), or once this much wall time since the
+    /// rig was first reached has passed while no sample comes in time (a rig that
+    /// is gone cannot hold the run open): [`Ending`] says which.
     pub duration_s: Option<f64>,
     pub record: Option<PathBuf>,
     /// Print a live status line on stderr.
@@ -56,10 +58,36 @@ pub struct RunOptions {
     pub json_events: bool,
 }
 
+/// What ended a run that ended as asked.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ending {
+    /// A stop signal, a closed stdout, or the caller's shutdown.
+    #[default]
+    Stopped,
+    /// `--duration` of device time was covered.
+    DeviceTime,
+    /// `--duration` of wall time since the rig was first reached passed with no
+    /// sample coming in time (the rig stopped, or was lost).
+    WallTime,
+}
+
+impl std::fmt::Display for Ending {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Ending::Stopped => "stopped",
+            Ending::DeviceTime => "--duration of device time covered",
+            Ending::WallTime => "--duration of wall time passed with no samples",
+        })
+    }
+}
+
 /// What the run did, printed on exit.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct RunSummary {
     pub state: String,
+    /// What ended the run.
+    pub ended_by: Ending,
     pub samples: u64,
     pub device_time_s: f64,
     pub kpp_hat: f64,
@@ -120,8 +148,13 @@ impl std::fmt::Display for RunSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "aero run: {} at the end; {} samples ({:.2} s of device time), {} transitions, {} reconnects",
-            self.state, self.samples, self.device_time_s, self.transitions, self.reconnects
+            "aero run: {} at the end ({}); {} samples ({:.2} s of device time), {} transitions, {} reconnects",
+            self.state,
+            self.ended_by,
+            self.samples,
+            self.device_time_s,
+            self.transitions,
+            self.reconnects
         )?;
         writeln!(
             f,
@@ -236,6 +269,9 @@ impl std::fmt::Display for RunSummary {
 /// Publish a MAVLink snapshot every this many samples (200 Hz at 1 kHz: more
 /// than any stream needs).
 const SNAPSHOT_EVERY: u64 = 5;
+/// While no sample comes, the published state is refreshed this often (with the
+/// daemon's time and [`Telemetry::stale`]), so the ground never reads an old one.
+const STALE_EVERY: Duration = Duration::from_millis(100);
 /// At most one "cannot open" line per this long while the rig is missing.
 const OPEN_WARN_EVERY: Duration = Duration::from_secs(5);
 
@@ -294,6 +330,12 @@ struct DeviceEvent {
     counts_per_rev: [u32; 2],
     rate_hz: u32,
 }
+
+/// For the tests of what cannot end cleanly: after this many samples the loop calls
+/// the function (an abort, a fault), mid-run. Set only by `aero run`'s hidden
+/// `--test-die` flag.
+#[doc(hidden)]
+pub static DIE_AFTER_SAMPLES: std::sync::OnceLock<(u64, fn())> = std::sync::OnceLock::new();
 
 /// Told when a `--json` line could not be written: stdout is closed.
 static STDOUT_CLOSED: tokio::sync::Notify = tokio::sync::Notify::const_new();
@@ -374,11 +416,7 @@ pub async fn run_on(
 
     // MAVLink on the side: the loop only ever publishes and drains without waiting.
     // Until the first sample, the ground sees the initial guesses rather than zeros.
-    let (mav_end, mav_links) = mav::channels(Telemetry {
-        kpp_hat: cfg.model.k_pp as f32,
-        kyy_hat: cfg.model.k_yy as f32,
-        ..Telemetry::default()
-    });
+    let (mav_end, mav_links) = mav::channels(initial_telemetry(&cfg));
     let (mav_stop_tx, mav_stop_rx) = tokio::sync::oneshot::channel::<()>();
     let mut mav_counters = None;
     let mav_task = if cfg.mavlink.endpoints.is_empty() {
@@ -532,6 +570,17 @@ struct Daemon {
     anomalies: [u64; 3],
     snapshot: Telemetry,
     started: Instant,
+    /// When the last sample was taken (none yet: the telemetry is stale).
+    last_sample: Option<Instant>,
+    /// When the published state is next refreshed if no sample comes.
+    refresh_at: Instant,
+    /// `--duration` (s), and the wall time it ends at once the rig is reached.
+    duration: Option<Duration>,
+    wall_end: Option<Instant>,
+    ended_by: Ending,
+    /// DeviceInfos since the last sample: a rig that answers Hello but never
+    /// streams is described once, then said again at every power of 10.
+    infos_unstreamed: u64,
     recorder: Option<Recorder>,
     events: LogQueue,
     mav: DaemonEnd,
@@ -580,8 +629,16 @@ impl Daemon {
             transitions: 0,
             reconnects: 0,
             anomalies: [0; 3],
-            snapshot: Telemetry::default(),
+            snapshot: initial_telemetry(&cfg),
             started: Instant::now(),
+            last_sample: None,
+            refresh_at: Instant::now(),
+            duration: opts
+                .duration_s
+                .and_then(|d| Duration::try_from_secs_f64(d).ok()),
+            wall_end: None,
+            ended_by: Ending::Stopped,
+            infos_unstreamed: 0,
             recorder,
             events,
             mav,
@@ -613,6 +670,7 @@ impl Daemon {
                     Err(e) => self.on_link_error(e)?,
                 },
                 _ = sleep_until(deadline) => self.on_deadline().await,
+                _ = sleep_until(self.refresh_at) => self.refresh(),
                 Some(req) = self.mav.requests.recv() => {
                     self.on_request(req);
                     Flow::Go
@@ -676,6 +734,8 @@ impl Daemon {
         self.compute.record(computed - now);
         self.turnaround.record(done - now);
         self.supervisor.on_sample(now);
+        self.last_sample = Some(now);
+        self.infos_unstreamed = 0;
         self.note(out.transition);
         if let Some(a) = out.anomaly {
             self.anomaly(a);
@@ -713,14 +773,32 @@ impl Daemon {
         if self.core.samples().is_multiple_of(SNAPSHOT_EVERY) {
             self.publish(&out.row);
         }
+        if let Some(&(n, die)) = DIE_AFTER_SAMPLES.get()
+            && self.core.samples() >= n
+        {
+            die();
+        }
         if after.done {
+            self.ended_by = Ending::DeviceTime;
             return Flow::Stop;
         }
         Flow::Go
     }
 
     fn on_info(&mut self, info: DeviceInfo, transition: Option<Transition>, now: Instant) {
-        self.event(Event::Device(info));
+        if self.wall_end.is_none() {
+            self.wall_end = self.duration.map(|d| now + d);
+        }
+        self.infos_unstreamed += 1;
+        let n = self.infos_unstreamed;
+        if n == 1 {
+            self.event(Event::Device(info));
+        } else if is_power_of_ten(n) {
+            self.event(Event::Warn(format!(
+                "the rig on {} has answered Hello {n} times without streaming a sample",
+                self.cfg.link.uri
+            )));
+        }
         self.note(transition);
         self.supervisor.on_info(now);
     }
@@ -887,13 +965,18 @@ impl Daemon {
             Request::SaveParams { .. } => {}
         }
         let Daemon {
-            core, cfg, saver, ..
+            core,
+            cfg,
+            saver,
+            supervisor,
+            ..
         } = self;
         let mut transitions = Vec::new();
         let mut lines = Vec::new();
         handle_request(
             req,
             core,
+            supervisor,
             cfg,
             healthy,
             saver.as_ref(),
@@ -964,6 +1047,47 @@ impl Daemon {
             .status
             .try_send(StatusText::new(severity, t.to_string()));
         self.event(Event::Transition(t, self.core.device_time_s()));
+        // At once, sample or not: the ground must never see the state before this.
+        self.publish_state(Instant::now());
+    }
+
+    /// No sample for longer than the sample timeout, or none yet.
+    fn stale(&self, now: Instant) -> bool {
+        let timeout = Duration::from_secs_f64(self.cfg.link.sample_timeout_ms / 1000.0);
+        self.last_sample.is_none_or(|t| now - t > timeout)
+    }
+
+    /// Publishes the safety state and the daemon's time in the last snapshot.
+    fn publish_state(&mut self, now: Instant) {
+        let stale = self.stale(now);
+        let s = &mut self.snapshot;
+        s.seq += 1;
+        s.t_s = (now - self.started).as_secs_f64();
+        s.state = vehicle_state(self.core.state());
+        s.stale = stale;
+        self.mav.telemetry.send_replace(*s);
+    }
+
+    /// The refresh is due: while samples have stopped, the state goes out again
+    /// (samples publish it themselves, every [`SNAPSHOT_EVERY`]th), and a run whose
+    /// `--duration` of wall time has passed ends.
+    fn refresh(&mut self) -> Flow {
+        let now = Instant::now();
+        self.refresh_at = now + STALE_EVERY;
+        if !self.stale(now) {
+            return Flow::Go;
+        }
+        self.publish_state(now);
+        if self.wall_end.is_some_and(|end| now >= end) {
+            self.ended_by = Ending::WallTime;
+            self.event(Event::Warn(format!(
+                "--duration {} s of wall time since the rig was first reached has passed \
+                 with no samples: stopping",
+                self.duration.unwrap_or_default().as_secs_f64()
+            )));
+            return Flow::Stop;
+        }
+        Flow::Go
     }
 
     fn event(&mut self, e: Event) {
@@ -1007,6 +1131,7 @@ impl Daemon {
         let (estimator_resets, estimator_reset_samples) = core.estimator_resets();
         Ok(RunSummary {
             state: core.state().to_string(),
+            ended_by: self.ended_by,
             samples: core.samples(),
             device_time_s: core.device_time_s(),
             kpp_hat: gains.k_pp,
@@ -1062,6 +1187,7 @@ fn publish(
         seq: snap.seq + 1,
         t_s: (Instant::now() - started).as_secs_f64(),
         state: vehicle_state(core.state()),
+        stale: false,
         theta: row.x_hat[0] as f32,
         theta_dot: row.x_hat[1] as f32,
         psi: row.x_hat[2] as f32,
@@ -1090,6 +1216,17 @@ fn publish(
     tx.send_replace(*snap);
 }
 
+/// What the ground sees before the first sample: the initial guesses rather than
+/// zeros, stale (no rig has spoken yet).
+fn initial_telemetry(cfg: &DaemonConfig) -> Telemetry {
+    Telemetry {
+        kpp_hat: cfg.model.k_pp as f32,
+        kyy_hat: cfg.model.k_yy as f32,
+        stale: true,
+        ..Telemetry::default()
+    }
+}
+
 /// 1, 10, 100, …: when a repeated warning is said again.
 fn is_power_of_ten(mut n: u64) -> bool {
     while n >= 10 && n.is_multiple_of(10) {
@@ -1106,23 +1243,53 @@ pub(crate) fn set_param(
     name: &str,
     value: f32,
 ) -> Result<f32, String> {
+    set_param_live(core, None, cfg, name, value)
+}
+
+/// [`set_param`] with the link supervisor of a live run.
+fn set_param_live(
+    core: &mut Core,
+    supervisor: Option<&mut LinkSupervisor>,
+    cfg: &mut DaemonConfig,
+    name: &str,
+    value: f32,
+) -> Result<f32, String> {
     let armed = core.state() == SafetyState::Armed;
-    params::apply(cfg, name, value, armed).map(|(next, applied)| {
-        core.retune(next.controller, next.ekf);
-        core.set_envelope_deg(next.safety.pitch_envelope_deg);
-        if next.reference != cfg.reference {
-            core.set_reference(next.reference.clone());
-        }
-        *cfg = next;
-        applied
-    })
+    let (next, applied) = params::apply(cfg, name, value, armed)?;
+    apply_config(core, supervisor, cfg, next);
+    Ok(applied)
+}
+
+/// The one place a new config takes effect: every running part is derived from
+/// `next` again — the loop's controller, filter, envelope, reference and link
+/// timing, and the link supervisor's timeouts. A part that could not follow would
+/// make a parameter ACKed and ignored; [`running_parts`] is what the test compares.
+pub(crate) fn apply_config(
+    core: &mut Core,
+    supervisor: Option<&mut LinkSupervisor>,
+    cfg: &mut DaemonConfig,
+    next: DaemonConfig,
+) {
+    core.retune(next.controller, next.ekf);
+    core.set_envelope_deg(next.safety.pitch_envelope_deg);
+    // The reference restarts when set: only a changed one is set.
+    if next.reference != cfg.reference {
+        core.set_reference(next.reference.clone());
+    }
+    core.set_link_timing(next.link.timing());
+    if let Some(s) = supervisor {
+        s.retime(&next.link);
+    }
+    *cfg = next;
 }
 
 /// A request from the ground, applied between two samples. Transitions and log lines
 /// are handed back for the caller to report.
+#[allow(clippy::too_many_arguments)]
 fn handle_request(
     req: Request,
     core: &mut Core,
+    supervisor: &mut LinkSupervisor,
     cfg: &mut DaemonConfig,
     link_healthy: bool,
     saver: Option<&Saver>,
@@ -1141,12 +1308,13 @@ fn handle_request(
             let _ = reply.send(Ok(()));
         }
         Request::SetParam { name, value, reply } => {
-            let answer = set_param(core, cfg, &name, value).inspect(|applied| {
-                if let Some(s) = saver {
-                    s.changed(cfg, &name);
-                }
-                lines.push(format!("parameter {name} = {applied}"));
-            });
+            let answer =
+                set_param_live(core, Some(supervisor), cfg, &name, value).inspect(|applied| {
+                    if let Some(s) = saver {
+                        s.changed(cfg, &name);
+                    }
+                    lines.push(format!("parameter {name} = {applied}"));
+                });
             let _ = reply.send(answer);
         }
         Request::SaveParams { reply } => match saver {
@@ -1161,6 +1329,67 @@ fn handle_request(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// What every running part runs on, as text (one comparison for all).
+    fn running_parts(core: &Core, supervisor: &LinkSupervisor) -> String {
+        format!(
+            "{:?}\n{:?}\n{:.9}\n{:?}\n{:?}\n{:?}",
+            core.fl().control,
+            core.fl().ekf.config(),
+            core.envelope_deg(),
+            core.reference(),
+            core.link_timing(),
+            supervisor.timing()
+        )
+    }
+
+    /// Values to try for a parameter: from its ends inwards, whole ones for a choice.
+    fn candidates(min: f32, max: f32, integer: bool) -> Vec<f32> {
+        let mut v: Vec<f32> = [0.5, 0.25, 0.75, 0.1, 0.9, 0.01, 0.99]
+            .iter()
+            .map(|f| min + (max - min) * f)
+            .collect();
+        v.extend([min, max]);
+        if integer {
+            v = (min as i64..=max as i64).map(|n| n as f32).collect();
+        }
+        v
+    }
+
+    #[test]
+    fn every_parameter_in_the_table_reaches_the_running_parts_at_once() {
+        let base = DaemonConfig::default();
+        for def in params::param_defs(&base) {
+            let name = def.name.as_str();
+            let fresh = || {
+                let cfg = base.clone();
+                let mut core = Core::from_config(&cfg);
+                core.set_link_timing(cfg.link.timing());
+                let sup = LinkSupervisor::new(&cfg.link);
+                (cfg, core, sup)
+            };
+            let (cfg, _, _) = fresh();
+            // A value the table takes and that changes the config.
+            let value = candidates(def.min, def.max, def.integer)
+                .into_iter()
+                .find(|&v| params::apply(&cfg, name, v, false).is_ok_and(|(n, _)| n != cfg))
+                .unwrap_or_else(|| panic!("{name}: no value in its range changes the config"));
+            let (mut cfg, mut core, mut sup) = fresh();
+            let before = running_parts(&core, &sup);
+            set_param_live(&mut core, Some(&mut sup), &mut cfg, name, value)
+                .unwrap_or_else(|e| panic!("{name} = {value}: {e}"));
+            let after = running_parts(&core, &sup);
+            assert_ne!(
+                before, after,
+                "{name} = {value}: ACKed, and nothing running changed"
+            );
+            // What runs is what a fresh start on the new config would run.
+            let mut started = Core::from_config(&cfg);
+            started.set_link_timing(cfg.link.timing());
+            let started = running_parts(&started, &LinkSupervisor::new(&cfg.link));
+            assert_eq!(after, started, "{name} = {value}");
+        }
+    }
 
     #[test]
     fn log_lines_that_find_the_queue_full_are_counted() {

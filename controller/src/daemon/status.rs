@@ -23,6 +23,10 @@ fn fields(t: &Telemetry, realtime: &str) -> Vec<Field> {
     };
     let deg = |r: f32| r.to_degrees();
     let mut f = vec![Field::same(0, state)];
+    // The angles after it are the last known: say so beside the state.
+    if t.stale {
+        f.push(Field::new(0, "NO SAMPLES", "NO SMPL"));
+    }
     if !realtime.is_empty() {
         f.push(Field::same(10, realtime));
     }
@@ -97,25 +101,46 @@ fn stderr_columns() -> usize {
     columns(std::io::stderr().as_raw_fd()).unwrap_or(DEFAULT_COLUMNS)
 }
 
-/// Redraws the status line in place five times a second, and at once on a resize,
-/// until aborted.
+/// What the line shows that must be redrawn at once when it changes.
+fn shown_state(t: &Telemetry) -> (VehicleState, bool) {
+    (t.state, t.stale)
+}
+
+/// Redraws the status line in place five times a second, and at once on a resize
+/// or a change of the safety state (or of samples stopping or coming back), until
+/// aborted.
 pub async fn status_line(mut rx: watch::Receiver<Telemetry>, realtime: String) {
     use tokio::signal::unix::{SignalKind, signal};
     let mut tick = tokio::time::interval(Duration::from_millis(200));
     let mut resized = signal(SignalKind::window_change()).ok();
+    let mut drawn = None;
     loop {
-        match resized.as_mut() {
-            Some(r) => {
-                tokio::select! {
-                    _ = tick.tick() => {}
-                    _ = r.recv() => {}
+        let resize = async {
+            match resized.as_mut() {
+                Some(r) => {
+                    r.recv().await;
+                }
+                None => std::future::pending().await,
+            }
+        };
+        let state_changed = async {
+            loop {
+                if rx.changed().await.is_err() {
+                    // The daemon is gone: the tick alone redraws.
+                    std::future::pending::<()>().await;
+                }
+                if Some(shown_state(&rx.borrow())) != drawn {
+                    return;
                 }
             }
-            None => {
-                tick.tick().await;
-            }
+        };
+        tokio::select! {
+            _ = tick.tick() => {}
+            _ = resize => {}
+            _ = state_changed => {}
         }
         let t = *rx.borrow_and_update();
+        drawn = Some(shown_state(&t));
         let line = format_status(&t, &realtime, stderr_columns());
         let mut err = std::io::stderr().lock();
         let _ = write!(err, "{CLEAR_LINE}{line}");
@@ -197,6 +222,21 @@ pub fn banner(cfg: &super::config::DaemonConfig, params: &ParamSource) -> Vec<St
 mod tests {
     use super::*;
     use aero_bridge::mav::{Identification, RigLinkHealth};
+
+    #[test]
+    fn the_line_says_when_no_samples_come_and_keeps_it_at_every_width() {
+        let t = Telemetry {
+            state: VehicleState::Failsafe,
+            stale: true,
+            ..Telemetry::default()
+        };
+        assert!(format_status(&t, "", 200).starts_with("FAILSAFE  NO SAMPLES"));
+        for cols in 40..=200 {
+            let line = format_status(&t, "RT 50", cols);
+            assert!(line.contains("NO S"), "{cols}: {line}");
+        }
+        assert!(!format_status(&Telemetry::default(), "", 200).contains("NO S"));
+    }
 
     #[test]
     fn the_line_shows_the_identification_verdict() {

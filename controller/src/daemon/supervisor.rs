@@ -47,6 +47,30 @@ enum State {
     BackOff { until: Instant },
 }
 
+/// The timeouts and back-off a [`LinkSupervisor`] runs on, from `[link]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SupervisorTiming {
+    pub backoff_min: Duration,
+    pub backoff_max: Duration,
+    pub handshake_timeout: Duration,
+    pub sample_timeout: Duration,
+    pub link_lost: Duration,
+}
+
+impl SupervisorTiming {
+    /// The one reading of `[link]`'s timing for the supervisor.
+    pub fn of(cfg: &LinkConfig) -> Self {
+        let [min, max] = cfg.reconnect_backoff_ms.map(Duration::from_millis);
+        SupervisorTiming {
+            backoff_min: min,
+            backoff_max: max,
+            handshake_timeout: Duration::from_millis(cfg.handshake_timeout_ms),
+            sample_timeout: Duration::from_secs_f64(cfg.sample_timeout_ms / 1000.0),
+            link_lost: Duration::from_millis(cfg.link_lost_ms),
+        }
+    }
+}
+
 /// See the module docs.
 #[derive(Debug, Clone)]
 pub struct LinkSupervisor {
@@ -65,16 +89,41 @@ pub struct LinkSupervisor {
 impl LinkSupervisor {
     /// Starts closed (the first deadline is now).
     pub fn new(cfg: &LinkConfig) -> Self {
-        let [min, max] = cfg.reconnect_backoff_ms.map(Duration::from_millis);
+        let timing = SupervisorTiming::of(cfg);
         LinkSupervisor {
             state: State::Closed,
-            backoff: min,
-            backoff_min: min,
-            backoff_max: max,
-            handshake_timeout: Duration::from_millis(cfg.handshake_timeout_ms),
-            sample_timeout: Duration::from_secs_f64(cfg.sample_timeout_ms / 1000.0),
-            link_lost: Duration::from_millis(cfg.link_lost_ms),
+            backoff: timing.backoff_min,
+            backoff_min: timing.backoff_min,
+            backoff_max: timing.backoff_max,
+            handshake_timeout: timing.handshake_timeout,
+            sample_timeout: timing.sample_timeout,
+            link_lost: timing.link_lost,
             ever_opened: false,
+        }
+    }
+
+    /// Takes a new config's timing from now on, wherever the link is: the next
+    /// deadline follows the new timeouts (the back-off stays within the new bounds).
+    pub fn retime(&mut self, cfg: &LinkConfig) {
+        let t = SupervisorTiming::of(cfg);
+        self.backoff_min = t.backoff_min;
+        self.backoff_max = t.backoff_max;
+        self.backoff = self
+            .backoff
+            .clamp(t.backoff_min, t.backoff_max.max(t.backoff_min));
+        self.handshake_timeout = t.handshake_timeout;
+        self.sample_timeout = t.sample_timeout;
+        self.link_lost = t.link_lost;
+    }
+
+    /// The timing it runs on.
+    pub fn timing(&self) -> SupervisorTiming {
+        SupervisorTiming {
+            backoff_min: self.backoff_min,
+            backoff_max: self.backoff_max,
+            handshake_timeout: self.handshake_timeout,
+            sample_timeout: self.sample_timeout,
+            link_lost: self.link_lost,
         }
     }
 
@@ -279,6 +328,20 @@ mod tests {
         // A sample ends the silence.
         s.on_sample(t0 + 600 * MS);
         assert!(s.healthy());
+    }
+
+    #[test]
+    fn a_new_sample_timeout_sets_the_next_deadline() {
+        let t0 = Instant::now();
+        let mut s = greeted(t0);
+        s.on_sample(t0);
+        assert_eq!(s.deadline(t0), t0 + 20 * MS);
+        s.retime(&LinkConfig {
+            sample_timeout_ms: 150.0,
+            ..cfg()
+        });
+        assert_eq!(s.deadline(t0), t0 + 150 * MS);
+        assert_eq!(s.timing().sample_timeout, 150 * MS);
     }
 
     #[test]

@@ -342,6 +342,11 @@ impl Core {
         self.envelope_rad = deg.to_radians();
     }
 
+    /// The pitch envelope the safety checks use (°).
+    pub fn envelope_deg(&self) -> f64 {
+        self.envelope_rad.to_degrees()
+    }
+
     /// A DeviceInfo arrived: a new session. A second one while samples were
     /// flowing means the device rebooted.
     pub fn on_device_info(&mut self, info: DeviceInfo) -> Option<Transition> {

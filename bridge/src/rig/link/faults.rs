@@ -157,6 +157,10 @@ where
         self.inner.peer_addr()
     }
 
+    fn raw_fd(&self) -> Option<std::os::fd::RawFd> {
+        self.inner.raw_fd()
+    }
+
     fn accept_peer(&mut self) {
         self.inner.accept_peer();
     }

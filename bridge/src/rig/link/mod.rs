@@ -27,6 +27,7 @@ mod counters;
 mod fault_log;
 mod faults;
 pub mod hil;
+pub mod last_word;
 mod mem;
 pub mod paced;
 mod port;

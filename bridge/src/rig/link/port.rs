@@ -9,10 +9,11 @@
 use std::fmt;
 use std::future::Future;
 
-use crate::rig::proto::{EncodeError, Message};
+use crate::rig::proto::{EncodeError, Message, VoltageCommand, WireFrame};
 
 use super::counters::{Counter, LinkStats, SeqTracker};
 use super::faults::{FaultUnit, Faulty};
+use super::last_word;
 use super::transport::{Transport, TransportKind};
 use super::{LinkError, PortReport};
 
@@ -113,6 +114,12 @@ pub(crate) trait Framing<U>: Send + fmt::Debug {
     fn received(&mut self, stats: &LinkStats);
     /// The next good message in what has been taken in, counting what it skips.
     fn next_message(&mut self, stats: &LinkStats) -> Option<Message>;
+    /// The 0 V, motors-disabled command that would follow `sent`, as one unit of
+    /// bytes a signal handler can write whole ([`last_word`](super::last_word));
+    /// `None` where a message is more than one unit.
+    fn last_word(&self, _sent: &VoltageCommand) -> Option<WireFrame> {
+        None
+    }
 }
 
 /// Our messages over any transport: a [`Framing`], fault injection and the counters.
@@ -160,6 +167,12 @@ where
             self.acct.stats.add(Counter::bytes_out, n);
         }
         self.acct.stats.bump(Counter::messages_out);
+        if let Message::Command(c) = &msg
+            && last_word::enabled()
+            && let (Some(fd), Some(word)) = (self.transport.raw_fd(), self.framing.last_word(c))
+        {
+            last_word::prepare(fd, last_word::Medium::Write, word.as_bytes());
+        }
         Ok(())
     }
 

@@ -86,4 +86,17 @@ impl Transport for Serial {
     fn kind(&self) -> TransportKind {
         TransportKind::Serial
     }
+
+    fn raw_fd(&self) -> Option<std::os::fd::RawFd> {
+        use std::os::fd::AsRawFd;
+        Some(self.port.as_raw_fd())
+    }
+}
+
+impl Drop for Serial {
+    /// The fd may be reused once closed: no last word goes to it.
+    fn drop(&mut self) {
+        use std::os::fd::AsRawFd;
+        super::last_word::forget_fd(self.port.as_raw_fd());
+    }
 }

@@ -1,7 +1,9 @@
 //! Our messages over a byte stream (serial, UDP, in memory): CRC-16 + COBS frames,
 //! as `docs/protocol.md` specifies.
 
-use crate::rig::proto::{EncodeError, FrameDecoder, Message, encode_frame};
+use crate::rig::proto::{
+    EncodeError, FrameDecoder, Message, VoltageCommand, WireFrame, encode_frame,
+};
 
 use super::counters::{Counter, LinkStats};
 use super::port::{FramedPort, Framing};
@@ -53,6 +55,12 @@ impl Framing<Vec<u8>> for StreamFraming {
         out[0].clear();
         out[0].extend_from_slice(frame.as_bytes());
         Ok(())
+    }
+
+    fn last_word(&self, sent: &VoltageCommand) -> Option<WireFrame> {
+        let stop =
+            VoltageCommand::from_volts(sent.seq.wrapping_add(1), sent.answers, 0.0, 0.0, false);
+        encode_frame(&Message::Command(stop)).ok()
     }
 
     fn unit_len(unit: &Vec<u8>) -> usize {

@@ -64,6 +64,12 @@ pub trait Transport: Send {
     /// The medium.
     fn kind(&self) -> TransportKind;
 
+    /// The fd a signal handler may write a whole unit to (a serial port, a connected
+    /// UDP socket): where [`last_word`](super::last_word) can say 0 V.
+    fn raw_fd(&self) -> Option<std::os::fd::RawFd> {
+        None
+    }
+
     /// The local address, where the medium has one (UDP).
     fn local_addr(&self) -> Option<SocketAddr> {
         None

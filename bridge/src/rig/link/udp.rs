@@ -29,6 +29,14 @@ enum Role {
     },
 }
 
+impl Drop for Udp {
+    /// The fd may be reused once closed: no last word goes to it.
+    fn drop(&mut self) {
+        use std::os::fd::AsRawFd;
+        super::last_word::forget_fd(self.socket.as_raw_fd());
+    }
+}
+
 impl Udp {
     pub(crate) async fn connect(host: &str, port: u16) -> Result<Self, LinkError> {
         let open_err = |source| LinkError::Open {
@@ -114,6 +122,12 @@ impl Transport for Udp {
 
     fn kind(&self) -> TransportKind {
         TransportKind::Udp
+    }
+
+    /// Host side only: its socket is connected, so write(2) reaches the device.
+    fn raw_fd(&self) -> Option<std::os::fd::RawFd> {
+        use std::os::fd::AsRawFd;
+        matches!(self.role, Role::Host).then(|| self.socket.as_raw_fd())
     }
 
     fn local_addr(&self) -> Option<SocketAddr> {
