@@ -136,9 +136,14 @@ impl Proc {
 
     /// [`Proc::spawn`] with these environment variables set.
     pub fn spawn_with_env(name: &str, args: &[&str], env: &[(&str, &Path)]) -> Proc {
-        let mut child = command(name)
-            .args(args)
-            .envs(env.iter().map(|(k, v)| (*k, *v)))
+        let mut cmd = command(name);
+        cmd.args(args).envs(env.iter().map(|(k, v)| (*k, *v)));
+        Proc::spawn_command(name, cmd)
+    }
+
+    /// `cmd` (made with [`command`], its own settings given) run as [`Proc::spawn`] runs.
+    pub fn spawn_command(name: &str, mut cmd: Command) -> Proc {
+        let mut child = cmd
             .env("RUST_LOG", "info")
             .env("NO_COLOR", "1")
             .stdin(Stdio::null())

@@ -1,14 +1,23 @@
 //! Every way a shell or a pipe ends `aero run` is a clean stop, as SIGTERM is: 0 V
-//! sent last, the summary, the record complete (a closed ssh session sends SIGHUP).
+//! sent last, the summary, the record complete (a closed ssh session sends SIGHUP,
+//! systemd's `LimitCPU` SIGXCPU, a UPS daemon SIGPWR). A file over `ulimit -f` is a
+//! failed write, not a SIGXFSZ death.
 
 use std::process::Stdio;
 use std::time::Duration;
 
 use aero_tests::procs::{Csv, Proc, command, json_f64, scratch};
 
+/// Every terminating signal that can be caught (`kill -l` names; the real-time ones
+/// at both ends and between).
+const CATCHABLE: [&str; 14] = [
+    "-HUP", "-QUIT", "-USR1", "-USR2", "-ALRM", "-XCPU", "-PWR", "-VTALRM", "-PROF", "-IO",
+    "-STKFLT", "-RTMIN", "-RTMIN+5", "-RTMAX",
+];
+
 #[test]
-fn hup_quit_usr1_usr2_stop_cleanly_with_the_summary_and_the_whole_record() {
-    for sig in ["-HUP", "-QUIT", "-USR1", "-USR2"] {
+fn every_catchable_terminating_signal_stops_cleanly_with_the_summary_and_the_whole_record() {
+    for sig in CATCHABLE {
         let dir = scratch(&format!("signals{sig}"));
         let record = dir.join("run.csv");
         let d = Proc::aero_run("sim", &["--record", record.to_str().unwrap()]);
@@ -82,4 +91,47 @@ fn a_closed_stdout_stops_the_run_and_the_summary_goes_to_stderr() {
         stderr.contains("stdout is closed; the summary:") && stderr.contains("\"samples\""),
         "{stderr}"
     );
+}
+
+#[test]
+fn a_record_over_the_file_size_limit_is_a_storage_fault_not_a_death() {
+    let dir = scratch("signals-xfsz");
+    let record = dir.join("run.csv");
+    let mut cmd = command("aero");
+    cmd.args([
+        "run", "--link", "sim", "--arm", "--no-mavlink", "--quiet", "--json", "--no-save",
+        "--record",
+    ])
+    .arg(&record);
+    // `ulimit -f`, as systemd's LimitFSIZE: 100 KiB of record.
+    // SAFETY: setrlimit only, between fork and exec.
+    unsafe {
+        std::os::unix::process::CommandExt::pre_exec(&mut cmd, || {
+            let lim = libc::rlimit {
+                rlim_cur: 100 << 10,
+                rlim_max: 100 << 10,
+            };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &lim) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let d = Proc::spawn_command("aero", cmd);
+    d.wait_transition("ARMED", Duration::from_secs(30));
+    d.wait_for("the record's write error", Duration::from_secs(60), |_, err| {
+        err.contains("too large")
+    });
+    d.signal("-TERM");
+    let out = d.wait(Duration::from_secs(30));
+    // Not killed by SIGXFSZ (rc 153): the summary, then exit 1 for the missing rows.
+    assert_eq!(out.code, Some(1), "{}\n{}", out.stdout, out.stderr);
+    let summary = out.json();
+    assert!(summary["record_error"].is_string(), "{summary}");
+    let csv = Csv::read(&record);
+    assert!(
+        csv.rows.iter().all(|r| r.len() == csv.header.len()),
+        "a cut line in the record"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
