@@ -14,7 +14,17 @@ them. At the end it checks, from the daemon's exit status, stderr and --record C
   within 2 % of the truth.
 
     scripts/chaos.py [--minutes 10] [--out DIR] [--realtime]
-                     [--sample-timeout-ms MS] [--watchdog-ms MS]
+                     [--sample-timeout-ms MS] [--watchdog-ms MS] [--signals-only]
+
+Then, for the last third of the time, the signal phase: over UDP through a relay
+that keeps the last datagram the daemon sent the device, the daemon is started,
+armed (--arm), and after 1-4 s sent a signal drawn from SIGNAL_MENU — every
+catchable terminating signal, SIGABRT, SIGSYS, SIGTRAP, SIGKILL, and deaths inside
+the process (the hidden --test-die: abort, segv) — then started again, each run with
+its own record. Checked per run: no volt outside ARMED in its record; after a
+catchable signal a summary on stdout, an exit status of 0 or 3 and a record of whole
+lines; after any other (SIGKILL aside, which only the device's watchdog covers) the
+last command on the wire 0 V with the motors disabled.
 
 --realtime passes --realtime to both processes (as a loaded machine needs).
 --sample-timeout-ms sets the daemon's link.sample_timeout_ms (default 20) and
@@ -219,6 +229,171 @@ def check(kind, record, rc, stderr, summary, arms_sent, failsafes_seen, device_l
     return ok
 
 
+CATCHABLE = ["SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM",
+             "SIGXCPU", "SIGPWR", "SIGVTALRM", "SIGPROF", "SIGIO", "SIGSTKFLT",
+             "SIGRTMIN", "SIGRTMIN+3", "SIGRTMAX"]
+UNCLEAN = ["SIGABRT", "SIGSYS", "SIGTRAP"]
+SIGNAL_MENU = ([("signal", s) for s in CATCHABLE + UNCLEAN + ["SIGKILL"]]
+               + [("die", "abort"), ("die", "segv")])
+
+
+def signal_number(name):
+    if name.startswith("SIGRTMIN"):
+        return signal.SIGRTMIN + int(name[8:] or 0)
+    if name == "SIGRTMAX":
+        return signal.SIGRTMAX
+    return getattr(signal, name)
+
+
+def cobs_decode(data):
+    out, i = bytearray(), 0
+    while i < len(data):
+        code = data[i]
+        if code == 0:
+            return None
+        out += data[i + 1:i + code]
+        i += code
+        if code < 0xFF and i < len(data):
+            out.append(0)
+    return bytes(out)
+
+
+def command_of(datagram):
+    """(enable, pitch_mv, yaw_mv) of a VoltageCommand frame (docs/protocol.md), or
+    None for anything else."""
+    raw = cobs_decode(datagram.strip(b"\x00"))
+    if not raw or raw[0] != 0x11 or len(raw) < 1 + 13:
+        return None
+    body = raw[1:14]
+    flags = body[8]
+    pitch = int.from_bytes(body[9:11], "little", signed=True)
+    yaw = int.from_bytes(body[11:13], "little", signed=True)
+    return (bool(flags & 1), pitch, yaw)
+
+
+class Relay:
+    """UDP between the daemon and the device, keeping the last datagram the daemon sent."""
+
+    def __init__(self, device_port):
+        import threading
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.device = ("127.0.0.1", device_port)
+        self.host = None
+        self.last_from_host = None
+        self.running = True
+        self.thread = threading.Thread(target=self.pump, daemon=True)
+        self.thread.start()
+
+    def pump(self):
+        while self.running:
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except socket.timeout:
+                continue
+            if addr == self.device:
+                if self.host:
+                    self.sock.sendto(data, self.host)
+            else:
+                self.host = addr
+                self.last_from_host = data
+                self.sock.sendto(data, self.device)
+
+    def stop(self):
+        self.running = False
+        self.thread.join()
+
+
+def signal_run(i, relay, out):
+    """One daemon, armed, ended by a signal from the menu; True when it held."""
+    how, what = random.choice(SIGNAL_MENU)
+    record = out / f"record-{i}.csv"
+    extra = ["--test-die", f"{what}@{random.randint(1500, 4000)}"] if how == "die" else []
+    cfg = out / "chaos.toml"
+    relay.last_from_host = None
+    relay.host = None
+    aero = subprocess.Popen(
+        [binary("AERO", "aero"), "run", *RT, "--config", str(cfg), "--no-save",
+         "--link", f"udp:127.0.0.1:{relay.port}", "--arm", "--quiet", "--json", "--no-mavlink",
+         "--record", str(record), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "NO_COLOR": "1"})
+    if how == "signal":
+        time.sleep(random.uniform(1.0, 4.0))
+        if aero.poll() is None:
+            aero.send_signal(signal_number(what))
+    try:
+        stdout, stderr = aero.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        aero.kill()
+        stdout, stderr = aero.communicate()
+    time.sleep(0.3)  # the relay forwards what was still queued
+    rc = aero.returncode
+    violations, whole = 0, True
+    if record.exists():
+        with open(record) as f:
+            lines = f.read().splitlines()
+        header = lines[0].split(",") if lines else []
+        for line in lines[1:]:
+            cols = line.split(",")
+            if len(cols) != len(header):
+                whole = False
+                continue
+            r = dict(zip(header, cols))
+            if r["state"] != "ARMED" and (float(r["vp"]) != 0.0 or float(r["vy"]) != 0.0):
+                violations += 1
+    summary = any(l.startswith("{") and '"samples"' in l for l in stdout.splitlines())
+    last = command_of(relay.last_from_host) if relay.last_from_host else None
+    zero_last = last is not None and not last[0] and last[1] == 0 and last[2] == 0
+    panicked = "panicked" in stderr
+    if how == "signal" and what in CATCHABLE:
+        ok = rc in (0, 3) and summary and whole and zero_last
+        kind = "catchable"
+    elif what == "SIGKILL":
+        ok, kind = True, "kill"
+    else:
+        ok = rc < 0 and zero_last
+        kind = "unclean"
+    ok = ok and violations == 0 and not panicked
+    print(f"signal run {i}: {how} {what}: exit {rc}, summary {'yes' if summary else 'no'}, "
+          f"record {'whole' if whole else 'CUT'}, {violations} volts outside ARMED, "
+          f"last command {last} -> {'PASS' if ok else 'FAIL'}", flush=True)
+    if not record.exists() or ok:
+        record.unlink(missing_ok=True)
+    return ok, kind
+
+
+def run_signals(seconds, out):
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "chaos.toml").write_text(
+        f"[link]\nsample_timeout_ms = {SAMPLE_TIMEOUT_MS}\n" if SAMPLE_TIMEOUT_MS else "")
+    dev_port = free_udp_port()
+    dev_log = open(out / "device.log", "w")
+    device = Device("udp", f"udp:127.0.0.1:{dev_port}", [], dev_log, DEVICE_ID + 100)
+    relay = Relay(dev_port)
+    end = time.time() + seconds
+    results = []
+    i = 0
+    try:
+        while time.time() < end:
+            if device.proc.poll() is not None:
+                device = Device("udp", f"udp:127.0.0.1:{dev_port}", [], dev_log, DEVICE_ID + 101 + i)
+            results.append(signal_run(i, relay, out))
+            i += 1
+    finally:
+        relay.stop()
+        device.stop()
+        dev_log.close()
+    by_kind = {}
+    for ok, kind in results:
+        n, good = by_kind.get(kind, (0, 0))
+        by_kind[kind] = (n + 1, good + ok)
+    print("signals: " + ", ".join(f"{k} {g}/{n} held" for k, (n, g) in sorted(by_kind.items())))
+    return all(ok for ok, _ in results)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=10.0)
@@ -226,6 +401,8 @@ def main():
     ap.add_argument("--realtime", action="store_true")
     ap.add_argument("--sample-timeout-ms", type=float)
     ap.add_argument("--watchdog-ms", type=int)
+    ap.add_argument("--signals-only", action="store_true",
+                    help="only the signal phase, for the whole time")
     args = ap.parse_args()
     if args.realtime:
         RT.append("--realtime")
@@ -233,10 +410,15 @@ def main():
         DEV_EXTRA.extend(["--watchdog-ms", str(args.watchdog_ms)])
     global SAMPLE_TIMEOUT_MS
     SAMPLE_TIMEOUT_MS = args.sample_timeout_ms
-    phase_s = args.minutes * 60 / (2 * len(PHASES))
     random.seed(1)
     out = Path(args.out)
-    ok = all([run_kind(kind, phase_s, out / kind) for kind in ["pty", "udp"]])
+    total_s = args.minutes * 60
+    if args.signals_only:
+        ok = run_signals(total_s, out / "signals")
+    else:
+        phase_s = total_s * 2 / 3 / (2 * len(PHASES))
+        ok = all([run_kind(kind, phase_s, out / kind) for kind in ["pty", "udp"]])
+        ok = run_signals(total_s / 3, out / "signals") and ok
     sys.exit(0 if ok else 1)
 
 

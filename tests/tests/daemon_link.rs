@@ -187,7 +187,8 @@ fn a_killed_device_means_failsafe_and_a_restarted_one_is_rejoined_disarmed() {
     });
     std::thread::sleep(Duration::from_millis(500));
     let run: Exited = daemon.terminate(Duration::from_secs(20));
-    assert!(run.success, "{}", run.stderr);
+    // Ended in FAILSAFE: exit 3 (docs/daemon.md, "Exit status").
+    assert_eq!(run.code, Some(3), "{}", run.stderr);
     let summary = run.json();
     assert_eq!(
         summary["state"], "FAILSAFE",
@@ -216,7 +217,13 @@ fn a_stalled_device_trips_its_watchdog_and_the_daemon_failsafe() {
     std::thread::sleep(Duration::from_millis(1000));
     let run = daemon.terminate(Duration::from_secs(20));
     let dev = device.terminate(Duration::from_secs(20));
-    assert!(run.success && dev.success, "{}\n{}", run.stderr, dev.stderr);
+    // Ended in FAILSAFE: exit 3.
+    assert!(
+        run.code == Some(3) && dev.success,
+        "{}\n{}",
+        run.stderr,
+        dev.stderr
+    );
     // The daemon's sample timeout: the device's watchdog fault is dropped by the
     // stall with everything else it sends.
     assert!(
@@ -264,9 +271,12 @@ fn a_rig_driven_out_of_the_pitch_envelope_goes_failsafe() {
             "pitch = { shape = \"smooth_step\", from = 0.0, to = 0.5, start_s = 0.2, rise_s = 0.8 }",
         ],
     )
-    .wait_ok(Duration::from_secs(60));
+    .wait(Duration::from_secs(60));
+    // --duration ended a run in FAILSAFE: exit 3.
+    assert_eq!(run.code, Some(3), "{}", run.stderr);
     let summary = run.json();
     assert_eq!(summary["state"], "FAILSAFE", "{summary}");
+    assert_eq!(summary["ended_by"], "device_time", "{summary}");
     let fault = summary["last_fault"].as_str().unwrap_or_default();
     assert!(fault.contains("envelope"), "{fault}");
 }
@@ -354,7 +364,13 @@ fn a_rebooted_device_means_failsafe_and_a_new_handshake() {
     });
     let run = daemon.terminate(Duration::from_secs(20));
     let dev = device.terminate(Duration::from_secs(20));
-    assert!(run.success && dev.success, "{}\n{}", run.stderr, dev.stderr);
+    // Ended in FAILSAFE: exit 3.
+    assert!(
+        run.code == Some(3) && dev.success,
+        "{}\n{}",
+        run.stderr,
+        dev.stderr
+    );
     assert_eq!(dev.json()["reboots"], 1, "{}", dev.stdout);
     let summary = run.json();
     assert_eq!(

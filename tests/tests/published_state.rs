@@ -7,8 +7,8 @@
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
+use aero_bridge::mav::mavlink::MavlinkReader;
 use aero_bridge::mav::mavlink::dialects::common::{MavMessage, MavModeFlag, MavState};
-use aero_bridge::mav::mavlink::{self, MavlinkReader};
 use aero_tests::procs::{Proc, scratch};
 
 /// The ground end: the daemon sends to it (`udpout:`).
@@ -37,6 +37,14 @@ impl Ground {
             out.push(m);
         }
         out
+    }
+
+    /// Drops what is queued (sent before what the test waits for).
+    fn drain(&self) {
+        self.sock.set_nonblocking(true).unwrap();
+        let mut buf = [0u8; 2048];
+        while self.sock.recv(&mut buf).is_ok() {}
+        self.sock.set_nonblocking(false).unwrap();
     }
 
     /// Reads until `done` says so (given each message), failing after `limit`.
@@ -98,27 +106,25 @@ impl Ground {
 const RUN_TOML: &str = "[link]\nsample_timeout_ms = 200.0\nlink_lost_ms = 1000\n";
 
 /// `aero run --link LINK --arm --json` sending MAVLink to a new ground end.
-fn daemon(dir: &std::path::Path, link: &str, toml: &str) -> (Proc, Ground) {
+fn daemon(dir: &std::path::Path, link: &str, toml: &str, extra: &[&str]) -> (Proc, Ground) {
     let (ground, uri) = Ground::bind();
     let cfg = dir.join("run.toml");
     std::fs::write(&cfg, toml).unwrap();
-    let d = Proc::spawn(
-        "aero",
-        &[
-            "run",
-            "--link",
-            link,
-            "--arm",
-            "--mavlink",
-            &uri,
-            "--no-save",
-            "--quiet",
-            "--json",
-            "--config",
-            cfg.to_str().unwrap(),
-        ],
-    );
-    (d, ground)
+    let mut args = vec![
+        "run",
+        "--link",
+        link,
+        "--arm",
+        "--mavlink",
+        &uri,
+        "--no-save",
+        "--quiet",
+        "--json",
+        "--config",
+        cfg.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    (Proc::spawn("aero", &args), ground)
 }
 
 /// Armed over MAVLink too; then `stop` silences the rig, and the ground must read
@@ -133,7 +139,7 @@ fn samples_stop(
     let dir = scratch(test);
     let device = Proc::spawn("aero-sim-device", device_args);
     let first = device.first_line(Duration::from_secs(20));
-    let (d, ground) = daemon(&dir, &link(&first), toml);
+    let (d, ground) = daemon(&dir, &link(&first), toml, &[]);
     d.wait_transition("ARMED", Duration::from_secs(60));
     ground.until("armed HEARTBEAT", Duration::from_secs(30), |m| {
         matches!(m, MavMessage::HEARTBEAT(h)
@@ -141,10 +147,18 @@ fn samples_stop(
     });
     device.signal(stop);
     d.wait_transition("FAILSAFE", Duration::from_secs(30));
-    // The first HEARTBEAT after the log said FAILSAFE already says so.
-    ground.until("HEARTBEAT", Duration::from_secs(10), |m| {
-        matches!(m, MavMessage::HEARTBEAT(_))
+    // What was sent before the failsafe is of no interest.
+    ground.drain();
+    // Within a heartbeat or two (samples or not), the HEARTBEAT says so.
+    ground.until("CRITICAL HEARTBEAT", Duration::from_secs(10), |m| {
+        matches!(m, MavMessage::HEARTBEAT(h) if h.system_status == MavState::MAV_STATE_CRITICAL)
     });
+    // Stale from the sample timeout on (a lost link fails safe before it).
+    ground.until(
+        "STALE",
+        Duration::from_secs(10),
+        |m| matches!(m, MavMessage::NAMED_VALUE_FLOAT(v) if v.name.to_str() == Ok("STALE")),
+    );
     ground.assert_stale(MavState::MAV_STATE_CRITICAL, 3);
     if stop == "-STOP" {
         device.signal("-CONT");
@@ -196,9 +210,31 @@ fn a_silent_spi_panel_is_failsafe_and_stale_on_mavlink() {
 fn before_any_sample_the_ground_reads_stale_and_disarmed() {
     // A rig that never answers: nothing to fail safe from, and nothing to show.
     let dir = scratch("published-never");
-    let (d, ground) = daemon(&dir, "udp:127.0.0.1:9", RUN_TOML);
+    let (d, ground) = daemon(&dir, "udp:127.0.0.1:9", RUN_TOML, &[]);
     ground.assert_stale(MavState::MAV_STATE_STANDBY, 2);
     let out = d.terminate(Duration::from_secs(30));
     assert_eq!(out.json()["state"], "DISARMED");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn duration_ends_on_wall_time_once_the_rig_is_gone_and_exits_3() {
+    let dir = scratch("published-duration");
+    let device = Proc::spawn("aero-sim-device", &["--pty"]);
+    let path = device.first_line(Duration::from_secs(20));
+    let (d, _ground) = daemon(
+        &dir,
+        &format!("serial:{path}"),
+        RUN_TOML,
+        &["--duration", "20"],
+    );
+    d.wait_transition("ARMED", Duration::from_secs(60));
+    device.signal("-KILL");
+    // Device time stops with the device; the run still ends.
+    let out = d.wait(Duration::from_secs(120));
+    assert_eq!(out.code, Some(3), "ended in FAILSAFE\n{}", out.stderr);
+    let s = out.json();
+    assert_eq!(s["ended_by"], "wall_time", "{s}");
+    assert!(s["device_time_s"].as_f64().unwrap() < 20.0, "{s}");
     let _ = std::fs::remove_dir_all(&dir);
 }

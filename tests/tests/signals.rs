@@ -9,10 +9,22 @@ use std::time::Duration;
 use aero_tests::procs::{Csv, Proc, command, json_f64, scratch};
 
 /// Every terminating signal that can be caught (`kill -l` names; the real-time ones
-/// at both ends and between).
+/// at both ends, SIGRTMIN+30 being SIGRTMAX on Linux, and between).
 const CATCHABLE: [&str; 14] = [
-    "-HUP", "-QUIT", "-USR1", "-USR2", "-ALRM", "-XCPU", "-PWR", "-VTALRM", "-PROF", "-IO",
-    "-STKFLT", "-RTMIN", "-RTMIN+5", "-RTMAX",
+    "-HUP",
+    "-QUIT",
+    "-USR1",
+    "-USR2",
+    "-ALRM",
+    "-XCPU",
+    "-PWR",
+    "-VTALRM",
+    "-PROF",
+    "-IO",
+    "-STKFLT",
+    "-RTMIN",
+    "-RTMIN+5",
+    "-RTMIN+30",
 ];
 
 #[test]
@@ -99,7 +111,14 @@ fn a_record_over_the_file_size_limit_is_a_storage_fault_not_a_death() {
     let record = dir.join("run.csv");
     let mut cmd = command("aero");
     cmd.args([
-        "run", "--link", "sim", "--arm", "--no-mavlink", "--quiet", "--json", "--no-save",
+        "run",
+        "--link",
+        "sim",
+        "--arm",
+        "--no-mavlink",
+        "--quiet",
+        "--json",
+        "--no-save",
         "--record",
     ])
     .arg(&record);
@@ -119,9 +138,11 @@ fn a_record_over_the_file_size_limit_is_a_storage_fault_not_a_death() {
     }
     let d = Proc::spawn_command("aero", cmd);
     d.wait_transition("ARMED", Duration::from_secs(30));
-    d.wait_for("the record's write error", Duration::from_secs(60), |_, err| {
-        err.contains("too large")
-    });
+    d.wait_for(
+        "the record's write error",
+        Duration::from_secs(60),
+        |_, err| err.contains("too large"),
+    );
     d.signal("-TERM");
     let out = d.wait(Duration::from_secs(30));
     // Not killed by SIGXFSZ (rc 153): the summary, then exit 1 for the missing rows.

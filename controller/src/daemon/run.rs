@@ -1046,15 +1046,15 @@ impl Daemon {
             .mav
             .status
             .try_send(StatusText::new(severity, t.to_string()));
-        self.event(Event::Transition(t, self.core.device_time_s()));
-        // At once, sample or not: the ground must never see the state before this.
+        // At once, sample or not, and before the log and `--json` say it.
         self.publish_state(Instant::now());
+        self.event(Event::Transition(t, self.core.device_time_s()));
     }
 
     /// No sample for longer than the sample timeout, or none yet.
     fn stale(&self, now: Instant) -> bool {
         let timeout = Duration::from_secs_f64(self.cfg.link.sample_timeout_ms / 1000.0);
-        self.last_sample.is_none_or(|t| now - t > timeout)
+        self.last_sample.is_none_or(|t| now - t >= timeout)
     }
 
     /// Publishes the safety state and the daemon's time in the last snapshot.
