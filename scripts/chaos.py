@@ -218,7 +218,8 @@ def check(kind, record, rc, stderr, summary, arms_sent, failsafes_seen, device_l
     long = [s for s in stretches if s[1] - s[0] >= MIN_ARMED_S]
     errs = [max(abs(kpp / TRUTH_K - 1), abs(kyy / TRUTH_K - 1)) for (_, _, kpp, kyy) in long]
     panicked = "panicked" in stderr or "panicked" in device_log
-    ok = (rc == 0 and not panicked and violations == 0 and long and max(errs) <= GAIN_TOL)
+    # 3: ended in FAILSAFE (docs/daemon.md, "Exit status"), which a chaos phase may leave.
+    ok = (rc in (0, 3) and not panicked and violations == 0 and long and max(errs) <= GAIN_TOL)
     print(f"{kind}: exit {rc}, panic {'yes' if panicked else 'no'}, {rows} rows, "
           f"{violations} non-zero commands outside ARMED; {failsafes_seen} failsafes seen, "
           f"{arms_sent} arm requests sent, {summary.get('transitions', '?')} transitions, "
