@@ -564,20 +564,7 @@ async fn stdout_reader_gone() {
 
 /// Resolves at the first of [`stop_signals`] or a closed stdout (with `--json`, also
 /// found between lines), saying which.
-async fn stop_signal(json: bool) {
-    let mut streams: Vec<_> = stop_signals()
-        .into_iter()
-        .filter_map(|(n, name)| {
-            // A signal the runtime cannot take is named, never a panic.
-            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::from_raw(n)) {
-                Ok(s) => Some((s, name)),
-                Err(e) => {
-                    tracing::warn!("{name} cannot be caught ({e}): it is not a clean stop");
-                    None
-                }
-            }
-        })
-        .collect();
+async fn stop_signal(mut streams: StopSignals, json: bool) {
     let signalled = std::future::poll_fn(|cx| {
         for (s, name) in &mut streams {
             if s.poll_recv(cx).is_ready() {
@@ -599,6 +586,28 @@ async fn stop_signal(json: bool) {
         () = reader_gone => "stdout closed".to_owned(),
     };
     tracing::info!("{why}: stopping (0 V first)");
+}
+
+/// The handlers of [`stop_signals`], each with its name.
+type StopSignals = Vec<(tokio::signal::unix::Signal, String)>;
+
+/// Catches [`stop_signals`] from now on (a signal that comes before the run
+/// looks is kept), in the context of the runtime that will wait on them: first
+/// thing, so that no stop signal finds the default action during start-up.
+fn catch_stop_signals() -> StopSignals {
+    stop_signals()
+        .into_iter()
+        .filter_map(|(n, name)| {
+            // A signal the runtime cannot take is named, never a panic.
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::from_raw(n)) {
+                Ok(s) => Some((s, name)),
+                Err(e) => {
+                    tracing::warn!("{name} cannot be caught ({e}): it is not a clean stop");
+                    None
+                }
+            }
+        })
+        .collect()
 }
 
 /// `aero run`'s exit status: the one table (docs/daemon.md, "Exit status"), so that
@@ -636,6 +645,13 @@ impl From<RunExit> for std::process::ExitCode {
 /// `aero run`: the daemon until a signal of [`stop_signals`] or `--duration`.
 pub fn run(args: RunArgs) -> anyhow::Result<RunExit> {
     ignore_file_size_signal();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let stop_signals = {
+        let _in = rt.enter();
+        catch_stop_signals()
+    };
     // What cannot end cleanly still says 0 V to the rig where the link allows it.
     aero_bridge::rig::link::last_word::install();
     if let Some(die) = args.test_die {
@@ -702,12 +718,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<RunExit> {
             }
         }
     }
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
     let json = args.json;
     let summary = rt.block_on(async move {
-        let shutdown = stop_signal(json);
+        let shutdown = stop_signal(stop_signals, json);
         match builtin {
             // The built-in simulated rig: the device model in lockstep in the loop's
             // own thread, paced to the wall clock (`aero_bridge::rig::link::paced`).

@@ -786,7 +786,10 @@ impl Daemon {
     }
 
     fn on_info(&mut self, info: DeviceInfo, transition: Option<Transition>, now: Instant) {
-        if self.wall_end.is_none() {
+        // A rig with a clock of its own can stop while the daemon runs; the built-in
+        // rig (handed over, in lockstep) stops only with the process, and a late
+        // process must not cut its run short of what `aero sim` computes.
+        if self.wall_end.is_none() && matches!(self.source, RigSource::Uri(_)) {
             self.wall_end = self.duration.map(|d| now + d);
         }
         self.infos_unstreamed += 1;
@@ -1442,7 +1445,7 @@ mod tests {
         };
         let text = sim.to_string();
         assert!(
-            text.starts_with("aero run: ARMED at the end; 0 samples"),
+            text.starts_with("aero run: ARMED at the end (stopped); 0 samples"),
             "{text}"
         );
         assert!(
