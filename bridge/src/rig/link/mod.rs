@@ -27,6 +27,7 @@ mod counters;
 mod fault_log;
 mod faults;
 pub mod hil;
+pub mod last_word;
 mod mem;
 mod options;
 pub mod paced;
