@@ -225,24 +225,19 @@ const MAX_META_BYTES: u64 = 64 << 20;
 
 impl Meta {
     pub fn load(path: &Path) -> Result<Self, String> {
-        let f = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let mut text = String::new();
-        f.take(MAX_META_BYTES + 1)
-            .read_to_string(&mut text)
+        let text = aero_bridge::small_file::read_text(path, MAX_META_BYTES)
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        if text.len() as u64 > MAX_META_BYTES {
-            return Err(format!(
-                "{}: larger than {} MiB: not a record's sidecar",
-                path.display(),
-                MAX_META_BYTES >> 20
-            ));
-        }
         let meta: MetaFile = toml::from_str(&text).map_err(|e| {
             format!("{}: {}", path.display(), e.message())
                 + &e.span()
                     .map(|s| format!(" (line {})", text[..s.start].lines().count().max(1)))
                     .unwrap_or_default()
         })?;
+        // Again through a TOML value, as `--config` is read: that reading also
+        // refuses an array of the wrong length (a `q_diag` of 7).
+        toml::from_str::<toml::Table>(&text)
+            .and_then(|t| toml::Value::Table(t).try_into::<MetaFile>())
+            .map_err(|e| format!("{}: {}", path.display(), e.message()))?;
         if meta.record.format != record::FORMAT {
             return Err(format!(
                 "{}: record format {}, this aero reads format {}",
@@ -263,6 +258,24 @@ impl Meta {
                 ));
             }
         };
+        let invalid = |what: String| format!("{}: {what}", path.display());
+        match &config {
+            Recorded::Run(c) => c
+                .validate()
+                .map_err(|e| invalid(format!("[config]: {e}")))?,
+            Recorded::Sim(c) => c
+                .validate()
+                .map_err(|e| invalid(format!("[scenario]: {e}")))?,
+        }
+        for (i, e) in meta.event.iter().enumerate() {
+            check_event(&e.what, &config).map_err(|why| {
+                invalid(format!(
+                    "event {} (after sample {}): {why}",
+                    i + 1,
+                    e.after_sample
+                ))
+            })?;
+        }
         Ok(Meta {
             record: meta.record,
             config,
@@ -270,6 +283,45 @@ impl Meta {
             end: meta.end,
         })
     }
+}
+
+/// An event the daemon could have recorded: what the rig protocol and the
+/// parameter table let through, and nothing an edit could add.
+fn check_event(what: &What, cfg: &Recorded) -> Result<(), String> {
+    match what {
+        What::DeviceInfo { .. } => {
+            if let Some(Message::Info(info)) = what.message()
+                && let Some(field) = info.invalid_field()
+            {
+                return Err(format!(
+                    "device_info with {field} = 0, which the rig protocol refuses"
+                ));
+            }
+        }
+        What::Param { name, value } => {
+            if crate::daemon::config::params::static_name(name).is_none() {
+                return Err(format!("param {name:?} is not a parameter of aero run"));
+            }
+            if !value.is_finite() {
+                return Err(format!(
+                    "param {name} = {value} is not a number a ground station can set"
+                ));
+            }
+            if matches!(cfg, Recorded::Sim(_)) {
+                return Err(format!(
+                    "a parameter edit ({name}) in the record of an `aero sim` run, which takes none"
+                ));
+            }
+        }
+        What::SampleTimeout { ms } if !(ms.is_finite() && *ms >= 0.0) => {
+            return Err(format!(
+                "sample_timeout ms = {} is not a duration",
+                aero_model::show::num(*ms)
+            ));
+        }
+        _ => {}
+    }
+    Ok(())
 }
 
 /// What a replay came to.
@@ -288,9 +340,13 @@ pub struct Outcome {
 #[error("{0}")]
 pub struct ReplayError(pub String);
 
+/// What the rows are read from: the file, no line longer than
+/// [`aero_bridge::small_file::LINE_MAX_BYTES`].
+type RowSource = aero_bridge::small_file::BoundedLines<std::io::BufReader<std::fs::File>>;
+
 /// A record's rows, read as they are replayed (a long record is never held whole).
 pub struct Rows {
-    reader: csv::DeserializeRecordsIntoIter<std::fs::File, RowIn>,
+    reader: csv::DeserializeRecordsIntoIter<RowSource, RowIn>,
     path: String,
 }
 
@@ -331,8 +387,8 @@ pub fn open(csv: &Path) -> Result<(Meta, Rows), ReplayError> {
             end.rows_dropped
         )));
     }
-    let mut file =
-        std::fs::File::open(csv).map_err(|e| ReplayError(format!("{}: {e}", csv.display())))?;
+    let mut file = aero_bridge::small_file::open(csv)
+        .map_err(|e| ReplayError(format!("{}: {e}", csv.display())))?;
     let len = file
         .metadata()
         .map_err(|e| ReplayError(format!("{}: {e}", csv.display())))?
@@ -351,7 +407,11 @@ pub fn open(csv: &Path) -> Result<(Meta, Rows), ReplayError> {
             csv.display()
         )));
     }
-    let reader = csv::Reader::from_reader(file).into_deserialize();
+    let reader = csv::Reader::from_reader(aero_bridge::small_file::BoundedLines::new(
+        std::io::BufReader::new(file),
+        aero_bridge::small_file::LINE_MAX_BYTES,
+    ))
+    .into_deserialize();
     Ok((
         meta,
         Rows {
@@ -444,8 +504,29 @@ pub fn replay(
     for e in events {
         apply(&mut core, &mut cfg, &e.what)?;
     }
+    let samples = expected - 1;
+    if samples == 0 {
+        return Err(ReplayError(
+            "the record has its header and no rows: nothing to replay (the run ended \
+             before its first sample)"
+                .into(),
+        ));
+    }
+    if let Some(end) = &meta.end
+        && end.rows != samples
+    {
+        return Err(ReplayError(format!(
+            "the record holds {samples} rows where its sidecar's [end] says {}: {}",
+            end.rows,
+            if samples < end.rows {
+                "the file was cut after the run (a copy that stopped short?)"
+            } else {
+                "rows were added after the run, or the sidecar is another record's"
+            }
+        )));
+    }
     Ok(Outcome {
-        samples: expected - 1,
+        samples,
         events: meta.event.len(),
         first_difference,
         pitch: pitch.check(),
@@ -574,7 +655,7 @@ mod tests {
             Event {
                 after_sample: 250,
                 what: What::Param {
-                    name: "EKF_R_THETA".into(),
+                    name: "EKF_R_TH".into(),
                     value: 1.5e-7,
                 },
             },

@@ -174,7 +174,7 @@ pub struct MavVehicle {
     counters: Arc<VehicleCounters>,
     inbound: mpsc::Receiver<transport::Inbound>,
     outs: Vec<lanes::LaneTx>,
-    admits: Vec<Option<mpsc::Sender<SocketAddr>>>,
+    admits: Vec<Option<mpsc::Sender<transport::Admission>>>,
     profiles: Vec<Profile>,
     tasks: Vec<JoinHandle<()>>,
     local: Vec<Option<SocketAddr>>,

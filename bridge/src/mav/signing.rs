@@ -45,6 +45,10 @@ pub const CLOCK_FLOOR: u64 = (CLOCK_FLOOR_UNIX_S - EPOCH_2015_UNIX_S) * TICKS_PE
 pub const CLOCK_CEILING_UNIX_S: u64 = 3_313_526_400;
 /// [`CLOCK_CEILING_UNIX_S`] in signing ticks.
 pub const CLOCK_CEILING: u64 = (CLOCK_CEILING_UNIX_S - EPOCH_2015_UNIX_S) * TICKS_PER_S;
+/// The most often a sender under the floor is answered with our signed
+/// HEARTBEAT (so its stack catches its stamp up, see [`Signer::catch_up_due`]):
+/// a flood of replayed frames gets a few answers a second, not one each.
+pub const CATCH_UP_EVERY: Duration = Duration::from_millis(250);
 /// A new stream's first frame may be this much older than our timestamp (the
 /// MAVLink rule: one minute).
 const NEW_STREAM_WINDOW: u64 = 60 * TICKS_PER_S;
@@ -62,6 +66,21 @@ fn plausible(wall: u64) -> bool {
 
 fn ticks(d: Duration) -> u64 {
     (d.as_micros() / 10).min(u128::from(u64::MAX)) as u64
+}
+
+/// Why signing does not start on a store it cannot write, and the fix.
+fn unwritable(name: &str, e: &std::io::Error) -> String {
+    let dir = Path::new(name)
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .map_or_else(|| ".".to_owned(), |d| d.display().to_string());
+    format!(
+        "cannot write the signing store {name}: {e}. Signing does not start without it: \
+         it is what keeps a frame captured before a crash from being taken again after \
+         it. Make {dir} writable, or give the store a writable place with \
+         `mavlink.signing_store = \"PATH\"` in the config of `aero run` (or keep the key \
+         file in a writable directory)"
+    )
 }
 
 /// The key QGroundControl and MAVProxy derive from a passphrase: SHA-256 of the
@@ -98,6 +117,44 @@ pub fn store_path(key_file: &Path) -> PathBuf {
     let mut p = key_file.as_os_str().to_owned();
     p.push(".timestamp");
     PathBuf::from(p)
+}
+
+/// Where a signer keeps its stamps between runs: the file beside the key, or
+/// (tests) anything that fails as a read-only or full disk does.
+pub trait Store: Send {
+    /// The stored text; `None` when nothing is stored yet (a first run).
+    fn load(&self) -> std::io::Result<Option<String>>;
+    /// Replaces the stored text whole (never leaves half of it).
+    fn replace(&mut self, text: &str) -> std::io::Result<()>;
+    /// What to call it in a message (its path).
+    fn name(&self) -> String;
+}
+
+/// The store file (`KEYFILE.timestamp`), replaced by a temporary file renamed
+/// over it.
+pub struct FileStore(pub PathBuf);
+
+impl Store for FileStore {
+    fn load(&self) -> std::io::Result<Option<String>> {
+        match crate::small_file::read_text(&self.0, crate::small_file::CONFIG_MAX_BYTES) {
+            Ok(text) => Ok(Some(text)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+    fn replace(&mut self, text: &str) -> std::io::Result<()> {
+        let mut tmp = self.0.as_os_str().to_owned();
+        tmp.push(".saving");
+        let tmp = PathBuf::from(tmp);
+        let r = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, &self.0));
+        if r.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        r
+    }
+    fn name(&self) -> String {
+        self.0.display().to_string()
+    }
 }
 
 /// Where a signer's now comes from: the wall clock in ticks (0 before 2015) and
@@ -233,7 +290,7 @@ pub struct Signer {
     /// Our timestamp: the next frame we sign carries at least this.
     timestamp: u64,
     streams: HashMap<StreamKey, u64>,
-    store: Option<PathBuf>,
+    store: Option<Box<dyn Store>>,
     stored_at: Option<Instant>,
     clock: Box<dyn Clock>,
     /// Now, from the store: the stamp at start, plus the time since start.
@@ -253,6 +310,8 @@ pub struct Signer {
     unclean: bool,
     /// Whether a resync brought the stored stamps down.
     resynced: bool,
+    /// When (since start) a sender under the floor was last answered.
+    caught_up_at: Option<Duration>,
 }
 
 impl Signer {
@@ -268,21 +327,41 @@ impl Signer {
         store: Option<PathBuf>,
         opts: SignerOptions,
     ) -> Result<Self, MavError> {
+        let store = store.map(|p| Box::new(FileStore(p)) as Box<dyn Store>);
+        Self::open_store(key, store, opts)
+    }
+
+    /// [`Self::open`] on any [`Store`]. The store is written at once (our `open`
+    /// line): one that cannot be written is refused here, since a run that cannot
+    /// store its stamps would, after a crash, take again every frame it took
+    /// before it.
+    pub fn open_store(
+        key: [u8; 32],
+        store: Option<Box<dyn Store>>,
+        opts: SignerOptions,
+    ) -> Result<Self, MavError> {
         let stored = match &store {
-            Some(p) => match crate::small_file::read_text(p, crate::small_file::CONFIG_MAX_BYTES) {
-                Ok(text) => Stored::parse(&text).map_err(|why| MavError::BadSigningKey {
-                    reason: format!("{}: {why}", p.display()),
+            Some(st) => match st.load() {
+                Ok(Some(text)) => Stored::parse(&text).map_err(|why| MavError::BadSigningKey {
+                    reason: format!("{}: {why}", st.name()),
                 })?,
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => Stored::default(),
+                Ok(None) => Stored::default(),
                 Err(e) => {
                     return Err(MavError::BadSigningKey {
-                        reason: format!("{}: {e}", p.display()),
+                        reason: format!("{}: {e}", st.name()),
                     });
                 }
             },
             None => Stored::default(),
         };
-        Ok(Self::from_stored(key, store, opts, stored))
+        let mut s = Self::from_stored(key, store, opts, stored);
+        if let Err(e) = s.save(false) {
+            let name = s.store.as_ref().map_or_else(String::new, |st| st.name());
+            return Err(MavError::BadSigningKey {
+                reason: unwritable(&name, &e),
+            });
+        }
+        Ok(s)
     }
 
     /// A signer started from a store's text, with no file behind it (restarts
@@ -295,7 +374,7 @@ impl Signer {
 
     fn from_stored(
         key: [u8; 32],
-        store: Option<PathBuf>,
+        store: Option<Box<dyn Store>>,
         opts: SignerOptions,
         stored: Stored,
     ) -> Self {
@@ -323,6 +402,7 @@ impl Signer {
             resync_pending: opts.resync,
             unclean,
             resynced: false,
+            caught_up_at: None,
         };
         if s.resync_pending && plausible(wall) {
             s.resync_to(wall);
@@ -350,6 +430,21 @@ impl Signer {
         self.resync_pending = false;
         self.resynced = true;
         self.anchored = true;
+    }
+
+    /// Whether a sender refused as [`Refusal::BeforeFloor`] may be answered now
+    /// with our signed HEARTBEAT: at most once per [`CATCH_UP_EVERY`]. Its stack
+    /// takes our stamp, which is above the floor, and its next frame passes; the
+    /// frame refused stays refused, so nothing captured before a crash replays.
+    pub fn catch_up_due(&mut self) -> bool {
+        let now = self.clock.since_start();
+        let due = self
+            .caught_up_at
+            .is_none_or(|t| now.saturating_sub(t) >= CATCH_UP_EVERY);
+        if due {
+            self.caught_up_at = Some(now);
+        }
+        due
     }
 
     /// Whether the store said the last run did not stop cleanly.
@@ -443,30 +538,29 @@ impl Signer {
         }
     }
 
-    /// Writes the store now (temporary file renamed over the old one), merged
-    /// with what is stored; `closing` at a clean exit (drops our `open` line).
+    /// Writes the store now (whole, see [`Store::replace`]), merged with what is
+    /// stored; `closing` at a clean exit (drops our `open` line).
     pub fn save(&mut self, closing: bool) -> std::io::Result<()> {
-        let Some(p) = self.store.clone() else {
+        let Some(store) = self.store.as_ref() else {
             return Ok(());
         };
-        let stored = std::fs::read_to_string(&p)
+        let stored = store
+            .load()
             .ok()
+            .flatten()
             // A store that does not parse is replaced (it was checked at start).
             .and_then(|t| Stored::parse(&t).ok());
         let text = self.store_text(stored, !closing);
-        let mut tmp = p.as_os_str().to_owned();
-        tmp.push(".saving");
-        let tmp = PathBuf::from(tmp);
-        // Counted as saved even when the write fails: a vehicle whose store
-        // cannot be written still takes commands (a disarm must get through);
-        // only the floor after a kill is lost, and the caller says so.
+        // Counted as saved even when the write fails: a store that took the first
+        // write (at start) and fails later (a disk filled since) must not stop a
+        // disarm getting through; only the floor after a kill then rests on the
+        // last write that was taken, and the caller says so.
         self.saved = Some(self.timestamp.max(self.now()));
         self.stored_at = Some(Instant::now());
-        let r = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, &p));
-        if r.is_err() {
-            let _ = std::fs::remove_file(&tmp);
+        match self.store.as_mut() {
+            Some(st) => st.replace(&text),
+            None => Ok(()),
         }
-        r
     }
 
     /// Saves when the last save is [`STORE_EVERY`] old, or our now has run half
@@ -845,6 +939,82 @@ mod tests {
         v.save(true).unwrap();
         let text = std::fs::read_to_string(&store).unwrap();
         assert!(!text.contains(&ahead.to_string()), "{text}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A store that reads as empty and refuses every write, as a read-only disk
+    /// does to root too.
+    struct ReadOnly;
+
+    impl Store for ReadOnly {
+        fn load(&self) -> std::io::Result<Option<String>> {
+            Ok(None)
+        }
+        fn replace(&mut self, _: &str) -> std::io::Result<()> {
+            Err(std::io::Error::new(
+                std::io::ErrorKind::ReadOnlyFilesystem,
+                "Read-only file system",
+            ))
+        }
+        fn name(&self) -> String {
+            "/ro/key.timestamp".into()
+        }
+    }
+
+    fn opts(clock: &ManualClock) -> SignerOptions {
+        SignerOptions {
+            link_id: 0,
+            resync: false,
+            clock: Box::new(clock.clone()),
+        }
+    }
+
+    #[test]
+    fn a_store_that_cannot_be_written_is_refused_at_start_with_the_fix() {
+        let clock = clock_at(T0);
+        let err = match Signer::open_store(KEY, Some(Box::new(ReadOnly)), opts(&clock)) {
+            Ok(_) => panic!("a read-only store was taken"),
+            Err(e) => e.to_string(),
+        };
+        for want in [
+            "cannot write the signing store /ro/key.timestamp",
+            "Read-only file system",
+            "Make /ro writable",
+            "mavlink.signing_store",
+        ] {
+            assert!(err.contains(want), "{want:?} not in: {err}");
+        }
+        // No store, nothing to write.
+        assert!(Signer::open_store(KEY, None, opts(&clock)).is_ok());
+    }
+
+    #[test]
+    fn a_sender_under_the_floor_catches_up_from_our_heartbeat_and_nothing_replays() {
+        let dir = temp_dir("catch-up");
+        let store = dir.join("k.timestamp");
+        let clock = clock_at(T0);
+        let mut v = vehicle(Some(store.clone()), &clock, false);
+        let captured = frame_at(T0 + 1, 250);
+        assert!(v.check(&captured).is_ok());
+        drop(v); // kill -9
+        // Restarted 2 s later: a ground station whose stack stamps from its own
+        // (true) start time, as pymavlink does, is under the floor.
+        let restart = clock_at(T0 + 2 * S);
+        let mut v = vehicle(Some(store), &restart, false);
+        assert!(v.was_unclean());
+        let theirs = T0 + 2 * S;
+        assert_eq!(v.check(&frame_at(theirs, 255)), Err(Refusal::BeforeFloor));
+        assert!(v.catch_up_due(), "the first one is answered");
+        assert!(!v.catch_up_due(), "not twice at once");
+        let step = CATCH_UP_EVERY.as_micros() as u64 / 10;
+        restart.elapsed.store(step, Ordering::Relaxed);
+        assert!(v.catch_up_due(), "again after CATCH_UP_EVERY");
+        // Our HEARTBEAT: its stack takes the larger stamp, and is heard.
+        let heartbeat = signed_by(&mut v, 1).signature_timestamp();
+        let theirs = theirs.max(heartbeat) + 1;
+        assert!(v.check(&frame_at(theirs, 255)).is_ok(), "caught up");
+        // What was captured before the kill is still refused.
+        assert_eq!(v.check(&captured), Err(Refusal::BeforeFloor));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -43,13 +43,23 @@ pub const MAX_PEERS: usize = 8;
 const ADMIT_QUEUE: usize = 16;
 const RECONNECT: Duration = Duration::from_secs(1);
 
+/// What the vehicle task tells a `udpin` endpoint about a sender.
+pub(crate) enum Admission {
+    /// Serve it (its signed frame passed the signature *and* replay checks).
+    Peer(SocketAddr),
+    /// Send it these bytes once, and nothing else: our signed HEARTBEAT for a
+    /// sender whose stamp is under the floor a crash left, so that its MAVLink
+    /// stack takes our stamp and its next frame passes (it is not made a peer).
+    Once(SocketAddr, Arc<[u8]>),
+}
+
 pub(crate) struct Opened {
     pub(crate) tx: LaneTx,
     pub(crate) task: JoinHandle<()>,
     pub(crate) local: Option<SocketAddr>,
     /// `udpin` with signing on: the vehicle task names the senders to serve here,
     /// once their frame has passed the signature *and* replay checks.
-    pub(crate) admit: Option<mpsc::Sender<SocketAddr>>,
+    pub(crate) admit: Option<mpsc::Sender<Admission>>,
 }
 
 #[derive(Clone)]
@@ -230,7 +240,7 @@ async fn udp_task(
     sock: UdpSocket,
     dest: Option<SocketAddr>,
     mut out: LaneRx,
-    mut admit: mpsc::Receiver<SocketAddr>,
+    mut admit: mpsc::Receiver<Admission>,
     ctx: Ctx,
 ) {
     let mut peers = Peers::default();
@@ -259,11 +269,17 @@ async fn udp_task(
                 }
             }
             a = admit.recv(), if admit_open => match a {
-                Some(from) => peers.admit_counted(from, &ctx.counters),
+                Some(a) => on_admission(a, &sock, &mut peers, &ctx.counters),
                 None => admit_open = false,
             },
             f = out.recv() => {
                 let Some((_, f)) = f else { return };
+                // An admission queued before this frame goes first: the answer
+                // to a new peer's first frame (a COMMAND_ACK) is queued just after
+                // the admission its frame earned, and must reach it.
+                while admit_open && let Ok(a) = admit.try_recv() {
+                    on_admission(a, &sock, &mut peers, &ctx.counters);
+                }
                 let targets = dest.into_iter().chain(peers.0.iter().map(|(a, _)| *a));
                 for to in targets {
                     // Never wait on the network: a full socket buffer drops the frame.
@@ -271,6 +287,17 @@ async fn udp_task(
                         inc(&ctx.counters.tx_dropped);
                     }
                 }
+            }
+        }
+    }
+}
+
+fn on_admission(a: Admission, sock: &UdpSocket, peers: &mut Peers, counters: &VehicleCounters) {
+    match a {
+        Admission::Peer(from) => peers.admit_counted(from, counters),
+        Admission::Once(to, bytes) => {
+            if sock.try_send_to(&bytes, to).is_err() {
+                inc(&counters.tx_dropped);
             }
         }
     }

@@ -1,7 +1,6 @@
 //! The vehicle task: one event loop that owns the parameter table, the stream
 //! schedule and the encoder, and never waits on the daemon or the network.
 
-use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -20,10 +19,11 @@ use super::signing::{Refusal, Signer};
 use super::streams::{self, LinkRate, Scheduler, Stream};
 use super::telemetry::{Identification, Severity, StatusText, Telemetry};
 use super::tlog::TlogSink;
-use super::transport::Inbound;
+use super::transport::{Admission, Inbound};
 use super::{MavError, Request};
 use super::{ftp, mission};
 
+mod catch_up;
 mod commands;
 
 /// The endpoints that share one stream profile, and its schedule.
@@ -58,7 +58,7 @@ pub(super) struct Vehicle {
     pub(super) enc: Encoder,
     pub(super) outs: Vec<LaneTx>,
     /// Per endpoint: where to admit a `udpin` peer whose signed frame verified.
-    pub(super) admits: Vec<Option<mpsc::Sender<SocketAddr>>>,
+    pub(super) admits: Vec<Option<mpsc::Sender<Admission>>>,
     pub(super) tlog: Option<TlogSink>,
     pub(super) counters: Arc<VehicleCounters>,
     pub(super) signer: Option<Signer>,
@@ -335,6 +335,11 @@ impl Vehicle {
             // A replay or a wrong key: dropped silently, answering would only help
             // an attacker probe.
             inc(&self.counters.rx_bad_signature);
+            if why == Refusal::BeforeFloor
+                && let Some(addr) = sender
+            {
+                self.catch_up(endpoint, addr);
+            }
             if let Refusal::Ahead(by) = why {
                 // Our key, so a ground station of ours whose clock is wrong: its
                 // operator needs to know why nothing it sends is taken.
@@ -360,7 +365,7 @@ impl Vehicle {
             if let Some(addr) = sender
                 && let Some(Some(admit)) = self.admits.get(endpoint)
             {
-                let _ = admit.try_send(addr);
+                let _ = admit.try_send(Admission::Peer(addr));
             }
         }
         let from = Requester {

@@ -38,6 +38,18 @@ pub struct IdentifyArgs {
 /// The columns read, by header name.
 const COLUMNS: [&str; 5] = ["t", "theta", "psi", "vp", "vy"];
 
+/// The most each column can be on a rig: the pitch past half a turn, a volt
+/// past what the rig protocol carries (`rig::proto::MAX_MILLIVOLTS`), is not a
+/// measurement (the yaw may wind up, and time only needs to increase).
+const LIMITS: [Option<f64>; 5] = [
+    None,
+    Some(std::f64::consts::PI),
+    None,
+    Some(aero_bridge::rig::proto::messages::MAX_MILLIVOLTS as f64 / 1000.0),
+    Some(aero_bridge::rig::proto::messages::MAX_MILLIVOLTS as f64 / 1000.0),
+];
+const UNITS: [&str; 5] = ["s", "rad", "rad", "V", "V"];
+
 /// The record's five columns.
 struct Columns {
     values: [Vec<f64>; 5],
@@ -45,15 +57,33 @@ struct Columns {
 
 /// Reads `COLUMNS` from the CSV at `path`; errors name the line and the column.
 fn read_record(path: &Path) -> anyhow::Result<Columns> {
-    let file = std::fs::File::open(path)
+    let file = aero_bridge::small_file::open_lines(path)
         .with_context(|| format!("cannot read record {}", path.display()))?;
-    let mut reader = csv::ReaderBuilder::new().from_reader(std::io::BufReader::new(file));
+    let mut reader = csv::ReaderBuilder::new().from_reader(file);
     let headers = reader
         .headers()
         .with_context(|| format!("{}: cannot read the header line", path.display()))?
         .clone();
     let mut index = [0usize; 5];
     for (slot, name) in index.iter_mut().zip(COLUMNS) {
+        let at: Vec<usize> = headers
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| h.trim() == name)
+            .map(|(i, _)| i + 1)
+            .collect();
+        if at.len() > 1 {
+            bail!(
+                "{}, line 1: column `{name}` appears {} times (fields {}): which one is the \
+                 record's is not known",
+                path.display(),
+                at.len(),
+                at.iter()
+                    .map(ToString::to_string)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         *slot = headers
             .iter()
             .position(|h| h.trim() == name)
@@ -95,6 +125,20 @@ fn read_record(path: &Path) -> anyhow::Result<Columns> {
                     i + 1
                 );
             }
+            if let Some(max) = LIMITS[c]
+                && v.abs() > max
+            {
+                bail!(
+                    "{}, line {line}, column `{}` (field {}): {} is beyond ±{} {}: not a \
+                     rig's record",
+                    path.display(),
+                    COLUMNS[c],
+                    i + 1,
+                    aero_model::show::num(v),
+                    max,
+                    UNITS[c]
+                );
+            }
             values[c].push(v);
         }
     }
@@ -121,7 +165,7 @@ fn initial_model(path: Option<&Path>) -> anyhow::Result<Model> {
     let Some(path) = path else {
         return Ok(model);
     };
-    let text = std::fs::read_to_string(path)
+    let text = aero_bridge::small_file::read_text(path, aero_bridge::small_file::CONFIG_MAX_BYTES)
         .with_context(|| format!("cannot read config file {}", path.display()))?;
     let doc: toml::Table = toml::from_str(&text).map_err(|e| {
         anyhow::anyhow!(

@@ -10,6 +10,7 @@
 //! - [`monitor`]: the identification monitor (learning / identified / lost).
 //! - [`fl_ekf`]: the filter and the law together, one sample at a time.
 //! - [`identify`]: the design model fitted to a record (offline, least squares).
+//! - [`show`]: numbers in messages, short.
 
 pub mod control;
 pub mod ekf;
@@ -19,5 +20,6 @@ pub mod model;
 pub mod monitor;
 pub mod params;
 pub mod reference;
+pub mod show;
 
 pub use params::{ParamError, Params};

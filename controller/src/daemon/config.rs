@@ -221,6 +221,10 @@ pub struct MavlinkConfig {
     /// A file holding a signing passphrase, as QGroundControl and MAVProxy take
     /// it (key = SHA-256 of the text, one trailing newline stripped).
     pub signing_passphrase_file: Option<String>,
+    /// Where the signing timestamps are kept across restarts; unset: beside the
+    /// key or passphrase file (`FILE.timestamp`). Must be writable: signing does
+    /// not start without it.
+    pub signing_store: Option<String>,
     /// Write every MAVLink frame, both ways, to this tlog.
     pub tlog: Option<String>,
     /// ATTITUDE rate (Hz).
@@ -246,6 +250,7 @@ impl Default for MavlinkConfig {
             compid: 1,
             signing_key_file: None,
             signing_passphrase_file: None,
+            signing_store: None,
             tlog: None,
             attitude_hz: 50.0,
             named_values_hz: 10.0,
@@ -311,22 +316,28 @@ impl MavlinkConfig {
     }
 
     /// The signing key, read from its file, and where its timestamps are stored
-    /// (`FILE.timestamp` beside it); `None` without signing.
+    /// (`mavlink.signing_store`, else `FILE.timestamp` beside it); `None`
+    /// without signing.
     pub fn signing(&self) -> Result<Option<([u8; 32], std::path::PathBuf)>, mav::MavError> {
         use std::path::Path;
-        Ok(
-            match (&self.signing_key_file, &self.signing_passphrase_file) {
-                (Some(k), _) => Some((
-                    mav::load_signing_key(Path::new(k))?,
-                    mav::signing::store_path(Path::new(k)),
-                )),
-                (None, Some(p)) => Some((
-                    mav::signing::load_passphrase(Path::new(p))?,
-                    mav::signing::store_path(Path::new(p)),
-                )),
-                (None, None) => None,
-            },
-        )
+        let signing = match (&self.signing_key_file, &self.signing_passphrase_file) {
+            (Some(k), _) => Some((
+                mav::load_signing_key(Path::new(k))?,
+                mav::signing::store_path(Path::new(k)),
+            )),
+            (None, Some(p)) => Some((
+                mav::signing::load_passphrase(Path::new(p))?,
+                mav::signing::store_path(Path::new(p)),
+            )),
+            (None, None) => None,
+        };
+        Ok(signing.map(|(key, beside)| {
+            let store = self
+                .signing_store
+                .as_ref()
+                .map_or(beside, std::path::PathBuf::from);
+            (key, store)
+        }))
     }
 
     /// The vehicle side's config; `signing` (from [`Self::signing`]) is read by the

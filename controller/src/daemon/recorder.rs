@@ -92,29 +92,144 @@ fn csv_line(r: &Record) -> (SignalColumns, LoopColumns, ReplayColumns) {
     )
 }
 
-/// A file that can be cut back to a length (a partly written chunk undone).
-pub(crate) trait Sink: Write {
+/// Where a record's bytes go: a file, or (tests) a disk that fills. What
+/// [`Appender`] guarantees rests on these three; the CSV lines here and any other
+/// record format share it.
+pub(crate) trait Sink {
+    /// Writes some of `buf` and says how much (as [`Write::write`]).
+    fn write_some(&mut self, buf: &[u8]) -> std::io::Result<usize>;
+    /// Makes what was written durable (fsync).
+    fn sync(&mut self) -> std::io::Result<()>;
+    /// Cuts the file back to `len` bytes; the next write appends there.
     fn cut_to(&mut self, len: u64) -> std::io::Result<()>;
 }
 
 impl Sink for File {
+    fn write_some(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.write(buf)
+    }
+    fn sync(&mut self) -> std::io::Result<()> {
+        self.sync_data()
+    }
     fn cut_to(&mut self, len: u64) -> std::io::Result<()> {
         self.set_len(len)?;
         self.seek(std::io::SeekFrom::Start(len)).map(|_| ())
     }
 }
 
+/// Appends whole units (CSV lines, a sidecar's tables) to a [`Sink`] so that a
+/// full disk cannot spoil what is there: the header first, synced before any
+/// unit ([`Self::begin`] fails if it cannot be); each unit whole or not at all;
+/// a failed write cuts back only the unit it left partial, never what was
+/// written before it.
+pub(crate) struct Appender<S: Sink> {
+    out: S,
+    /// Bytes the file holds, all in whole units.
+    good: u64,
+}
+
+/// What [`Appender::append`] did.
+pub(crate) struct Appended {
+    /// Units now in the file, from the start of the chunk.
+    pub(crate) units: usize,
+    /// Why the rest is not.
+    pub(crate) error: Option<std::io::Error>,
+}
+
+impl<S: Sink> Appender<S> {
+    /// Writes `header` whole and syncs it; an error if either fails (the record
+    /// is then refused before it takes a row).
+    pub(crate) fn begin(out: S, header: &[u8]) -> std::io::Result<Self> {
+        let mut a = Self { out, good: 0 };
+        if let Some(e) = a.append(header, &[header.len()]).error {
+            return Err(e);
+        }
+        a.out.sync()?;
+        Ok(a)
+    }
+
+    /// Appends the units of `chunk`, each ending at one of `ends` (ascending,
+    /// the last `chunk.len()`): as many whole ones as the file takes.
+    pub(crate) fn append(&mut self, chunk: &[u8], ends: &[usize]) -> Appended {
+        let mut n = 0;
+        let failed = loop {
+            if n >= chunk.len() {
+                break None;
+            }
+            match self.out.write_some(&chunk[n..]) {
+                Ok(0) => {
+                    break Some(std::io::Error::new(
+                        std::io::ErrorKind::WriteZero,
+                        "the file takes no more bytes",
+                    ));
+                }
+                Ok(k) => n += k,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => break Some(e),
+            }
+        };
+        let units = ends.partition_point(|&e| e <= n);
+        let kept = if units == 0 { 0 } else { ends[units - 1] };
+        let error = failed.map(|e| {
+            if kept == n {
+                return e;
+            }
+            // Part of a unit is in: cut it off, back to the last whole one.
+            match self.out.cut_to(self.good + kept as u64) {
+                Ok(()) => e,
+                Err(c) => std::io::Error::new(
+                    e.kind(),
+                    format!("{e} (and cutting back the partial row: {c})"),
+                ),
+            }
+        });
+        self.good += kept as u64;
+        Appended { units, error }
+    }
+
+    /// Makes what was appended durable.
+    pub(crate) fn sync(&mut self) -> std::io::Result<()> {
+        self.out.sync()
+    }
+}
+
+/// The CSV header line, as the rows' columns name it.
+fn header_line() -> Vec<u8> {
+    let r = Record {
+        row: LoopRow::default(),
+        index: 0,
+        sample: SensorSample {
+            seq: 0,
+            timestamp_us: 0,
+            pitch_counts: 0,
+            yaw_counts: 0,
+            gyro: None,
+            status: aero_bridge::rig::proto::Status::empty(),
+        },
+        command: VoltageCommand::from_volts(0, 0, 0.0, 0.0, false),
+        compute_ns: 0,
+        turnaround_ns: 0,
+        received_ns: 0,
+        extras: SampleExtras::default(),
+    };
+    let mut w = csv::WriterBuilder::new()
+        .has_headers(true)
+        .from_writer(Vec::new());
+    // Into a Vec, of plain numbers: neither can fail.
+    let _ = w.serialize(csv_line(&r));
+    let mut bytes = w.into_inner().unwrap_or_default();
+    let end = bytes.iter().position(|&b| b == b'\n').map_or(0, |i| i + 1);
+    bytes.truncate(end);
+    bytes
+}
+
 /// Whole lines into a [`Sink`]: what the writer thread does with the rows.
 pub(crate) struct Lines<S: Sink> {
-    out: S,
+    out: Appender<S>,
     /// Formatted lines not yet in the file.
     buf: Vec<u8>,
-    /// The header line is written with the first row.
-    header_done: bool,
-    /// Rows in `buf`.
-    rows: u64,
-    /// Bytes the file holds, all whole lines.
-    good: u64,
+    /// Where each line in `buf` ends.
+    ends: Vec<usize>,
     written: u64,
     lost: Arc<AtomicU64>,
     error: Option<String>,
@@ -122,18 +237,17 @@ pub(crate) struct Lines<S: Sink> {
 }
 
 impl<S: Sink> Lines<S> {
-    pub(crate) fn new(out: S, path: &str, lost: Arc<AtomicU64>) -> Self {
-        Self {
-            out,
+    /// Writes the header (synced) before any row; an error if it cannot.
+    pub(crate) fn new(out: S, path: &str, lost: Arc<AtomicU64>) -> std::io::Result<Self> {
+        Ok(Self {
+            out: Appender::begin(out, &header_line())?,
             buf: Vec::with_capacity(CHUNK + 4096),
-            header_done: false,
-            rows: 0,
-            good: 0,
+            ends: Vec::new(),
             written: 0,
             lost,
             error: None,
             path: path.to_owned(),
-        }
+        })
     }
 
     fn fail(&mut self, what: String) {
@@ -148,7 +262,7 @@ impl<S: Sink> Lines<S> {
 
     pub(crate) fn push(&mut self, r: &Record) {
         let mut w = csv::WriterBuilder::new()
-            .has_headers(!self.header_done)
+            .has_headers(false)
             .from_writer(std::mem::take(&mut self.buf));
         let line = w.serialize(csv_line(r));
         self.buf = match w.into_inner() {
@@ -158,46 +272,39 @@ impl<S: Sink> Lines<S> {
         };
         if let Err(e) = line {
             self.lost.fetch_add(1, Ordering::Relaxed);
+            // Nothing of a line that failed stays in the buffer.
+            self.buf.truncate(self.ends.last().copied().unwrap_or(0));
             return self.fail(e.to_string());
         }
-        self.header_done = true;
-        self.rows += 1;
+        self.ends.push(self.buf.len());
         if self.buf.len() >= CHUNK {
             self.write_out();
         }
     }
 
-    /// Hands what is formatted to the file, whole or not at all.
+    /// Hands what is formatted to the file, in whole lines.
     pub(crate) fn write_out(&mut self) {
         if self.buf.is_empty() {
             return;
         }
-        let chunk = std::mem::take(&mut self.buf);
-        let rows = std::mem::take(&mut self.rows);
-        match self.out.write_all(&chunk).and_then(|()| self.out.flush()) {
-            Ok(()) => {
-                self.good += chunk.len() as u64;
-                self.written += rows;
-            }
-            Err(e) => {
-                self.lost.fetch_add(rows, Ordering::Relaxed);
-                // Part of the chunk may be in: cut it off at the last whole line.
-                let cut = self.out.cut_to(self.good);
-                let what = match cut {
-                    Ok(()) => e.to_string(),
-                    Err(c) => format!("{e} (and cutting back the partial line: {c})"),
-                };
-                self.fail(what);
-            }
+        let done = self.out.append(&self.buf, &self.ends);
+        self.written += done.units as u64;
+        self.lost
+            .fetch_add((self.ends.len() - done.units) as u64, Ordering::Relaxed);
+        if let Some(e) = done.error {
+            self.fail(e.to_string());
         }
         // Keep the buffer's capacity for the next chunk.
-        self.buf = chunk;
         self.buf.clear();
+        self.ends.clear();
     }
 
     /// Rows written, and the first failure.
     pub(crate) fn finish(mut self) -> (u64, Option<String>) {
         self.write_out();
+        if let Err(e) = self.out.sync() {
+            self.fail(e.to_string());
+        }
         (self.written, self.error)
     }
 }
@@ -237,7 +344,7 @@ struct Written {
 
 /// The sidecar being appended to.
 struct Meta {
-    file: File,
+    out: Appender<File>,
     path: String,
     error: Option<String>,
 }
@@ -247,9 +354,10 @@ impl Meta {
         if self.error.is_some() {
             return;
         }
-        let r = text
-            .map_err(|e| e.to_string())
-            .and_then(|t| self.file.write_all(t.as_bytes()).map_err(|e| e.to_string()));
+        let r = text.map_err(|e| e.to_string()).and_then(|t| {
+            let done = self.out.append(t.as_bytes(), &[t.len()]);
+            done.error.map_or(Ok(()), |e| Err(e.to_string()))
+        });
         if let Err(e) = r {
             tracing::error!(
                 "record sidecar {}: {e}; the record cannot be replayed",
@@ -260,27 +368,54 @@ impl Meta {
     }
 }
 
+/// A file the recorder may create or replace: a regular file or none yet. A
+/// device (`/dev/full`), a FIFO or a directory is refused, so that nothing is
+/// written beside it (the sidecar of `/dev/full` would be `/dev/full.meta.toml`).
+fn writable_record_path(p: &Path) -> std::io::Result<()> {
+    match std::fs::metadata(p) {
+        Ok(m) if !m.is_file() => Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!(
+                "{} is not a regular file (a device, a FIFO or a directory): give --record \
+                 the path of a file to write",
+                p.display()
+            ),
+        )),
+        _ => Ok(()),
+    }
+}
+
 impl Recorder {
-    /// Creates the file (an error names it) and starts the writer. With
-    /// `opening` (the sidecar's first text, see [`record::opening_text`]), the
-    /// sidecar [`record::meta_path`] is written beside it and events go to it.
+    /// Creates the file with its header, written and synced before any row (an
+    /// error names the file), and starts the writer. With `opening` (the
+    /// sidecar's first text, see [`record::opening_text`]), the sidecar
+    /// [`record::meta_path`] is written beside it, synced, and events go to it.
     /// An earlier record of the same name is replaced, and the log says so.
     pub fn create(path: &Path, opening: Option<&str>) -> std::io::Result<Recorder> {
         let meta_path = record::meta_path(path);
+        writable_record_path(path)?;
+        if opening.is_some() {
+            writable_record_path(&meta_path)?;
+        }
         for p in [path, meta_path.as_path()] {
             if opening.is_some() && p.exists() {
                 tracing::warn!("record: replacing the earlier {}", p.display());
             }
         }
-        let file = File::create(path)?;
+        let lost = Arc::new(AtomicU64::new(0));
+        let mut lines = Lines::new(
+            File::create(path)?,
+            &path.display().to_string(),
+            lost.clone(),
+        )?;
         let mut meta = match opening {
             Some(text) => {
-                let mut f = File::create(&meta_path).map_err(|e| {
+                let named = |e: std::io::Error| {
                     std::io::Error::new(e.kind(), format!("{}: {e}", meta_path.display()))
-                })?;
-                f.write_all(text.as_bytes())?;
+                };
+                let f = File::create(&meta_path).map_err(named)?;
                 Some(Meta {
-                    file: f,
+                    out: Appender::begin(f, text.as_bytes()).map_err(named)?,
                     path: meta_path.display().to_string(),
                     error: None,
                 })
@@ -288,8 +423,6 @@ impl Recorder {
             None => None,
         };
         let (tx, rx) = sync_channel::<Entry>(QUEUE);
-        let lost = Arc::new(AtomicU64::new(0));
-        let mut lines = Lines::new(file, &path.display().to_string(), lost.clone());
         let thread = std::thread::Builder::new()
             .name("aero-recorder".into())
             .spawn(move || {
@@ -389,6 +522,11 @@ impl Recorder {
                 rows_dropped: dropped,
                 error: error.clone(),
             }));
+            if m.error.is_none()
+                && let Err(e) = m.out.sync()
+            {
+                m.error = Some(format!("{}: {e}", m.path));
+            }
             error = error.or(m.error);
         }
         RecordReport {
@@ -521,10 +659,21 @@ mod tests {
     struct Full {
         data: Vec<u8>,
         room: usize,
+        synced: usize,
     }
 
-    impl Write for Full {
-        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+    impl Full {
+        fn new(room: usize) -> Self {
+            Self {
+                data: Vec::new(),
+                room,
+                synced: 0,
+            }
+        }
+    }
+
+    impl Sink for &mut Full {
+        fn write_some(&mut self, buf: &[u8]) -> std::io::Result<usize> {
             let n = buf.len().min(self.room - self.data.len());
             if n == 0 {
                 return Err(std::io::Error::other("No space left on device"));
@@ -532,13 +681,12 @@ mod tests {
             self.data.extend_from_slice(&buf[..n]);
             Ok(n)
         }
-        fn flush(&mut self) -> std::io::Result<()> {
+        fn sync(&mut self) -> std::io::Result<()> {
+            self.synced = self.data.len();
             Ok(())
         }
-    }
-
-    impl Sink for &mut Full {
         fn cut_to(&mut self, len: u64) -> std::io::Result<()> {
+            assert!(len as usize <= self.data.len());
             self.data.truncate(len as usize);
             Ok(())
         }
@@ -560,7 +708,7 @@ mod tests {
             rec.event(Event {
                 after_sample: i / 2,
                 what: record::What::Param {
-                    name: "CTL_LAG".into(),
+                    name: "CTL_K1".into(),
                     value: i as f64,
                 },
             });
@@ -573,7 +721,7 @@ mod tests {
         assert_eq!(meta.event.len() as u64, n);
         assert!(meta.event.iter().enumerate().all(|(i, e)| e.what
             == record::What::Param {
-                name: "CTL_LAG".into(),
+                name: "CTL_K1".into(),
                 value: i as f64
             }));
         let end = meta.end.expect("[end] at a clean finish");
@@ -587,12 +735,9 @@ mod tests {
 
     #[test]
     fn a_full_disk_leaves_whole_lines_and_counts_what_it_cost() {
-        let mut disk = Full {
-            data: Vec::new(),
-            room: 200_000,
-        };
+        let mut disk = Full::new(200_000);
         let lost = Arc::new(AtomicU64::new(0));
-        let mut lines = Lines::new(&mut disk, "x.csv", lost.clone());
+        let mut lines = Lines::new(&mut disk, "x.csv", lost.clone()).unwrap();
         let n = 5000;
         for i in 0..n {
             lines.push(&row(i));
@@ -612,15 +757,57 @@ mod tests {
     }
 
     #[test]
-    fn a_record_on_a_full_device_still_reports() {
-        let Ok(mut rec) = Recorder::create(Path::new("/dev/full"), None) else {
-            return; // no /dev/full on this system
+    fn a_disk_that_fills_keeps_the_header_and_every_row_before_the_failure() {
+        let header = header_line();
+        let one = {
+            let mut d = Full::new(usize::MAX / 2);
+            let mut l = Lines::new(&mut d, "x.csv", Arc::default()).unwrap();
+            l.push(&row(0));
+            l.finish();
+            d.data.len() - header.len()
         };
-        for i in 0..10 {
-            rec.push(row(i));
+        // Room for the header and 2.5 rows, less than one chunk: the first
+        // write out fails part-way.
+        for room in [header.len() + one * 5 / 2, header.len() + 1, header.len()] {
+            let mut disk = Full::new(room);
+            let lost = Arc::new(AtomicU64::new(0));
+            let mut lines = Lines::new(&mut disk, "x.csv", lost.clone()).unwrap();
+            assert_eq!(disk_synced(&lines), header.len(), "header synced first");
+            for i in 0..100 {
+                lines.push(&row(i));
+            }
+            let (written, error) = lines.finish();
+            assert!(error.is_some(), "room {room}");
+            let want = ((room - header.len()) / one) as u64;
+            assert_eq!(written, want, "room {room}: every whole row that fit");
+            assert_eq!(lost.load(Ordering::Relaxed), 100 - want);
+            assert!(disk.data.starts_with(&header), "the header is kept");
+            let back: Vec<crate::record::RowIn> = csv::Reader::from_reader(disk.data.as_slice())
+                .deserialize()
+                .map(Result::unwrap)
+                .collect();
+            assert_eq!(back.len() as u64, want);
+            assert!(
+                back.iter()
+                    .enumerate()
+                    .all(|(i, r)| r.sample == i as u64 + 1)
+            );
         }
-        let r = rec.finish();
-        assert_eq!((r.written, r.dropped), (0, 10));
-        assert!(r.error.is_some());
+        // No room for the header: the record is refused before it takes a row.
+        let mut disk = Full::new(header.len() - 1);
+        let err = Lines::new(&mut disk, "x.csv", Arc::default()).err();
+        assert!(err.is_some_and(|e| e.to_string().contains("No space")));
+    }
+
+    fn disk_synced(lines: &Lines<&mut Full>) -> usize {
+        lines.out.out.synced
+    }
+
+    #[test]
+    fn a_device_or_fifo_is_refused_as_a_record_and_nothing_is_written_beside_it() {
+        let err = Recorder::create(Path::new("/dev/full"), Some("x = 1\n")).err();
+        let err = err.expect("/dev/full taken as a record").to_string();
+        assert!(err.contains("not a regular file"), "{err}");
+        assert!(!Path::new("/dev/full.meta.toml").exists());
     }
 }

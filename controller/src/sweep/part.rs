@@ -185,6 +185,26 @@ pub fn check(parts: &[(String, PartHeader)]) -> Result<Vec<usize>, MergeError> {
                 p.sweep.fingerprint()
             )));
         }
+        if let Err(e) = Shard::new(p.shard.index, p.shard.count) {
+            return Err(MergeError(format!("{name}: {e}")));
+        }
+        if p.shard.range(p.sweep.runs) != (p.first..p.end) {
+            return Err(MergeError(format!(
+                "{name}: shard {} of a sweep of {} runs holds {}, not runs {}..{}: the file \
+                 was edited",
+                p.shard,
+                p.sweep.runs,
+                runs_text(&p.shard.range(p.sweep.runs)),
+                p.first,
+                p.end
+            )));
+        }
+        if !(p.wall_s.is_finite() && p.wall_s >= 0.0) {
+            return Err(MergeError(format!(
+                "{name}: wall_s = {} is not a duration (finite, at least 0 s)",
+                aero_model::show::num(p.wall_s)
+            )));
+        }
         if p.first > p.end || p.end > p.sweep.runs || p.finished > p.end - p.first {
             return Err(MergeError(format!(
                 "{name}: runs {}..{} with {} finished do not fit a sweep of {} runs",

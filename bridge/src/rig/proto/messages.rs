@@ -590,6 +590,15 @@ impl Message {
     }
 }
 
+impl DeviceInfo {
+    /// The first field the protocol refuses as 0 (counts per revolution, the
+    /// sample rate), if any: what decoding checks, for a DeviceInfo read elsewhere
+    /// (a record's sidecar).
+    pub fn invalid_field(&self) -> Option<&'static str> {
+        info_fields_valid(self).err()
+    }
+}
+
 fn info_fields_valid(info: &DeviceInfo) -> Result<(), &'static str> {
     if info.pitch_counts_per_rev == 0 {
         Err("pitch_counts_per_rev")
