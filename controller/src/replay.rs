@@ -738,6 +738,70 @@ mod tests {
     }
 
     #[test]
+    fn a_sidecar_is_checked_as_strictly_as_a_config() {
+        let path =
+            std::env::temp_dir().join(format!("aero-meta-strict-{}.toml", std::process::id()));
+        let good = record::opening_text(
+            &Header::new(None, None),
+            record::MadeBy::Run,
+            &DaemonConfig::default(),
+        )
+        .unwrap();
+        let load = |text: &str| {
+            std::fs::write(&path, text).unwrap();
+            Meta::load(&path)
+        };
+        assert!(load(&good).is_ok());
+        // q_diag of 7 and of 100 000 entries (the filter has 6 states).
+        let q = |n: usize| {
+            let list = vec!["1.0"; n].join(", ");
+            let at = good.find("q_diag = ").expect("the config writes q_diag");
+            let end = at + good[at..].find('\n').unwrap();
+            format!("{}q_diag = [{list}]{}", &good[..at], &good[end..])
+        };
+        for n in [7, 100_000] {
+            let err = load(&q(n)).unwrap_err();
+            assert!(err.contains("length"), "q_diag of {n}: {err}");
+        }
+        let event = |what: What| {
+            good.clone()
+                + &record::event_text(&Event {
+                    after_sample: 3,
+                    what,
+                })
+                .unwrap()
+        };
+        let evil = What::Param {
+            name: "EVIL".into(),
+            value: 1.0,
+        };
+        let err = load(&event(evil)).unwrap_err();
+        assert!(err.contains("\"EVIL\" is not a parameter"), "{err}");
+        let nan = What::Param {
+            name: "CTL_K1".into(),
+            value: f64::NAN,
+        };
+        let err = load(&event(nan)).unwrap_err();
+        assert!(err.contains("CTL_K1 = NaN"), "{err}");
+        let zero_counts = What::DeviceInfo {
+            version: 1,
+            pitch_counts_per_rev: 0,
+            yaw_counts_per_rev: 4096,
+            sample_rate_hz: 1000,
+            device_id: 7,
+            has_gyro: false,
+        };
+        let err = load(&event(zero_counts)).unwrap_err();
+        assert!(err.contains("pitch_counts_per_rev = 0"), "{err}");
+        assert!(err.contains("event 1 (after sample 3)"), "{err}");
+        // A config value out of its range, as --config would say it.
+        let err =
+            load(&good.replace("sample_timeout_ms = ", "sample_timeout_ms = 1e308 #")).unwrap_err();
+        assert!(err.contains("[config]: link.sample_timeout_ms"), "{err}");
+        std::fs::remove_file(&path).ok();
+    }
+
+    #[test]
     fn chi2_bounds_hold_the_mean_of_one_degree_of_freedom() {
         // χ²(1000) 2.5 % and 97.5 % are 914.3 and 1089.5 (tables).
         assert!((chi2_quantile(0.025, 1000.0) - 914.3).abs() < 0.5);

@@ -55,10 +55,19 @@ class Client:
 
     def wait_heartbeat(self, timeout):
         deadline = time.time() + timeout
+        next_hello = time.time()
         while time.time() < deadline:
-            hb = self.recv(["HEARTBEAT"], deadline - time.time())
+            if self.args.hello and time.time() >= next_hello:
+                # As MAVProxy and QGC do: a GCS HEARTBEAT a second (here two), which
+                # is what a udpin vehicle first hears of a udpout ground station.
+                self.m.mav.heartbeat_send(
+                    mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                )
+                next_hello = time.time() + 0.5
+            wait = min(deadline, next_hello) - time.time() if self.args.hello else deadline - time.time()
+            hb = self.recv(["HEARTBEAT"], max(wait, 0.01))
             if hb is None:
-                break
+                continue
             if hb.get_srcSystem() == self.target or self.target == 0:
                 return hb
         return None
@@ -285,6 +294,9 @@ def main():
     ap.add_argument("--target", type=int, default=1, help="vehicle sysid (0: any)")
     ap.add_argument("--key", help="MAVLink 2 signing key as 64 hex digits")
     ap.add_argument("--no-wait-heartbeat", action="store_true")
+    ap.add_argument(
+        "--hello", action="store_true", help="send a GCS HEARTBEAT while waiting for the vehicle's"
+    )
     sub = ap.add_subparsers(dest="sub", required=True)
     o = sub.add_parser("observe")
     o.add_argument("--seconds", type=float, default=2.0)

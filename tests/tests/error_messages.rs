@@ -190,42 +190,53 @@ fn every_listed_failure_says_its_cause_once_without_debug_forms() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// A file named by mistake that never ends (`/dev/zero`) or is huge is refused by
-/// its size at once, by every flag that reads a file, not read until memory runs out.
+/// A file named by mistake that never ends (`/dev/zero`), or a FIFO whose open
+/// would wait for a writer, is refused at once by every flag that reads a file,
+/// not read until memory runs out or waited on for ever.
 #[test]
-fn an_endless_file_is_refused_by_its_size_by_every_file_flag() {
-    let zero = "/dev/zero";
-    for (what, args, wants) in [
-        ("run --config", vec!["run", "--config", zero], "1 MiB"),
-        (
-            "sim --config",
-            vec!["sim", "--case", "1", "--config", zero],
-            "1 MiB",
-        ),
-        (
-            "sweep --spread",
-            vec!["sweep", "--runs", "2", "--spread", zero],
-            "1 MiB",
-        ),
-        (
-            "run --signing-key",
-            vec!["run", "--signing-key", zero, "--no-save"],
-            "4096 bytes",
-        ),
-        (
-            "run --signing-passphrase-file",
-            vec!["run", "--signing-passphrase-file", zero, "--no-save"],
-            "4096 bytes",
-        ),
-    ] {
-        check(what, &aero(&args), &[wants, zero]);
+fn a_device_or_a_fifo_is_refused_by_every_file_flag() {
+    let dir = std::env::temp_dir().join(format!("aero-fifo-flags-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let fifo = dir.join("fifo");
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+    let mut files = vec![("a device", "/dev/zero".to_owned())];
+    if made.is_ok_and(|s| s.success()) {
+        files.push(("a FIFO", fifo.display().to_string()));
     }
-    let out = run_with_timeout(
-        command("aero-sim-device").args(["--config", zero]),
-        Duration::from_secs(30),
-    );
-    assert!(
-        !out.status.success() && out.stderr.contains("larger than 1 MiB"),
-        "{out}"
-    );
+    let record = dir.join("r.csv");
+    std::fs::write(&record, "t,theta,psi,vp,vy\n0,0,0,0,0\n").unwrap();
+    let r = record.to_str().unwrap();
+    for (kind, f) in &files {
+        let f = f.as_str();
+        for (what, args) in [
+            ("run --config", vec!["run", "--config", f]),
+            ("sim --config", vec!["sim", "--case", "1", "--config", f]),
+            (
+                "sweep --spread",
+                vec!["sweep", "--runs", "2", "--spread", f],
+            ),
+            (
+                "run --signing-key",
+                vec!["run", "--signing-key", f, "--no-save"],
+            ),
+            (
+                "run --signing-passphrase-file",
+                vec!["run", "--signing-passphrase-file", f, "--no-save"],
+            ),
+            ("identify --config", vec!["identify", r, "--config", f]),
+            ("identify RECORD", vec!["identify", f]),
+            ("replay RECORD", vec!["replay", f]),
+        ] {
+            check(what, &aero(&args), &[kind, "not a regular file", f]);
+        }
+        let out = run_with_timeout(
+            command("aero-sim-device").args(["--config", f]),
+            Duration::from_secs(30),
+        );
+        assert!(
+            !out.status.success() && out.stderr.contains("not a regular file"),
+            "{out}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -218,3 +218,139 @@ fn a_captured_signed_arm_is_refused_after_a_kill() {
         let _ = std::fs::remove_file(path);
     }
 }
+
+/// The timestamp a store holds (`timestamp T`).
+fn stored_timestamp(text: &str) -> Option<u64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix("timestamp ")?.trim().parse().ok())
+}
+
+/// Waits until the store says the daemon is running (`open 0`) and returns it.
+fn wait_open_store(phrase: &std::path::Path) -> String {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(text) = std::fs::read_to_string(store_path(phrase))
+            && text.lines().any(|l| l == "open 0")
+        {
+            return text;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the daemon never wrote its open store"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// After `kill -9` the floor is above true time; a pymavlink ground station (so
+/// MAVProxy) stamps from its own start and moves its stamp up only from frames
+/// it verifies. On `udpin`, which serves only admitted peers, it hears our
+/// signed HEARTBEAT in answer to its frames under the floor, catches up, and
+/// its PARAM_SET is taken, well inside the documented 20 s.
+#[test]
+fn a_pymavlink_ground_station_under_the_floor_after_a_kill_catches_up_on_udpin() {
+    let phrase = temp_path("passphrase-floor");
+    std::fs::write(&phrase, "under the floor\n").unwrap();
+    let key = hex(&key_from_passphrase("under the floor"));
+    let p = phrase.to_str().unwrap();
+    let port = free_udp_port();
+    let udpin = format!("udpin:127.0.0.1:{port}");
+    let args = ["--signing-passphrase-file", p, "--mavlink", udpin.as_str()];
+    let d = Daemon::start(&args);
+    let stored = wait_open_store(&phrase);
+    d.kill();
+    let floor = stored_timestamp(&stored).expect("a stored timestamp") + 20 * 100_000;
+
+    let d = Daemon::start(&args);
+    // The ground station's stamps start at its own start time: now.
+    let started = stamp(0);
+    let gcs = format!("udpout:127.0.0.1:{port}");
+    let r = client(
+        &gcs,
+        &[
+            "--key",
+            &key,
+            "--hello",
+            "--timeout",
+            "15",
+            "set",
+            "CTL_K1",
+            "2.5",
+        ],
+    );
+    assert!(
+        started < floor,
+        "the client started after the floor: the lockout was not exercised"
+    );
+    assert!(
+        r["value"].as_f64().is_some_and(|v| (v - 2.5).abs() < 1e-6),
+        "a signed set from a ground station under the floor never took effect: {r}"
+    );
+    let s = d.stop();
+    assert_eq!(s["state"], "ARMED", "{s}");
+    for path in [phrase.clone(), store_path(&phrase)] {
+        let _ = std::fs::remove_file(path);
+    }
+}
+
+/// A store that cannot be written is refused at start with the fix (tests run as
+/// root, so a directory in the place of the store's temporary file stands in
+/// for a read-only disk); `mavlink.signing_store` puts it somewhere writable.
+#[test]
+fn a_signing_store_that_cannot_be_written_is_refused_at_start() {
+    let phrase = temp_path("passphrase-readonly");
+    std::fs::write(&phrase, "read only\n").unwrap();
+    let p = phrase.to_str().unwrap();
+    let mut saving = store_path(&phrase).into_os_string();
+    saving.push(".saving");
+    let saving = std::path::PathBuf::from(saving);
+    std::fs::create_dir_all(&saving).unwrap();
+    let port = free_udp_port();
+    let out = run_with_timeout(
+        aero_tests::procs::command("aero").args([
+            "run",
+            "--quiet",
+            "--shared",
+            "off",
+            "--no-save",
+            "--mavlink",
+            &format!("udpout:127.0.0.1:{port}"),
+            "--signing-passphrase-file",
+            p,
+        ]),
+        Duration::from_secs(60),
+    );
+    assert!(!out.status.success(), "{out}");
+    for want in [
+        "cannot write the signing store",
+        "mavlink.signing_store",
+        "Signing does not start without it",
+    ] {
+        assert!(out.stderr.contains(want), "{want:?} not said: {out}");
+    }
+
+    // The setting: a writable place, used and written.
+    let elsewhere = temp_path("store-elsewhere");
+    let d = Daemon::start_with(
+        &["--signing-passphrase-file", p],
+        &format!(
+            "[mavlink]\nsigning_store = {:?}\n",
+            elsewhere.to_str().unwrap()
+        ),
+    );
+    let t0 = Instant::now();
+    while !elsewhere.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "no store at {elsewhere:?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    d.stop();
+    let text = std::fs::read_to_string(&elsewhere).unwrap();
+    assert!(stored_timestamp(&text).is_some(), "{text}");
+    let _ = std::fs::remove_dir_all(&saving);
+    for path in [phrase.clone(), elsewhere] {
+        let _ = std::fs::remove_file(path);
+    }
+}

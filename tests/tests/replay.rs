@@ -137,7 +137,7 @@ fn a_run_with_ground_edits_replays_bit_for_bit_and_replay_computes() {
         );
     }
     // The events are applied, not ignored: with the ground's gain-noise edit
-    // turned into an unknown parameter (refused on replay), the estimates differ.
+    // made to the other gain's, the estimates differ.
     let unedited = dir.join("unedited.csv");
     copy_with(&record, &unedited, |_, _| {});
     let meta = dir.join("unedited.csv.meta.toml");
@@ -145,11 +145,24 @@ fn a_run_with_ground_edits_replays_bit_for_bit_and_replay_computes() {
     assert!(text.contains("name = \"EKF_Q_KPP\""), "{text}");
     std::fs::write(
         &meta,
-        text.replace("name = \"EKF_Q_KPP\"", "name = \"NO_SUCH\""),
+        text.replace("name = \"EKF_Q_KPP\"", "name = \"EKF_Q_KYY\""),
     )
     .unwrap();
     let (ok, v, _) = replay(&[unedited.to_str().unwrap()]);
     assert!(!ok && v["identical"] == false, "{v}");
+    // A name the daemon never records (no such parameter) is an edited sidecar.
+    std::fs::write(
+        &meta,
+        text.replace("name = \"EKF_Q_KPP\"", "name = \"NO_SUCH\""),
+    )
+    .unwrap();
+    let out =
+        Proc::spawn("aero", &["replay", unedited.to_str().unwrap()]).wait(Duration::from_secs(60));
+    assert!(
+        !out.success && out.stderr.contains("\"NO_SUCH\" is not a parameter"),
+        "{}",
+        out.stderr
+    );
 
     // Every output corrupted: the replay's outputs are still the original ones.
     let bad = dir.join("corrupt.csv");
@@ -346,4 +359,41 @@ fn a_sim_run_with_faults_and_a_reboot_replays_bit_for_bit() {
     let (ok, v, stderr) = replay(&[record.to_str().unwrap(), "--config", over.to_str().unwrap()]);
     assert!(ok, "{v}\n{stderr}");
     assert_eq!(v["mode"], "open_loop", "{v}");
+
+    // Cut at a line boundary: its rows are fewer than the sidecar's [end] says.
+    let refused = |name: &str, edit: &dyn Fn(&mut Vec<Vec<String>>), want: &str| {
+        let p = dir.join(name);
+        copy_with(&record, &p, |_, lines| edit(lines));
+        let out =
+            Proc::spawn("aero", &["replay", p.to_str().unwrap()]).wait(Duration::from_secs(60));
+        assert!(
+            !out.success && out.stderr.contains(want),
+            "{name}: {}",
+            out.stderr
+        );
+    };
+    let rows = lines.len() - 1;
+    refused(
+        "short.csv",
+        &|l| l.truncate(1001),
+        &format!("holds 1000 rows where its sidecar's [end] says {rows}"),
+    );
+    refused("header-only.csv", &|l| l.truncate(1), "nothing to replay");
+
+    // A FIFO in the record's place is refused, not waited on.
+    let fifo = dir.join("fifo.csv");
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+    if made.is_ok_and(|s| s.success()) {
+        std::fs::copy(
+            out.join("case3.csv.meta.toml"),
+            dir.join("fifo.csv.meta.toml"),
+        )
+        .unwrap();
+        let o =
+            Proc::spawn("aero", &["replay", fifo.to_str().unwrap()]).wait(Duration::from_secs(60));
+        assert!(!o.success && o.stderr.contains("a FIFO"), "{}", o.stderr);
+        let o = Proc::spawn("aero", &["identify", fifo.to_str().unwrap()])
+            .wait(Duration::from_secs(60));
+        assert!(!o.success && o.stderr.contains("a FIFO"), "{}", o.stderr);
+    }
 }

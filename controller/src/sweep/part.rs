@@ -320,6 +320,26 @@ mod tests {
     }
 
     #[test]
+    fn a_part_header_that_no_shard_could_write_is_named() {
+        for (edit, want) in [
+            (
+                (|p: &mut PartHeader| p.shard.index = 9) as fn(&mut PartHeader),
+                "shard 9 of 4 does not exist",
+            ),
+            (|p| p.shard.count = 0, "at least one shard"),
+            (|p| p.wall_s = -1e308, "wall_s = -1e308 is not a duration"),
+            (|p| p.wall_s = f64::NAN, "wall_s = NaN"),
+            (|p| p.first += 1, "the file was edited"),
+        ] {
+            let mut p = parts(1, &[0, 1, 2, 3]);
+            edit(&mut p[1].1);
+            let err = check(&p).unwrap_err().0;
+            assert!(err.contains(want), "{want:?} not in: {err}");
+            assert!(err.len() < 300, "{err}");
+        }
+    }
+
+    #[test]
     fn four_shards_in_any_order_make_the_sweep() {
         let p = parts(1, &[2, 0, 3, 1]);
         assert_eq!(check(&p), Ok(vec![1, 3, 0, 2]));
