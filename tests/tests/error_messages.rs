@@ -240,3 +240,25 @@ fn a_device_or_a_fifo_is_refused_by_every_file_flag() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--shared` with MAVLink off is said, not dropped.
+#[test]
+fn an_explicit_shared_endpoint_with_mavlink_off_is_refused() {
+    let dir = std::env::temp_dir().join(format!("aero-shared-off-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = write(&dir, "off.toml", "[mavlink]\nendpoints = []\n");
+    let out = aero(&[
+        "run",
+        "--config",
+        &cfg,
+        "--no-save",
+        "--shared",
+        "127.0.0.1:5999",
+    ]);
+    check(
+        "--shared with endpoints = []",
+        &out,
+        &["--shared", "mavlink.endpoints = []"],
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -426,6 +426,15 @@ pub fn run_config(args: &RunArgs) -> anyhow::Result<DaemonConfig> {
             .overlay_toml(&toml::to_string(&overlay)?)
             .context("in the command-line flags")?;
     }
+    if let Some(a) = args.shared.as_deref().filter(|a| *a != "off")
+        && cfg.mavlink.endpoints.is_empty()
+    {
+        anyhow::bail!(
+            "--shared {a} with MAVLink off (mavlink.endpoints = [] or --no-mavlink): the \
+             shared endpoint is served besides the others, not alone; give an endpoint \
+             (--mavlink CONN) or drop --shared"
+        );
+    }
     let spi = matches!(
         cfg.link.uri.parse(),
         Ok(LinkUri::Spi { .. } | LinkUri::SpiSim { .. } | LinkUri::Hil { .. })

@@ -414,3 +414,48 @@ fn model_toml(model: &Model, record: &Path, fit: &Fit) -> String {
         toml::to_string(&doc).expect("a model always serialises")
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(name: &str, text: &str) -> anyhow::Result<Columns> {
+        let p = std::env::temp_dir().join(format!("aero-id-{name}-{}.csv", std::process::id()));
+        std::fs::write(&p, text).unwrap();
+        let r = read_record(&p);
+        std::fs::remove_file(&p).ok();
+        r
+    }
+
+    #[test]
+    fn two_theta_columns_or_a_volt_no_rig_gives_are_refused_by_name() {
+        let ok = record(
+            "ok",
+            "t,theta,psi,vp,vy\n0,0.1,0,1.5,-2\n0.001,0.1,0,1.5,-2\n",
+        )
+        .unwrap();
+        assert_eq!(ok.values[3], [1.5, 1.5]);
+        let err = record("two", "t,theta,psi,vp,vy,theta\n0,0.1,0,1,1,9\n")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("column `theta` appears 2 times (fields 2, 6)"),
+            "{err}"
+        );
+        let err = record("huge", "t,theta,psi,vp,vy\n0,0.1,0,1e308,0\n")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("column `vp` (field 4): 1e308 is beyond ±24 V"),
+            "{err}"
+        );
+        assert!(err.len() < 200, "{err}");
+        let err = record("pitch", "t,theta,psi,vp,vy\n0,7,0,0,0\n")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("`theta`"), "{err}");
+    }
+}
