@@ -838,6 +838,8 @@ mod tests {
         // Unset (1970: 0 ticks) and behind the store (a plausible date a day
         // earlier, as a board restoring its last shutdown time might have).
         for wall in [0, T0 - 86_400 * S] {
+            // As stored by a clean stop (each start writes the store).
+            std::fs::write(&store, format!("timestamp {T0}\n")).unwrap();
             let clock = clock_at(wall);
             clock.elapsed.store(5 * S, Ordering::Relaxed);
             let mut v = vehicle(Some(store.clone()), &clock, false);
@@ -927,7 +929,7 @@ mod tests {
         let clock = clock_at(T0);
         let mut stuck = vehicle(Some(store.clone()), &clock, false);
         assert!(stuck.check(&frame_at(T0, 255)).is_err(), "locked out");
-        drop(stuck);
+        stuck.save(true).unwrap();
         let mut v = vehicle(Some(store.clone()), &clock, true);
         assert!(v.check(&frame_at(T0, 250)).is_ok(), "a new stream");
         // The stream stamped ahead: refused for at most the window.
