@@ -504,8 +504,10 @@ fn merge(args: MergeArgs) -> anyhow::Result<()> {
             continue;
         }
         let path = dirs[i].join(RUNS_FILE);
-        let mut reader = csv::Reader::from_path(&path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
+        let mut reader = csv::Reader::from_reader(
+            aero_bridge::small_file::open_lines(&path)
+                .with_context(|| format!("cannot read {}", path.display()))?,
+        );
         let headers = reader
             .byte_headers()
             .with_context(|| format!("cannot read {}", path.display()))?
