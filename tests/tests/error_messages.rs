@@ -224,8 +224,8 @@ fn a_device_or_a_fifo_is_refused_by_every_file_flag() {
                 vec!["run", "--signing-passphrase-file", f, "--no-save"],
             ),
             ("identify --config", vec!["identify", r, "--config", f]),
+            // `replay` wants the sidecar first; tests/tests/replay.rs gives a FIFO one.
             ("identify RECORD", vec!["identify", f]),
-            ("replay RECORD", vec!["replay", f]),
         ] {
             check(what, &aero(&args), &[kind, "not a regular file", f]);
         }

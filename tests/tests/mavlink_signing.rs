@@ -346,6 +346,10 @@ fn a_signing_store_that_cannot_be_written_is_refused_at_start() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
+    // Running (heard and obeyed), not only started, before it is stopped.
+    let key = hex(&key_from_passphrase("read only"));
+    let r = client(&d.gcs(), &["--key", &key, "set", "CTL_K1", "2.5"]);
+    assert!((num(&r["value"]) - 2.5).abs() < 1e-6, "{r}");
     d.stop();
     let text = std::fs::read_to_string(&elsewhere).unwrap();
     assert!(stored_timestamp(&text).is_some(), "{text}");
