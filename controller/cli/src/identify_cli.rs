@@ -38,6 +38,18 @@ pub struct IdentifyArgs {
 /// The columns read, by header name.
 const COLUMNS: [&str; 5] = ["t", "theta", "psi", "vp", "vy"];
 
+/// The most each column can be on a rig: the pitch past half a turn, a volt
+/// past what the rig protocol carries (`rig::proto::MAX_MILLIVOLTS`), is not a
+/// measurement (the yaw may wind up, and time only needs to increase).
+const LIMITS: [Option<f64>; 5] = [
+    None,
+    Some(std::f64::consts::PI),
+    None,
+    Some(aero_bridge::rig::proto::messages::MAX_MILLIVOLTS as f64 / 1000.0),
+    Some(aero_bridge::rig::proto::messages::MAX_MILLIVOLTS as f64 / 1000.0),
+];
+const UNITS: [&str; 5] = ["s", "rad", "rad", "V", "V"];
+
 /// The record's five columns.
 struct Columns {
     values: [Vec<f64>; 5],
@@ -45,15 +57,33 @@ struct Columns {
 
 /// Reads `COLUMNS` from the CSV at `path`; errors name the line and the column.
 fn read_record(path: &Path) -> anyhow::Result<Columns> {
-    let file = std::fs::File::open(path)
+    let file = aero_bridge::small_file::open_lines(path)
         .with_context(|| format!("cannot read record {}", path.display()))?;
-    let mut reader = csv::ReaderBuilder::new().from_reader(std::io::BufReader::new(file));
+    let mut reader = csv::ReaderBuilder::new().from_reader(file);
     let headers = reader
         .headers()
         .with_context(|| format!("{}: cannot read the header line", path.display()))?
         .clone();
     let mut index = [0usize; 5];
     for (slot, name) in index.iter_mut().zip(COLUMNS) {
+        let at: Vec<usize> = headers
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| h.trim() == name)
+            .map(|(i, _)| i + 1)
+            .collect();
+        if at.len() > 1 {
+            bail!(
+                "{}, line 1: column `{name}` appears {} times (fields {}): which one is the \
+                 record's is not known",
+                path.display(),
+                at.len(),
+                at.iter()
+                    .map(ToString::to_string)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         *slot = headers
             .iter()
             .position(|h| h.trim() == name)
@@ -95,6 +125,20 @@ fn read_record(path: &Path) -> anyhow::Result<Columns> {
                     i + 1
                 );
             }
+            if let Some(max) = LIMITS[c]
+                && v.abs() > max
+            {
+                bail!(
+                    "{}, line {line}, column `{}` (field {}): {} is beyond ±{} {}: not a \
+                     rig's record",
+                    path.display(),
+                    COLUMNS[c],
+                    i + 1,
+                    aero_model::show::num(v),
+                    max,
+                    UNITS[c]
+                );
+            }
             values[c].push(v);
         }
     }
@@ -121,7 +165,7 @@ fn initial_model(path: Option<&Path>) -> anyhow::Result<Model> {
     let Some(path) = path else {
         return Ok(model);
     };
-    let text = std::fs::read_to_string(path)
+    let text = aero_bridge::small_file::read_text(path, aero_bridge::small_file::CONFIG_MAX_BYTES)
         .with_context(|| format!("cannot read config file {}", path.display()))?;
     let doc: toml::Table = toml::from_str(&text).map_err(|e| {
         anyhow::anyhow!(
@@ -369,4 +413,49 @@ fn model_toml(model: &Model, record: &Path, fit: &Fit) -> String {
         100.0 * fit.nrmse[1],
         toml::to_string(&doc).expect("a model always serialises")
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(name: &str, text: &str) -> anyhow::Result<Columns> {
+        let p = std::env::temp_dir().join(format!("aero-id-{name}-{}.csv", std::process::id()));
+        std::fs::write(&p, text).unwrap();
+        let r = read_record(&p);
+        std::fs::remove_file(&p).ok();
+        r
+    }
+
+    #[test]
+    fn two_theta_columns_or_a_volt_no_rig_gives_are_refused_by_name() {
+        let ok = record(
+            "ok",
+            "t,theta,psi,vp,vy\n0,0.1,0,1.5,-2\n0.001,0.1,0,1.5,-2\n",
+        )
+        .unwrap();
+        assert_eq!(ok.values[3], [1.5, 1.5]);
+        let err = record("two", "t,theta,psi,vp,vy,theta\n0,0.1,0,1,1,9\n")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("column `theta` appears 2 times (fields 2, 6)"),
+            "{err}"
+        );
+        let err = record("huge", "t,theta,psi,vp,vy\n0,0.1,0,1e308,0\n")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("column `vp` (field 4): 1e308 is beyond ±24 V"),
+            "{err}"
+        );
+        assert!(err.len() < 200, "{err}");
+        let err = record("pitch", "t,theta,psi,vp,vy\n0,7,0,0,0\n")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("`theta`"), "{err}");
+    }
 }

@@ -185,6 +185,26 @@ pub fn check(parts: &[(String, PartHeader)]) -> Result<Vec<usize>, MergeError> {
                 p.sweep.fingerprint()
             )));
         }
+        if let Err(e) = Shard::new(p.shard.index, p.shard.count) {
+            return Err(MergeError(format!("{name}: {e}")));
+        }
+        if p.shard.range(p.sweep.runs) != (p.first..p.end) {
+            return Err(MergeError(format!(
+                "{name}: shard {} of a sweep of {} runs holds {}, not runs {}..{}: the file \
+                 was edited",
+                p.shard,
+                p.sweep.runs,
+                runs_text(&p.shard.range(p.sweep.runs)),
+                p.first,
+                p.end
+            )));
+        }
+        if !(p.wall_s.is_finite() && p.wall_s >= 0.0) {
+            return Err(MergeError(format!(
+                "{name}: wall_s = {} is not a duration (finite, at least 0 s)",
+                aero_model::show::num(p.wall_s)
+            )));
+        }
         if p.first > p.end || p.end > p.sweep.runs || p.finished > p.end - p.first {
             return Err(MergeError(format!(
                 "{name}: runs {}..{} with {} finished do not fit a sweep of {} runs",
@@ -297,6 +317,26 @@ mod tests {
                 (s.dir_name(), PartHeader::new(&plan(seed), s, n, 1.0))
             })
             .collect()
+    }
+
+    #[test]
+    fn a_part_header_that_no_shard_could_write_is_named() {
+        for (edit, want) in [
+            (
+                (|p: &mut PartHeader| p.shard.index = 9) as fn(&mut PartHeader),
+                "shard 9 of 4 does not exist",
+            ),
+            (|p| p.shard.count = 0, "at least one shard"),
+            (|p| p.wall_s = -1e308, "wall_s = -1e308 is not a duration"),
+            (|p| p.wall_s = f64::NAN, "wall_s = NaN"),
+            (|p| p.first += 1, "the file was edited"),
+        ] {
+            let mut p = parts(1, &[0, 1, 2, 3]);
+            edit(&mut p[1].1);
+            let err = check(&p).unwrap_err().0;
+            assert!(err.contains(want), "{want:?} not in: {err}");
+            assert!(err.len() < 300, "{err}");
+        }
     }
 
     #[test]
