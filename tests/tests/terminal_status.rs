@@ -1,7 +1,8 @@
 //! `aero run`'s and `aero ground watch`'s status lines on a real terminal (a pty):
 //! at 80 and at 60 columns, and after a resize from 120 to 80, every update fits
 //! the width (never the last column, which would wrap) and is redrawn in place
-//! (carriage return and erase-line, no newline per update).
+//! (carriage return and erase-line, no newline per update), and from 60 columns
+//! it carries the identified gains and the verdict.
 
 use std::process::Command;
 use std::time::Duration;
@@ -86,6 +87,21 @@ fn assert_fits(what: &str, s: &Screen, cols: usize, from: usize) {
         assert!(
             u.starts_with("ARMED") || u.starts_with("DISARMED") || u.starts_with("FAILSAFE"),
             "{what}: an update without the state: {u:?}"
+        );
+    }
+    // At 60 columns and wider the identified gains and the verdict are there
+    // (by the last update, every stream has been heard).
+    let last = updates.last().expect("updates");
+    if cols >= 60 {
+        assert!(
+            last.contains("k̂ 0.") || last.contains("k̂pp 0."),
+            "{what}: no identified gains in {last:?}"
+        );
+        assert!(
+            ["learning", "identified", "lost"]
+                .iter()
+                .any(|v| last.contains(v)),
+            "{what}: no identification verdict in {last:?}"
         );
     }
     // A newline per update would have made every update a line: none would be

@@ -3,6 +3,7 @@
 //! and returning the vehicle's answer or a [`GroundError`]. Nothing here prints except
 //! [`watch`], which writes to the `impl Write` it is given.
 
+pub mod fields;
 pub mod fit;
 mod session;
 mod view;
@@ -80,6 +81,9 @@ pub enum GroundError {
     Io(#[from] std::io::Error),
     #[error("link error: {0}")]
     Link(String),
+    /// The vehicle ended the connection (over TCP, when `aero run` stops).
+    #[error("the vehicle closed the connection")]
+    Closed,
 }
 
 /// One parameter as the vehicle reported it.
@@ -237,38 +241,64 @@ pub async fn set_param(cfg: &GroundConfig, name: &str, value: f32) -> Result<f32
     });
     let mut reason: Option<String> = None;
     let mut texts = TextJoiner::default();
+    // A refusal's text names the parameter, or (unsigned, to a vehicle that
+    // requires signing) says so without naming it.
+    let explains =
+        |t: &str| t.contains(name) || (cfg.signing_key.is_none() && t.contains("unsigned"));
     // Repeating a set is harmless, and it is how QGC copes with a lost frame.
-    s.ask_until(
-        Duration::from_secs(1),
-        || set.clone(),
-        |m| match m {
-            MavMessage::PARAM_VALUE(p) if name_of(&p.param_id) == name => {
-                let v = p.param_value;
-                if v == value || (v - value).abs() <= 1e-6 * value.abs().max(1.0) {
-                    return Some(Ok(v));
+    let applied = s
+        .ask_until(
+            Duration::from_secs(1),
+            || set.clone(),
+            |m| match m {
+                MavMessage::PARAM_VALUE(p) if name_of(&p.param_id) == name => {
+                    Some(Ok(p.param_value))
                 }
-                Some(Err(GroundError::Rejected(reason.take().unwrap_or_else(
-                    || format!("{name}: vehicle kept {v} instead of {value}"),
-                ))))
-            }
-            MavMessage::PARAM_ERROR(e) if does_not_exist(&e, name) => {
-                Some(Err(GroundError::UnknownParam(name.to_owned())))
-            }
-            // The outcome is the echoed value; a text naming the parameter only
-            // explains it to the person.
-            MavMessage::STATUSTEXT(t) => {
+                MavMessage::PARAM_ERROR(e) if does_not_exist(&e, name) => {
+                    Some(Err(GroundError::UnknownParam(name.to_owned())))
+                }
+                // The outcome is the echoed value; a text naming the parameter only
+                // explains it to the person.
+                MavMessage::STATUSTEXT(t) => {
+                    if let Some(t) = texts.push(&t)
+                        && explains(&t)
+                    {
+                        reason = Some(t);
+                    }
+                    None
+                }
+                _ => None,
+            },
+        )
+        .await?;
+    if applied == value || (applied - value).abs() <= 1e-6 * value.abs().max(1.0) {
+        return Ok(applied);
+    }
+    // The text may come just after the echo (in two chunks, or behind other texts).
+    let grace = Instant::now() + REASON_GRACE;
+    while reason.is_none() {
+        match s.recv_until(grace).await {
+            Ok(Some(MavMessage::STATUSTEXT(t))) => {
                 if let Some(t) = texts.push(&t)
-                    && t.contains(name)
+                    && explains(&t)
                 {
                     reason = Some(t);
                 }
-                None
             }
-            _ => None,
-        },
-    )
-    .await
+            Ok(Some(_)) => {}
+            Ok(None) | Err(_) => break,
+        }
+    }
+    Err(GroundError::Rejected(reason.unwrap_or_else(|| {
+        format!(
+            "{name}: vehicle kept {applied} instead of {value} (it did not say why: \
+             it explains one refusal of a parameter in a while)"
+        )
+    })))
 }
+
+/// How long a refused set waits after the echo for the vehicle's reason.
+const REASON_GRACE: Duration = Duration::from_millis(300);
 
 /// Sends `cmd` with `param1` (every command we send uses only that one) until
 /// the vehicle acknowledges it.
@@ -335,10 +365,12 @@ pub async fn save_params(cfg: &GroundConfig) -> Result<(), GroundError> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RecordSummary {
     pub frames: u64,
+    /// The vehicle ended the connection before the duration was over.
+    pub closed: bool,
 }
 
-/// Records everything heard for `duration` into a tlog at `path`. The timeout covers
-/// hearing the vehicle at all.
+/// Records everything heard for `duration` into a tlog at `path`, or until the
+/// vehicle closes the connection. The timeout covers hearing the vehicle at all.
 pub async fn record(
     cfg: &GroundConfig,
     path: &Path,
@@ -347,12 +379,21 @@ pub async fn record(
     let s = Session::open(cfg).await?;
     let mut w = TlogWriter::create(path)?;
     let end = Instant::now() + duration;
-    while let Some(frame) = s.recv_raw_until(end).await? {
-        w.write(now_us(), &frame)?;
-    }
+    let closed = loop {
+        match s.recv_raw_until(end).await {
+            Ok(Some(frame)) => w.write(now_us(), &frame)?,
+            Ok(None) => break false,
+            Err(GroundError::Closed) => break true,
+            Err(e) => {
+                w.flush()?;
+                return Err(e);
+            }
+        }
+    };
     w.flush()?;
     Ok(RecordSummary {
         frames: w.records(),
+        closed,
     })
 }
 
@@ -367,7 +408,8 @@ pub enum Lines {
 }
 
 /// Live view: a status line every `every` and each STATUSTEXT as it arrives, written
-/// to `out`, for `duration` (or until the link fails if `None`). Returns the last view.
+/// to `out`, for `duration` (or until the link fails if `None`). Returns the last
+/// view; [`GroundError::Closed`] when the vehicle ended the connection.
 pub async fn watch<W: Write>(
     cfg: &GroundConfig,
     out: &mut W,
@@ -393,47 +435,52 @@ pub async fn watch<W: Write>(
             }
         }
     };
-    let result = loop {
-        let now = Instant::now();
-        if end.is_some_and(|e| now >= e) {
-            break Ok(view);
-        }
-        if now >= next_line {
-            draw(out, &mut view)?;
-            next_line = now + every;
-        }
-        let until = end.map_or(next_line, |e| e.min(next_line));
-        let got = tokio::select! {
-            r = s.recv_any_until(until) => r?,
-            _ = recv_resize(&mut resized) => {
-                if matches!(lines, Lines::InPlace { .. }) {
-                    draw(out, &mut view)?;
-                }
-                None
+    // Errors end the loop rather than return from it: the status line is ended
+    // before whoever prints the error writes it.
+    let result: Result<(), GroundError> = async {
+        loop {
+            let now = Instant::now();
+            if end.is_some_and(|e| now >= e) {
+                return Ok(());
             }
-        };
-        if let Some(m) = got {
-            if let MavMessage::STATUSTEXT(t) = &m
-                && let Some(text) = texts.push(t)
-            {
-                let clear = if matches!(lines, Lines::InPlace { .. }) {
-                    fit::CLEAR_LINE
-                } else {
-                    ""
-                };
-                writeln!(out, "{clear}[{}] {text}", severity_name(t.severity))?;
-                if matches!(lines, Lines::InPlace { .. }) {
-                    draw(out, &mut view)?;
-                }
+            if now >= next_line {
+                draw(out, &mut view)?;
+                next_line = now + every;
             }
-            view.apply(&m);
+            let until = end.map_or(next_line, |e| e.min(next_line));
+            let got = tokio::select! {
+                r = s.recv_any_until(until) => r?,
+                _ = recv_resize(&mut resized) => {
+                    if matches!(lines, Lines::InPlace { .. }) {
+                        draw(out, &mut view)?;
+                    }
+                    None
+                }
+            };
+            if let Some(m) = got {
+                if let MavMessage::STATUSTEXT(t) = &m
+                    && let Some(text) = texts.push(t)
+                {
+                    let clear = if matches!(lines, Lines::InPlace { .. }) {
+                        fit::CLEAR_LINE
+                    } else {
+                        ""
+                    };
+                    writeln!(out, "{clear}[{}] {text}", severity_name(t.severity))?;
+                    if matches!(lines, Lines::InPlace { .. }) {
+                        draw(out, &mut view)?;
+                    }
+                }
+                view.apply(&m);
+            }
         }
-    };
+    }
+    .await;
     if matches!(lines, Lines::InPlace { .. }) {
         // The shell's prompt goes below the last status line, not over it.
         writeln!(out)?;
     }
-    result
+    result.map(|()| view)
 }
 
 /// SIGWINCH, where it can be had (the view is redrawn at once on a resize).

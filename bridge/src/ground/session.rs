@@ -61,6 +61,23 @@ fn gcs_heartbeat() -> MavMessage {
     })
 }
 
+/// A connection the vehicle ended (TCP: `aero run` stopped) apart from other
+/// failures, each in words rather than the crate's debug form.
+fn io_error(e: std::io::Error) -> GroundError {
+    use std::io::ErrorKind::*;
+    match e.kind() {
+        UnexpectedEof | ConnectionReset | ConnectionAborted | BrokenPipe => GroundError::Closed,
+        _ => GroundError::Io(e),
+    }
+}
+
+fn read_error(e: mavlink::error::MessageReadError) -> GroundError {
+    match e {
+        mavlink::error::MessageReadError::Io(io) => io_error(io),
+        mavlink::error::MessageReadError::Parse(p) => GroundError::Link(p.to_string()),
+    }
+}
+
 pub(super) struct Session {
     conn: Arc<AsyncConnection<MavMessage>>,
     out: Arc<Mutex<Outgoing>>,
@@ -221,7 +238,10 @@ impl Session {
         send_with(&self.conn, &self.out, msg)
             .await
             .map(|_| ())
-            .map_err(|e| GroundError::Link(e.to_string()))
+            .map_err(|e| match e {
+                mavlink::error::MessageWriteError::Io(io) => io_error(io),
+                other => GroundError::Link(other.to_string()),
+            })
     }
 
     async fn recv_raw_deadline(
@@ -249,7 +269,7 @@ impl Session {
                 }
                 Ok(Some((h, m)))
             }
-            Ok(Err(e)) => Err(GroundError::Link(e.to_string())),
+            Ok(Err(e)) => Err(read_error(e)),
         }
     }
 
@@ -325,7 +345,7 @@ impl Session {
                 MAVLinkMessageRaw::V1(m) => m.raw_bytes().to_vec(),
                 MAVLinkMessageRaw::V2(m) => m.raw_bytes().to_vec(),
             })),
-            Ok(Err(e)) => Err(GroundError::Link(e.to_string())),
+            Ok(Err(e)) => Err(read_error(e)),
         }
     }
 }

@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use mavlink::dialects::common::*;
 
+use super::fields::{self, LoopView, rank};
 use super::fit::{Field, fit};
 use crate::mav::Identification;
 
@@ -21,6 +22,8 @@ pub struct VehicleView {
     pub yaw_rate: f32,
     /// Whether an ATTITUDE has been heard (before it, the angles above are 0).
     pub has_attitude: bool,
+    /// The vehicle's clock from ATTITUDE (ms since it started).
+    pub time_boot_ms: Option<u32>,
     /// NAMED_VALUE_FLOAT by name (references, gains, voltages, estimator health).
     pub named: BTreeMap<String, f32>,
     /// From SYS_STATUS: rig-link drop rate (%) and error count.
@@ -50,6 +53,7 @@ impl VehicleView {
                 self.pitch_rate = a.pitchspeed;
                 self.yaw_rate = a.yawspeed;
                 self.has_attitude = true;
+                self.time_boot_ms = Some(a.time_boot_ms);
             }
             MavMessage::NAMED_VALUE_FLOAT(n) => {
                 let b: &[u8; 10] = &n.name;
@@ -90,76 +94,48 @@ impl VehicleView {
 
     fn fields(&self, silent: Duration) -> Vec<Field> {
         let n = |k: &str| self.named.get(k).copied();
-        // Angles in degrees, as `aero run`'s status line shows them.
-        let deg = |v: Option<f32>, width: usize, digits: usize| match v {
-            Some(r) => format!("{:+width$.digits$}°", r.to_degrees()),
-            None => format!("{:>width$} ", "-"),
-        };
-        let num = |v: Option<f32>, f: &dyn Fn(f32) -> String| v.map_or("-".to_owned(), f);
         let attitude = |v: f32| self.has_attitude.then_some(v);
-        let mut f = vec![Field::same(0, format!("{:<8}", self.state()))];
+        let mut f = vec![fields::state(self.state())];
         if self.two_vehicles {
-            f.push(Field::new(1, "TWO VEHICLES ON THIS ID", "2 VEHICLES"));
+            f.push(Field::new(
+                rank::ALERT,
+                "TWO VEHICLES ON THIS ID",
+                "2 VEHICLES",
+            ));
         }
         if silent > Duration::from_millis(3500) {
             f.push(Field::new(
-                1,
+                rank::ALERT,
                 format!("LINK LOST {:.1}s", silent.as_secs_f32()),
                 format!("LOST {:.0}s", silent.as_secs_f32()),
             ));
         }
+        f.extend(
+            LoopView {
+                t_s: self.time_boot_ms.map(|ms| f64::from(ms) / 1000.0),
+                theta: attitude(self.pitch),
+                theta_ref: n("THETA_REF"),
+                psi: attitude(self.yaw),
+                psi_ref: n("PSI_REF"),
+                k_pp: n("KPP_HAT"),
+                k_yy: n("KYY_HAT"),
+                verdict: self.identification,
+                volts: [n("V_PITCH"), n("V_YAW")],
+            }
+            .fields(),
+        );
+        // Link counters at 0 are detail; a drop or an error is worth a column.
+        let troubled = self.drop_rate_pct > 0.0 || self.link_errors > 0;
         f.push(Field::new(
-            2,
-            format!(
-                "θ {} (ref {})",
-                deg(attitude(self.pitch), 7, 2),
-                deg(n("THETA_REF"), 7, 2)
-            ),
-            format!(
-                "θ{}/{}",
-                deg(attitude(self.pitch), 6, 1),
-                deg(n("THETA_REF"), 6, 1)
-            ),
-        ));
-        f.push(Field::new(
-            3,
-            format!(
-                "ψ {} (ref {})",
-                deg(attitude(self.yaw), 7, 2),
-                deg(n("PSI_REF"), 7, 2)
-            ),
-            format!(
-                "ψ{}/{}",
-                deg(attitude(self.yaw), 6, 1),
-                deg(n("PSI_REF"), 6, 1)
-            ),
-        ));
-        let id = self.identification.map_or("-", Identification::name);
-        f.push(Field::new(4, format!("id {id:<10}"), format!("{id:<10}")));
-        let volts = |v: Option<f32>| num(v, &|x| format!("{x:+5.2}"));
-        f.push(Field::new(
-            5,
-            format!("V {} {}", volts(n("V_PITCH")), volts(n("V_YAW"))),
-            format!("V{}/{}", volts(n("V_PITCH")), volts(n("V_YAW"))),
-        ));
-        let gain = |v: Option<f32>| num(v, &|x| format!("{x:.4}"));
-        f.push(Field::new(
-            6,
-            format!("kpp {} kyy {}", gain(n("KPP_HAT")), gain(n("KYY_HAT"))),
-            format!("k {}/{}", gain(n("KPP_HAT")), gain(n("KYY_HAT"))),
-        ));
-        f.push(Field::new(
-            7,
+            if troubled { rank::COUNTS } else { rank::DETAIL },
             format!(
                 "link drop {:.2}% err {}",
                 self.drop_rate_pct, self.link_errors
             ),
             format!("drop {:.1}% err {}", self.drop_rate_pct, self.link_errors),
         ));
-        f.push(Field::same(
-            8,
-            format!("trP {}", num(n("EKF_TRP"), &|x| format!("{x:.2e}"))),
-        ));
+        let trp = n("EKF_TRP").map_or_else(|| "-".to_owned(), |x| format!("{x:.2e}"));
+        f.push(Field::same(rank::DETAIL, format!("trP {trp}")));
         f
     }
 }
@@ -167,6 +143,7 @@ impl VehicleView {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mavlink::types::CharArray;
 
     #[test]
     fn the_line_names_the_verdict_from_nav_controller_output() {
@@ -191,5 +168,65 @@ mod tests {
             },
         ));
         assert_eq!(v.identification, None);
+    }
+
+    #[test]
+    fn from_60_columns_the_gains_and_verdict_are_on_the_line() {
+        let mut v = VehicleView::default();
+        v.apply(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+            system_status: MavState::MAV_STATE_ACTIVE,
+            ..Default::default()
+        }));
+        v.apply(&MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: 42_000,
+            pitch: 0.1,
+            yaw: -0.3,
+            ..Default::default()
+        }));
+        for (name, value) in [
+            ("THETA_REF", 0.1),
+            ("PSI_REF", -0.3),
+            ("KPP_HAT", 0.0125),
+            ("KYY_HAT", 0.0148),
+            ("V_PITCH", 1.25),
+            ("V_YAW", -0.5),
+            ("EKF_TRP", 1e-3),
+        ] {
+            v.apply(&MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                name: CharArray::from(name),
+                value,
+                ..Default::default()
+            }));
+        }
+        v.apply(&MavMessage::NAV_CONTROLLER_OUTPUT(
+            NAV_CONTROLLER_OUTPUT_DATA {
+                wp_dist: Identification::Identified.code().into(),
+                ..Default::default()
+            },
+        ));
+        for cols in 40..=200 {
+            let line = v.line(Duration::ZERO, cols);
+            assert!(super::super::fit::width(&line) < cols, "{cols}: {line}");
+            assert!(line.starts_with("ARMED "), "{cols}: {line}");
+            if cols < 60 {
+                continue;
+            }
+            for want in ["θ", "+5.7", "ψ", "-17.", "0.0125", "0.0148", "identified"] {
+                assert!(line.contains(want), "{cols}: no {want:?} in {line}");
+            }
+            let time = line.contains("42s") || line.contains("42.0s");
+            let volts = line.contains("V+1.2/-0.5") || line.contains("V  +1.25  -0.50");
+            assert!(
+                !time || volts,
+                "{cols}: the time kept over the voltages: {line}"
+            );
+        }
+        // A lost link is said first, and the gains stay at 60.
+        let lost = v.line(Duration::from_secs(5), 60);
+        assert!(
+            lost.contains("LOST 5s") && lost.contains("0.0125"),
+            "{lost}"
+        );
     }
 }

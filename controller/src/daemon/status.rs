@@ -4,6 +4,7 @@
 use std::io::Write;
 use std::time::Duration;
 
+use aero_bridge::ground::fields::{self, LoopView, rank};
 use aero_bridge::ground::fit::{CLEAR_LINE, DEFAULT_COLUMNS, Field, columns, fit};
 use aero_bridge::mav::{Telemetry, VehicleState};
 use tokio::sync::watch;
@@ -21,73 +22,52 @@ fn fields(t: &Telemetry, realtime: &str) -> Vec<Field> {
         VehicleState::Armed => "ARMED   ",
         VehicleState::Failsafe => "FAILSAFE",
     };
-    let deg = |r: f32| r.to_degrees();
-    let mut f = vec![Field::same(0, state)];
-    if !realtime.is_empty() {
-        f.push(Field::same(10, realtime));
-    }
-    f.push(Field::new(
-        4,
-        format!("t {:7.1}s", t.t_s),
-        format!("{:.0}s", t.t_s),
-    ));
-    f.push(Field::new(
-        1,
-        format!("θ {:+7.2}° (ref {:+7.2}°)", deg(t.theta), deg(t.theta_ref)),
-        format!("θ{:+6.1}/{:+6.1}", deg(t.theta), deg(t.theta_ref)),
-    ));
-    f.push(Field::new(
-        2,
-        format!("ψ {:+7.2}° (ref {:+7.2}°)", deg(t.psi), deg(t.psi_ref)),
-        format!("ψ{:+6.1}/{:+6.1}", deg(t.psi), deg(t.psi_ref)),
-    ));
-    // The identification verdict ("id lost" apart from "lost N" samples), padded
-    // to its longest form so the line holds still.
-    if let Some(i) = t.identification {
-        f.push(Field::new(
-            3,
-            format!("id {:<10}", i.name()),
-            format!("{:<10}", i.name()),
-        ));
-    }
-    f.push(Field::new(
-        5,
-        format!("V {:+6.2} {:+6.2}", t.vp, t.vy),
-        format!("V{:+.1}/{:+.1}", t.vp, t.vy),
-    ));
+    let mut f = vec![fields::state(state)];
+    f.extend(
+        LoopView {
+            t_s: Some(t.t_s),
+            theta: Some(t.theta),
+            theta_ref: Some(t.theta_ref),
+            psi: Some(t.psi),
+            psi_ref: Some(t.psi_ref),
+            k_pp: Some(t.kpp_hat),
+            k_yy: Some(t.kyy_hat),
+            verdict: t.identification,
+            volts: [Some(t.vp), Some(t.vy)],
+        }
+        .fields(),
+    );
     // Only where there is something to show: lost samples (on SPI, missed deadlines
     // and unanswered transactions) and the currents of links that carry them.
     if t.link.drops > 0 {
-        f.push(Field::same(6, format!("lost {}", t.link.drops)));
+        f.push(Field::same(rank::COUNTS, format!("lost {}", t.link.drops)));
     }
-    f.push(Field::new(
-        7,
-        format!("k̂pp {:.5} k̂yy {:.5}", t.kpp_hat, t.kyy_hat),
-        format!("k {:.4}/{:.4}", t.kpp_hat, t.kyy_hat),
-    ));
     if let Some([p, y]) = t.motor_current_raw {
-        f.push(Field::same(8, format!("I {p}/{y}")));
+        f.push(Field::same(rank::DETAIL, format!("I {p}/{y}")));
     }
     if let Some(b) = t.board {
         let [p, y] = b.motor_current_a;
         f.push(Field::new(
-            8,
+            rank::DETAIL,
             format!("I {p:+.2}/{y:+.2} A"),
             format!("I{p:+.1}/{y:+.1}"),
         ));
-        // The tachometers' rates: the estimates' check at a glance, dropped first.
+        // The tachometers' rates: the estimates' check at a glance.
         let [rp, ry] = b.axis_rate_rad_s;
         f.push(Field::new(
-            10,
+            rank::DETAIL,
             format!("ω {rp:+.2}/{ry:+.2} rad/s"),
             format!("ω{rp:+.1}/{ry:+.1}"),
         ));
     }
     f.push(Field::new(
-        9,
+        rank::P99,
         format!("p99 {:.1} µs", t.loop_p99_us),
         format!("p99 {:.0}µs", t.loop_p99_us),
     ));
+    if !realtime.is_empty() {
+        f.push(Field::same(rank::DETAIL, realtime));
+    }
     f
 }
 
@@ -136,7 +116,8 @@ pub enum ParamSource {
         file: std::path::PathBuf,
         existed: bool,
     },
-    /// `--no-save` without `--config`: the defaults, nothing written.
+    /// `--no-save` without `--config`: what earlier runs saved, else the
+    /// defaults; nothing written.
     Defaults,
 }
 
@@ -187,7 +168,15 @@ pub fn banner(cfg: &super::config::DaemonConfig, params: &ParamSource) -> Vec<St
             "parameters the defaults; accepted changes are saved to {}",
             file.display()
         ),
-        ParamSource::Defaults => "parameters the defaults (--no-save: nothing is written)".into(),
+        // `--no-save` still starts from what earlier runs saved (run_config loads it).
+        ParamSource::Defaults => match super::saver::default_params_file().filter(|p| p.exists()) {
+            Some(file) => format!(
+                "parameters saved by earlier runs, {} (--no-save: changes are not saved; \
+                 --reset-params starts from the defaults)",
+                file.display()
+            ),
+            None => "parameters the defaults (--no-save: nothing is written)".into(),
+        },
     });
     lines.push("Ctrl-C stops (0 V to the motors, then the summary)".to_owned());
     lines
@@ -208,23 +197,63 @@ mod tests {
         assert!(format_status(&t, "", 200).contains(" identified "));
     }
 
-    #[test]
-    fn every_width_from_60_fits_and_keeps_the_state_and_angles() {
-        let t = Telemetry {
+    /// A run with every field the built-in rig gives (angles +5.73°, -17.19°).
+    fn running() -> Telemetry {
+        Telemetry {
+            state: VehicleState::Armed,
+            t_s: 42.0,
+            theta: 0.1,
+            theta_ref: 0.1,
+            psi: -0.3,
+            psi_ref: -0.3,
+            kpp_hat: 0.0125,
+            kyy_hat: 0.0148,
+            vp: 1.25,
+            vy: -0.5,
+            loop_p99_us: 15.0,
             identification: Some(Identification::Identified),
-            motor_current_raw: Some([120, 45]),
             ..Telemetry::default()
-        };
-        for cols in 60..=200 {
-            let line = format_status(&t, "RT 50", cols);
-            assert!(
-                aero_bridge::ground::fit::width(&line) < cols,
-                "{cols}: {line}"
-            );
-            assert!(line.starts_with("ARMED") || line.starts_with("DISARMED"));
-            assert!(line.contains('θ') && line.contains('ψ'), "{cols}: {line}");
         }
-        assert!(format_status(&t, "RT 50", 80).contains("identified"));
+    }
+
+    #[test]
+    fn from_60_columns_the_gains_and_verdict_are_on_the_line() {
+        let t = running();
+        for cols in 40..=200 {
+            let line = format_status(&t, "RT 50", cols);
+            let w = aero_bridge::ground::fit::width(&line);
+            assert!(w < cols, "{cols}: {w} columns: {line}");
+            assert!(line.starts_with("ARMED "), "{cols}: {line}");
+            if cols < 60 {
+                continue;
+            }
+            for want in ["θ", "+5.7", "ψ", "-17.", "0.0125", "0.0148", "identified"] {
+                assert!(line.contains(want), "{cols}: no {want:?} in {line}");
+            }
+            // What goes first: the loop's p99, then the time, then the voltages.
+            let p99 = line.contains("p99");
+            let time = line.contains("42s") || line.contains("42.0s");
+            let volts = line.contains("V+1.2/-0.5") || line.contains("V  +1.25  -0.50");
+            assert!(!p99 || time, "{cols}: p99 kept over the time: {line}");
+            assert!(
+                !time || volts,
+                "{cols}: the time kept over the voltages: {line}"
+            );
+        }
+        assert_eq!(
+            format_status(&t, "RT 50", 60),
+            "ARMED    θ +5.7/ +5.7 ψ -17.2 k̂ 0.0125/0.0148 identified"
+        );
+        assert_eq!(
+            format_status(&t, "RT 50", 80),
+            "ARMED    42s θ +5.7/ +5.7 ψ -17.2/ -17.2 k̂ 0.0125/0.0148 identified V+1.2/-0.5"
+        );
+        let wide = format_status(&t, "RT 50", 200);
+        assert!(
+            wide.contains("k̂pp 0.01250 k̂yy 0.01480  id identified"),
+            "{wide}"
+        );
+        assert!(wide.ends_with("p99 15.0 µs  RT 50"), "{wide}");
     }
 
     #[test]
@@ -240,8 +269,7 @@ mod tests {
             ..Telemetry::default()
         };
         let line = format_status(&spi, "RT 40", 200);
-        assert!(line.contains("  lost 3  k̂pp"), "{line}");
-        assert!(line.contains("  I 120/45  p99"), "{line}");
+        assert!(line.contains("  lost 3  I 120/45  p99"), "{line}");
     }
 
     #[test]
