@@ -138,14 +138,16 @@ fn config(args: &GroundArgs) -> anyhow::Result<GroundConfig> {
     let connect = args.connect.clone().unwrap_or_else(default_connect);
     // The vehicle's grammar (and its hints for `udp:` and the rig link's serial
     // form) before the `mavlink` crate's, whose errors say only "unsupported".
-    if let Err(e) = mav::Endpoint::parse(&connect) {
-        match e {
-            mav::MavError::BadEndpoint { endpoint, reason } => {
-                bail!("--connect {endpoint}: {reason}")
-            }
-            other => return Err(other.into()),
+    // Handed on in the crate's spelling: `tcp:` (MAVProxy's and pymavlink's) is
+    // `tcpout:`, which is all the crate knows.
+    let connect = match mav::Endpoint::parse(&connect) {
+        Ok(mav::Endpoint::TcpOut(addr)) => format!("tcpout:{addr}"),
+        Ok(_) => connect,
+        Err(mav::MavError::BadEndpoint { endpoint, reason }) => {
+            bail!("--connect {endpoint}: {reason}")
         }
-    }
+        Err(other) => return Err(other.into()),
+    };
     Ok(GroundConfig {
         connect,
         timeout: seconds("--timeout", args.timeout)?,
@@ -178,6 +180,12 @@ fn explain(e: GroundError, cfg: &GroundConfig) -> anyhow::Error {
             cfg.connect,
             d.as_secs_f64()
         ),
+        GroundError::Rejected(why) if cfg.signing_key.is_none() && why.contains("unsigned") => {
+            anyhow::anyhow!(
+                "the vehicle refused: {why}: it requires signed commands; sign with its key \
+                 (--signing-key FILE or --signing-passphrase-file FILE)"
+            )
+        }
         GroundError::Rejected(why) => anyhow::anyhow!("the vehicle refused: {why}"),
         GroundError::Connect { connect, source }
             if source.kind() == std::io::ErrorKind::AddrInUse =>
@@ -194,6 +202,16 @@ fn explain(e: GroundError, cfg: &GroundConfig) -> anyhow::Error {
         e @ GroundError::Connect { .. } => anyhow::Error::new(e),
         other => anyhow::Error::new(other).context(format!("on {}", cfg.connect)),
     }
+}
+
+/// An f32 in JSON with its own shortest digits (`1.7`, not the `1.7000000476837158`
+/// of the f64 it widens to); a value that is not finite is `null`.
+fn f32_json(x: f32) -> serde_json::Value {
+    x.to_string()
+        .parse::<f64>()
+        .ok()
+        .and_then(serde_json::Number::from_f64)
+        .map_or(serde_json::Value::Null, serde_json::Value::Number)
 }
 
 fn print_json(v: serde_json::Value) {
@@ -222,7 +240,7 @@ async fn online(args: &GroundArgs, cfg: &GroundConfig) -> anyhow::Result<()> {
             if json {
                 let params: serde_json::Map<_, _> = list
                     .iter()
-                    .map(|p| (p.name.clone(), serde_json::json!(p.value)))
+                    .map(|p| (p.name.clone(), f32_json(p.value)))
                     .collect();
                 let names: Vec<&str> = list.iter().map(|p| p.name.as_str()).collect();
                 print_json(serde_json::json!({
@@ -237,7 +255,7 @@ async fn online(args: &GroundArgs, cfg: &GroundConfig) -> anyhow::Result<()> {
                 .await
                 .map_err(|e| explain(e, cfg))?;
             if json {
-                print_json(serde_json::json!({ "name": name, "value": v }));
+                print_json(serde_json::json!({ "name": name, "value": f32_json(v) }));
             } else {
                 println!("{name} = {v}");
             }
@@ -247,7 +265,7 @@ async fn online(args: &GroundArgs, cfg: &GroundConfig) -> anyhow::Result<()> {
                 .await
                 .map_err(|e| explain(e, cfg))?;
             if json {
-                print_json(serde_json::json!({ "name": name, "value": v }));
+                print_json(serde_json::json!({ "name": name, "value": f32_json(v) }));
             } else {
                 println!("{name} = {v} (applied)");
             }
@@ -271,11 +289,18 @@ async fn online(args: &GroundArgs, cfg: &GroundConfig) -> anyhow::Result<()> {
                 // A century: "until Ctrl-C".
                 None => Duration::from_secs(100 * 365 * 86_400),
             };
-            let frames = tokio::select! {
-                r = ground::record(cfg, file, d) => Some(r.map_err(|e| explain(e, cfg))?.frames),
+            let summary = tokio::select! {
+                r = ground::record(cfg, file, d) => Some(r.map_err(|e| explain(e, cfg))?),
                 // Dropping the recording closes its buffered writer, which flushes it.
                 _ = tokio::signal::ctrl_c() => None,
             };
+            if summary.is_some_and(|s| s.closed) {
+                eprintln!(
+                    "the vehicle closed the connection on {}: recording ends",
+                    cfg.connect
+                );
+            }
+            let frames = summary.map(|s| s.frames);
             let bytes = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
             if json {
                 print_json(serde_json::json!({
@@ -303,20 +328,28 @@ async fn online(args: &GroundArgs, cfg: &GroundConfig) -> anyhow::Result<()> {
             } else {
                 ground::Lines::Plain
             };
-            let view = tokio::select! {
-                r = ground::watch(cfg, &mut out, every, duration, lines) => Some(r.map_err(|e| explain(e, cfg))?),
-                _ = tokio::signal::ctrl_c() => None,
+            let (view, interrupted) = tokio::select! {
+                r = ground::watch(cfg, &mut out, every, duration, lines) => match r {
+                    Ok(v) => (Some(v), false),
+                    // Over TCP, the end of `aero run` is the end of the watch.
+                    Err(GroundError::Closed) => {
+                        eprintln!("the vehicle closed the connection on {}", cfg.connect);
+                        (None, false)
+                    }
+                    Err(e) => return Err(explain(e, cfg)),
+                },
+                _ = tokio::signal::ctrl_c() => (None, true),
             };
-            if in_place && view.is_none() {
+            if in_place && interrupted {
                 println!();
             }
             if json && let Some(v) = view {
                 print_json(serde_json::json!({
                     "armed": v.armed,
                     "system_status": v.system_status,
-                    "pitch": v.pitch,
-                    "yaw": v.yaw,
-                    "named": v.named,
+                    "pitch": f32_json(v.pitch),
+                    "yaw": f32_json(v.yaw),
+                    "named": v.named.iter().map(|(k, x)| (k.clone(), f32_json(*x))).collect::<serde_json::Map<_, _>>(),
                     "heartbeats": v.heartbeats,
                     "id_state": v.identification.map(|i| i.name()),
                     "last_text": v.last_text,
