@@ -23,6 +23,24 @@ pub enum FigureError {
     Draw(String),
     #[error("nothing to plot")]
     Empty,
+    /// The cause is the source (said once, after this).
+    #[error("cannot write {}", .path.display())]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// Whether the PNG can be written, asked before drawing: plotters would say it
+/// only once drawn, in its image crate's debug form.
+pub(crate) fn check_writable(path: &Path) -> Result<(), FigureError> {
+    std::fs::File::create(path)
+        .map(drop)
+        .map_err(|source| FigureError::Write {
+            path: path.to_owned(),
+            source,
+        })
 }
 
 pub(crate) fn draw_err<E: std::fmt::Display>(e: E) -> FigureError {
@@ -131,6 +149,7 @@ pub fn draw_panels(
     {
         return Err(FigureError::Empty);
     }
+    check_writable(path)?;
     let rows = panels.len().div_ceil(cols);
     let size = (800 * cols as u32, 420 * rows as u32 + 60);
     let root = BitMapBackend::new(path, size).into_drawing_area();

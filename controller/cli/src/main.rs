@@ -67,8 +67,45 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("aero: {e:#}");
+            eprintln!("aero: {}", said_once(&e));
             ExitCode::FAILURE
         }
+    }
+}
+
+/// The error and its causes joined by `: ` as `{:#}` would, each said once: a
+/// cause that an earlier part already says (a wrapper that prints its source, an
+/// I/O error and its OS text) is left out.
+fn said_once(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if text.is_empty() || out.contains(&text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::said_once;
+
+    #[test]
+    fn a_cause_an_outer_part_already_says_is_left_out() {
+        let io = std::io::Error::from(std::io::ErrorKind::NotFound);
+        let e = anyhow::Error::new(std::io::Error::other(io.to_string()))
+            .context(format!("cannot open /x/y.tlog: {io}"));
+        assert_eq!(
+            format!("{e:#}"),
+            "cannot open /x/y.tlog: entity not found: entity not found"
+        );
+        assert_eq!(said_once(&e), "cannot open /x/y.tlog: entity not found");
+        let plain = anyhow::anyhow!("inner").context("outer");
+        assert_eq!(said_once(&plain), "outer: inner");
     }
 }

@@ -144,6 +144,7 @@ pub fn draw_sweep(path: &Path, title: &str, fig: &SweepFigure) -> Result<(), Fig
     if fig.runs == 0 {
         return Err(FigureError::Empty);
     }
+    crate::figure::check_writable(path)?;
     let root = BitMapBackend::new(path, (1500, 460)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_err)?;
     let root = root.titled(title, ("sans-serif", 24)).map_err(draw_err)?;
