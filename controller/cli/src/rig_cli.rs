@@ -184,9 +184,8 @@ impl Panel {
                 match event {
                     Event::Sample(s, _) => sample = Some(s),
                     Event::Fault(f, why) => {
-                        let why = why.unwrap_or_else(|| {
-                            format!("fault code 0x{:04x}, detail {}", f.code.0, f.detail)
-                        });
+                        let why = why
+                            .unwrap_or_else(|| aero_bridge::rig::link::fault_names::describe(&f));
                         if pulse {
                             bail!(
                                 "the panel session stopped the pulse ({why}), so it is not \
@@ -385,7 +384,10 @@ impl Bench for Device {
                     },
                     Ok(Ok(Message::Sample(s))) => newest = Some(s),
                     Ok(Ok(Message::Fault(f))) => {
-                        println!("fault: code 0x{:04x}, detail {}", f.code.0, f.detail);
+                        println!(
+                            "fault: {}",
+                            aero_bridge::rig::link::fault_names::describe(&f)
+                        );
                         fault = Some(f);
                     }
                     Ok(Ok(_)) => {}
@@ -404,7 +406,7 @@ impl Bench for Device {
                     f.detail
                 )
             } else {
-                format!("fault code 0x{:04x}, detail {}", f.code.0, f.detail)
+                aero_bridge::rig::link::fault_names::describe(&f)
             };
             anyhow::bail!(
                 "the device stopped the pulse ({why}), so it is not judged; amplifiers off. \

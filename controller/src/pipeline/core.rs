@@ -652,7 +652,7 @@ impl Core {
     /// `Err` with a description when it is benign — a watchdog trip while not armed
     /// (nothing was being commanded, so there is nothing to fail safe from).
     pub fn on_fault_message(&mut self, f: &DeviceFault) -> Result<Option<Transition>, String> {
-        let what = format!("code 0x{:04x}, detail {}", f.code.0, f.detail);
+        let what = aero_bridge::rig::link::fault_names::describe(f);
         if f.code == FaultCode::WATCHDOG && self.state() != SafetyState::Armed {
             Err(format!("device watchdog while not armed ({what})"))
         } else {

@@ -25,6 +25,7 @@ mod can_port;
 pub mod clock;
 mod counters;
 mod fault_log;
+pub mod fault_names;
 mod faults;
 pub mod hil;
 mod mem;
