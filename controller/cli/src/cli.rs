@@ -315,8 +315,8 @@ pub struct RunArgs {
     /// station is locked out (docs/mavlink.md, "Signing"). Set the clock right first.
     #[arg(long)]
     pub signing_resync: bool,
-    /// Write all MAVLink traffic to this tlog.
-    #[arg(long, value_name = "FILE.tlog")]
+    /// Write all MAVLink traffic to this tlog (so not with --no-mavlink: there is none).
+    #[arg(long, value_name = "FILE.tlog", conflicts_with = "no_mavlink")]
     pub tlog: Option<PathBuf>,
     /// MAVLink system id (1-250, default 1): give each vehicle ground stations can
     /// hear its own.

@@ -18,7 +18,13 @@ pub struct Setpoint {
 
 /// One axis' reference. In TOML: `shape = "sine"` plus the shape's fields.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "shape", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(
+    tag = "shape",
+    rename_all = "snake_case",
+    deny_unknown_fields,
+    expecting = "a shape table, e.g. { shape = \"constant\", value = 0.05 } (rad; shapes: \
+                 constant, sine, sum_of_sines, smooth_step, smooth_square, multisine)"
+)]
 pub enum Reference {
     /// A fixed value (rad).
     Constant { value: f64 },
