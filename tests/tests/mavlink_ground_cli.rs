@@ -86,10 +86,8 @@ fn params_get_set_arm_disarm_and_refusals() {
     assert_eq!(value(&ok(&d, &["get", "CTL_K2"])), 7.0);
     assert_eq!(value(&ok(&d, &["set", "CTL_K2", "9.5"])), 9.5);
     assert_eq!(value(&ok(&d, &["get", "CTL_K2"])), 9.5, "the set stuck");
-    assert_eq!(
-        value(&ok(&d, &["set", "REF_Y_OFS", "-0.2"])),
-        -0.2_f32 as f64
-    );
+    // The f32 with its own digits, not those of the f64 it widens to.
+    assert_eq!(value(&ok(&d, &["set", "REF_Y_OFS", "-0.2"])), -0.2);
 
     let why = refused(&d, &["set", "CTL_K2", "5000"]);
     assert!(why.contains("refused") && why.contains("CTL_K2"), "{why}");
@@ -220,5 +218,51 @@ fn record_then_plot_and_plot_the_daemons_own_tlog() {
         }
     } else {
         eprintln!("plots kept: {} {}", png.display(), png2.display());
+    }
+}
+
+/// `--connect tcp:` (MAVProxy's spelling) reaches a vehicle's TCP server, and a
+/// watch over TCP ends in words when the vehicle stops, with no debug dump.
+#[test]
+fn tcp_connect_and_a_vehicle_that_closes_the_connection() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free TCP port")
+        .port();
+    let d = Daemon::start(&["--mavlink", &format!("tcpin:127.0.0.1:{port}")]);
+    let tcp = format!("tcp:127.0.0.1:{port}");
+    // Until the vehicle's server is up (a refused connect answers at once).
+    let end = Instant::now() + std::time::Duration::from_secs(60);
+    let out = loop {
+        let out = ground(&["get", "CTL_K2", "--connect", &tcp, "--json"]);
+        if out.status.success() || Instant::now() > end {
+            break out;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    assert!(out.status.success(), "{out}");
+    assert_eq!(value(&out.json()), 7.0);
+    let watch = aero_tests::procs::Proc::spawn(
+        "aero",
+        &["ground", "watch", "--every", "0.2", "--connect", &tcp],
+    );
+    let patience = std::time::Duration::from_secs(60);
+    watch.wait_for("a status line with gains", patience, |out, _| {
+        out.contains("k̂pp 0.")
+    });
+    d.stop();
+    let out = watch.wait_ok(patience);
+    assert!(
+        out.stderr.contains("the vehicle closed the connection"),
+        "{}",
+        out.stderr
+    );
+    for bad in ["Kind(", "UnexpectedEof", "link error"] {
+        assert!(
+            !out.stderr.contains(bad) && !out.stdout.contains(bad),
+            "{bad}: {}\n{}",
+            out.stdout,
+            out.stderr
+        );
     }
 }
