@@ -173,6 +173,22 @@ fn every_listed_failure_says_its_cause_once_without_debug_forms() {
         ]),
         &["No such file or directory", "--link-timeout"],
     );
+    check(
+        "a reference axis that is not a shape table",
+        &aero(&["run", "--reference", "pitch = 3"]),
+        &["shape table", "constant", "sine"],
+    );
+    let tlog = dir.join("no-such-dir").join("t.tlog").display().to_string();
+    check(
+        "--tlog in a directory that is not there",
+        &aero(&["run", "--tlog", &tlog, "--duration", "1", "--no-save"]),
+        &[&tlog, "No such file or directory"],
+    );
+    let out = aero(&["run", "--tlog", &tlog, "--no-mavlink"]);
+    assert!(
+        !out.status.success() && out.stderr.contains("--no-mavlink"),
+        "--tlog with --no-mavlink writes nothing: {out}"
+    );
     // aero-sim-device names the table the wrong key is in.
     let nested = write(&dir, "effects.toml", "[rig.effects]\nmotor_lag = 0.01\n");
     let out = run_with_timeout(
