@@ -681,7 +681,7 @@ mod tests {
         // Off hil: the SPI default stays.
         assert_eq!(
             DaemonConfig::default().link.rate_hz(),
-            PortConfig::default().rate_hz
+            SpiPortConfig::default().rate_hz
         );
     }
 
