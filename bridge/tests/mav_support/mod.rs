@@ -152,6 +152,7 @@ impl TestVehicle {
                     loop_period_us: 1000.0,
                     identification: None,
                     motor_current_a: None,
+                    stale: false,
                     board: Some(BOARD),
                 });
             }
