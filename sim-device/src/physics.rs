@@ -47,14 +47,16 @@ fn accelerations(p: &Params, s: &RigState, tau: [f64; 2]) -> [f64; 2] {
     let theta = s.q[0];
     let [theta_dot, psi_dot] = s.q_dot;
     let body = p.m * p.l_cm * p.l_cm;
-    let sin2 = (2.0 * theta).sin();
+    // One sin/cos of θ per stage: sin 2θ = 2 sin θ cos θ.
+    let (sin, cos) = theta.sin_cos();
+    let sin2 = 2.0 * sin * cos;
     // Diagonal mass matrix of K = ½ I_p θ̇² + ½ I_y ψ̇² + ½ m l² (θ̇² + ψ̇² sin²θ).
     let m_pitch = p.i_p + body;
-    let m_yaw = p.i_y + body * theta.sin().powi(2);
+    let m_yaw = p.i_y + body * (sin * sin);
     // Velocity-product terms: ∂K/∂θ in pitch, d/dt of the θ-dependent yaw inertia in yaw.
     let c_pitch = -0.5 * body * sin2 * psi_dot * psi_dot;
     let c_yaw = body * sin2 * theta_dot * psi_dot;
-    let gravity = p.m * p.g * p.l_cm * theta.sin();
+    let gravity = p.m * p.g * p.l_cm * sin;
     [
         (tau[0] - c_pitch - gravity - p.d_vp * theta_dot) / m_pitch,
         (tau[1] - c_yaw - p.d_vy * psi_dot) / m_yaw,

@@ -115,22 +115,37 @@ pub fn feedback_linearization(
     x: &State,
     r: &Setpoint,
 ) -> ControlOutput {
-    feedback_linearization_with(params, &Vector2::zeros(), cfg, x, r)
+    feedback_linearization_with(params, [0.0; 2], cfg, x, r)
 }
 
-/// [`feedback_linearization`] with a known extra acceleration `extra` (rad/s²)
-/// added to the drift `A(x)`: the identified Coulomb friction, which the law
-/// then cancels like the rest of the drift.
+/// [`feedback_linearization`] with known extra torques `extra_torque` (N m,
+/// `[pitch, yaw]`) added to the drift `A(x)` over their axis' inertia: the
+/// identified Coulomb friction, which the law then cancels like the rest of the
+/// drift.
 pub fn feedback_linearization_with(
     params: &Params,
-    extra: &Vector2<f64>,
+    extra_torque: [f64; 2],
     cfg: &ControlConfig,
     x: &State,
     r: &Setpoint,
 ) -> ControlOutput {
+    let (s, c) = x[0].sin_cos();
+    feedback_linearization_at(params, extra_torque, cfg, x, (s, c), r)
+}
+
+/// [`feedback_linearization_with`] with `(sin θ, cos θ)` of the state given.
+pub fn feedback_linearization_at(
+    params: &Params,
+    extra_torque: [f64; 2],
+    cfg: &ControlConfig,
+    x: &State,
+    (s, c): (f64, f64),
+    r: &Setpoint,
+) -> ControlOutput {
     let v = virtual_input(cfg, x, r);
-    let w = v - params.drift(x) - extra;
-    let b = params.decoupling_matrix(x[0]);
+    let (drift, b, [jp, jy]) = params.drift_and_decoupling_at(x, s, c);
+    let extra = Vector2::new(extra_torque[0] / jp, extra_torque[1] / jy);
+    let w = v - drift - extra;
     let (raw, regularised) = bounded_inverse_apply(&b, &w, cfg.min_conditioning);
     if !raw.iter().all(|c| c.is_finite()) {
         return ControlOutput {

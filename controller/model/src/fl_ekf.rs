@@ -7,7 +7,7 @@
 
 use nalgebra::Vector2;
 
-use crate::control::{ControlConfig, ControlOutput, feedback_linearization_with};
+use crate::control::{ControlConfig, ControlOutput, feedback_linearization_at};
 use crate::ekf::{Ekf, EkfConfig, Innovation};
 use crate::model::{Input, Params};
 use crate::monitor::{IdMonitor, IdState};
@@ -69,15 +69,13 @@ impl FlEkf {
         let x = self.ekf.state();
         let params = self.ekf.params();
         // With identified friction the law cancels it like the rest of the drift.
-        let extra = match self.ekf.friction_model() {
-            Some(f) => {
-                let [tp, ty] = f.torques(&x);
-                Vector2::new(tp / params.pitch_inertia(), ty / params.yaw_inertia(x[0]))
-            }
-            None => Vector2::zeros(),
-        };
+        let extra = self
+            .ekf
+            .friction_model()
+            .map_or([0.0; 2], |f| f.torques(&x));
         let led = self.lead(r);
-        let control = feedback_linearization_with(&params, &extra, &self.control, &x, &led);
+        let trig = self.ekf.sin_cos_theta();
+        let control = feedback_linearization_at(&params, extra, &self.control, &x, trig, &led);
         StepOutput {
             control,
             innovation,

@@ -54,6 +54,36 @@ impl Params {
         )
     }
 
+    /// The drift `A(x)` (eqs. 11–12), the decoupling matrix `B(θ)` (eqs. 13–14)
+    /// and `[J_p, J_y(θ)]` from one `sin_cos`: what the FL law needs per sample,
+    /// the same numbers as [`Params::drift`] and [`Params::decoupling_matrix`].
+    pub fn drift_and_decoupling(&self, x: &State) -> (Vector2<f64>, Matrix2<f64>, [f64; 2]) {
+        let (s, c) = x[0].sin_cos();
+        self.drift_and_decoupling_at(x, s, c)
+    }
+
+    /// [`Params::drift_and_decoupling`] with `sin θ`, `cos θ` given.
+    pub fn drift_and_decoupling_at(
+        &self,
+        x: &State,
+        s: f64,
+        c: f64,
+    ) -> (Vector2<f64>, Matrix2<f64>, [f64; 2]) {
+        let ml2 = self.ml2();
+        let jp = self.pitch_inertia();
+        let jy = self.i_y + ml2 * s * s;
+        let a1 =
+            (-self.d_vp * x[1] + ml2 * x[3] * x[3] * s * c - self.m * self.g * self.l_cm * s) / jp;
+        let a2 = (-self.d_vy * x[3] - 2.0 * ml2 * x[3] * x[1] * s * c) / jy;
+        let b = Matrix2::new(
+            self.k_pp / jp,
+            self.k_py / jp,
+            self.k_yp / jy,
+            self.k_yy / jy,
+        );
+        (Vector2::new(a1, a2), b, [jp, jy])
+    }
+
     /// `ẋ = f(x) + g(x) u`, eqs. 7–10.
     pub fn dynamics(&self, x: &State, u: &Input) -> State {
         let (s, c) = x[0].sin_cos();
@@ -236,6 +266,48 @@ impl Params {
     }
 }
 
+/// `sin θ`, `cos θ` of a slowly moving angle (the filter's θ̂ from one sample to
+/// the next): from those of the last angle a `sin_cos` was taken at, by the
+/// angle-addition formulas with Taylor series of `sin δ`, `cos δ` whose truncation
+/// (δ⁷/5040, δ⁸/40320) is below 2e-18 for |δ| ≤ 1e-2, so the result is within a
+/// few ulps of `sin_cos`; a `sin_cos` is taken afresh when θ has moved further (or
+/// is not finite).
+#[derive(Clone, Copy, Debug)]
+pub struct SinCosNear {
+    /// `[θ₀, sin θ₀, cos θ₀]`, θ₀ NaN before the first.
+    anchor: [f64; 3],
+}
+
+impl Default for SinCosNear {
+    fn default() -> Self {
+        Self {
+            anchor: [f64::NAN; 3],
+        }
+    }
+}
+
+impl SinCosNear {
+    /// Farthest from the anchor the series is used (rad).
+    const REACH: f64 = 1e-2;
+
+    /// `(sin θ, cos θ)`.
+    #[inline]
+    pub fn at(&mut self, theta: f64) -> (f64, f64) {
+        let [t0, s0, c0] = self.anchor;
+        let d = theta - t0;
+        if d.abs() <= Self::REACH {
+            let d2 = d * d;
+            let sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)));
+            let cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)));
+            (s0 * cd + c0 * sd, c0 * cd - s0 * sd)
+        } else {
+            let (s, c) = theta.sin_cos();
+            self.anchor = [theta, s, c];
+            (s, c)
+        }
+    }
+}
+
 /// `ẋ` at one point and what the Jacobian there reuses.
 struct Derivative {
     x_dot: State,
@@ -392,5 +464,35 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn sin_cos_near_is_sin_cos_to_a_few_ulps() {
+        let mut near = SinCosNear::default();
+        let mut theta = 0.3;
+        let mut fresh = 0;
+        for k in 0..20_000 {
+            // A slow walk with a jump now and then.
+            theta += if k % 1000 == 999 {
+                0.5
+            } else {
+                3e-4 * (k as f64 * 0.01).sin()
+            };
+            let before = near.anchor[0];
+            let (s, c) = near.at(theta);
+            fresh += usize::from(near.anchor[0] != before);
+            let (s_ref, c_ref) = theta.sin_cos();
+            assert!(
+                (s - s_ref).abs() <= 4.0 * f64::EPSILON,
+                "sin at {theta}: {s} vs {s_ref}"
+            );
+            assert!(
+                (c - c_ref).abs() <= 4.0 * f64::EPSILON,
+                "cos at {theta}: {c} vs {c_ref}"
+            );
+        }
+        assert!(fresh < 2_000, "{fresh} fresh sin_cos of 20 000");
+        assert!(near.at(f64::NAN).0.is_nan());
+        assert_eq!(near.at(1.0), 1.0f64.sin_cos());
     }
 }

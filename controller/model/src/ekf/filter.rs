@@ -10,7 +10,7 @@ use serde::Serialize;
 use super::config::{EkfConfig, MAX_SPLIT_STEPS, MAX_STATES, PAPER_RATE_HZ};
 use super::friction::{Friction, FrictionAt};
 use super::kernels::{predict_cov, update_cov};
-use crate::model::{Input, Linearized, Params, State};
+use crate::model::{Input, Linearized, Params, SinCosNear, State};
 
 /// Why the filter can no longer be trusted.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
@@ -114,6 +114,9 @@ pub struct Ekf {
     cfg: EkfConfig,
     /// Parameters are learnt only while this is set (see [`Ekf::set_learning`]).
     learning: bool,
+    /// `sin θ̂`, `cos θ̂`, shared by the law and the prediction of a sample and
+    /// carried from one sample to the next.
+    trig: SinCosNear,
 }
 
 impl Ekf {
@@ -144,6 +147,7 @@ impl Ekf {
             since_update: 0.0,
             cfg,
             learning: true,
+            trig: SinCosNear::default(),
         };
         ekf.x[..4].copy_from_slice(&cfg.x0);
         for i in 0..4 {
@@ -168,6 +172,11 @@ impl Ekf {
 
     pub fn nominal_period(&self) -> f64 {
         self.nominal_dt
+    }
+
+    /// `(sin θ̂, cos θ̂)` (within a few ulps of `sin_cos`, see [`SinCosNear`]).
+    pub fn sin_cos_theta(&mut self) -> (f64, f64) {
+        self.trig.at(self.x[0])
     }
 
     /// Number of states (4, plus the identified parameters).
@@ -398,7 +407,7 @@ impl Ekf {
     fn predict_n<const N: usize>(&mut self, u: &Input, h: f64) {
         let params = self.params();
         let x = self.state();
-        let (s, c) = x[0].sin_cos();
+        let (s, c) = self.sin_cos_theta();
         let (lin, friction) = match self.friction_model() {
             None => (
                 params.rk4_linearized(&x, u, h, s, c, self.inv_jp, [0.0; 2], |_| [0.0; 2]),

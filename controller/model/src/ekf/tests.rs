@@ -482,10 +482,11 @@ fn dense_predict(ekf: &Ekf, u: &Input, h: f64) -> (Vec<f64>, DMatrix<f64>) {
     let (mut sign_p, mut sign_y) = (0.0, 0.0);
     if let Some(fr) = friction {
         let eps = fr.epsilon;
-        sign_p = (x[1] / eps).tanh();
-        sign_y = (x[3] / eps).tanh();
-        a[(1, 1)] += -fr.torque[0] * (1.0 - sign_p * sign_p) / eps / jp;
-        a[(3, 3)] += -fr.torque[1] * (1.0 - sign_y * sign_y) / eps / jy;
+        let (slope_p, slope_y);
+        (sign_p, slope_p) = crate::ekf::friction::smooth_sign_and_slope(x[1] / eps);
+        (sign_y, slope_y) = crate::ekf::friction::smooth_sign_and_slope(x[3] / eps);
+        a[(1, 1)] += -fr.torque[0] * slope_p / eps / jp;
+        a[(3, 3)] += -fr.torque[1] * slope_y / eps / jy;
         // τ_y / J_y(θ): the quotient rule.
         let djy = 2.0 * params.m * params.l_cm * params.l_cm * x[0].sin() * x[0].cos();
         a[(3, 0)] -= -fr.torque[1] * sign_y * djy / (jy * jy);
