@@ -271,21 +271,25 @@ pub fn end_text(end: &End) -> Result<String, toml::ser::Error> {
 /// `caseN.csv` and `aero run --record`): its field names are the header. A
 /// writer serializes it in a tuple with its own further columns (the csv crate
 /// writes a tuple of structs as one row, headers in order).
-#[derive(Serialize)]
+#[derive(Serialize, schemars::JsonSchema)]
 pub(crate) struct SignalColumns {
     /// Device time (s), from the samples' integer timestamps.
     t: f64,
     /// What the pipeline measured (rad); a simulated run's truth is `theta_true`.
     theta: f64,
     psi: f64,
+    /// The EKF's estimates of θ, θ̇ (rad, rad/s), ψ, ψ̇.
     theta_hat: f64,
     theta_dot_hat: f64,
     psi_hat: f64,
     psi_dot_hat: f64,
+    /// The identified direct gains (N m/V).
     kpp_hat: f64,
     kyy_hat: f64,
+    /// The voltages sent (V).
     vp: f64,
     vy: f64,
+    /// The references (rad).
     theta_ref: f64,
     psi_ref: f64,
 }
@@ -316,7 +320,7 @@ impl SignalColumns {
 /// it arrived, the command as sent, the estimates the signals leave out): one
 /// schema for `aero run --record` and `aero sim --out`, whose writers put it
 /// last in a line (a tuple of structs is one CSV row).
-#[derive(Serialize)]
+#[derive(Serialize, schemars::JsonSchema)]
 pub(crate) struct ReplayColumns {
     state: String,
     seq: u32,

@@ -237,6 +237,11 @@ impl Meta {
                 MAX_META_BYTES >> 20
             ));
         }
+        Self::parse(&text, path)
+    }
+
+    /// A sidecar's text (`path` names where it came from in errors).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, String> {
         let meta: MetaFile = toml::from_str(&text).map_err(|e| {
             format!("{}: {}", path.display(), e.message())
                 + &e.span()
@@ -290,14 +295,25 @@ pub struct ReplayError(pub String);
 
 /// A record's rows, read as they are replayed (a long record is never held whole).
 pub struct Rows {
-    reader: csv::DeserializeRecordsIntoIter<std::fs::File, RowIn>,
+    reader: RowsOf,
     path: String,
+}
+
+/// Where the rows are read from.
+enum RowsOf {
+    Csv(csv::DeserializeRecordsIntoIter<std::fs::File, RowIn>),
+    /// An MCAP record's `/aero/record` (see `crate::mcap_record`).
+    Mcap(crate::mcap_record::McapRows),
 }
 
 impl Iterator for Rows {
     type Item = Result<RowIn, ReplayError>;
     fn next(&mut self) -> Option<Self::Item> {
-        self.reader.next().map(|r| {
+        let reader = match &mut self.reader {
+            RowsOf::Csv(r) => r,
+            RowsOf::Mcap(m) => return m.next().map(|r| r.map_err(ReplayError)),
+        };
+        reader.next().map(|r| {
             r.map_err(|e| {
                 let line = e
                     .position()
@@ -311,6 +327,9 @@ impl Iterator for Rows {
 /// Opens the record `csv` and its sidecar for replay: the sidecar must be there
 /// and the last line whole.
 pub fn open(csv: &Path) -> Result<(Meta, Rows), ReplayError> {
+    if crate::mcap_record::is_mcap(csv) {
+        return open_mcap(csv);
+    }
     let meta_path = record::meta_path(csv);
     if !meta_path.exists() {
         return Err(ReplayError(format!(
@@ -321,16 +340,7 @@ pub fn open(csv: &Path) -> Result<(Meta, Rows), ReplayError> {
         )));
     }
     let meta = Meta::load(&meta_path).map_err(ReplayError)?;
-    if let Some(end) = &meta.end
-        && end.rows_dropped > 0
-    {
-        return Err(ReplayError(format!(
-            "{}: the recorder dropped {} rows (its [end] says so): a record with gaps \
-             cannot be replayed",
-            csv.display(),
-            end.rows_dropped
-        )));
-    }
+    no_dropped_rows(&meta, csv)?;
     let mut file =
         std::fs::File::open(csv).map_err(|e| ReplayError(format!("{}: {e}", csv.display())))?;
     let len = file
@@ -355,8 +365,43 @@ pub fn open(csv: &Path) -> Result<(Meta, Rows), ReplayError> {
     Ok((
         meta,
         Rows {
-            reader,
+            reader: RowsOf::Csv(reader),
             path: csv.display().to_string(),
+        },
+    ))
+}
+
+/// A record whose `[end]` counts dropped rows has gaps: refused.
+fn no_dropped_rows(meta: &Meta, path: &Path) -> Result<(), ReplayError> {
+    match &meta.end {
+        Some(end) if end.rows_dropped > 0 => Err(ReplayError(format!(
+            "{}: the recorder dropped {} rows (its [end] says so): a record with gaps \
+             cannot be replayed",
+            path.display(),
+            end.rows_dropped
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// An MCAP record: its sidecar from its metadata, its rows from `/aero/record`,
+/// read as a CSV line is. A file cut by a kill is read up to its last whole
+/// message, and said so.
+fn open_mcap(path: &Path) -> Result<(Meta, Rows), ReplayError> {
+    let opened = crate::mcap_record::open(path).map_err(ReplayError)?;
+    let meta = Meta::parse(&opened.sidecar, path).map_err(ReplayError)?;
+    no_dropped_rows(&meta, path)?;
+    if opened.cut {
+        tracing::warn!(
+            "{}: no footer (the run was killed): replaying up to its last whole message",
+            path.display()
+        );
+    }
+    Ok((
+        meta,
+        Rows {
+            reader: RowsOf::Mcap(opened.rows),
+            path: path.display().to_string(),
         },
     ))
 }

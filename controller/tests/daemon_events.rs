@@ -47,6 +47,7 @@ fn start_recording(arm: bool, record: Option<std::path::PathBuf>) -> Daemon {
         aux: tokio::runtime::Handle::current(),
         realtime: Default::default(),
         json_events: false,
+        foxglove: None,
     };
     let source = RigSource::Links {
         links: rx,

@@ -300,9 +300,22 @@ pub struct RunArgs {
     /// default: keep trying, e.g. for a USB adapter plugged in later).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub link_timeout: Option<f64>,
-    /// Write the per-sample log to this CSV file.
-    #[arg(long, value_name = "FILE.csv")]
+    /// Write the per-sample log to this file: CSV (with a sidecar FILE.csv.meta.toml),
+    /// or MCAP when the name ends in .mcap (the live topics, every sample, the sidecar
+    /// as metadata).
+    #[arg(long, value_name = "FILE.csv|FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// Serve the live topics (loop, identification, safety, link) to Foxglove or
+    /// PlotJuggler over the Foxglove WebSocket protocol, read-only, at IP:PORT
+    /// (default 127.0.0.1:8765; port 0 picks a free one). Layout: contrib/foxglove/aero.json.
+    #[arg(
+        long,
+        value_name = "IP:PORT",
+        num_args = 0..=1,
+        default_missing_value = aero_controller::daemon::foxglove::DEFAULT_ADDR,
+        value_parser = parse_foxglove_addr
+    )]
+    pub foxglove: Option<std::net::SocketAddr>,
     /// 32-byte MAVLink signing key file (raw or 64 hex digits).
     #[arg(long, value_name = "FILE")]
     pub signing_key: Option<PathBuf>,
@@ -335,6 +348,16 @@ pub struct RunArgs {
     /// to $XDG_CONFIG_HOME/aero/params.toml).
     #[arg(long)]
     pub no_save: bool,
+}
+
+/// `--foxglove`'s address: an IP and a port (no host name: what it binds is what it says).
+fn parse_foxglove_addr(s: &str) -> Result<std::net::SocketAddr, String> {
+    s.parse().map_err(|_| {
+        format!(
+            "'{s}' is not IP:PORT; give e.g. 127.0.0.1:8765 (this host only), \
+             0.0.0.0:8765 (every interface) or 127.0.0.1:0 (any free port)"
+        )
+    })
 }
 
 /// Builds the daemon's config from the file and the flags (flags win).
@@ -540,6 +563,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         record: args.record.clone(),
         status_line: !args.quiet && std::io::stderr().is_terminal(),
         json_events: args.json,
+        foxglove: args.foxglove,
     };
     if !args.quiet {
         let source = match (&args.config, &opts.params_file) {

@@ -9,13 +9,17 @@
 //! - [`config`] (and its [`params`]): the tunables, from TOML and as MAVLink parameters;
 //!   [`endpoint`]: one `mavlink.endpoints` entry.
 //! - [`saver`]: accepted parameter changes written back to the file, off the loop.
-//! - [`recorder`], [`status`], [`latency`]: what the loop hands off without waiting.
+//! - [`recorder`] (and [`mcap_recorder`]), [`status`], [`latency`]: what the loop
+//!   hands off without waiting.
 //! - [`telemetry`]: the loop's verdicts in MAVLink's terms.
+//! - [`foxglove`]: the live topics over the Foxglove WebSocket protocol.
 //! - [`realtime`]: `SCHED_FIFO`, locked memory and pinning for the control thread.
 
 pub mod config;
 pub mod endpoint;
+pub mod foxglove;
 pub mod latency;
+pub mod mcap_recorder;
 pub use config::params;
 pub mod realtime;
 pub mod recorder;

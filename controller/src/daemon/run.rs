@@ -23,7 +23,7 @@ use tokio::time::{Instant, sleep_until};
 use super::config::DaemonConfig;
 use super::latency::{LatencyStats, Percentiles};
 use super::params;
-use super::recorder::{Record, Recorder};
+use super::recorder::{Record, RecordFile};
 use super::saver::{self, Saver};
 use super::supervisor::{Due, LinkSupervisor};
 use crate::pipeline::core::{Anomaly, Core, Handled, LoopRow, SampleOutput};
@@ -54,6 +54,9 @@ pub struct RunOptions {
     /// Also print each transition as a JSON line on stdout (`--json`), so that a
     /// script can follow the run without reading its log.
     pub json_events: bool,
+    /// Serve the live topics over the Foxglove WebSocket protocol here
+    /// (`--foxglove`; port 0: any free port, said in the log and the `--json` events).
+    pub foxglove: Option<std::net::SocketAddr>,
 }
 
 /// What the run did, printed on exit.
@@ -76,6 +79,8 @@ pub struct RunSummary {
     pub link: String,
     /// The MAVLink side's counters (frames, refusals, signing), when it ran.
     pub mavlink: Option<aero_bridge::mav::CountersSnapshot>,
+    /// The Foxglove server's address and snapshots published and skipped, when it ran.
+    pub foxglove: Option<super::foxglove::FoxgloveReport>,
     /// Times the estimator went bad (non-finite or diverged) and was reset, each said
     /// once in the log and the record; resets within
     /// [`RESET_OCCURRENCE_SAMPLES`](crate::pipeline::core::RESET_OCCURRENCE_SAMPLES)
@@ -159,6 +164,13 @@ impl std::fmt::Display for RunSummary {
                 "\n  MAVLink: {} frames in, {} out, {} requests refused, {} bad signatures, \
                  {} frames dropped on slow endpoints",
                 m.rx_frames, m.tx_frames, m.requests_rejected, m.rx_bad_signature, m.tx_dropped
+            )?;
+        }
+        if let Some(fx) = &self.foxglove {
+            write!(
+                f,
+                "\n  Foxglove ws://{}: {} snapshots published, {} skipped (it fell behind)",
+                fx.address, fx.published, fx.skipped
             )?;
         }
         if let Some(PortReport::Paced(p)) = &self.port
@@ -391,15 +403,32 @@ pub async fn run_on(
         })))
     };
 
+    let (live_tx, live_rx) = tokio::sync::watch::channel(crate::live::Snapshot::default());
+    let foxglove = match opts.foxglove {
+        Some(addr) => {
+            let server = super::foxglove::FoxgloveServer::start(addr, &opts.aux, live_rx).await?;
+            let address = server.address();
+            tracing::info!("Foxglove: ws://{address} (read-only; contrib/foxglove/aero.json)");
+            if opts.json_events {
+                print_event(
+                    &serde_json::json!({"event": "foxglove", "address": address.to_string()})
+                        .to_string(),
+                );
+            }
+            Some(server)
+        }
+        None => None,
+    };
+
     let recorder = match &opts.record {
         Some(p) => Some(
-            Recorder::create(
+            RecordFile::create(
                 p,
-                Some(&crate::record::opening_text(
+                &crate::record::opening_text(
                     &crate::record::Header::new(opts.arm, opts.duration_s),
                     crate::record::MadeBy::Run,
                     &cfg,
-                )?),
+                )?,
             )
             .with_context(|| format!("cannot create record file {}", p.display()))?,
         ),
@@ -465,6 +494,7 @@ pub async fn run_on(
     });
 
     let mut daemon = Daemon::new(cfg, &opts, source, mav_end, LogQueue::new(events), recorder)?;
+    daemon.live = Some(live_tx);
     let outcome = daemon.serve(shutdown).await;
     daemon.stop().await;
 
@@ -475,8 +505,13 @@ pub async fn run_on(
     if let Some(t) = status_task {
         t.abort();
     }
+    let foxglove = match foxglove {
+        Some(server) => Some(server.stop().await),
+        None => None,
+    };
     outcome?;
     let mut summary = daemon.finish()?;
+    summary.foxglove = foxglove;
     if let Some(c) = mav_counters.map(|c| c.snapshot()) {
         summary.tlog_dropped = c.tlog_dropped;
         summary.tlog_write_errors = c.tlog_write_errors;
@@ -531,8 +566,11 @@ struct Daemon {
     /// [`Anomaly`] counts by kind (sequence jump, stalled, leap).
     anomalies: [u64; 3],
     snapshot: Telemetry,
+    /// The live topics' hand-off (Foxglove), beside MAVLink's.
+    live: Option<tokio::sync::watch::Sender<crate::live::Snapshot>>,
+    live_seq: u64,
     started: Instant,
-    recorder: Option<Recorder>,
+    recorder: Option<RecordFile>,
     events: LogQueue,
     mav: DaemonEnd,
     realtime: super::realtime::RealtimeReport,
@@ -551,7 +589,7 @@ impl Daemon {
         source: RigSource,
         mav: DaemonEnd,
         events: LogQueue,
-        recorder: Option<Recorder>,
+        recorder: Option<RecordFile>,
     ) -> anyhow::Result<Self> {
         let saver = match &opts.params_file {
             Some(p) => Some(
@@ -581,6 +619,8 @@ impl Daemon {
             reconnects: 0,
             anomalies: [0; 3],
             snapshot: Telemetry::default(),
+            live: None,
+            live_seq: 0,
             started: Instant::now(),
             recorder,
             events,
@@ -986,6 +1026,25 @@ impl Daemon {
             self.started,
             &self.mav.telemetry,
         );
+        self.live_seq += 1;
+        let (params, variances) = crate::live::Snapshot::params_of(&self.core.fl().ekf);
+        let snap = crate::live::Snapshot {
+            seq: self.live_seq,
+            row: *row,
+            params,
+            variances,
+            identified_at_s: self.core.fl().monitor.identified_at_s(),
+            state: row.state,
+            estimator_resets: self.core.estimator_resets().0,
+            link: c,
+            loop_p99_us: f64::from(self.snapshot.loop_p99_us),
+        };
+        if let Some(tx) = &self.live {
+            tx.send_replace(snap);
+        }
+        if let Some(r) = self.recorder.as_mut() {
+            r.live(&snap);
+        }
     }
 
     /// Whatever ended the run: 0 V and motors disabled.
@@ -999,7 +1058,7 @@ impl Daemon {
 
     fn finish(mut self) -> anyhow::Result<RunSummary> {
         let params_save_failures = self.saver.take().map_or(0, Saver::close);
-        let record = self.recorder.map(Recorder::finish).unwrap_or_default();
+        let record = self.recorder.map(RecordFile::finish).unwrap_or_default();
         let (records_written, records_dropped) = (record.written, record.dropped);
         let totals = self.closed_totals;
         let core = &self.core;
@@ -1019,6 +1078,7 @@ impl Daemon {
             reconnects: self.reconnects,
             link: self.cfg.link.uri.clone(),
             mavlink: None,
+            foxglove: None,
             estimator_resets,
             estimator_reset_samples,
             log_lines_dropped: self.events.dropped(),
