@@ -73,8 +73,13 @@ struct HeldFile<S: Sink> {
     failed: Option<String>,
 }
 
-#[derive(Clone)]
 struct Held<S: Sink>(Rc<RefCell<HeldFile<S>>>);
+
+impl<S: Sink> Clone for Held<S> {
+    fn clone(&self) -> Self {
+        Held(self.0.clone())
+    }
+}
 
 impl<S: Sink> Write for Held<S> {
     fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {

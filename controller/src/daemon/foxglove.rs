@@ -23,7 +23,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::Context as _;
-use foxglove::{RawChannel, Schema, WebSocketServer, WebSocketServerHandle};
+use foxglove::{RawChannel, Schema, WebSocketServerHandle};
 use tokio::sync::watch;
 
 use crate::live::{self, Snapshot};
