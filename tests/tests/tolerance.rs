@@ -44,7 +44,8 @@ fn number(v: &Value, key: &str) -> f64 {
 /// Where `now` is off `then` by more than `tolerance` (relative), or `None`.
 fn off(then: f64, now: f64, tolerance: f64) -> Option<f64> {
     let rel = (now / then - 1.0).abs();
-    (!(rel <= tolerance)).then_some(rel)
+    // A NaN is off too.
+    (rel.is_nan() || rel > tolerance).then_some(rel)
 }
 
 #[test]
