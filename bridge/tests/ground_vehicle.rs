@@ -168,7 +168,7 @@ async fn watch_prints_state_and_texts() {
         !text.lines().next().unwrap().contains("NO HEARTBEAT"),
         "{text}"
     );
-    assert!(text.contains("kpp 0.0125"), "{text}");
+    assert!(text.contains("k̂pp 0.01250"), "{text}");
     assert_eq!(view.named.get("PSI_REF"), Some(&-0.5));
     assert!(view.heartbeats >= 1);
     assert!((view.drop_rate_pct - 1.0).abs() < 0.2, "{view:?}");

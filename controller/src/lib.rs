@@ -5,11 +5,9 @@
 //! - [`scenario`]: offline closed-loop runs, the paper's three cases.
 //! - [`sweep`]: Monte Carlo of closed-loop runs over randomised plants.
 //! - [`daemon`]: the real-time shell behind `aero run`.
-//! - [`live`]: the live topics (Foxglove, MCAP records) and their schemas.
+//! - [`daemon::live`]: the live topics (Foxglove, MCAP records) and their schemas.
 
 pub mod daemon;
-pub mod live;
-pub mod mcap_record;
 pub mod pipeline;
 pub mod record;
 pub mod replay;

@@ -358,8 +358,8 @@ pub struct Rows {
 /// Where the rows are read from.
 enum RowsOf {
     Csv(csv::DeserializeRecordsIntoIter<RowSource, RowIn>),
-    /// An MCAP record's `/aero/record` (see `crate::mcap_record`).
-    Mcap(crate::mcap_record::McapRows),
+    /// An MCAP record's `/aero/record` (see `crate::daemon::mcap_record`).
+    Mcap(crate::daemon::mcap_record::McapRows),
 }
 
 impl Iterator for Rows {
@@ -383,7 +383,7 @@ impl Iterator for Rows {
 /// Opens the record `csv` and its sidecar for replay: the sidecar must be there
 /// and the last line whole.
 pub fn open(csv: &Path) -> Result<(Meta, Rows), ReplayError> {
-    if crate::mcap_record::is_mcap(csv) {
+    if crate::daemon::mcap_record::is_mcap(csv) {
         return open_mcap(csv);
     }
     let meta_path = record::meta_path(csv);
@@ -448,7 +448,7 @@ fn no_dropped_rows(meta: &Meta, path: &Path) -> Result<(), ReplayError> {
 /// read as a CSV line is. A file cut by a kill is read up to its last whole
 /// message, and said so.
 fn open_mcap(path: &Path) -> Result<(Meta, Rows), ReplayError> {
-    let opened = crate::mcap_record::open(path).map_err(ReplayError)?;
+    let opened = crate::daemon::mcap_record::open(path).map_err(ReplayError)?;
     let meta = Meta::parse(&opened.sidecar, path).map_err(ReplayError)?;
     no_dropped_rows(&meta, path)?;
     if opened.cut {

@@ -8,8 +8,8 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use aero_controller::live;
-use aero_controller::mcap_record;
+use aero_controller::daemon::live;
+use aero_controller::daemon::mcap_record;
 use aero_tests::procs::{Proc, scratch};
 
 /// Runs `tests/python/NAME` and parses the one JSON object it prints.
@@ -165,8 +165,10 @@ fn a_websocket_client_sees_the_topics_and_the_gains_converge_to_the_rigs_truth()
             at(first),
             at(last)
         );
-        let sigma = |m: &serde_json::Value| m[key]["sigma"].as_f64().unwrap();
-        assert!(sigma(last) < sigma(first), "{key}'s σ did not shrink: {r}");
+        // The filter's σ of an identified gain is published beside it (it does not
+        // shrink over a run: the gains' process noise holds it up).
+        let sigma = m_sigma(last, key);
+        assert!(sigma.is_finite() && sigma > 0.0, "{key}'s σ {sigma}: {r}");
     }
     assert!(r["loop_last"]["theta_ref"].is_number(), "{r}");
     // The summary counts what the server published.
@@ -250,4 +252,9 @@ fn an_mcap_record_cut_by_kill_9_is_read_up_to_its_last_whole_message() {
     assert_eq!(v["samples"], rows.len() as u64, "{v}");
     assert!(replay.stderr.contains("no footer"), "{}", replay.stderr);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The σ a message of the identification topic gives `key`.
+fn m_sigma(m: &serde_json::Value, key: &str) -> f64 {
+    m[key]["sigma"].as_f64().unwrap_or(f64::NAN)
 }

@@ -26,13 +26,17 @@ fn slack_with(link: &str) -> String {
     SLACK.replacen("[link.hil]", &format!("{link}[link.hil]"), 1)
 }
 
-/// The stand-in library, built beside the test executables.
+/// The stand-in library, built beside the test executables: the newer of the
+/// `cargo build` copy and the one `cargo test` builds in `deps/` (an old build's copy
+/// left beside the binaries must not shadow this build's).
 fn standin() -> PathBuf {
     let dir = bin("aero").parent().unwrap().to_path_buf();
     let name = format!("libaero_hil_standin{}", std::env::consts::DLL_SUFFIX);
     [dir.join(&name), dir.join("deps").join(&name)]
         .into_iter()
-        .find(|p| p.exists())
+        .filter_map(|p| Some((std::fs::metadata(&p).ok()?.modified().ok()?, p)))
+        .max()
+        .map(|(_, p)| p)
         .unwrap_or_else(|| {
             panic!("{name} is not built: run the tests with `cargo test --workspace`")
         })

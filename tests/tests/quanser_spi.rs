@@ -269,7 +269,7 @@ fn missed_deadlines_fail_safe() {
     assert!(
         summary["last_fault"]
             .as_str()
-            .is_some_and(|f| f.contains("0x8003")),
+            .is_some_and(|f| f.contains("SPI deadlines missed in a row")),
         "{summary}"
     );
     assert_amplifiers_off(&p);

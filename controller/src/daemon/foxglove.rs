@@ -1,4 +1,4 @@
-//! `aero run --foxglove [ADDR]`: the live topics ([`crate::live`]) served over the
+//! `aero run --foxglove [ADDR]`: the live topics ([`crate::daemon::live`]) served over the
 //! Foxglove WebSocket protocol (`foxglove.websocket.v1`, the official SDK), for
 //! Foxglove and PlotJuggler to plot while the rig learns.
 //!
@@ -26,7 +26,7 @@ use anyhow::Context as _;
 use foxglove::{RawChannel, Schema, WebSocketServerHandle};
 use tokio::sync::watch;
 
-use crate::live::{self, Snapshot};
+use crate::daemon::live::{self, Snapshot};
 
 /// `--foxglove` without an address: Foxglove's own default.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";

@@ -2,7 +2,7 @@
 //! reads it back.
 //!
 //! What is in it:
-//! - the live topics of [`crate::live`] with their schemas, one message per
+//! - the live topics of [`crate::daemon::live`] with their schemas, one message per
 //!   snapshot (what `--foxglove` serves);
 //! - `/aero/record` ([`RECORD`]): every sample, the CSV record's line as JSON
 //!   (the same columns, the same schema: [`crate::record`]'s structs);
@@ -28,8 +28,8 @@ use mcap::write::NoSeek;
 use schemars::JsonSchema;
 use serde::Serialize;
 
+use crate::daemon::live::{self, Snapshot, Topic};
 use crate::daemon::recorder::{LoopColumns, Record, Sink};
-use crate::live::{self, Snapshot, Topic};
 use crate::record::{ReplayColumns, RowIn, SignalColumns};
 
 /// Every sample's line.

@@ -1,4 +1,4 @@
-//! `--record FILE.mcap`: the MCAP record ([`crate::mcap_record`]) written by its own
+//! `--record FILE.mcap`: the MCAP record ([`crate::daemon::mcap_record`]) written by its own
 //! thread, with the CSV recorder's hand-off: the loop never blocks, a row that
 //! finds the queue full is dropped and counted, an event is never dropped (one
 //! the queue has no room for waits for the next row), and a snapshot that finds
@@ -12,8 +12,8 @@ use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 
 use super::recorder::{Record, RecordReport};
-use crate::live::Snapshot;
-use crate::mcap_record::McapWriter;
+use crate::daemon::live::Snapshot;
+use crate::daemon::mcap_record::McapWriter;
 use crate::record::{self, End, Event};
 
 /// Entries buffered between the loop and the writer: 4 s of rows at 1 kHz.

@@ -536,52 +536,6 @@ impl Recorder {
     }
 }
 
-/// `--record`'s file, chosen by its extension: CSV rows with a sidecar beside them
-/// ([`Recorder`]), or one MCAP file ([`McapRecorder`](super::mcap_recorder::McapRecorder)).
-pub enum RecordFile {
-    Csv(Recorder),
-    Mcap(super::mcap_recorder::McapRecorder),
-}
-
-impl RecordFile {
-    /// See [`Recorder::create`]; a name ending in `.mcap` makes an MCAP record.
-    pub fn create(path: &Path, opening: &str) -> std::io::Result<RecordFile> {
-        if crate::mcap_record::is_mcap(path) {
-            super::mcap_recorder::McapRecorder::create(path, opening).map(RecordFile::Mcap)
-        } else {
-            Recorder::create(path, Some(opening)).map(RecordFile::Csv)
-        }
-    }
-
-    pub fn push(&mut self, r: Record) {
-        match self {
-            RecordFile::Csv(c) => c.push(r),
-            RecordFile::Mcap(m) => m.push(r),
-        }
-    }
-
-    /// A snapshot of the live topics (only an MCAP record keeps them).
-    pub fn live(&mut self, s: &crate::live::Snapshot) {
-        if let RecordFile::Mcap(m) = self {
-            m.live(s);
-        }
-    }
-
-    pub fn event(&mut self, e: Event) {
-        match self {
-            RecordFile::Csv(c) => c.event(e),
-            RecordFile::Mcap(m) => m.event(e),
-        }
-    }
-
-    pub fn finish(self) -> RecordReport {
-        match self {
-            RecordFile::Csv(c) => c.finish(),
-            RecordFile::Mcap(m) => m.finish(),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -23,7 +23,8 @@ use tokio::time::{Instant, sleep_until};
 use super::config::DaemonConfig;
 use super::latency::{LatencyStats, Percentiles};
 use super::params;
-use super::recorder::{Record, RecordFile};
+use super::record_file::RecordFile;
+use super::recorder::Record;
 use super::saver::{self, Saver};
 use super::supervisor::{Due, LinkSupervisor};
 use crate::pipeline::core::{Anomaly, Core, Handled, LoopRow, SampleOutput};
@@ -441,7 +442,7 @@ pub async fn run_on(
         })))
     };
 
-    let (live_tx, live_rx) = tokio::sync::watch::channel(crate::live::Snapshot::default());
+    let (live_tx, live_rx) = tokio::sync::watch::channel(crate::daemon::live::Snapshot::default());
     let foxglove = match opts.foxglove {
         Some(addr) => {
             let server = super::foxglove::FoxgloveServer::start(addr, &opts.aux, live_rx).await?;
@@ -605,7 +606,7 @@ struct Daemon {
     anomalies: [u64; 3],
     snapshot: Telemetry,
     /// The live topics' hand-off (Foxglove), beside MAVLink's.
-    live: Option<tokio::sync::watch::Sender<crate::live::Snapshot>>,
+    live: Option<tokio::sync::watch::Sender<crate::daemon::live::Snapshot>>,
     live_seq: u64,
     started: Instant,
     /// When the last sample was taken (none yet: the telemetry is stale).
@@ -1150,8 +1151,8 @@ impl Daemon {
             &self.mav.telemetry,
         );
         self.live_seq += 1;
-        let (params, variances) = crate::live::Snapshot::params_of(&self.core.fl().ekf);
-        let snap = crate::live::Snapshot {
+        let (params, variances) = crate::daemon::live::Snapshot::params_of(&self.core.fl().ekf);
+        let snap = crate::daemon::live::Snapshot {
             seq: self.live_seq,
             row: *row,
             params,
