@@ -449,7 +449,9 @@ fn a_stalled_port_thread_is_a_watchdog_fault_never_a_link_error() {
     let (board, sock) = board(&dir, &[]);
     // The 1500th read takes 600 ms: the 250 ms watchdog expires meanwhile.
     let run = daemon_faulty(&dir, &sock, "stall_read=1500:600", "", &["--duration", "8"])
-        .wait_ok(Duration::from_secs(120));
+        .wait(Duration::from_secs(120));
+    // A run that ends in FAILSAFE exits 3 (docs/daemon.md, "Exit status").
+    assert_eq!(run.code, Some(3), "{}", run.stderr);
     assert!(
         run.stderr.contains("the board's watchdog expired"),
         "{}",
@@ -491,7 +493,8 @@ fn sigterm_ends_a_run_whose_read_never_returns_with_its_summary() {
         |out, _| !board_events(out, "watchdog_expired").is_empty(),
     );
     let run = run.terminate(Duration::from_secs(20));
-    assert!(run.success, "{}", run.stderr);
+    // Stopped in FAILSAFE: exit 3 (docs/daemon.md, "Exit status"), with the summary.
+    assert_eq!(run.code, Some(3), "{}", run.stderr);
     assert!(run.json().is_object(), "the summary\n{}", run.stdout);
     assert!(
         run.stderr.contains("left behind"),
