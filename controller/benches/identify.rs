@@ -1,4 +1,4 @@
-//! `aero identify`'s maths on a 60 s record at 1 kHz: the far rig (gains
+//! `aero identify`'s maths on a 60 s record at 1 kHz: a rig far from the design model (gains
 //! ×1.2, damping ×1.3, gravity term ×0.9, cross gains ×0.8, friction 0.0015 N m,
 //! motor lag 17 ms) under the identification excitation, Table 1's model in the
 //! loop, every parameter fitted from Table 1. Target: under 10 s in release.

@@ -19,7 +19,7 @@ const FRICTION_NM: f64 = 0.0015;
 const MOTOR_LAG_S: f64 = 0.017;
 const SEED: &str = "7";
 
-/// The rig: gains ×1.2, damping ×1.3, gravity term ×0.9 (through l_cm),
+/// A rig far from the design model: gains ×1.2, damping ×1.3, gravity term ×0.9 (through l_cm),
 /// cross gains ×0.8, Coulomb friction and a motor lag.
 fn truth() -> Params {
     let t = Params::default();

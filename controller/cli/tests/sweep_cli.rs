@@ -220,7 +220,7 @@ fn ctrl_c_stops_between_runs_and_reports_what_finished() {
 #[test]
 fn a_huge_run_count_and_job_count_start_without_allocating_for_them() {
     // Nothing is sized by --runs before a run finishes, and --jobs is clamped
-    // (issue 23: a capacity-overflow panic and 100 000 threads).
+    // (once a capacity-overflow panic and 100 000 threads).
     let mut child = spawn_aero(&[
         "sweep",
         "--runs",

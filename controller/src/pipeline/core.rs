@@ -790,7 +790,7 @@ mod tests {
         assert_eq!(c.state(), SafetyState::Failsafe);
     }
 
-    /// Issue 23 item 6: 0.3 s of absurd encoder counts, then 7 s of sane ones.
+    /// A glitching encoder: 0.3 s of absurd encoder counts, then 7 s of sane ones.
     fn extreme_then_sane(c: &mut Core) -> Vec<Handled> {
         let mut seen = Vec::new();
         c.on_message(&Message::Info(info()));

@@ -46,7 +46,7 @@ pub struct TruthSpread {
 }
 
 impl Default for TruthSpread {
-    /// Issue 13's default: direct gains and viscous damping ×[0.5, 2], cross gains and
+    /// The default spread: direct gains and viscous damping ×[0.5, 2], cross gains and
     /// inertias ×[0.8, 1.2], the rest as the base.
     fn default() -> Self {
         TruthSpread {
